@@ -1,0 +1,1 @@
+"""Command-line entry points of ``python -m gcs_mec`` (one module per subcommand)."""

@@ -1,0 +1,13 @@
+"""Errors that carry data: which file, which field, what is wrong."""
+
+from __future__ import annotations
+
+
+class MissionError(ValueError):
+    """A mission or map file that cannot be used. ``str()`` is one line for the CLI."""
+
+    def __init__(self, path: str, field: str, problem: str) -> None:
+        self.path = str(path)
+        self.field = field
+        self.problem = problem
+        super().__init__(f"{self.path}: {field}: {problem}" if field else f"{self.path}: {problem}")

@@ -1,0 +1,151 @@
+"""Mission file schema: typed, frozen, unit-named configuration objects.
+
+One schema for every package. Unknown keys are errors (``extra="forbid"``); every
+physical value carries its unit in its name. The TOML layout mirrors these classes
+one table per class (see README, "Mission format").
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, model_validator
+
+Vec2 = tuple[float, float]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class MissionMeta(_Frozen):
+    name: str
+    description: str = ""
+
+
+class MapRef(_Frozen):
+    """Occupancy map stored the ROS map_server way (YAML beside a PGM/PNG)."""
+
+    yaml: str = Field(description="path of the map_server YAML, relative to the mission file")
+    extent_m: tuple[PositiveFloat, PositiveFloat] = Field(
+        description="declared map width and height in metres; must match image size x resolution"
+    )
+
+
+class GeodeticOrigin(_Frozen):
+    """WGS-84 position of the local frame's origin (map origin, x east, y north, z up)."""
+
+    lat_deg: float = Field(ge=-90.0, le=90.0)
+    lon_deg: float = Field(ge=-180.0, le=180.0)
+    alt_m: float = Field(description="ellipsoid height of the origin in metres")
+
+
+class Leak(_Frozen):
+    position_m: Vec2 = Field(description="leak source X in local metres (x east, y north)")
+
+
+class BaseStation(_Frozen):
+    position_m: Vec2
+    antenna_height_m: PositiveFloat
+
+
+class Spawn(_Frozen):
+    """Agents spawn on uniformly drawn free cells inside this axis-aligned box."""
+
+    min_m: Vec2
+    max_m: Vec2
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "Spawn":
+        if self.max_m[0] <= self.min_m[0] or self.max_m[1] <= self.min_m[1]:
+            raise ValueError("max_m must be greater than min_m on both axes")
+        return self
+
+
+class Motion(_Frozen):
+    v_max_m_per_iter: PositiveFloat = 5.0
+    iteration_s: PositiveFloat = Field(1.0, description="sim time of one PSO iteration in seconds")
+    altitude_m: PositiveFloat = Field(10.0, description="flight altitude above ground (UT height)")
+
+
+class Sensor(_Frozen):
+    distance_noise_m: float = Field(1.0, ge=0.0, description="bound b of the uniform noise U[-b, b]")
+    obstacle_range_m: PositiveFloat = 5.0
+
+
+class Pso(_Frozen):
+    w: float = Field(0.5, ge=0.0)
+    c1: float = Field(1.0, ge=0.0)
+    c2: float = Field(1.5, ge=0.0)
+    perturbation_m: float = Field(1.0, ge=0.0, description="bound of the perturbation xi ~ U[-b, b]^2")
+    r_low: float = -1.0
+    r_high: float = 1.0
+
+    @model_validator(mode="after")
+    def _range(self) -> "Pso":
+        if self.r_high <= self.r_low:
+            raise ValueError("r_high must be greater than r_low")
+        return self
+
+
+class Convergence(_Frozen):
+    radius_m: PositiveFloat = 10.0
+    threshold: float = Field(0.9, gt=0.0, le=1.0)
+    max_iterations: PositiveInt = 500
+
+
+class Twin(_Frozen):
+    sync_delay_iter: int = Field(0, ge=0, description="tau_i: DT sync delay in iterations")
+    retries_dt2: Literal["n-2"] | int = "n-2"
+
+
+class Planner(_Frozen):
+    roadmap_seconds: PositiveFloat = 2.0
+    query_seconds: PositiveFloat = 0.2
+    simplify: bool = True
+    max_detour_waypoints: PositiveInt = 32
+
+
+class LinkBudget(_Frozen):
+    scenario: Literal["InF-SL", "InF-DL", "InF-SH", "InF-DH", "InF-HH", "UMi-StreetCanyon", "UMa", "RMa"] = "InF-DH"
+    obstacle_aware_los: bool = True
+    carrier_hz: PositiveFloat = 3.5e9
+    bs_tx_power_dbm: float = 10.0
+    ue_tx_power_dbm: float = 10.0
+    bs_antenna_gain_dbi: float = 0.0
+    ue_antenna_gain_dbi: float = 0.0
+    bs_noise_figure_db: float = Field(5.0, ge=0.0)
+    ue_noise_figure_db: float = Field(9.0, ge=0.0)
+    bandwidth_hz: PositiveFloat = 20e6
+    packet_bytes: PositiveInt = 64
+    shadowing: bool = True
+    shadowing_corr_m: PositiveFloat = 10.0
+    shadowing_seed: int = 1
+
+
+class LatencyDirection(_Frozen):
+    fixed_s: float = Field(0.005, ge=0.0)
+    jitter_s: float = Field(0.002, ge=0.0, description="uniform jitter U[0, jitter_s] added per packet")
+
+
+class Latency(_Frozen):
+    uplink: LatencyDirection = LatencyDirection()
+    downlink: LatencyDirection = LatencyDirection()
+    reorder: bool = False
+
+
+class MissionConfig(_Frozen):
+    mission: MissionMeta
+    map: MapRef
+    geodetic_origin: GeodeticOrigin
+    leak: Leak
+    base_station: BaseStation
+    spawn: Spawn
+    motion: Motion = Motion()
+    sensor: Sensor = Sensor()
+    pso: Pso = Pso()
+    convergence: Convergence = Convergence()
+    twin: Twin = Twin()
+    planner: Planner = Planner()
+    link: LinkBudget = LinkBudget()
+    latency: Latency = Latency()
