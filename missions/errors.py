@@ -9,5 +9,5 @@ class MissionError(ValueError):
     def __init__(self, path: str, field: str, problem: str) -> None:
         self.path = str(path)
         self.field = field
-        self.problem = problem
-        super().__init__(f"{self.path}: {field}: {problem}" if field else f"{self.path}: {problem}")
+        self.problem = " ".join(str(problem).split())  # always one line
+        super().__init__(f"{self.path}: {field}: {self.problem}" if field else f"{self.path}: {self.problem}")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import difflib
+import math
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,10 @@ from .grid import OccupancyGrid
 
 _REQUIRED = ("image", "resolution", "origin", "occupied_thresh", "free_thresh", "negate")
 _OPTIONAL = ("mode",)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def load_map_yaml(path: str | Path) -> OccupancyGrid:
@@ -27,22 +33,29 @@ def load_map_yaml(path: str | Path) -> OccupancyGrid:
         meta = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise MissionError(path, "", "map YAML not found") from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise MissionError(path, "", f"unreadable map YAML ({type(exc).__name__})") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or type(exc).__name__
+        raise MissionError(path, "", f"not valid YAML: {problem}{where}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError(path, "", f"unreadable map YAML ({exc})") from None
     if not isinstance(meta, dict):
-        raise MissionError(path, "", "map YAML is not a mapping")
+        raise MissionError(path, "", "map YAML is not a mapping of map_server keys")
+    for key in meta:
+        if key not in _REQUIRED + _OPTIONAL:
+            close = difflib.get_close_matches(str(key), _REQUIRED + _OPTIONAL, n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(_REQUIRED + _OPTIONAL)}"
+            raise MissionError(path, str(key), f"unknown key{hint}")
     for key in _REQUIRED:
         if key not in meta:
             raise MissionError(path, key, "missing key")
-    for key in meta:
-        if key not in _REQUIRED + _OPTIONAL:
-            raise MissionError(path, str(key), "unknown key")
     res = meta["resolution"]
-    if not isinstance(res, (int, float)) or isinstance(res, bool) or res <= 0:
-        raise MissionError(path, "resolution", f"must be a positive number, got {res!r}")
+    if not _is_number(res) or not res > 0:
+        raise MissionError(path, "resolution", f"must be a positive number of metres per cell, got {res!r}")
     origin = meta["origin"]
-    if not (isinstance(origin, list) and len(origin) == 3 and all(isinstance(v, (int, float)) for v in origin)):
-        raise MissionError(path, "origin", "must be a list [x, y, yaw]")
+    if not (isinstance(origin, list) and len(origin) == 3 and all(_is_number(v) for v in origin)):
+        raise MissionError(path, "origin", f"must be a list [x_m, y_m, yaw_rad] of finite numbers, got {origin!r}")
     occ_t, free_t = meta["occupied_thresh"], meta["free_thresh"]
     for key, val in (("occupied_thresh", occ_t), ("free_thresh", free_t)):
         if not isinstance(val, (int, float)) or not 0.0 <= val <= 1.0:
@@ -64,7 +77,7 @@ def load_map_yaml(path: str | Path) -> OccupancyGrid:
             img.load()
             pixels = np.asarray(img.convert("L"), dtype=np.float64)
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
-        raise MissionError(image_path, "", f"unreadable or truncated image ({exc})") from None
+        raise MissionError(path, "image", f"unreadable or truncated image {meta['image']!r} ({exc})") from None
     p = pixels / 255.0 if negate else (255.0 - pixels) / 255.0
     free = p < free_t
     occupied = ~free  # occupied and unknown both block

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, model_validator
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, PositiveFloat, PositiveInt, model_validator
 
-Vec2 = tuple[float, float]
+Vec2 = tuple[FiniteFloat, FiniteFloat]
 
 
 class _Frozen(BaseModel):
@@ -19,7 +19,7 @@ class _Frozen(BaseModel):
 
 
 class MissionMeta(_Frozen):
-    name: str
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$", description="identifier used in file names")
     description: str = ""
 
 
@@ -74,9 +74,12 @@ class Sensor(_Frozen):
 
 
 class Pso(_Frozen):
-    w: float = Field(0.5, ge=0.0)
-    c1: float = Field(1.0, ge=0.0)
-    c2: float = Field(1.5, ge=0.0)
+    """PSO update (paper eq. for v). Defaults: Clerc & Kennedy (2002) constriction values
+    w = 0.7298, c1 = c2 = 1.49618; r1, r2 ~ U[r_low, r_high] per axis ([-1, 1] as the paper states)."""
+
+    w: float = Field(0.7298, ge=0.0)
+    c1: float = Field(1.49618, ge=0.0)
+    c2: float = Field(1.49618, ge=0.0)
     perturbation_m: float = Field(1.0, ge=0.0, description="bound of the perturbation xi ~ U[-b, b]^2")
     r_low: float = -1.0
     r_high: float = 1.0
@@ -89,9 +92,15 @@ class Pso(_Frozen):
 
 
 class Convergence(_Frozen):
+    """An agent is converged when its true position is within radius_m of the leak X; a run
+    converges when the converged share reaches threshold within max_iterations."""
+
     radius_m: PositiveFloat = 10.0
     threshold: float = Field(0.9, gt=0.0, le=1.0)
     max_iterations: PositiveInt = 500
+    gbest_region_m: float = Field(
+        5.0, ge=0.0, description="an agent this close to gbest that has not located the leak random-walks"
+    )
 
 
 class Twin(_Frozen):
@@ -100,26 +109,35 @@ class Twin(_Frozen):
 
 
 class Planner(_Frozen):
-    roadmap_seconds: PositiveFloat = 2.0
+    """MEC detour planner (OMPL PRM roadmap, built once per map)."""
+
+    roadmap_seconds: PositiveFloat = Field(2.0, description="cap on roadmap construction time")
     query_seconds: PositiveFloat = 0.2
     simplify: bool = True
     max_detour_waypoints: PositiveInt = 32
+    roadmap_vertices: PositiveInt = Field(1500, description="PRM milestones (deterministic roadmap size)")
+    connect_k: PositiveInt = Field(12, description="roadmap vertices tried when connecting start / goal")
+    seed: int = Field(0, description="seed of the roadmap sampler")
 
 
 class LinkBudget(_Frozen):
+    """Radio link between UAVs and the BS (docs/radio.md): 3GPP TR 38.901 path loss,
+    obstacle-map LOS, correlated log-normal shadowing, uncoded-modulation PER."""
+
     scenario: Literal["InF-SL", "InF-DL", "InF-SH", "InF-DH", "InF-HH", "UMi-StreetCanyon", "UMa", "RMa"] = "InF-DH"
-    obstacle_aware_los: bool = True
+    obstacle_aware_los: bool = Field(True, description="LOS from the obstacle map; false = all LOS (paper's ns-3 map)")
     carrier_hz: PositiveFloat = 3.5e9
-    bs_tx_power_dbm: float = 10.0
-    ue_tx_power_dbm: float = 10.0
+    bs_tx_power_dbm: float = 20.0
+    ue_tx_power_dbm: float = 16.0
     bs_antenna_gain_dbi: float = 0.0
     ue_antenna_gain_dbi: float = 0.0
     bs_noise_figure_db: float = Field(5.0, ge=0.0)
     ue_noise_figure_db: float = Field(9.0, ge=0.0)
     bandwidth_hz: PositiveFloat = 20e6
     packet_bytes: PositiveInt = 64
+    modulation: Literal["bpsk", "qpsk", "16qam"] = "qpsk"
     shadowing: bool = True
-    shadowing_corr_m: PositiveFloat = 10.0
+    shadowing_corr_m: PositiveFloat = Field(10.0, description="SF correlation distance (38.901 Table 7.5-6: 10 m InF)")
     shadowing_seed: int = 1
 
 

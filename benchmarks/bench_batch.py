@@ -1,0 +1,134 @@
+"""Batch engine speed: agent-iterations/s, s per 300-run configuration, the plain-loop ratio,
+an extrapolation of the whole paper study and peak memory.
+
+    python benchmarks/bench_batch.py [--runs R] [--sizes 10,40,100] [--workers W] [--quick]
+
+Prints its figures; asserts nothing (targets: full study <= 15 min on 2 cores, peak memory
+< 2 GB, >= 30x the loop).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import os
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from missions import builtin_mission, load_mission  # noqa: E402
+
+MODES = ("p2p", "dt1", "dt2", "rw1", "rw2")
+PAPER_SIZES = tuple(range(10, 101, 10))
+PAPER_RUNS = 300
+PAPER_TAUS = (1, 2, 3, 4, 5)
+
+
+def _csv_ints(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def _peak_mb() -> float:
+    self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return (self_kb + child_kb) / 1024.0
+
+
+def _timed(fn, reps: int):
+    """Median wall time of ``reps`` calls and the last result."""
+    times, res = [], None
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        res = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), res
+
+
+def _agent_iters(rows, n: int) -> int:
+    return int(sum(int(r["iterations"]) for r in rows)) * n
+
+
+def _fit(sizes: list[int], secs: list[float]):
+    """Per-config seconds as a function of n: power law through the measured points."""
+    if len(sizes) == 1:
+        s0, t0 = sizes[0], secs[0]
+        return lambda n: t0 * n / s0
+    b, a = np.polyfit(np.log(sizes), np.log(np.maximum(secs, 1e-9)), 1)
+    return lambda n: float(np.exp(a + b * np.log(n)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mission", default=str(builtin_mission("paper_plant")))
+    ap.add_argument("--runs", type=int, default=None, help="runs per measured configuration (default 30; quick 6)")
+    ap.add_argument("--sizes", type=_csv_ints, default=None, help="measured swarm sizes (default 10,40,100; quick 10,40)")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="workers for the extrapolation")
+    ap.add_argument("--reps", type=int, default=3, help="repetitions per measurement (median)")
+    ap.add_argument("--baseline-runs", type=int, default=None, help="runs of the plain loop (default 2; quick 1)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--quick", action="store_true", help="a fast smoke run (fewer runs, sizes, reps)")
+    a = ap.parse_args(argv)
+    runs = a.runs or (6 if a.quick else 30)
+    sizes = a.sizes or ([10, 40] if a.quick else [10, 40, 100])
+    reps = 1 if a.quick else a.reps
+    base_runs = a.baseline_runs or (1 if a.quick else 2)
+
+    from gcs_mec.batch.engine import run_batch
+    from baseline_loop import _planner, run_dt1_loop
+
+    mission = load_mission(a.mission)
+    kw = {"workers": 1} if "workers" in inspect.signature(run_batch).parameters else {}
+    print(f"mission {mission.name}; {runs} runs per config, sizes {sizes}, {reps} reps (median); cores {os.cpu_count()}")
+    run_batch(mission, "dt1", sizes[0], 0, range(1), a.seed, **kw)  # warm caches (PER map, planner roadmap)
+
+    per_cfg: dict[tuple[str, int], float] = {}
+    print(f"{'mode':<5} {'n':>4} {'tau':>3} {'s/config':>9} {'s/300 runs':>10} {'agent-it/s':>11} {'conv':>5}")
+    for mode in MODES + ("dt1@tau3",):
+        m, tau = (mode, 0) if "@" not in mode else ("dt1", 3)
+        for n in sizes:
+            sec, rows = _timed(lambda: run_batch(mission, m, n, tau, range(runs), a.seed, **kw), reps)
+            ai = _agent_iters(rows, n)
+            per_cfg[(mode, n)] = sec * PAPER_RUNS / runs
+            conv = np.mean([bool(r["converged"]) for r in rows])
+            print(f"{m:<5} {n:>4} {tau:>3} {sec:>9.2f} {per_cfg[(mode, n)]:>10.1f} {ai / sec:>11.0f} {conv:>5.0%}")
+
+    planner = _planner(mission)
+    n0 = sizes[0]
+    sec_loop, rows_loop = _timed(lambda: run_dt1_loop(mission, n0, base_runs, a.seed, planner=planner), 1 if a.quick else 2)
+    ai_loop = _agent_iters(rows_loop, n0) / sec_loop
+    sec_b, rows_b = _timed(lambda: run_batch(mission, "dt1", n0, 0, range(base_runs), a.seed, **kw), reps)
+    ai_b_same = _agent_iters(rows_b, n0) / sec_b
+    sec_e, rows_e = _timed(lambda: run_batch(mission, "dt1", n0, 0, range(runs), a.seed, **kw), reps)
+    ai_b = _agent_iters(rows_e, n0) / sec_e
+    print(f"\nplain loop dt1 n={n0}: {base_runs} runs in {sec_loop:.2f} s, {ai_loop:.0f} agent-it/s, "
+          f"{sec_loop / base_runs * PAPER_RUNS:.0f} s per 300 runs; "
+          f"median iterations {np.median([r['iterations'] for r in rows_loop]):.0f}")
+    print(f"batch engine dt1 n={n0}: {ai_b_same:.0f} agent-it/s at {base_runs} runs, {ai_b:.0f} at {runs} runs; "
+          f"median iterations {np.median([r['iterations'] for r in rows_e]):.0f}")
+    print(f"speed-up vs loop: {ai_b_same / ai_loop:.1f}x (same runs), {ai_b / ai_loop:.1f}x ({runs} runs; target >= 30x)")
+
+    total = 0.0
+    for mode in MODES:
+        f = _fit(sizes, [per_cfg[(mode, n)] for n in sizes])
+        total += sum(f(n) for n in PAPER_SIZES)
+    f_tau = _fit(sizes, [per_cfg[("dt1@tau3", n)] for n in sizes])
+    total += len(PAPER_TAUS) * sum(f_tau(n) for n in PAPER_SIZES)
+    n_cfg = len(MODES) * len(PAPER_SIZES) + len(PAPER_TAUS) * len(PAPER_SIZES)
+    wall = total / max(a.workers, 1)
+    print(f"\npaper study: {n_cfg} configs x {PAPER_RUNS} runs: {total / 60:.1f} CPU-min, "
+          f"~{wall / 60:.1f} min on {a.workers} worker(s) (ideal split; target <= 15 min)")
+    print(f"peak memory (self + children maxrss): {_peak_mb():.0f} MB (target < 2048 MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

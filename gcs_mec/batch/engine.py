@@ -1,0 +1,209 @@
+"""Batch Monte Carlo engine: all agents of many runs stepped together as (R, N, ...) arrays.
+
+Per iteration: sense -> observe -> mode round (UL, twin, gbest, DL) -> detours for the
+assistance requests that got through -> onboard transition. A run stops at the first
+iteration where the share of agents within ``convergence.radius_m`` of the leak (true
+positions) reaches ``convergence.threshold``, or at ``max_iterations``; finished runs are
+dropped from the arrays. Every run draws only from its own Generator (see ``rng.py``),
+so rows do not depend on batching or on the number of worker processes.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import replace
+from functools import lru_cache
+
+import numpy as np
+
+from gcs_mec.batch.modes import attempts_per_exchange, get_mode, mec_round, p2p_round
+from gcs_mec.batch.rng import RunRngs, run_generator
+from gcs_mec.twin import init_twin, multilaterate
+from link_emulator.per_map import per_map
+from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
+from uav_firmware_sim.brain.sensing import measure_distance_m, true_distance_m
+from uav_firmware_sim.brain.state import take
+
+log = logging.getLogger("gcs_mec.batch.engine")
+
+ROW_FIELDS = (
+    "mode", "n_agents", "tau", "run", "seed", "converged", "iterations", "moves", "ul_tx", "dl_tx",
+    "ul_ok", "dl_ok", "conv_fraction", "estimate_error_m", "detours", "wall_s",
+)
+
+
+@lru_cache(maxsize=8)
+def _planner_for(mission):
+    from gcs_mec.planner import DetourPlanner
+
+    return DetourPlanner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
+
+
+@lru_cache(maxsize=8)
+def _spawn_cells(mission) -> np.ndarray:
+    g = mission.grid
+    lo = g.cell_of(np.asarray(mission.config.spawn.min_m))
+    hi = g.cell_of(np.asarray(mission.config.spawn.max_m))
+    free = np.argwhere(~g.occupied)[:, ::-1].astype(np.int64)
+    inside = np.all((free >= lo) & (free <= hi), axis=1)
+    return free[inside]
+
+
+def spawn(mission, n_agents: int, rng: np.random.Generator) -> np.ndarray:
+    """N distinct free cells drawn uniformly in the spawn box."""
+    cells = _spawn_cells(mission)
+    if len(cells) < n_agents:
+        raise ValueError(f"spawn box has {len(cells)} free cells, fewer than {n_agents} agents")
+    return cells[rng.choice(len(cells), size=n_agents, replace=False)]
+
+
+class _Sim:
+    """Arrays of the active runs of one (mode, n_agents, tau) configuration."""
+
+    def __init__(self, mission, mode_name: str, n_agents: int, tau: int, runs, seed: int, planner=None):
+        self.mission = mission
+        self.mode = get_mode(mode_name)
+        self.n = int(n_agents)
+        self.tau = int(tau)
+        self.params = params_from_mission(mission)
+        cfg = mission.config
+        self.res = mission.grid.resolution_m
+        self.leak_cell = mission.leak_cell
+        self.leak_m = np.asarray(cfg.leak.position_m, dtype=float)
+        self.noise = cfg.sensor.distance_noise_m
+        self.radius = cfg.convergence.radius_m
+        self.threshold = cfg.convergence.threshold
+        self.max_it = cfg.convergence.max_iterations
+        self.attempts = attempts_per_exchange(self.mode, self.n, cfg.twin.retries_dt2)
+        self.per_ul = per_map(mission, "ul")
+        self.per_dl = per_map(mission, "dl")
+        self.planner = planner if planner is not None or not self.mode.obstacle_twin else _planner_for(mission)
+        self.runs = np.asarray(list(runs), dtype=np.int64)
+        self.rr = RunRngs([run_generator(seed, self.mode.index, self.n, self.tau, r) for r in self.runs])
+        pos = np.stack([spawn(mission, self.n, g) for g in self.rr.gens]) if len(self.runs) else np.zeros((0, self.n, 2), np.int64)
+        self.agents = init_agents(pos, self.params.detour_slots)
+        self.twin = init_twin((len(self.runs),), self.n, self.tau)
+        z = lambda: np.zeros(len(self.runs), dtype=np.int64)  # noqa: E731
+        self.ul_tx, self.dl_tx, self.ul_ok, self.dl_ok, self.moves, self.detours = z(), z(), z(), z(), z(), z()
+        self.t = 0
+
+    def step(self):
+        """One iteration for every active run; returns the converged share per run."""
+        a = self.agents
+        d = measure_distance_m(a.pos, self.leak_cell, self.res, self.noise, self.rr)
+        a = observe(a, d, self.params)
+        if self.mode.mec:
+            self.twin, rnd = mec_round(self.mode, self.twin, a, self.per_ul, self.per_dl, self.rr, self.t, self.tau, self.attempts)
+        else:
+            rnd = p2p_round(a, self.per_ul, self.per_dl, self.rr)
+        det, dlen = None, None
+        if rnd.assist_rx.any():
+            det = np.zeros(a.detour.shape, dtype=np.int64)
+            dlen = np.zeros(a.detour_len.shape, dtype=np.int64)
+            for r, i in np.argwhere(rnd.assist_rx):
+                path = self.planner.plan(a.pos[r, i], rnd.gbest[r, i])
+                if path is not None and len(path):
+                    det[r, i, : len(path)] = path
+                    dlen[r, i] = len(path)
+            self.detours += (dlen > 0).sum(-1)
+        inputs = StepInputs(
+            got_gbest=rnd.got_gbest, gbest=rnd.gbest, gbest_d=rnd.gbest_d, detour=det, detour_len=dlen,
+            may_request_assist=self.mode.obstacle_twin, stationary_on_failure=self.mode.retries,
+        )
+        a, out = onboard_transition(a, inputs, self.rr, self.params)
+        self.agents = a
+        self.ul_tx += rnd.ul_tx
+        self.dl_tx += rnd.dl_tx
+        self.ul_ok += rnd.ul_ok
+        self.dl_ok += rnd.dl_ok
+        self.moves += out.moved.sum(-1)
+        self.t += 1
+        return self.conv_share()
+
+    def conv_share(self):
+        return (true_distance_m(self.agents.pos, self.leak_cell, self.res) <= self.radius).mean(-1)
+
+    def estimate_error(self):
+        g = self.mission.grid
+        if self.mode.mec:
+            pos, d, valid = self.twin.pos, self.twin.d, self.twin.t_sync >= 0
+            fallback = self.twin.best_cell
+        else:
+            pos, d, valid = self.agents.pos, self.agents.d, np.ones(self.agents.d.shape, bool)
+            fallback = self.agents.gbest[np.arange(len(self.runs)), np.argmin(self.agents.gbest_d, -1)]
+        est, _ = multilaterate(g.center_m(pos), np.where(valid, d, np.nan))
+        est = np.where(np.isnan(est), g.center_m(fallback), est)
+        return np.linalg.norm(est - self.leak_m, axis=-1)
+
+    def keep(self, mask):
+        self.agents = take(self.agents, mask)
+        self.twin = take(self.twin, mask)
+        self.rr = self.rr.subset(mask)
+        self.runs = self.runs[mask]
+        for k in ("ul_tx", "dl_tx", "ul_ok", "dl_ok", "moves", "detours"):
+            setattr(self, k, getattr(self, k)[mask])
+
+
+def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, planner=None) -> list[dict]:
+    """Simulate ``runs`` (run indices) of one configuration; one result dict per run, in run order."""
+    t0 = time.perf_counter()
+    sim = _Sim(mission, mode, n_agents, tau, runs, seed, planner)
+    rows: dict[int, dict] = {}
+    iters = 0
+
+    def finish(mask, converged: bool):
+        share = sim.conv_share()[mask]
+        err = sim.estimate_error()[mask]
+        for j, r in enumerate(sim.runs[mask]):
+            k = np.flatnonzero(mask)[j]
+            rows[int(r)] = {
+                "mode": mode, "n_agents": int(n_agents), "tau": int(tau), "run": int(r), "seed": int(seed),
+                "converged": bool(converged), "iterations": int(sim.t), "moves": int(sim.moves[k]),
+                "ul_tx": int(sim.ul_tx[k]), "dl_tx": int(sim.dl_tx[k]), "ul_ok": int(sim.ul_ok[k]),
+                "dl_ok": int(sim.dl_ok[k]), "conv_fraction": float(share[j]), "estimate_error_m": float(err[j]),
+                "detours": int(sim.detours[k]),
+            }
+
+    while len(sim.runs) and sim.t < sim.max_it:
+        share = sim.step()
+        iters += len(sim.runs)
+        done = share >= sim.threshold
+        if done.any():
+            finish(done, True)
+            sim.keep(~done)
+    if len(sim.runs):
+        finish(np.ones(len(sim.runs), bool), False)
+    wall = (time.perf_counter() - t0) / max(len(rows), 1)
+    log.debug("%s n=%d tau=%d: %d runs, %d run-iterations, %.3f s/run", mode, n_agents, tau, len(rows), iters, wall)
+    out = [rows[int(r)] for r in runs]
+    for row in out:
+        row["wall_s"] = round(wall, 6)
+    return out
+
+
+def run_trace(mission, mode: str, n_agents: int, seed: int, run: int = 0, tau: int = 0, until_threshold: bool = True) -> dict:
+    """Per-iteration arrays of one run: positions (T+1, N, 2) cells (row 0 = spawn), gbest (T+1, 2)
+    (the MEC's best-so-far, or the best agent's gbest in p2p), converged share (T+1,)."""
+    sim = _Sim(mission, mode, n_agents, tau, [run], seed)
+    pos, gb, share = [sim.agents.pos[0].copy()], [sim.agents.pos[0][0].copy()], [float(sim.conv_share()[0])]
+    while sim.t < sim.max_it:
+        s = float(sim.step()[0])
+        pos.append(sim.agents.pos[0].copy())
+        if sim.mode.mec:
+            gb.append(sim.twin.best_cell[0].copy())
+        else:
+            gb.append(sim.agents.gbest[0, int(np.argmin(sim.agents.gbest_d[0]))].copy())
+        share.append(s)
+        if until_threshold and s >= sim.threshold:
+            break
+    gb[0] = gb[1] if len(gb) > 1 else gb[0]
+    return {
+        "positions": np.array(pos), "gbest": np.array(gb), "converged_share": np.array(share),
+        "leak_cell": np.asarray(mission.leak_cell), "mode": mode, "n_agents": int(n_agents), "seed": int(seed),
+        "run": int(run), "tau": int(tau),
+    }
+
+
+__all__ = ["ROW_FIELDS", "run_batch", "run_trace", "spawn"]
+_ = replace

@@ -1,0 +1,158 @@
+"""The MEC's MAVLink endpoint: one UDP socket, dialect parsing, a per-sysid address table.
+
+Frames are parsed with the generated ``swarm_dt`` dialect (one parser per remote address,
+so sequence numbers stay per link) and handed up as ``(msg, addr)``; replies go to the
+address a system id was last heard from. Bad datagrams are counted and logged, never
+raised. A frame-acceptance policy (``accept(msg, addr) -> bool``, e.g. the signing
+module) and a traffic tap (``tap(direction, sysid, raw, t_wall_s)``, e.g. the .tlog
+writer) are pluggable.
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import socket
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable
+
+from .messages import MEC_COMPID, MEC_SYSID, mav
+
+log = logging.getLogger(__name__)
+
+Addr = tuple[str, int]
+
+
+class EndpointError(Exception):
+    """The endpoint could not be opened (carries the address and the OS error)."""
+
+    def __init__(self, address: Addr, problem: str):
+        super().__init__(f"MAVLink endpoint {address[0]}:{address[1]}: {problem}")
+        self.address = address
+        self.problem = problem
+
+
+def parse_udp_url(url: str) -> Addr:
+    """``udpin:127.0.0.1:14550`` / ``udp:HOST:PORT`` / ``HOST:PORT`` -> (host, port)."""
+    text = url.split(":", 1)[1] if url.split(":", 1)[0] in ("udpin", "udp", "udpout") else url
+    host, _, port = text.rpartition(":")
+    try:
+        return (host or "127.0.0.1", int(port))
+    except ValueError:
+        raise ValueError(f"bad UDP address {url!r} (expected udpin:HOST:PORT)") from None
+
+
+@dataclass
+class EndpointStats:
+    rx_datagrams: int = 0
+    rx_frames: int = 0
+    tx_frames: int = 0
+    bad_datagrams: int = 0
+    rejected_frames: int = 0
+    unroutable: int = 0
+    rx_by_type: Counter = field(default_factory=Counter)
+    tx_by_type: Counter = field(default_factory=Counter)
+
+
+class MavEndpoint:
+    """UDP MAVLink 2 endpoint of the MEC (system 250, component 191)."""
+
+    def __init__(self, address: Addr = ("127.0.0.1", 14550), *, sysid: int = MEC_SYSID, compid: int = MEC_COMPID,
+                 accept: Callable | None = None, tap: Callable | None = None, clock=time.time):
+        self.address = address
+        try:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            self.sock.bind(address)
+        except OSError as exc:
+            raise EndpointError(address, exc.strerror or str(exc)) from None
+        self.sock.setblocking(False)
+        self.address = self.sock.getsockname()
+        self.packer = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.parsers: dict[Addr, object] = {}
+        self.addr_of: dict[int, Addr] = {}
+        self.accept = accept
+        self.tap = tap
+        self.clock = clock
+        self.stats = EndpointStats()
+
+    # ------------------------------------------------------------------ receive
+    def poll(self, timeout_s: float) -> list[tuple[object, Addr]]:
+        """Wait up to ``timeout_s`` for datagrams; return every accepted frame."""
+        out: list[tuple[object, Addr]] = []
+        try:
+            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            return out
+        if not ready:
+            return out
+        for _ in range(4096):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ICMP port unreachable surfaced on Linux
+                log.debug("recvfrom: %s", exc)
+                continue
+            self.stats.rx_datagrams += 1
+            out.extend(self._parse(data, addr))
+        return out
+
+    def _parse(self, data: bytes, addr: Addr) -> list[tuple[object, Addr]]:
+        parser = self.parsers.get(addr)
+        if parser is None:
+            parser = self.parsers[addr] = mav.MAVLink(None)
+            parser.robust_parsing = True
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raises MAVError and struct errors on junk
+            self.stats.bad_datagrams += 1
+            log.warning("rejected datagram from %s:%d (%d bytes): %s", addr[0], addr[1], len(data), exc)
+            return []
+        out = []
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.stats.bad_datagrams += 1
+                log.warning("bad MAVLink data from %s:%d: %s", addr[0], addr[1], getattr(msg, "reason", ""))
+                continue
+            if self.accept is not None and not self.accept(msg, addr):
+                self.stats.rejected_frames += 1
+                log.warning("frame %s from sysid %d at %s:%d rejected by policy", msg.get_type(),
+                            msg.get_srcSystem(), addr[0], addr[1])
+                continue
+            sysid = msg.get_srcSystem()
+            self.addr_of[sysid] = addr
+            self.stats.rx_frames += 1
+            self.stats.rx_by_type[msg.get_type()] += 1
+            if self.tap is not None:
+                self.tap("rx", sysid, msg.get_msgbuf(), self.clock())
+            out.append((msg, addr))
+        return out
+
+    # --------------------------------------------------------------------- send
+    def send(self, sysid: int, msg) -> bool:
+        """Pack ``msg`` with the MEC's identity and send it to where ``sysid`` was heard."""
+        addr = self.addr_of.get(sysid)
+        if addr is None:
+            self.stats.unroutable += 1
+            log.debug("no address for sysid %d; %s not sent", sysid, msg.get_type())
+            return False
+        raw = msg.pack(self.packer)
+        try:
+            self.sock.sendto(raw, addr)
+        except OSError as exc:
+            log.warning("sendto sysid %d at %s:%d failed: %s", sysid, addr[0], addr[1], exc)
+            return False
+        self.stats.tx_frames += 1
+        self.stats.tx_by_type[msg.get_type()] += 1
+        if self.tap is not None:
+            self.tap("tx", sysid, raw, self.clock())
+        return True
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass

@@ -1,0 +1,98 @@
+"""The MEC's Zenoh side: ground truth (evaluator only), the emulator's packet records and stats.
+
+Subscriptions run on Zenoh's threads and only append to thread-safe buffers; the
+coordinator drains them from its own loop. Loopback endpoints, multicast scouting off.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections import deque
+from typing import Sequence
+
+log = logging.getLogger(__name__)
+
+
+def zenoh_config(connect: Sequence[str] = (), listen: Sequence[str] = ()):
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+class MecBus:
+    """Subscribes ``swarm/<run>/truth/*``, ``.../link/packets`` and ``.../link/stats``."""
+
+    def __init__(self, run_id: str, connect: Sequence[str] = (), listen: Sequence[str] = ()):
+        import zenoh
+
+        self.run_id = run_id
+        self.truth: dict[int, dict] = {}
+        self.packets: deque = deque()
+        self.stats: dict = {}
+        self.bad_records = 0
+        self._lock = threading.Lock()
+        self.session = zenoh.open(zenoh_config(connect, listen))
+        self._subs = [
+            self.session.declare_subscriber(f"swarm/{run_id}/truth/*", self._on_truth),
+            self.session.declare_subscriber(f"swarm/{run_id}/link/packets", self._on_packet),
+            self.session.declare_subscriber(f"swarm/{run_id}/link/stats", self._on_stats),
+        ]
+
+    def _decode(self, sample):
+        try:
+            return json.loads(sample.payload.to_bytes())
+        except (ValueError, UnicodeDecodeError):
+            self.bad_records += 1
+            if self.bad_records == 1:
+                log.warning("undecodable Zenoh record on %s", sample.key_expr)
+            return None
+
+    def _on_truth(self, sample) -> None:
+        rec = self._decode(sample)
+        if isinstance(rec, dict) and "sysid" in rec:
+            with self._lock:
+                self.truth[int(rec["sysid"])] = rec
+
+    def _on_packet(self, sample) -> None:
+        rec = self._decode(sample)
+        if isinstance(rec, list):
+            self.packets.extend(r for r in rec if isinstance(r, dict))
+        elif isinstance(rec, dict):
+            self.packets.append(rec)
+
+    def _on_stats(self, sample) -> None:
+        rec = self._decode(sample)
+        if isinstance(rec, dict):
+            with self._lock:
+                self.stats = rec
+
+    def truth_snapshot(self) -> dict[int, dict]:
+        with self._lock:
+            return dict(self.truth)
+
+    def drain_packets(self) -> list[dict]:
+        out = []
+        while self.packets:
+            try:
+                out.append(self.packets.popleft())
+            except IndexError:
+                break
+        return out
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        try:
+            self.session.close()
+        except Exception:
+            pass

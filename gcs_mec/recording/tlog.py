@@ -1,0 +1,66 @@
+"""MAVLink telemetry logs (.tlog), pymavlink's format: 8-byte big-endian microsecond
+UNIX timestamp followed by the raw frame, frame after frame. Readable by
+``mavutil.mavlink_connection(path)``, mavlogdump.py and MAVExplorer.
+
+One file per vehicle link (``tlog/<sysid>.tlog``), holding what the MEC sent to and
+received from that system id.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+_TS = struct.Struct(">Q")
+
+
+class TlogWriter:
+    """Append frames to ``<folder>/<sysid>.tlog``; ``tap(direction, sysid, raw, t_wall_s)``."""
+
+    def __init__(self, folder: str | Path, flush_every: int = 256):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._files: dict[int, object] = {}
+        self._pending = 0
+        self.flush_every = flush_every
+        self.frames = 0
+        self.closed = False
+
+    def path(self, sysid: int) -> Path:
+        return self.folder / f"{sysid}.tlog"
+
+    def tap(self, direction: str, sysid: int, raw: bytes, t_wall_s: float) -> None:
+        """Record one frame (``direction`` is informational: rx and tx share a file)."""
+        if self.closed:
+            return
+        f = self._files.get(sysid)
+        if f is None:
+            f = self._files[sysid] = open(self.path(sysid), "ab")
+        f.write(_TS.pack(int(t_wall_s * 1e6)) + bytes(raw))
+        self.frames += 1
+        self._pending += 1
+        if self._pending >= self.flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        for f in self._files.values():
+            try:
+                f.flush()
+            except (OSError, ValueError):
+                pass
+        self._pending = 0
+
+    def close(self) -> None:
+        self.flush()
+        for f in self._files.values():
+            try:
+                f.close()
+            except OSError:
+                pass
+        self.closed = True
+
+    def files(self) -> list[Path]:
+        return sorted(self.path(s) for s in self._files)

@@ -1,0 +1,152 @@
+"""``python -m link_emulator [run]``: the Zenoh link emulator between vehicles and the MEC."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from gcs_mec.cli.common import UsageError, load_mission_or_usage, setup_logging
+
+log = logging.getLogger("link_emulator.cli.emulate")
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _unit_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from link_emulator.emulator.config import DEFAULT_ZENOH_ENDPOINT, Role, UnknownTruth
+
+    a = parser.add_argument
+    a("--mission", metavar="FILE", help="mission TOML (PER map, latency model); required unless --role vehicle-edge")
+    a("--run-id", default="default", help="run id in the Zenoh keys swarm/<run>/... (default: default)")
+    a("--vehicles", type=int, default=1, metavar="N", help="number of vehicles (default 1)")
+    a("--sysid-base", type=int, default=1, metavar="K", help="sysid of vehicle 0 (default 1)")
+    a("--vehicle-port-base", type=int, default=14600, metavar="P", help="vehicle i talks to UDP P+i (default 14600)")
+    a("--vehicle-host", default="127.0.0.1", help="address the vehicle ports bind to (default 127.0.0.1)")
+    a("--mec", type=_host_port, default=("127.0.0.1", 14550), metavar="HOST:PORT", help="MEC UDP endpoint (default 127.0.0.1:14550)")
+    a("--role", choices=[r.value for r in Role], default=Role.BOTH.value, help="which edge(s) to run (default both)")
+    a("--zenoh-listen", action="append", metavar="EP", help=f"Zenoh listen endpoint, repeatable; 'none' for none (bs-edge default {DEFAULT_ZENOH_ENDPOINT})")
+    a("--zenoh-connect", action="append", metavar="EP", help=f"Zenoh connect endpoint, repeatable (vehicle-edge default {DEFAULT_ZENOH_ENDPOINT})")
+    a("--seed", type=int, default=0, help="seed of the drop and jitter draws (default 0)")
+    a("--speedup", type=_positive_float, default=1.0, metavar="X", help="divide all delays by X (sim time runs X times faster)")
+    a("--per", type=_unit_float, default=None, metavar="X", help="constant PER everywhere instead of the mission's PER map")
+    a("--no-latency", action="store_true", help="release datagrams without the latency model")
+    a("--unknown-truth", choices=[u.value for u in UnknownTruth], default=UnknownTruth.BS_CELL.value, help="PER for a vehicle without a truth report (default bs-cell)")
+    a("--stats-json", metavar="FILE", help="write the final stats JSON here on exit")
+    a("--stats-period", type=_positive_float, default=1.0, metavar="S", help="seconds between swarm/<run>/link/stats records (default 1)")
+    a("--no-packet-log", action="store_true", help="do not publish one record per datagram on swarm/<run>/link/packets")
+    a("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def _endpoints(values: list[str] | None) -> tuple[str, ...] | None:
+    if values is None:
+        return None
+    return tuple(v for v in values if v.lower() != "none")
+
+
+def build_config(args: argparse.Namespace):
+    from link_emulator.emulator.config import EmulatorConfig, Role, UnknownTruth
+
+    try:
+        return EmulatorConfig(
+            run_id=args.run_id, n_vehicles=args.vehicles, sysid_base=args.sysid_base,
+            vehicle_host=args.vehicle_host, vehicle_port_base=args.vehicle_port_base,
+            mec_host=args.mec[0], mec_port=args.mec[1], role=Role(args.role),
+            zenoh_listen=_endpoints(args.zenoh_listen), zenoh_connect=_endpoints(args.zenoh_connect),
+            seed=args.seed, speedup=args.speedup, per_override=args.per,
+            latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
+            stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _write_stats(path: str | None, stats: dict) -> None:
+    if not path:
+        return
+    out = Path(path)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(stats, indent=1) + "\n")
+    tmp.replace(out)
+
+
+def run(args: argparse.Namespace) -> int:
+    from link_emulator.emulator import LinkEmulator, Role
+    from link_emulator.emulator.udp_io import UdpBindError
+    from link_emulator.emulator.zenoh_io import BusError
+
+    setup_logging(args.verbose)
+    cfg = build_config(args)
+    if args.vehicle_port_base == 0:
+        raise UsageError("--vehicle-port-base must be a port number > 0")
+    if args.stats_json and not Path(args.stats_json).resolve().parent.is_dir():
+        raise UsageError(f"--stats-json: folder of {args.stats_json} does not exist")
+    mission = None
+    if args.mission:
+        mission = load_mission_or_usage(args.mission)
+    elif cfg.role is not Role.VEHICLE_EDGE:
+        raise UsageError(f"--mission is required for --role {cfg.role.value}")
+
+    stop = threading.Event()
+    received: list[int] = []
+
+    def on_signal(signum, _frame):
+        received.append(signum)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    emulator = LinkEmulator(cfg, mission)
+    try:
+        try:
+            emulator.start()
+        except (UdpBindError, BusError, ValueError) as exc:
+            raise UsageError(str(exc)) from None
+        ports = emulator.vehicle_ports
+        parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"]
+        if ports:
+            parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysid_base}..{cfg.sysids[-1]})")
+        if emulator.bs_edge is not None:
+            parts.append(f"MEC {cfg.mec_host}:{cfg.mec_port}")
+        listen = cfg.endpoints("bs" if cfg.role is not Role.VEHICLE_EDGE else "vehicle")[0]
+        parts.append(f"zenoh listen {','.join(listen) or '-'} connect {','.join(cfg.endpoints('vehicle' if cfg.role is Role.VEHICLE_EDGE else 'bs')[1]) or '-'}")
+        sys.stderr.write("; ".join(parts) + "; ready\n")
+        sys.stderr.flush()
+        while not stop.wait(0.5):
+            pass
+    finally:
+        stats = emulator.stop() if emulator.started else emulator.stats(final=True)
+        if received:
+            stats["exit_signal"] = signal.Signals(received[0]).name
+        _write_stats(args.stats_json, stats)
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0

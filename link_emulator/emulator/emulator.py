@@ -1,0 +1,212 @@
+"""``LinkEmulator``: builds the edges of a role, runs them, publishes and returns the stats."""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+
+import numpy as np
+
+from missions.schema import Latency
+
+from .config import EmulatorConfig, Keys, Role
+from .edges import BaseStationEdge, VehicleEdge
+from .fate import LINK_DIRECTIONS, FateModel, TruthTable
+from .frames import FrameInspector
+from .stats import LinkStats
+from .zenoh_io import Bus, ZenohBus
+
+log = logging.getLogger(__name__)
+
+BusFactory = Callable[[tuple, tuple, str], Bus]
+
+
+def _zenoh_bus(listen: tuple, connect: tuple, name: str) -> Bus:
+    return ZenohBus(listen, connect, name=name)
+
+
+def mission_per_maps(mission) -> dict[str, np.ndarray]:
+    """UL and DL PER maps of a mission from ``link_emulator.per_map.per_map``."""
+    from link_emulator.per_map import per_map
+
+    return {d: per_map(mission, direction=d) for d in LINK_DIRECTIONS}
+
+
+class LinkEmulator:
+    """The emulator in-process: ``start()``, ``stats()``, ``stop() -> final stats``.
+
+    ``mission`` gives the grid, base-station cell, PER maps and latency model; it may be
+    None for a vehicle-edge or with ``config.per_override`` (then latency from
+    ``config.latency`` or the schema default). ``per_maps`` ({"ul","dl"} -> (H, W)) replaces
+    the mission's PER maps (tests, experiments).
+    """
+
+    def __init__(
+        self,
+        config: EmulatorConfig,
+        mission=None,
+        *,
+        per_maps: Mapping[str, np.ndarray] | None = None,
+        clock: Callable[[], float] = time.time,
+        bus_factory: BusFactory = _zenoh_bus,
+        inspector: FrameInspector | None = None,
+    ) -> None:
+        self.config, self.mission, self.clock = config, mission, clock
+        self._bus_factory = bus_factory
+        self._per_maps = per_maps
+        self._inspector = inspector
+        self.stats_obj = LinkStats(config.run_id, config.role.value, clock)
+        self.keys = Keys(config.run_id)
+        self.vehicle_edge: VehicleEdge | None = None
+        self.bs_edge: BaseStationEdge | None = None
+        self._buses: list[Bus] = []
+        self._stats_bus: Bus | None = None
+        self._stop_evt = threading.Event()
+        self._stats_thread: threading.Thread | None = None
+        self._started = False
+        self._final: dict | None = None
+
+    # -- life cycle -----------------------------------------------------------------------
+    def start(self) -> "LinkEmulator":
+        """Open the Zenoh sessions and sockets and start serving. Raises on bad setup."""
+        cfg = self.config
+        try:
+            if cfg.role in (Role.BOTH, Role.BS_EDGE):
+                self._start_bs_edge()
+            if cfg.role in (Role.BOTH, Role.VEHICLE_EDGE):
+                self._start_vehicle_edge()
+        except BaseException:
+            self._shutdown()
+            raise
+        self._stats_bus = self._buses[0]
+        self._wait_connected()
+        self._stats_thread = threading.Thread(target=self._stats_loop, name="link-stats", daemon=True)
+        self._stats_thread.start()
+        self._started = True
+        return self
+
+    def _start_bs_edge(self) -> None:
+        cfg, mission = self.config, self.mission
+        latency = cfg.latency or (mission.config.latency if mission is not None else Latency())
+        truth = per_maps = bs_cell = None
+        if cfg.per_override is None:
+            if mission is None:
+                raise ValueError("the bs-edge needs a mission (or a constant --per)")
+            truth = TruthTable(mission.grid)
+            per_maps = self._per_maps if self._per_maps is not None else mission_per_maps(mission)
+            bs_cell = mission.base_station_cell
+        elif mission is not None:
+            truth = TruthTable(mission.grid)  # tracked for the stats even when PER is constant
+        fate = FateModel(
+            cfg.sysids, cfg.seed, truth=truth, per_maps=per_maps, base_station_cell=bs_cell,
+            per_override=cfg.per_override, unknown_truth=cfg.unknown_truth,
+        )
+        listen, connect = cfg.endpoints("bs")
+        bus = self._bus_factory(listen, connect, "bs-edge")
+        self._buses.append(bus)
+        self.bs_edge = BaseStationEdge(
+            cfg, bus, self.stats_obj, self.clock, fate=fate, truth=truth, latency=latency,
+            inspector=self._inspector or FrameInspector(),
+        )
+        self.bs_edge.start()
+
+    def _start_vehicle_edge(self) -> None:
+        listen, connect = self.config.endpoints("vehicle")
+        bus = self._bus_factory(listen, connect, "vehicle-edge")
+        self._buses.append(bus)
+        self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock)
+        self.vehicle_edge.start()
+
+    def _wait_connected(self, timeout_s: float = 3.0) -> None:
+        """Wait until each edge's subscriptions are visible to the other (role both)."""
+        pairs = []
+        sysid = self.config.sysid_base
+        if self.vehicle_edge is not None and self.bs_edge is not None:
+            pairs = [(self.vehicle_edge.bus, self.keys.up(sysid)), (self.bs_edge.bus, self.keys.down(sysid))]
+        for bus, key in pairs:
+            wait = getattr(bus, "wait_matching", None)
+            if wait is not None and not wait(key, timeout_s):
+                log.warning("no subscriber matched %s after %.1f s", key, timeout_s)
+
+    def stop(self) -> dict:
+        """Stop everything, publish the final stats once and return them (idempotent)."""
+        if self._final is not None:
+            return self._final
+        self._stop_evt.set()
+        try:
+            if self._stats_thread is not None:
+                self._stats_thread.join(timeout=5.0)
+            for edge in (self.vehicle_edge, self.bs_edge):
+                if edge is not None:
+                    edge.stop()
+            self._final = self.stats(final=True)
+            self._publish_stats(self._final)
+        finally:
+            self._shutdown()
+        return self._final
+
+    def _shutdown(self) -> None:
+        for bus in self._buses:
+            try:
+                bus.close()
+            except Exception:  # closing must not mask the original error
+                log.exception("closing a Zenoh session failed")
+        self._buses.clear()
+
+    def __enter__(self) -> "LinkEmulator":
+        return self.start() if not self._started else self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # -- introspection --------------------------------------------------------------------
+    @property
+    def started(self) -> bool:
+        return self._started
+
+    @property
+    def vehicle_ports(self) -> dict[int, int]:
+        """sysid -> emulator UDP port the vehicle talks to."""
+        return self.vehicle_edge.ports if self.vehicle_edge else {}
+
+    @property
+    def mec_side_ports(self) -> dict[int, int]:
+        """sysid -> local UDP port the MEC sees as that vehicle."""
+        return self.bs_edge.mec_side_ports if self.bs_edge else {}
+
+    def stats(self, final: bool = False) -> dict:
+        extra: dict = {"final": final, "config": self._config_summary()}
+        if self.bs_edge is not None:
+            extra["mec_side_ports"] = {str(k): v for k, v in self.bs_edge.mec_side_ports.items()}
+            if self.bs_edge.truth is not None:
+                extra["truth_cells"] = {str(k): v for k, v in self.bs_edge.truth.known().items()}
+        if self.vehicle_edge is not None:
+            extra["vehicle_ports"] = {str(k): v for k, v in self.vehicle_edge.ports.items()}
+        lateness = [e.scheduler.max_lateness_s for e in (self.vehicle_edge, self.bs_edge) if e is not None]
+        extra["scheduler_max_lateness_s"] = max(lateness) if lateness else 0.0
+        return self.stats_obj.snapshot(**extra)
+
+    def _config_summary(self) -> dict:
+        c = self.config
+        return {
+            "vehicles": c.n_vehicles, "sysid_base": c.sysid_base, "seed": c.seed, "speedup": c.speedup,
+            "per_override": c.per_override, "latency_enabled": c.latency_enabled,
+            "unknown_truth": c.unknown_truth.value, "mec": f"{c.mec_host}:{c.mec_port}",
+        }
+
+    # -- stats publishing -----------------------------------------------------------------
+    def _stats_loop(self) -> None:
+        while not self._stop_evt.wait(self.config.stats_period_s):
+            self._publish_stats(self.stats())
+
+    def _publish_stats(self, snap: dict) -> None:
+        bus = self._stats_bus
+        if bus is None:
+            return
+        try:
+            bus.publish(self.keys.stats, json.dumps(snap).encode(), lossless=False)
+        except Exception:
+            log.exception("publishing link stats failed")

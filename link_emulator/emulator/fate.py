@@ -1,0 +1,98 @@
+"""Per-datagram fate: PER at the vehicle's true cell, one draw via ``delivery.transmit``."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from link_emulator.delivery import per_at, transmit
+
+from .config import UnknownTruth
+
+log = logging.getLogger(__name__)
+
+# Independent random streams of each vehicle (SeedSequence(seed).spawn(n)[i].spawn(len(STREAMS))).
+STREAMS = ("up", "down", "peer_ul", "peer_dl", "lat_up", "lat_down", "lat_peer")
+LINK_DIRECTIONS = ("ul", "dl")
+
+
+def vehicle_generators(seed: int, sysids: Sequence[int]) -> dict[int, dict[str, np.random.Generator]]:
+    """One Generator per vehicle and stream, from ``SeedSequence(seed).spawn``."""
+    per_vehicle = np.random.SeedSequence(seed).spawn(len(sysids))
+    return {
+        sysid: {name: np.random.default_rng(ss) for name, ss in zip(STREAMS, vss.spawn(len(STREAMS)))}
+        for sysid, vss in zip(sysids, per_vehicle)
+    }
+
+
+class TruthTable:
+    """Latest true cell per vehicle (from swarm/<run>/truth/<sysid>)."""
+
+    def __init__(self, grid) -> None:
+        self._grid = grid
+        self._cells: dict[int, np.ndarray] = {}
+        self._lock = threading.Lock()
+
+    def update(self, sysid: int, x_m: float, y_m: float) -> np.ndarray:
+        cell = self._grid.cell_of(np.array([x_m, y_m], dtype=float))
+        with self._lock:
+            self._cells[sysid] = cell
+        return cell
+
+    def cell(self, sysid: int) -> np.ndarray | None:
+        with self._lock:
+            return self._cells.get(sysid)
+
+    def known(self) -> dict[int, list[int]]:
+        with self._lock:
+            return {s: [int(v) for v in c] for s, c in self._cells.items()}
+
+
+class FateModel:
+    """Decides delivery of one transmission from the PER at a vehicle's true cell.
+
+    ``per_maps`` maps "ul"/"dl" to (H, W) PER arrays (``per_map(mission, direction)``);
+    ``per_override`` replaces every lookup by a constant. Not thread-safe by itself: the
+    base-station edge calls it under its lock.
+    """
+
+    def __init__(
+        self,
+        sysids: Sequence[int],
+        seed: int,
+        *,
+        truth: TruthTable | None,
+        per_maps: Mapping[str, np.ndarray] | None,
+        base_station_cell: np.ndarray | None,
+        per_override: float | None = None,
+        unknown_truth: UnknownTruth = UnknownTruth.BS_CELL,
+    ) -> None:
+        if per_override is None and (per_maps is None or truth is None):
+            raise ValueError("FateModel needs per_maps and a truth table unless per_override is set")
+        self.rngs = vehicle_generators(seed, sysids)
+        self._truth = truth
+        self._maps = {d: np.asarray(per_maps[d]) for d in LINK_DIRECTIONS} if per_maps is not None else None
+        self._bs_cell = None if base_station_cell is None else np.asarray(base_station_cell)
+        self._override = per_override
+        self._unknown = UnknownTruth(unknown_truth)
+
+    def per(self, sysid: int, direction: str) -> float:
+        """PER of ``sysid``'s link in ``direction`` ('ul' or 'dl') at its true cell."""
+        if self._override is not None:
+            return self._override
+        cell = self._truth.cell(sysid)
+        if cell is None:
+            if self._unknown is UnknownTruth.LOSE:
+                return 1.0
+            if self._unknown is UnknownTruth.DELIVER or self._bs_cell is None:
+                return 0.0
+            cell = self._bs_cell
+        return float(per_at(self._maps[direction], cell))
+
+    def draw(self, sysid: int, stream: str, per: float) -> bool:
+        """One transmission attempt on ``sysid``'s ``stream`` generator."""
+        ok, _ = transmit(np.float64(per), self.rngs[sysid][stream], attempts=1)
+        return bool(ok)

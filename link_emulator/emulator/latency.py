@@ -1,0 +1,98 @@
+"""Latency model (fixed + U[0, jitter]), order-keeping release times and a precise scheduler."""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def draw_latency_s(fixed_s, jitter_s, rng: np.random.Generator, size=None, speedup: float = 1.0) -> np.ndarray:
+    """One-way delay ``(fixed_s + U[0, jitter_s]) / speedup`` (vectorised, one uniform per packet)."""
+    u = rng.random(size)
+    return (np.asarray(fixed_s) + u * np.asarray(jitter_s)) / speedup
+
+
+def release_time_s(ingress_t_s, latency_s, prev_release_t_s, reorder: bool):
+    """When a packet leaves: ingress + latency, not before the previous one unless ``reorder``."""
+    own = np.asarray(ingress_t_s) + np.asarray(latency_s)
+    return own if reorder else np.maximum(own, prev_release_t_s)
+
+
+class ReleaseScheduler:
+    """Runs callbacks at absolute times of ``clock`` on one thread (heap, FIFO on ties).
+
+    Waits on a condition until ``spin_s`` before the deadline, then yields in a loop, so a
+    release is typically within ~0.1 ms of its time on an idle host.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.time, spin_s: float = 0.0015, name: str = "release") -> None:
+        self._clock = clock
+        self._spin_s = spin_s
+        self._heap: list = []
+        self._seq = itertools.count()
+        self._cv = threading.Condition()
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.errors = 0
+        self.max_lateness_s = 0.0
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def schedule(self, t_s: float, fn: Callable, *args) -> None:
+        with self._cv:
+            heapq.heappush(self._heap, (t_s, next(self._seq), fn, args))
+            self._cv.notify()
+
+    def pending(self) -> int:
+        with self._cv:
+            return len(self._heap)
+
+    def stop(self, drain: bool = False) -> None:
+        """Stop the thread; with ``drain`` run what is still queued (now) first."""
+        with self._cv:
+            self._stopping = True
+            if not drain:
+                self._heap.clear()
+            self._cv.notify()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while True:
+                    if self._stopping and not self._heap:
+                        return
+                    if self._heap:
+                        wait = self._heap[0][0] - self._clock()
+                        if wait <= self._spin_s or self._stopping:
+                            break
+                        self._cv.wait(wait - self._spin_s)
+                    else:
+                        self._cv.wait()
+            heap = self._heap
+            while not self._stopping and heap and self._clock() < heap[0][0]:
+                time.sleep(0)  # head re-read each turn: an earlier arrival is not delayed
+            with self._cv:
+                if not self._heap:
+                    continue
+                if self._heap[0][0] > self._clock() and not self._stopping:
+                    continue
+                t_s, _, fn, args = heapq.heappop(self._heap)
+            late = self._clock() - t_s
+            if late > self.max_lateness_s:
+                self.max_lateness_s = late
+            try:
+                fn(*args)
+            except Exception:  # a failing send must not kill the release thread
+                self.errors += 1
+                log.exception("release callback failed")

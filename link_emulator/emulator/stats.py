@@ -1,0 +1,90 @@
+"""Link accounting: attempts and deliveries per direction, vehicle and message name."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter, defaultdict
+from collections.abc import Callable
+
+from .config import DIRECTIONS
+
+
+def _cell() -> dict:
+    return {"attempts": 0, "delivered": 0, "bytes_attempted": 0, "bytes_delivered": 0}
+
+
+def _add(c: dict, delivered: bool, nbytes: int) -> None:
+    c["attempts"] += 1
+    c["bytes_attempted"] += nbytes
+    if delivered:
+        c["delivered"] += 1
+        c["bytes_delivered"] += nbytes
+
+
+class LinkStats:
+    """Thread-safe counters; ``snapshot()`` is the JSON of swarm/<run>/link/stats."""
+
+    def __init__(self, run_id: str, role: str, clock: Callable[[], float] = time.time) -> None:
+        self._lock = threading.Lock()
+        self._clock = clock
+        self._t0 = clock()
+        self.run_id, self.role = run_id, role
+        self._totals = {d: _cell() for d in DIRECTIONS}
+        self._vehicles: dict[int, dict[str, dict]] = defaultdict(dict)
+        self._messages: dict[str, dict[str, dict]] = {d: {} for d in DIRECTIONS}
+        self._peer_legs = {"ul": {"attempts": 0, "ok": 0}, "dl": {"attempts": 0, "ok": 0}}
+        self._latency = {d: {"n": 0, "sum_s": 0.0, "max_s": 0.0} for d in DIRECTIONS}
+        self._events: Counter[str] = Counter()
+
+    def record(self, direction: str, sysid: int, msg: str, delivered: bool, nbytes: int, latency_s: float | None = None, peer: int | None = None) -> None:
+        """One transmission (attempt) on ``direction`` by/for vehicle ``sysid``."""
+        with self._lock:
+            _add(self._totals[direction], delivered, nbytes)
+            _add(self._vehicles[sysid].setdefault(direction, _cell()), delivered, nbytes)
+            if peer is not None and direction == "peer":
+                _add(self._vehicles[peer].setdefault("peer_rx", _cell()), delivered, nbytes)
+            _add(self._messages[direction].setdefault(msg, _cell()), delivered, nbytes)
+            if delivered and latency_s is not None:
+                lat = self._latency[direction]
+                lat["n"] += 1
+                lat["sum_s"] += latency_s
+                lat["max_s"] = max(lat["max_s"], latency_s)
+
+    def peer_leg(self, leg: str, ok: bool) -> None:
+        with self._lock:
+            self._peer_legs[leg]["attempts"] += 1
+            self._peer_legs[leg]["ok"] += int(ok)
+
+    def count(self, event: str, n: int = 1) -> None:
+        """A named event (``unparsed``, ``truth_rejected``, ``no_vehicle_address``, ...)."""
+        with self._lock:
+            self._events[event] += n
+
+    def events(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._events)
+
+    def snapshot(self, **extra) -> dict:
+        now = self._clock()
+        with self._lock:
+            totals = {d: dict(c) for d, c in self._totals.items()}
+            for d, c in totals.items():
+                c["delivered_share"] = c["delivered"] / c["attempts"] if c["attempts"] else None
+            latency = {
+                d: {"n": v["n"], "mean_s": v["sum_s"] / v["n"] if v["n"] else None, "max_s": v["max_s"]}
+                for d, v in self._latency.items()
+            }
+            return {
+                "run": self.run_id,
+                "role": self.role,
+                "t_s": now,
+                "uptime_s": now - self._t0,
+                "totals": totals,
+                "vehicles": {str(s): {d: dict(c) for d, c in v.items()} for s, v in sorted(self._vehicles.items())},
+                "messages": {d: {m: dict(c) for m, c in sorted(v.items())} for d, v in self._messages.items()},
+                "peer_legs": {k: dict(v) for k, v in self._peer_legs.items()},
+                "latency": latency,
+                "events": dict(sorted(self._events.items())),
+                **extra,
+            }

@@ -1,0 +1,89 @@
+"""UDP sockets served by one selector thread per edge."""
+
+from __future__ import annotations
+
+import logging
+import selectors
+import socket
+import threading
+from collections.abc import Callable
+
+log = logging.getLogger(__name__)
+
+Handler = Callable[[bytes, tuple], None]
+MAX_DATAGRAM = 65535
+
+
+class UdpBindError(OSError):
+    """A UDP port could not be bound; carries the address."""
+
+    def __init__(self, host: str, port: int, reason: str) -> None:
+        super().__init__(f"cannot bind UDP {host}:{port}: {reason}")
+        self.host, self.port = host, port
+
+
+def bind_udp(host: str, port: int) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise UdpBindError(host, port, exc.strerror or str(exc)) from None
+    sock.setblocking(False)
+    return sock
+
+
+class UdpReactor:
+    """Reads every registered socket on one thread and hands datagrams to their handler."""
+
+    def __init__(self, name: str = "udp") -> None:
+        self._sel = selectors.DefaultSelector()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._sel.register(self._wake_r, selectors.EVENT_READ, None)
+        self._socks: list[socket.socket] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.handler_errors = 0
+
+    def add(self, sock: socket.socket, handler: Handler) -> None:
+        self._socks.append(sock)
+        self._sel.register(sock, selectors.EVENT_READ, handler)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        for s in self._socks:
+            s.close()
+        self._sel.close()
+        self._wake_r.close()
+        self._wake_w.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            for key, _ in self._sel.select(timeout=0.5):
+                if key.data is None:
+                    continue
+                sock, handler = key.fileobj, key.data
+                while True:  # drain the socket
+                    try:
+                        data, addr = sock.recvfrom(MAX_DATAGRAM)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError as exc:  # e.g. ICMP port unreachable surfaced on Linux
+                        log.debug("recvfrom on %s: %s", sock.getsockname(), exc)
+                        break
+                    try:
+                        handler(data, addr)
+                    except Exception:
+                        self.handler_errors += 1
+                        log.exception("UDP handler failed")

@@ -1,0 +1,129 @@
+"""The Zenoh side behind a small ``Bus`` interface (publish / subscribe / close)."""
+
+from __future__ import annotations
+
+import json
+import re
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+import zenoh
+
+log = logging.getLogger(__name__)
+
+Callback = Callable[[str, bytes, "bytes | None"], None]
+
+
+class Bus(Protocol):
+    """What the edges need from a pub/sub transport."""
+
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None, *, lossless: bool = True) -> None: ...
+
+    def subscribe(self, key_expr: str, callback: Callback) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class BusError(RuntimeError):
+    """The transport could not be opened; carries the endpoints tried."""
+
+    def __init__(self, problem: str, listen: Sequence[str], connect: Sequence[str]) -> None:
+        super().__init__(f"zenoh: {problem} (listen {list(listen) or '-'}, connect {list(connect) or '-'})")
+        self.listen, self.connect = list(listen), list(connect)
+
+
+def zenoh_config(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer") -> zenoh.Config:
+    """Peer-mode config with explicit endpoints and multicast scouting off."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    return cfg
+
+
+def _short(exc: Exception) -> str:
+    """First clause of a Zenoh error, without the Rust source locations."""
+    text = (str(exc).splitlines() or ["cannot open session"])[0]
+    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text)
+    return text.replace("[", "").replace("]", "").strip() or "cannot open session"
+
+
+class ZenohBus:
+    """One Zenoh session; publishers declared once per key; callbacks never raise into Zenoh."""
+
+    def __init__(self, listen: Sequence[str] = (), connect: Sequence[str] = (), name: str = "bus") -> None:
+        self.name = name
+        self.listen, self.connect = tuple(listen), tuple(connect)
+        try:
+            self._session = zenoh.open(zenoh_config(listen, connect))
+        except zenoh.ZError as exc:
+            raise BusError(_short(exc), listen, connect) from None
+        self._pubs: dict[tuple[str, bool], zenoh.Publisher] = {}
+        self._subs: list = []
+        self._lock = threading.Lock()
+        self._closed = False
+        self.callback_errors = 0
+
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None, *, lossless: bool = True) -> None:
+        """Put ``payload``; ``lossless`` blocks on congestion instead of dropping (link traffic)."""
+        pub = self._pubs.get((key, lossless))
+        if pub is None:
+            self.publish_declare(key, lossless)
+            pub = self._pubs.get((key, lossless))
+            if pub is None:  # closed
+                return
+        try:
+            pub.put(payload, attachment=attachment)
+        except zenoh.ZError:
+            if not self._closed:
+                raise
+
+    def wait_matching(self, key: str, timeout_s: float = 3.0, lossless: bool = True) -> bool:
+        """Wait until some subscriber (local or remote) matches ``key``; False on timeout."""
+        self.publish_declare(key, lossless)
+        pub = self._pubs[(key, lossless)]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if pub.matching_status:
+                return True
+            time.sleep(0.005)
+        return False
+
+    def publish_declare(self, key: str, lossless: bool = True) -> None:
+        with self._lock:
+            if (key, lossless) not in self._pubs and not self._closed:
+                cc = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
+                self._pubs[(key, lossless)] = self._session.declare_publisher(key, congestion_control=cc, express=True)
+
+    def subscribe(self, key_expr: str, callback: Callback) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if self._closed:
+                return
+            try:
+                att = sample.attachment
+                callback(str(sample.key_expr), sample.payload.to_bytes(), None if att is None else att.to_bytes())
+            except Exception:
+                self.callback_errors += 1
+                if not self._closed:
+                    log.exception("%s: subscriber callback on %s failed", self.name, sample.key_expr)
+
+        with self._lock:
+            self._subs.append(self._session.declare_subscriber(key_expr, on_sample))
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            subs, self._subs = self._subs, []
+            pubs, self._pubs = list(self._pubs.values()), {}
+        for ent in subs + pubs:
+            try:
+                ent.undeclare()
+            except zenoh.ZError:
+                pass
+        self._session.close()

@@ -1,0 +1,1 @@
+"""Seeded map generators for the shipped missions (``python -m missions.generators.<name>``)."""

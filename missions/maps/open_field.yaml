@@ -1,0 +1,10 @@
+image: open_field.pgm
+resolution: 2.0
+origin:
+- 0.0
+- 0.0
+- 0.0
+occupied_thresh: 0.65
+free_thresh: 0.196
+negate: 0
+mode: trinary

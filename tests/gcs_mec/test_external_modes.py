@@ -1,0 +1,49 @@
+"""Custom-mode tables of ArduPilot and PX4 (data, encodings, round trips)."""
+
+from __future__ import annotations
+
+import pytest
+
+from gcs_mec.external import autopilot_modes as am
+
+AP, PX4 = am.MAV_AUTOPILOT_ARDUPILOTMEGA, am.MAV_AUTOPILOT_PX4
+QUAD, FIXED_WING, ROVER = 2, 1, 10
+
+
+def test_ardupilot_copter_numbers():
+    assert {k: am.ARDUPILOT_COPTER[k] for k in ("STABILIZE", "AUTO", "GUIDED", "LOITER", "RTL", "LAND")} == {
+        "STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
+    req = am.role_request(AP, "guided", QUAD)
+    assert (req.name, req.custom_mode, req.param2, req.param3, req.base_mode) == ("GUIDED", 4, 4.0, 0.0, 1)
+    assert am.role_request(AP, "mission", QUAD).custom_mode == 3
+    assert am.role_request(AP, "guided", FIXED_WING).custom_mode == 15  # Plane GUIDED
+    assert am.role_request(AP, "hold", ROVER).name == "HOLD"
+
+
+def test_px4_encoding():
+    assert am.px4_custom_mode(6) == 6 << 16 == 393216
+    mission = am.role_request(PX4, "mission")
+    assert mission.custom_mode == (4 << 16) | (4 << 24)
+    assert (mission.param2, mission.param3) == (4.0, 4.0)  # DO_SET_MODE: main, sub
+    assert am.px4_main_sub(mission.custom_mode) == (4, 4)
+    assert am.mode_name(PX4, am.px4_custom_mode(4, 5)) == "AUTO.RTL"
+    assert am.mode_name(PX4, am.px4_custom_mode(6)) == "OFFBOARD"
+    assert am.role_request(PX4, "land").custom_mode == am.px4_custom_mode(4, 6)
+
+
+@pytest.mark.parametrize("autopilot", [AP, PX4])
+@pytest.mark.parametrize("role", am.ROLES)
+def test_role_round_trip(autopilot, role):
+    req = am.role_request(autopilot, role, QUAD)
+    assert am.in_role(autopilot, req.custom_mode, role, QUAD)
+    assert am.mode_name(autopilot, req.custom_mode, QUAD) == req.name
+
+
+def test_errors_carry_data():
+    with pytest.raises(am.ModeError) as exc:
+        am.mode_request(PX4, "AUTO.NOPE")
+    assert exc.value.autopilot == PX4 and exc.value.name == "AUTO.NOPE"
+    with pytest.raises(am.ModeError):
+        am.role_request(0, "guided")  # generic autopilot: no table
+    assert not am.in_role(0, 4, "guided")
+    assert am.mode_name(AP, 99, QUAD) is None

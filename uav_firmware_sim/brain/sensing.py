@@ -1,0 +1,19 @@
+"""The onboard distance sensor: d = ||p - X|| + U[-b, b] (metres, between cell centres)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def true_distance_m(cells: np.ndarray, leak_cell: np.ndarray, resolution_m: float) -> np.ndarray:
+    """Euclidean distance in metres between cell centres (leading batch shape of ``cells``)."""
+    diff = np.asarray(cells, dtype=float) - np.asarray(leak_cell, dtype=float)
+    return np.hypot(diff[..., 0], diff[..., 1]) * float(resolution_m)
+
+
+def measure_distance_m(cells, leak_cell, resolution_m: float, noise_m: float, rng: np.random.Generator) -> np.ndarray:
+    """One noisy reading per agent: true distance plus uniform noise U[-noise_m, noise_m]."""
+    d = true_distance_m(cells, leak_cell, resolution_m)
+    if noise_m > 0:
+        d = d + rng.uniform(-noise_m, noise_m, size=d.shape)
+    return d

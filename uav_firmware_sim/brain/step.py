@@ -1,0 +1,142 @@
+"""One iteration of Algorithm 1 on the agent side: ``observe`` then ``onboard_transition``.
+
+Order inside one iteration (the batch engine, the SITL vehicle and the MEC all follow it):
+1. ``observe(state, d)``: the new distance reading updates pbest and the "located" flag.
+2. Upload (p, d) [+ assistance flag], MEC twin update, gbest selection, downlink.
+3. ``onboard_transition(state, inputs, rng, params)``: the move, by priority
+   located -> hold; following a detour -> next waypoint; link failed with
+   ``stationary_on_failure`` (dt2/rw2) -> hold; no gbest yet -> random walk; inside the
+   gbest region without having located the leak -> random walk (paper: diversity);
+   else PSO candidate: valid -> move; Trap with a fresh gbest and an obstacle twin
+   (DT modes) -> assistance request for the next upload, repair along the line (restore
+   last valid if that fails); Trap otherwise (DL failed, rw, p2p) -> random walk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from .pso import candidate, pso_velocity
+from .random_walk import random_walk
+from .state import AgentState, BrainParams, StepInputs, StepOutputs
+from .validation import repair, trap
+
+
+def observe(state: AgentState, d_m: np.ndarray, params: BrainParams) -> AgentState:
+    """Take this iteration's distance reading: pbest memory (min reading) and located flag."""
+    d = np.asarray(d_m, dtype=float)
+    better = d < state.pbest_d
+    return replace(
+        state,
+        d=d,
+        pbest=np.where(better[..., None], state.pos, state.pbest),
+        pbest_d=np.where(better, d, state.pbest_d),
+        located=state.located | (d <= params.located_d_m),
+    )
+
+
+def _b(x, shape, dtype=bool):
+    return np.broadcast_to(np.asarray(x, dtype=dtype), shape)
+
+
+def _sub(fn, mask, *arrays):
+    """Apply ``fn`` to the masked rows of batch arrays; returns the flat result for the mask."""
+    idx = np.flatnonzero(mask)
+    return idx, fn(*[a.reshape((-1,) + a.shape[mask.ndim:])[idx] for a in arrays])
+
+
+def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Generator, params: BrainParams):
+    """Decide and perform this iteration's move. Returns ``(state, StepOutputs)``."""
+    g = params.grid
+    pos = state.pos
+    bshape = pos.shape[:-1]
+    vmax = params.v_max_cells
+
+    got = _b(inputs.got_gbest, bshape)
+    gbest = np.where(got[..., None], np.asarray(inputs.gbest, dtype=np.int64), state.gbest)
+    gbest_d = np.where(got, np.asarray(inputs.gbest_d, dtype=float), state.gbest_d)
+    has = state.has_gbest | got
+
+    detour, dlen, didx = state.detour, state.detour_len, state.detour_idx
+    if inputs.detour is not None and inputs.detour_len is not None:
+        new = _b(inputs.detour_len, bshape, np.int64) > 0
+        detour = np.where(new[..., None, None], inputs.detour, detour)
+        dlen = np.where(new, inputs.detour_len, dlen)
+        didx = np.where(new, 0, didx)
+
+    # All random draws have a fixed shape per iteration (determinism independent of branches).
+    vel_pso = pso_velocity(pos, state.vel, state.pbest, gbest, params, rng)
+    rw_u = rng.random(size=bshape + (params.rw_candidates, 2))
+
+    located = state.located
+    following = ~located & (didx < dlen)
+    stationary = _b(inputs.stationary_on_failure, bshape) & ~got
+    free_agent = ~located & ~following & ~stationary
+    dg = np.hypot(*(gbest - pos).astype(float).transpose((-1,) + tuple(range(len(bshape)))))
+    wander = free_agent & (~has | (dg <= params.gbest_region_cells))
+    pso_mask = free_agent & ~wander
+
+    new_pos = pos.copy()
+    new_vel = np.zeros_like(state.vel)
+    cand = np.where(pso_mask[..., None], candidate(pos, vel_pso, vmax), pos)
+    is_trap = np.zeros(bshape, dtype=bool)
+    if pso_mask.any():
+        is_trap[pso_mask] = trap(g, pos[pso_mask], cand[pso_mask])
+    ok_pso = pso_mask & ~is_trap
+    new_pos[ok_pso] = cand[ok_pso]
+    new_vel[ok_pso] = vel_pso[ok_pso]
+
+    assist_ok = _b(inputs.may_request_assist, bshape) & got
+    assist = is_trap & assist_ok
+    repaired = np.zeros(bshape, dtype=bool)
+    if assist.any():
+        rp, ok = repair(g, pos[assist], cand[assist], params.repair_steps)
+        new_pos[assist] = rp
+        repaired[assist] = ok
+    rw_mask = wander | (is_trap & ~assist_ok)
+    if rw_mask.any():
+        new_pos[rw_mask] = _walk(g, pos[rw_mask], vmax, rw_u[rw_mask])
+
+    if following.any():
+        k = np.minimum(didx, detour.shape[-2] - 1)
+        wp = np.take_along_axis(detour, k[..., None, None], axis=-2)[..., 0, :]
+        f = following
+        step = wp[f] - pos[f]
+        bad = trap(g, pos[f], wp[f]) | (np.hypot(step[:, 0], step[:, 1]) > vmax + 1e-9)
+        fp = np.where(bad[:, None], pos[f], wp[f])
+        new_pos[f] = fp
+        didx = didx.copy()
+        dlen = dlen.copy()
+        didx[f] = didx[f] + 1
+        dlen[f] = np.where(bad, 0, dlen[f])
+
+    moved_any = ~ok_pso
+    disp = (new_pos - pos).astype(float)
+    new_vel = np.where(moved_any[..., None], disp, new_vel)
+    moved = np.any(new_pos != pos, axis=-1)
+    new_state = replace(
+        state,
+        pos=new_pos,
+        vel=new_vel,
+        gbest=gbest,
+        gbest_d=gbest_d,
+        has_gbest=has,
+        detour=detour,
+        detour_len=np.where(didx >= dlen, 0, dlen),
+        detour_idx=np.where(didx >= dlen, 0, didx),
+        assist_pending=assist,
+    )
+    out = StepOutputs(moved=moved, trap=is_trap, assist_request=assist, random_walk=rw_mask, candidate=cand, repaired=repaired)
+    return new_state, out
+
+
+def _walk(grid, pos, vmax, u):
+    """Random walk from pre-drawn uniforms (so the draw does not depend on the mask)."""
+
+    class _Fixed:
+        def random(self, size=None):
+            return u
+
+    return random_walk(grid, pos, vmax, _Fixed(), candidates=u.shape[-2])

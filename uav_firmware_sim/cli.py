@@ -1,0 +1,139 @@
+"""``python -m uav_firmware_sim``: run N simulated vehicles in one process until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import signal
+import sys
+
+from gcs_mec.cli.common import EXIT_USAGE, OneLineParser, UsageError, load_mission_or_usage, setup_logging
+
+log = logging.getLogger("uav_firmware_sim.cli")
+
+BRAIN_APP = "uav_firmware_sim.swarm_agent:make_app"
+
+
+def _positive(kind, name):
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise ValueError(f"{name}: not a number: {text!r}") from None
+        if v <= 0:
+            raise ValueError(f"{name}: must be > 0, got {text}")
+        return v
+    parse.__name__ = name
+    return parse
+
+
+def build_parser() -> OneLineParser:
+    p = OneLineParser(prog="uav_firmware_sim", description="Simulated PX4-flavoured MAVLink 2 quadrotors (SITL).")
+    p.add_argument("--mission", required=True, help="mission TOML (e.g. missions/paper_plant.toml)")
+    p.add_argument("--count", type=int, default=1, help="number of vehicles (default 1)")
+    p.add_argument("--sysid-base", type=int, default=1, help="system id of vehicle 0 (default 1)")
+    p.add_argument("--connect", default=None,
+                   help="link URL of vehicle 0, e.g. udpout:127.0.0.1:14600 (MEC / link emulator)")
+    p.add_argument("--connect-port-step", type=int, default=1,
+                   help="vehicle i uses port + i*step (default 1; 0 = all share one port)")
+    p.add_argument("--gcs-port-base", type=int, default=None,
+                   help="vehicle i also sends to a ground station on udp 127.0.0.1:P+i")
+    p.add_argument("--speedup", type=_positive(float, "speedup"), default=1.0, help="sim time = X * wall time")
+    p.add_argument("--seed", type=int, default=0, help="run seed (per-vehicle generators spawned from it)")
+    p.add_argument("--run-id", default="run", help="run id in Zenoh keys swarm/<run>/truth/<sysid>")
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="EP", help="Zenoh endpoint to connect")
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="EP", help="Zenoh endpoint to listen on")
+    p.add_argument("--autostart", action="store_true", help="arm and take off at start")
+    p.add_argument("--tick-hz", type=_positive(float, "tick-hz"), default=20.0, help="host loop rate (wall Hz)")
+    p.add_argument("--truth-hz", type=_positive(float, "truth-hz"), default=5.0, help="ground-truth rate (wall Hz)")
+    p.add_argument("--app", default=None, metavar="MODULE:FACTORY",
+                   help="onboard app factory called with each vehicle (VehicleApp)")
+    p.add_argument("--brain", action="store_true", help=f"shorthand for --app {BRAIN_APP}")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    try:
+        from .signing import add_signing_arguments
+
+        add_signing_arguments(p)
+    except ImportError:  # pragma: no cover - signing module is optional
+        pass
+    return p
+
+
+def _app_factory(spec: str | None):
+    if spec is None:
+        return None
+    mod_name, _, attr = spec.partition(":")
+    if not mod_name or not attr:
+        raise UsageError(f"--app: expected MODULE:FACTORY, got {spec!r}")
+    try:
+        return getattr(importlib.import_module(mod_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise UsageError(f"--app {spec}: cannot load ({exc})") from None
+
+
+def _check(args) -> None:
+    if args.count < 1 or args.count > 255:
+        raise UsageError("--count must be 1..255")
+    if not 1 <= args.sysid_base or args.sysid_base + args.count - 1 > 255:
+        raise UsageError("--sysid-base: sysids sysid-base..sysid-base+count-1 must fit in 1..255")
+    if args.connect is None and args.gcs_port_base is None:
+        raise UsageError("need --connect URL and/or --gcs-port-base P")
+    if args.gcs_port_base is not None and not 1 <= args.gcs_port_base <= 65535 - args.count:
+        raise UsageError("--gcs-port-base out of range")
+    if args.connect is not None:
+        from .vehicle.link import LinkUrl, LinkUrlError
+
+        try:
+            url = LinkUrl.parse(args.connect)
+        except LinkUrlError as exc:
+            raise UsageError(f"--connect: {exc}") from None
+        last = url.port + (args.count - 1) * args.connect_port_step
+        if args.connect_port_step < 0 or not 0 < last <= 65535:
+            raise UsageError("--connect/--connect-port-step: port range out of 1..65535")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    try:
+        _check(args)
+        mission = load_mission_or_usage(args.mission)
+        factory = _app_factory(BRAIN_APP if args.brain and args.app is None else args.app)
+        signing = None
+        if hasattr(args, "signing_key_file"):
+            from .signing import SigningError, config_from
+
+            try:
+                signing = config_from(mission.name, args.signing_key_file, args.require_signing)
+            except SigningError as exc:
+                raise UsageError(str(exc)) from None
+        from .host import VehicleHost
+
+        try:
+            host = VehicleHost(mission, args.count, args.sysid_base, args.connect, args.connect_port_step,
+                               args.gcs_port_base, args.speedup, args.seed, args.run_id, args.zenoh_connect,
+                               args.zenoh_listen, args.autostart, args.tick_hz, args.truth_hz, factory, signing)
+        except OSError as exc:
+            raise UsageError(f"cannot open link: {exc.strerror or exc}") from None
+        except Exception as exc:  # e.g. bad Zenoh endpoint
+            raise UsageError(f"cannot start vehicles: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
+    except UsageError as exc:
+        sys.stderr.write(f"{parser.prog}: error: {exc}\n")
+        return EXIT_USAGE
+
+    def _stop(signum, frame):
+        host.stop()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    log.warning("%d vehicle(s) sysid %d..%d running (connect %s, gcs base %s, speedup %g)", args.count,
+                args.sysid_base, args.sysid_base + args.count - 1, args.connect, args.gcs_port_base, args.speedup)
+    try:
+        host.run()
+    finally:
+        counters = host.counters()
+        host.close()
+        log.warning("stopped; counters %s", {k: v for k, v in counters.items() if v})
+        logging.shutdown()
+    return 0

@@ -1,0 +1,211 @@
+"""VehicleHost: many SimVehicles in one process on one selector loop (no threads per vehicle).
+
+Also publishes each vehicle's ground truth on Zenoh ``swarm/<run>/truth/<sysid>`` as JSON
+``{"sysid", "x_m", "y_m", "z_m", "t_s"}`` (sim seconds) when Zenoh endpoints are given.
+Seeding: ``run_ss = SeedSequence(seed)`` (or injected); vehicle i gets
+``Generator(PCG64(run_ss.spawn(count)[i]))``; its spawn point and LEAK_D noise come from
+two children of that sequence, so ``vehicle.rng`` stays untouched for the brain.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import selectors
+import threading
+import time
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .dialect import mavlink_module
+from .vehicle import LinkUrl, SimClock, SimVehicle, UdpLink
+
+log = logging.getLogger(__name__)
+
+AppFactory = Callable[[SimVehicle], Any]
+
+
+def spawn_point_m(mission, rng: np.random.Generator, tries: int = 4096) -> np.ndarray:
+    """A uniformly drawn free cell centre inside the mission's spawn box (local metres)."""
+    lo = np.asarray(mission.config.spawn.min_m, float)
+    hi = np.asarray(mission.config.spawn.max_m, float)
+    pts = rng.uniform(lo, hi, size=(tries, 2))
+    cells = mission.grid.cell_of(pts)
+    free = np.flatnonzero(mission.grid.is_free(cells))
+    if free.size == 0:
+        raise ValueError("no free cell found in the spawn box")
+    return mission.grid.center_m(cells[free[0]])
+
+
+def zenoh_config(connect: Sequence[str] = (), listen: Sequence[str] = ()):
+    """Zenoh peer config: explicit endpoints only, multicast scouting off."""
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+class VehicleHost:
+    """Runs ``count`` vehicles with sysids ``sysid_base..`` until :meth:`stop`."""
+
+    def __init__(self, mission, count: int, sysid_base: int = 1, connect: str | None = None,
+                 connect_port_step: int = 1, gcs_port_base: int | None = None, speedup: float = 1.0,
+                 seed: int = 0, run_id: str = "run", zenoh_connect: Sequence[str] = (),
+                 zenoh_listen: Sequence[str] = (), autostart: bool = False, tick_hz: float = 20.0,
+                 truth_hz: float = 5.0, app_factory: AppFactory | None = None, signing=None,
+                 clock: SimClock | None = None, seed_sequence: np.random.SeedSequence | None = None,
+                 start_positions_m: np.ndarray | None = None, gcs_host: str = "127.0.0.1") -> None:
+        if count < 1 or not 1 <= sysid_base <= 255 or sysid_base + count - 1 > 255:
+            raise ValueError("sysids must fit in 1..255")
+        if connect is None and gcs_port_base is None:
+            raise ValueError("need a --connect URL or a --gcs-port-base")
+        self.mission = mission
+        self.run_id = run_id
+        self.clock = clock or SimClock(speedup)
+        self.tick_s = 1.0 / tick_hz
+        self.truth_s = 1.0 / truth_hz if truth_hz > 0 else 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sel = selectors.DefaultSelector()
+        self._signing = signing
+        self.gates: list[Any] = []
+        mod = mavlink_module()
+        run_ss = seed_sequence if seed_sequence is not None else np.random.SeedSequence(seed)
+        children = run_ss.spawn(count)
+        base_url = LinkUrl.parse(connect) if connect else None
+        self.vehicles: list[SimVehicle] = []
+        try:
+            for i in range(count):
+                sysid = sysid_base + i
+                spawn_ss, sensor_ss = children[i].spawn(2)
+                if start_positions_m is not None:
+                    start = np.asarray(start_positions_m, float)[i]
+                else:
+                    start = spawn_point_m(mission, np.random.Generator(np.random.PCG64(spawn_ss)))
+                gate = self._gate(sysid)
+                links: dict[str, UdpLink] = {}
+                if base_url is not None:
+                    url = base_url.with_port(base_url.port + i * connect_port_step)
+                    links["mec"] = UdpLink(f"sys{sysid}.mec", url, mod, sysid, 1, gate=gate)
+                if gcs_port_base is not None:
+                    url = LinkUrl("udpout", gcs_host, gcs_port_base + i)
+                    links["gcs"] = UdpLink(f"sys{sysid}.gcs", url, mod, sysid, 1, gate=gate)
+                v = SimVehicle(sysid, mission, self.clock, np.random.Generator(np.random.PCG64(children[i])), links,
+                               start_m=start, sensor_rng=np.random.Generator(np.random.PCG64(sensor_ss)), gate=gate)
+                if app_factory is not None:
+                    v.app = app_factory(v)
+                for link in links.values():
+                    self._sel.register(link.sock, selectors.EVENT_READ, (v, link))
+                if autostart:
+                    v.arm()
+                    v.takeoff()
+                self.vehicles.append(v)
+        except Exception:
+            self.close()
+            raise
+        self._zenoh = None
+        self._pubs: dict[int, Any] = {}
+        if zenoh_connect or zenoh_listen:
+            self._open_zenoh(zenoh_connect, zenoh_listen)
+
+    def _gate(self, sysid: int):
+        from . import signing as sg
+
+        gate = sg.FrameGate(self._signing or sg.SigningConfig(), name=f"vehicle{sysid}")
+        self.gates.append(gate)
+        return gate
+
+    def _open_zenoh(self, connect, listen) -> None:
+        import zenoh
+
+        self._zenoh = zenoh.open(zenoh_config(connect, listen))
+        for v in self.vehicles:
+            self._pubs[v.sysid] = self._zenoh.declare_publisher(f"swarm/{self.run_id}/truth/{v.sysid}")
+        log.info("publishing ground truth on swarm/%s/truth/* (connect %s, listen %s)", self.run_id,
+                 list(connect), list(listen))
+
+    def truth(self, v: SimVehicle) -> dict:
+        p = v.position3_m
+        return {"sysid": v.sysid, "x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
+                "t_s": round(self.clock.now_s(), 6)}
+
+    def _publish_truth(self) -> None:
+        for v in self.vehicles:
+            pub = self._pubs.get(v.sysid)
+            if pub is not None:
+                pub.put(json.dumps(self.truth(v)).encode())
+
+    # -- loop --------------------------------------------------------------------------
+    def run(self) -> None:
+        """Serve until :meth:`stop` is called (from a signal handler or another thread)."""
+        next_tick = next_truth = time.monotonic()
+        while not self._stop.is_set():
+            timeout = max(0.0, next_tick - time.monotonic())
+            for key, _ in self._sel.select(min(timeout, 0.2)):
+                vehicle, link = key.data
+                vehicle.on_readable(link)
+            now = time.monotonic()
+            if now >= next_tick:
+                for v in self.vehicles:
+                    try:
+                        v.tick()
+                    except Exception:  # never let one vehicle's bug stop the others
+                        v.counters["tick_errors"] += 1
+                        log.exception("sys %d: tick failed", v.sysid)
+                next_tick += self.tick_s
+                if next_tick < now:
+                    next_tick = now + self.tick_s
+            if self._pubs and self.truth_s and now >= next_truth:
+                self._publish_truth()
+                next_truth = now + self.truth_s
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def start_thread(self) -> threading.Thread:
+        """Run the loop in a daemon thread (tests, embedding); :meth:`close` stops it."""
+        self._thread = threading.Thread(target=self.run, name="vehicle-host", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def close(self) -> None:
+        """Stop, join the loop thread, close sockets and the Zenoh session."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+        for v in getattr(self, "vehicles", []):
+            for link in v.links.values():
+                try:
+                    self._sel.unregister(link.sock)
+                except (KeyError, ValueError):
+                    pass
+                link.close()
+        self._sel.close()
+        if getattr(self, "_zenoh", None) is not None:
+            for pub in self._pubs.values():
+                pub.undeclare()
+            self._zenoh.close()
+            self._zenoh = None
+
+    def counters(self) -> dict[str, int]:
+        """Sum of all vehicles' counters."""
+        total: dict[str, int] = {}
+        for v in self.vehicles:
+            for k, n in v.counters_summary().items():
+                key = k.split(".", 1)[-1]
+                total[key] = total.get(key, 0) + n
+        for g in self.gates:
+            for k, n in g.summary().items():
+                total[f"gate.{k}"] = total.get(f"gate.{k}", 0) + n
+        return total
+
+    def __enter__(self) -> "VehicleHost":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,412 @@
+"""SimVehicle: a lightweight simulated quadrotor autopilot speaking MAVLink 2 (PX4 flavour).
+
+The vehicle is driven by its host: ``on_readable(link)`` for incoming datagrams and
+``tick()`` at the host rate (flight, protocol timeouts, app, telemetry). Kinematics run
+in sim time (``clock.now_s()``), telemetry rates in wall time.
+
+App-facing API (see :mod:`.app` and docs/vehicle.md): ``sysid``, ``rng``, ``clock``,
+``now_s``, ``mission``, ``params``, ``position_m`` (ENU (2,)), ``position3_m``, ``cell``,
+``mode``, ``set_mode(name)``, ``armed``, ``arm()``, ``disarm()``, ``takeoff()``, ``land()``,
+``set_position_target_m(x, y)``, ``upload_mission_local(waypoints_m)``, ``send(msg)``,
+``send_to(msg, link)``, ``links``, ``leak_d_m``, ``measure_leak_m()``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from . import commands, kinematics, modes
+from .app import NullApp
+from .convert import MissionItem, item_from_local, mav
+from .link import UdpLink
+from .mission_server import MissionServer
+from .params import ParamStore, mission_params
+from .telemetry import BUILDERS, StreamScheduler
+
+log = logging.getLogger(__name__)
+
+LAND_SPEED_M_S = 1.5
+ON_GROUND_M = 0.02
+MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE = 1, 2, 3, 5
+
+
+class SimVehicle:
+    """One simulated vehicle (system id ``sysid``, component 1)."""
+
+    def __init__(self, sysid: int, mission, clock, rng: np.random.Generator, links: dict[str, UdpLink],
+                 start_m=(0.0, 0.0), app: Any = None, sensor_rng: np.random.Generator | None = None,
+                 gate: Any = None) -> None:
+        self.sysid = int(sysid)
+        self.compid = mav.MAV_COMP_ID_AUTOPILOT1
+        self.mission = mission
+        self.grid = mission.grid
+        self.origin = mission.config.geodetic_origin
+        self.clock = clock
+        self.rng = rng
+        self.sensor_rng = sensor_rng if sensor_rng is not None else np.random.default_rng(self.sysid)
+        self.links = links
+        self.gate = gate
+        self.app = app if app is not None else NullApp()
+        self.params = ParamStore(mission_params(mission.config, self.sysid))
+        self.streams = StreamScheduler(phase_s=(self.sysid % 10) * 0.01)
+        self.missions = MissionServer(self.sysid, self.origin, self._on_mission_installed)
+        self.counters: Counter[str] = Counter()
+        self.position3_m = np.array([float(start_m[0]), float(start_m[1]), 0.0])
+        self.velocity3_m_s = np.zeros(3)
+        self.home_m = self.position3_m.copy()
+        self.target3_m = self.position3_m.copy()
+        self.yaw_rad = 0.0
+        self.armed = False
+        self.mode = "LOITER"
+        self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+        self.cruise_alt_m = float(self.params["MIS_TAKEOFF_ALT"])
+        self.mission_seq = 0
+        self.mission_state = MISSION_STATE_NO_MISSION
+        self._rtl_phase = 0
+        self._hold_until_s: float | None = None
+        self._last_now_s = clock.now_s()
+        self._next_leak_s = 0.0
+        self.leak_d_m = math.nan
+        self._sensing = None
+
+    # -- app-facing properties ----------------------------------------------------------
+    @property
+    def now_s(self) -> float:
+        return self.clock.now_s()
+
+    @property
+    def position_m(self) -> np.ndarray:
+        return self.position3_m[:2].copy()
+
+    @property
+    def altitude_m(self) -> float:
+        return float(self.position3_m[2])
+
+    @property
+    def cell(self) -> np.ndarray:
+        return self.grid.cell_of(self.position3_m[:2])
+
+    @property
+    def airborne(self) -> bool:
+        return self.position3_m[2] > ON_GROUND_M
+
+    @property
+    def speed_m_s(self) -> float:
+        return float(self.params["VMAX_M"]) / float(self.params["ITER_S"])
+
+    # -- app-facing actions -------------------------------------------------------------
+    def set_mode(self, name: str) -> bool:
+        """Switch flight mode (PX4 names or aliases GUIDED/AUTO/HOLD); False if unknown/refused."""
+        try:
+            new = modes.canonical(name)
+        except KeyError:
+            return False
+        if new == "TAKEOFF":
+            return self.takeoff()
+        if new == "MISSION" and not self.missions.items:
+            return False
+        old, self.mode = self.mode, new
+        if new in ("LOITER", "POSCTL") or (new == "OFFBOARD" and old != "OFFBOARD"):
+            self._hold_here()
+        elif new == "RTL":
+            self._rtl_phase = 0
+        elif new == "MISSION":
+            self._start_item(self.mission_seq if self.mission_seq < len(self.missions.items) else 0)
+        if old != new:
+            log.info("sys %d: mode %s -> %s", self.sysid, old, new)
+        return True
+
+    def arm(self) -> bool:
+        self.armed = True
+        if self.mode == "MISSION" and self.missions.items:
+            self._start_item(self.mission_seq)
+        return True
+
+    def disarm(self, force: bool = False) -> bool:
+        if self.airborne and not force:
+            return False
+        self.armed = False
+        self.velocity3_m_s[:] = 0.0
+        return True
+
+    def takeoff(self, altitude_m: float | None = None) -> bool:
+        """Climb to ``altitude_m`` (default MIS_TAKEOFF_ALT) over the current position, then hold."""
+        if not self.armed:
+            return False
+        alt = float(self.params["MIS_TAKEOFF_ALT"] if altitude_m is None else altitude_m)
+        self.cruise_alt_m = alt
+        self.target3_m = np.array([self.position3_m[0], self.position3_m[1], alt])
+        self.mode = "TAKEOFF"
+        return True
+
+    def land(self) -> bool:
+        self.mode = "LAND"
+        return True
+
+    def set_position_target_m(self, x_m: float, y_m: float, altitude_m: float | None = None) -> None:
+        """Fly straight to local ENU (x_m, y_m) at ``altitude_m`` (default: hold the cruise altitude)."""
+        if altitude_m is not None:
+            self.cruise_alt_m = float(altitude_m)
+        self.target3_m = np.array([float(x_m), float(y_m), self.cruise_alt_m])
+
+    def upload_mission_local(self, waypoints_m, start: bool = True) -> list[MissionItem]:
+        """Replace the mission with NAV_WAYPOINTs at local (x, y[, up]) metres; fly it in AUTO if ``start``."""
+        pts = np.atleast_2d(np.asarray(waypoints_m, float))
+        items = []
+        for i, p in enumerate(pts):
+            up = float(p[2]) if p.shape[0] > 2 else self.cruise_alt_m
+            items.append(item_from_local(i, mav.MAV_CMD_NAV_WAYPOINT, (p[0], p[1], up), self.origin))
+        self.missions.install(items)
+        if start and items:
+            self.mission_seq = 0
+            self.set_mode("MISSION")
+        return items
+
+    def send(self, msg) -> None:
+        """Send to the primary (MEC) link."""
+        link = self.links.get("mec") or next(iter(self.links.values()), None)
+        if link is not None:
+            link.send(msg)
+
+    def send_to(self, msg, link: str | UdpLink) -> None:
+        (self.links[link] if isinstance(link, str) else link).send(msg)
+
+    def broadcast(self, msg) -> None:
+        for link in self.links.values():
+            link.send(msg)
+
+    def measure_leak_m(self) -> float:
+        """One LEAK_D reading (brain.sensing.measure_distance_m, the vehicle's sensor RNG)."""
+        if self._sensing is None:
+            try:
+                from ..brain import sensing
+            except ImportError:  # brain not installed yet: no leak sensor
+                self._sensing = False
+                log.warning("uav_firmware_sim.brain.sensing unavailable: no LEAK_D readings")
+                return math.nan
+            self._sensing = sensing
+        if self._sensing is False:
+            return math.nan
+        d = self._sensing.measure_distance_m(self.cell, self.mission.leak_cell, self.grid.resolution_m,
+                                             float(self.params["SENS_NOISE_M"]), self.sensor_rng)
+        self.leak_d_m = float(d)
+        return self.leak_d_m
+
+    def obstacle_distance_m(self) -> float:
+        """Range to the first occupied cell along the heading (<= OBST_RANGE_M)."""
+        rng_m = float(self.params["OBST_RANGE_M"])
+        step = self.grid.resolution_m / 2.0
+        d = np.arange(step, rng_m + 1e-9, step)
+        u = np.array([math.sin(self.yaw_rad), math.cos(self.yaw_rad)])
+        pts = self.position3_m[:2] + d[:, None] * u
+        blocked = ~self.grid.is_free(self.grid.cell_of(pts))
+        return float(d[np.argmax(blocked)]) if blocked.any() else rng_m
+
+    # -- host-facing ----------------------------------------------------------------
+    def on_readable(self, link: UdpLink) -> None:
+        """Drain ``link`` and dispatch every accepted message."""
+        for msg in link.poll(self.clock.wall_s()):
+            try:
+                self.handle(msg, link)
+            except Exception:  # a bad message must never kill the host loop
+                self.counters["handler_errors"] += 1
+                log.exception("sys %d: error handling %s", self.sysid, msg.get_type())
+
+    def handle(self, msg, link: UdpLink) -> None:
+        tgt = getattr(msg, "target_system", 0)
+        if tgt not in (0, self.sysid):
+            self.counters["rx_not_for_us"] += 1
+            return
+        reply = link.send
+        if self.missions.handle(msg, reply, self.clock.wall_s()):
+            return
+        if commands.handle(self, msg, link):
+            return
+        if not self.app.on_message(self, msg):
+            self.counters["rx_unhandled"] += 1
+
+    def tick(self) -> None:
+        """Advance flight, protocol timeouts, the app and telemetry to the clock's now."""
+        wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
+        dt = max(0.0, now_s - self._last_now_s)
+        self._last_now_s = now_s
+        self.missions.tick(wall_s)
+        self._fly(dt, now_s)
+        self.app.on_tick(self, now_s)
+        if now_s >= self._next_leak_s:
+            self._next_leak_s = now_s + float(self.params["ITER_S"])
+            d = self.measure_leak_m()
+            if math.isfinite(d):
+                self.broadcast(mav.MAVLink_named_value_float_message(int(wall_s * 1000) & 0xFFFFFFFF, b"LEAK_D", d))
+        for mid in self.streams.due(wall_s):
+            self.broadcast(BUILDERS[mid](self))
+
+    def counters_summary(self) -> dict[str, int]:
+        """Vehicle + per-link counters (rx_malformed, rx_unknown_id, rx_flood_dropped, ...)."""
+        out = dict(self.counters)
+        for name, link in self.links.items():
+            for k, v in link.counters.items():
+                out[f"{name}.{k}"] = int(v)
+        return out
+
+    # -- mission execution ----------------------------------------------------------
+    def _on_mission_installed(self, items: list[MissionItem]) -> None:
+        self.mission_seq = 0
+        self.mission_state = MISSION_STATE_NOT_STARTED if items else MISSION_STATE_NO_MISSION
+        if self.mode == "MISSION":
+            if items:
+                self._start_item(0)
+            else:
+                self.set_mode("LOITER")
+        hook = getattr(self.app, "on_mission_uploaded", None)
+        if hook is not None:
+            hook(self, items)
+
+    def set_mission_current(self, seq: int) -> bool:
+        if not 0 <= seq < len(self.missions.items):
+            return False
+        self.mission_seq = seq
+        if self.mode == "MISSION":
+            self._start_item(seq)
+        self.broadcast(BUILDERS[mav.MAVLINK_MSG_ID_MISSION_CURRENT](self))
+        return True
+
+    def _start_item(self, seq: int) -> None:
+        self.mission_seq = seq
+        self._hold_until_s = None
+        self._rtl_phase = 0
+        if self.armed:
+            self.mission_state = MISSION_STATE_ACTIVE
+        item = self.missions.items[seq] if seq < len(self.missions.items) else None
+        if item is None or item.local_m is None:
+            return
+        x, y, up = item.local_m
+        if math.isnan(x) or math.isnan(y):
+            x, y = self.position3_m[0], self.position3_m[1]
+        if math.isnan(up):
+            up = self.cruise_alt_m
+        elif item.command != mav.MAV_CMD_NAV_LAND:
+            self.cruise_alt_m = up
+        if item.command == mav.MAV_CMD_NAV_LAND:
+            up = max(self.position3_m[2], self.cruise_alt_m)
+        if item.command == mav.MAV_CMD_NAV_TAKEOFF:
+            x, y = self.position3_m[0], self.position3_m[1]
+        self.target3_m = np.array([x, y, up])
+
+    def _item_done(self) -> None:
+        seq = self.mission_seq
+        self.broadcast(mav.MAVLink_mission_item_reached_message(seq))
+        if seq + 1 < len(self.missions.items):
+            self._start_item(seq + 1)
+            self.broadcast(BUILDERS[mav.MAVLINK_MSG_ID_MISSION_CURRENT](self))
+            return
+        self.mission_state = MISSION_STATE_COMPLETE
+        self.broadcast(BUILDERS[mav.MAVLINK_MSG_ID_MISSION_CURRENT](self))
+        log.info("sys %d: mission finished", self.sysid)
+        self.app.on_mission_finished(self)
+        if self.mode == "MISSION":
+            self.mode = "LOITER"
+            self._hold_here()
+
+    def _hold_here(self) -> None:
+        z = self.position3_m[2] if self.airborne else 0.0
+        self.target3_m = np.array([self.position3_m[0], self.position3_m[1], z])
+
+    # -- flight ---------------------------------------------------------------------
+    def _fly(self, dt: float, now_s: float) -> None:
+        before = self.position3_m.copy()
+        if self.armed and dt > 0:
+            self._mode_step(dt, now_s)
+        if dt > 0:
+            self.velocity3_m_s = (self.position3_m - before) / dt
+            if np.hypot(*self.velocity3_m_s[:2]) > 1e-6:
+                self.yaw_rad = float(kinematics.heading_rad(self.velocity3_m_s[:2]))
+        self._update_landed()
+
+    def _move(self, target, dt: float, v_z: float | None = None) -> bool:
+        vz = float(self.params["MPC_Z_VEL_MAX"]) if v_z is None else v_z
+        self.position3_m = kinematics.fly(self.position3_m, target, dt, self.speed_m_s, vz)
+        return bool(kinematics.reached(self.position3_m, target, 1e-3))
+
+    def _descend(self, dt: float) -> None:
+        tgt = np.array([self.position3_m[0], self.position3_m[1], 0.0])
+        if self._move(tgt, dt, LAND_SPEED_M_S):
+            self.position3_m[2] = 0.0
+            self.armed = False  # auto-disarm on touchdown (PX4 behaviour)
+            log.info("sys %d: landed, disarmed", self.sysid)
+
+    def _mode_step(self, dt: float, now_s: float) -> None:
+        m = self.mode
+        if m == "TAKEOFF":
+            if self._move(self.target3_m, dt):
+                self.mode = "LOITER"
+        elif m in ("LOITER", "POSCTL", "OFFBOARD"):
+            self._move(self.target3_m, dt)
+        elif m == "LAND":
+            self._descend(dt)
+        elif m == "RTL":
+            self._rtl_step(dt)
+        elif m == "MISSION":
+            self._mission_step(dt, now_s)
+
+    def _rtl_step(self, dt: float) -> bool:
+        """Climb to the cruise altitude, fly home, land; True once landed."""
+        alt = max(self.cruise_alt_m, self.position3_m[2])
+        if self._rtl_phase == 0:
+            if self._move(np.array([self.position3_m[0], self.position3_m[1], alt]), dt):
+                self._rtl_phase = 1
+        elif self._rtl_phase == 1:
+            if self._move(np.array([self.home_m[0], self.home_m[1], self.position3_m[2]]), dt):
+                self._rtl_phase = 2
+        else:
+            self._descend(dt)
+            return not self.armed
+        return False
+
+    def _mission_step(self, dt: float, now_s: float) -> None:
+        items = self.missions.items
+        if self.mission_seq >= len(items) or self.mission_state == MISSION_STATE_COMPLETE:
+            self._move(self.target3_m, dt)
+            return
+        self.mission_state = MISSION_STATE_ACTIVE
+        item = items[self.mission_seq]
+        cmd = item.command
+        if not item.is_nav:
+            self._item_done()  # DO_* / CONDITION_* items are acknowledged and skipped
+        elif cmd == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            if self._rtl_step(dt):
+                self._item_done()
+        elif cmd == mav.MAV_CMD_NAV_LAND:
+            if self._rtl_phase == 0:
+                if self._move(self.target3_m, dt):
+                    self._rtl_phase = 2
+            else:
+                self._descend(dt)
+                if not self.armed:
+                    self._item_done()
+        elif cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:
+            self._move(self.target3_m, dt)
+        elif self._move(self.target3_m, dt):
+            if cmd == mav.MAV_CMD_NAV_LOITER_TIME or (cmd == mav.MAV_CMD_NAV_WAYPOINT and item.param1 > 0):
+                if self._hold_until_s is None:
+                    self._hold_until_s = now_s + max(item.param1, 0.0)
+                if now_s < self._hold_until_s:
+                    return
+            self._item_done()
+
+    def _update_landed(self) -> None:
+        z = self.position3_m[2]
+        if z <= ON_GROUND_M:
+            self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+        elif self.mode == "TAKEOFF" or (self.velocity3_m_s[2] > 0.1 and z < 2.0):
+            self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
+        elif self.mode == "LAND" or (self.mode in ("RTL", "MISSION") and self.velocity3_m_s[2] < -0.1 and
+                                     self._rtl_phase == 2):
+            self.landed_state = mav.MAV_LANDED_STATE_LANDING
+        else:
+            self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
