@@ -20,7 +20,7 @@ import numpy as np
 
 from .error_model import per_from_snr_db
 from .los import los_mask
-from .pathloss import SIGMA_SF_DB, path_loss_db
+from .pathloss import path_loss_db, shadow_sigma_db
 from .shadowing import correlated_field
 
 log = logging.getLogger("link_emulator.per_map")
@@ -78,8 +78,7 @@ def compute_layers(occupied, resolution_m: float, origin_m, bs_xy_m, h_bs_m: flo
     if link.shadowing:
         rng = np.random.default_rng(np.random.SeedSequence(link.shadowing_seed))
         field = correlated_field((h, w), resolution_m, link.shadowing_corr_m, rng)
-        s_los, s_nlos = SIGMA_SF_DB[link.scenario]
-        sf = field * np.where(los, s_los, s_nlos)
+        sf = field * shadow_sigma_db(link.scenario, los, d_2d, link.carrier_hz, h_bs_m, h_ut_m)
     else:
         sf = np.zeros((h, w))
     p_dbm, n_dbm = link_terms(link, direction)

@@ -83,6 +83,10 @@ class Pso(_Frozen):
     perturbation_m: float = Field(1.0, ge=0.0, description="bound of the perturbation xi ~ U[-b, b]^2")
     r_low: float = -1.0
     r_high: float = 1.0
+    explore_iterations: int = Field(
+        20, ge=0, description="random-walk iterations of an agent that reached the gbest region without locating the leak"
+    )
+    assist_after_traps: PositiveInt = Field(2, description="consecutive Traps before a DT assistance request")
 
     @model_validator(mode="after")
     def _range(self) -> "Pso":

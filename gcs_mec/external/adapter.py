@@ -146,6 +146,12 @@ class ExternalAgent:
         """Latest global best from the MEC's twins (used when no ``gbest_source``)."""
         self._gbest = (np.asarray(cell, np.int64), float(d_m), bool(has))
 
+    def plan_detour(self, goal_cell) -> bool:
+        """Plan and upload a detour toward ``goal_cell`` now (guiding phase only)."""
+        if self.phase != "guiding" or self.fix is None:
+            return False
+        return self._start_detour(self._cell(), np.asarray(goal_cell, np.int64))
+
     # ------------------------------------------------------------------ outputs
     def status(self) -> AgentStatus:
         mode = am.mode_name(self.autopilot, self.custom_mode, self.mav_type) if self.autopilot is not None else None

@@ -117,12 +117,27 @@ class MissionProgress:
 
 
 @dataclass(frozen=True)
+class LocatedBeacon:
+    """NAMED_VALUE_INT ``SW_LOCATED`` = round: the agent has located the leak and stopped uploading."""
+
+    sysid: int
+    round: int
+
+
+LOCATED_NAME = "SW_LOCATED"
+
+
+@dataclass(frozen=True)
 class Other:
     """Any other frame: kept by name for counting and for plug-ins (external vehicles)."""
 
     sysid: int
     name: str
     msg: Any
+
+
+def _text(v) -> str:
+    return (v.decode("ascii", "replace") if isinstance(v, bytes) else str(v)).rstrip("\x00")
 
 
 def from_mavlink(msg) -> object:
@@ -148,6 +163,8 @@ def from_mavlink(msg) -> object:
         return MissionAck(sysid, int(msg.type), int(getattr(msg, "mission_type", 0)))
     if name == "COMMAND_ACK":
         return CommandAck(sysid, int(msg.command), int(msg.result))
+    if name == "NAMED_VALUE_INT" and _text(msg.name) == LOCATED_NAME:
+        return LocatedBeacon(sysid, int(msg.value))
     if name == "MISSION_ITEM_REACHED":
         return MissionProgress(sysid, int(msg.seq), False)
     return Other(sysid, name, msg)

@@ -49,7 +49,7 @@ def test_moves_are_always_valid(assist, stationary):
 
 
 def test_trap_requests_assistance_and_follows_detour():
-    p = _params(c1=0.0, r_low=1.0, r_high=1.000001, perturbation_cells=0.0, w=0.0)
+    p = _params(c1=0.0, r_low=1.0, r_high=1.000001, perturbation_cells=0.0, w=0.0, assist_after_traps=1)
     s = observe(init_agents(np.array([[8, 5]])), np.array([50.0]), p)
     inp = StepInputs(got_gbest=np.array([True]), gbest=np.array([[12, 5]]), gbest_d=np.array([0.0]), may_request_assist=True)
     s, out = onboard_transition(s, inp, np.random.default_rng(0), p)

@@ -211,9 +211,12 @@ def test_malformed_frames_and_flood_counted(sim):
     assert c["rx_malformed"] >= 2 and c["rx_truncated"] >= 1
     assert c["rx_malformed"] + c["rx_unknown_id"] >= 3
     # flood: the bucket drops the excess and the vehicle keeps answering
-    for _ in range(6000):
-        dest.sendto(bytes(good), link.sock.getsockname())
-    time.sleep(0.5)
+    hb = g.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(g.mav)
+    for _ in range(60):  # ~10000 datagrams/s for 0.6 s, limit 2000/s
+        for _ in range(100):
+            dest.sendto(hb, link.sock.getsockname())
+        time.sleep(0.01)
+    time.sleep(0.2)
     assert c["rx_flood_dropped"] > 0
     g.drain()
     assert g.command(7, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0

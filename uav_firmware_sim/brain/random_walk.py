@@ -28,3 +28,31 @@ def random_walk(grid: OccupancyGrid, pos, v_max_cells: float, rng: np.random.Gen
     first = np.argmax(ok, axis=-1)
     pick = np.take_along_axis(cand, first[..., None, None], axis=-2)[..., 0, :]
     return np.where(np.any(ok, axis=-1)[..., None], pick, p)
+
+
+def correlated_walk(grid: OccupancyGrid, pos, heading, v_max_cells: float, u, candidates: int | None = None):
+    """Random walk with heading persistence, from pre-drawn uniforms ``u`` (..., K, 2).
+
+    Keeps going a full v_max step along ``heading`` (unit vectors (..., 2); zero = none)
+    while that straight move is valid; otherwise takes the first valid of the K uniform
+    disc samples (as :func:`random_walk`) and adopts its direction. Returns
+    ``(cells, heading)``; ``cells == pos`` where nothing is valid.
+    """
+    p = np.asarray(pos, dtype=np.int64)
+    h = np.asarray(heading, dtype=float)
+    step = np.rint(h * v_max_cells)
+    long = np.hypot(step[..., 0], step[..., 1]) > v_max_cells + 1e-9
+    step = np.where(long[..., None], np.trunc(h * v_max_cells), step).astype(np.int64)
+    ahead = p + step
+    keep = np.any(step != 0, axis=-1) & ~trap(grid, p, ahead)
+
+    class _Fixed:
+        def random(self, size=None):
+            return u
+
+    sampled = random_walk(grid, p, v_max_cells, _Fixed(), candidates=u.shape[-2])
+    out = np.where(keep[..., None], ahead, sampled)
+    disp = (out - p).astype(float)
+    n = np.hypot(disp[..., 0], disp[..., 1])
+    new_h = np.where(n[..., None] > 0, disp / np.maximum(n, 1e-12)[..., None], 0.0)
+    return out, new_h

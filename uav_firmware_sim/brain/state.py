@@ -23,6 +23,8 @@ class BrainParams:
     perturbation_cells: float = 1.0
     located_d_m: float = 9.0  # measured distance at which an agent considers the leak found
     gbest_region_cells: float = 5.0  # closer than this to gbest without locating -> random walk
+    explore_iterations: int = 20  # random-walk iterations after reaching the gbest region unsuccessfully
+    assist_after_traps: int = 2  # consecutive Traps before an assistance request (1 = at once)
     rw_candidates: int = 8
     repair_steps: int = 8
     detour_slots: int = 32
@@ -45,6 +47,9 @@ class AgentState:
     detour_idx: np.ndarray  # (B,) int64 next waypoint
     located: np.ndarray  # (B,) bool: own reading says the leak is found (sticky)
     assist_pending: np.ndarray  # (B,) bool: trapped with DT available, ask for a detour
+    trap_count: np.ndarray  # (B,) int64 consecutive Traps
+    explore_left: np.ndarray  # (B,) int64 remaining exploration (random-walk) iterations
+    heading: np.ndarray  # (B, 2) float unit heading of the random walk (0 = none)
 
 
 @dataclass(frozen=True)
@@ -88,6 +93,9 @@ def init_agents(pos, detour_slots: int = 32) -> AgentState:
         detour_idx=np.zeros(b, dtype=np.int64),
         located=np.zeros(b, dtype=bool),
         assist_pending=np.zeros(b, dtype=bool),
+        trap_count=np.zeros(b, dtype=np.int64),
+        explore_left=np.zeros(b, dtype=np.int64),
+        heading=np.zeros(p.shape, dtype=float),
     )
 
 
@@ -108,6 +116,8 @@ def params_from_mission(mission, grid: OccupancyGrid | None = None) -> BrainPara
         perturbation_cells=cfg.pso.perturbation_m / res,
         located_d_m=max(cfg.convergence.radius_m - cfg.sensor.distance_noise_m, 0.0),
         gbest_region_cells=cfg.convergence.gbest_region_m / res,
+        explore_iterations=cfg.pso.explore_iterations,
+        assist_after_traps=cfg.pso.assist_after_traps,
         detour_slots=cfg.planner.max_detour_waypoints,
     )
 

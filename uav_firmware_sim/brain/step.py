@@ -5,11 +5,14 @@ Order inside one iteration (the batch engine, the SITL vehicle and the MEC all f
 2. Upload (p, d) [+ assistance flag], MEC twin update, gbest selection, downlink.
 3. ``onboard_transition(state, inputs, rng, params)``: the move, by priority
    located -> hold; following a detour -> next waypoint; link failed with
-   ``stationary_on_failure`` (dt2/rw2) -> hold; no gbest yet -> random walk; inside the
-   gbest region without having located the leak -> random walk (paper: diversity);
+   ``stationary_on_failure`` (dt2/rw2) -> hold; exploring, no gbest yet, or just reached
+   the gbest region without having located the leak -> random walk (the latter starts
+   ``explore_iterations`` of random walk, ended early by a new gbest; paper: diversity);
    else PSO candidate: valid -> move; Trap with a fresh gbest and an obstacle twin
-   (DT modes) -> assistance request for the next upload, repair along the line (restore
-   last valid if that fails); Trap otherwise (DL failed, rw, p2p) -> random walk.
+   (DT modes) -> repair along the line (restore last valid if that fails) and, after
+   ``assist_after_traps`` consecutive Traps or a failed repair, an assistance request
+   carried by the next upload; Trap otherwise (DL failed, rw, p2p) -> random walk.
+The random walk keeps its heading while the full v_max step stays valid (correlated walk).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 
 from .pso import candidate, pso_velocity
-from .random_walk import random_walk
+from .random_walk import correlated_walk
 from .state import AgentState, BrainParams, StepInputs, StepOutputs
 from .validation import repair, trap
 
@@ -55,7 +58,9 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
     vmax = params.v_max_cells
 
     got = _b(inputs.got_gbest, bshape)
-    gbest = np.where(got[..., None], np.asarray(inputs.gbest, dtype=np.int64), state.gbest)
+    in_g = np.asarray(inputs.gbest, dtype=np.int64)
+    gbest_moved = got & state.has_gbest & np.any(in_g != state.gbest, axis=-1)
+    gbest = np.where(got[..., None], in_g, state.gbest)
     gbest_d = np.where(got, np.asarray(inputs.gbest_d, dtype=float), state.gbest_d)
     has = state.has_gbest | got
 
@@ -72,10 +77,15 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
 
     located = state.located
     following = ~located & (didx < dlen)
-    stationary = _b(inputs.stationary_on_failure, bshape) & ~got
+    stationary = _b(inputs.stationary_on_failure, bshape) & ~got & ~following
     free_agent = ~located & ~following & ~stationary
-    dg = np.hypot(*(gbest - pos).astype(float).transpose((-1,) + tuple(range(len(bshape)))))
-    wander = free_agent & (~has | (dg <= params.gbest_region_cells))
+    explore_left = np.where(gbest_moved | located | following, 0, state.explore_left)
+    exploring = free_agent & (explore_left > 0)
+    diff = (gbest - pos).astype(float)
+    in_region = has & (np.hypot(diff[..., 0], diff[..., 1]) <= params.gbest_region_cells)
+    start_explore = free_agent & ~exploring & in_region & (params.explore_iterations > 0)
+    explore_left = np.where(start_explore, params.explore_iterations, explore_left)
+    wander = free_agent & (exploring | start_explore | ~has)
     pso_mask = free_agent & ~wander
 
     new_pos = pos.copy()
@@ -87,17 +97,20 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
     ok_pso = pso_mask & ~is_trap
     new_pos[ok_pso] = cand[ok_pso]
     new_vel[ok_pso] = vel_pso[ok_pso]
+    trap_count = np.where(is_trap, state.trap_count + 1, np.where(pso_mask, 0, state.trap_count))
 
-    assist_ok = _b(inputs.may_request_assist, bshape) & got
-    assist = is_trap & assist_ok
+    dt_trap = is_trap & _b(inputs.may_request_assist, bshape) & got
     repaired = np.zeros(bshape, dtype=bool)
-    if assist.any():
-        rp, ok = repair(g, pos[assist], cand[assist], params.repair_steps)
-        new_pos[assist] = rp
-        repaired[assist] = ok
-    rw_mask = wander | (is_trap & ~assist_ok)
+    if dt_trap.any():
+        rp, ok = repair(g, pos[dt_trap], cand[dt_trap], params.repair_steps)
+        new_pos[dt_trap] = rp
+        repaired[dt_trap] = ok
+    assist = dt_trap & ((trap_count >= params.assist_after_traps) | ~repaired)
+    rw_mask = wander | (is_trap & ~dt_trap)
+    heading = np.where((pso_mask & ~rw_mask)[..., None] | following[..., None], 0.0, state.heading)
     if rw_mask.any():
-        new_pos[rw_mask] = _walk(g, pos[rw_mask], vmax, rw_u[rw_mask])
+        new_pos[rw_mask], heading[rw_mask] = correlated_walk(g, pos[rw_mask], heading[rw_mask], vmax, rw_u[rw_mask])
+    explore_left = np.where(exploring | start_explore, np.maximum(explore_left - 1, 0), explore_left)
 
     if following.any():
         k = np.minimum(didx, detour.shape[-2] - 1)
@@ -105,17 +118,16 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
         f = following
         step = wp[f] - pos[f]
         bad = trap(g, pos[f], wp[f]) | (np.hypot(step[:, 0], step[:, 1]) > vmax + 1e-9)
-        fp = np.where(bad[:, None], pos[f], wp[f])
-        new_pos[f] = fp
+        new_pos[f] = np.where(bad[:, None], pos[f], wp[f])
         didx = didx.copy()
         dlen = dlen.copy()
         didx[f] = didx[f] + 1
         dlen[f] = np.where(bad, 0, dlen[f])
 
-    moved_any = ~ok_pso
     disp = (new_pos - pos).astype(float)
-    new_vel = np.where(moved_any[..., None], disp, new_vel)
+    new_vel = np.where(ok_pso[..., None], new_vel, disp)
     moved = np.any(new_pos != pos, axis=-1)
+    done = didx >= dlen
     new_state = replace(
         state,
         pos=new_pos,
@@ -124,19 +136,12 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
         gbest_d=gbest_d,
         has_gbest=has,
         detour=detour,
-        detour_len=np.where(didx >= dlen, 0, dlen),
-        detour_idx=np.where(didx >= dlen, 0, didx),
+        detour_len=np.where(done, 0, dlen),
+        detour_idx=np.where(done, 0, didx),
         assist_pending=assist,
+        trap_count=np.where(assist, 0, trap_count),
+        explore_left=explore_left,
+        heading=heading,
     )
     out = StepOutputs(moved=moved, trap=is_trap, assist_request=assist, random_walk=rw_mask, candidate=cand, repaired=repaired)
     return new_state, out
-
-
-def _walk(grid, pos, vmax, u):
-    """Random walk from pre-drawn uniforms (so the draw does not depend on the mask)."""
-
-    class _Fixed:
-        def random(self, size=None):
-            return u
-
-    return random_walk(grid, pos, vmax, _Fixed(), candidates=u.shape[-2])

@@ -63,9 +63,14 @@ def _on_command(v: "SimVehicle", msg, link) -> None:
     except (ValueError, OverflowError) as exc:  # NaN/inf params and the like
         log.info("sys %d: command %d failed: %s", v.sysid, cmd.command, exc)
         result = FAILED
-    if result is UNSUPPORTED or result == UNSUPPORTED:
+    follow = ()
+    if isinstance(result, tuple):  # (result, messages to send after the ACK)
+        result, follow = result
+    if result == UNSUPPORTED:
         v.counters["cmd_unsupported"] += 1
     link.send(mav.MAVLink_command_ack_message(cmd.command, result, 0, 0, cmd.src[0], cmd.src[1]))
+    for m in follow:
+        link.send(m)
 
 
 def _arm(v, c: Command, link):
@@ -122,8 +127,7 @@ def _set_interval(v, c: Command, link):
 
 def _get_interval(v, c: Command, link):
     mid = int(c.params[0])
-    link.send(mav.MAVLink_message_interval_message(mid, v.streams.interval_us(mid)))
-    return ACCEPTED
+    return ACCEPTED, [mav.MAVLink_message_interval_message(mid, v.streams.interval_us(mid))]
 
 
 def _request_message(v, c: Command, link):
@@ -133,18 +137,15 @@ def _request_message(v, c: Command, link):
     builder = BUILDERS.get(mid)
     if builder is None:
         return UNSUPPORTED
-    link.send(builder(v))
-    return ACCEPTED
+    return ACCEPTED, [builder(v)]
 
 
 def _capabilities(v, c, link):
-    link.send(BUILDERS[mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION](v))
-    return ACCEPTED
+    return ACCEPTED, [BUILDERS[mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION](v)]
 
 
 def _home(v, c, link):
-    link.send(BUILDERS[mav.MAVLINK_MSG_ID_HOME_POSITION](v))
-    return ACCEPTED
+    return ACCEPTED, [BUILDERS[mav.MAVLINK_MSG_ID_HOME_POSITION](v)]
 
 
 def _set_home(v, c: Command, link):

@@ -1,0 +1,117 @@
+"""External vehicles of one MEC: discovery, one :class:`ExternalAgent` each, a shared twin.
+
+``ExternalFleet.on_message(msg)`` takes every accepted frame from vehicles the registry
+classified as external; an agent is created on a vehicle's first autopilot HEARTBEAT.
+Their observations go through the MEC's agent twins (``gcs_mec.twin.twin_update`` /
+``select_gbest``, the same functions the coordinator and the batch engine use) unless a
+``gbest_source`` (the coordinator's twin over all vehicles) is injected.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Callable
+
+import numpy as np
+
+from gcs_mec.mec import messages as mm
+from gcs_mec.twin import init_twin, select_gbest, twin_update
+from uav_firmware_sim.brain.state import params_from_mission
+
+from . import autopilot_modes as am
+from .adapter import ExternalAgent, GbestSource, GuidanceConfig
+
+log = logging.getLogger(__name__)
+
+_NOT_VEHICLES = {6, 18, 26, 27}  # MAV_TYPE_GCS, ONBOARD_CONTROLLER, GIMBAL, ADSB
+EXTERNAL_SEED_KEY = 0xE7  # spawn_key tag of the external agents' generators
+
+
+class SharedTwin:
+    """Agent twins of the external vehicles (tau = 0), one slot per system id."""
+
+    def __init__(self, max_agents: int = 64) -> None:
+        self.slots: dict[int, int] = {}
+        self.twin = init_twin((), max_agents, 0)
+        self.t = 0
+
+    def update(self, report: mm.StateReport, grid) -> tuple[np.ndarray, float, bool]:
+        """Store one observation, return the twin's gbest ``(cell, d_m, has)``."""
+        n = self.twin.pos.shape[-2]
+        slot = self.slots.setdefault(report.sysid, len(self.slots) % n)
+        ok = np.zeros(n, dtype=bool)
+        ok[slot] = True
+        pos = np.zeros((n, 2), dtype=np.int64)
+        pos[slot] = grid.cell_of(np.array([report.x_m, report.y_m]))
+        d = np.full(n, np.inf)
+        d[slot] = report.distance_m
+        self.twin = twin_update(self.twin, ok, pos, d, self.t, 0)
+        self.t += 1
+        cell, best_d, has = select_gbest(self.twin)
+        return np.asarray(cell), float(best_d), bool(has)
+
+
+class ExternalFleet:
+    """All external vehicles of one MEC; ``send(sysid, msg)`` and ``now()`` are injected."""
+
+    def __init__(self, mission, send: Callable[[int, object], object], now: Callable[[], float],
+                 config: GuidanceConfig = GuidanceConfig(), planner=None, seed: int = 0,
+                 gbest_source: GbestSource | None = None, max_agents: int = 64) -> None:
+        self.mission = mission
+        self.send = send
+        self.now = now
+        self.config = config
+        self.planner = planner
+        self.seed = int(seed)
+        self.params = params_from_mission(mission)
+        self.twin = SharedTwin(max_agents)
+        self.gbest_source = gbest_source or (lambda report: self.twin.update(report, mission.grid))
+        self.agents: dict[int, ExternalAgent] = {}
+        self.ignored: dict[int, str] = {}
+        self.reports: list[mm.StateReport] = []
+
+    def _agent_for(self, msg) -> ExternalAgent | None:
+        sysid = msg.get_srcSystem()
+        agent = self.agents.get(sysid)
+        if agent is not None or sysid in self.ignored or msg.get_type() != "HEARTBEAT":
+            return agent
+        if msg.type in _NOT_VEHICLES or not am.supports(msg.autopilot):
+            self.ignored[sysid] = f"MAV_TYPE {msg.type} MAV_AUTOPILOT {msg.autopilot}"
+            log.info("sysid %d is not a guidable autopilot (%s); ignored", sysid, self.ignored[sysid])
+            return None
+        ss = np.random.SeedSequence(self.seed, spawn_key=(EXTERNAL_SEED_KEY, sysid))
+        agent = ExternalAgent(sysid, self.mission, self.params, np.random.Generator(np.random.PCG64(ss)),
+                              send=lambda m, s=sysid: self.send(s, m), now=self.now, config=self.config,
+                              planner=self.planner, gbest_source=self.gbest_source,
+                              compid=msg.get_srcComponent())
+        self.agents[sysid] = agent
+        log.info("external vehicle %d (%s) joined", sysid,
+                 {am.MAV_AUTOPILOT_PX4: "PX4", am.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}[msg.autopilot])
+        return agent
+
+    def on_message(self, msg) -> None:
+        """Feed one accepted frame (any vehicle; non-autopilots are ignored)."""
+        agent = self._agent_for(msg)
+        if agent is not None:
+            agent.on_message(msg)
+
+    def poll(self) -> list[mm.StateReport]:
+        """Advance every agent; returns the observations made (also kept in ``reports``)."""
+        out = []
+        for agent in self.agents.values():
+            try:
+                rep = agent.poll()
+            except Exception:  # one vehicle's failure never stops the others
+                log.exception("external vehicle %d: guidance error", agent.sysid)
+                agent.phase, agent.reason = "failed", "internal error (see log)"
+                continue
+            if rep is not None:
+                out.append(rep)
+        self.reports.extend(out)
+        return out
+
+    def statuses(self) -> dict[int, dict]:
+        return {s: a.status().__dict__ for s, a in self.agents.items()}
+
+
+__all__ = ["ExternalFleet", "SharedTwin"]

@@ -1,0 +1,437 @@
+"""The MEC's round loop over the network (docs/sitl.md, "Round protocol").
+
+Round k (sim time t0 = start + k * iteration_s on the MEC clock):
+1. tick: SYSTEM_TIME (time_boot_ms = MEC sim time) to every live swarm vehicle;
+2. vehicles sense and upload SWARM_STATE (+ SWARM_ASSIST_REQUEST when trapped, DT modes);
+3. collection closes when every expected uploader (live, not located) reported, or at
+   ``collect_frac`` of the round: ``twin_update`` / ``select_gbest`` / ``multilaterate``
+   (gcs_mec.twin), SWARM_GBEST to every agent whose upload arrived (later uploads, e.g.
+   dt2/rw2 retries, are folded in and answered at once);
+4. assistance requests -> ``DetourPlanner.plan`` toward gbest -> mission upload
+   (MissionUploader) -> MISSION_START; the vehicle flies it in AUTO;
+5. at the round's end the evaluator (ground truth, never used by the algorithm) scores
+   the converged share; the run stops at the mission's threshold or max iterations.
+p2p: the MEC is only the round clock and the evaluator; vehicles exchange SWARM_STATE.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from gcs_mec.batch.modes import get_mode
+from gcs_mec.twin import init_twin, multilaterate, select_gbest, twin_update
+from gcs_mec.twin.agent_twins import synced
+from missions import geodesy
+
+from . import messages as m
+from .mission_client import MissionUploader, UploadOutcome
+from .registry import SWARM, Registry
+
+log = logging.getLogger(__name__)
+
+OFFBOARD_MAIN = 6  # PX4 main mode of GUIDED/OFFBOARD
+
+
+class MecClock:
+    """MEC sim clock: ``sim_s() = speedup * (wall - t0)``; ``wall_s()`` is UNIX time."""
+
+    def __init__(self, speedup: float, mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time):
+        self.speedup = float(speedup)
+        self._mono = mono
+        self._wall = wall
+        self._t0 = mono()
+
+    def sim_s(self) -> float:
+        return self.speedup * (self._mono() - self._t0)
+
+    def wall_s(self) -> float:
+        return self._wall()
+
+
+@dataclass(frozen=True)
+class CoordinatorConfig:
+    mode: str
+    sysids: tuple[int, ...]
+    iteration_s: float
+    max_iterations: int
+    threshold: float
+    radius_m: float
+    altitude_m: float
+    tau: int = 0
+    collect_frac: float = 0.25
+    ready_timeout_s: float = 60.0  # wall seconds for every vehicle to be airborne in GUIDED
+    heartbeat_timeout_s: float = 5.0  # wall
+
+
+@dataclass
+class RunTotals:
+    ul_tx: int = 0
+    ul_ok: int = 0
+    dl_tx: int = 0
+    dl_ok: int = 0
+    drops: int = 0
+    datagrams: int = 0
+    detours: int = 0
+    detours_planned: int = 0
+    detour_failures: int = 0
+    assist_requests: int = 0
+    moves: int = 0
+    moves_reported: int = 0
+    msgs_by_type: Counter = field(default_factory=Counter)
+
+
+class SwarmGuidance:
+    """Guidance of dialect vehicles: SWARM_GBEST (the external-vehicle plug-in is separate)."""
+
+    def __init__(self, endpoint, origin):
+        self.endpoint = endpoint
+        self.origin = origin
+
+    def send_gbest(self, sysid: int, round_: int, gbest_m, gbest_d: float, estimate_m) -> bool:
+        lat, lon, _ = geodesy.local_to_geodetic(self.origin, gbest_m[0], gbest_m[1], 0.0)
+        return self.endpoint.send(sysid, m.to_gbest(sysid, round_, gbest_m[0], gbest_m[1], gbest_d,
+                                                    float(lat), float(lon), estimate_m))
+
+
+class Coordinator:
+    """Runs the rounds; ``stop`` (threading.Event) ends the run early (Ctrl-C, SIGTERM)."""
+
+    def __init__(self, mission, cfg: CoordinatorConfig, endpoint, clock: MecClock, *, bus=None, planner=None,
+                 recorder=None, wpl_dir=None, guidance: dict | None = None, registry: Registry | None = None,
+                 on_status: Callable[[dict], None] | None = None):
+        self.mission = mission
+        self.grid = mission.grid
+        self.cfg = cfg
+        self.mode = get_mode(cfg.mode)
+        self.endpoint = endpoint
+        self.clock = clock
+        self.bus = bus
+        self.planner = planner
+        self.recorder = recorder
+        self.wpl_dir = wpl_dir
+        self.on_status = on_status
+        self.origin = mission.config.geodetic_origin
+        self.registry = registry or Registry(cfg.sysids, timeout_s=cfg.heartbeat_timeout_s)
+        self.guidance = guidance or {SWARM: SwarmGuidance(endpoint, self.origin)}
+        self.index = {s: i for i, s in enumerate(cfg.sysids)}
+        self.n = len(cfg.sysids)
+        self.twin = init_twin((), self.n, cfg.tau)
+        self.uploader = MissionUploader(endpoint.send, clock.wall_s)
+        self.totals = RunTotals()
+        self.round = -1
+        self.t_round0 = 0.0
+        self.reports: dict[int, m.StateReport] = {}
+        self.assists: dict[int, m.AssistRequest] = {}
+        self.closed = False
+        self.gbest_cell = None
+        self.gbest_d = math.inf
+        self.estimate_m = np.array([math.nan, math.nan])
+        self.located: set[int] = set()
+        self.last_cell: dict[int, tuple] = {}
+        self.truth_cell: dict[int, tuple] = {}
+        self.reported_cell: dict[int, tuple] = {}
+        self.share = 0.0
+        self.history: list[dict] = []
+        self.ready_s = math.nan
+        self._modes: dict[int, int] = {}
+        self._tick_every = 0.0
+
+    # ------------------------------------------------------------------ plumbing
+    def _pump(self, timeout_wall_s: float) -> None:
+        for msg, addr in self.endpoint.poll(timeout_wall_s):
+            try:
+                self._dispatch(msg, addr)
+            except Exception:  # one bad frame never stops the MEC
+                log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
+        for out in self.uploader.poll():
+            self._upload_done(out)
+        for ev in self.registry.sweep(self.clock.wall_s()):
+            self._event(f"vehicle {ev.sysid} {ev.kind}", "WARN")
+        self._drain_packets()
+
+    def _dispatch(self, msg, addr) -> None:
+        obj = m.from_mavlink(msg)
+        sysid = getattr(obj, "sysid", msg.get_srcSystem())
+        ev = self.registry.seen(sysid, addr, self.clock.wall_s(), msg)
+        if ev is not None and ev.kind != "refused":
+            self._event(f"vehicle {sysid} {ev.kind}")
+        rec = self.registry.get(sysid)
+        if rec is None:
+            return
+        if isinstance(obj, m.Heartbeat):
+            rec.mode = obj.custom_mode
+            self._modes[sysid] = (obj.custom_mode >> 16) & 0xFF
+        elif isinstance(obj, m.StateReport):
+            self._on_state(obj)
+        elif isinstance(obj, m.AssistRequest):
+            self._on_assist(obj)
+        elif isinstance(obj, m.LocatedBeacon):
+            if sysid in self.index:
+                self.located.add(sysid)
+        elif isinstance(obj, m.MissionRequest):
+            self.uploader.on_request(obj)
+        elif isinstance(obj, m.MissionAck):
+            out = self.uploader.on_ack(obj)
+            if out is not None:
+                self._upload_done(out)
+
+    def _event(self, text: str, level: str = "INFO") -> None:
+        log.info(text)
+        if self.recorder is not None:
+            self.recorder.log_event(max(self.round, 0), self.clock.sim_s(), text, level)
+
+    def _drain_packets(self) -> None:
+        if self.bus is None:
+            return
+        t = self.totals
+        for rec in self.bus.drain_packets():
+            name = rec.get("msg", "?")
+            ok = bool(rec.get("delivered", True))
+            direction = rec.get("dir")
+            t.datagrams += 1
+            t.msgs_by_type[name] += 1
+            t.drops += not ok
+            if name == "SWARM_STATE" and direction in ("up", "peer"):
+                t.ul_tx += 1
+                t.ul_ok += ok
+                if direction == "peer":  # p2p: the receiver's leg is the downlink
+                    t.dl_tx += 1
+                    t.dl_ok += ok
+            elif name == "SWARM_GBEST" and direction == "down":
+                t.dl_tx += 1
+                t.dl_ok += ok
+            if self.recorder is not None:
+                sysid = rec.get("sysid")
+                xy = None
+                if not ok and sysid in self.truth_cell:
+                    xy = self.grid.center_m(np.asarray(self.truth_cell[sysid]))
+                self.recorder.add_packet(rec, max(self.round, 0), xy)
+
+    # ------------------------------------------------------------------ start-up
+    def wait_ready(self, stop: threading.Event) -> bool:
+        """Until every expected vehicle is heard and reports GUIDED (airborne, brain running)."""
+        deadline = time.monotonic() + self.cfg.ready_timeout_s
+        next_hb = 0.0
+        while not stop.is_set() and time.monotonic() < deadline:
+            if time.monotonic() >= next_hb:
+                for rec in self.registry.alive():
+                    self.endpoint.send(rec.sysid, m.to_heartbeat())
+                next_hb = time.monotonic() + 0.5
+            self._pump(0.02)
+            ready = [s for s in self.cfg.sysids if self._modes.get(s) == OFFBOARD_MAIN]
+            if len(ready) == self.n:
+                self.ready_s = self.clock.sim_s()
+                self._event(f"all {self.n} vehicles ready in GUIDED")
+                return True
+        return False
+
+    # ------------------------------------------------------------------ the rounds
+    def run_round(self, k: int) -> float:
+        """One coordination round; returns the evaluator's converged share after it."""
+        T = self.cfg.iteration_s
+        self.round = k
+        self.t_round0 = self.clock.sim_s()
+        self.reports = {}
+        self.assists = {}
+        self.closed = False
+        tick = m.to_round_tick(k * T, self.clock.wall_s())
+        for rec in self.registry.alive(SWARM):
+            self.endpoint.send(rec.sysid, tick)
+        if k % max(1, int(round(1.0 / T))) == 0:  # GCS heartbeat once per sim second
+            for rec in self.registry.alive():
+                self.endpoint.send(rec.sysid, m.to_heartbeat())
+        t_close = self.t_round0 + self.cfg.collect_frac * T
+        t_end = self.t_round0 + T
+        while True:
+            now = self.clock.sim_s()
+            if now >= t_end:
+                break
+            if not self.closed and (now >= t_close or self._all_reported()):
+                self._close()
+                continue
+            nxt = t_end if self.closed else min(t_close, t_end)
+            self._pump(min(max(nxt - now, 0.0) / self.clock.speedup, 0.01))
+        if not self.closed:
+            self._close()
+        self._evaluate(k)
+        return self.share
+
+    def _expected(self) -> set[int]:
+        if not self.mode.mec:
+            return set()
+        return {r.sysid for r in self.registry.alive(SWARM)} - self.located
+
+    def _all_reported(self) -> bool:
+        if not self.mode.mec:
+            return False
+        exp = self._expected()
+        return bool(exp) and exp.issubset(self.reports) or not exp
+
+    def _on_state(self, rep: m.StateReport) -> None:
+        if rep.target != m.MEC_SYSID or rep.sysid not in self.index:
+            return
+        if rep.round != self.round:
+            self.totals.msgs_by_type["late_SWARM_STATE"] += 1
+            return
+        self.reported_cell[rep.sysid] = tuple(self.grid.cell_of(np.array([rep.x_m, rep.y_m])).tolist())
+        if rep.converged:
+            self.located.add(rep.sysid)
+        self.reports[rep.sysid] = rep
+        if self.closed and self.mode.mec:
+            self._sync({rep.sysid: rep})
+            self._send_gbest([rep.sysid])
+
+    def _on_assist(self, req: m.AssistRequest) -> None:
+        if req.sysid not in self.index or not self.mode.obstacle_twin:
+            return
+        if req.round != self.round:
+            return
+        self.totals.assist_requests += 1
+        self.assists[req.sysid] = req
+        if self.closed:
+            self._plan_detour(req)
+
+    def _sync(self, reports: dict[int, m.StateReport]) -> None:
+        ul_ok = np.zeros(self.n, dtype=bool)
+        pos = self.twin.pos.copy()
+        d = np.full(self.n, np.inf)
+        for sysid, rep in reports.items():
+            i = self.index[sysid]
+            ul_ok[i] = True
+            pos[i] = self.grid.cell_of(np.array([rep.x_m, rep.y_m]))
+            d[i] = rep.distance_m
+        self.twin = twin_update(self.twin, ul_ok, pos, d, self.round, self.cfg.tau)
+        cell, gd, has = select_gbest(self.twin)
+        if bool(has):
+            self.gbest_cell = np.asarray(cell)
+            self.gbest_d = float(gd)
+        p, dd, valid = synced(self.twin)
+        est, _ = multilaterate(self.grid.center_m(p), np.where(valid, dd, np.nan))
+        self.estimate_m = np.asarray(est, dtype=float)
+
+    def _send_gbest(self, sysids) -> None:
+        if self.gbest_cell is None:
+            return
+        g_m = self.grid.center_m(self.gbest_cell)
+        for s in sysids:
+            rec = self.registry.get(s)
+            guide = self.guidance.get(rec.kind) if rec is not None else None
+            if guide is not None:
+                guide.send_gbest(s, self.round, g_m, self.gbest_d, self.estimate_m)
+
+    def _close(self) -> None:
+        self.closed = True
+        if not self.mode.mec:
+            return
+        self._sync(self.reports)
+        self._send_gbest(sorted(self.reports))  # DL only to agents whose upload arrived
+        for req in self.assists.values():
+            self._plan_detour(req)
+
+    # ------------------------------------------------------------------ detours
+    def _plan_detour(self, req: m.AssistRequest) -> None:
+        if self.planner is None or self.gbest_cell is None or req.sysid not in self.reports:
+            return
+        start = self.grid.cell_of(np.array([req.x_m, req.y_m]))
+        path = self.planner.plan(start, self.gbest_cell)
+        if path is None or len(path) == 0:
+            self.totals.detour_failures += 1
+            self._event(f"vehicle {req.sysid}: no detour from {start.tolist()} to gbest {self.gbest_cell.tolist()}", "WARN")
+            return
+        self.totals.detours_planned += 1
+        pts_m = self.grid.center_m(path)
+        lat, lon, _ = geodesy.local_to_geodetic(self.origin, pts_m[:, 0], pts_m[:, 1], 0.0)
+        items = [(float(a), float(b), self.cfg.altitude_m) for a, b in zip(np.atleast_1d(lat), np.atleast_1d(lon))]
+        self.uploader.start(req.sysid, items, tag=(self.round, path))
+        if self.recorder is not None:
+            self.recorder.log_detour(req.sysid, self.round, self.clock.sim_s(),
+                                     np.vstack([self.grid.center_m(start)[None, :], pts_m]))
+        if self.wpl_dir is not None:
+            from gcs_mec.recording.wpl import write_wpl
+
+            o = self.origin
+            try:
+                write_wpl(self.wpl_dir / f"{req.sysid}_{self.round}.waypoints", (o.lat_deg, o.lon_deg, o.alt_m), items)
+            except OSError as exc:
+                log.warning("cannot write detour file: %s", exc)
+
+    def _upload_done(self, out: UploadOutcome) -> None:
+        if out.ok:
+            self.totals.detours += 1
+            self._event(f"vehicle {out.sysid}: detour of {out.n_items} waypoints accepted (round {out.tag[0]})")
+        else:
+            self.totals.detour_failures += 1
+            self._event(f"vehicle {out.sysid}: detour upload failed ({out.reason})", "WARN")
+
+    # ------------------------------------------------------------------ evaluator
+    def _evaluate(self, k: int) -> None:
+        """Ground truth (evaluator only): converged share and moves; record and report."""
+        leak = np.asarray(self.mission.config.leak.position_m, float)
+        truth = self.bus.truth_snapshot() if self.bus is not None else {}
+        sysids, pos = [], []
+        for s in self.cfg.sysids:
+            if s in truth:
+                xy = np.array([truth[s]["x_m"], truth[s]["y_m"]], float)
+            elif s in self.reported_cell:
+                xy = self.grid.center_m(np.asarray(self.reported_cell[s]))
+            else:
+                continue
+            sysids.append(s)
+            pos.append(xy)
+            cell = tuple(self.grid.cell_of(xy).tolist())
+            if s in self.truth_cell and self.truth_cell[s] != cell:
+                self.totals.moves += 1
+            self.truth_cell[s] = cell
+            rc = self.reported_cell.get(s)
+            if rc is not None and self.last_cell.get(s) not in (None, rc):
+                self.totals.moves_reported += 1
+            if rc is not None:
+                self.last_cell[s] = rc
+        pos_a = np.asarray(pos, float).reshape(-1, 2)
+        cells = self.grid.cell_of(pos_a) if len(pos_a) else np.zeros((0, 2), np.int64)
+        dist = np.hypot(*(self.grid.center_m(cells) - leak).T) if len(pos_a) else np.zeros(0)
+        conv = dist <= self.cfg.radius_m
+        self.share = float(conv.sum()) / self.n
+        t = self.totals
+        status = {"round": k, "share": self.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
+                  "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,
+                  "reports": len(self.reports), "alive": len(self.registry.alive())}
+        self.history.append(status)
+        if self.recorder is not None:
+            g = self.grid.center_m(self.gbest_cell) if self.gbest_cell is not None else None
+            self.recorder.log_round(k, self.clock.sim_s(), sysids, pos_a, conv, g, self.estimate_m, {
+                "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx, "dl_ok": t.dl_ok, "conv_share": self.share,
+                "drops": t.drops, "detours": t.detours, "datagrams": t.datagrams})
+            self.recorder.flush_packets()
+        if self.on_status is not None:
+            self.on_status(status)
+
+    def leak_estimate(self) -> np.ndarray:
+        """Final leak estimate: multilateration on the synced twins, else the gbest cell centre."""
+        if np.all(np.isfinite(self.estimate_m)):
+            return self.estimate_m
+        if self.gbest_cell is not None:
+            return self.grid.center_m(self.gbest_cell)
+        return np.array([math.nan, math.nan])
+
+    def run(self, stop: threading.Event) -> dict:
+        """All rounds until the threshold, max iterations or ``stop``. Returns a result dict."""
+        converged = False
+        k = 0
+        while k < self.cfg.max_iterations and not stop.is_set():
+            share = self.run_round(k)
+            k += 1
+            if share >= self.cfg.threshold:
+                converged = True
+                break
+        self._pump(0.05)  # late packet records
+        return {"converged": converged, "iterations": k, "conv_fraction": self.share,
+                "interrupted": stop.is_set() and not converged and k < self.cfg.max_iterations}

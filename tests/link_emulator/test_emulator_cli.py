@@ -1,0 +1,118 @@
+"""``python -m link_emulator``: signals flush --stats-json, bad input is one line and exit 2."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from link_emulator.__main__ import main
+from missions import builtin_mission
+from uav_firmware_sim.dialect import mavlink_module
+
+MAV = mavlink_module()
+MISSION = str(builtin_mission("paper_plant"))
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_run(n: int) -> int:
+    """A base port with ``n`` consecutive free UDP ports."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            base = probe.getsockname()[1]
+        if base + n > 65535:
+            continue
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port run")
+
+
+def heartbeat(sysid: int) -> bytes:
+    mav = MAV.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    return mav.heartbeat_encode(2, 3, 0, 0, 0).pack(mav)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_exit_flushes_stats_json(tmp_path, sig):
+    mec = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mec.bind(("127.0.0.1", 0))
+    mec.settimeout(5.0)
+    base, out = free_udp_run(2), tmp_path / "stats.json"
+    cmd = [
+        sys.executable, "-m", "link_emulator", "--mission", MISSION, "--vehicles", "2", "--per", "0",
+        "--no-latency", "--vehicle-port-base", str(base), "--mec", f"127.0.0.1:{mec.getsockname()[1]}",
+        "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", "cli", "--stats-json", str(out),
+    ]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        line = proc.stderr.readline()
+        assert "ready" in line, line
+        v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        v.sendto(heartbeat(2), ("127.0.0.1", base + 1))
+        assert mec.recvfrom(1000)[0] == heartbeat(2)
+        proc.send_signal(sig)
+        assert proc.wait(timeout=10) == 0
+        rest = proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        mec.close()
+    assert "Traceback" not in rest
+    stats = json.loads(out.read_text())
+    assert stats["final"] is True and stats["exit_signal"] == sig.name
+    assert stats["vehicles"]["2"]["up"]["delivered"] == 1 and stats["run"] == "cli"
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--vehicles", "0", "--mission", MISSION], "vehicles must be in 1..200"),
+        (["--per", "1.5", "--mission", MISSION], "--per"),
+        (["--mec", "nohostport", "--mission", MISSION], "--mec"),
+        (["--speedup", "-1", "--mission", MISSION], "--speedup"),
+        (["--role", "router", "--mission", MISSION], "--role"),
+        (["--per", "0"], "--mission is required"),
+        (["--mission", "/nonexistent/m.toml"], "mission file not found"),
+        (["--mission", MISSION, "--per", "0", "--stats-json", "/nonexistent/dir/s.json"], "does not exist"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(capsys, argv, needle):
+    try:
+        rc = main(argv)
+    except SystemExit as exc:  # argparse errors
+        rc = exc.code
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert needle in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_busy_port_is_one_line_exit_2(capsys):
+    base = free_udp_run(1)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", base))
+        rc = main(["--mission", MISSION, "--per", "0", "--vehicle-port-base", str(base),
+                   "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}"])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"cannot bind UDP 127.0.0.1:{base}" in err and len(err.strip().splitlines()) == 1
