@@ -69,7 +69,7 @@ def _fit(sizes: list[int], secs: list[float]):
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mission", default=str(builtin_mission("paper_plant")))
-    ap.add_argument("--runs", type=int, default=None, help="runs per measured configuration (default 30; quick 6)")
+    ap.add_argument("--runs", type=int, default=None, help="runs per measured configuration (default 50 = one sweep chunk; quick 10)")
     ap.add_argument("--sizes", type=_csv_ints, default=None, help="measured swarm sizes (default 10,40,100; quick 10,40)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="workers for the extrapolation")
     ap.add_argument("--reps", type=int, default=3, help="repetitions per measurement (median)")
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="a fast smoke run (fewer runs, sizes, reps)")
     a = ap.parse_args(argv)
-    runs = a.runs or (6 if a.quick else 30)
+    runs = a.runs or (10 if a.quick else 50)
     sizes = a.sizes or ([10, 40] if a.quick else [10, 40, 100])
     reps = 1 if a.quick else a.reps
     base_runs = a.baseline_runs or (1 if a.quick else 2)

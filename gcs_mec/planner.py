@@ -27,6 +27,26 @@ from uav_firmware_sim.brain.validation import free, trap
 
 log = logging.getLogger("gcs_mec.planner")
 
+_K_OPTS = 6  # uniform subdivisions tried per segment before the greedy fallback
+_NARROW_SHARE = float(__import__('os').environ.get('NS', '0.15'))
+_K_NEIGHBOURS = int(__import__('os').environ.get('KN', '20'))  # share of roadmap samples drawn from narrow-passage cells
+
+
+def _bridge_cells(occupied: np.ndarray, reach: int = 3) -> np.ndarray:
+    """Free cells between two obstacle cells at most ``reach`` away on opposite sides
+    (the bridge test of Hsu et al. 2003, exhaustive on the grid): doors and gaps."""
+    pad = np.pad(occupied, reach, constant_values=False)
+    h, w = occupied.shape
+    r = reach
+    core = ~occupied
+    mask = np.zeros_like(occupied)
+    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        for k in range(1, reach + 1):
+            a = pad[r + k * dy : r + k * dy + h, r + k * dx : r + k * dx + w]
+            b = pad[r - k * dy : r - k * dy + h, r - k * dx : r - k * dx + w]
+            mask |= core & a & b
+    return np.argwhere(mask)[:, ::-1].astype(np.int64)
+
 
 def _ompl():
     from ompl import base as ob, geometric as og, util as ou
@@ -45,6 +65,7 @@ class DetourPlanner:
         self.v_max_cells = float(v_max_cells)
         self.ompl_simplify = ompl_simplify
         self._cache: OrderedDict = OrderedDict()
+        self._goal_links: dict = {}
         self._cache_size = cache_size
         self.hits = 0
         self.misses = 0
@@ -78,10 +99,14 @@ class DetourPlanner:
 
         gen = np.random.Generator(np.random.PCG64(self.cfg.seed))
         cells = self._free_cells
+        narrow = _bridge_cells(g.occupied)
+        if len(narrow) == 0:
+            narrow = cells
 
         class _Sampler(ob.ValidStateSampler):
-            def sample(self, s):  # free cells uniformly; sub-cell jitter breaks k-NN distance ties
-                c = cells[gen.integers(len(cells))] + gen.uniform(-0.3, 0.3, 2)
+            def sample(self, s):  # free cells, 1/3 from narrow passages; jitter breaks k-NN ties
+                pool = narrow if gen.random() < _NARROW_SHARE else cells
+                c = pool[gen.integers(len(pool))] + gen.uniform(-0.3, 0.3, 2)
                 s[0], s[1] = float(c[0]), float(c[1])
                 return True
 
@@ -100,6 +125,7 @@ class DetourPlanner:
         si.setValidStateSamplerAllocator(alloc)
         si.setup()
         prm = og.PRM(si)
+        prm.setMaxNearestNeighbors(_K_NEIGHBOURS)
         pdef = ob.ProblemDefinition(si)
         prm.setProblemDefinition(pdef)
         prm.setup()
@@ -156,9 +182,15 @@ class DetourPlanner:
 
     def _links(self, cell: np.ndarray):
         """Visible milestones near ``cell``: (indices, costs)."""
-        d = np.linalg.norm((self.vertices - cell).astype(float), axis=1)
-        order = np.argsort(d, kind="stable")[: 4 * int(self.cfg.connect_k)]
+        diff = (self.vertices - cell).astype(float)
+        d = np.hypot(diff[:, 0], diff[:, 1])
+        m = min(2 * int(self.cfg.connect_k), len(d) - 1)
+        near = np.argpartition(d, m)[: m + 1] if m > 0 else np.arange(len(d))
+        order = near[np.lexsort((near, d[near]))]
         vis = ~trap(self.grid, np.broadcast_to(cell, (len(order), 2)), self.vertices[order])
+        if not vis.any() and len(order) < len(d):  # sparse area: look further
+            order = np.argsort(d, kind="stable")[: 16 * int(self.cfg.connect_k)]
+            vis = ~trap(self.grid, np.broadcast_to(cell, (len(order), 2)), self.vertices[order])
         idx = order[vis][: int(self.cfg.connect_k)]
         return idx, d[idx]
 
@@ -171,7 +203,12 @@ class DetourPlanner:
         if not bool(trap(self.grid, start, goal)):
             return self._finish([start, goal])
         si_, sc = self._links(start)
-        gi, gc = self._links(goal)
+        gkey = (int(goal[0]), int(goal[1]))
+        if gkey not in self._goal_links:
+            if len(self._goal_links) > self._cache_size:
+                self._goal_links.clear()
+            self._goal_links[gkey] = self._links(goal)
+        gi, gc = self._goal_links[gkey]
         if len(si_) == 0:
             return None
         if len(gi) > 0:
@@ -201,6 +238,9 @@ class DetourPlanner:
     def _finish(self, pts) -> np.ndarray | None:
         pts = [np.asarray(p, dtype=np.int64) for p in pts]
         pts = [p for i, p in enumerate(pts) if i == 0 or not np.array_equal(p, pts[i - 1])]
+        if len(pts) < 2:
+            return None
+        pts = self._prefix(pts)
         if self.cfg.simplify:
             pts = self._shortcut(pts)
         out = self._densify(pts)
@@ -208,44 +248,89 @@ class DetourPlanner:
             return None
         return out[: int(self.cfg.max_detour_waypoints)]
 
+    def _prefix(self, pts):
+        """Only the part of the path the agent can fly in ``max_detour_waypoints`` hops matters."""
+        budget = (int(self.cfg.max_detour_waypoints) + 2) * self.v_max_cells
+        arr = np.array(pts, dtype=float)
+        seg = np.hypot(*(arr[1:] - arr[:-1]).T)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        k = int(np.searchsorted(cum, budget)) + 1  # keep one vertex beyond the budget
+        return pts[: max(2, k + 1)]
+
     def _shortcut(self, pts):
         out = [pts[0]]
         i = 0
         while i < len(pts) - 1:
-            later = np.array(pts[i + 1 :])
+            if i + 2 >= len(pts):
+                out.append(pts[-1])
+                break
+            later = np.array(pts[i + 2 :])
             vis = ~trap(self.grid, np.broadcast_to(pts[i], later.shape), later)
-            j = i + 1 + int(np.flatnonzero(vis)[-1]) if vis.any() else i + 1
+            j = i + 2 + int(np.flatnonzero(vis)[-1]) if vis.any() else i + 1
             out.append(pts[j])
             i = j
         return out
 
     def _densify(self, pts) -> np.ndarray | None:
-        """Split every segment into hops <= v_max, each a valid straight move (greedy farthest)."""
+        """Split every segment into hops <= v_max, each a valid straight move.
+
+        Uniform subdivisions into k0..k0+5 pieces are checked for all segments in one
+        vectorised call; a segment where none is valid falls back to a greedy walk.
+        """
+        vmax = self.v_max_cells
+        arr = np.array(pts, dtype=np.int64)
+        a, b = arr[:-1], arr[1:]
+        seg = (b - a).astype(float)
+        k0 = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / vmax - 1e-9).astype(np.int64))
+        frm_all, to_all, owner = [], [], []
+        for s_i in range(len(a)):
+            for m in range(_K_OPTS):
+                k = int(k0[s_i]) + m
+                pts_k = np.rint(a[s_i] + seg[s_i][None, :] * (np.arange(1, k + 1)[:, None] / k)).astype(np.int64)
+                pts_k[-1] = b[s_i]
+                frm_all.append(np.concatenate([a[s_i][None, :], pts_k[:-1]]))
+                to_all.append(pts_k)
+                owner.append(np.full(k, s_i * _K_OPTS + m))
+        frm = np.concatenate(frm_all)
+        to = np.concatenate(to_all)
+        own = np.concatenate(owner)
+        st = to - frm
+        bad = trap(self.grid, frm, to) | (np.hypot(st[:, 0], st[:, 1]) > vmax + 1e-9)
+        bad_opt = np.zeros(len(a) * _K_OPTS, dtype=bool)
+        np.logical_or.at(bad_opt, own, bad)
+        hops = []
+        for s_i in range(len(a)):
+            good = np.flatnonzero(~bad_opt[s_i * _K_OPTS : (s_i + 1) * _K_OPTS])
+            if len(good):
+                hops.extend(to_all[s_i * _K_OPTS + int(good[0])])
+            else:
+                g = self._greedy(a[s_i], b[s_i])
+                if g is None:
+                    return None
+                hops.extend(g)
+        return np.array(hops, dtype=np.int64).reshape(-1, 2)
+
+    def _greedy(self, prev, nxt):
+        """Farthest valid hop <= v_max along the segment, repeatedly (rounding corner cases)."""
         vmax = self.v_max_cells
         hops = []
-        prev = pts[0]
-        for nxt in pts[1:]:
-            seg = (nxt - prev).astype(float)
-            n = max(2, int(np.ceil(2.0 * np.hypot(*seg))))
-            samples = np.rint(prev + seg[None, :] * (np.arange(1, n + 1)[:, None] / n)).astype(np.int64)
-            keep = np.ones(len(samples), dtype=bool)
-            keep[1:] = np.any(samples[1:] != samples[:-1], axis=1)
-            samples = samples[keep]
-            while not np.array_equal(prev, nxt):
-                step = samples - prev
-                near = np.hypot(step[:, 0], step[:, 1]) <= vmax + 1e-9
-                near &= np.any(step != 0, axis=1)
-                idx = np.flatnonzero(near)
-                if len(idx) == 0:
-                    return None
-                ok = ~trap(self.grid, np.broadcast_to(prev, (len(idx), 2)), samples[idx])
-                if not ok.any():
-                    return None
-                j = int(idx[np.flatnonzero(ok)[-1]])
-                prev = samples[j]
-                hops.append(prev)
-                samples = samples[j + 1 :]
-                if len(samples) == 0:
-                    break
-            prev = nxt if np.array_equal(prev, nxt) else prev
-        return np.array(hops, dtype=np.int64).reshape(-1, 2)
+        seg = (nxt - prev).astype(float)
+        n = max(2, int(np.ceil(2.0 * np.hypot(*seg))))
+        samples = np.rint(prev + seg[None, :] * (np.arange(1, n + 1)[:, None] / n)).astype(np.int64)
+        keep = np.ones(len(samples), dtype=bool)
+        keep[1:] = np.any(samples[1:] != samples[:-1], axis=1)
+        samples = samples[keep]
+        while not np.array_equal(prev, nxt) and len(samples):
+            step = samples - prev
+            near = (np.hypot(step[:, 0], step[:, 1]) <= vmax + 1e-9) & np.any(step != 0, axis=1)
+            idx = np.flatnonzero(near)
+            if len(idx) == 0:
+                return None
+            ok = ~trap(self.grid, np.broadcast_to(prev, (len(idx), 2)), samples[idx])
+            if not ok.any():
+                return None
+            j = int(idx[np.flatnonzero(ok)[-1]])
+            prev = samples[j]
+            hops.append(prev)
+            samples = samples[j + 1 :]
+        return hops if np.array_equal(prev, nxt) else None

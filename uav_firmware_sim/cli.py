@@ -49,6 +49,7 @@ def build_parser() -> OneLineParser:
     p.add_argument("--app", default=None, metavar="MODULE:FACTORY",
                    help="onboard app factory called with each vehicle (VehicleApp)")
     p.add_argument("--brain", action="store_true", help=f"shorthand for --app {BRAIN_APP}")
+    p.add_argument("--stats-json", default=None, metavar="FILE", help="write per-vehicle counters here at exit")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     try:
         from .signing import add_signing_arguments
@@ -92,10 +93,22 @@ def _check(args) -> None:
             raise UsageError("--connect/--connect-port-step: port range out of 1..65535")
 
 
+def _write_stats(path: str, host, totals: dict) -> None:
+    import json
+
+    data = {"totals": totals, "vehicles": {str(v.sysid): v.counters_summary() for v in host.vehicles}}
+    try:
+        with open(path, "w") as fh:
+            json.dump(data, fh, indent=1, sort_keys=True)
+    except OSError as exc:
+        log.error("cannot write %s: %s", path, exc)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     setup_logging(args.verbose)
+    log.setLevel(logging.DEBUG if args.verbose else logging.INFO)  # start/stop lines always shown
     try:
         _check(args)
         mission = load_mission_or_usage(args.mission)
@@ -127,13 +140,15 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
-    log.warning("%d vehicle(s) sysid %d..%d running (connect %s, gcs base %s, speedup %g)", args.count,
+    log.info("%d vehicle(s) sysid %d..%d running (connect %s, gcs base %s, speedup %g)", args.count,
                 args.sysid_base, args.sysid_base + args.count - 1, args.connect, args.gcs_port_base, args.speedup)
     try:
         host.run()
     finally:
         counters = host.counters()
+        if args.stats_json:
+            _write_stats(args.stats_json, host, counters)
         host.close()
-        log.warning("stopped; counters %s", {k: v for k, v in counters.items() if v})
+        log.info("stopped; counters %s", {k: v for k, v in counters.items() if v})
         logging.shutdown()
     return 0

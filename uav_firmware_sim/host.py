@@ -111,7 +111,11 @@ class VehicleHost:
         self._zenoh = None
         self._pubs: dict[int, Any] = {}
         if zenoh_connect or zenoh_listen:
-            self._open_zenoh(zenoh_connect, zenoh_listen)
+            try:
+                self._open_zenoh(zenoh_connect, zenoh_listen)
+            except Exception:
+                self.close()
+                raise
 
     def _gate(self, sysid: int):
         from . import signing as sg

@@ -298,7 +298,7 @@ class FrameGate:
 
     # -- decisions --------------------------------------------------------------
     def accept(self, msg: Any) -> Verdict:
-        """Classify one message decoded by an attached MAVLink object (counted, logged)."""
+        """Classify one decoded message (attached parser or not); counted, rejections logged."""
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             raw = bytes(getattr(msg, "data", b""))

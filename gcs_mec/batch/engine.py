@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -21,6 +20,7 @@ from gcs_mec.batch.modes import attempts_per_exchange, get_mode, mec_round, p2p_
 from gcs_mec.batch.rng import RunRngs, run_generator
 from gcs_mec.twin import init_twin, multilaterate
 from link_emulator.per_map import per_map
+from missions.loader import spawn_cells
 from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
 from uav_firmware_sim.brain.sensing import measure_distance_m, true_distance_m
 from uav_firmware_sim.brain.state import take
@@ -42,12 +42,7 @@ def _planner_for(mission):
 
 @lru_cache(maxsize=8)
 def _spawn_cells(mission) -> np.ndarray:
-    g = mission.grid
-    lo = g.cell_of(np.asarray(mission.config.spawn.min_m))
-    hi = g.cell_of(np.asarray(mission.config.spawn.max_m))
-    free = np.argwhere(~g.occupied)[:, ::-1].astype(np.int64)
-    inside = np.all((free >= lo) & (free <= hi), axis=1)
-    return free[inside]
+    return spawn_cells(mission.grid, mission.config.spawn.min_m, mission.config.spawn.max_m)
 
 
 def spawn(mission, n_agents: int, rng: np.random.Generator) -> np.ndarray:
@@ -206,4 +201,3 @@ def run_trace(mission, mode: str, n_agents: int, seed: int, run: int = 0, tau: i
 
 
 __all__ = ["ROW_FIELDS", "run_batch", "run_trace", "spawn"]
-_ = replace

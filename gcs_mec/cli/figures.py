@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     setup_logging(args.verbose)
-    from gcs_mec.figures import RunsTableError, make_all
+    from gcs_mec.figures import RunsTableError, load_runs
 
     d = Path(args.dir)
     if not d.is_dir():
@@ -40,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
         if bad:
             raise UsageError(f"--only: unknown figure(s) {', '.join(bad)} (choose from {', '.join(FIGURE_NAMES)})")
     try:
+        load_runs(d / "runs.csv")  # a bad table fails here, before matplotlib is loaded
+        from gcs_mec.figures.build import make_all
+
         rep = make_all(d, args.out, args.mission, snapshot_agents=args.snapshot_agents, seed=args.seed, figures=only)
     except (RunsTableError, MissionError) as exc:
         raise UsageError(str(exc)) from None

@@ -44,6 +44,7 @@ class GuidanceConfig:
     obstacle_twin: bool = True  # DT modes: trapped agents get detour missions
     altitude_m: float = 10.0
     setpoint_rate_hz: float = 4.0  # PX4 offboard needs > 2 Hz
+    position_interval_s: float = 0.1  # GLOBAL_POSITION_INT rate requested with SET_MESSAGE_INTERVAL
     arrive_tol_m: float | None = None  # default: 0.75 x grid resolution
     iteration_timeout_s: float = 20.0
     command_retry_s: float = 1.0
@@ -74,7 +75,8 @@ class ExternalAgent:
 
     def __init__(self, sysid: int, mission, params: BrainParams, rng: np.random.Generator,
                  send: Callable[[object], None], now: Callable[[], float], config: GuidanceConfig = GuidanceConfig(),
-                 planner=None, gbest_source: GbestSource | None = None, compid: int = 1) -> None:
+                 planner=None, gbest_source: GbestSource | None = None, compid: int = 1,
+                 on_detour: Callable[[int, int, list], None] | None = None) -> None:
         self.sysid, self.compid = int(sysid), int(compid)
         self.mission = mission
         self.origin = mission.config.geodetic_origin
@@ -86,6 +88,7 @@ class ExternalAgent:
         self.cfg = config
         self.planner = planner
         self.gbest_source = gbest_source
+        self.on_detour = on_detour  # (sysid, round, [(lat_deg, lon_deg, rel_alt_m)]) e.g. a WPL writer
         self.tol_m = config.arrive_tol_m if config.arrive_tol_m is not None else 0.75 * self.grid.resolution_m
         self.phase = "init"
         self.reason = ""
@@ -108,6 +111,7 @@ class ExternalAgent:
         self._arrived_s: float | None = None
         self._requested_s = -math.inf  # last time we asked for a mode change
         self._detour_last_seq = -1
+        self._detour_goal: np.ndarray | None = None
         self._streams_requested = False
 
     # ------------------------------------------------------------------ inputs
@@ -169,7 +173,8 @@ class ExternalAgent:
             return self._fail(f"no custom-mode table for MAV_AUTOPILOT {self.autopilot}")
         if not self._streams_requested:
             self._streams_requested = True
-            self.send(g.to_message_interval(self.sysid, self.compid, g.mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.25))
+            self.send(g.to_message_interval(self.sysid, self.compid, g.mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                             self.cfg.position_interval_s))
         if self.fix is None:
             return None
         handler = getattr(self, f"_phase_{self.phase}")
@@ -205,7 +210,8 @@ class ExternalAgent:
         elif not self.armed:
             self.send(g.to_arm(self.sysid, self.compid, True))
         elif self._tries % 3 == 1 or self.fix.up_m < 0.1:
-            self.send(g.to_takeoff(self.sysid, self.compid, self.cfg.altitude_m))
+            p7 = g.takeoff_param7_m(self.autopilot, self.cfg.altitude_m, self.fix)
+            self.send(g.to_takeoff(self.sysid, self.compid, p7))
 
     def _phase_engage(self, now: float) -> None:
         if self.target_cell is None:
@@ -251,13 +257,8 @@ class ExternalAgent:
         arrived = self._distance_to_target_m() <= self.tol_m
         if arrived and self._arrived_s is None:
             self._arrived_s = now
-        reading = self._reading(now)
-        timed_out = now - self._target_s > self.cfg.iteration_timeout_s
-        if reading is None and not timed_out:
-            return None
-        if reading is None:
-            return None  # no LEAK_D from this vehicle: keep holding (logged once per timeout)
-        return self._iterate(now, reading)
+        reading = self._reading(now)  # None: not there yet, or no fresh LEAK_D (hold; logged per timeout)
+        return None if reading is None else self._iterate(now, reading)
 
     # ------------------------------------------------------------------ the iteration
     def _reading(self, now: float) -> float | None:
@@ -308,7 +309,10 @@ class ExternalAgent:
             return False
         pts = g.detour_waypoints(self.origin, self.grid, path, self.cfg.altitude_m, self.autopilot)
         self._detour_last_seq = len(pts) - 1
-        self.uploader.start(self.sysid, pts, tag=np.asarray(path)[-1])
+        self._detour_goal = np.asarray(path, np.int64)[-1].copy()
+        self.uploader.start(self.sysid, pts, tag=self._detour_goal)
+        if self.on_detour is not None:
+            self.on_detour(self.sysid, self.round, pts)
         self._enter("detour", self.now())
         log.info("vehicle %d: uploading a %d-waypoint detour mission", self.sysid, len(path))
         return True
@@ -321,12 +325,15 @@ class ExternalAgent:
         self.detours_failed += 1
         log.warning("vehicle %d: detour upload failed (%s); continuing in guided", self.sysid, outcome.reason)
         if self.phase == "detour":
+            self._detour_goal = None  # never flown: hold where the vehicle is
             self._detour_finished(f"upload failed: {outcome.reason}")
 
     def _detour_finished(self, why: str) -> None:
         log.info("vehicle %d: detour over (%s)", self.sysid, why)
         self._detour_last_seq = -1
-        self.target_cell = self._cell()
+        # hold at the detour's end (the latest fix may lag the vehicle by a telemetry period)
+        self.target_cell = self._detour_goal if self._detour_goal is not None else self._cell()
+        self._detour_goal = None
         self._enter("engage", self.now())
 
     # ------------------------------------------------------------------ helpers

@@ -10,6 +10,8 @@ Each autopilot names and encodes them differently:
 - PX4 (MAV_AUTOPILOT_PX4 = 12): ``custom_mode = main << 16 | sub << 24``
   (OFFBOARD = main 6; AUTO = main 4 with sub READY 1, TAKEOFF 2, LOITER 3, MISSION 4,
   RTL 5, LAND 6). MAV_CMD_DO_SET_MODE: param1 = flag, param2 = main, param3 = sub.
+- MAV_AUTOPILOT_GENERIC (0): MAVSDK's autopilot server components (ActionServer)
+  report GENERIC but decode and report modes the PX4 way, so GENERIC uses the PX4 table.
 """
 
 from __future__ import annotations
@@ -102,8 +104,12 @@ def px4_main_sub(custom_mode: int) -> tuple[int, int]:
     return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
 
 
+_PX4_LIKE = (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_GENERIC)
+
+
 def supports(autopilot: int) -> bool:
-    return autopilot in (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4)
+    """True for autopilots with a custom-mode table (ArduPilot, PX4, generic/MAVSDK)."""
+    return autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA or autopilot in _PX4_LIKE
 
 
 def mode_request(autopilot: int, name: str, mav_type: int = 2) -> ModeRequest:
@@ -115,7 +121,7 @@ def mode_request(autopilot: int, name: str, mav_type: int = 2) -> ModeRequest:
             raise ModeError(autopilot, name, f"not an ArduPilot {ardupilot_family(mav_type)} mode")
         num = table[n]
         return ModeRequest(n, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, num, float(num), 0.0)
-    if autopilot == MAV_AUTOPILOT_PX4:
+    if autopilot in _PX4_LIKE:
         main_name, _, sub_name = n.partition(".")
         if main_name not in PX4_MAIN:
             raise ModeError(autopilot, name, "not a PX4 main mode")
@@ -135,7 +141,7 @@ def role_request(autopilot: int, role: str, mav_type: int = 2) -> ModeRequest:
         raise ModeError(autopilot, role, f"unknown role; expected one of {', '.join(ROLES)}")
     if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
         return mode_request(autopilot, _ARDU_ROLES[ardupilot_family(mav_type)][role], mav_type)
-    if autopilot == MAV_AUTOPILOT_PX4:
+    if autopilot in _PX4_LIKE:
         main, sub = _PX4_ROLES[role]
         return mode_request(autopilot, main + (f".{sub}" if sub else ""), mav_type)
     raise ModeError(autopilot, role, "no custom-mode table for this autopilot")
@@ -146,7 +152,7 @@ def mode_name(autopilot: int, custom_mode: int, mav_type: int = 2) -> str | None
     if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
         table = _ARDU_TABLES[ardupilot_family(mav_type)]
         return next((k for k, v in table.items() if v == int(custom_mode)), None)
-    if autopilot == MAV_AUTOPILOT_PX4:
+    if autopilot in _PX4_LIKE:
         main, sub = px4_main_sub(custom_mode)
         main_name = next((k for k, v in PX4_MAIN.items() if v == main), None)
         if main_name == "AUTO":
@@ -162,13 +168,14 @@ def in_role(autopilot: int, custom_mode: int, role: str, mav_type: int = 2) -> b
         want = role_request(autopilot, role, mav_type)
     except ModeError:
         return False
-    if autopilot == MAV_AUTOPILOT_PX4:
+    if autopilot in _PX4_LIKE:
         return px4_main_sub(custom_mode) == px4_main_sub(want.custom_mode)
     return int(custom_mode) == want.custom_mode
 
 
 __all__ = [
-    "ARDUPILOT_COPTER", "ARDUPILOT_PLANE", "ARDUPILOT_ROVER", "MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_AUTOPILOT_PX4",
+    "ARDUPILOT_COPTER", "ARDUPILOT_PLANE", "ARDUPILOT_ROVER", "MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_AUTOPILOT_GENERIC",
+    "MAV_AUTOPILOT_PX4",
     "PX4_AUTO_SUB", "PX4_MAIN", "ROLES", "ModeError", "ModeRequest", "ardupilot_family", "in_role", "mode_name",
     "mode_request", "px4_custom_mode", "px4_main_sub", "role_request", "supports",
 ]

@@ -56,7 +56,7 @@ class ExternalFleet:
 
     def __init__(self, mission, send: Callable[[int, object], object], now: Callable[[], float],
                  config: GuidanceConfig = GuidanceConfig(), planner=None, seed: int = 0,
-                 gbest_source: GbestSource | None = None, max_agents: int = 64) -> None:
+                 gbest_source: GbestSource | None = None, max_agents: int = 64, on_detour=None) -> None:
         self.mission = mission
         self.send = send
         self.now = now
@@ -66,6 +66,7 @@ class ExternalFleet:
         self.params = params_from_mission(mission)
         self.twin = SharedTwin(max_agents)
         self.gbest_source = gbest_source or (lambda report: self.twin.update(report, mission.grid))
+        self.on_detour = on_detour
         self.agents: dict[int, ExternalAgent] = {}
         self.ignored: dict[int, str] = {}
         self.reports: list[mm.StateReport] = []
@@ -83,17 +84,28 @@ class ExternalFleet:
         agent = ExternalAgent(sysid, self.mission, self.params, np.random.Generator(np.random.PCG64(ss)),
                               send=lambda m, s=sysid: self.send(s, m), now=self.now, config=self.config,
                               planner=self.planner, gbest_source=self.gbest_source,
-                              compid=msg.get_srcComponent())
+                              compid=msg.get_srcComponent(), on_detour=self.on_detour)
         self.agents[sysid] = agent
         log.info("external vehicle %d (%s) joined", sysid,
-                 {am.MAV_AUTOPILOT_PX4: "PX4", am.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}[msg.autopilot])
+                 {am.MAV_AUTOPILOT_PX4: "PX4", am.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}.get(msg.autopilot, "generic, PX4 modes"))
         return agent
 
     def on_message(self, msg) -> None:
-        """Feed one accepted frame (any vehicle; non-autopilots are ignored)."""
+        """Feed one accepted frame (any vehicle; non-autopilots and dialect vehicles are ignored)."""
+        if msg.get_type().startswith("SWARM_"):
+            self._dialect(msg.get_srcSystem())
+            return
         agent = self._agent_for(msg)
         if agent is not None:
             agent.on_message(msg)
+
+    def _dialect(self, sysid: int) -> None:
+        """A vehicle that speaks SWARM_*: it runs its own brain; never guide it as external."""
+        if sysid in self.ignored:
+            return
+        self.ignored[sysid] = "speaks the swarm_dt dialect (guided by the round coordinator)"
+        agent = self.agents.pop(sysid, None)
+        log.info("sysid %d %s%s", sysid, self.ignored[sysid], "; external guidance stopped" if agent else "")
 
     def poll(self) -> list[mm.StateReport]:
         """Advance every agent; returns the observations made (also kept in ``reports``)."""
@@ -109,6 +121,14 @@ class ExternalFleet:
                 out.append(rep)
         self.reports.extend(out)
         return out
+
+    def send_gbest(self, sysid: int, round_: int, gbest_m, gbest_d: float, estimate_m=None) -> bool:
+        """Coordinator guidance-plugin interface: the round's gbest for one external vehicle."""
+        agent = self.agents.get(sysid)
+        if agent is None:
+            return False
+        agent.set_gbest(self.mission.grid.cell_of(np.asarray(gbest_m, float)), gbest_d, True)
+        return True
 
     def statuses(self) -> dict[int, dict]:
         return {s: a.status().__dict__ for s, a in self.agents.items()}

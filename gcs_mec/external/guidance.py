@@ -43,15 +43,17 @@ class Fix:
     north_m: float
     up_m: float  # height above home / the origin's ground
     t_s: float  # receive time (caller's clock)
+    amsl_m: float = math.nan  # altitude above mean sea level, when the message has it
 
 
 # ------------------------------------------------------------------ telemetry -> domain
 
 
-def fix_from_global_int(origin, lat_e7, lon_e7, relative_alt_mm, t_s: float = math.nan) -> Fix:
+def fix_from_global_int(origin, lat_e7, lon_e7, relative_alt_mm, t_s: float = math.nan,
+                        alt_amsl_mm: float = math.nan) -> Fix:
     """GLOBAL_POSITION_INT fields -> :class:`Fix` around the mission origin."""
     e, n, _ = geodesy.geodetic_to_local(origin, np.asarray(lat_e7) / 1e7, np.asarray(lon_e7) / 1e7, origin.alt_m)
-    return Fix(float(e), float(n), float(relative_alt_mm) / 1000.0, t_s)
+    return Fix(float(e), float(n), float(relative_alt_mm) / 1000.0, t_s, float(alt_amsl_mm) / 1000.0)
 
 
 def fix_from_local_ned(x_north_m, y_east_m, z_down_m, t_s: float = math.nan) -> Fix:
@@ -65,7 +67,7 @@ def fix_from_mavlink(msg, origin, t_s: float, use_local_ned: bool = False) -> Fi
     if name == "GLOBAL_POSITION_INT":
         if msg.lat == 0 and msg.lon == 0:
             return None  # no GPS fix yet
-        return fix_from_global_int(origin, msg.lat, msg.lon, msg.relative_alt, t_s)
+        return fix_from_global_int(origin, msg.lat, msg.lon, msg.relative_alt, t_s, msg.alt)
     if name == "LOCAL_POSITION_NED" and use_local_ned:
         return fix_from_local_ned(msg.x, msg.y, msg.z, t_s)
     return None
@@ -174,8 +176,15 @@ def to_arm(target_system: int, target_component: int, arm: bool = True, confirma
                            confirmation=confirmation)
 
 
+def takeoff_param7_m(autopilot: int, altitude_m: float, fix: Fix | None) -> float:
+    """NAV_TAKEOFF param7: ArduPilot takes metres above home, PX4 (and MAVSDK) AMSL metres."""
+    if autopilot == am.MAV_AUTOPILOT_ARDUPILOTMEGA or fix is None or not math.isfinite(fix.amsl_m):
+        return float(altitude_m)
+    return float(fix.amsl_m - fix.up_m + altitude_m)
+
+
 def to_takeoff(target_system: int, target_component: int, altitude_m: float, confirmation: int = 0):
-    """MAV_CMD_NAV_TAKEOFF here, to ``altitude_m`` above home (param7)."""
+    """MAV_CMD_NAV_TAKEOFF here, to ``altitude_m`` (param7; see :func:`takeoff_param7_m`)."""
     return to_command_long(target_system, target_component, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan,
                            math.nan, math.nan, altitude_m, confirmation=confirmation)
 
@@ -187,8 +196,8 @@ def to_message_interval(target_system: int, target_component: int, msg_id: int, 
 
 
 __all__ = [
-    "Fix", "LEAK_NAME", "TYPE_MASK_POSITION", "cells_of", "detour_waypoints", "external_observe", "external_step", "fix_from_global_int",
-    "fix_from_local_ned", "fix_from_mavlink", "leak_reading_m", "setpoint_global", "setpoint_local_ned", "to_arm",
-    "to_command_long", "to_message_interval", "to_set_mode", "to_set_mode_legacy", "to_setpoint_global_int",
-    "to_setpoint_local_ned", "to_takeoff",
+    "Fix", "LEAK_NAME", "TYPE_MASK_POSITION", "cells_of", "detour_waypoints", "external_observe", "external_step",
+    "fix_from_global_int", "fix_from_local_ned", "fix_from_mavlink", "leak_reading_m", "setpoint_global",
+    "setpoint_local_ned", "takeoff_param7_m", "to_arm", "to_command_long", "to_message_interval", "to_set_mode",
+    "to_set_mode_legacy", "to_setpoint_global_int", "to_setpoint_local_ned", "to_takeoff",
 ]

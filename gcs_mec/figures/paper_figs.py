@@ -64,17 +64,23 @@ def _violins(ax, groups: list[tuple[float, np.ndarray, str]], width: float, log_
             q1, q3 = np.percentile(d, [25, 75])
             ax.vlines(x, q1, q3, color="k", lw=1.6, zorder=3)
         med = float(np.median(d))
-        ax.hlines(med, x - width * 0.32, x + width * 0.32, color="k" if d.size >= 2 else col, lw=1.0, zorder=4)
-        ax.scatter([x], [med], s=5, color="white", zorder=5, linewidths=0)
+        if d.size >= 2:
+            ax.hlines(med, x - width * 0.32, x + width * 0.32, color="k", lw=1.0, zorder=4)
+            ax.scatter([x], [med], s=5, color="white", zorder=5, linewidths=0)
+        else:
+            ax.scatter([x], [med], s=14, marker="D", color=col, edgecolors="k", linewidths=0.5, zorder=5)
 
 
 def _grouped_violins(ax, runs, modes: Sequence[str], ns: list[int], column: str) -> None:
     k = len(modes)
     width = 0.8 / k
-    groups = []
+    groups, counts = [], []
     for i, n in enumerate(ns):
         for j, m in enumerate(modes):
-            groups.append((i + (j - (k - 1) / 2) * width, stats.values(runs, m, n, column, converged_only=True), colour(m)))
+            x = i + (j - (k - 1) / 2) * width
+            groups.append((x, stats.values(runs, m, n, column, converged_only=True), colour(m)))
+            total = int(((runs["mode"] == m) & (runs["n_agents"] == n) & (runs["tau"] == 0)).sum())
+            counts.append((x, int(groups[-1][1].size), total, colour(m)))
     alld = np.concatenate([g[1] for g in groups if g[1].size] or [np.zeros(0)])
     pos = alld[alld > 0]
     log_y = bool(pos.size and pos.max() / max(pos.min(), 1e-9) > LOG_SPAN and (alld > 0).all())
@@ -84,6 +90,11 @@ def _grouped_violins(ax, runs, modes: Sequence[str], ns: list[int], column: str)
         pad = 0.06 * (hi - lo)
         ax.set_ylim(lo - pad, hi + pad)
         _log_axis(ax, lo - pad, hi + pad)
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo - 0.09 * (hi - lo), hi)
+    for x, c, tot, col in counts:  # converged / all runs under each violin
+        ax.text(x, 0.012, f"{c}/{tot}" if tot else "", transform=ax.get_xaxis_transform(), ha="center", va="bottom",
+                fontsize=4.8 if len(counts) > 12 else 5.5, color=col if c else "0.45")
     ax.set_xticks(range(len(ns)), [str(n) for n in ns])
     ax.set_xlim(-0.6, len(ns) - 0.4)
     ax.set_xlabel("Swarm size [agents]")
@@ -121,9 +132,10 @@ def fig_moves(runs: Any, out_base: Path, modes: Sequence[str] = COMPARE_MODES) -
         fig, ax = plt.subplots(figsize=(DOUBLE_IN, 2.5), layout="constrained")
         _grouped_violins(ax, runs, modes, ns, "moves")
         ax.set_ylabel("Total moves to 90 % convergence")
-        ax.legend(handles=_mode_legend(modes), loc="upper left", ncol=len(modes))
-        ax.set_title(f"Converged runs only; {_runs_note(runs, modes, ns)}; bar: median, thick line: IQR",
-                     fontsize=7, loc="right", color="0.3")
+        leg = fig.legend(handles=_mode_legend(modes), loc="outside upper center", ncol=len(modes),
+                         title="Converged runs only (converged/all runs under each violin); bar: median, thick line: IQR",
+                         title_fontsize=6.5)
+        leg.get_title().set_color("0.3")
         return save(fig, out_base)
 
 
@@ -144,8 +156,10 @@ def fig_traffic(runs: Any, out_base: Path, modes: Sequence[str] = COMPARE_MODES)
             for a in axes:
                 a.set_ylim(lo, hi)
                 _log_axis(a, lo, hi)
-        fig.legend(handles=_mode_legend(modes), loc="outside upper center", ncol=len(modes))
-        axes[1].set_title(f"converged runs only; {_runs_note(runs, modes, ns)}", loc="right", fontsize=6.5, color="0.3")
+        leg = fig.legend(handles=_mode_legend(modes), loc="outside upper center", ncol=len(modes),
+                         title="Converged runs only (converged/all runs under each violin); bar: median, thick line: IQR",
+                         title_fontsize=6.5)
+        leg.get_title().set_color("0.3")
         return save(fig, out_base)
 
 
@@ -169,8 +183,8 @@ def fig_random_walk(runs: Any, out_base: Path, modes: Sequence[str] = RW_MODES, 
             x = np.arange(len(ns)) + (j - (k - 1) / 2) * width
             ax.bar(x, ratio, width * 0.95, color=colour(m), alpha=0.8, label=f"{label(m)}: uplink / {label(ref)}")
             for xi, r in zip(x, ratio):
-                if np.isfinite(r):
-                    ax.text(xi, r, f"{r:.1f}", ha="center", va="bottom", fontsize=5.5)
+                ax.text(xi, r if np.isfinite(r) else 0.0, f"{r:.1f}" if np.isfinite(r) else "n/a", ha="center",
+                        va="bottom", fontsize=5.5, color="k" if np.isfinite(r) else "0.45")
         for m, mk in zip(list(modes) + [ref], ("o", "s", "^")):
             rate = 100 * np.array([stats.conv_rate(runs, m, n) for n in ns])
             ax2.plot(np.arange(len(ns)), rate, marker=mk, color=colour(m), mec="k", mew=0.4, lw=1.1,
@@ -188,8 +202,8 @@ def fig_random_walk(runs: Any, out_base: Path, modes: Sequence[str] = RW_MODES, 
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
         fig.legend(h1 + h2, l1 + l2, loc="outside upper center", ncol=3, fontsize=6.5)
-        ax.set_title(f"Bars: median uplink over all runs / median uplink of converged {label(ref)} runs "
-                     f"(dashed: 1x); {_runs_note(runs, list(modes) + [ref], ns)}", loc="right", fontsize=6.5, color="0.3")
+        ax.set_title(f"Bars: median uplink (all runs) / {label(ref)} median uplink (converged runs); "
+                     f"n/a: no converged {label(ref)} run", loc="right", fontsize=6.5, color="0.3")
         return save(fig, out_base)
 
 
@@ -205,15 +219,23 @@ def fig_delay(runs: Any, out_base: Path, mode: str = "dt1") -> list[Path]:
     width = 0.8 / k
     with paper_style():
         fig, ax = plt.subplots(figsize=(0.75 * DOUBLE_IN, 2.4), layout="constrained")
+        t_max = max(max(ts), 1)
         for j, t in enumerate(ts):
-            means, errs = [], []
+            means, errs, cnt = [], [], []
             for n in ns:
                 v = stats.values(runs, mode, n, "moves", tau=t, converged_only=True)
                 means.append(v.mean() if v.size else np.nan)
                 errs.append(1.96 * v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else 0.0)
+                cnt.append((v.size, int(((runs["mode"] == mode) & (runs["n_agents"] == n) & (runs["tau"] == t)).sum())))
             x = np.arange(len(ns)) + (j - (k - 1) / 2) * width
-            ax.bar(x, means, width * 0.92, yerr=errs, color=cmap(j / max(k - 1, 1) * 0.9), label=f"τ = {t}",
+            rgba = cmap(0.9 * t / t_max)
+            txt = "k" if 0.299 * rgba[0] + 0.587 * rgba[1] + 0.114 * rgba[2] > 0.55 else "white"
+            ax.bar(x, means, width * 0.92, yerr=errs, color=rgba, label=f"τ = {t}",
                    error_kw={"elinewidth": 0.5, "capsize": 1.0, "capthick": 0.5})
+            if len(ns) * k <= 40:
+                for xi, (c_, tot) in zip(x, cnt):
+                    ax.text(xi, 0.01, f"{c_}/{tot}" if tot else "", transform=ax.get_xaxis_transform(), ha="center",
+                            va="bottom", fontsize=4.5, rotation=90, color=txt if c_ else "0.45")
         ax.set_xticks(range(len(ns)), [str(n) for n in ns])
         ax.set_xlim(-0.6, len(ns) - 0.4)
         ax.set_xlabel("Swarm size [agents]")
@@ -221,6 +243,7 @@ def fig_delay(runs: Any, out_base: Path, mode: str = "dt1") -> list[Path]:
         ax.grid(axis="x", visible=False)
         fig.legend(*ax.get_legend_handles_labels(), title="DT synchronisation delay [iterations]", ncol=min(k, 6),
                    loc="outside upper center", fontsize=6.5, title_fontsize=7)
-        ax.set_title(f"{label(mode)}, converged runs only; error bars: 95 % CI of the mean",
+        counted = " (converged/all in each bar)" if len(ns) * k <= 40 else ""
+        ax.set_title(f"{label(mode)}, converged runs only{counted}; error bars: 95 % CI of the mean",
                      fontsize=6.5, loc="right", color="0.3")
         return save(fig, out_base)

@@ -114,9 +114,12 @@ def load_runs(path: str | Path) -> Columns:
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
         raise RunsTableError(f"{path}: missing column(s) {', '.join(missing)}")
-    for i, r in enumerate(rows):
-        if None in r or any(v is None for v in r.values()):
-            raise RunsTableError(f"{path}: row {i + 2} has the wrong number of fields")
+    bad = [i for i, r in enumerate(rows) if None in r or any(v is None for v in r.values())]
+    if bad == [len(rows) - 1]:  # a torn last line of an interrupted sweep
+        log.warning("%s: ignoring the incomplete last line %d", path, len(rows) + 1)
+        rows = rows[:-1]
+    elif bad:
+        raise RunsTableError(f"{path}: row {bad[0] + 2} has the wrong number of fields")
     raw = {h: [r[k] for r in rows] for k, h in zip(reader.fieldnames, header)}
     cols = {k: _convert(k, v, str(path)) for k, v in raw.items()}
     log.info("read %d runs from %s", len(rows), path)

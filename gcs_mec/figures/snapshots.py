@@ -78,11 +78,9 @@ def fig_snapshots(trace: Mapping, grid, per: np.ndarray | None, leak_cell, out_b
             Line2D([], [], ls="", marker="*", ms=7, mfc="#00e0ff", mec="k", mew=0.5, label="gbest (MEC twin)"),
             Line2D([], [], ls="", marker="x", ms=6, mec="red", mew=1.6, label="leak source"),
             Line2D([], [], ls="", marker="s", ms=5, mfc="#3a3a3a", mec="#3a3a3a", label="obstacle"),
-            Line2D([], [], ls="", label="(%) = share of agents converged"),
+            Line2D([], [], ls="", label=(f"{title}; " if title else "") + "(%) = agents converged"),
         ]
         fig.legend(handles=handles, loc="outside lower center", ncol=5)
-        if title:
-            fig.text(0.0, 0.0, title, fontsize=6.5, color="0.3", ha="left", va="bottom")
         return save(fig, out_base)
 
 

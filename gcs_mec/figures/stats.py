@@ -22,6 +22,7 @@ RW_RATIO_BAND = (RW_RATIO_PAPER / 2, RW_RATIO_PAPER * 2)  # "about 11x": within 
 RW_CONV_MAX = 0.20
 TAU_SMALL_PCT = 10.0  # "only a little": |median change| <= 10 % holds, <= 25 % partly
 TAU_PARTLY_PCT = 25.0
+_CENSOR_NOTE = "'<': P2P never converged at that size; its all-runs median (to max_iterations) is used, a lower bound"
 SUMMARY_METRICS = ("iterations", "moves", "ul_tx", "dl_tx", "estimate_error_m")
 
 
@@ -122,44 +123,71 @@ def _verdict(flags: list[bool]) -> str:
     return PARTLY if any(flags) else FAILS
 
 
-def _ratios(c: Columns, num_mode: str, den_mode: str, column: str, ns: list[int]) -> dict[int, float]:
+def _ratios(c: Columns, num_mode: str, den_mode: str, column: str, ns: list[int],
+            censor_den: bool = False) -> dict[int, tuple[float, bool]]:
+    """Per size: (median num / median den, censored) over converged runs.
+
+    With ``censor_den``, a size where ``den_mode`` never converged uses its median over all
+    runs (they ran to max_iterations: a lower bound of its value at convergence), so the
+    ratio is an upper bound (``censored`` True).
+    """
     out = {}
     for n in ns:
         a, b = median_of(c, num_mode, n, column), median_of(c, den_mode, n, column)
+        cens = False
+        if censor_den and not np.isfinite(b) and values(c, den_mode, n, column).size:
+            b, cens = median_iqr(values(c, den_mode, n, column))[0], True
         if np.isfinite(a) and np.isfinite(b) and b > 0:
-            out[n] = a / b
+            out[n] = (a / b, cens)
     return out
 
 
-def _fmt_range(r: dict[int, float], unit: str = "x") -> str:
+def _fmt_range(r: dict[int, tuple[float, bool] | float], unit: str = "x") -> str:
     if not r:
         return "no data"
-    v = np.array(list(r.values()))
-    lo, hi = float(v.min()), float(v.max())
-    span = f"{lo:.2f}{unit}" if np.isclose(lo, hi) else f"{lo:.2f}-{hi:.2f}{unit}"
-    return f"{span} over n={','.join(str(k) for k in r)}"
+    r = {k: (v if isinstance(v, tuple) else (v, False)) for k, v in r.items()}
+    parts = []
+    for cens in (False, True):
+        sub = {k: v for k, (v, c) in r.items() if c == cens}
+        if not sub:
+            continue
+        v = np.array(list(sub.values()))
+        lo, hi = float(v.min()), float(v.max())
+        pre = "<" if cens else ""
+        span = f"{pre}{lo:.2f}{unit}" if np.isclose(lo, hi) else f"{pre}{lo:.2f}-{pre}{hi:.2f}{unit}"
+        parts.append(f"{span} over n={','.join(str(k) for k in sub)}")
+    return " and ".join(parts)
+
+
+def _flags(r: dict[int, tuple[float, bool]], ok) -> list[bool]:
+    return [bool(ok(v)) for v, _ in r.values()]
 
 
 def claim_moves(c: Columns) -> Claim:
     ns = sizes(c, ("dt1", "dt2", "p2p"))
     parts, flags = [], []
     for dt in ("dt1", "dt2"):
-        r = _ratios(c, dt, "p2p", "moves", ns)
-        flags += [v < 1 for v in r.values()]
+        r = _ratios(c, dt, "p2p", "moves", ns, censor_den=True)
+        flags += _flags(r, lambda v: v < 1)
         parts.append(f"{dt}/p2p median moves {_fmt_range(r)}")
+    if any(cens for dt in ("dt1", "dt2") for _, cens in _ratios(c, dt, "p2p", "moves", ns, True).values()):
+        parts.append(_CENSOR_NOTE)
     return Claim("moves", "DT needs fewer moves than P2P to reach 90 % convergence (Fig. 4)",
                  "; ".join(parts), _verdict(flags))
 
 
 def claim_traffic(c: Columns) -> Claim:
     ns = sizes(c, ("dt1", "dt2", "p2p"))
-    parts, strict, below = [], [], []
+    parts, strict, below, cens = [], [], [], False
     for dt in ("dt1", "dt2"):
         for col, name in (("ul_tx", "UL"), ("dl_tx", "DL")):
-            r = _ratios(c, dt, "p2p", col, ns)
-            strict += [v <= FAR_BELOW for v in r.values()]
-            below += [v < 1 for v in r.values()]
+            r = _ratios(c, dt, "p2p", col, ns, censor_den=True)
+            strict += _flags(r, lambda v: v <= FAR_BELOW)
+            below += _flags(r, lambda v: v < 1)
             parts.append(f"{dt}/p2p {name} {_fmt_range(r)}")
+            cens = cens or any(cz for _, cz in r.values())
+    if cens:
+        parts.append(_CENSOR_NOTE)
     verdict = _verdict(strict)
     if verdict == FAILS and any(below):
         verdict = PARTLY
@@ -175,8 +203,8 @@ def claim_dl_below_ul(c: Columns) -> Claim:
         for n in ns:
             ul, dl = median_of(c, dt, n, "ul_tx"), median_of(c, dt, n, "dl_tx")
             if np.isfinite(ul) and np.isfinite(dl) and ul > 0:
-                r[n] = dl / ul
-        flags += [v < 1 for v in r.values()]
+                r[n] = (dl / ul, False)
+        flags += _flags(r, lambda v: v < 1)
         parts.append(f"{dt} DL/UL {_fmt_range(r)}")
     return Claim("dl_below_ul", "In DT modes the downlink count is below the uplink count (Fig. 5)",
                  "; ".join(parts), _verdict(flags))
@@ -186,7 +214,7 @@ def claim_dt2_vs_dt1(c: Columns) -> Claim:
     ns = sizes(c, ("dt1", "dt2"))
     ul = _ratios(c, "dt2", "dt1", "ul_tx", ns)
     dl = _ratios(c, "dt2", "dt1", "dl_tx", ns)
-    flags = [v > 1 for v in ul.values()] + [v < 1 for v in dl.values()]
+    flags = _flags(ul, lambda v: v > 1) + _flags(dl, lambda v: v < 1)
     return Claim("dt2_vs_dt1", "DT2 uplink above DT1 uplink while DT2 downlink below DT1 downlink (Fig. 5)",
                  f"dt2/dt1 UL {_fmt_range(ul)}; dt2/dt1 DL {_fmt_range(dl)}", _verdict(flags))
 
@@ -228,13 +256,13 @@ def tau_changes(c: Columns) -> dict[tuple[int, int], float]:
 
 def claim_delay(c: Columns) -> Claim:
     statement = (f"A DT sync delay tau up to 5 changes DT1's moves only a little (Fig. 7; 'a little' = "
-                 f"|median change| <= {TAU_SMALL_PCT:g} %, partly <= {TAU_PARTLY_PCT:g} %)")
+                 f"abs. median change <= {TAU_SMALL_PCT:g} %, partly <= {TAU_PARTLY_PCT:g} %)")
     ch = tau_changes(c)
     if not ch:
         return Claim("delay", statement, "no dt1 runs with tau > 0", NO_DATA)
     (n_w, t_w), worst = max(ch.items(), key=lambda kv: abs(kv[1]))
     mean_abs = float(np.mean(np.abs(list(ch.values()))))
-    measured = (f"median dt1 moves change vs tau=0: mean |change| {mean_abs:.1f} %, "
+    measured = (f"median dt1 moves change vs tau=0: mean abs. change {mean_abs:.1f} %, "
                 f"largest {worst:+.1f} % (n={n_w}, tau={t_w}); taus {','.join(map(str, sorted({t for _, t in ch})))}")
     a = abs(worst)
     verdict = HOLDS if a <= TAU_SMALL_PCT else PARTLY if a <= TAU_PARTLY_PCT else FAILS

@@ -22,6 +22,7 @@ MODE_COLOURS = {  # colour-blind safe (Okabe-Ito)
 }
 MODE_LABELS = {"dt1": "DT mode 1", "dt2": "DT mode 2", "p2p": "P2P", "rw1": "Random walk 1", "rw2": "Random walk 2"}
 TAU_CMAP = "viridis"
+DPI = 300  # PNG resolution (the PDF is vector)
 
 RC = {
     "font.size": 8,
@@ -62,14 +63,15 @@ def paper_style():
         yield
 
 
-def save(fig, out_base: Path, dpi: int = 300) -> list[Path]:
+def save(fig, out_base: Path, dpi: int | None = None) -> list[Path]:
     """Write ``out_base``.png and .pdf; close the figure; return the paths."""
+    dpi = DPI if dpi is None else dpi
     out_base = Path(out_base)
     out_base.parent.mkdir(parents=True, exist_ok=True)
     paths = []
     for ext in ("png", "pdf"):
         p = out_base.with_suffix(f".{ext}")
-        fig.savefig(p, dpi=dpi, bbox_inches="tight", pad_inches=0.02)
+        fig.savefig(p, dpi=dpi)  # exact column width: constrained layout, no tight bbox
         paths.append(p)
     plt.close(fig)
     return paths

@@ -83,6 +83,8 @@ class RunTotals:
     detours_planned: int = 0
     detour_failures: int = 0
     assist_requests: int = 0
+    peer_tx: int = 0
+    peer_ok: int = 0
     moves: int = 0
     moves_reported: int = 0
     msgs_by_type: Counter = field(default_factory=Counter)
@@ -142,7 +144,10 @@ class Coordinator:
         self.history: list[dict] = []
         self.ready_s = math.nan
         self._modes: dict[int, int] = {}
-        self._tick_every = 0.0
+        self._t_first: float | None = None
+        self._early: dict[int, dict] = {}
+        self.drops_by: Counter = Counter()
+        self._next_hb = 0.0
 
     # ------------------------------------------------------------------ plumbing
     def _pump(self, timeout_wall_s: float) -> None:
@@ -198,22 +203,32 @@ class Coordinator:
             direction = rec.get("dir")
             t.datagrams += 1
             t.msgs_by_type[name] += 1
-            t.drops += not ok
-            if name == "SWARM_STATE" and direction in ("up", "peer"):
-                t.ul_tx += 1
-                t.ul_ok += ok
-                if direction == "peer":  # p2p: the receiver's leg is the downlink
-                    t.dl_tx += 1
-                    t.dl_ok += ok
-            elif name == "SWARM_GBEST" and direction == "down":
-                t.dl_tx += 1
-                t.dl_ok += ok
+            if not ok:
+                t.drops += 1
+                self.drops_by[(direction, name)] += 1
+            if direction == "peer" and name == "SWARM_STATE":
+                t.peer_tx += 1
+                t.peer_ok += ok
             if self.recorder is not None:
                 sysid = rec.get("sysid")
                 xy = None
                 if not ok and sysid in self.truth_cell:
                     xy = self.grid.center_m(np.asarray(self.truth_cell[sysid]))
                 self.recorder.add_packet(rec, max(self.round, 0), xy)
+        self._update_counts()
+
+    def _update_counts(self) -> None:
+        """UL/DL counters (docs/sitl.md): MEC-side frames + the emulator's drop records."""
+        t = self.totals
+        st = self.endpoint.stats
+        if self.mode.mec:
+            t.ul_ok = st.rx_by_type.get("SWARM_STATE", 0)
+            t.ul_tx = t.ul_ok + self.drops_by[("up", "SWARM_STATE")]
+            t.dl_tx = st.tx_by_type.get("SWARM_GBEST", 0)
+            t.dl_ok = t.dl_tx - self.drops_by[("down", "SWARM_GBEST")]
+        else:  # p2p: one UL (sender leg) and one DL (receiver leg) per peer frame
+            t.ul_tx = t.dl_tx = t.peer_tx
+            t.ul_ok = t.dl_ok = t.peer_ok
 
     # ------------------------------------------------------------------ start-up
     def wait_ready(self, stop: threading.Event) -> bool:
@@ -224,7 +239,7 @@ class Coordinator:
             if time.monotonic() >= next_hb:
                 for rec in self.registry.alive():
                     self.endpoint.send(rec.sysid, m.to_heartbeat())
-                next_hb = time.monotonic() + 0.5
+                next_hb = time.monotonic() + 1.0
             self._pump(0.02)
             ready = [s for s in self.cfg.sysids if self._modes.get(s) == OFFBOARD_MAIN]
             if len(ready) == self.n:
@@ -238,14 +253,25 @@ class Coordinator:
         """One coordination round; returns the evaluator's converged share after it."""
         T = self.cfg.iteration_s
         self.round = k
-        self.t_round0 = self.clock.sim_s()
+        if self._t_first is None:
+            self._t_first = self.clock.sim_s() - k * T
+        # absolute schedule: round k starts at t_first + k T (an overrun only delays this round)
+        self.t_round0 = max(self._t_first + k * T, self.clock.sim_s() - 0.5 * T)
+        while self.clock.sim_s() < self.t_round0:
+            self._pump(min((self.t_round0 - self.clock.sim_s()) / self.clock.speedup, 0.01))
         self.reports = {}
         self.assists = {}
         self.closed = False
+        early = self._early.pop(k, {})
+        for r in [r for r in self._early if r < k]:
+            del self._early[r]
         tick = m.to_round_tick(k * T, self.clock.wall_s())
         for rec in self.registry.alive(SWARM):
             self.endpoint.send(rec.sysid, tick)
-        if k % max(1, int(round(1.0 / T))) == 0:  # GCS heartbeat once per sim second
+        for rep in early.values():
+            self._on_state(rep)
+        if time.monotonic() >= self._next_hb:  # GCS heartbeat, 1 Hz wall
+            self._next_hb = time.monotonic() + 1.0
             for rec in self.registry.alive():
                 self.endpoint.send(rec.sysid, m.to_heartbeat())
         t_close = self.t_round0 + self.cfg.collect_frac * T
@@ -278,8 +304,20 @@ class Coordinator:
     def _on_state(self, rep: m.StateReport) -> None:
         if rep.target != m.MEC_SYSID or rep.sysid not in self.index:
             return
-        if rep.round != self.round:
+        if rep.round > self.round:  # the vehicle's round started before ours: keep it for that round
+            self._early.setdefault(rep.round, {})[rep.sysid] = rep
+            self.totals.msgs_by_type["early_SWARM_STATE"] += 1
+            return
+        if rep.round == self.round - 1 and self.mode.mec and self.gbest_cell is not None:
+            # one round late (vehicle or MEC delayed): answer with the best-so-far, no twin sync
             self.totals.msgs_by_type["late_SWARM_STATE"] += 1
+            if rep.converged:
+                self.located.add(rep.sysid)
+            self._send_gbest([rep.sysid], round_=rep.round)
+            return
+        if rep.round < self.round:
+            self.totals.msgs_by_type["stale_SWARM_STATE"] += 1
+            log.debug("late SWARM_STATE from %d for round %d in round %d", rep.sysid, rep.round, self.round)
             return
         self.reported_cell[rep.sysid] = tuple(self.grid.cell_of(np.array([rep.x_m, rep.y_m])).tolist())
         if rep.converged:
@@ -317,15 +355,16 @@ class Coordinator:
         est, _ = multilaterate(self.grid.center_m(p), np.where(valid, dd, np.nan))
         self.estimate_m = np.asarray(est, dtype=float)
 
-    def _send_gbest(self, sysids) -> None:
+    def _send_gbest(self, sysids, round_: int | None = None) -> None:
         if self.gbest_cell is None:
             return
+        round_ = self.round if round_ is None else round_
         g_m = self.grid.center_m(self.gbest_cell)
         for s in sysids:
             rec = self.registry.get(s)
             guide = self.guidance.get(rec.kind) if rec is not None else None
             if guide is not None:
-                guide.send_gbest(s, self.round, g_m, self.gbest_d, self.estimate_m)
+                guide.send_gbest(s, round_, g_m, self.gbest_d, self.estimate_m)
 
     def _close(self) -> None:
         self.closed = True
@@ -400,6 +439,7 @@ class Coordinator:
         dist = np.hypot(*(self.grid.center_m(cells) - leak).T) if len(pos_a) else np.zeros(0)
         conv = dist <= self.cfg.radius_m
         self.share = float(conv.sum()) / self.n
+        self._update_counts()
         t = self.totals
         status = {"round": k, "share": self.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
                   "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,

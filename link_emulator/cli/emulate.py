@@ -64,6 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--stats-json", metavar="FILE", help="write the final stats JSON here on exit")
     a("--stats-period", type=_positive_float, default=1.0, metavar="S", help="seconds between swarm/<run>/link/stats records (default 1)")
     a("--no-packet-log", action="store_true", help="do not publish one record per datagram on swarm/<run>/link/packets")
+    a("--release-spin-ms", type=float, default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
     a("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -85,6 +86,7 @@ def build_config(args: argparse.Namespace):
             seed=args.seed, speedup=args.speedup, per_override=args.per,
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
+            spin_s=args.release_spin_ms / 1000.0,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None

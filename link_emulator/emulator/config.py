@@ -40,7 +40,7 @@ class EmulatorConfig:
     vehicle_port_base: int = 14600  # 0: ephemeral ports (library/tests only)
     mec_host: str = "127.0.0.1"
     mec_port: int = 14550
-    mec_bind_host: str = "127.0.0.1"
+    mec_bind_host: str | None = None  # None: 127.0.0.1 for a loopback MEC, else 0.0.0.0
     role: Role = Role.BOTH
     zenoh_listen: tuple[str, ...] | None = None  # None: role default
     zenoh_connect: tuple[str, ...] | None = None
@@ -52,7 +52,7 @@ class EmulatorConfig:
     unknown_truth: UnknownTruth = UnknownTruth.BS_CELL
     stats_period_s: float = 1.0
     publish_packets: bool = True
-    spin_s: float = 0.0015  # scheduler busy-waits the last spin_s before a release
+    spin_s: float = 0.0002  # scheduler yields in a loop for the last spin_s before a release
 
     def __post_init__(self) -> None:
         problems = []
@@ -71,6 +71,10 @@ class EmulatorConfig:
             problems.append(f"per must be in [0, 1], got {self.per_override}")
         if not self.run_id or any(c in self.run_id for c in "/*$?#"):
             problems.append(f"run id {self.run_id!r} must be a non-empty key chunk without / * $ ? #")
+        if not 0.0 <= self.spin_s <= 0.01:
+            problems.append(f"release spin must be in 0..10 ms, got {self.spin_s * 1e3:g} ms")
+        if not self.stats_period_s > 0:
+            problems.append(f"stats period must be positive, got {self.stats_period_s}")
         if problems:
             raise ValueError("; ".join(problems))
 

@@ -130,6 +130,7 @@ class BaseStationEdge:
         self.fate, self.truth, self.latency, self.inspector = fate, truth, latency, inspector
         self.sysids = frozenset(config.sysids)
         self.mec_addr = _resolve(config.mec_host, config.mec_port)
+        bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
         self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
         self.reactor = UdpReactor(name="bs-edge-udp")
         self._lock = threading.Lock()
@@ -138,7 +139,7 @@ class BaseStationEdge:
         self.sockets: dict[int, socket.socket] = {}
         try:
             for sysid in config.sysids:
-                self.sockets[sysid] = bind_udp(config.mec_bind_host, 0)
+                self.sockets[sysid] = bind_udp(bind_host, 0)
         except OSError:
             for sock in self.sockets.values():
                 sock.close()

@@ -26,14 +26,25 @@ def release_time_s(ingress_t_s, latency_s, prev_release_t_s, reorder: bool):
     return own if reorder else np.maximum(own, prev_release_t_s)
 
 
+def _tight_timer_slack(slack_ns: int = 1000) -> None:
+    """Linux: shrink this thread's timer slack (default 50 us) so timed waits wake on time."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(29, slack_ns, 0, 0, 0)  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        pass
+
+
 class ReleaseScheduler:
     """Runs callbacks at absolute times of ``clock`` on one thread (heap, FIFO on ties).
 
-    Waits on a condition until ``spin_s`` before the deadline, then yields in a loop, so a
-    release is typically within ~0.1 ms of its time on an idle host.
+    Waits on a condition (1 us timer slack) until ``spin_s`` before the deadline, then yields
+    in a loop, so a release is typically within 0.1 ms of its time (median ~20-50 us on a
+    shared 2-core VM).
     """
 
-    def __init__(self, clock: Callable[[], float] = time.time, spin_s: float = 0.0015, name: str = "release") -> None:
+    def __init__(self, clock: Callable[[], float] = time.time, spin_s: float = 0.0002, name: str = "release") -> None:
         self._clock = clock
         self._spin_s = spin_s
         self._heap: list = []
@@ -67,6 +78,7 @@ class ReleaseScheduler:
             self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
+        _tight_timer_slack()
         while True:
             with self._cv:
                 while True:

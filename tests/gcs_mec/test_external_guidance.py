@@ -21,12 +21,14 @@ KEY = sg.key_from_passphrase("external guidance test")
 SYSID = 21
 
 
-def run_until(endpoint, fleet, cond, timeout_s):
+def run_until(endpoint, fleet, cond, timeout_s, on_reports=None):
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         for msg, _addr in endpoint.poll(0.01):
             fleet.on_message(msg)
-        fleet.poll()
+        reports = fleet.poll()
+        if on_reports is not None and reports:
+            on_reports(reports)
         if cond():
             return True
     return False
@@ -72,12 +74,11 @@ def test_standard_vehicle_guided_detoured_and_paused_by_operator(sitl):
                           planner=planner, gbest_source=lambda rep: (leak, 0.5, True))
     trace = []  # (observed cell, commanded target after that iteration)
 
-    def observed():
-        for rep in fleet.poll():
+    def observed(reports):
+        for rep in reports:
             trace.append((mission.grid.cell_of(np.array([rep.x_m, rep.y_m])), fleet.agents[SYSID].target_cell.copy()))
-        return len(trace) >= 6
 
-    assert run_until(endpoint, fleet, lambda: observed() or False, 30.0), fleet.statuses()
+    assert run_until(endpoint, fleet, lambda: len(trace) >= 6, 30.0, observed), fleet.statuses()
     agent = fleet.agents[SYSID]
     assert agent.phase == "guiding" and vehicle.armed and vehicle.airborne and vehicle.mode == "OFFBOARD"
     # every iteration starts where the previous one sent the vehicle

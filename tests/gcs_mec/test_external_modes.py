@@ -44,6 +44,8 @@ def test_errors_carry_data():
         am.mode_request(PX4, "AUTO.NOPE")
     assert exc.value.autopilot == PX4 and exc.value.name == "AUTO.NOPE"
     with pytest.raises(am.ModeError):
-        am.role_request(0, "guided")  # generic autopilot: no table
-    assert not am.in_role(0, 4, "guided")
+        am.role_request(8, "guided")  # MAV_AUTOPILOT_INVALID: no table
+    assert not am.in_role(8, 4, "guided")
+    # MAVSDK autopilot servers report MAV_AUTOPILOT_GENERIC with PX4-encoded modes
+    assert am.role_request(0, "guided").custom_mode == 6 << 16 and am.supports(0)
     assert am.mode_name(AP, 99, QUAD) is None

@@ -16,6 +16,7 @@ from gcs_mec.figures import paper_figs, stats
 from gcs_mec.figures.runs import REQUIRED_COLUMNS
 from gcs_mec.figures.snapshots import fig_snapshots, phase_indices
 from gcs_mec.figures.summary import render_summary
+from gcs_mec.figures import style
 from gcs_mec.figures.style import DOUBLE_IN
 
 SIZES = (10, 20, 40)
@@ -58,16 +59,26 @@ def write_csv(path: Path, rows: list[dict], drop: str | None = None) -> None:
         w.writerows(rows)
 
 
+TEST_DPI = 120  # the figures' 300 dpi is slow to render; the layout is the same
+
+
+@pytest.fixture(autouse=True)
+def _low_dpi(monkeypatch):
+    monkeypatch.setattr(style, "DPI", TEST_DPI)
+
+
 def _check_images(paths, width_in):
     assert [p.suffix for p in paths] == [".png", ".pdf"]
     png, pdf = paths
-    assert png.stat().st_size > 20_000 and pdf.stat().st_size > 10_000
+    assert png.stat().st_size > 8_000 and pdf.stat().st_size > 8_000
     assert pdf.read_bytes()[:5] == b"%PDF-"
     with Image.open(png) as im:
         im.load()
         w, h = im.size
-    assert abs(w - width_in * 300) <= 3 * 300 * 0.02 + 2  # exact figure width (constrained layout, no tight bbox)
-    assert 300 < h < w
+        colours = len(im.convert("RGB").getcolors(maxcolors=1 << 20) or [])
+    assert abs(w - width_in * TEST_DPI) <= 2  # exact column width (constrained layout, no tight bbox)
+    assert 0.25 * w < h < w
+    assert colours > 50  # something was drawn, not a blank canvas
 
 
 @pytest.fixture(scope="module")
@@ -162,6 +173,9 @@ def test_runs_csv_roundtrip_and_errors(tmp_path):
     write_csv(tmp_path / "runs.csv", rows)
     cols = load_runs(tmp_path / "runs.csv")
     assert cols["converged"].dtype == bool and cols["moves"].dtype == np.int64 and len(cols["mode"]) == len(rows)
+    with (tmp_path / "runs.csv").open("a") as fh:
+        fh.write("dt1,10,0,7,0,True,3")  # a torn last line (interrupted sweep) is ignored
+    assert len(load_runs(tmp_path / "runs.csv")["mode"]) == len(rows)
     write_csv(tmp_path / "bad.csv", rows, drop="ul_tx")
     with pytest.raises(RunsTableError, match="ul_tx"):
         load_runs(tmp_path / "bad.csv")
@@ -172,27 +186,43 @@ def test_make_all_skips_missing_figures(tmp_path):
     write_csv(tmp_path / "runs.csv", rows)
     rep = make_all(tmp_path, figures=["fig4_moves", "fig6_random_walk", "fig7_delay"])
     assert set(rep.made) == {"fig4_moves"} and set(rep.skipped) == {"fig6_random_walk", "fig7_delay"}
-    assert (tmp_path / "fig4_moves.png").stat().st_size > 20_000
+    assert (tmp_path / "fig4_moves.png").stat().st_size > 8_000
     summary = (tmp_path / "summary.md").read_text()
     assert "fig6_random_walk: **skipped**" in summary and "no data" in summary
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "gcs_mec", "figures", *map(str, args)], capture_output=True,
-                          text=True, timeout=60)
+def _cli(capsys, *args):
+    from gcs_mec.__main__ import main
+
+    try:
+        code = main(["figures", *map(str, args)])
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.strip().splitlines() if "WARNING" not in ln]
+    return code, lines
 
 
-def test_cli_usage_errors(tmp_path):
-    p = _cli(tmp_path / "nope")
-    assert p.returncode == 2 and "not a directory" in p.stderr and len(p.stderr.strip().splitlines()) == 1
-    p = _cli(tmp_path)
-    assert p.returncode == 2 and "runs.csv" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+def test_cli_usage_errors(tmp_path, capsys):
+    code, err = _cli(capsys, tmp_path / "nope")
+    assert code == 2 and len(err) == 1 and "not a directory" in err[0]
+    code, err = _cli(capsys, tmp_path)
+    assert code == 2 and len(err) == 1 and "runs.csv" in err[0]
     write_csv(tmp_path / "runs.csv", synth_runs(runs=1, sizes=(10,), taus=(0,)), drop="dl_tx")
-    p = _cli(tmp_path)
-    assert p.returncode == 2 and "dl_tx" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    code, err = _cli(capsys, tmp_path)
+    assert code == 2 and len(err) == 1 and "dl_tx" in err[0] and "missing column" in err[0]
     (tmp_path / "runs.csv").write_text("mode,n_agents\n")
-    p = _cli(tmp_path)
-    assert p.returncode == 2 and "missing column" in p.stderr and "Traceback" not in p.stderr
+    code, err = _cli(capsys, tmp_path)
+    assert code == 2 and len(err) == 1 and "missing column" in err[0]
     write_csv(tmp_path / "runs.csv", [dict(r, moves="lots") for r in synth_runs(runs=1, sizes=(10,), taus=(0,))])
-    p = _cli(tmp_path)
-    assert p.returncode == 2 and "moves" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    code, err = _cli(capsys, tmp_path)
+    assert code == 2 and len(err) == 1 and "moves" in err[0]
+    code, err = _cli(capsys, tmp_path, "--only", "fig9")
+    assert code == 2 and len(err) == 1 and "fig9" in err[0]
+
+
+def test_cli_subprocess_one_line():
+    """The real entry point: exit status 2 and a single stderr line, no traceback."""
+    p = subprocess.run([sys.executable, "-m", "gcs_mec", "figures", "/nonexistent/sweep"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr

@@ -67,8 +67,11 @@ def test_signal_exit_flushes_stats_json(tmp_path, sig):
     ]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        line = proc.stderr.readline()
-        assert "ready" in line, line
+        lines = []
+        while not (lines and lines[-1].rstrip().endswith("; ready")):  # warnings may come first
+            line = proc.stderr.readline()
+            assert line, f"emulator exited before ready: {lines}"
+            lines.append(line)
         v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         v.sendto(heartbeat(2), ("127.0.0.1", base + 1))
         assert mec.recvfrom(1000)[0] == heartbeat(2)

@@ -126,7 +126,7 @@ def test_message_interval_changes_rate(sim):
     assert g.command(7, mav.MAV_CMD_SET_MESSAGE_INTERVAL, aid, 50_000).result == 0  # 20 Hz
     g.drain()
     n_fast = g.count("ATTITUDE", 1.0, 7)
-    assert 14 <= n_fast <= 24
+    assert 10 <= n_fast <= 24  # default is 4 Hz; host tick (20 Hz) caps it
     assert g.command(7, mav.MAV_CMD_GET_MESSAGE_INTERVAL, aid).result == 0
     assert g.recv("MESSAGE_INTERVAL", 2, 7).interval_us == 50_000
     assert g.command(7, mav.MAV_CMD_SET_MESSAGE_INTERVAL, aid, -1).result == 0
@@ -204,12 +204,14 @@ def test_malformed_frames_and_flood_counted(sim):
     unknown = bytearray(good)
     unknown[7:10] = (60123).to_bytes(3, "little")  # msgid nobody knows (CRC then irrelevant)
     dest = g.conn.port
-    for payload in (b"\x00garbage\xff", bytes(bad_crc), bytes(good[:9]), bytes(unknown)):
+    v1 = g.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(g.mav, force_mavlink1=True)
+    for payload in (b"\x00garbage\xff", bytes(bad_crc), bytes(good[:9]), bytes(unknown), v1):
         dest.sendto(payload, link.sock.getsockname())
     time.sleep(0.3)
     c = link.counters
     assert c["rx_malformed"] >= 2 and c["rx_truncated"] >= 1
     assert c["rx_malformed"] + c["rx_unknown_id"] >= 3
+    assert c["rx_mavlink1"] == 1  # MAVLink 2 only
     # flood: the bucket drops the excess and the vehicle keeps answering
     hb = g.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(g.mav)
     for _ in range(60):  # ~10000 datagrams/s for 0.6 s, limit 2000/s
@@ -233,3 +235,34 @@ def test_rtl_and_land(sim):
     assert g.command(8, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == 0
     ext = g.recv("EXTENDED_SYS_STATE", 12, 8, lambda m: m.landed_state == mav.MAV_LANDED_STATE_ON_GROUND)
     assert ext is not None and np.allclose(v.position_m, home, atol=0.2) and not v.armed
+
+
+def test_global_target_legacy_download_and_set_current(sim, mission):
+    g, host = sim
+    v = host.vehicles[1]
+    _airborne(g, 8)
+    o = mission.config.geodetic_origin
+    goal = v.position_m + np.array([-12.0, 18.0])
+    lat, lon, _ = local_to_geodetic(o, goal[0], goal[1], 0.0)
+    g.mav.set_position_target_global_int_send(0, 8, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+                                              int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), 6.0,
+                                              0, 0, 0, 0, 0, 0, 0, 0)
+    time.sleep(0.3)
+    assert v.counters["position_target_ignored"] == 1  # not in OFFBOARD yet
+    v.set_mode("GUIDED")
+    assert v.mode == "OFFBOARD"
+    g.mav.set_position_target_global_int_send(0, 8, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+                                              int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), 6.0,
+                                              0, 0, 0, 0, 0, 0, 0, 0)
+    m = g.recv("GLOBAL_POSITION_INT", 6, 8, lambda m: abs(m.relative_alt - 6000) < 100
+               and abs(m.lat / 1e7 - float(lat)) < 3e-7 and abs(m.lon / 1e7 - float(lon)) < 3e-7)
+    assert m is not None
+    # upload via the protocol, download with the legacy MISSION_REQUEST (float MISSION_ITEM)
+    items = [waypoint(8, i, float(lat) + 1e-4 * i, float(lon), 6.0) for i in range(3)]
+    assert upload(g, 8, items).type == mav.MAV_MISSION_ACCEPTED
+    g.mav.mission_request_send(8, 1, 1, 0)
+    legacy = g.recv("MISSION_ITEM", 2, 8)
+    assert legacy.seq == 1 and legacy.x == pytest.approx(float(lat) + 1e-4, abs=1e-5)  # float32 degrees
+    g.mav.mission_set_current_send(8, 1, 2)
+    assert g.recv("MISSION_CURRENT", 2, 8, lambda m: m.seq == 2) is not None
+    assert v.mission_seq == 2

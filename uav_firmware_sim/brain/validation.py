@@ -9,6 +9,8 @@ cutting). Vectorised over any leading batch shape.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from missions.grid import OccupancyGrid
@@ -21,47 +23,51 @@ def free(grid: OccupancyGrid, cells: np.ndarray) -> np.ndarray:
     return grid.is_free(np.asarray(cells, dtype=np.int64))
 
 
-def _crossing_cells(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
-    """Cells (..., M, 2) touched where the segments a->b cross cell boundaries (plus ends)."""
-    d = b - a
-    ad = np.abs(d)
-    j = np.arange(n, dtype=float) + 0.5  # (n,)
-    pts = []
-    for axis in (0, 1):
-        den = np.where(ad[..., axis] > 0, ad[..., axis], 1.0)[..., None]  # (..., 1)
-        t = j / den  # (..., n) crossing parameters of the lines x = a + s(j + 0.5)
-        ok = j < ad[..., axis][..., None]
-        t = np.where(ok, t, 0.0)  # invalid crossings collapse onto the start point
-        pts.append(a[..., None, :] + t[..., None] * d[..., None, :])
-    p = np.concatenate(pts, axis=-2)  # (..., 2n, 2)
-    lo = np.ceil(p - 0.5 - _EPS)
-    hi = np.floor(p + 0.5 + _EPS)
-    combos = [
-        np.stack([lo[..., 0], lo[..., 1]], -1),
-        np.stack([lo[..., 0], hi[..., 1]], -1),
-        np.stack([hi[..., 0], lo[..., 1]], -1),
-        np.stack([hi[..., 0], hi[..., 1]], -1),
-        b[..., None, :] + 0.0 * p[..., :1, :],
-    ]
-    return np.concatenate(combos, axis=-2).astype(np.int64)
+_PAD = 8
+
+
+@lru_cache(maxsize=32)
+def _padded(grid: OccupancyGrid) -> tuple[np.ndarray, int]:
+    """Flattened occupancy with a ``_PAD``-cell occupied border, and its row stride."""
+    pad = np.pad(grid.occupied, _PAD, constant_values=True)
+    return pad.ravel(), pad.shape[1]
 
 
 def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
     """True where the straight segment p_from -> p_to touches an occupied or off-map cell."""
     a = np.asarray(p_from, dtype=float)
     b = np.asarray(p_to, dtype=float)
-    a, b = np.broadcast_arrays(a, b)
+    if a.shape != b.shape:
+        a, b = np.broadcast_arrays(a, b)
+    shape = a.shape[:-1]
     if a.size == 0:
-        return np.zeros(a.shape[:-1], dtype=bool)
-    n = int(np.max(np.abs(b - a))) + 1
-    cells = _crossing_cells(a, b, n)
-    return ~np.all(grid.is_free(cells), axis=-1)
+        return np.zeros(shape, dtype=bool)
+    flat, stride = _padded(grid)
+    d = b - a
+    ad = np.abs(d)
+    n = int(ad.max()) + 1
+    j = np.arange(n, dtype=float) + 0.5
+    # crossing parameters of the x = k + 1/2 and y = k + 1/2 lines; unused slots -> t = 1 (end)
+    t = np.concatenate(
+        [np.where(j < ad[..., :1], j / np.maximum(ad[..., :1], 1.0), 1.0),
+         np.where(j < ad[..., 1:], j / np.maximum(ad[..., 1:], 1.0), 1.0),
+         np.zeros(shape + (1,))], axis=-1)  # (..., 2n+1), the 0 = start point
+    px = a[..., :1] + t * d[..., :1]
+    py = a[..., 1:] + t * d[..., 1:]
+    lim_x, lim_y = grid.width_cells + _PAD - 1, grid.height_cells + _PAD - 1
+    lox = np.clip(np.ceil(px - 0.5 - _EPS), -_PAD, lim_x).astype(np.int64) + _PAD
+    hix = np.clip(np.floor(px + 0.5 + _EPS), -_PAD, lim_x).astype(np.int64) + _PAD
+    loy = np.clip(np.ceil(py - 0.5 - _EPS), -_PAD, lim_y).astype(np.int64) + _PAD
+    hiy = np.clip(np.floor(py + 0.5 + _EPS), -_PAD, lim_y).astype(np.int64) + _PAD
+    loy *= stride
+    hiy *= stride
+    hit = flat[loy + lox] | flat[loy + hix] | flat[hiy + lox] | flat[hiy + hix]
+    return hit.any(axis=-1)
 
 
 def trap(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
     """The Trap indicator of a move: off map, inside an obstacle, or crossing one."""
-    p_to = np.asarray(p_to)
-    return ~grid.is_free(p_to) | segment_blocked(grid, p_from, p_to)
+    return segment_blocked(grid, p_from, p_to)
 
 
 def repair(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, steps: int = 8) -> tuple[np.ndarray, np.ndarray]:

@@ -7,8 +7,8 @@ Concurrent first imports are safe: generation runs under an exclusive file lock 
 result is installed by atomic rename.
 
 The module is also registered as ``pymavlink.dialects.v20.swarm_dt`` so that
-``mavutil.mavlink_connection(url, dialect=dialect_name())`` works in this process once
-:func:`mavlink_module` (or :func:`register_with_mavutil`) has been called.
+``mavutil.mavlink_connection(url, dialect=dialect_name())`` works in this process
+(:func:`dialect_name` and :func:`mavlink_module` both generate and register it).
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ _module: ModuleType | None = None
 
 
 def dialect_name() -> str:
-    """Name for ``mavutil.mavlink_connection(..., dialect=...)`` (after registration)."""
+    """Name for ``mavutil.mavlink_connection(..., dialect=...)``; generates and registers the module."""
+    mavlink_module()
     return DIALECT
 
 
@@ -88,16 +89,30 @@ def _generate(out: Path) -> None:
     log.info("generated MAVLink dialect %s -> %s", DIALECT, out)
 
 
+def _output_dir() -> Path:
+    """``generated/`` beside the XML, or a per-user cache dir if the package is read-only."""
+    try:
+        GENERATED_DIR.mkdir(exist_ok=True)
+        init = GENERATED_DIR / "__init__.py"
+        if not init.exists():
+            init.write_text('"""GENERATED MAVLink bindings (git-ignored); rebuilt from ../swarm_dt.xml."""\n')
+        if os.access(GENERATED_DIR, os.W_OK):
+            return GENERATED_DIR
+    except OSError:
+        pass
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "swarm_dt_sitl" / "dialect"
+    cache.mkdir(parents=True, exist_ok=True)
+    log.info("package dir read-only; generating the dialect into %s", cache)
+    return cache
+
+
 def ensure_generated() -> Path:
     """Generate the bindings if missing or older than the XML; return the module path."""
-    GENERATED_DIR.mkdir(exist_ok=True)
-    init = GENERATED_DIR / "__init__.py"
-    if not init.exists():
-        init.write_text('"""GENERATED MAVLink bindings (git-ignored); rebuilt from ../swarm_dt.xml."""\n')
-    out = GENERATED_DIR / f"{DIALECT}.py"
+    out_dir = _output_dir()
+    out = out_dir / f"{DIALECT}.py"
     if not _is_stale(out):
         return out
-    with open(GENERATED_DIR / ".lock", "w") as lock:
+    with open(out_dir / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             if _is_stale(out):  # another process may have built it while we waited

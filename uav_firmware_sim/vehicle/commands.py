@@ -172,6 +172,10 @@ def _reposition(v, c: Command, link):
     return ACCEPTED
 
 
+def _loiter(v, c, link):
+    return ACCEPTED if v.set_mode("LOITER") else DENIED
+
+
 def _change_speed(v, c, link):
     return ACCEPTED  # speed stays at VMAX_M per ITER_S (the paper's motion model)
 
@@ -195,6 +199,7 @@ _COMMANDS = {
     mav.MAV_CMD_DO_SET_HOME: _set_home,
     mav.MAV_CMD_DO_REPOSITION: _reposition,
     mav.MAV_CMD_DO_CHANGE_SPEED: _change_speed,
+    mav.MAV_CMD_NAV_LOITER_UNLIM: _loiter,
     mav.MAV_CMD_DO_SET_MISSION_CURRENT: _set_mission_current,
 }
 

@@ -219,8 +219,8 @@ class SimVehicle:
 
     def handle(self, msg, link: UdpLink) -> None:
         tgt = getattr(msg, "target_system", 0)
-        if tgt not in (0, self.sysid):
-            self.counters["rx_not_for_us"] += 1
+        if tgt not in (0, self.sysid) or getattr(msg, "target_component", 0) not in (0, self.compid):
+            self.counters["rx_not_for_us"] += 1  # another system, or a camera/gimbal/... component of ours
             return
         reply = link.send
         if self.missions.handle(msg, reply, self.clock.wall_s()):

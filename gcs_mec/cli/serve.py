@@ -1,0 +1,91 @@
+"""``python -m gcs_mec serve``: the MEC alone, a MAVLink endpoint for vehicles it did not start.
+
+Standard autopilots (ArduPilot, PX4, MAVSDK servers, real vehicles through mavlink-router)
+that send to ``--listen`` are guided with common.xml (docs/security_and_external.md).
+Runs until Ctrl-C / SIGTERM, then writes ``<log-dir>/<run>/summary.json`` and exits 0
+(2 on bad input, 1 on a run error). Keys: ``--signing-key-file`` or $SWARM_SIGNING_KEY,
+never on the command line.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from gcs_mec.batch.modes import MODES
+from gcs_mec.cli.common import UsageError, load_mission_or_usage, setup_logging
+from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--listen", default="udpin:0.0.0.0:14550", metavar="URL",
+                        help="MAVLink endpoint, udpin:HOST:PORT (default udpin:0.0.0.0:14550)")
+    parser.add_argument("--mission", required=True, metavar="FILE", help="mission TOML (map, leak model, origin)")
+    parser.add_argument("--mode", default="dt1", choices=sorted(m for m in MODES if m != "p2p"),
+                        help="dt1/dt2: detour missions for trapped vehicles; rw1/rw2: random walk (default dt1)")
+    add_signing_arguments(parser)
+    parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
+    parser.add_argument("--run-id", default=None, help="run folder name (default <UTC time>_serve_<mode>)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the external agents' PSO generators")
+    parser.add_argument("--no-takeoff", action="store_true",
+                        help="never arm or take off; guide only vehicles already airborne")
+    parser.add_argument("--virtual-leak-sensor", action="store_true",
+                        help="SITL only: synthesise LEAK_D from the mission's leak for vehicles without the sensor")
+    parser.add_argument("--altitude", type=float, default=None, metavar="M",
+                        help="flight altitude above home in m (default: the mission's motion.altitude_m)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def run(args) -> int:
+    setup_logging(args.verbose)
+    mission = load_mission_or_usage(args.mission)
+    if not args.listen.startswith(("udpin:", "udp:")):
+        raise UsageError(f"--listen: expected udpin:HOST:PORT, got {args.listen!r}")
+    try:
+        signing = config_from(mission.name, args.signing_key_file, args.require_signing, link_id=1)
+    except SigningError as exc:
+        raise UsageError(str(exc)) from None
+    from gcs_mec.external.adapter import GuidanceConfig
+    from gcs_mec.external.server import ServeOptions, serve
+    from gcs_mec.batch.modes import get_mode
+
+    guidance = GuidanceConfig(obstacle_twin=get_mode(args.mode).obstacle_twin,
+                              altitude_m=args.altitude or mission.config.motion.altitude_m,
+                              auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor)
+    opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
+                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    tty = sys.stderr.isatty()
+    last = {"t": 0.0}
+
+    def on_status(st: dict) -> None:
+        text = (f"vehicles {st['vehicles']}  {' '.join(f'{k} {v}' for k, v in sorted(st['phases'].items()))}  "
+                f"iterations {st['reports']}  detours {st['detours']}  rejected frames {st['rejected']}")
+        if tty:
+            sys.stderr.write("\r" + text + "\x1b[K")
+        elif time.monotonic() - last["t"] >= 10.0:
+            last["t"] = time.monotonic()
+            sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+
+    sys.stderr.write(f"python -m gcs_mec serve: listening on {args.listen} ({signing.describe()}); Ctrl-C to stop\n")
+    try:
+        summary = serve(opts, stop, on_status)
+    except OSError as exc:
+        sys.stderr.write(f"\npython -m gcs_mec serve: error: {exc}\n")
+        return 1
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if tty:
+        sys.stderr.write("\n")
+    run_dir = Path(args.log_dir) / summary["run_id"]
+    sys.stdout.write(f"serve {summary['run_id']}: {summary['status']}  vehicles {len(summary.get('external_vehicles', {}))}"
+                     f"  iterations {summary.get('reports', 0)}  detours {summary.get('detours', 0)}"
+                     f"  rejected {sum(v for k, v in summary['signing_gate'].items() if k != 'accepted')}\n"
+                     f"  logs {run_dir}\n")
+    return 0

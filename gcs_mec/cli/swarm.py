@@ -1,0 +1,165 @@
+"""``python -m gcs_mec [run] --swarm N ...``: the whole SITL stack on this machine.
+
+Starts the link emulator and the vehicle hosts as child processes, runs the MEC's rounds
+until the convergence threshold or max iterations, shows a live status line on stderr,
+prints a summary and writes ``logs/<run>/`` (run.rrd, summary.json, tlog/, detours/).
+Exit 0 when the run completes (converged or not), 1 on a run error, 2 on bad input,
+130 when interrupted (Ctrl-C / SIGTERM; the summary is still written).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from gcs_mec.batch.modes import MODES
+from gcs_mec.cli.common import UsageError, load_mission_or_usage, setup_logging
+from missions import builtin_mission
+
+DEFAULT_SPEEDUP = 10.0
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--swarm", type=int, default=5, metavar="N", help="number of vehicles (default 5)")
+    parser.add_argument("--mode", default="dt1", choices=sorted(MODES), help="coordination mode (default dt1)")
+    parser.add_argument("--mission", default=str(builtin_mission("paper_plant")), metavar="FILE",
+                        help="mission TOML (default missions/paper_plant.toml)")
+    parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    parser.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP,
+                        help=f"sim time / wall time (default {DEFAULT_SPEEDUP:g})")
+    parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
+                        help="stop after N rounds (default: the mission's convergence.max_iterations)")
+    parser.add_argument("--tau", type=int, default=0, help="DT synchronisation delay tau in iterations (default 0)")
+    parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
+    parser.add_argument("--json", default=None, metavar="FILE", help="also write the summary JSON here")
+    parser.add_argument("--listen", default=None, metavar="URL",
+                        help="reserved: MAVLink endpoint for external vehicles (see 'serve')")
+    parser.add_argument("--per", type=float, default=None, metavar="X",
+                        help="constant packet error rate instead of the mission's PER map")
+    parser.add_argument("--no-latency", action="store_true", help="no latency model in the link emulator")
+    parser.add_argument("--vehicles-per-host", type=int, default=25, metavar="K",
+                        help="vehicles per vehicle-host process (default 25)")
+    parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def _check(args) -> None:
+    if not 1 <= args.swarm <= 200:
+        raise UsageError(f"--swarm must be 1..200, got {args.swarm}")
+    if not (args.speedup > 0 and args.speedup < 1e4):
+        raise UsageError(f"--speedup must be in (0, 1e4), got {args.speedup:g}")
+    if args.max_iterations is not None and args.max_iterations < 1:
+        raise UsageError("--max-iterations must be >= 1")
+    if args.tau < 0 or args.tau > 50:
+        raise UsageError("--tau must be 0..50")
+    if args.per is not None and not 0.0 <= args.per <= 1.0:
+        raise UsageError("--per must be in [0, 1]")
+    if args.vehicles_per_host < 1:
+        raise UsageError("--vehicles-per-host must be >= 1")
+    if args.listen is not None:
+        raise UsageError("--listen: external vehicles are admitted by 'python -m gcs_mec serve' (not in --swarm runs yet)")
+
+
+class StatusLine:
+    """Live status on stderr: one \\r-updated line on a TTY, else a line every few seconds."""
+
+    def __init__(self, stream=sys.stderr, period_s: float = 2.0):
+        self.stream = stream
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.period_s = period_s
+        self._next = 0.0
+        self._dirty = False
+
+    def __call__(self, st: dict) -> None:
+        text = (f"round {st['round']:4d}  converged {100 * st['share']:5.1f}%  UL {st['ul_ok']}/{st['ul_tx']}  "
+                f"DL {st['dl_ok']}/{st['dl_tx']}  detours {st['detours']}  dropped {st['drops']}  "
+                f"vehicles {st['alive']}")
+        now = time.monotonic()
+        if self.tty:
+            self.stream.write("\r" + text + "\x1b[K")
+            self.stream.flush()
+            self._dirty = True
+        elif now >= self._next:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+            self._next = now + self.period_s
+
+    def end(self) -> None:
+        if self._dirty:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._dirty = False
+
+
+def _print_summary(s: dict) -> None:
+    leak = s.get("leak_estimate") or [float("nan")] * 2
+    lines = [
+        f"run {s.get('run_id')}: {s.get('status')}",
+        f"  mode {s.get('mode')}  agents {s.get('n_agents')}  seed {s.get('seed')}  speedup {s.get('speedup')}",
+        f"  converged {s.get('converged')}  iterations {s.get('iterations')}  share {100 * float(s.get('conv_fraction') or 0):.1f}%"
+        f"  moves {s.get('moves')}",
+        f"  UL {s.get('ul_ok')}/{s.get('ul_tx')}  DL {s.get('dl_ok')}/{s.get('dl_tx')}  detours {s.get('detours')}"
+        f"  dropped {s.get('dropped')} of {s.get('datagrams')} datagrams",
+        f"  leak estimate ({leak[0]:.1f}, {leak[1]:.1f}) m, error {float(s.get('leak_error_m') or float('nan')):.1f} m",
+        f"  wall {s.get('wall_s')} s  recording {s.get('rrd')}",
+    ]
+    if s.get("error"):
+        lines.append(f"  error: {s['error']}")
+    sys.stdout.write("\n".join(lines) + "\n")
+    sys.stdout.flush()
+
+
+def run(args) -> int:
+    setup_logging(args.verbose)
+    _check(args)
+    mission = load_mission_or_usage(args.mission)
+    from gcs_mec.swarm.session import SessionError, SessionOptions, run_session
+
+    stop = threading.Event()
+    hits = {"n": 0}
+
+    def on_signal(signum, frame):
+        hits["n"] += 1
+        stop.set()
+        if hits["n"] > 2:
+            raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    status = StatusLine()
+    opts = SessionOptions(mission=mission, mode=args.mode, n_agents=args.swarm, seed=args.seed, speedup=args.speedup,
+                          max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
+                          per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
+                          rerun=not args.no_rerun)
+    summary = None
+    code = 0
+    try:
+        summary = run_session(opts, stop, status)
+    except (SessionError, OSError) as exc:
+        status.end()
+        sys.stderr.write(f"python -m gcs_mec: error: {str(exc).splitlines()[0] if str(exc) else exc!r}\n")
+        code = 1
+    except KeyboardInterrupt:
+        code = 130
+    except Exception as exc:  # a child died, etc.: one line, not a traceback
+        status.end()
+        sys.stderr.write(f"python -m gcs_mec: error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}\n")
+        code = 1
+    finally:
+        status.end()
+        for s, h in old.items():
+            signal.signal(s, h)
+    if summary is not None:
+        _print_summary(summary)
+        if stop.is_set() and summary.get("status") == "interrupted":
+            code = 130
+    if args.json and summary is not None:
+        try:
+            Path(args.json).write_text(json.dumps(summary, indent=2, default=str) + "\n")
+        except OSError as exc:
+            sys.stderr.write(f"python -m gcs_mec: error: cannot write {args.json}: {exc.strerror}\n")
+            return 1
+    return code

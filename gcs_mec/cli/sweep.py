@@ -1,0 +1,197 @@
+"""``python -m gcs_mec sweep``: the paper's Monte Carlo study -> DIR/runs.csv (+ sweep.json).
+
+Rows are appended and flushed as run chunks finish; an interrupted sweep resumes by
+skipping the (mode, n_agents, tau, run, seed) rows already in runs.csv. Results depend
+only on the seed, not on --workers or --chunk. ``--taus`` applies to every mode given
+(the paper's delay study: ``--modes dt1 --taus 0,1,2,3,4,5``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from functools import lru_cache
+from pathlib import Path
+
+from gcs_mec.cli.common import UsageError, csv_list, load_mission_or_usage, setup_logging
+
+log = logging.getLogger("gcs_mec.cli.sweep")
+
+DEFAULT_MODES = "dt1,dt2,p2p,rw1,rw2"
+DEFAULT_SIZES = "10,20,30,40,50,60,70,80,90,100"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--mission", required=True, help="mission TOML")
+    parser.add_argument("--modes", type=csv_list(str, "--modes"), default=DEFAULT_MODES.split(","),
+                        help=f"comma-separated modes (default {DEFAULT_MODES})")
+    parser.add_argument("--sizes", type=csv_list(int, "--sizes"), default=[int(v) for v in DEFAULT_SIZES.split(",")],
+                        help=f"swarm sizes (default {DEFAULT_SIZES})")
+    parser.add_argument("--runs", type=int, default=300, help="Monte Carlo runs per configuration (default 300)")
+    parser.add_argument("--taus", type=csv_list(int, "--taus"), default=[0],
+                        help="DT sync delays in iterations, applied to every mode given (default 0)")
+    parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    parser.add_argument("--out", required=True, help="output folder (runs.csv, sweep.json)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
+    parser.add_argument("--chunk", type=int, default=50, help="runs per task (default 50; results do not depend on it)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("-v", "--verbose", action="store_true")
+
+
+def _validate(args, modes_known) -> None:
+    if not args.modes:
+        raise UsageError("--modes: give at least one mode")
+    for m in args.modes:
+        if m not in modes_known:
+            raise UsageError(f"--modes: unknown mode {m!r} (choose from {', '.join(modes_known)})")
+    if not args.sizes:
+        raise UsageError("--sizes: give at least one swarm size")
+    for n in args.sizes:
+        if n < 2:
+            raise UsageError(f"--sizes: swarm size must be at least 2, got {n}")
+    if args.runs < 1:
+        raise UsageError(f"--runs: must be at least 1, got {args.runs}")
+    if not args.taus:
+        raise UsageError("--taus: give at least one delay")
+    for t in args.taus:
+        if t < 0:
+            raise UsageError(f"--taus: delay must be >= 0, got {t}")
+    if args.workers < 1:
+        raise UsageError(f"--workers: must be at least 1, got {args.workers}")
+    if args.chunk < 1:
+        raise UsageError(f"--chunk: must be at least 1, got {args.chunk}")
+    if args.seed < 0:
+        raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+
+
+@lru_cache(maxsize=4)
+def _mission(path: str):
+    from missions import load_mission
+
+    return load_mission(path)
+
+
+def _task(mission_path: str, mode: str, n: int, tau: int, runs: list[int], seed: int) -> list[dict]:
+    from gcs_mec.batch.engine import run_batch
+
+    return run_batch(_mission(mission_path), mode, n, tau, runs, seed)
+
+
+def _key(row) -> tuple:
+    return (str(row["mode"]), int(row["n_agents"]), int(row["tau"]), int(row["run"]), int(row["seed"]))
+
+
+def _done_keys(path: Path, fields) -> set:
+    if not path.is_file() or path.stat().st_size == 0:
+        return set()
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            if reader.fieldnames is None or any(f not in reader.fieldnames for f in fields):
+                raise UsageError(f"{path}: not a runs.csv of this tool (columns differ); use another --out")
+            keys = set()
+            for row in reader:
+                try:
+                    keys.add(_key(row))
+                except (KeyError, TypeError, ValueError):
+                    continue  # a torn last line from an interrupted write
+            return keys
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def _tasks(args, done: set) -> list[tuple]:
+    tasks = []
+    for mode in args.modes:
+        for n in args.sizes:
+            for tau in args.taus:
+                todo = [r for r in range(args.runs) if (mode, n, tau, r, args.seed) not in done]
+                for i in range(0, len(todo), args.chunk):
+                    tasks.append((mode, n, tau, todo[i : i + args.chunk]))
+    # longest first (p2p cost grows with n^2) for a better load balance; results do not depend on order
+    tasks.sort(key=lambda t: -(t[1] ** 2 if t[0] == "p2p" else t[1] * 3) * len(t[3]))
+    return tasks
+
+
+def run(args) -> int:
+    setup_logging(args.verbose)
+    from gcs_mec.batch.engine import ROW_FIELDS
+    from gcs_mec.batch.modes import MODES
+
+    _validate(args, list(MODES))
+    mission = load_mission_or_usage(args.mission)
+    for n in args.sizes:
+        from gcs_mec.batch.engine import _spawn_cells
+
+        if len(_spawn_cells(mission)) < n:
+            raise UsageError(f"--sizes: {n} agents do not fit the spawn box of {args.mission}")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out: cannot create {out} ({exc.strerror})") from None
+    csv_path = out / "runs.csv"
+    done = _done_keys(csv_path, ROW_FIELDS)
+    meta = {
+        "mission": str(mission.path), "modes": args.modes, "sizes": args.sizes, "runs": args.runs,
+        "taus": args.taus, "seed": args.seed, "workers": args.workers, "chunk": args.chunk,
+        "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
+    tasks = _tasks(args, done)
+    total = sum(len(t[3]) for t in tasks)
+    new_file = not csv_path.is_file() or csv_path.stat().st_size == 0
+    mpath = str(mission.path)
+    t0 = time.perf_counter()
+    finished = 0
+    with csv_path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(ROW_FIELDS), extrasaction="ignore")
+        if new_file:
+            writer.writeheader()
+            fh.flush()
+        bar = _bar(total, args.no_progress)
+
+        def emit(rows):
+            nonlocal finished
+            for row in rows:
+                writer.writerow(row)
+            fh.flush()
+            finished += len(rows)
+            bar.update(len(rows))
+
+        try:
+            if args.workers == 1 or len(tasks) <= 1:
+                for mode, n, tau, runs in tasks:
+                    emit(_task(mpath, mode, n, tau, runs, args.seed))
+            else:
+                with ProcessPoolExecutor(max_workers=args.workers) as pool:
+                    pending = {pool.submit(_task, mpath, m, n, tau, r, args.seed) for m, n, tau, r in tasks}
+                    try:
+                        while pending:
+                            ready, pending = wait(pending, return_when=FIRST_COMPLETED)
+                            for f in ready:
+                                emit(f.result())
+                    except BaseException:
+                        for f in pending:
+                            f.cancel()
+                        pool.shutdown(wait=False, cancel_futures=True)
+                        raise
+        finally:
+            fh.flush()
+            bar.close()
+    wall = time.perf_counter() - t0
+    log.info("%d runs in %.1f s (%.1f runs/s); %d already done", finished, wall, finished / max(wall, 1e-9), len(done))
+    sys.stderr.write(f"sweep: {finished} runs in {wall:.1f} s ({finished / max(wall, 1e-9):.1f} runs/s), "
+                     f"{len(done)} already in {csv_path}\n")
+    return 0
+
+
+def _bar(total: int, disabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="run", desc="sweep", file=sys.stderr, disable=disabled, dynamic_ncols=True)

@@ -1,0 +1,192 @@
+"""The MEC alone, serving vehicles it did not start (``python -m gcs_mec serve``).
+
+Built from the MEC's own parts: ``gcs_mec.mec.endpoint.MavEndpoint`` (UDP, dialect
+parsing, per-sysid addresses), ``gcs_mec.mec.registry.Registry`` (join / timeout /
+rejoin), ``gcs_mec.recording.tlog`` and ``.wpl``; signing decisions by
+``uav_firmware_sim.signing.FrameGate``; standard vehicles guided by :class:`ExternalFleet`.
+Run folder layout as a ``--swarm`` run: ``<log_dir>/<run_id>/{mec.log, summary.json,
+tlog/<sysid>.tlog, detours/<sysid>_<round>.waypoints}``.
+
+``serve(opts, stop, on_status)`` never prints; it returns (and writes) the summary when
+``stop`` is set (Ctrl-C / SIGTERM in the CLI), closing sockets and flushing logs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+from gcs_mec.mec import messages as mm
+from gcs_mec.mec.endpoint import MavEndpoint, parse_udp_url
+from gcs_mec.mec.registry import EXTERNAL, Registry
+from gcs_mec.recording.tlog import TlogWriter
+from uav_firmware_sim.signing import FrameGate, SigningConfig
+
+from .adapter import GuidanceConfig
+from .fleet import ExternalFleet
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    mission: object  # missions.Mission
+    listen: str = "udpin:0.0.0.0:14550"
+    mode: str = "dt1"
+    signing: SigningConfig = field(default_factory=SigningConfig)
+    log_dir: Path = Path("logs")
+    run_id: str | None = None
+    seed: int = 0
+    guidance: GuidanceConfig | None = None  # default: from the mode and the mission
+    heartbeat_timeout_s: float = 5.0
+    status_period_s: float = 1.0
+
+
+def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
+    from gcs_mec.batch.modes import get_mode
+
+    if opts.guidance is not None:
+        return opts.guidance
+    return GuidanceConfig(obstacle_twin=get_mode(opts.mode).obstacle_twin,
+                          altitude_m=opts.mission.config.motion.altitude_m)
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
+    tmp.replace(path)
+
+
+def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict], None] | None = None) -> dict:
+    """Serve until ``stop`` is set; returns the summary (also ``<run>/summary.json``)."""
+    mission = opts.mission
+    guidance = _guidance_for(opts)
+    run_id = opts.run_id or f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}_serve_{opts.mode}"
+    run_dir = Path(opts.log_dir) / run_id
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fh = logging.FileHandler(run_dir / "mec.log")
+    fh.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    fh.setLevel(logging.INFO)
+    root = logging.getLogger()
+    root.addHandler(fh)
+    if root.level > logging.INFO or root.level == logging.NOTSET:
+        root.setLevel(logging.INFO)
+        for h in root.handlers:
+            if h is not fh and isinstance(h, logging.StreamHandler) and h.level == logging.NOTSET:
+                h.setLevel(logging.WARNING)
+    t_start = time.monotonic()
+    summary: dict = {"run_id": run_id, "kind": "serve", "mode": opts.mode, "mission": str(mission.path),
+                     "listen": opts.listen, "signing": opts.signing.describe(), "status": "starting"}
+    tlog = TlogWriter(run_dir / "tlog")
+    gate = FrameGate(opts.signing, name="mec")
+    endpoint = None
+    fleet = None
+    registry = Registry((), timeout_s=opts.heartbeat_timeout_s)
+    try:
+        endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, accept=lambda msg, addr: gate.accept(msg).accepted)
+        gate.attach(endpoint.packer)
+        summary["listen_address"] = f"{endpoint.address[0]}:{endpoint.address[1]}"
+        log.info("MEC serving %s on %s (%s, %s)", mission.name, summary["listen_address"], opts.mode, opts.signing.describe())
+        planner = _LazyPlanner(mission) if guidance.obstacle_twin else None
+        fleet = ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
+                              on_detour=lambda s, k, pts: _write_detour(run_dir, mission, s, k, pts))
+        summary["status"] = "serving"
+        next_hb = next_status = 0.0
+        while not stop.is_set():
+            for msg, addr in endpoint.poll(0.02):
+                try:
+                    registry.seen(msg.get_srcSystem(), addr, time.monotonic(), msg)
+                    fleet.on_message(msg)
+                except Exception:  # one bad frame never stops the MEC
+                    log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
+            fleet.poll()
+            now = time.monotonic()
+            registry.sweep(now)
+            if now >= next_hb:  # GCS heartbeat, 1 Hz: autopilots see a ground station
+                next_hb = now + 1.0
+                for rec in registry.alive(EXTERNAL):
+                    endpoint.send(rec.sysid, mm.to_heartbeat())
+            if on_status is not None and now >= next_status:
+                next_status = now + opts.status_period_s
+                on_status(_status(fleet, registry, gate))
+        summary["status"] = "stopped"
+    except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
+        summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
+        summary["error"] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise
+    finally:
+        summary.update(_final(fleet, registry, gate, endpoint, tlog))
+        summary["wall_s"] = round(time.monotonic() - t_start, 3)
+        for closer in (endpoint, tlog):
+            if closer is not None:
+                try:
+                    closer.close()
+                except Exception as exc:  # noqa: BLE001
+                    log.warning("close failed: %s", exc)
+        summary["tlogs"] = [str(p) for p in tlog.files()]
+        _write_json(run_dir / "summary.json", summary)
+        log.info("MEC stopped: %s", summary["status"])
+        root.removeHandler(fh)
+        fh.close()
+    return summary
+
+
+class _LazyPlanner:
+    """The OMPL roadmap is built at the first detour request, not at start-up."""
+
+    def __init__(self, mission) -> None:
+        self.mission = mission
+        self._planner = None
+
+    def plan(self, start_cell, goal_cell):
+        if self._planner is None:
+            from gcs_mec.planner import DetourPlanner
+
+            m = self.mission
+            self._planner = DetourPlanner(m.grid, m.config.planner, v_max_cells=m.v_max_cells)
+        return self._planner.plan(start_cell, goal_cell)
+
+
+def _write_detour(run_dir: Path, mission, sysid: int, round_: int, pts) -> None:
+    from gcs_mec.recording.wpl import write_wpl
+
+    o = mission.config.geodetic_origin
+    try:
+        write_wpl(run_dir / "detours" / f"{sysid}_{round_}.waypoints", (o.lat_deg, o.lon_deg, o.alt_m), list(pts))
+    except OSError as exc:
+        log.warning("cannot write detour file: %s", exc)
+
+
+def _status(fleet: ExternalFleet, registry: Registry, gate: FrameGate) -> dict:
+    phases: dict[str, int] = {}
+    for a in fleet.agents.values():
+        phases[a.phase] = phases.get(a.phase, 0) + 1
+    return {"vehicles": len(registry.alive()), "phases": phases, "reports": len(fleet.reports),
+            "detours": sum(a.detours_uploaded for a in fleet.agents.values()), "rejected": gate.rejected_total(),
+            "accepted": gate.summary()["accepted"]}
+
+
+def _final(fleet, registry, gate, endpoint, tlog) -> dict:
+    out: dict = {"signing_gate": gate.summary()}
+    if fleet is not None:
+        out["external_vehicles"] = {str(s): st for s, st in fleet.statuses().items()}
+        out["ignored_systems"] = {str(s): why for s, why in fleet.ignored.items()}
+        out["reports"] = len(fleet.reports)
+        out["detours"] = sum(a.detours_uploaded for a in fleet.agents.values())
+    out["vehicles"] = {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
+                       for r in registry.records.values()}
+    if endpoint is not None:
+        st = endpoint.stats
+        out["mec_endpoint"] = {"rx_frames": st.rx_frames, "tx_frames": st.tx_frames, "bad_datagrams": st.bad_datagrams,
+                               "rejected_frames": st.rejected_frames, "rx_by_type": dict(sorted(st.rx_by_type.items())),
+                               "tx_by_type": dict(sorted(st.tx_by_type.items()))}
+    return out
+
+
+__all__ = ["ServeOptions", "serve"]

@@ -1,0 +1,1 @@
+"""The networked MEC: MAVLink endpoint, vehicle registry, mission upload client, round coordinator."""

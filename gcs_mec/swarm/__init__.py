@@ -1,0 +1,1 @@
+"""The SITL stack on one machine: child processes (link emulator, vehicle hosts) around the MEC."""

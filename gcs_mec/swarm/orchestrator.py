@@ -1,0 +1,225 @@
+"""Child processes of a SITL run: the link emulator and the vehicle hosts.
+
+Every child is ``sys.executable -m <package> ...`` in one process group of its own (the
+first child leads it), with stdout/stderr in ``logs/<run>/proc/<name>.log``. ``stop()``
+sends SIGTERM to each child and to the group, waits, then SIGKILLs what is left: no
+process survives the run (normal end, exception, Ctrl-C, SIGTERM).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+class ChildError(Exception):
+    """A child process failed (name, exit status, last lines of its log)."""
+
+    def __init__(self, name: str, returncode: int | None, tail: str):
+        super().__init__(f"{name} exited with status {returncode}: {tail.strip().splitlines()[-1] if tail.strip() else 'no output'}")
+        self.name = name
+        self.returncode = returncode
+        self.tail = tail
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_range(count: int, rng: np.random.Generator, tries: int = 50) -> int:
+    """A base port P such that UDP P..P+count-1 are currently free on 127.0.0.1."""
+    for _ in range(tries):
+        base = int(rng.integers(20000, 60000 - count))
+        socks = []
+        try:
+            for p in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise OSError("no free UDP port range found")
+
+
+def wait_tcp(port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+@dataclass(frozen=True)
+class StackConfig:
+    mission_path: Path
+    run_id: str
+    n_agents: int
+    mode: str
+    seed: int
+    speedup: float
+    mec_port: int
+    vehicle_port_base: int
+    zenoh_port: int
+    proc_dir: Path
+    sysid_base: int = 1
+    mode_index: int = 0
+    tau: int = 0
+    per: float | None = None
+    no_latency: bool = False
+    vehicles_per_host: int = 25
+    tick_hz: float = 100.0
+    truth_hz: float = 40.0
+    extra_env: dict = field(default_factory=dict)
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+
+def host_seed(cfg: StackConfig, host_index: int) -> int:
+    """Seed of vehicle host j: from SeedSequence(seed, spawn_key=(mode_index, n, tau, 0, j))."""
+    ss = np.random.SeedSequence(cfg.seed, spawn_key=(cfg.mode_index, cfg.n_agents, cfg.tau, 0, host_index))
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+class Orchestrator:
+    """Starts and stops the run's children."""
+
+    def __init__(self, cfg: StackConfig):
+        self.cfg = cfg
+        self.children: list[tuple[str, subprocess.Popen, object]] = []
+        self.pgid: int | None = None
+        cfg.proc_dir.mkdir(parents=True, exist_ok=True)
+
+    def _spawn(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
+        logf = open(self.cfg.proc_dir / f"{name}.log", "wb")
+        full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+        proc = subprocess.Popen([sys.executable, "-m", *argv], stdout=logf, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, env=full_env,
+                                process_group=0 if self.pgid is None else self.pgid)
+        if self.pgid is None:
+            self.pgid = proc.pid
+        self.children.append((name, proc, logf))
+        log.info("started %s (pid %d): %s", name, proc.pid, " ".join(argv))
+        return proc
+
+    def start(self, ready_timeout_s: float = 30.0) -> None:
+        c = self.cfg
+        em = ["link_emulator", "--mission", str(c.mission_path), "--run-id", c.run_id, "--vehicles", str(c.n_agents),
+              "--sysid-base", str(c.sysid_base), "--vehicle-port-base", str(c.vehicle_port_base),
+              "--mec", f"127.0.0.1:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
+              "--speedup", repr(c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
+        if c.per is not None:
+            em += ["--per", repr(c.per)]
+        if c.no_latency:
+            em.append("--no-latency")
+        self._spawn("link_emulator", em)
+        if not wait_tcp(c.zenoh_port, ready_timeout_s):
+            self.check()
+            raise ChildError("link_emulator", None, f"Zenoh endpoint {c.zenoh_endpoint} not up in {ready_timeout_s:g} s")
+        self.check()
+
+    def start_vehicles(self) -> None:
+        c = self.cfg
+        env = {"SWARM_DT_MODE": c.mode, "SWARM_DT_AGENTS": str(c.n_agents), "SWARM_DT_SYSID_BASE": str(c.sysid_base),
+               **c.extra_env}
+        per_host = max(1, c.vehicles_per_host)
+        for j, first in enumerate(range(0, c.n_agents, per_host)):
+            count = min(per_host, c.n_agents - first)
+            argv = ["uav_firmware_sim", "--mission", str(c.mission_path), "--count", str(count),
+                    "--sysid-base", str(c.sysid_base + first), "--connect",
+                    f"udpout:127.0.0.1:{c.vehicle_port_base + first}", "--connect-port-step", "1",
+                    "--speedup", repr(c.speedup), "--seed", str(host_seed(c, j)), "--run-id", c.run_id,
+                    "--zenoh-connect", c.zenoh_endpoint, "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
+                    "--brain"]
+            self._spawn(f"vehicles_{j}", argv, env)
+
+    def check(self) -> None:
+        """Raise :class:`ChildError` if a child has exited."""
+        for name, proc, _ in self.children:
+            rc = proc.poll()
+            if rc is not None:
+                raise ChildError(name, rc, self.tail(name))
+
+    def tail(self, name: str, n_bytes: int = 2000) -> str:
+        try:
+            data = (self.cfg.proc_dir / f"{name}.log").read_bytes()
+        except OSError:
+            return ""
+        return data[-n_bytes:].decode("utf-8", "replace")
+
+    def pids(self) -> dict[str, int]:
+        return {name: proc.pid for name, proc, _ in self.children}
+
+    def resource_usage(self) -> dict[str, dict]:
+        """CPU seconds, CPU share of the process lifetime and RSS of each live child (psutil)."""
+        import psutil
+
+        out = {}
+        for name, proc, _ in self.children:
+            try:
+                p = psutil.Process(proc.pid)
+                t = p.cpu_times()
+                age = max(time.time() - p.create_time(), 1e-9)
+                cpu = t.user + t.system
+                out[name] = {"pid": proc.pid, "cpu_s": round(cpu, 3), "cpu_percent": round(100.0 * cpu / age, 1),
+                             "rss_mb": round(p.memory_info().rss / 2**20, 1)}
+            except (psutil.Error, OSError):
+                out[name] = {"pid": proc.pid, "exited": proc.poll()}
+        return out
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        """SIGTERM every child (and the group), wait ``grace_s``, then SIGKILL the rest."""
+        for _, proc, _ in self.children:
+            if proc.poll() is None:
+                try:
+                    proc.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace_s
+        for _, proc, _ in self.children:
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for name, proc, _ in self.children:
+            if proc.poll() is None:
+                log.warning("%s (pid %d) ignored SIGTERM; killing", name, proc.pid)
+                try:
+                    proc.kill()
+                except ProcessLookupError:
+                    pass
+                try:
+                    proc.wait(timeout=2.0)
+                except subprocess.TimeoutExpired:
+                    pass
+        if self.pgid is not None:
+            try:
+                os.killpg(self.pgid, signal.SIGKILL)  # stragglers forked by children, if any
+            except (ProcessLookupError, PermissionError):
+                pass
+        for _, _, logf in self.children:
+            try:
+                logf.close()
+            except OSError:
+                pass

@@ -1,0 +1,251 @@
+"""One SITL run end to end: MEC endpoint + children + rounds + records -> summary dict.
+
+``run_session(opts, stop, on_status)`` never prints; it always (normal end, error,
+``stop`` set by a signal) stops the children, closes the recordings and writes
+``summary.json`` in the run folder before returning or re-raising.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, replace
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from gcs_mec.batch.modes import get_mode
+from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
+from gcs_mec.mec.endpoint import MavEndpoint
+from gcs_mec.mec.zenoh_bus import MecBus
+from gcs_mec.recording.tlog import TlogWriter
+from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port, free_udp_range
+
+log = logging.getLogger(__name__)
+
+
+class SessionError(Exception):
+    """The run could not be carried out (a child died, vehicles never became ready, ...)."""
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    mission: object  # missions.Mission
+    mode: str
+    n_agents: int
+    seed: int = 0
+    speedup: float = 10.0
+    max_iterations: int | None = None
+    tau: int = 0
+    log_dir: Path = Path("logs")
+    run_id: str | None = None
+    per: float | None = None
+    no_latency: bool = False
+    vehicles_per_host: int = 25
+    mec_port: int = 0  # 0: a free port
+    rerun: bool = True
+    ready_timeout_s: float = 60.0
+
+
+def make_run_id(mode: str, n: int, seed: int) -> str:
+    return f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}_{mode}_n{n}_s{seed}"
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+    tmp.replace(path)
+
+
+def _jsonable(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> dict:
+    """Run the stack; returns the summary (also written to ``<run>/summary.json``)."""
+    t_start = time.monotonic()
+    mission = opts.mission
+    cfg = mission.config
+    mode = get_mode(opts.mode)
+    run_id = opts.run_id or make_run_id(opts.mode, opts.n_agents, opts.seed)
+    run_dir = Path(opts.log_dir) / run_id
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fh = logging.FileHandler(run_dir / "mec.log")
+    fh.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    fh.setLevel(logging.INFO)
+    root = logging.getLogger()
+    root.addHandler(fh)
+    if root.level > logging.INFO or root.level == logging.NOTSET:
+        root.setLevel(logging.INFO)
+        for h in root.handlers:
+            if h is not fh and isinstance(h, logging.StreamHandler) and h.level == logging.NOTSET:
+                h.setLevel(logging.WARNING)
+    sysids = tuple(range(1, opts.n_agents + 1))
+    summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed,
+                     "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
+                     "per_override": opts.per, "latency": not opts.no_latency, "status": "starting"}
+    tlog = TlogWriter(run_dir / "tlog")
+    endpoint = bus = recorder = orch = coord = None
+    error: BaseException | None = None
+    try:
+        endpoint = MavEndpoint(("127.0.0.1", opts.mec_port), tap=tlog.tap)
+        rng = np.random.default_rng()
+        stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
+                            seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
+                            vehicle_port_base=free_udp_range(opts.n_agents, rng), zenoh_port=free_tcp_port(),
+                            proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, per=opts.per,
+                            no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
+                            tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
+                            truth_hz=min(50.0, max(10.0, 4.0 * opts.speedup / cfg.motion.iteration_s)))
+        orch = Orchestrator(stack)
+        orch.start()
+        bus = MecBus(run_id, connect=[stack.zenoh_endpoint])
+        planner = None
+        if mode.obstacle_twin:
+            from gcs_mec.planner import DetourPlanner
+
+            planner = DetourPlanner(mission.grid, cfg.planner, v_max_cells=mission.v_max_cells)
+        if opts.rerun:
+            from gcs_mec.recording.rerun_log import RunRecorder
+            from link_emulator.per_map import per_map
+
+            per = None
+            try:
+                per = per_map(mission, "ul")
+            except Exception as exc:  # the map layer is optional, the run is not
+                log.warning("no PER layer: %s", exc)
+            recorder = RunRecorder(run_dir / "run.rrd", mission, run_id, per)
+        orch.start_vehicles()
+        ccfg = CoordinatorConfig(mode=opts.mode, sysids=sysids, iteration_s=cfg.motion.iteration_s,
+                                 max_iterations=opts.max_iterations or cfg.convergence.max_iterations,
+                                 threshold=cfg.convergence.threshold, radius_m=cfg.convergence.radius_m,
+                                 altitude_m=cfg.motion.altitude_m, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s)
+        coord = Coordinator(mission, ccfg, endpoint, MecClock(opts.speedup), bus=bus, planner=planner,
+                            recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status)
+        summary["status"] = "waiting for vehicles"
+        ready = _wait_ready(coord, orch, stop)
+        if not ready and not stop.is_set():
+            missing = [s for s in sysids if coord._modes.get(s) != 6]
+            raise SessionError(f"{len(missing)} of {len(sysids)} vehicles not ready in GUIDED after "
+                               f"{opts.ready_timeout_s:g} s (first missing sysid {missing[0]})")
+        summary["status"] = "running"
+        t_rounds = time.monotonic()
+        result = {"converged": False, "iterations": 0, "conv_fraction": 0.0, "interrupted": True}
+        if ready:
+            result = _run_rounds(coord, orch, stop)
+        summary["rounds_wall_s"] = round(time.monotonic() - t_rounds, 3)
+        summary.update(result)
+        summary["status"] = "interrupted" if result.get("interrupted") else "completed"
+        summary["processes"] = orch.resource_usage()
+    except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
+        error = exc
+        summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
+        summary["error"] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    finally:
+        if orch is not None:
+            if "processes" not in summary:
+                try:
+                    summary["processes"] = orch.resource_usage()
+                except Exception:
+                    pass
+            orch.stop()
+        if coord is not None:
+            try:
+                coord._pump(0.0)
+            except Exception:
+                pass
+            _fill_summary(summary, coord, mission, run_dir, recorder)
+        for closer in (recorder, bus, endpoint, tlog):
+            if closer is not None:
+                try:
+                    closer.close()
+                except Exception as exc:
+                    log.warning("close failed: %s", exc)
+        summary["wall_s"] = round(time.monotonic() - t_start, 3)
+        stats_file = run_dir / "link_stats.json"
+        if stats_file.exists():
+            summary["link_stats_file"] = str(stats_file)
+        summary["tlogs"] = [str(p) for p in tlog.files()]
+        _write_json(run_dir / "summary.json", summary)
+        root.removeHandler(fh)
+        fh.close()
+    if error is not None:
+        raise error
+    return summary
+
+
+def _wait_ready(coord, orch, stop) -> bool:
+    done = threading.Event()
+    deadline = time.monotonic() + coord.cfg.ready_timeout_s
+    while not stop.is_set() and time.monotonic() < deadline:
+        orch.check()
+        if coord.wait_ready(_Until(stop, min(deadline, time.monotonic() + 1.0))):
+            return True
+    del done
+    return False
+
+
+class _Until:
+    """A stop flag that also trips at a deadline (lets the caller check the children)."""
+
+    def __init__(self, stop: threading.Event, deadline: float):
+        self.stop = stop
+        self.deadline = deadline
+
+    def is_set(self) -> bool:
+        return self.stop.is_set() or time.monotonic() >= self.deadline
+
+
+def _run_rounds(coord, orch, stop) -> dict:
+    converged = False
+    k = 0
+    while k < coord.cfg.max_iterations and not stop.is_set():
+        if k % 10 == 0:
+            orch.check()
+        share = coord.run_round(k)
+        k += 1
+        if share >= coord.cfg.threshold:
+            converged = True
+            break
+    coord._pump(0.05)
+    coord.final_totals = replace(coord.totals, msgs_by_type=Counter(coord.totals.msgs_by_type))
+    return {"converged": converged, "iterations": k, "conv_fraction": coord.share,
+            "interrupted": bool(stop.is_set() and not converged and k < coord.cfg.max_iterations)}
+
+
+def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> None:
+    t = getattr(coord, "final_totals", None) or coord.totals
+    est = coord.leak_estimate()
+    leak = np.asarray(mission.config.leak.position_m, float)
+    err = float(np.hypot(*(est - leak))) if np.all(np.isfinite(est)) else math.nan
+    summary.setdefault("converged", False)
+    summary.setdefault("iterations", max(coord.round + 1, 0))
+    summary.setdefault("conv_fraction", coord.share)
+    summary.update({
+        "moves": t.moves, "moves_reported": t.moves_reported, "ul_tx": t.ul_tx, "dl_tx": t.dl_tx, "ul_ok": t.ul_ok,
+        "dl_ok": t.dl_ok, "detours": t.detours, "detours_planned": t.detours_planned,
+        "detour_failures": t.detour_failures, "assist_requests": t.assist_requests, "dropped": t.drops,
+        "datagrams": t.datagrams,
+        "leak_estimate": [float(est[0]), float(est[1])], "leak_error_m": err,
+        "rrd": str(run_dir / "run.rrd") if recorder is not None else None,
+        "msgs_by_type": dict(sorted(t.msgs_by_type.items())),
+        "mec_endpoint": {"rx_frames": coord.endpoint.stats.rx_frames, "tx_frames": coord.endpoint.stats.tx_frames,
+                         "bad_datagrams": coord.endpoint.stats.bad_datagrams,
+                         "rejected_frames": coord.endpoint.stats.rejected_frames,
+                         "rx_by_type": dict(sorted(coord.endpoint.stats.rx_by_type.items())),
+                         "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items()))},
+        "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
+                     for r in coord.registry.records.values()},
+        "ready_sim_s": coord.ready_s,
+    })

@@ -1,0 +1,120 @@
+"""``python -m gcs_mec serve`` as a real process: signed vehicles guided, bad frames rejected.
+
+A VehicleHost (standard-only SimVehicle, signed) connects over UDP; a forger and an
+unsigned sender hammer the same port; SIGTERM ends the MEC cleanly with logs flushed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from missions import builtin_mission, load_mission
+from uav_firmware_sim import signing as sg
+from uav_firmware_sim.dialect import mavlink_module
+from uav_firmware_sim.host import VehicleHost
+
+PASSPHRASE = "serve test passphrase, mission paper_plant"
+KEY = sg.key_from_passphrase(PASSPHRASE)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_bound(port: int, proc, timeout_s: float = 20.0) -> bool:
+    """True once another process holds UDP ``port`` (the MEC endpoint is listening)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and proc.poll() is None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+def serve_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "gcs_mec", "serve", *args]
+
+
+def test_serve_requires_a_key_when_signing_is_required(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != sg.KEY_ENV}
+    p = subprocess.run(serve_cmd("--mission", str(builtin_mission("paper_plant")), "--require-signing",
+                                 "--log-dir", str(tmp_path)), capture_output=True, text=True, timeout=30, env=env)
+    assert p.returncode == 2
+    assert len(p.stderr.strip().splitlines()) == 1 and "needs a key" in p.stderr
+
+
+def test_serve_guides_signed_vehicle_rejects_the_rest_and_stops_cleanly(tmp_path):
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(PASSPHRASE + "\n")
+    key_file.chmod(0o600)
+    port = free_udp_port()
+    env = {k: v for k, v in os.environ.items() if k != sg.KEY_ENV}
+    proc = subprocess.Popen(serve_cmd("--listen", f"udpin:127.0.0.1:{port}", "--mission",
+                                      str(builtin_mission("paper_plant")), "--mode", "rw1", "--require-signing",
+                                      "--signing-key-file", str(key_file), "--log-dir", str(tmp_path),
+                                      "--run-id", "served"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    mission = load_mission(builtin_mission("paper_plant"))
+    host = None
+    try:
+        assert wait_bound(port, proc), proc.stderr.read() if proc.poll() is not None else "not listening"
+        host = VehicleHost(mission, 1, sysid_base=41, connect=f"udpout:127.0.0.1:{port}", speedup=10.0, seed=5,
+                           start_positions_m=np.array([[300.5, 330.5]]), signing=sg.SigningConfig(KEY, require=True))
+        host.start_thread()
+        mav = mavlink_module()
+        forger = mav.MAVLink(None, srcSystem=41, srcComponent=1)  # spoofs the real vehicle's id
+        forger.signing.secret_key = sg.key_from_passphrase("wrong")
+        forger.signing.sign_outgoing = True
+        forger.signing.link_id = 1
+        forger.signing.timestamp = sg.now_ticks() + 500 * sg.TICKS_PER_S
+        plain = mav.MAVLink(None, srcSystem=42, srcComponent=1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for _ in range(30):  # a small flood of forged and unsigned heartbeats
+                s.sendto(forger.heartbeat_encode(2, 12, 0, 0, 4).pack(forger), ("127.0.0.1", port))
+                s.sendto(plain.heartbeat_encode(2, 12, 0, 0, 4).pack(plain), ("127.0.0.1", port))
+                time.sleep(0.01)
+        vehicle = host.vehicles[0]
+        deadline = time.monotonic() + 25
+        while time.monotonic() < deadline and not (vehicle.mode == "OFFBOARD" and vehicle.airborne):
+            time.sleep(0.1)
+        assert vehicle.mode == "OFFBOARD" and vehicle.airborne
+        start_cell = vehicle.cell.copy()
+        time.sleep(3.0)  # a few guided PSO iterations
+        moved = bool(np.any(vehicle.cell != start_cell))
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if host is not None:
+            host.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == 0, err
+    run_dir = Path(tmp_path) / "served"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "stopped"
+    ext = summary["external_vehicles"]
+    assert list(ext) == ["41"] and ext["41"]["phase"] == "guiding" and ext["41"]["iterations"] >= 3
+    assert moved
+    gate = summary["signing_gate"]
+    assert gate["bad_signature"] == 30 and gate["unsigned"] == 30 and gate["accepted"] > 20
+    assert "42" not in summary["vehicles"]  # never admitted: its frames were never acted on
+    assert (run_dir / "tlog" / "41.tlog").stat().st_size > 0
+    log_text = (run_dir / "mec.log").read_text()
+    assert "rejected frame" in log_text and sg.fingerprint(KEY) in log_text
+    assert KEY.hex() not in log_text + out + err and PASSPHRASE not in log_text + out + err
+    assert "Traceback" not in err

@@ -1,0 +1,73 @@
+"""``python -m uav_firmware_sim``: bad flags (one line, exit 2) and a clean SIGTERM shutdown."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from vehicle_ground_helpers import Ground
+
+from missions import builtin_mission
+
+pytestmark = pytest.mark.timeout(30)
+MISSION = str(builtin_mission("paper_plant"))
+
+
+@pytest.mark.parametrize("args", [
+    ["--count", "two", "--mission", MISSION, "--connect", "udpout:127.0.0.1:1"],
+    ["--mission", MISSION],  # no link at all
+    ["--mission", MISSION, "--connect", "tcp:127.0.0.1:5760"],
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:99999"],
+    ["--mission", "/nonexistent/mission.toml", "--connect", "udpout:127.0.0.1:14600"],
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--count", "300"],
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--speedup", "-1"],
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--app", "nomodule:factory"],
+    ["--bogus-flag"],
+])
+def test_bad_flags_one_line_exit_2(args, capsys):
+    from uav_firmware_sim.cli import main
+
+    try:
+        rc = main(args)
+    except SystemExit as exc:  # argparse errors
+        rc = exc.code
+    err = capsys.readouterr().err
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("uav_firmware_sim: error:"), err
+
+
+def test_bad_flag_in_a_real_process():
+    r = subprocess.run([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--connect", "udp:x:y"],
+                       capture_output=True, text=True, timeout=20)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_run_three_vehicles_autostart_then_sigterm(tmp_path):
+    stats = tmp_path / "stats.json"
+    g = Ground()
+    proc = subprocess.Popen([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--count", "3",
+                             "--sysid-base", "40", "--connect", g.url, "--connect-port-step", "0", "--speedup", "10",
+                             "--autostart", "--stats-json", str(stats)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = set()
+        deadline = time.monotonic() + 10
+        while seen != {40, 41, 42} and time.monotonic() < deadline:
+            m = g.recv("GLOBAL_POSITION_INT", 2, cond=lambda m: m.relative_alt > 9_900)
+            if m is not None:
+                seen.add(m.get_srcSystem())
+        assert seen == {40, 41, 42}  # all three took off to motion.altitude_m
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+        assert "stopped; counters" in err and "Traceback" not in err
+        data = json.loads(stats.read_text())
+        assert set(data["vehicles"]) == {"40", "41", "42"} and data["totals"]["tx_frames"] > 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        g.close()

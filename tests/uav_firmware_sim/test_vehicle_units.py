@@ -1,0 +1,83 @@
+"""Socket-free checks: kinematics limits, modes encoding, obstacle ray, link URLs (injected clock)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from missions import builtin_mission, load_mission
+from uav_firmware_sim.vehicle import LinkUrl, LinkUrlError, ManualClock, SimVehicle, kinematics, modes
+
+pytestmark = pytest.mark.timeout(10)
+
+
+@pytest.fixture(scope="module")
+def mission():
+    return load_mission(builtin_mission("paper_plant"))
+
+
+def _vehicle(mission, start, speedup=4.0):
+    clock = ManualClock(speedup)
+    return SimVehicle(1, mission, clock, np.random.default_rng(0), {}, start_m=start), clock
+
+
+def test_step_toward_is_batched_and_limited():
+    pos = np.zeros((4, 2))
+    tgt = np.array([[10.0, 0.0], [0.0, 1.0], [3.0, 4.0], [0.0, 0.0]])
+    out = kinematics.step_toward(pos, tgt, 2.0)
+    assert np.allclose(np.linalg.norm(out, axis=-1), [2.0, 1.0, 2.0, 0.0])
+    assert np.allclose(out[2], [1.2, 1.6])
+
+
+def test_speed_is_v_max_per_iteration_of_sim_time(mission):
+    free = np.argwhere(~mission.grid.occupied)[0]
+    start = mission.grid.center_m(free[::-1])
+    v, clock = _vehicle(mission, start)
+    v.arm()
+    v.takeoff()
+    for _ in range(40):  # 40 * 0.25 s wall * 4 = 40 s sim: enough to climb
+        clock.advance(0.25)
+        v.tick()
+    assert v.altitude_m == pytest.approx(mission.config.motion.altitude_m) and v.mode == "LOITER"
+    v.set_mode("GUIDED")
+    v.set_position_target_m(start[0] + 1000.0, start[1])
+    p0 = v.position_m
+    clock.advance(0.5)  # 2 s of sim time = 2 iterations
+    v.tick()
+    moved = np.linalg.norm(v.position_m - p0)
+    m = mission.config.motion
+    assert moved == pytest.approx(2.0 * m.v_max_m_per_iter / m.iteration_s)
+    assert v.altitude_m == pytest.approx(m.altitude_m)  # altitude hold
+
+
+def test_px4_mode_encoding_round_trip():
+    for name in modes.MODES:
+        assert modes.from_custom_mode(modes.custom_mode(name)) == name
+    assert modes.canonical("guided") == "OFFBOARD" and modes.canonical("AUTO") == "MISSION"
+    with pytest.raises(KeyError):
+        modes.canonical("WARP")
+
+
+def test_obstacle_distance_sensor(mission):
+    g = mission.grid
+    occ = np.argwhere(g.occupied)  # (row, col)
+    # find a free cell whose east neighbour (2 cells away) is occupied
+    for row, col in occ:
+        if col >= 2 and g.is_free(np.array([col - 2, row])) and g.is_free(np.array([col - 1, row])):
+            break
+    start = g.center_m(np.array([col - 2, row]))
+    v, _ = _vehicle(mission, start)
+    v.yaw_rad = np.pi / 2  # heading east
+    d = v.obstacle_distance_m()
+    assert d < mission.config.sensor.obstacle_range_m and d <= 2.0 * g.resolution_m
+    v.yaw_rad = -np.pi / 2
+    assert v.obstacle_distance_m() >= d
+
+
+def test_link_url_parsing():
+    assert LinkUrl.parse("udpout:127.0.0.1:14600") == LinkUrl("udpout", "127.0.0.1", 14600)
+    assert LinkUrl.parse("udp:0.0.0.0:14550").kind == "udpin"
+    assert LinkUrl.parse("udpin://127.0.0.1:5").port == 5
+    for bad in ("tcp:1.2.3.4:5", "udpout:host", "udpout:h:70000", "udpout:h:x"):
+        with pytest.raises(LinkUrlError):
+            LinkUrl.parse(bad)

@@ -1,0 +1,311 @@
+"""SwarmAgent: the VehicleApp that runs the onboard swarm brain once per coordination round.
+
+Round k starts when the MEC's round tick (SYSTEM_TIME from sysid 250) arrives, or locally
+one iteration after the previous start if the tick was lost. Then (docs/sitl.md):
+sense (``brain.sensing``) -> ``brain.observe`` -> upload SWARM_STATE (one frame = one UL
+transmission; located agents stop uploading in MEC modes and send the SW_LOCATED beacon)
+[+ SWARM_ASSIST_REQUEST when the last move was a trap with DT available] -> on SWARM_GBEST
+(and the detour mission, if one was asked for) or at the decision deadline ->
+``brain.step.onboard_transition`` (B = () shapes) -> fly the new cell in GUIDED, or the
+detour in AUTO (the MEC uploads it and sends MISSION_START). dt2/rw2: the upload is
+retried (flag RETRY) while no SWARM_GBEST came, up to n-2 times. p2p: SWARM_STATE goes to
+every peer; the gbest is the best of what was heard (``twin_update``/``select_gbest`` on
+a local twin, exactly the batch engine's p2p rule), decided when all peers were heard.
+
+Configuration (the host's ``--brain`` factory gets only the vehicle): environment
+``SWARM_DT_MODE`` (dt1|dt2|p2p|rw1|rw2), ``SWARM_DT_AGENTS`` (n), ``SWARM_DT_SYSID_BASE``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs_mec.batch.modes import attempts_per_exchange, get_mode
+from gcs_mec.twin import init_twin, select_gbest, twin_update
+
+from .brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
+from .brain.sensing import measure_distance_m
+from .dialect import mavlink_module
+
+log = logging.getLogger(__name__)
+mav = mavlink_module()
+
+MEC_SYSID = 250
+LOCATED_NAME = b"SW_LOCATED"
+OFFBOARD = "OFFBOARD"
+
+
+@dataclass(frozen=True)
+class AgentTiming:
+    """Fractions of the iteration (sim time) after the round start."""
+
+    retry_start: float = 0.3  # dt2/rw2: first retry if no SWARM_GBEST by then (MEC closes at 0.25)
+    decide: float = 0.7  # decide without (or with what arrived of) the downlink
+    lost_tick: float = 0.05  # start round k locally at (schedule + this) if its tick is late or lost
+    max_lost_ticks: int = 5  # then wait for the MEC (it has stopped or the link is down)
+
+
+# Telemetry kept in a swarm run (wall seconds); everything else off to spare the radio.
+SWARM_STREAMS_S = {mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0}
+
+
+class SwarmAgent:
+    """One vehicle's onboard swarm logic (see module docstring)."""
+
+    def __init__(self, vehicle, mode: str, n_agents: int, sysid_base: int = 1, timing: AgentTiming = AgentTiming(),
+                 quiet_telemetry: bool = True):
+        self.mode = get_mode(mode)
+        self.n = int(n_agents)
+        self.sysid_base = int(sysid_base)
+        self.timing = timing
+        mission = vehicle.mission
+        self.mission = mission
+        self.grid = mission.grid
+        self.params = params_from_mission(mission)
+        self.iteration_s = float(mission.config.motion.iteration_s)
+        self.noise_m = float(mission.config.sensor.distance_noise_m)
+        self.max_retries = attempts_per_exchange(self.mode, self.n, mission.config.twin.retries_dt2) - 1
+        self.rng = vehicle.rng
+        self.state = init_agents(self.grid.cell_of(vehicle.position_m), self.params.detour_slots)
+        self.round = -1
+        self.round_t0 = math.nan
+        self.epoch_s = math.nan  # local sim time of round 0 (from the MEC's ticks)
+        self.lost_in_row = 0
+        self.decided = True
+        self.got = False
+        self.gbest = None
+        self.gbest_d = math.inf
+        self.retries = 0
+        self.await_detour = False
+        self.detour_cells = None
+        self.pending_detour = None
+        self.peer_twin = init_twin((), self.n, 0) if not self.mode.mec else None
+        self.heard: dict[int, dict] = {}  # p2p: round -> {sysid: (cell, d)}
+        self.started = False
+        self.last_flags = 0
+        self.counters = {"rounds": 0, "uploads": 0, "retries": 0, "gbest_rx": 0, "moves": 0, "assist": 0,
+                         "detours": 0, "lost_ticks": 0, "p2p_tx": 0, "p2p_rx": 0}
+        if quiet_telemetry:
+            for mid in list(vehicle.streams.intervals_s):
+                vehicle.streams.set_interval(mid, SWARM_STREAMS_S.get(mid, -1) * 1e6 if mid in SWARM_STREAMS_S else -1)
+
+    # ------------------------------------------------------------------ helpers
+    def _centre(self, cell) -> np.ndarray:
+        return self.grid.center_m(np.asarray(cell))
+
+    def _state_msg(self, target: int, retry: bool):
+        s = self.state
+        p = self._centre(s.pos)
+        pb = self._centre(s.pbest)
+        flags = self.last_flags | (mav.SWARM_STATE_FLAG_RETRY if retry else 0)
+        if bool(s.located):
+            flags |= mav.SWARM_STATE_FLAG_CONVERGED
+        return mav.MAVLink_swarm_state_message(target, 1 if target == MEC_SYSID else 1, self.round & 0xFFFFFFFF,
+                                               float(p[0]), float(p[1]), float(s.d), float(pb[0]), float(pb[1]),
+                                               float(s.pbest_d) if math.isfinite(float(s.pbest_d)) else float(s.d),
+                                               flags)
+
+    def _assist_msg(self):
+        s = self.state
+        p = self._centre(s.pos)
+        return mav.MAVLink_swarm_assist_request_message(MEC_SYSID, 191, self.round & 0xFFFFFFFF, float(p[0]), float(p[1]),
+                                                        float(p[0]), float(p[1]), mav.SWARM_ASSIST_REASON_TRAP)
+
+    # ------------------------------------------------------------------ rounds
+    def _start_round(self, vehicle, k: int, now_s: float) -> None:
+        if not self.decided:
+            self._decide(vehicle)
+        self.round = k
+        self.round_t0 = now_s
+        self.counters["rounds"] += 1
+        self.got = False
+        self.retries = 0
+        d = measure_distance_m(self.state.pos, self.mission.leak_cell, self.grid.resolution_m, self.noise_m, self.rng)
+        self.state = observe(self.state, d, self.params)
+        self.decided = False
+        self.await_detour = False
+        self.detour_cells = self.pending_detour
+        self.pending_detour = None
+        if not self.mode.mec:
+            for j in range(self.n):
+                peer = self.sysid_base + j
+                if peer != vehicle.sysid:
+                    vehicle.send(self._state_msg(peer, False))
+                    self.counters["p2p_tx"] += 1
+            self._maybe_decide_p2p(vehicle)
+            return
+        if bool(self.state.located):
+            vehicle.send(mav.MAVLink_named_value_int_message(int(vehicle.clock.wall_s() * 1000) & 0xFFFFFFFF,
+                                                             LOCATED_NAME, self.round))
+            self._decide(vehicle)  # located: hold (no upload, no downlink)
+            return
+        vehicle.send(self._state_msg(MEC_SYSID, False))
+        self.counters["uploads"] += 1
+        if self.mode.obstacle_twin and bool(self.state.assist_pending):
+            vehicle.send(self._assist_msg())
+            self.counters["assist"] += 1
+            self.await_detour = True
+
+    def _decide(self, vehicle) -> None:
+        """``onboard_transition`` with what arrived this round, then fly the result."""
+        self.decided = True
+        det, dlen = None, None
+        if self.detour_cells is not None and len(self.detour_cells):
+            k = min(len(self.detour_cells), self.params.detour_slots)
+            det = np.zeros((self.params.detour_slots, 2), dtype=np.int64)
+            det[:k] = self.detour_cells[:k]
+            dlen = np.int64(k)
+            self.counters["detours"] += 1
+        self.detour_cells = None
+        gb = self.gbest if self.gbest is not None else self.state.gbest
+        inputs = StepInputs(got_gbest=np.bool_(self.got), gbest=np.asarray(gb, dtype=np.int64),
+                            gbest_d=np.float64(self.gbest_d if self.got else self.state.gbest_d),
+                            detour=det, detour_len=dlen, may_request_assist=self.mode.obstacle_twin,
+                            stationary_on_failure=self.mode.retries)
+        before = self.state.pos.copy()
+        self.state, out = onboard_transition(self.state, inputs, self.rng, self.params)
+        self.counters["moves"] += int(bool(out.moved))
+        self.last_flags = ((mav.SWARM_STATE_FLAG_TRAPPED if bool(out.trap) else 0)
+                           | (mav.SWARM_STATE_FLAG_RANDOM_WALK if bool(out.random_walk) else 0)
+                           | (mav.SWARM_STATE_FLAG_ON_DETOUR if int(self.state.detour_len) > 0 else 0))
+        self._fly(vehicle, before)
+
+    def _fly(self, vehicle, before) -> None:
+        """GUIDED position target = the brain's new cell, unless AUTO is flying the detour."""
+        following = int(self.state.detour_len) > 0 and not bool(self.state.located)
+        if following and vehicle.mode in ("MISSION", "LOITER"):
+            return  # AUTO flies (or has flown, and holds at the end of) the uploaded detour
+        target = self._centre(self.state.pos)
+        if vehicle.mode != OFFBOARD:
+            vehicle.set_mode("GUIDED")
+        vehicle.set_position_target_m(float(target[0]), float(target[1]))
+
+    def _maybe_decide_p2p(self, vehicle) -> None:
+        heard = self.heard.get(self.round, {})
+        if self.decided or len(heard) < self.n - 1:
+            return
+        self._decide_p2p(vehicle)
+
+    def _decide_p2p(self, vehicle) -> None:
+        heard = self.heard.pop(self.round, {})
+        for r in [r for r in self.heard if r < self.round]:
+            del self.heard[r]
+        ok = np.zeros(self.n, dtype=bool)
+        pos = np.zeros((self.n, 2), dtype=np.int64)
+        d = np.full(self.n, np.inf)
+        me = vehicle.sysid - self.sysid_base
+        for j, (cell, dist) in list(heard.items()) + [(me, (self.state.pos, float(self.state.d)))]:
+            if 0 <= j < self.n:
+                ok[j], pos[j], d[j] = True, cell, dist
+        self.peer_twin = twin_update(self.peer_twin, ok, pos, d, max(self.round, 0), 0)
+        cell, gd, has = select_gbest(self.peer_twin)
+        self.got = bool(has)
+        self.gbest, self.gbest_d = np.asarray(cell), float(gd)
+        self._decide(vehicle)
+
+    # ------------------------------------------------------------------ VehicleApp
+    def on_message(self, vehicle, msg) -> bool:
+        name = msg.get_type()
+        src = msg.get_srcSystem()
+        if name == "SYSTEM_TIME" and src == MEC_SYSID:
+            if not self.started:
+                return True
+            k = int(round(msg.time_boot_ms / (1000.0 * self.iteration_s)))
+            now = vehicle.now_s
+            epoch = now - k * self.iteration_s
+            # keep the earliest arrival: the schedule tracks the MEC's round clock minus delivery latency
+            self.epoch_s = epoch if not math.isfinite(self.epoch_s) else min(epoch, self.epoch_s + 0.01 * self.iteration_s)
+            self.lost_in_row = 0
+            if k > self.round:
+                self._start_round(vehicle, k, now)
+            return True
+        if name == "SWARM_GBEST" and src == MEC_SYSID:
+            if msg.round == (self.round & 0xFFFFFFFF) and not self.decided:
+                self.counters["gbest_rx"] += 1
+                self.got = True
+                self.gbest = self.grid.cell_of(np.array([msg.x, msg.y]))
+                self.gbest_d = float(msg.distance)
+                if not self.await_detour:
+                    self._decide(vehicle)
+            return True
+        if name == "SWARM_STATE" and not self.mode.mec:
+            j = src - self.sysid_base
+            if msg.target_system in (0, vehicle.sysid) and 0 <= j < self.n and msg.round >= max(self.round, 0):
+                self.counters["p2p_rx"] += 1
+                cell = self.grid.cell_of(np.array([msg.x, msg.y]))
+                self.heard.setdefault(int(msg.round), {})[j] = (cell, float(msg.distance))
+                if msg.round == self.round:
+                    self._maybe_decide_p2p(vehicle)
+            return True
+        return name.startswith("SWARM_")
+
+    def on_mission_uploaded(self, vehicle, items) -> None:
+        cells = [self.grid.cell_of(np.array(it.local_m[:2])) for it in items if it.local_m is not None]
+        if not cells:
+            return
+        cells = np.array(cells, dtype=np.int64)
+        if self.await_detour and not self.decided:
+            self.detour_cells = cells
+            self.await_detour = False
+            if self.got:
+                self._decide(vehicle)
+        else:
+            self.pending_detour = cells  # arrived after this round's decision: follow it next round
+
+    def on_tick(self, vehicle, now_s: float) -> None:
+        if not self.started:
+            self._start_up(vehicle)
+            return
+        if self.round < 0:
+            return
+        T = self.iteration_s
+        dt = now_s - self.round_t0
+        nxt = self.round + 1
+        if (math.isfinite(self.epoch_s) and now_s >= self.epoch_s + (nxt + self.timing.lost_tick) * T
+                and self.lost_in_row < self.timing.max_lost_ticks):
+            self.counters["lost_ticks"] += 1
+            self.lost_in_row += 1
+            self._start_round(vehicle, nxt, now_s)
+            return
+        if self.decided:
+            return
+        if dt >= self.timing.decide * T:
+            if self.mode.mec:
+                self._decide(vehicle)
+            else:
+                self._decide_p2p(vehicle)
+            return
+        if (self.mode.mec and self.mode.retries and not self.got and dt >= self.timing.retry_start * T
+                and self.retries < self.max_retries and not bool(self.state.located)):
+            self.retries += 1
+            self.counters["retries"] += 1
+            vehicle.send(self._state_msg(MEC_SYSID, True))
+
+    def _start_up(self, vehicle) -> None:
+        """Arm, take off, then GUIDED: the MEC starts the rounds once every vehicle is in GUIDED."""
+        if not vehicle.armed:
+            vehicle.arm()
+            vehicle.takeoff()
+            return
+        if vehicle.mode == "LOITER" and vehicle.airborne:
+            vehicle.set_mode("GUIDED")
+            c = self._centre(self.state.pos)
+            vehicle.set_position_target_m(float(c[0]), float(c[1]))
+            self.started = True
+
+    def on_mission_finished(self, vehicle) -> None:
+        """Detour flown: hold there; the next decision switches back to GUIDED/PSO."""
+        return None
+
+
+def make_app(vehicle) -> SwarmAgent:
+    """``--brain`` factory: configuration from SWARM_DT_MODE / SWARM_DT_AGENTS / SWARM_DT_SYSID_BASE."""
+    mode = os.environ.get("SWARM_DT_MODE", "dt1")
+    n = int(os.environ.get("SWARM_DT_AGENTS", "1"))
+    base = int(os.environ.get("SWARM_DT_SYSID_BASE", "1"))
+    return SwarmAgent(vehicle, mode, n, base)
