@@ -7,7 +7,7 @@ the same in every process. Its validity checker and motion validator are
 roadmap edge is a valid straight move. A query connects start and goal to their nearest
 visible milestones, runs a shortest-path search on the roadmap (all-pairs table computed
 once), shortcuts the path greedily (farthest visible waypoint; deterministic, unlike OMPL's
-randomised PathSimplifier which ``ompl_simplify=True`` enables for live use), then
+randomised PathSimplifier, whose RNG state would make results depend on query history), then
 densifies it so every hop is <= v_max and re-checks every hop with ``validation.trap``.
 Results are pure functions of (start, goal) and cached (LRU).
 """
@@ -28,24 +28,6 @@ from uav_firmware_sim.brain.validation import free, trap
 log = logging.getLogger("gcs_mec.planner")
 
 _K_OPTS = 6  # uniform subdivisions tried per segment before the greedy fallback
-_NARROW_SHARE = float(__import__('os').environ.get('NS', '0.15'))
-_K_NEIGHBOURS = int(__import__('os').environ.get('KN', '20'))  # share of roadmap samples drawn from narrow-passage cells
-
-
-def _bridge_cells(occupied: np.ndarray, reach: int = 3) -> np.ndarray:
-    """Free cells between two obstacle cells at most ``reach`` away on opposite sides
-    (the bridge test of Hsu et al. 2003, exhaustive on the grid): doors and gaps."""
-    pad = np.pad(occupied, reach, constant_values=False)
-    h, w = occupied.shape
-    r = reach
-    core = ~occupied
-    mask = np.zeros_like(occupied)
-    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
-        for k in range(1, reach + 1):
-            a = pad[r + k * dy : r + k * dy + h, r + k * dx : r + k * dx + w]
-            b = pad[r - k * dy : r - k * dy + h, r - k * dx : r - k * dx + w]
-            mask |= core & a & b
-    return np.argwhere(mask)[:, ::-1].astype(np.int64)
 
 
 def _ompl():
@@ -58,12 +40,10 @@ def _ompl():
 class DetourPlanner:
     """Roadmap detours toward the gbest region; ``plan(start, goal) -> (K, 2) cells | None``."""
 
-    def __init__(self, grid: OccupancyGrid, planner_config, v_max_cells: float = 5.0, cache_size: int = 4096,
-                 ompl_simplify: bool = False):
+    def __init__(self, grid: OccupancyGrid, planner_config, v_max_cells: float = 5.0, cache_size: int = 4096):
         self.grid = grid
         self.cfg = planner_config
         self.v_max_cells = float(v_max_cells)
-        self.ompl_simplify = ompl_simplify
         self._cache: OrderedDict = OrderedDict()
         self._goal_links: dict = {}
         self._cache_size = cache_size
@@ -99,14 +79,10 @@ class DetourPlanner:
 
         gen = np.random.Generator(np.random.PCG64(self.cfg.seed))
         cells = self._free_cells
-        narrow = _bridge_cells(g.occupied)
-        if len(narrow) == 0:
-            narrow = cells
 
         class _Sampler(ob.ValidStateSampler):
-            def sample(self, s):  # free cells, 1/3 from narrow passages; jitter breaks k-NN ties
-                pool = narrow if gen.random() < _NARROW_SHARE else cells
-                c = pool[gen.integers(len(pool))] + gen.uniform(-0.3, 0.3, 2)
+            def sample(self, s):  # free cells uniformly; sub-cell jitter breaks k-NN distance ties
+                c = cells[gen.integers(len(cells))] + gen.uniform(-0.3, 0.3, 2)
                 s[0], s[1] = float(c[0]), float(c[1])
                 return True
 
@@ -125,7 +101,7 @@ class DetourPlanner:
         si.setValidStateSamplerAllocator(alloc)
         si.setup()
         prm = og.PRM(si)
-        prm.setMaxNearestNeighbors(_K_NEIGHBOURS)
+        prm.setMaxNearestNeighbors(int(self.cfg.roadmap_neighbours))
         pdef = ob.ProblemDefinition(si)
         prm.setProblemDefinition(pdef)
         prm.setup()

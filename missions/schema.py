@@ -120,6 +120,7 @@ class Planner(_Frozen):
     simplify: bool = True
     max_detour_waypoints: PositiveInt = 32
     roadmap_vertices: PositiveInt = Field(1500, description="PRM milestones (deterministic roadmap size)")
+    roadmap_neighbours: PositiveInt = Field(20, description="PRM k-nearest connection strategy (OMPL default 10)")
     connect_k: PositiveInt = Field(12, description="roadmap vertices tried when connecting start / goal")
     seed: int = Field(0, description="seed of the roadmap sampler")
 

@@ -10,10 +10,11 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import matplotlib.patheffects as pe
 import matplotlib.pyplot as plt
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullLocator
+from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, MaxNLocator, NullLocator
 
 from . import stats
 from .style import DOUBLE_IN, TAU_CMAP, colour, label, paper_style, save
@@ -185,18 +186,25 @@ def fig_random_walk(runs: Any, out_base: Path, modes: Sequence[str] = RW_MODES, 
             for xi, r in zip(x, ratio):
                 ax.text(xi, r if np.isfinite(r) else 0.0, f"{r:.1f}" if np.isfinite(r) else "n/a", ha="center",
                         va="bottom", fontsize=5.5, color="k" if np.isfinite(r) else "0.45")
-        for m, mk in zip(list(modes) + [ref], ("o", "s", "^")):
+        offsets = {m: (j - (k - 1) / 2) * width for j, m in enumerate(modes)}
+        for m, mk, ls in zip(list(modes) + [ref], ("o", "s", "^"), ("-", "--", "-")):
             rate = 100 * np.array([stats.conv_rate(runs, m, n) for n in ns])
-            ax2.plot(np.arange(len(ns)), rate, marker=mk, color=colour(m), mec="k", mew=0.4, lw=1.1,
-                     label=f"{label(m)}: convergence rate")
+            ax2.plot(np.arange(len(ns)) + offsets.get(m, 0.0), rate, marker=mk, color=colour(m), mec="k", mew=0.4,
+                     lw=1.1, ls=ls, clip_on=False, label=f"{label(m)}: convergence rate", zorder=3,
+                     path_effects=[pe.Stroke(linewidth=2.2, foreground="white"), pe.Normal()])
         ax.axhline(1.0, color=colour(ref), lw=0.8, ls="--")
         ax.set_xticks(range(len(ns)), [str(n) for n in ns])
         ax.set_xlim(-0.6, len(ns) - 0.4)
         ax.set_xlabel("Swarm size [agents]")
         ax.set_ylabel(f"Uplink relative to {label(ref)} [x]")
-        ax.set_ylim(0, max(1.5, np.nanmax([stats.uplink_ratio(runs, m, n, ref) for m in modes for n in ns] + [1.0]) * 1.18))
+        top = max(1.5, np.nanmax([stats.uplink_ratio(runs, m, n, ref) for m in modes for n in ns] + [1.0]) * 1.15)
+        ax.set_ylim(-0.12 * top, top)  # a strip under the bars' baseline where 0 % rates stay visible
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.yaxis.set_major_locator(MaxNLocator(6, min_n_ticks=3))
+        ax.set_yticks([t for t in ax.get_yticks() if 0 <= t <= top])
         ax2.set_ylabel("Convergence rate [%]")
-        ax2.set_ylim(0, 105)
+        ax2.set_ylim(-3.5, 104)
+        ax2.set_yticks([0, 20, 40, 60, 80, 100])
         ax2.grid(False)
         ax.grid(axis="x", visible=False)
         h1, l1 = ax.get_legend_handles_labels()

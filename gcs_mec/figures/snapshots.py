@@ -60,8 +60,8 @@ def fig_snapshots(trace: Mapping, grid, per: np.ndarray | None, leak_cell, out_b
         fig, axes = plt.subplots(1, 3, figsize=(DOUBLE_IN, 2.75), layout="constrained", sharey=True)
         im = None
         for k, (ax, t) in enumerate(zip(axes, phases)):
-            im = _draw_panel(ax, grid, per, extent, obst, centre(pos[t]),
-                             None if gbest is None else centre(gbest[t]), leak_m) or im
+            g_t = None if gbest is None or t == 0 else centre(gbest[t])  # no gbest before the first round
+            im = _draw_panel(ax, grid, per, extent, obst, centre(pos[t]), g_t, leak_m) or im
             ax.set_xlim(extent[0], extent[1])
             ax.set_ylim(extent[2], extent[3])
             ax.set_xlabel("x (east) [m]")

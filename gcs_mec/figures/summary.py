@@ -53,10 +53,13 @@ def render_summary(runs: Any, made: Mapping[str, list] | None = None, skipped: M
     delayed = [r for r in rows if r["tau"] != 0]
     out = ["# Monte Carlo summary", ""]
     if meta:
-        keep = {k: meta[k] for k in ("mission", "modes", "sizes", "taus", "runs", "seed") if k in meta}
+        keep = {k: meta[k] for k in ("mission", "seed") if k in meta}  # the rest comes from the table (sweeps may append)
         if keep:
             out += ["Sweep: " + ", ".join(f"{k}={v}" for k, v in keep.items()), ""]
-    out += [f"{len(c['mode'])} runs; modes {', '.join(stats.modes_present(c))}.", "",
+    ns = sorted({int(n) for n in c["n_agents"]})
+    ts = sorted({int(t) for t in c["tau"]})
+    out += [f"{len(c['mode'])} runs; modes {', '.join(stats.modes_present(c))}; swarm sizes {', '.join(map(str, ns))}; "
+            f"tau {', '.join(map(str, ts))}.", "",
             "Medians with [25th-75th percentile]. Moves, traffic, iterations and estimate error are over "
             "**converged runs only** (runs reaching 90 % of agents within the convergence radius); "
             "the convergence rate is over all runs.", "",

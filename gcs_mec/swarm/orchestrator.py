@@ -81,6 +81,7 @@ class StackConfig:
     vehicle_port_base: int
     zenoh_port: int
     proc_dir: Path
+    mec_zenoh_port: int = 0  # the MEC's own Zenoh listener (ground truth comes straight from the hosts)
     sysid_base: int = 1
     mode_index: int = 0
     tau: int = 0
@@ -94,6 +95,10 @@ class StackConfig:
     @property
     def zenoh_endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+    @property
+    def mec_zenoh_endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.mec_zenoh_port}"
 
 
 def host_seed(cfg: StackConfig, host_index: int) -> int:
@@ -150,7 +155,8 @@ class Orchestrator:
                     "--sysid-base", str(c.sysid_base + first), "--connect",
                     f"udpout:127.0.0.1:{c.vehicle_port_base + first}", "--connect-port-step", "1",
                     "--speedup", repr(c.speedup), "--seed", str(host_seed(c, j)), "--run-id", c.run_id,
-                    "--zenoh-connect", c.zenoh_endpoint, "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
+                    "--zenoh-connect", c.zenoh_endpoint, *(["--zenoh-connect", c.mec_zenoh_endpoint] if c.mec_zenoh_port else []),
+                    "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
                     "--brain"]
             self._spawn(f"vehicles_{j}", argv, env)
 

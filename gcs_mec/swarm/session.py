@@ -104,13 +104,14 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
                             vehicle_port_base=free_udp_range(opts.n_agents, rng), zenoh_port=free_tcp_port(),
+                            mec_zenoh_port=free_tcp_port(),
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(50.0, max(10.0, 4.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
         orch.start()
-        bus = MecBus(run_id, connect=[stack.zenoh_endpoint])
+        bus = MecBus(run_id, connect=[stack.zenoh_endpoint], listen=[stack.mec_zenoh_endpoint])
         planner = None
         if mode.obstacle_twin:
             from gcs_mec.planner import DetourPlanner
@@ -248,4 +249,5 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                      for r in coord.registry.records.values()},
         "ready_sim_s": coord.ready_s,
+        "truth_vehicles": len(coord.bus.truth) if coord.bus is not None else 0,
     })

@@ -60,11 +60,11 @@ def parse(data: bytes):
     return MAV.MAVLink(None).parse_buffer(data)[0]
 
 
-def drain(sock: socket.socket, quiet_s: float = 0.3, limit_s: float = 10.0) -> list[tuple[bytes, tuple, float]]:
-    """Receive until ``quiet_s`` passes without a datagram."""
+def drain(sock: socket.socket, quiet_s: float = 0.3, limit_s: float = 10.0, expect: int = 0) -> list[tuple[bytes, tuple, float]]:
+    """Receive ``expect`` datagrams (within ``limit_s``), then more until ``quiet_s`` is silent."""
     out, end = [], time.monotonic() + limit_s
-    sock.settimeout(quiet_s)
     while time.monotonic() < end:
+        sock.settimeout(quiet_s if len(out) >= expect else max(0.01, end - time.monotonic()))
         try:
             data, addr = sock.recvfrom(65535)
         except socket.timeout:
@@ -130,7 +130,7 @@ def test_constant_per_delivered_share_within_binomial_bound():
     with running(per_override=per, seed=3) as (em, mec, vehicles):
         _send_paced(em, vehicles, 1, n)
         assert wait_for(lambda: up_attempts(em) == n, 10.0), em.stats()["events"]
-        got = drain(mec)
+        got = drain(mec, expect=em.stats()["totals"]["up"]["delivered"])
         stats = em.stats()
     assert stats["events"]["vehicle_rx"] == n  # nothing lost before the fate draw
     sigma = np.sqrt(n * per * (1 - per))
@@ -144,7 +144,8 @@ def _delivered_seqs(seed: int, n: int = 300) -> list[int]:
     with running(per_override=0.5, seed=seed) as (em, mec, vehicles):
         _send_paced(em, vehicles, 1, n)
         assert wait_for(lambda: up_attempts(em) == n, 10.0)
-        return sorted(parse(d).custom_mode for d, _, _ in drain(mec))
+        got = drain(mec, expect=em.stats()["totals"]["up"]["delivered"])
+        return sorted(parse(d).custom_mode for d, _, _ in got)
 
 
 def test_same_seed_same_drops_other_seed_other_drops():
@@ -190,7 +191,7 @@ def test_fixed_latency_within_2ms_of_model():
         # Robust to a loaded shared host (other jobs starve threads for tens of ms at times):
         assert np.percentile(d, 25) <= 0.021 and np.median(d) <= 0.022
     for direction in ("up", "down"):
-        assert modelled[direction]["mean_s"] == pytest.approx(0.020, abs=1e-9)
+        assert modelled[direction]["mean_s"] == pytest.approx(0.020, abs=1e-6)  # epoch-time float rounding
 
 
 def test_jittered_latency_inside_model_bounds():
@@ -211,7 +212,7 @@ def _arrival_order(reorder: bool, n: int = 150) -> list[int]:
         for i in range(n):
             send(em, vehicles, 1, heartbeat(1, i))
             time.sleep(0.001)
-        return [parse(d).custom_mode for d, _, _ in drain(mec)]
+        return [parse(d).custom_mode for d, _, _ in drain(mec, expect=n)]
 
 
 def test_order_kept_unless_reorder():
@@ -234,7 +235,7 @@ def test_per_vehicle_routing_to_mec_and_back():
         for sysid, addr in addr_of.items():
             mec.sendto(command_to(sysid), addr)
         for sysid, sock in vehicles.items():
-            got = drain(sock, quiet_s=0.2)
+            got = drain(sock, quiet_s=0.2, expect=1)
             assert [parse(d).target_system for d, _, _ in got] == [sysid]
         down = em.stats()["vehicles"]
     assert all(down[str(s)]["down"]["delivered"] == 1 for s in vehicles)
@@ -244,10 +245,11 @@ def test_p2p_broadcast_and_unicast():
     with running(n=4, per_override=0.0) as (em, mec, vehicles):
         for sysid in vehicles:  # vehicles announce themselves (udpin-style address learning)
             send(em, vehicles, sysid, heartbeat(sysid))
-        assert len(drain(mec, quiet_s=0.2)) == 4
+        assert len(drain(mec, quiet_s=0.2, expect=4)) == 4
         send(em, vehicles, 1, swarm_state(1, target=0, round_=9))
         send(em, vehicles, 2, swarm_state(2, target=3, round_=5))
-        got = {s: [parse(d) for d, _, _ in drain(sock, quiet_s=0.2)] for s, sock in vehicles.items()}
+        expect = {1: 0, 2: 1, 3: 2, 4: 1}
+        got = {s: [parse(d) for d, _, _ in drain(sock, quiet_s=0.2, expect=expect[s])] for s, sock in vehicles.items()}
         assert drain(mec, quiet_s=0.1) == []  # p2p frames do not reach the MEC
         stats = em.stats()
     assert [m.round for m in got[1]] == []
@@ -305,13 +307,13 @@ def test_truth_cell_decides_per():
             send(em, vehicles, 1, heartbeat(1, i))
             send(em, vehicles, 2, heartbeat(2, i))
         assert wait_for(lambda: up_attempts(em) == 200)
-        srcs = [parse(d).get_srcSystem() for d, _, _ in drain(mec)]
+        srcs = [parse(d).get_srcSystem() for d, _, _ in drain(mec, expect=100)]
         ports = em.mec_side_ports
         for i in range(50):  # downlink towards each vehicle
             mec.sendto(command_to(1, i), ("127.0.0.1", ports[1]))
             mec.sendto(command_to(2, i), ("127.0.0.1", ports[2]))
         assert wait_for(lambda: em.stats()["totals"]["down"]["attempts"] == 100)
-        v1, v2 = drain(vehicles[1], quiet_s=0.2), drain(vehicles[2], quiet_s=0.2)
+        v2, v1 = drain(vehicles[2], quiet_s=0.2, expect=50), drain(vehicles[1], quiet_s=0.2)
         vstats = em.stats()["vehicles"]
     assert srcs.count(1) == 0 and srcs.count(2) == 100
     assert len(v1) == 0 and len(v2) == 50
@@ -325,7 +327,7 @@ def test_malformed_datagrams_counted_and_forwarded_not_crashing():
         send(em, vehicles, 1, b"\x00garbage not mavlink")
         send(em, vehicles, 1, heartbeat(1)[:-4])  # truncated frame
         send(em, vehicles, 1, heartbeat(1, 42))
-        got = [d for d, _, _ in drain(mec)]
+        got = [d for d, _, _ in drain(mec, expect=3)]
         stats = em.stats()
     assert stats["events"]["unparsed"] == 2
     assert stats["messages"]["up"]["UNPARSED"]["attempts"] == 2
