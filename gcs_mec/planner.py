@@ -28,6 +28,7 @@ from uav_firmware_sim.brain.validation import free, trap
 log = logging.getLogger("gcs_mec.planner")
 
 _K_OPTS = 6  # uniform subdivisions tried per segment before the greedy fallback
+_SHORTCUT_LOOKAHEAD = 8  # waypoints ahead tried by the greedy shortcut
 
 
 def _ompl():
@@ -234,15 +235,23 @@ class DetourPlanner:
         return pts[: max(2, k + 1)]
 
     def _shortcut(self, pts):
+        """Greedy shortcut: from each kept waypoint jump to the farthest visible one of the
+        next ``_SHORTCUT_LOOKAHEAD`` (visibility of all pairs in one vectorised check)."""
+        n = len(pts)
+        if n <= 2:
+            return pts
+        arr = np.array(pts, dtype=np.int64)
+        la = _SHORTCUT_LOOKAHEAD
+        ii, kk = np.meshgrid(np.arange(n), np.arange(2, la + 2), indexing="ij")
+        jj = ii + kk
+        valid = jj < n
+        vis = np.zeros((n, la), dtype=bool)
+        vis[valid] = ~trap(self.grid, arr[ii[valid]], arr[jj[valid]])
         out = [pts[0]]
         i = 0
-        while i < len(pts) - 1:
-            if i + 2 >= len(pts):
-                out.append(pts[-1])
-                break
-            later = np.array(pts[i + 2 :])
-            vis = ~trap(self.grid, np.broadcast_to(pts[i], later.shape), later)
-            j = i + 2 + int(np.flatnonzero(vis)[-1]) if vis.any() else i + 1
+        while i < n - 1:
+            far = np.flatnonzero(vis[i])
+            j = i + 2 + int(far[-1]) if len(far) else i + 1
             out.append(pts[j])
             i = j
         return out
@@ -250,41 +259,51 @@ class DetourPlanner:
     def _densify(self, pts) -> np.ndarray | None:
         """Split every segment into hops <= v_max, each a valid straight move.
 
-        Uniform subdivisions into k0..k0+5 pieces are checked for all segments in one
-        vectorised call; a segment where none is valid falls back to a greedy walk.
+        All segments are cut uniformly into k = ceil(length / v_max) pieces and checked in
+        one vectorised call; segments where rounding cut an obstacle corner retry with
+        k+1..k+5 pieces (again all at once), then fall back to a greedy walk.
         """
-        vmax = self.v_max_cells
         arr = np.array(pts, dtype=np.int64)
         a, b = arr[:-1], arr[1:]
+        if len(a) == 0:
+            return np.zeros((0, 2), np.int64)
         seg = (b - a).astype(float)
-        k0 = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / vmax - 1e-9).astype(np.int64))
-        frm_all, to_all, owner = [], [], []
-        for s_i in range(len(a)):
-            for m in range(_K_OPTS):
-                k = int(k0[s_i]) + m
-                pts_k = np.rint(a[s_i] + seg[s_i][None, :] * (np.arange(1, k + 1)[:, None] / k)).astype(np.int64)
-                pts_k[-1] = b[s_i]
-                frm_all.append(np.concatenate([a[s_i][None, :], pts_k[:-1]]))
-                to_all.append(pts_k)
-                owner.append(np.full(k, s_i * _K_OPTS + m))
-        frm = np.concatenate(frm_all)
-        to = np.concatenate(to_all)
-        own = np.concatenate(owner)
+        k0 = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / self.v_max_cells - 1e-9).astype(np.int64))
+        result: list = [None] * len(a)
+        todo = np.arange(len(a))
+        for extra in range(_K_OPTS):
+            if len(todo) == 0:
+                break
+            to, sid, bad = self._cut(a[todo], b[todo], k0[todo] + extra)
+            bad_seg = np.zeros(len(todo), dtype=bool)
+            np.logical_or.at(bad_seg, sid, bad)
+            bounds = np.concatenate([[0], np.cumsum(k0[todo] + extra)])
+            for j_, s_i in enumerate(todo):
+                if not bad_seg[j_]:
+                    result[s_i] = to[bounds[j_] : bounds[j_ + 1]]
+            todo = todo[bad_seg]
+        for s_i in todo:
+            g = self._greedy(a[s_i], b[s_i])
+            if g is None:
+                return None
+            result[s_i] = np.array(g, dtype=np.int64).reshape(-1, 2)
+        return np.concatenate(result).reshape(-1, 2)
+
+    def _cut(self, a, b, k):
+        """Uniform cuts of segments a->b into k pieces: (points, segment id, hop invalid)."""
+        seg = (b - a).astype(float)
+        sid = np.repeat(np.arange(len(a)), k)
+        piece = np.arange(len(sid)) - (np.cumsum(k) - k)[sid] + 1
+        to = np.rint(a[sid] + seg[sid] * (piece / k[sid])[:, None]).astype(np.int64)
+        last = piece == k[sid]
+        to[last] = b[sid[last]]
+        frm = np.empty_like(to)
+        frm[1:] = to[:-1]
+        first = piece == 1
+        frm[first] = a[sid[first]]
         st = to - frm
-        bad = trap(self.grid, frm, to) | (np.hypot(st[:, 0], st[:, 1]) > vmax + 1e-9)
-        bad_opt = np.zeros(len(a) * _K_OPTS, dtype=bool)
-        np.logical_or.at(bad_opt, own, bad)
-        hops = []
-        for s_i in range(len(a)):
-            good = np.flatnonzero(~bad_opt[s_i * _K_OPTS : (s_i + 1) * _K_OPTS])
-            if len(good):
-                hops.extend(to_all[s_i * _K_OPTS + int(good[0])])
-            else:
-                g = self._greedy(a[s_i], b[s_i])
-                if g is None:
-                    return None
-                hops.extend(g)
-        return np.array(hops, dtype=np.int64).reshape(-1, 2)
+        bad = trap(self.grid, frm, to) | (np.hypot(st[:, 0], st[:, 1]) > self.v_max_cells + 1e-9)
+        return to, sid, bad
 
     def _greedy(self, prev, nxt):
         """Farthest valid hop <= v_max along the segment, repeatedly (rounding corner cases)."""

@@ -45,8 +45,8 @@ class AgentTiming:
     """Fractions of the iteration (sim time) after the round start."""
 
     retry_start: float = 0.3  # dt2/rw2: first retry if no SWARM_GBEST by then (MEC closes at 0.25)
-    decide: float = 0.7  # decide without (or with what arrived of) the downlink
-    lost_tick: float = 0.05  # start round k locally at (schedule + this) if its tick is late or lost
+    decide: float = 0.75  # decide without (or with what arrived of) the downlink
+    lost_tick: float = 0.5  # start round k locally at (schedule + this) if its tick is that late (lost)
     max_lost_ticks: int = 5  # then wait for the MEC (it has stopped or the link is down)
 
 
@@ -95,6 +95,11 @@ class SwarmAgent:
                 vehicle.streams.set_interval(mid, SWARM_STREAMS_S.get(mid, -1) * 1e6 if mid in SWARM_STREAMS_S else -1)
 
     # ------------------------------------------------------------------ helpers
+    def _count(self, vehicle, name: str, k: int = 1) -> None:
+        """Agent counters, mirrored into the vehicle's (the host logs their sum at exit)."""
+        self.counters[name] = self.counters.get(name, 0) + k
+        vehicle.counters[f"swarm_{name}"] += k
+
     def _centre(self, cell) -> np.ndarray:
         return self.grid.center_m(np.asarray(cell))
 
@@ -122,7 +127,7 @@ class SwarmAgent:
             self._decide(vehicle)
         self.round = k
         self.round_t0 = now_s
-        self.counters["rounds"] += 1
+        self._count(vehicle, "rounds")
         self.got = False
         self.retries = 0
         d = measure_distance_m(self.state.pos, self.mission.leak_cell, self.grid.resolution_m, self.noise_m, self.rng)
@@ -136,7 +141,7 @@ class SwarmAgent:
                 peer = self.sysid_base + j
                 if peer != vehicle.sysid:
                     vehicle.send(self._state_msg(peer, False))
-                    self.counters["p2p_tx"] += 1
+                    self._count(vehicle, "p2p_tx")
             self._maybe_decide_p2p(vehicle)
             return
         if bool(self.state.located):
@@ -145,22 +150,24 @@ class SwarmAgent:
             self._decide(vehicle)  # located: hold (no upload, no downlink)
             return
         vehicle.send(self._state_msg(MEC_SYSID, False))
-        self.counters["uploads"] += 1
+        self._count(vehicle, "uploads")
         if self.mode.obstacle_twin and bool(self.state.assist_pending):
             vehicle.send(self._assist_msg())
-            self.counters["assist"] += 1
+            self._count(vehicle, "assist")
             self.await_detour = True
 
     def _decide(self, vehicle) -> None:
         """``onboard_transition`` with what arrived this round, then fly the result."""
         self.decided = True
+        if not self.got:
+            self._count(vehicle, "decide_no_gbest")
         det, dlen = None, None
         if self.detour_cells is not None and len(self.detour_cells):
             k = min(len(self.detour_cells), self.params.detour_slots)
             det = np.zeros((self.params.detour_slots, 2), dtype=np.int64)
             det[:k] = self.detour_cells[:k]
             dlen = np.int64(k)
-            self.counters["detours"] += 1
+            self._count(vehicle, "detours")
         self.detour_cells = None
         gb = self.gbest if self.gbest is not None else self.state.gbest
         inputs = StepInputs(got_gbest=np.bool_(self.got), gbest=np.asarray(gb, dtype=np.int64),
@@ -169,7 +176,7 @@ class SwarmAgent:
                             stationary_on_failure=self.mode.retries)
         before = self.state.pos.copy()
         self.state, out = onboard_transition(self.state, inputs, self.rng, self.params)
-        self.counters["moves"] += int(bool(out.moved))
+        self._count(vehicle, "moves", int(bool(out.moved)))
         self.last_flags = ((mav.SWARM_STATE_FLAG_TRAPPED if bool(out.trap) else 0)
                            | (mav.SWARM_STATE_FLAG_RANDOM_WALK if bool(out.random_walk) else 0)
                            | (mav.SWARM_STATE_FLAG_ON_DETOUR if int(self.state.detour_len) > 0 else 0))
@@ -217,16 +224,15 @@ class SwarmAgent:
                 return True
             k = int(round(msg.time_boot_ms / (1000.0 * self.iteration_s)))
             now = vehicle.now_s
-            epoch = now - k * self.iteration_s
-            # keep the earliest arrival: the schedule tracks the MEC's round clock minus delivery latency
-            self.epoch_s = epoch if not math.isfinite(self.epoch_s) else min(epoch, self.epoch_s + 0.01 * self.iteration_s)
+            # the local fallback schedule follows the MEC's latest tick (the MEC may run late under load)
+            self.epoch_s = now - k * self.iteration_s
             self.lost_in_row = 0
             if k > self.round:
                 self._start_round(vehicle, k, now)
             return True
         if name == "SWARM_GBEST" and src == MEC_SYSID:
             if msg.round == (self.round & 0xFFFFFFFF) and not self.decided:
-                self.counters["gbest_rx"] += 1
+                self._count(vehicle, "gbest_rx")
                 self.got = True
                 self.gbest = self.grid.cell_of(np.array([msg.x, msg.y]))
                 self.gbest_d = float(msg.distance)
@@ -236,7 +242,7 @@ class SwarmAgent:
         if name == "SWARM_STATE" and not self.mode.mec:
             j = src - self.sysid_base
             if msg.target_system in (0, vehicle.sysid) and 0 <= j < self.n and msg.round >= max(self.round, 0):
-                self.counters["p2p_rx"] += 1
+                self._count(vehicle, "p2p_rx")
                 cell = self.grid.cell_of(np.array([msg.x, msg.y]))
                 self.heard.setdefault(int(msg.round), {})[j] = (cell, float(msg.distance))
                 if msg.round == self.round:
@@ -268,7 +274,7 @@ class SwarmAgent:
         nxt = self.round + 1
         if (math.isfinite(self.epoch_s) and now_s >= self.epoch_s + (nxt + self.timing.lost_tick) * T
                 and self.lost_in_row < self.timing.max_lost_ticks):
-            self.counters["lost_ticks"] += 1
+            self._count(vehicle, "lost_ticks")
             self.lost_in_row += 1
             self._start_round(vehicle, nxt, now_s)
             return
@@ -283,7 +289,7 @@ class SwarmAgent:
         if (self.mode.mec and self.mode.retries and not self.got and dt >= self.timing.retry_start * T
                 and self.retries < self.max_retries and not bool(self.state.located)):
             self.retries += 1
-            self.counters["retries"] += 1
+            self._count(vehicle, "retries")
             vehicle.send(self._state_msg(MEC_SYSID, True))
 
     def _start_up(self, vehicle) -> None:

@@ -10,9 +10,10 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+
+from . import style as _style  # noqa: F401  (selects the Agg backend before pyplot)
 import matplotlib.patheffects as pe
 import matplotlib.pyplot as plt
-from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, MaxNLocator, NullLocator
 
@@ -49,39 +50,50 @@ def _num(v: float) -> str:
     return f"{v:g}"
 
 
-def _violins(ax, groups: list[tuple[float, np.ndarray, str]], width: float, log_y: bool) -> None:
-    """Violins (KDE over the runs) with median bars; constant groups drawn as a bar only."""
-    for x, data, col in groups:
+def _violins(ax, groups: list[tuple], width: float, log_y: bool) -> None:
+    """Violins (KDE over the runs) with median bars; constant groups drawn as a marker only.
+
+    A group ``(x, data, colour, hollow)`` with ``hollow`` is drawn as an outline only (a
+    lower bound: runs that never converged, counted to max_iterations).
+    """
+    for x, data, col, *rest in groups:
+        hollow = bool(rest and rest[0])
         d = np.log10(np.maximum(data, 1e-9)) if log_y else np.asarray(data, float)
         if d.size == 0:
             continue
         if d.size >= 2 and np.ptp(d) > 0:
             parts = ax.violinplot([d], positions=[x], widths=width, showextrema=False)
             for body in parts["bodies"]:
-                body.set_facecolor(col)
+                body.set_facecolor("none" if hollow else col)
                 body.set_edgecolor(col)
-                body.set_linewidth(0.5)
-                body.set_alpha(0.55)
+                body.set_linewidth(0.9 if hollow else 0.5)
+                body.set_alpha(1.0 if hollow else 0.55)
+                if hollow:
+                    body.set_linestyle((0, (2, 1)))
             q1, q3 = np.percentile(d, [25, 75])
-            ax.vlines(x, q1, q3, color="k", lw=1.6, zorder=3)
+            ax.vlines(x, q1, q3, color=col if hollow else "k", lw=1.6, zorder=3)
         med = float(np.median(d))
         if d.size >= 2:
-            ax.hlines(med, x - width * 0.32, x + width * 0.32, color="k", lw=1.0, zorder=4)
+            ax.hlines(med, x - width * 0.32, x + width * 0.32, color=col if hollow else "k", lw=1.0, zorder=4)
             ax.scatter([x], [med], s=5, color="white", zorder=5, linewidths=0)
         else:
-            ax.scatter([x], [med], s=14, marker="D", color=col, edgecolors="k", linewidths=0.5, zorder=5)
+            ax.scatter([x], [med], s=14, marker="D", color="white" if hollow else col, edgecolors=col if hollow else "k",
+                       linewidths=0.6, zorder=5)
 
 
-def _grouped_violins(ax, runs, modes: Sequence[str], ns: list[int], column: str) -> None:
+def _grouped_violins(ax, runs, modes: Sequence[str], ns: list[int], column: str) -> bool:
+    """Violins per size and mode; returns True when some group is a hollow lower bound."""
     k = len(modes)
     width = 0.8 / k
     groups, counts = [], []
     for i, n in enumerate(ns):
         for j, m in enumerate(modes):
             x = i + (j - (k - 1) / 2) * width
-            groups.append((x, stats.values(runs, m, n, column, converged_only=True), colour(m)))
+            conv = stats.values(runs, m, n, column, converged_only=True)
+            hollow = conv.size == 0
+            groups.append((x, stats.values(runs, m, n, column) if hollow else conv, colour(m), hollow))
             total = int(((runs["mode"] == m) & (runs["n_agents"] == n) & (runs["tau"] == 0)).sum())
-            counts.append((x, int(groups[-1][1].size), total, colour(m)))
+            counts.append((x, int(conv.size), total, colour(m)))
     alld = np.concatenate([g[1] for g in groups if g[1].size] or [np.zeros(0)])
     pos = alld[alld > 0]
     log_y = bool(pos.size and pos.max() / max(pos.min(), 1e-9) > LOG_SPAN and (alld > 0).all())
@@ -100,6 +112,7 @@ def _grouped_violins(ax, runs, modes: Sequence[str], ns: list[int], column: str)
     ax.set_xlim(-0.6, len(ns) - 0.4)
     ax.set_xlabel("Swarm size [agents]")
     ax.grid(axis="x", visible=False)
+    return any(g[3] and g[1].size for g in groups)
 
 
 def _need(runs, modes: Sequence[str], converged: bool = True) -> list[int]:
@@ -113,8 +126,12 @@ def _need(runs, modes: Sequence[str], converged: bool = True) -> list[int]:
     return ns
 
 
-def _mode_legend(modes, **kw):
-    return [Patch(facecolor=colour(m), edgecolor=colour(m), alpha=0.55, label=label(m)) for m in modes]
+def _mode_legend(modes, hollow: bool = False):
+    h = [Patch(facecolor=colour(m), edgecolor=colour(m), alpha=0.55, label=label(m)) for m in modes]
+    if hollow:
+        h.append(Patch(facecolor="none", edgecolor="0.3", linestyle=(0, (2, 1)),
+                       label="outline: no converged run, all runs to max. iterations (lower bound)"))
+    return h
 
 
 def _runs_note(runs, modes, ns) -> str:
@@ -131,9 +148,9 @@ def fig_moves(runs: Any, out_base: Path, modes: Sequence[str] = COMPARE_MODES) -
     modes = [m for m in modes if m in set(runs["mode"].tolist())]
     with paper_style():
         fig, ax = plt.subplots(figsize=(DOUBLE_IN, 2.5), layout="constrained")
-        _grouped_violins(ax, runs, modes, ns, "moves")
+        hollow = _grouped_violins(ax, runs, modes, ns, "moves")
         ax.set_ylabel("Total moves to 90 % convergence")
-        leg = fig.legend(handles=_mode_legend(modes), loc="outside upper center", ncol=len(modes),
+        leg = fig.legend(handles=_mode_legend(modes, hollow), loc="outside upper center", ncol=len(modes) + hollow,
                          title="Converged runs only (converged/all runs under each violin); bar: median, thick line: IQR",
                          title_fontsize=6.5)
         leg.get_title().set_color("0.3")
@@ -147,8 +164,9 @@ def fig_traffic(runs: Any, out_base: Path, modes: Sequence[str] = COMPARE_MODES)
     modes = [m for m in modes if m in set(runs["mode"].tolist())]
     with paper_style():
         fig, axes = plt.subplots(1, 2, figsize=(DOUBLE_IN, 2.5), layout="constrained", sharey=False)
+        hollow = False
         for ax, col, name in zip(axes, ("ul_tx", "dl_tx"), ("Uplink", "Downlink")):
-            _grouped_violins(ax, runs, modes, ns, col)
+            hollow |= _grouped_violins(ax, runs, modes, ns, col)
             ax.set_ylabel(f"{name} transmissions per run")
             ax.set_title(f"({'ab'[col == 'dl_tx']}) {name}", loc="left")
         lo = min(a.get_ylim()[0] for a in axes)
@@ -157,7 +175,7 @@ def fig_traffic(runs: Any, out_base: Path, modes: Sequence[str] = COMPARE_MODES)
             for a in axes:
                 a.set_ylim(lo, hi)
                 _log_axis(a, lo, hi)
-        leg = fig.legend(handles=_mode_legend(modes), loc="outside upper center", ncol=len(modes),
+        leg = fig.legend(handles=_mode_legend(modes, hollow), loc="outside upper center", ncol=len(modes) + hollow,
                          title="Converged runs only (converged/all runs under each violin); bar: median, thick line: IQR",
                          title_fontsize=6.5)
         leg.get_title().set_color("0.3")

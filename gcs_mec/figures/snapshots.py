@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Mapping
 
 import numpy as np
+
+from . import style as _style  # noqa: F401  (selects the Agg backend before pyplot)
 import matplotlib.pyplot as plt
 import matplotlib.patheffects as pe
 from matplotlib.colors import ListedColormap

@@ -8,6 +8,7 @@ import numpy as np
 
 from . import stats
 
+FEW_CONVERGED = 5
 _METRIC_HEAD = {"iterations": "iterations", "moves": "moves to 90 %", "ul_tx": "UL tx", "dl_tx": "DL tx",
                 "estimate_error_m": "estimate error [m]"}
 
@@ -63,8 +64,13 @@ def render_summary(runs: Any, made: Mapping[str, list] | None = None, skipped: M
             "Medians with [25th-75th percentile]. Moves, traffic, iterations and estimate error are over "
             "**converged runs only** (runs reaching 90 % of agents within the convergence radius); "
             "the convergence rate is over all runs.", "",
-            "## Paper claims", "", claims_table(stats.evaluate_claims(c)), "",
-            "## Medians per mode and swarm size (tau = 0)", "", medians_table(base), ""]
+            "## Paper claims", "", claims_table(stats.evaluate_claims(c)), ""]
+    few = [f"{r['mode']}/{r['n_agents']}" + (f"/tau{r['tau']}" if r["tau"] else "") for r in rows
+           if round(r["conv_rate"] * r["runs"]) < FEW_CONVERGED]
+    if few:
+        out += [f"Caution: fewer than {FEW_CONVERGED} converged runs (medians noisy or missing) in {len(few)} of "
+                f"{len(rows)} settings: {', '.join(few)}.", ""]
+    out += ["## Medians per mode and swarm size (tau = 0)", "", medians_table(base), ""]
     if delayed:
         out += ["## DT sync delay (tau > 0)", "", medians_table(delayed), ""]
         ch = stats.tau_changes(c)

@@ -256,6 +256,7 @@ class Coordinator:
         if self._t_first is None:
             self._t_first = self.clock.sim_s() - k * T
         # absolute schedule: round k starts at t_first + k T (an overrun only delays this round)
+        self.lag_s = self.clock.sim_s() - (self._t_first + k * T)  # > 0: this round starts late
         self.t_round0 = max(self._t_first + k * T, self.clock.sim_s() - 0.5 * T)
         while self.clock.sim_s() < self.t_round0:
             self._pump(min((self.t_round0 - self.clock.sim_s()) / self.clock.speedup, 0.01))
@@ -368,6 +369,7 @@ class Coordinator:
 
     def _close(self) -> None:
         self.closed = True
+        self.t_close_s = self.clock.sim_s()
         if not self.mode.mec:
             return
         self._sync(self.reports)
@@ -443,7 +445,8 @@ class Coordinator:
         t = self.totals
         status = {"round": k, "share": self.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
                   "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,
-                  "reports": len(self.reports), "alive": len(self.registry.alive())}
+                  "reports": len(self.reports), "alive": len(self.registry.alive()), "lag_s": round(self.lag_s, 4),
+                  "close_s": round(self.t_close_s - self.t_round0, 4)}
         self.history.append(status)
         if self.recorder is not None:
             g = self.grid.center_m(self.gbest_cell) if self.gbest_cell is not None else None

@@ -65,7 +65,7 @@ def wait_tcp(port: int, timeout_s: float) -> bool:
             with socket.create_connection(("127.0.0.1", port), timeout=0.2):
                 return True
         except OSError:
-            time.sleep(0.05)
+            time.sleep(0.02)
     return False
 
 
@@ -128,7 +128,7 @@ class Orchestrator:
         log.info("started %s (pid %d): %s", name, proc.pid, " ".join(argv))
         return proc
 
-    def start(self, ready_timeout_s: float = 30.0) -> None:
+    def start(self, wait: bool = True, ready_timeout_s: float = 30.0) -> None:
         c = self.cfg
         em = ["link_emulator", "--mission", str(c.mission_path), "--run-id", c.run_id, "--vehicles", str(c.n_agents),
               "--sysid-base", str(c.sysid_base), "--vehicle-port-base", str(c.vehicle_port_base),
@@ -139,10 +139,18 @@ class Orchestrator:
         if c.no_latency:
             em.append("--no-latency")
         self._spawn("link_emulator", em)
-        if not wait_tcp(c.zenoh_port, ready_timeout_s):
+        if wait:
+            self.wait_emulator(ready_timeout_s)
+
+    def wait_emulator(self, timeout_s: float = 30.0) -> None:
+        """Until the emulator's Zenoh listener accepts connections (ChildError if it died or timed out)."""
+        c = self.cfg
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
             self.check()
-            raise ChildError("link_emulator", None, f"Zenoh endpoint {c.zenoh_endpoint} not up in {ready_timeout_s:g} s")
-        self.check()
+            if wait_tcp(c.zenoh_port, 0.2):
+                return
+        raise ChildError("link_emulator", None, f"Zenoh endpoint {c.zenoh_endpoint} not up in {timeout_s:g} s")
 
     def start_vehicles(self) -> None:
         c = self.cfg

@@ -110,13 +110,9 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(50.0, max(10.0, 4.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
-        orch.start()
-        bus = MecBus(run_id, connect=[stack.zenoh_endpoint], listen=[stack.mec_zenoh_endpoint])
-        planner = None
-        if mode.obstacle_twin:
-            from gcs_mec.planner import DetourPlanner
-
-            planner = DetourPlanner(mission.grid, cfg.planner, v_max_cells=mission.v_max_cells)
+        marks = summary.setdefault("startup_s", {})
+        orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
+        planner = _BackgroundPlanner(mission) if mode.obstacle_twin else None
         if opts.rerun:
             from gcs_mec.recording.rerun_log import RunRecorder
             from link_emulator.per_map import per_map
@@ -127,6 +123,10 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             except Exception as exc:  # the map layer is optional, the run is not
                 log.warning("no PER layer: %s", exc)
             recorder = RunRecorder(run_dir / "run.rrd", mission, run_id, per)
+        marks["recorder"] = round(time.monotonic() - t_start, 3)
+        orch.wait_emulator()
+        marks["emulator"] = round(time.monotonic() - t_start, 3)
+        bus = MecBus(run_id, connect=[stack.zenoh_endpoint], listen=[stack.mec_zenoh_endpoint])
         orch.start_vehicles()
         ccfg = CoordinatorConfig(mode=opts.mode, sysids=sysids, iteration_s=cfg.motion.iteration_s,
                                  max_iterations=opts.max_iterations or cfg.convergence.max_iterations,
@@ -140,6 +140,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             missing = [s for s in sysids if coord._modes.get(s) != 6]
             raise SessionError(f"{len(missing)} of {len(sysids)} vehicles not ready in GUIDED after "
                                f"{opts.ready_timeout_s:g} s (first missing sysid {missing[0]})")
+        marks["ready"] = round(time.monotonic() - t_start, 3)
         summary["status"] = "running"
         t_rounds = time.monotonic()
         result = {"converged": False, "iterations": 0, "conv_fraction": 0.0, "interrupted": True}
@@ -186,6 +187,30 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     return summary
 
 
+class _BackgroundPlanner:
+    """The DetourPlanner, its roadmap built in a thread while the children start."""
+
+    def __init__(self, mission):
+        self._planner = None
+        self._error = None
+        self._thread = threading.Thread(target=self._build, args=(mission,), name="roadmap", daemon=True)
+        self._thread.start()
+
+    def _build(self, mission) -> None:
+        try:
+            from gcs_mec.planner import DetourPlanner
+
+            self._planner = DetourPlanner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
+        except Exception as exc:  # reported at the first query
+            self._error = exc
+
+    def plan(self, start_cell, goal_cell):
+        self._thread.join()
+        if self._planner is None:
+            raise SessionError(f"detour planner unavailable: {self._error}")
+        return self._planner.plan(start_cell, goal_cell)
+
+
 def _wait_ready(coord, orch, stop) -> bool:
     done = threading.Event()
     deadline = time.monotonic() + coord.cfg.ready_timeout_s
@@ -219,13 +244,27 @@ def _run_rounds(coord, orch, stop) -> dict:
         if share >= coord.cfg.threshold:
             converged = True
             break
-    coord._pump(0.05)
+    # counts as of the end of the last round (vehicles may start one more round on their own clock)
     coord.final_totals = replace(coord.totals, msgs_by_type=Counter(coord.totals.msgs_by_type))
+    coord._pump(0.05)
     return {"converged": converged, "iterations": k, "conv_fraction": coord.share,
             "interrupted": bool(stop.is_set() and not converged and k < coord.cfg.max_iterations)}
 
 
+def _quantiles(xs) -> dict:
+    if not xs:
+        return {}
+    a = np.asarray(xs, float)
+    return {"p50": round(float(np.median(a)), 4), "p90": round(float(np.quantile(a, 0.9)), 4), "max": round(float(a.max()), 4)}
+
+
 def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> None:
+    try:
+        with open(run_dir / "rounds.jsonl", "w") as f:
+            for h in coord.history:
+                f.write(json.dumps(h) + "\n")
+    except OSError as exc:
+        log.warning("cannot write rounds.jsonl: %s", exc)
     t = getattr(coord, "final_totals", None) or coord.totals
     est = coord.leak_estimate()
     leak = np.asarray(mission.config.leak.position_m, float)
@@ -249,5 +288,7 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                      for r in coord.registry.records.values()},
         "ready_sim_s": coord.ready_s,
+        "round_lag_s": _quantiles([h.get("lag_s", 0.0) for h in coord.history]),
+        "round_close_s": _quantiles([h.get("close_s", 0.0) for h in coord.history]),
         "truth_vehicles": len(coord.bus.truth) if coord.bus is not None else 0,
     })

@@ -56,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--role", choices=[r.value for r in Role], default=Role.BOTH.value, help="which edge(s) to run (default both)")
     a("--zenoh-listen", action="append", metavar="EP", help=f"Zenoh listen endpoint, repeatable; 'none' for none (bs-edge default {DEFAULT_ZENOH_ENDPOINT})")
     a("--zenoh-connect", action="append", metavar="EP", help=f"Zenoh connect endpoint, repeatable (vehicle-edge default {DEFAULT_ZENOH_ENDPOINT})")
+    a("--zenoh-mode", choices=["auto", "peer", "client"], default="auto", help="session mode (default auto: client if it only connects, else peer)")
     a("--seed", type=int, default=0, help="seed of the drop and jitter draws (default 0)")
     a("--speedup", type=_positive_float, default=1.0, metavar="X", help="divide all delays by X (sim time runs X times faster)")
     a("--per", type=_unit_float, default=None, metavar="X", help="constant PER everywhere instead of the mission's PER map")
@@ -83,6 +84,7 @@ def build_config(args: argparse.Namespace):
             vehicle_host=args.vehicle_host, vehicle_port_base=args.vehicle_port_base,
             mec_host=args.mec[0], mec_port=args.mec[1], role=Role(args.role),
             zenoh_listen=_endpoints(args.zenoh_listen), zenoh_connect=_endpoints(args.zenoh_connect),
+            zenoh_mode=args.zenoh_mode,
             seed=args.seed, speedup=args.speedup, per_override=args.per,
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,

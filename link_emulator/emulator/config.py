@@ -44,6 +44,7 @@ class EmulatorConfig:
     role: Role = Role.BOTH
     zenoh_listen: tuple[str, ...] | None = None  # None: role default
     zenoh_connect: tuple[str, ...] | None = None
+    zenoh_mode: str = "auto"  # auto: client if a session only connects, else peer
     seed: int = 0
     speedup: float = 1.0
     per_override: float | None = None
@@ -71,6 +72,8 @@ class EmulatorConfig:
             problems.append(f"per must be in [0, 1], got {self.per_override}")
         if not self.run_id or any(c in self.run_id for c in "/*$?#"):
             problems.append(f"run id {self.run_id!r} must be a non-empty key chunk without / * $ ? #")
+        if self.zenoh_mode not in ("auto", "peer", "client"):
+            problems.append(f"zenoh mode must be auto, peer or client, got {self.zenoh_mode!r}")
         if not 0.0 <= self.spin_s <= 0.01:
             problems.append(f"release spin must be in 0..10 ms, got {self.spin_s * 1e3:g} ms")
         if not self.stats_period_s > 0:

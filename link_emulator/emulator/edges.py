@@ -66,8 +66,10 @@ class VehicleEdge:
         self.reactor.start()
 
     def stop(self) -> None:
+        discarded = self.scheduler.stop(drain=False)  # first: no send on a closed socket
         self.reactor.stop()
-        self.scheduler.stop(drain=False)
+        if discarded:
+            self.stats.count("discarded_at_stop", discarded)
 
     def _close_sockets(self) -> None:
         for sock in self.sockets.values():
@@ -156,8 +158,10 @@ class BaseStationEdge:
         self.reactor.start()
 
     def stop(self) -> None:
+        discarded = self.scheduler.stop(drain=False)  # first: no send on a closed socket
         self.reactor.stop()
-        self.scheduler.stop(drain=False)
+        if discarded:
+            self.stats.count("discarded_at_stop", discarded)
 
     # -- latency and ordering -------------------------------------------------------------
     def _delay_s(self, sysid: int, stream: str, legs: tuple) -> float:

@@ -21,11 +21,11 @@ from .zenoh_io import Bus, ZenohBus
 
 log = logging.getLogger(__name__)
 
-BusFactory = Callable[[tuple, tuple, str], Bus]
+BusFactory = Callable[[tuple, tuple, str, str], Bus]
 
 
-def _zenoh_bus(listen: tuple, connect: tuple, name: str) -> Bus:
-    return ZenohBus(listen, connect, name=name)
+def _zenoh_bus(listen: tuple, connect: tuple, name: str, mode: str) -> Bus:
+    return ZenohBus(listen, connect, name=name, mode=mode)
 
 
 def mission_per_maps(mission) -> dict[str, np.ndarray]:
@@ -79,6 +79,9 @@ class LinkEmulator:
             if cfg.role in (Role.BOTH, Role.VEHICLE_EDGE):
                 self._start_vehicle_edge()
         except BaseException:
+            for edge in (self.vehicle_edge, self.bs_edge):
+                if edge is not None:
+                    edge.stop()
             self._shutdown()
             raise
         self._stats_bus = self._buses[0]
@@ -105,7 +108,7 @@ class LinkEmulator:
             per_override=cfg.per_override, unknown_truth=cfg.unknown_truth,
         )
         listen, connect = cfg.endpoints("bs")
-        bus = self._bus_factory(listen, connect, "bs-edge")
+        bus = self._bus_factory(listen, connect, "bs-edge", cfg.zenoh_mode)
         self._buses.append(bus)
         self.bs_edge = BaseStationEdge(
             cfg, bus, self.stats_obj, self.clock, fate=fate, truth=truth, latency=latency,
@@ -115,7 +118,7 @@ class LinkEmulator:
 
     def _start_vehicle_edge(self) -> None:
         listen, connect = self.config.endpoints("vehicle")
-        bus = self._bus_factory(listen, connect, "vehicle-edge")
+        bus = self._bus_factory(listen, connect, "vehicle-edge", self.config.zenoh_mode)
         self._buses.append(bus)
         self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock)
         self.vehicle_edge.start()

@@ -67,15 +67,20 @@ class ReleaseScheduler:
         with self._cv:
             return len(self._heap)
 
-    def stop(self, drain: bool = False) -> None:
-        """Stop the thread; with ``drain`` run what is still queued (now) first."""
+    def stop(self, drain: bool = False) -> int:
+        """Stop the thread; with ``drain`` run what is still queued (now) first.
+
+        Returns how many queued callbacks were discarded.
+        """
         with self._cv:
             self._stopping = True
+            discarded = 0 if drain else len(self._heap)
             if not drain:
                 self._heap.clear()
             self._cv.notify()
         if self._thread.is_alive():
             self._thread.join(timeout=5.0)
+        return discarded
 
     def _run(self) -> None:
         _tight_timer_slack()

@@ -35,8 +35,17 @@ class BusError(RuntimeError):
         self.listen, self.connect = list(listen), list(connect)
 
 
-def zenoh_config(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer") -> zenoh.Config:
-    """Peer-mode config with explicit endpoints and multicast scouting off."""
+def session_mode(listen: Sequence[str], connect: Sequence[str], mode: str = "auto") -> str:
+    """``auto``: a session that only connects is a client (works through routers and
+    listening peers alike); one that listens is a peer."""
+    if mode != "auto":
+        return mode
+    return "client" if connect and not listen else "peer"
+
+
+def zenoh_config(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "auto") -> zenoh.Config:
+    """Config with explicit endpoints and multicast scouting off."""
+    mode = session_mode(listen, connect, mode)
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -55,11 +64,12 @@ def _short(exc: Exception) -> str:
 class ZenohBus:
     """One Zenoh session; publishers declared once per key; callbacks never raise into Zenoh."""
 
-    def __init__(self, listen: Sequence[str] = (), connect: Sequence[str] = (), name: str = "bus") -> None:
+    def __init__(self, listen: Sequence[str] = (), connect: Sequence[str] = (), name: str = "bus", mode: str = "auto") -> None:
         self.name = name
         self.listen, self.connect = tuple(listen), tuple(connect)
+        self.mode = session_mode(listen, connect, mode)
         try:
-            self._session = zenoh.open(zenoh_config(listen, connect))
+            self._session = zenoh.open(zenoh_config(listen, connect, self.mode))
         except zenoh.ZError as exc:
             raise BusError(_short(exc), listen, connect) from None
         self._pubs: dict[tuple[str, bool], zenoh.Publisher] = {}

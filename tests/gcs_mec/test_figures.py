@@ -226,3 +226,12 @@ def test_cli_subprocess_one_line():
     p = subprocess.run([sys.executable, "-m", "gcs_mec", "figures", "/nonexistent/sweep"], capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+
+
+def test_claims_use_p2p_lower_bound_when_p2p_never_converges():
+    rows = [dict(r, converged=False) if r["mode"] == "p2p" else r for r in synth_runs(runs=4, taus=(0,))]
+    moves = next(c for c in stats.evaluate_claims(rows) if c.key == "moves")
+    assert moves.verdict == stats.HOLDS and "<0.4" in moves.measured and "lower bound" in moves.measured
+    # DT slower than P2P's all-runs lower bound: the bound cannot confirm the claim
+    rows = [dict(r, converged=False) if r["mode"] == "p2p" else r for r in synth_runs(runs=4, taus=(0,), dt_moves=5.0)]
+    assert next(c for c in stats.evaluate_claims(rows) if c.key == "moves").verdict == stats.FAILS

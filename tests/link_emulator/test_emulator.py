@@ -111,7 +111,7 @@ def up_attempts(em) -> int:
 
 def zenoh_client(endpoint: str) -> zenoh.Session:
     cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("mode", '"client"')
     cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     return zenoh.open(cfg)
@@ -281,6 +281,27 @@ def test_split_roles_over_explicit_zenoh_endpoints():
         assert parse(v.recvfrom(1000)[0]).target_system == 1
     finally:
         ve.stop(), bs.stop(), v.close(), mec.close()
+
+
+def test_both_edges_through_a_zenoh_router():
+    ep, mec = zenoh_endpoint(), udp_socket()
+    rcfg = zenoh.Config()
+    rcfg.insert_json5("mode", '"router"')
+    rcfg.insert_json5("listen/endpoints", json.dumps([ep]))
+    rcfg.insert_json5("scouting/multicast/enabled", "false")
+    router = zenoh.open(rcfg)  # stands in for zenohd
+    cfg = EmulatorConfig(vehicle_port_base=0, mec_port=mec.getsockname()[1], per_override=0.0, latency=NO_LATENCY, zenoh_connect=(ep,))
+    assert cfg.endpoints("bs") == ((), (ep,)) and cfg.endpoints("vehicle") == ((), (ep,))
+    em = LinkEmulator(cfg).start()
+    v = udp_socket()
+    try:
+        v.sendto(heartbeat(1, 5), ("127.0.0.1", em.vehicle_ports[1]))
+        data, addr = mec.recvfrom(1000)
+        assert parse(data).custom_mode == 5
+        mec.sendto(command_to(1), addr)
+        assert parse(v.recvfrom(1000)[0]).target_system == 1
+    finally:
+        em.stop(), v.close(), mec.close(), router.close()
 
 
 # -- truth-driven PER ----------------------------------------------------------------------

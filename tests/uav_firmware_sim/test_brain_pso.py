@@ -69,3 +69,20 @@ def test_distance_noise_is_bounded_and_centred():
     assert np.all(np.abs(d - 10.0) <= 1.5)
     assert abs(d.mean() - 10.0) < 0.05
     assert true_distance_m(np.array([0, 0]), np.array([3, 4]), 2.0) == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("shape", [(), (40,)])
+def test_correlated_walk_keeps_heading_and_stays_valid(shape):
+    from uav_firmware_sim.brain.random_walk import correlated_walk
+
+    g = _grid()
+    rng = np.random.default_rng(4)
+    pos = np.broadcast_to(np.array([2, 2]), shape + (2,)).copy()
+    heading = np.broadcast_to(np.array([0.0, 1.0]), shape + (2,)).copy()
+    new, h = correlated_walk(g, pos, heading, 3.0, rng.random(shape + (8, 2)))
+    assert np.all(new == pos + np.array([0, 3]))  # free straight ahead: keeps the heading
+    for _ in range(30):
+        old = new
+        new, h = correlated_walk(g, new, h, 3.0, rng.random(shape + (8, 2)))
+        assert not np.any(trap(g, old, new) & np.any(new != old, axis=-1))
+        assert np.allclose(np.hypot(h[..., 0], h[..., 1])[np.any(new != old, axis=-1)], 1.0)

@@ -38,13 +38,16 @@ def test_moves_are_always_valid(assist, stationary):
         got = rng.random(64) < 0.7
         inp = StepInputs(got_gbest=got, gbest=np.broadcast_to(goal, (64, 2)), gbest_d=np.zeros(64),
                          may_request_assist=assist, stationary_on_failure=stationary)
-        old = s.pos
+        old, prev_hovered, prev_following = s.pos, s.hovered, s.detour_len > 0
         s, out = onboard_transition(s, inp, rng, p)
         assert not np.any(trap(p.grid, old, s.pos) & out.moved)
         step = s.pos - old
         assert np.all(np.hypot(step[:, 0], step[:, 1]) <= p.v_max_cells + 1e-9)
-        if stationary:
-            assert not np.any(out.moved & ~got & (s.detour_len == 0) & ~out.random_walk)
+        if stationary:  # hover on a failed exchange, but never two rounds running
+            must_hover = ~got & ~prev_hovered & ~prev_following & ~s.located
+            assert not np.any(out.moved & must_hover)
+            assert np.array_equal(s.hovered, must_hover)
+            assert not np.any(s.hovered & prev_hovered)
         assert np.all(out.assist_request <= (out.trap & got)) if assist else not out.assist_request.any()
 
 
@@ -75,3 +78,35 @@ def test_located_agents_hold():
     inp = StepInputs(got_gbest=np.array([True]), gbest=np.array([[15, 15]]), gbest_d=np.array([0.0]))
     s2, out = onboard_transition(s, inp, np.random.default_rng(0), p)
     assert s2.pos.tolist() == [[3, 3]] and not out.moved.any()
+
+
+class _Rows:
+    """Generator stand-in that hands out row i of pre-drawn batch uniforms (same draws)."""
+
+    def __init__(self, draws, i=None):
+        self.draws, self.i, self.k = draws, i, 0
+
+    def random(self, size=None):
+        d = self.draws[self.k]
+        self.k += 1
+        return d if self.i is None else d[self.i]
+
+
+@pytest.mark.parametrize("got", [True, False])
+def test_single_agent_equals_batch_row(got):
+    p = _params(assist_after_traps=1)
+    rng = np.random.default_rng(9)
+    free = np.argwhere(~p.grid.occupied)[:, ::-1]
+    n = 16
+    s = observe(init_agents(free[rng.integers(len(free), size=n)]), rng.uniform(5, 30, n), p)
+    gb = np.array([18, 3])
+    inp = StepInputs(got_gbest=np.full(n, got), gbest=np.broadcast_to(gb, (n, 2)), gbest_d=np.zeros(n), may_request_assist=True)
+    draws = [rng.random((n, 6)), rng.random((n, p.rw_candidates, 2))]
+    sb, ob = onboard_transition(s, inp, _Rows(draws), p)
+    for i in range(n):
+        si = s.__class__(**{k: v[i] for k, v in s.__dict__.items()})
+        ii = StepInputs(got_gbest=np.bool_(got), gbest=gb, gbest_d=np.float64(0.0), may_request_assist=True)
+        s1, o1 = onboard_transition(si, ii, _Rows(draws, i), p)
+        assert s1.pos.shape == (2,) and s1.pos.tolist() == sb.pos[i].tolist()
+        assert bool(o1.trap) == bool(ob.trap[i]) and bool(o1.assist_request) == bool(ob.assist_request[i])
+        assert np.allclose(s1.vel, sb.vel[i])

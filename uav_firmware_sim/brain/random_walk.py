@@ -46,12 +46,16 @@ def correlated_walk(grid: OccupancyGrid, pos, heading, v_max_cells: float, u, ca
     ahead = p + step
     keep = np.any(step != 0, axis=-1) & ~trap(grid, p, ahead)
 
-    class _Fixed:
-        def random(self, size=None):
-            return u
+    out = ahead.copy()
+    redo = ~keep
+    if redo.any():
+        uu = u[redo]
 
-    sampled = random_walk(grid, p, v_max_cells, _Fixed(), candidates=u.shape[-2])
-    out = np.where(keep[..., None], ahead, sampled)
+        class _Sub:
+            def random(self, size=None):
+                return uu
+
+        out[redo] = random_walk(grid, p[redo], v_max_cells, _Sub(), candidates=u.shape[-2])
     disp = (out - p).astype(float)
     n = np.hypot(disp[..., 0], disp[..., 1])
     new_h = np.where(n[..., None] > 0, disp / np.maximum(n, 1e-12)[..., None], 0.0)

@@ -50,6 +50,7 @@ class AgentState:
     trap_count: np.ndarray  # (B,) int64 consecutive Traps
     explore_left: np.ndarray  # (B,) int64 remaining exploration (random-walk) iterations
     heading: np.ndarray  # (B, 2) float unit heading of the random walk (0 = none)
+    hovered: np.ndarray  # (B,) bool: hovered last round after a failed exchange (dt2/rw2)
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,7 @@ def init_agents(pos, detour_slots: int = 32) -> AgentState:
         trap_count=np.zeros(b, dtype=np.int64),
         explore_left=np.zeros(b, dtype=np.int64),
         heading=np.zeros(p.shape, dtype=float),
+        hovered=np.zeros(b, dtype=bool),
     )
 
 

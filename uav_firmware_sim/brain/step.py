@@ -5,7 +5,7 @@ Order inside one iteration (the batch engine, the SITL vehicle and the MEC all f
 2. Upload (p, d) [+ assistance flag], MEC twin update, gbest selection, downlink.
 3. ``onboard_transition(state, inputs, rng, params)``: the move, by priority
    located -> hold; following a detour -> next waypoint; link failed with
-   ``stationary_on_failure`` (dt2/rw2) -> hold; exploring, no gbest yet, or just reached
+   ``stationary_on_failure`` (dt2/rw2) -> hold (not twice in a row); exploring, no gbest yet, or just reached
    the gbest region without having located the leak -> random walk (the latter starts
    ``explore_iterations`` of random walk, ended early by a new gbest; paper: diversity);
    else PSO candidate: valid -> move; Trap with a fresh gbest and an obstacle twin
@@ -77,7 +77,9 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
 
     located = state.located
     following = ~located & (didx < dlen)
-    stationary = _b(inputs.stationary_on_failure, bshape) & ~got & ~following
+    # dt2/rw2: hover in a round whose exchange failed (the retries took the round), but not in
+    # two rounds running: then fall back to the dt1 rule so dead zones do not freeze agents.
+    stationary = _b(inputs.stationary_on_failure, bshape) & ~got & ~following & ~state.hovered
     free_agent = ~located & ~following & ~stationary
     explore_left = np.where(gbest_moved | located | following, 0, state.explore_left)
     exploring = free_agent & (explore_left > 0)
@@ -142,6 +144,7 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
         trap_count=np.where(assist, 0, trap_count),
         explore_left=explore_left,
         heading=heading,
+        hovered=stationary & ~located,
     )
     out = StepOutputs(moved=moved, trap=is_trap, assist_request=assist, random_walk=rw_mask, candidate=cand, repaired=repaired)
     return new_state, out

@@ -33,6 +33,12 @@ def _padded(grid: OccupancyGrid) -> tuple[np.ndarray, int]:
     return pad.ravel(), pad.shape[1]
 
 
+def _clamp(v: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    np.maximum(v, lo, out=v)
+    np.minimum(v, hi, out=v)
+    return v.astype(np.int64)
+
+
 def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
     """True where the straight segment p_from -> p_to touches an occupied or off-map cell."""
     a = np.asarray(p_from, dtype=float)
@@ -55,10 +61,10 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray) -
     px = a[..., :1] + t * d[..., :1]
     py = a[..., 1:] + t * d[..., 1:]
     lim_x, lim_y = grid.width_cells + _PAD - 1, grid.height_cells + _PAD - 1
-    lox = np.clip(np.ceil(px - 0.5 - _EPS), -_PAD, lim_x).astype(np.int64) + _PAD
-    hix = np.clip(np.floor(px + 0.5 + _EPS), -_PAD, lim_x).astype(np.int64) + _PAD
-    loy = np.clip(np.ceil(py - 0.5 - _EPS), -_PAD, lim_y).astype(np.int64) + _PAD
-    hiy = np.clip(np.floor(py + 0.5 + _EPS), -_PAD, lim_y).astype(np.int64) + _PAD
+    lox = _clamp(np.ceil(px - 0.5 - _EPS), -_PAD, lim_x) + _PAD
+    hix = _clamp(np.floor(px + 0.5 + _EPS), -_PAD, lim_x) + _PAD
+    loy = _clamp(np.ceil(py - 0.5 - _EPS), -_PAD, lim_y) + _PAD
+    hiy = _clamp(np.floor(py + 0.5 + _EPS), -_PAD, lim_y) + _PAD
     loy *= stride
     hiy *= stride
     hit = flat[loy + lox] | flat[loy + hix] | flat[hiy + lox] | flat[hiy + hix]
