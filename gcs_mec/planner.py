@@ -138,18 +138,36 @@ class DetourPlanner:
     # --- queries -------------------------------------------------------------------------
     def plan(self, start_cell, goal_cell) -> np.ndarray | None:
         """Waypoints (K, 2) int64 from ``start_cell`` (excluded) toward ``goal_cell``, or None."""
-        key = (int(start_cell[0]), int(start_cell[1]), int(goal_cell[0]), int(goal_cell[1]))
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            self.hits += 1
-            r = self._cache[key]
-            return None if r is None else r.copy()
-        self.misses += 1
-        r = self._plan(np.array(key[:2], dtype=np.int64), np.array(key[2:], dtype=np.int64))
-        self._cache[key] = r
-        if len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
-        return None if r is None else r.copy()
+        return self.plan_many(np.asarray(start_cell)[None, :], np.asarray(goal_cell)[None, :])[0]
+
+    def plan_many(self, starts, goals) -> list:
+        """``plan`` for M queries at once (same results; the validity checks of all cache
+        misses share a few vectorised calls). Returns a list of (K, 2) arrays or None."""
+        starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
+        goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+        out: list = [None] * len(starts)
+        miss: dict = {}
+        for q, (st, gl) in enumerate(zip(starts, goals)):
+            key = (int(st[0]), int(st[1]), int(gl[0]), int(gl[1]))
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                self.hits += 1
+                r = self._cache[key]
+                out[q] = None if r is None else r.copy()
+            else:
+                miss.setdefault(key, []).append(q)
+        if miss:
+            keys = list(miss)
+            self.misses += len(keys)
+            results = self._plan_batch([np.array(k[:2], dtype=np.int64) for k in keys],
+                                       [np.array(k[2:], dtype=np.int64) for k in keys])
+            for key, r in zip(keys, results):
+                self._cache[key] = r
+                if len(self._cache) > self._cache_size:
+                    self._cache.popitem(last=False)
+                for q in miss[key]:
+                    out[q] = None if r is None else r.copy()
+        return out
 
     def _nearest_free(self, cell: np.ndarray) -> np.ndarray:
         if bool(free(self.grid, cell)):
@@ -157,43 +175,88 @@ class DetourPlanner:
         d = np.abs(self._free_cells - cell).sum(axis=1)
         return self._free_cells[int(np.argmin(d))]
 
-    def _links(self, cell: np.ndarray):
-        """Visible milestones near ``cell``: (indices, costs)."""
+    def _link_order(self, cell: np.ndarray):
         diff = (self.vertices - cell).astype(float)
         d = np.hypot(diff[:, 0], diff[:, 1])
         m = min(2 * int(self.cfg.connect_k), len(d) - 1)
         near = np.argpartition(d, m)[: m + 1] if m > 0 else np.arange(len(d))
-        order = near[np.lexsort((near, d[near]))]
+        return near[np.lexsort((near, d[near]))], d
+
+    def _links_far(self, cell: np.ndarray, d: np.ndarray):
+        """Sparse area: no visible milestone among the nearest, look further."""
+        order = np.argsort(d, kind="stable")[: 16 * int(self.cfg.connect_k)]
         vis = ~trap(self.grid, np.broadcast_to(cell, (len(order), 2)), self.vertices[order])
-        if not vis.any() and len(order) < len(d):  # sparse area: look further
-            order = np.argsort(d, kind="stable")[: 16 * int(self.cfg.connect_k)]
-            vis = ~trap(self.grid, np.broadcast_to(cell, (len(order), 2)), self.vertices[order])
         idx = order[vis][: int(self.cfg.connect_k)]
         return idx, d[idx]
 
-    def _plan(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        if not bool(free(self.grid, start)):
-            return None
-        goal = self._nearest_free(goal)
-        if np.array_equal(start, goal):
-            return None
-        if not bool(trap(self.grid, start, goal)):
-            return self._finish([start, goal])
-        si_, sc = self._links(start)
+    def _links(self, cell: np.ndarray):
+        """Visible milestones near ``cell``: (indices, costs)."""
+        order, d = self._link_order(cell)
+        vis = ~trap(self.grid, np.broadcast_to(cell, (len(order), 2)), self.vertices[order])
+        if not vis.any() and len(order) < len(d):
+            return self._links_far(cell, d)
+        idx = order[vis][: int(self.cfg.connect_k)]
+        return idx, d[idx]
+
+    def _goal_link(self, goal: np.ndarray):
         gkey = (int(goal[0]), int(goal[1]))
         if gkey not in self._goal_links:
             if len(self._goal_links) > self._cache_size:
                 self._goal_links.clear()
             self._goal_links[gkey] = self._links(goal)
-        gi, gc = self._goal_links[gkey]
+        return self._goal_links[gkey]
+
+    def _plan_batch(self, starts: list, goals: list) -> list:
+        res: list = [None] * len(starts)
+        live, gl = [], []
+        for q, (st, g) in enumerate(zip(starts, goals)):
+            if not bool(free(self.grid, st)):
+                continue
+            g = self._nearest_free(g)
+            if not np.array_equal(st, g):
+                live.append(q)
+                gl.append(g)
+        if not live:
+            return res
+        # one visibility check: every start to its nearest milestones and to its goal
+        orders = [self._link_order(starts[q]) for q in live]
+        frm = np.concatenate([np.broadcast_to(starts[q], (len(o) + 1, 2)) for q, (o, _) in zip(live, orders)])
+        to = np.concatenate([np.concatenate([self.vertices[o], g[None, :]]) for (o, _), g in zip(orders, gl)])
+        vis_all = ~trap(self.grid, frm, to)
+        bounds = np.concatenate([[0], np.cumsum([len(o) + 1 for o, _ in orders])])
+        paths, owners = [], []
+        for j, q in enumerate(live):
+            st, g = starts[q], gl[j]
+            order, d = orders[j]
+            vis = vis_all[bounds[j] : bounds[j + 1]]
+            if vis[-1]:  # goal in sight
+                paths.append([st, g])
+                owners.append(q)
+                continue
+            vis = vis[:-1]
+            if not vis.any() and len(order) < len(d):
+                si_, sc = self._links_far(st, d)
+            else:
+                si_ = order[vis][: int(self.cfg.connect_k)]
+                sc = d[si_]
+            pts = self._route(st, g, si_, sc)
+            if pts is not None:
+                paths.append(pts)
+                owners.append(q)
+        for q, r in zip(owners, self._finish_many(paths)):
+            res[q] = r
+        return res
+
+    def _route(self, start, goal, si_, sc):
+        """Roadmap route start -> goal (or the reachable milestone closest to it) as points."""
         if len(si_) == 0:
             return None
+        gi, gc = self._goal_link(goal)
         if len(gi) > 0:
             total = sc[:, None] + self.dist[np.ix_(si_, gi)] + gc[None, :]
             a, b = np.unravel_index(np.argmin(total), total.shape)
             end = goal if np.isfinite(total[a, b]) else None
         else:
-            total = np.full((1, 1), np.inf)
             end = None
         if end is None:  # goal unreachable: the reachable milestone closest to the goal
             reach = np.isfinite(self.dist[si_]).any(axis=0)
@@ -209,21 +272,25 @@ class DetourPlanner:
             if p < 0:
                 return None
             chain.append(p)
-        pts = [start] + [self.vertices[i] for i in reversed(chain)] + ([end] if end is not None else [])
-        return self._finish(pts)
+        return [start] + [self.vertices[i] for i in reversed(chain)] + ([end] if end is not None else [])
 
-    def _finish(self, pts) -> np.ndarray | None:
-        pts = [np.asarray(p, dtype=np.int64) for p in pts]
-        pts = [p for i, p in enumerate(pts) if i == 0 or not np.array_equal(p, pts[i - 1])]
-        if len(pts) < 2:
-            return None
-        pts = self._prefix(pts)
-        if self.cfg.simplify:
-            pts = self._shortcut(pts)
-        out = self._densify(pts)
-        if out is None or len(out) == 0:
-            return None
-        return out[: int(self.cfg.max_detour_waypoints)]
+    def _finish_many(self, paths: list) -> list:
+        """Dedup, prefix, shortcut and densify many point lists with shared vectorised checks."""
+        prepared = []
+        for pts in paths:
+            pts = [np.asarray(p, dtype=np.int64) for p in pts]
+            pts = [p for i, p in enumerate(pts) if i == 0 or not np.array_equal(p, pts[i - 1])]
+            prepared.append(self._prefix(pts) if len(pts) >= 2 else None)
+        ok = [i for i, p in enumerate(prepared) if p is not None]
+        if self.cfg.simplify and ok:
+            for i, p in zip(ok, self._shortcut_many([prepared[i] for i in ok])):
+                prepared[i] = p
+        out: list = [None] * len(paths)
+        if ok:
+            for i, r in zip(ok, self._densify_many([prepared[i] for i in ok])):
+                if r is not None and len(r):
+                    out[i] = r[: int(self.cfg.max_detour_waypoints)]
+        return out
 
     def _prefix(self, pts):
         """Only the part of the path the agent can fly in ``max_detour_waypoints`` hops matters."""
@@ -234,60 +301,81 @@ class DetourPlanner:
         k = int(np.searchsorted(cum, budget)) + 1  # keep one vertex beyond the budget
         return pts[: max(2, k + 1)]
 
-    def _shortcut(self, pts):
+    def _shortcut_many(self, paths: list) -> list:
         """Greedy shortcut: from each kept waypoint jump to the farthest visible one of the
-        next ``_SHORTCUT_LOOKAHEAD`` (visibility of all pairs in one vectorised check)."""
-        n = len(pts)
-        if n <= 2:
-            return pts
-        arr = np.array(pts, dtype=np.int64)
+        next ``_SHORTCUT_LOOKAHEAD`` (visibility of all pairs of all paths in one check)."""
         la = _SHORTCUT_LOOKAHEAD
-        ii, kk = np.meshgrid(np.arange(n), np.arange(2, la + 2), indexing="ij")
-        jj = ii + kk
-        valid = jj < n
-        vis = np.zeros((n, la), dtype=bool)
-        vis[valid] = ~trap(self.grid, arr[ii[valid]], arr[jj[valid]])
-        out = [pts[0]]
-        i = 0
-        while i < n - 1:
-            far = np.flatnonzero(vis[i])
-            j = i + 2 + int(far[-1]) if len(far) else i + 1
-            out.append(pts[j])
-            i = j
+        frm, to, where = [], [], []
+        for pi, pts in enumerate(paths):
+            n = len(pts)
+            if n <= 2:
+                continue
+            arr = np.array(pts, dtype=np.int64)
+            ii, kk = np.meshgrid(np.arange(n), np.arange(2, la + 2), indexing="ij")
+            jj = ii + kk
+            valid = jj < n
+            frm.append(arr[ii[valid]])
+            to.append(arr[jj[valid]])
+            where.append((pi, n, valid))
+        if not where:
+            return paths
+        vis_all = ~trap(self.grid, np.concatenate(frm), np.concatenate(to))
+        out = list(paths)
+        pos = 0
+        for pi, n, valid in where:
+            vis = np.zeros((n, la), dtype=bool)
+            k = int(valid.sum())
+            vis[valid] = vis_all[pos : pos + k]
+            pos += k
+            pts = paths[pi]
+            kept = [pts[0]]
+            i = 0
+            while i < n - 1:
+                far = np.flatnonzero(vis[i])
+                j = i + 2 + int(far[-1]) if len(far) else i + 1
+                kept.append(pts[j])
+                i = j
+            out[pi] = kept
         return out
 
-    def _densify(self, pts) -> np.ndarray | None:
-        """Split every segment into hops <= v_max, each a valid straight move.
+    def _densify_many(self, paths: list) -> list:
+        """Split every segment of every path into hops <= v_max, each a valid straight move.
 
-        All segments are cut uniformly into k = ceil(length / v_max) pieces and checked in
-        one vectorised call; segments where rounding cut an obstacle corner retry with
-        k+1..k+5 pieces (again all at once), then fall back to a greedy walk.
+        Every segment is cut uniformly into k = k0..k0+5 pieces (k0 = ceil(length / v_max);
+        more pieces help where rounding cuts an obstacle corner), all checked in one
+        vectorised call; the smallest valid k wins, else a greedy walk along the segment.
         """
-        arr = np.array(pts, dtype=np.int64)
-        a, b = arr[:-1], arr[1:]
+        arrs = [np.array(p, dtype=np.int64) for p in paths]
+        a = np.concatenate([x[:-1] for x in arrs])
+        b = np.concatenate([x[1:] for x in arrs])
+        nseg = [len(x) - 1 for x in arrs]
         if len(a) == 0:
-            return np.zeros((0, 2), np.int64)
+            return [None] * len(paths)
         seg = (b - a).astype(float)
         k0 = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / self.v_max_cells - 1e-9).astype(np.int64))
-        result: list = [None] * len(a)
-        todo = np.arange(len(a))
-        for extra in range(_K_OPTS):
-            if len(todo) == 0:
-                break
-            to, sid, bad = self._cut(a[todo], b[todo], k0[todo] + extra)
-            bad_seg = np.zeros(len(todo), dtype=bool)
-            np.logical_or.at(bad_seg, sid, bad)
-            bounds = np.concatenate([[0], np.cumsum(k0[todo] + extra)])
-            for j_, s_i in enumerate(todo):
-                if not bad_seg[j_]:
-                    result[s_i] = to[bounds[j_] : bounds[j_ + 1]]
-            todo = todo[bad_seg]
-        for s_i in todo:
-            g = self._greedy(a[s_i], b[s_i])
-            if g is None:
-                return None
-            result[s_i] = np.array(g, dtype=np.int64).reshape(-1, 2)
-        return np.concatenate(result).reshape(-1, 2)
+        opt = np.tile(np.arange(_K_OPTS), len(a))
+        seg_of = np.repeat(np.arange(len(a)), _K_OPTS)
+        kk = k0[seg_of] + opt
+        to, sid, bad = self._cut(a[seg_of], b[seg_of], kk)
+        bad_opt = np.zeros(len(kk), dtype=bool)
+        np.logical_or.at(bad_opt, sid, bad)
+        bounds = np.concatenate([[0], np.cumsum(kk)])
+        ok = ~bad_opt.reshape(len(a), _K_OPTS)
+        hops: list = [None] * len(a)
+        for s_i in range(len(a)):
+            good = np.flatnonzero(ok[s_i])
+            if len(good):
+                c = s_i * _K_OPTS + int(good[0])
+                hops[s_i] = to[bounds[c] : bounds[c + 1]]
+            else:
+                g = self._greedy(a[s_i], b[s_i])
+                hops[s_i] = None if g is None else np.array(g, dtype=np.int64).reshape(-1, 2)
+        out, pos = [], 0
+        for n in nseg:
+            part = hops[pos : pos + n]
+            pos += n
+            out.append(None if any(h is None for h in part) else np.concatenate(part).reshape(-1, 2))
+        return out
 
     def _cut(self, a, b, k):
         """Uniform cuts of segments a->b into k pieces: (points, segment id, hop invalid)."""

@@ -44,10 +44,11 @@ OFFBOARD = "OFFBOARD"
 class AgentTiming:
     """Fractions of the iteration (sim time) after the round start."""
 
-    retry_start: float = 0.3  # dt2/rw2: first retry if no SWARM_GBEST by then (MEC closes at 0.25)
-    decide: float = 0.75  # decide without (or with what arrived of) the downlink
+    retry_start: float = 0.55  # dt2/rw2: first retry if no SWARM_GBEST by then (the MEC closes by 0.5)
+    decide: float = 0.9  # decide without (or with what arrived of) the downlink
     lost_tick: float = 0.5  # start round k locally at (schedule + this) if its tick is that late (lost)
     max_lost_ticks: int = 5  # then wait for the MEC (it has stopped or the link is down)
+    unsynced_start_wall_s: float = 4.0  # never heard a tick this long after take-off: run rounds locally
 
 
 # Telemetry kept in a swarm run (wall seconds); everything else off to spare the radio.
@@ -76,6 +77,8 @@ class SwarmAgent:
         self.round_t0 = math.nan
         self.epoch_s = math.nan  # local sim time of round 0 (from the MEC's ticks)
         self.lost_in_row = 0
+        self.synced = False  # False until the first MEC tick: rounds run on the local clock meanwhile
+        self.started_wall_s = math.nan
         self.decided = True
         self.got = False
         self.gbest = None
@@ -227,7 +230,8 @@ class SwarmAgent:
             # the local fallback schedule follows the MEC's latest tick (the MEC may run late under load)
             self.epoch_s = now - k * self.iteration_s
             self.lost_in_row = 0
-            if k > self.round:
+            if k > self.round or not self.synced:
+                self.synced = True
                 self._start_round(vehicle, k, now)
             return True
         if name == "SWARM_GBEST" and src == MEC_SYSID:
@@ -267,13 +271,18 @@ class SwarmAgent:
         if not self.started:
             self._start_up(vehicle)
             return
-        if self.round < 0:
+        if (not self.synced and not math.isfinite(self.epoch_s)
+                and vehicle.clock.wall_s() - self.started_wall_s >= self.timing.unsynced_start_wall_s):
+            # never heard the MEC (e.g. spawned in a dead zone): explore on the local clock, as in batch
+            self.epoch_s = now_s - (self.round + 1) * self.iteration_s
+        if self.synced and self.lost_in_row >= self.timing.max_lost_ticks:
+            return
+        if not math.isfinite(self.epoch_s):
             return
         T = self.iteration_s
         dt = now_s - self.round_t0
         nxt = self.round + 1
-        if (math.isfinite(self.epoch_s) and now_s >= self.epoch_s + (nxt + self.timing.lost_tick) * T
-                and self.lost_in_row < self.timing.max_lost_ticks):
+        if now_s >= self.epoch_s + (nxt + self.timing.lost_tick) * T:
             self._count(vehicle, "lost_ticks")
             self.lost_in_row += 1
             self._start_round(vehicle, nxt, now_s)
@@ -303,6 +312,7 @@ class SwarmAgent:
             c = self._centre(self.state.pos)
             vehicle.set_position_target_m(float(c[0]), float(c[1]))
             self.started = True
+            self.started_wall_s = vehicle.clock.wall_s()
 
     def on_mission_finished(self, vehicle) -> None:
         """Detour flown: hold there; the next decision switches back to GUIDED/PSO."""

@@ -96,8 +96,9 @@ class _Sim:
         if rnd.assist_rx.any():
             det = np.zeros(a.detour.shape, dtype=np.int64)
             dlen = np.zeros(a.detour_len.shape, dtype=np.int64)
-            for r, i in np.argwhere(rnd.assist_rx):
-                path = self.planner.plan(a.pos[r, i], rnd.gbest[r, i])
+            req = np.argwhere(rnd.assist_rx)  # all requests of this iteration in one batched query
+            paths = self.planner.plan_many(a.pos[req[:, 0], req[:, 1]], rnd.gbest[req[:, 0], req[:, 1]])
+            for (r, i), path in zip(req, paths):
                 if path is not None and len(path):
                     det[r, i, : len(path)] = path
                     dlen[r, i] = len(path)

@@ -29,8 +29,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mission", default=str(builtin_mission("paper_plant")), metavar="FILE",
                         help="mission TOML (default missions/paper_plant.toml)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    parser.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP,
-                        help=f"sim time / wall time (default {DEFAULT_SPEEDUP:g})")
+    parser.add_argument("--speedup", type=float, default=None,
+                        help=f"sim time / wall time (default: what the link emulator sustains, at most {DEFAULT_SPEEDUP:g}; "
+                             "10 for --swarm 20, 2.25 for --swarm 100)")
     parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
                         help="stop after N rounds (default: the mission's convergence.max_iterations)")
     parser.add_argument("--tau", type=int, default=0, help="DT synchronisation delay tau in iterations (default 0)")
@@ -47,7 +48,20 @@ def add_arguments(parser) -> None:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
+EMULATOR_DATAGRAMS_PER_S = 900.0  # what the link emulator carried here (2 shared cores)
+
+
+def default_speedup(n_agents: int, mode: str = "dt1", iteration_s: float = 1.0) -> float:
+    """Fastest sim rate the link emulator keeps up with: ~4n datagrams a round (tick, UL, DL,
+    LEAK_D), plus n(n-1) peer frames in p2p; capped at 10 (``--swarm 20`` dt1 on the plant: 500
+    rounds in under a minute) and at least 1."""
+    per_round = 4.0 * n_agents + (n_agents * (n_agents - 1) if mode == "p2p" else 0.0)
+    return float(min(DEFAULT_SPEEDUP, max(1.0, EMULATOR_DATAGRAMS_PER_S * iteration_s / per_round)))
+
+
 def _check(args) -> None:
+    if args.speedup is None:
+        args.speedup = round(default_speedup(args.swarm, args.mode), 2)
     if not 1 <= args.swarm <= 200:
         raise UsageError(f"--swarm must be 1..200, got {args.swarm}")
     if not (args.speedup > 0 and args.speedup < 1e4):

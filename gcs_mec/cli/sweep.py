@@ -14,8 +14,6 @@ import logging
 import os
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from functools import lru_cache
 from pathlib import Path
 
 from gcs_mec.cli.common import UsageError, csv_list, load_mission_or_usage, setup_logging
@@ -69,24 +67,24 @@ def _validate(args, modes_known) -> None:
         raise UsageError(f"--seed: must be >= 0, got {args.seed}")
 
 
-@lru_cache(maxsize=4)
-def _mission(path: str):
-    from missions import load_mission
-
-    return load_mission(path)
-
-
-def _task(mission_path: str, mode: str, n: int, tau: int, runs: list[int], seed: int) -> list[dict]:
-    from gcs_mec.batch.engine import run_batch
-
-    return run_batch(_mission(mission_path), mode, n, tau, runs, seed)
-
-
 def _key(row) -> tuple:
     return (str(row["mode"]), int(row["n_agents"]), int(row["tau"]), int(row["run"]), int(row["seed"]))
 
 
+def _complete(row, fields) -> bool:
+    try:
+        if any(row.get(f) in (None, "") for f in fields):
+            return False
+        float(row["wall_s"])
+        _key(row)
+        return True
+    except (KeyError, TypeError, ValueError):
+        return False
+
+
 def _done_keys(path: Path, fields) -> set:
+    """Keys of the complete rows of an existing runs.csv; torn rows (an interrupted write)
+    are dropped from the file so those runs are simply redone."""
     if not path.is_file() or path.stat().st_size == 0:
         return set()
     try:
@@ -94,40 +92,46 @@ def _done_keys(path: Path, fields) -> set:
             reader = csv.DictReader(fh)
             if reader.fieldnames is None or any(f not in reader.fieldnames for f in fields):
                 raise UsageError(f"{path}: not a runs.csv of this tool (columns differ); use another --out")
-            keys = set()
-            for row in reader:
-                try:
-                    keys.add(_key(row))
-                except (KeyError, TypeError, ValueError):
-                    continue  # a torn last line from an interrupted write
-            return keys
+            header = list(reader.fieldnames)
+            rows = list(reader)
+        good = [r for r in rows if _complete(r, fields)]
+        if len(good) != len(rows):
+            log.warning("%s: dropping %d incomplete row(s)", path, len(rows) - len(good))
+            tmp = path.with_suffix(".csv.tmp")
+            with tmp.open("w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=header, extrasaction="ignore")
+                w.writeheader()
+                w.writerows(good)
+            tmp.replace(path)
+        return {_key(r) for r in good}
     except OSError as exc:
         raise UsageError(f"{path}: cannot read ({exc.strerror})") from None
 
 
 def _tasks(args, done: set) -> list[tuple]:
-    tasks = []
+    from gcs_mec.batch.parallel import chunk_tasks
+
+    configs = []
     for mode in args.modes:
         for n in args.sizes:
             for tau in args.taus:
                 todo = [r for r in range(args.runs) if (mode, n, tau, r, args.seed) not in done]
-                for i in range(0, len(todo), args.chunk):
-                    tasks.append((mode, n, tau, todo[i : i + args.chunk]))
-    # longest first (p2p cost grows with n^2) for a better load balance; results do not depend on order
-    tasks.sort(key=lambda t: -(t[1] ** 2 if t[0] == "p2p" else t[1] * 3) * len(t[3]))
-    return tasks
+                if todo:
+                    configs.append((mode, n, tau, todo))
+    return chunk_tasks(configs, args.chunk)
 
 
 def run(args) -> int:
     setup_logging(args.verbose)
     from gcs_mec.batch.engine import ROW_FIELDS
     from gcs_mec.batch.modes import MODES
+    from gcs_mec.batch.parallel import run_parallel
 
     _validate(args, list(MODES))
     mission = load_mission_or_usage(args.mission)
-    for n in args.sizes:
-        from gcs_mec.batch.engine import _spawn_cells
+    from gcs_mec.batch.engine import _spawn_cells
 
+    for n in args.sizes:
         if len(_spawn_cells(mission)) < n:
             raise UsageError(f"--sizes: {n} agents do not fit the spawn box of {args.mission}")
     out = Path(args.out)
@@ -165,22 +169,8 @@ def run(args) -> int:
             bar.update(len(rows))
 
         try:
-            if args.workers == 1 or len(tasks) <= 1:
-                for mode, n, tau, runs in tasks:
-                    emit(_task(mpath, mode, n, tau, runs, args.seed))
-            else:
-                with ProcessPoolExecutor(max_workers=args.workers) as pool:
-                    pending = {pool.submit(_task, mpath, m, n, tau, r, args.seed) for m, n, tau, r in tasks}
-                    try:
-                        while pending:
-                            ready, pending = wait(pending, return_when=FIRST_COMPLETED)
-                            for f in ready:
-                                emit(f.result())
-                    except BaseException:
-                        for f in pending:
-                            f.cancel()
-                        pool.shutdown(wait=False, cancel_futures=True)
-                        raise
+            for rows in run_parallel(mpath, tasks, args.seed, args.workers):
+                emit(rows)
         finally:
             fh.flush()
             bar.close()

@@ -21,7 +21,7 @@ import math
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -66,9 +66,10 @@ class CoordinatorConfig:
     radius_m: float
     altitude_m: float
     tau: int = 0
-    collect_frac: float = 0.25
+    collect_frac: float = 0.5
     ready_timeout_s: float = 60.0  # wall seconds for every vehicle to be airborne in GUIDED
     heartbeat_timeout_s: float = 5.0  # wall
+    ready_grace_s: float = 3.0  # wall: start without the vehicles still unheard this long after the first
 
 
 @dataclass
@@ -145,8 +146,11 @@ class Coordinator:
         self.ready_s = math.nan
         self._modes: dict[int, int] = {}
         self._t_first: float | None = None
+        self._first_ready: float | None = None
         self._early: dict[int, dict] = {}
         self.drops_by: Counter = Counter()
+        self._silent: set[int] = set()
+        self.scored_round = -1
         self._next_hb = 0.0
 
     # ------------------------------------------------------------------ plumbing
@@ -231,6 +235,10 @@ class Coordinator:
             t.ul_ok = t.dl_ok = t.peer_ok
 
     # ------------------------------------------------------------------ start-up
+    def ready_sysids(self) -> set[int]:
+        """Vehicles whose last HEARTBEAT reported GUIDED (OFFBOARD): airborne, brain running."""
+        return {s for s in self.cfg.sysids if self._modes.get(s) == OFFBOARD_MAIN}
+
     def wait_ready(self, stop: threading.Event) -> bool:
         """Until every expected vehicle is heard and reports GUIDED (airborne, brain running)."""
         deadline = time.monotonic() + self.cfg.ready_timeout_s
@@ -241,10 +249,14 @@ class Coordinator:
                     self.endpoint.send(rec.sysid, m.to_heartbeat())
                 next_hb = time.monotonic() + 1.0
             self._pump(0.02)
-            ready = [s for s in self.cfg.sysids if self._modes.get(s) == OFFBOARD_MAIN]
-            if len(ready) == self.n:
+            ready = self.ready_sysids()
+            if ready and self._first_ready is None:
+                self._first_ready = time.monotonic()
+            late = self._first_ready is not None and time.monotonic() - self._first_ready > self.cfg.ready_grace_s
+            if len(ready) == self.n or late:
                 self.ready_s = self.clock.sim_s()
-                self._event(f"all {self.n} vehicles ready in GUIDED")
+                self._event(f"{len(ready)} of {self.n} vehicles ready in GUIDED" + (" (the rest unheard)" if late else ""),
+                            "INFO" if len(ready) == self.n else "WARN")
                 return True
         return False
 
@@ -263,6 +275,7 @@ class Coordinator:
         self.reports = {}
         self.assists = {}
         self.closed = False
+        self.t_first_report_s = math.nan
         early = self._early.pop(k, {})
         for r in [r for r in self._early if r < k]:
             del self._early[r]
@@ -323,6 +336,8 @@ class Coordinator:
         self.reported_cell[rep.sysid] = tuple(self.grid.cell_of(np.array([rep.x_m, rep.y_m])).tolist())
         if rep.converged:
             self.located.add(rep.sysid)
+        if not self.reports:
+            self.t_first_report_s = self.clock.sim_s()
         self.reports[rep.sysid] = rep
         if self.closed and self.mode.mec:
             self._sync({rep.sysid: rep})
@@ -414,39 +429,62 @@ class Coordinator:
 
     # ------------------------------------------------------------------ evaluator
     def _evaluate(self, k: int) -> None:
-        """Ground truth (evaluator only): converged share and moves; record and report."""
+        """Score the swarm (the evaluator, never used by the algorithm); record and report.
+
+        MEC modes: round k's uploads carry p_k, the positions after transition k-1, so the
+        share scored here is the batch engine's share after iteration k-1 (``scored_round``);
+        agents that did not upload (located, or UL lost) are placed by ground truth. p2p
+        (no uploads): ground truth at the round's end for everyone. Moves: a changed cell
+        between an agent's successive reports, plus its last move before it fell silent
+        (truth cell != last reported cell).
+        """
         leak = np.asarray(self.mission.config.leak.position_m, float)
         truth = self.bus.truth_snapshot() if self.bus is not None else {}
-        sysids, pos = [], []
+        use_reports = self.mode.mec
+        sysids, pos, score_xy = [], [], []
         for s in self.cfg.sysids:
-            if s in truth:
-                xy = np.array([truth[s]["x_m"], truth[s]["y_m"]], float)
-            elif s in self.reported_cell:
-                xy = self.grid.center_m(np.asarray(self.reported_cell[s]))
+            t_xy = np.array([truth[s]["x_m"], truth[s]["y_m"]], float) if s in truth else None
+            rep = self.reports.get(s)
+            r_cell = tuple(self.grid.cell_of(np.array([rep.x_m, rep.y_m])).tolist()) if rep is not None else None
+            prev = self.last_cell.get(s)
+            if r_cell is not None:
+                if prev is not None and prev != r_cell:
+                    self.totals.moves_reported += 1
+                self.last_cell[s] = r_cell
+                self._silent.discard(s)
+            elif t_xy is not None and prev is not None and s not in self._silent:
+                self._silent.add(s)  # holding (located) or unheard: count its last move once, by truth
+                if tuple(self.grid.cell_of(t_xy).tolist()) != prev:
+                    self.totals.moves_reported += 1
+                    self.last_cell[s] = tuple(self.grid.cell_of(t_xy).tolist())
+            if use_reports and r_cell is not None:
+                xy = self.grid.center_m(np.asarray(r_cell))
+            elif t_xy is not None:
+                xy = t_xy
+            elif prev is not None:
+                xy = self.grid.center_m(np.asarray(prev))
             else:
                 continue
-            sysids.append(s)
-            pos.append(xy)
-            cell = tuple(self.grid.cell_of(xy).tolist())
-            if s in self.truth_cell and self.truth_cell[s] != cell:
-                self.totals.moves += 1
-            self.truth_cell[s] = cell
-            rc = self.reported_cell.get(s)
-            if rc is not None and self.last_cell.get(s) not in (None, rc):
-                self.totals.moves_reported += 1
-            if rc is not None:
-                self.last_cell[s] = rc
+            score_xy.append(xy)
+            if t_xy is not None:
+                sysids.append(s)
+                pos.append(t_xy)
+        self.totals.moves = self.totals.moves_reported
+        sc = np.asarray(score_xy, float).reshape(-1, 2)
+        cells = self.grid.cell_of(sc) if len(sc) else np.zeros((0, 2), np.int64)
+        dist = np.hypot(*(self.grid.center_m(cells) - leak).T) if len(sc) else np.zeros(0)
+        self.share = float((dist <= self.cfg.radius_m).sum()) / self.n
+        self.scored_round = k - 1 if use_reports else k
         pos_a = np.asarray(pos, float).reshape(-1, 2)
-        cells = self.grid.cell_of(pos_a) if len(pos_a) else np.zeros((0, 2), np.int64)
-        dist = np.hypot(*(self.grid.center_m(cells) - leak).T) if len(pos_a) else np.zeros(0)
-        conv = dist <= self.cfg.radius_m
-        self.share = float(conv.sum()) / self.n
+        tc = self.grid.cell_of(pos_a) if len(pos_a) else np.zeros((0, 2), np.int64)
+        conv = (np.hypot(*(self.grid.center_m(tc) - leak).T) <= self.cfg.radius_m) if len(pos_a) else np.zeros(0, bool)
         self._update_counts()
         t = self.totals
         status = {"round": k, "share": self.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
                   "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,
                   "reports": len(self.reports), "alive": len(self.registry.alive()), "lag_s": round(self.lag_s, 4),
-                  "close_s": round(self.t_close_s - self.t_round0, 4)}
+                  "close_s": round(self.t_close_s - self.t_round0, 4),
+                  "first_report_s": round(self.t_first_report_s - self.t_round0, 4) if self.reports else None}
         self.history.append(status)
         if self.recorder is not None:
             g = self.grid.center_m(self.gbest_cell) if self.gbest_cell is not None else None
@@ -465,16 +503,21 @@ class Coordinator:
             return self.grid.center_m(self.gbest_cell)
         return np.array([math.nan, math.nan])
 
-    def run(self, stop: threading.Event) -> dict:
-        """All rounds until the threshold, max iterations or ``stop``. Returns a result dict."""
+    def run(self, stop: threading.Event, check: Callable[[], None] | None = None) -> dict:
+        """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds."""
         converged = False
         k = 0
         while k < self.cfg.max_iterations and not stop.is_set():
+            if check is not None and k % 10 == 0:
+                check()
             share = self.run_round(k)
             k += 1
-            if share >= self.cfg.threshold:
+            if share >= self.cfg.threshold and self.scored_round >= 0:
                 converged = True
+                k = self.scored_round + 1  # iterations = transitions done when the threshold was met
                 break
-        self._pump(0.05)  # late packet records
+        # counts as of the end of the last round (vehicles may start one more round on their own clock)
+        self.final_totals = replace(self.totals, msgs_by_type=Counter(self.totals.msgs_by_type))
+        self._pump(0.05)
         return {"converged": converged, "iterations": k, "conv_fraction": self.share,
-                "interrupted": stop.is_set() and not converged and k < self.cfg.max_iterations}
+                "interrupted": bool(stop.is_set() and not converged and k < self.cfg.max_iterations)}

@@ -111,6 +111,11 @@ class MavEndpoint:
             self.stats.bad_datagrams += 1
             log.warning("rejected datagram from %s:%d (%d bytes): %s", addr[0], addr[1], len(data), exc)
             return []
+        if parser.buf_len() > 0:  # a datagram carries whole frames: a truncated tail is junk
+            self.stats.bad_datagrams += 1
+            log.warning("dropped %d trailing bytes of a datagram from %s:%d", parser.buf_len(), addr[0], addr[1])
+            self.parsers[addr] = mav.MAVLink(None)
+            self.parsers[addr].robust_parsing = True
         out = []
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":

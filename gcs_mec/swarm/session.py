@@ -12,8 +12,7 @@ import logging
 import math
 import threading
 import time
-from collections import Counter
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -96,7 +95,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
                      "per_override": opts.per, "latency": not opts.no_latency, "status": "starting"}
     tlog = TlogWriter(run_dir / "tlog")
-    endpoint = bus = recorder = orch = coord = None
+    endpoint = bus = recorder = orch = coord = planner = None
     error: BaseException | None = None
     try:
         endpoint = MavEndpoint(("127.0.0.1", opts.mec_port), tap=tlog.tap)
@@ -137,7 +136,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         summary["status"] = "waiting for vehicles"
         ready = _wait_ready(coord, orch, stop)
         if not ready and not stop.is_set():
-            missing = [s for s in sysids if coord._modes.get(s) != 6]
+            missing = [s for s in sysids if s not in coord.ready_sysids()] or [sysids[0]]
             raise SessionError(f"{len(missing)} of {len(sysids)} vehicles not ready in GUIDED after "
                                f"{opts.ready_timeout_s:g} s (first missing sysid {missing[0]})")
         marks["ready"] = round(time.monotonic() - t_start, 3)
@@ -145,8 +144,9 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         t_rounds = time.monotonic()
         result = {"converged": False, "iterations": 0, "conv_fraction": 0.0, "interrupted": True}
         if ready:
-            result = _run_rounds(coord, orch, stop)
+            result = coord.run(stop, check=orch.check)
         summary["rounds_wall_s"] = round(time.monotonic() - t_rounds, 3)
+        summary["rounds_per_s"] = round(result["iterations"] / max(summary["rounds_wall_s"], 1e-9), 2)
         summary.update(result)
         summary["status"] = "interrupted" if result.get("interrupted") else "completed"
         summary["processes"] = orch.resource_usage()
@@ -168,6 +168,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             except Exception:
                 pass
             _fill_summary(summary, coord, mission, run_dir, recorder)
+        if isinstance(planner, _BackgroundPlanner):
+            planner.join(30.0)  # never leave OMPL running in a thread while the interpreter exits
         for closer in (recorder, bus, endpoint, tlog):
             if closer is not None:
                 try:
@@ -204,6 +206,9 @@ class _BackgroundPlanner:
         except Exception as exc:  # reported at the first query
             self._error = exc
 
+    def join(self, timeout_s: float) -> None:
+        self._thread.join(timeout_s)
+
     def plan(self, start_cell, goal_cell):
         self._thread.join()
         if self._planner is None:
@@ -212,13 +217,11 @@ class _BackgroundPlanner:
 
 
 def _wait_ready(coord, orch, stop) -> bool:
-    done = threading.Event()
     deadline = time.monotonic() + coord.cfg.ready_timeout_s
     while not stop.is_set() and time.monotonic() < deadline:
         orch.check()
         if coord.wait_ready(_Until(stop, min(deadline, time.monotonic() + 1.0))):
             return True
-    del done
     return False
 
 
@@ -231,24 +234,6 @@ class _Until:
 
     def is_set(self) -> bool:
         return self.stop.is_set() or time.monotonic() >= self.deadline
-
-
-def _run_rounds(coord, orch, stop) -> dict:
-    converged = False
-    k = 0
-    while k < coord.cfg.max_iterations and not stop.is_set():
-        if k % 10 == 0:
-            orch.check()
-        share = coord.run_round(k)
-        k += 1
-        if share >= coord.cfg.threshold:
-            converged = True
-            break
-    # counts as of the end of the last round (vehicles may start one more round on their own clock)
-    coord.final_totals = replace(coord.totals, msgs_by_type=Counter(coord.totals.msgs_by_type))
-    coord._pump(0.05)
-    return {"converged": converged, "iterations": k, "conv_fraction": coord.share,
-            "interrupted": bool(stop.is_set() and not converged and k < coord.cfg.max_iterations)}
 
 
 def _quantiles(xs) -> dict:
@@ -277,6 +262,7 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "dl_ok": t.dl_ok, "detours": t.detours, "detours_planned": t.detours_planned,
         "detour_failures": t.detour_failures, "assist_requests": t.assist_requests, "dropped": t.drops,
         "datagrams": t.datagrams,
+        "datagrams_per_s": round(t.datagrams / summary["rounds_wall_s"], 1) if summary.get("rounds_wall_s") else None,
         "leak_estimate": [float(est[0]), float(est[1])], "leak_error_m": err,
         "rrd": str(run_dir / "run.rrd") if recorder is not None else None,
         "msgs_by_type": dict(sorted(t.msgs_by_type.items())),

@@ -35,8 +35,9 @@ def test_signal_stops_every_child_and_writes_summary(tmp_path, sig):
         me = psutil.Process(p.pid)
         kids = _wait_children(me, 2, 20.0)  # link emulator + one vehicle host
         assert len(kids) >= 2
-        deadline = time.monotonic() + 20.0  # until rounds run (summary status "running" is not visible yet)
-        while time.monotonic() < deadline and not any(log_dir.glob("*/tlog/*.tlog")):
+        deadline = time.monotonic() + 30.0  # until the rounds run: the MEC logs the vehicles ready
+        while time.monotonic() < deadline and not any("ready in GUIDED" in f.read_text()
+                                                      for f in log_dir.glob("*/mec.log")):
             time.sleep(0.1)
         time.sleep(1.0)
         p.send_signal(sig)

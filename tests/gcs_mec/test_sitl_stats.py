@@ -22,7 +22,7 @@ def test_networked_dt1_matches_batch(tmp_path):
     net_it, net_moves = [], []
     for seed in SEEDS:
         p, s = run_swarm(tmp_path / f"s{seed}", "--swarm", str(N), "--mode", "dt1", "--mission", str(mission_path),
-                         "--seed", str(seed), "--speedup", "20", "--per", "0", "--no-latency", "--no-rerun")
+                         "--seed", str(seed), "--speedup", "10", "--per", "0", "--no-latency", "--no-rerun")
         assert p.returncode == 0, p.stderr[-1500:]
         assert s["ul_tx"] == s["ul_ok"] and s["dl_tx"] == s["dl_ok"] and s["dropped"] == 0  # PER 0
         net_it.append(s["iterations"])

@@ -32,9 +32,9 @@ def test_workers_do_not_change_rows_and_resume_skips(tiny_path, tmp_path):
     assert len(r1) == 3 * 2 * 3 and r1 == r2
     meta = json.loads((tmp_path / "w1" / "sweep.json").read_text())
     assert meta["seed"] == 11 and meta["mission"].endswith("tiny.toml")
-    # simulate an interrupted sweep: keep the header and 5 rows, then resume
+    # simulate an interrupted sweep: keep the header, 5 rows and a torn 6th row, then resume
     lines = (tmp_path / "w1" / "runs.csv").read_text().splitlines(keepends=True)
-    (tmp_path / "w1" / "runs.csv").write_text("".join(lines[:6]))
+    (tmp_path / "w1" / "runs.csv").write_text("".join(lines[:6]) + lines[6][:12])
     assert _sweep(tiny_path, tmp_path / "w1", "--workers", "1") == 0
     assert _rows(tmp_path / "w1" / "runs.csv") == r2
     assert _sweep(tiny_path, tmp_path / "w1", "--workers", "1") == 0  # nothing left to do
@@ -52,12 +52,16 @@ def test_workers_do_not_change_rows_and_resume_skips(tiny_path, tmp_path):
         (["--workers", "0"], "--workers"),
     ],
 )
-def test_bad_arguments_one_line_exit_2(tiny_path, tmp_path, args, needle):
-    base = ["--mission", str(tiny_path), "--out", str(tmp_path / "o"), "--no-progress"]
-    p = subprocess.run([sys.executable, "-m", "gcs_mec", "sweep", *base, *args], capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2
-    err = [ln for ln in p.stderr.splitlines() if ln.strip() and "leaked" not in ln and not ln.startswith((" -", "nanobind", "See "))]
-    assert len(err) == 1 and needle in err[0] and "Traceback" not in p.stderr
+def test_bad_arguments_one_line_exit_2(tiny_path, tmp_path, args, needle, capsys):
+    base = ["sweep", "--mission", str(tiny_path), "--out", str(tmp_path / "o"), "--no-progress"]
+    try:
+        rc = main([*base, *args])
+    except SystemExit as exc:  # argparse type errors exit from the parser
+        rc = exc.code
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc == 2
+    assert len(err) == 1 and needle in err[0]
+    assert not (tmp_path / "o" / "runs.csv").exists()
 
 
 def test_unreadable_mission_exit_2(tmp_path):

@@ -48,10 +48,19 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray) -
     shape = a.shape[:-1]
     if a.size == 0:
         return np.zeros(shape, dtype=bool)
-    flat, stride = _padded(grid)
     d = b - a
     ad = np.abs(d)
     n = int(ad.max()) + 1
+    if n > 16 and a.ndim == 2 and len(a) > 1:  # mixed lengths: bucket so short ones are not padded
+        lens = ad.max(axis=-1)
+        bucket = np.ceil(np.log2(lens + 2.0)).astype(np.int64)
+        if len(np.unique(bucket)) > 1:
+            out = np.zeros(len(a), dtype=bool)
+            for k in np.unique(bucket):
+                sel = bucket == k
+                out[sel] = segment_blocked(grid, a[sel], b[sel])
+            return out
+    flat, stride = _padded(grid)
     j = np.arange(n, dtype=float) + 0.5
     # crossing parameters of the x = k + 1/2 and y = k + 1/2 lines; unused slots -> t = 1 (end)
     t = np.concatenate(

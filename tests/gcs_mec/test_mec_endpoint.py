@@ -1,0 +1,139 @@
+"""The MEC endpoint, registry and mission upload client with real UDP and real vehicles."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from gcs_mec.mec import messages as m
+from gcs_mec.mec.endpoint import EndpointError, MavEndpoint, parse_udp_url
+from gcs_mec.mec.mission_client import MissionUploader
+from gcs_mec.mec.registry import EXTERNAL, SWARM, Registry
+from missions import builtin_mission, geodesy, load_mission
+from uav_firmware_sim.dialect import mavlink_module
+from uav_firmware_sim.host import VehicleHost
+
+mav = mavlink_module()
+
+
+def _pump(ep: MavEndpoint, until, timeout_s: float = 5.0, on=None):
+    deadline = time.monotonic() + timeout_s
+    got = []
+    while time.monotonic() < deadline:
+        for msg, addr in ep.poll(0.02):
+            got.append((msg, addr))
+            if on is not None:
+                on(msg, addr)
+        if until(got):
+            return got
+    raise AssertionError(f"timed out; got {[g[0].get_type() for g in got]}")
+
+
+def test_endpoint_parses_routes_and_counts_bad_input():
+    ep = MavEndpoint(("127.0.0.1", 0))
+    try:
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.bind(("127.0.0.1", 0))
+        packer = mav.MAVLink(None, srcSystem=7, srcComponent=1)
+        state = mav.MAVLink_swarm_state_message(250, 191, 4, 10.5, 20.5, 33.0, 10.5, 20.5, 33.0, 16)
+        peer.sendto(state.pack(packer), ep.address)
+        peer.sendto(b"\xfd\x09garbage that is not mavlink", ep.address)
+        got = _pump(ep, lambda g: len(g) >= 1)
+        obj = m.from_mavlink(got[0][0])
+        assert isinstance(obj, m.StateReport) and obj.sysid == 7 and obj.round == 4 and obj.retry
+        assert ep.addr_of[7] == peer.getsockname()
+        # the reply goes to where sysid 7 was heard, packed with the MEC's identity
+        assert ep.send(7, m.to_gbest(7, 4, 1.0, 2.0, 3.0, 49.0, 7.0))
+        data, _ = peer.recvfrom(4096)
+        reply = mav.MAVLink(None).parse_buffer(data)[0]
+        assert reply.get_type() == "SWARM_GBEST" and reply.get_srcSystem() == 250 and reply.round == 4
+        _pump(ep, lambda g: True, 0.2)
+        assert ep.stats.bad_datagrams >= 1 and ep.stats.rx_by_type["SWARM_STATE"] == 1
+        assert not ep.send(99, m.to_heartbeat()) and ep.stats.unroutable == 1
+    finally:
+        ep.close()
+
+
+def test_policy_rejections_are_counted_not_raised():
+    ep = MavEndpoint(("127.0.0.1", 0), accept=lambda msg, addr: msg.get_srcSystem() != 13)
+    try:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for sysid in (13, 14):
+            s.sendto(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav.MAVLink(None, srcSystem=sysid)), ep.address)
+        got = _pump(ep, lambda g: len(g) >= 1)
+        _pump(ep, lambda g: True, 0.2)
+        assert [g[0].get_srcSystem() for g in got] == [14] and ep.stats.rejected_frames == 1
+    finally:
+        ep.close()
+
+
+def test_endpoint_errors_carry_the_address():
+    ep = MavEndpoint(("127.0.0.1", 0))
+    try:
+        with pytest.raises(EndpointError) as e:
+            MavEndpoint(ep.address)
+        assert e.value.address == ep.address and str(ep.address[1]) in str(e.value)
+    finally:
+        ep.close()
+    assert parse_udp_url("udpin:127.0.0.1:14550") == ("127.0.0.1", 14550)
+    with pytest.raises(ValueError):
+        parse_udp_url("udpin:host:notaport")
+
+
+def test_registry_join_timeout_rejoin_and_kinds():
+    reg = Registry([1, 2], timeout_s=1.0)
+    assert reg.seen(1, ("127.0.0.1", 5), 0.0).kind == "joined"
+    assert reg.seen(1, ("127.0.0.1", 5), 0.5) is None
+    assert reg.seen(42, ("127.0.0.1", 6), 0.5).kind == "joined"
+    assert reg.get(1).kind == SWARM and reg.get(42).kind == EXTERNAL
+    events = reg.sweep(2.0)
+    assert sorted(e.sysid for e in events) == [1, 42] and not reg.get(1).alive
+    assert reg.seen(1, ("127.0.0.1", 7), 2.1).kind == "rejoined" and reg.get(1).addr == ("127.0.0.1", 7)
+    strict = Registry([1], admit=lambda sysid, msg: SWARM if sysid == 1 else None)
+    assert strict.seen(9, None, 0.0).kind == "refused" and 9 not in strict
+
+
+def test_detour_upload_to_a_real_vehicle_and_a_per_vehicle_failure(tmp_path):
+    mission = load_mission(builtin_mission("paper_plant"))
+    ep = MavEndpoint(("127.0.0.1", 0))
+    host = VehicleHost(mission, 1, 5, f"udpout:127.0.0.1:{ep.address[1]}", speedup=1.0, tick_hz=100,
+                       start_positions_m=np.array([[100.5, 100.5]]))
+    host.start_thread()
+    try:
+        _pump(ep, lambda g: any(x[0].get_type() == "HEARTBEAT" for x in g))
+        up = MissionUploader(ep.send, time.monotonic, timeout_s=0.2, max_resends=2)
+        cells = np.array([[101, 101], [103, 104], [106, 106]])
+        pts = mission.grid.center_m(cells)
+        lat, lon, _ = geodesy.local_to_geodetic(mission.config.geodetic_origin, pts[:, 0], pts[:, 1], 0.0)
+        up.start(5, [(float(a), float(b), 10.0) for a, b in zip(lat, lon)], tag="ok")
+        ep.addr_of[77] = ("127.0.0.1", 9)  # discard port: nobody answers
+        up.start(77, [(float(lat[0]), float(lon[0]), 10.0)], tag="lost")
+        outcomes = []
+
+        def on(msg, addr):
+            obj = m.from_mavlink(msg)
+            if isinstance(obj, m.MissionRequest):
+                up.on_request(obj)
+            elif isinstance(obj, m.MissionAck):
+                out = up.on_ack(obj)
+                if out is not None:
+                    outcomes.append(out)
+
+        def done(_):
+            outcomes.extend(up.poll())
+            return len(outcomes) == 2
+
+        _pump(ep, done, 5.0, on)
+        by = {o.tag: o for o in outcomes}
+        assert by["ok"].ok and by["ok"].n_items == 3
+        assert not by["lost"].ok and by["lost"].reason == "timeout" and by["lost"].resends == 2
+        items = host.vehicles[0].missions.items
+        got = mission.grid.cell_of(np.array([it.local_m[:2] for it in items]))
+        assert np.array_equal(got, cells)
+        assert all(it.frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT and it.z == pytest.approx(10.0) for it in items)
+    finally:
+        host.close()
+        ep.close()

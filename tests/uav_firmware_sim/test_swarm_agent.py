@@ -1,0 +1,148 @@
+"""SwarmAgent on real SimVehicles (VehicleHost, real UDP) against the real MEC Coordinator.
+
+No emulator here: the vehicles talk straight to the MEC endpoint, so the rounds are
+deterministic enough to check the protocol frame by frame.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
+from gcs_mec.mec.endpoint import MavEndpoint
+from missions import load_mission
+from missions.grid import OccupancyGrid
+from missions.mapfile import save_map_yaml
+from uav_firmware_sim.host import VehicleHost
+from uav_firmware_sim.swarm_agent import SwarmAgent
+
+TOML = """
+[mission]
+name = "agent_test"
+[map]
+yaml = "m.yaml"
+extent_m = [60.0, 60.0]
+[geodetic_origin]
+lat_deg = 49.0
+lon_deg = 7.0
+alt_m = 200.0
+[leak]
+position_m = [30.5, 32.5]
+[base_station]
+position_m = [30.5, 28.5]
+antenna_height_m = 8.0
+[spawn]
+min_m = [5.0, 5.0]
+max_m = [55.0, 55.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory):
+    d = tmp_path_factory.mktemp("agent_mission")
+    occ = np.zeros((60, 60), bool)
+    occ[22:25, 15:45] = True
+    save_map_yaml(OccupancyGrid(occ, 1.0, (0.0, 0.0)), d / "m.yaml")
+    (d / "m.toml").write_text(TOML)
+    return load_mission(d / "m.toml")
+
+
+class _Truth:
+    """Evaluator stand-in: ground truth straight from the in-process vehicles."""
+
+    def __init__(self, host):
+        self.host = host
+        self.truth = {}
+
+    def truth_snapshot(self):
+        return {v.sysid: {"x_m": v.position_m[0], "y_m": v.position_m[1]} for v in self.host.vehicles}
+
+    def drain_packets(self):
+        return []
+
+
+def _stack(mission, mode, n, accept=None, speedup=10.0):
+    ep = MavEndpoint(("127.0.0.1", 0), accept=accept)
+    agents = {}
+
+    def factory(v):
+        agents[v.sysid] = SwarmAgent(v, mode, n, 1)
+        return agents[v.sysid]
+
+    host = VehicleHost(mission, n, 1, f"udpout:127.0.0.1:{ep.address[1]}", 0, speedup=speedup, seed=5, tick_hz=200,
+                       app_factory=factory)
+    host.start_thread()
+    cfg = CoordinatorConfig(mode=mode, sysids=tuple(range(1, n + 1)), iteration_s=1.0, max_iterations=50,
+                            threshold=0.9, radius_m=10.0, altitude_m=10.0)
+    coord = Coordinator(mission, cfg, ep, MecClock(speedup), bus=_Truth(host))
+    assert coord.wait_ready(threading.Event())
+    return ep, host, agents, coord
+
+
+def test_dt1_rounds_upload_downlink_and_fly_the_brain(mission):
+    ep, host, agents, coord = _stack(mission, "dt1", 4)
+    try:
+        for k in range(8):
+            coord.run_round(k)
+        for s, a in agents.items():
+            c = a.counters
+            assert c["rounds"] >= 8
+            # one upload per round until located, and a SWARM_GBEST for (nearly) every upload
+            assert c["uploads"] + (8 if a.state.located else 0) >= 7 or a.state.located
+            assert c["gbest_rx"] >= c["uploads"] - 1
+            v = host.vehicles[s - 1]
+            assert v.mode in ("OFFBOARD", "MISSION", "LOITER")
+            if v.mode == "OFFBOARD":  # GUIDED target = the brain's cell centre
+                assert np.allclose(v.target3_m[:2], mission.grid.center_m(a.state.pos))
+        # every agent that got a downlink caches the MEC's best-so-far gbest
+        for a in agents.values():
+            if a.counters["gbest_rx"]:
+                assert np.array_equal(a.state.gbest, coord.gbest_cell) or a.state.located
+        assert ep.stats.rx_by_type["SWARM_STATE"] >= 8
+    finally:
+        host.close()
+        ep.close()
+
+
+def test_dt2_retries_when_the_first_upload_is_lost(mission):
+    seen: dict[tuple[int, int], int] = {}
+
+    def drop_first_upload_of_sysid_2(msg, addr):
+        if msg.get_type() == "SWARM_STATE" and msg.get_srcSystem() == 2:
+            key = (2, int(msg.round))
+            seen[key] = seen.get(key, 0) + 1
+            return seen[key] > 1  # the first frame of every round "is lost"
+        return True
+
+    ep, host, agents, coord = _stack(mission, "dt2", 3, accept=drop_first_upload_of_sysid_2)
+    try:
+        for k in range(6):
+            coord.run_round(k)
+        a2 = agents[2]
+        if not a2.state.located:
+            assert a2.counters.get("retries", 0) >= 4
+            assert a2.counters.get("gbest_rx", 0) >= 3  # the retry got through and was answered
+        assert agents[1].counters.get("retries", 0) == 0  # others never needed one
+        assert ep.stats.rejected_frames >= 4
+    finally:
+        host.close()
+        ep.close()
+
+
+def test_make_app_reads_its_configuration_from_the_environment(mission, monkeypatch):
+    from uav_firmware_sim import swarm_agent
+
+    monkeypatch.setenv("SWARM_DT_MODE", "rw2")
+    monkeypatch.setenv("SWARM_DT_AGENTS", "7")
+    monkeypatch.setenv("SWARM_DT_SYSID_BASE", "3")
+    ep = MavEndpoint(("127.0.0.1", 0))
+    host = VehicleHost(mission, 1, 3, f"udpout:127.0.0.1:{ep.address[1]}", 0, app_factory=swarm_agent.make_app)
+    try:
+        app = host.vehicles[0].app
+        assert app.mode.name == "rw2" and app.n == 7 and app.sysid_base == 3 and app.max_retries == 5
+    finally:
+        host.close()
+        ep.close()
