@@ -60,10 +60,10 @@ def default_speedup(n_agents: int, mode: str = "dt1", iteration_s: float = 1.0) 
 
 
 def _check(args) -> None:
-    if args.speedup is None:
-        args.speedup = round(default_speedup(args.swarm, args.mode), 2)
     if not 1 <= args.swarm <= 200:
         raise UsageError(f"--swarm must be 1..200, got {args.swarm}")
+    if args.speedup is None:
+        args.speedup = round(default_speedup(args.swarm, args.mode), 2)
     if not (args.speedup > 0 and args.speedup < 1e4):
         raise UsageError(f"--speedup must be in (0, 1e4), got {args.speedup:g}")
     if args.max_iterations is not None and args.max_iterations < 1:

@@ -186,10 +186,16 @@ class Orchestrator:
         return {name: proc.pid for name, proc, _ in self.children}
 
     def resource_usage(self) -> dict[str, dict]:
-        """CPU seconds, CPU share of the process lifetime and RSS of each live child (psutil)."""
+        """CPU seconds, CPU share of the process lifetime and RSS of the MEC and each live child (psutil)."""
         import psutil
 
         out = {}
+        me = psutil.Process()
+        t = me.cpu_times()
+        age = max(time.time() - me.create_time(), 1e-9)
+        out["mec"] = {"pid": me.pid, "cpu_s": round(t.user + t.system, 3),
+                      "cpu_percent": round(100.0 * (t.user + t.system) / age, 1),
+                      "rss_mb": round(me.memory_info().rss / 2**20, 1)}
         for name, proc, _ in self.children:
             try:
                 p = psutil.Process(proc.pid)
