@@ -29,6 +29,7 @@ log = logging.getLogger("gcs_mec.planner")
 
 _K_OPTS = 6  # uniform subdivisions tried per segment before the greedy fallback
 _SHORTCUT_LOOKAHEAD = 8  # waypoints ahead tried by the greedy shortcut
+_FAIL = np.zeros((0, 2), dtype=np.int64)  # marker: no valid hop sequence for a segment
 
 
 def _ompl():
@@ -341,9 +342,9 @@ class DetourPlanner:
     def _densify_many(self, paths: list) -> list:
         """Split every segment of every path into hops <= v_max, each a valid straight move.
 
-        Every segment is cut uniformly into k = k0..k0+5 pieces (k0 = ceil(length / v_max);
-        more pieces help where rounding cuts an obstacle corner), all checked in one
-        vectorised call; the smallest valid k wins, else a greedy walk along the segment.
+        Every segment is cut uniformly into k0 = ceil(length / v_max) pieces, all checked in
+        one vectorised call; the failing ones (rounding can cut an obstacle corner) try
+        k0+1..k0+5 pieces in a second call (smallest valid k wins), else a greedy walk.
         """
         arrs = [np.array(p, dtype=np.int64) for p in paths]
         a = np.concatenate([x[:-1] for x in arrs])
@@ -353,28 +354,37 @@ class DetourPlanner:
             return [None] * len(paths)
         seg = (b - a).astype(float)
         k0 = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / self.v_max_cells - 1e-9).astype(np.int64))
-        opt = np.tile(np.arange(_K_OPTS), len(a))
-        seg_of = np.repeat(np.arange(len(a)), _K_OPTS)
-        kk = k0[seg_of] + opt
-        to, sid, bad = self._cut(a[seg_of], b[seg_of], kk)
-        bad_opt = np.zeros(len(kk), dtype=bool)
-        np.logical_or.at(bad_opt, sid, bad)
-        bounds = np.concatenate([[0], np.cumsum(kk)])
-        ok = ~bad_opt.reshape(len(a), _K_OPTS)
         hops: list = [None] * len(a)
+        # k0 pieces for every segment first; the 5 finer cuts only for the segments that failed
+        for opts, todo in ((np.arange(1), np.arange(len(a))), (np.arange(1, _K_OPTS), None)):
+            if todo is None:
+                todo = np.array([s_i for s_i in range(len(a)) if hops[s_i] is None], dtype=np.int64)
+                if len(todo) == 0:
+                    break
+            no = len(opts)
+            seg_of = np.repeat(todo, no)
+            kk = k0[seg_of] + np.tile(opts, len(todo))
+            to, sid, bad = self._cut(a[seg_of], b[seg_of], kk)
+            bad_opt = np.zeros(len(kk), dtype=bool)
+            np.logical_or.at(bad_opt, sid, bad)
+            bounds = np.concatenate([[0], np.cumsum(kk)])
+            ok = ~bad_opt.reshape(len(todo), no)
+            for t_i, s_i in enumerate(todo):
+                good = np.flatnonzero(ok[t_i])
+                if len(good):
+                    c = t_i * no + int(good[0])
+                    hops[s_i] = to[bounds[c] : bounds[c + 1]]
         for s_i in range(len(a)):
-            good = np.flatnonzero(ok[s_i])
-            if len(good):
-                c = s_i * _K_OPTS + int(good[0])
-                hops[s_i] = to[bounds[c] : bounds[c + 1]]
-            else:
+            if hops[s_i] is None:
                 g = self._greedy(a[s_i], b[s_i])
                 hops[s_i] = None if g is None else np.array(g, dtype=np.int64).reshape(-1, 2)
+                if hops[s_i] is None:
+                    hops[s_i] = _FAIL
         out, pos = [], 0
         for n in nseg:
             part = hops[pos : pos + n]
             pos += n
-            out.append(None if any(h is None for h in part) else np.concatenate(part).reshape(-1, 2))
+            out.append(None if any(h is _FAIL for h in part) else np.concatenate(part).reshape(-1, 2))
         return out
 
     def _cut(self, a, b, k):
@@ -394,26 +404,30 @@ class DetourPlanner:
         return to, sid, bad
 
     def _greedy(self, prev, nxt):
-        """Farthest valid hop <= v_max along the segment, repeatedly (rounding corner cases)."""
+        """Farthest valid hop <= v_max along the segment, repeatedly (rounding corner cases).
+
+        The hops between all pairs of sample cells within v_max are checked in one call."""
         vmax = self.v_max_cells
-        hops = []
         seg = (nxt - prev).astype(float)
         n = max(2, int(np.ceil(2.0 * np.hypot(*seg))))
-        samples = np.rint(prev + seg[None, :] * (np.arange(1, n + 1)[:, None] / n)).astype(np.int64)
+        samples = np.rint(prev + seg[None, :] * (np.arange(0, n + 1)[:, None] / n)).astype(np.int64)
         keep = np.ones(len(samples), dtype=bool)
         keep[1:] = np.any(samples[1:] != samples[:-1], axis=1)
-        samples = samples[keep]
-        while not np.array_equal(prev, nxt) and len(samples):
-            step = samples - prev
-            near = (np.hypot(step[:, 0], step[:, 1]) <= vmax + 1e-9) & np.any(step != 0, axis=1)
-            idx = np.flatnonzero(near)
-            if len(idx) == 0:
+        samples = samples[keep]  # samples[0] == prev, samples[-1] == nxt
+        m = len(samples)
+        w = max(1, int(np.ceil(vmax)) * 2 + 2)  # samples ahead that can lie within v_max
+        ii, kk = np.meshgrid(np.arange(m), np.arange(1, w + 1), indexing="ij")
+        jj = ii + kk
+        valid = jj < m
+        st = samples[np.minimum(jj, m - 1)] - samples[ii]
+        valid &= np.hypot(st[..., 0], st[..., 1]) <= vmax + 1e-9
+        ok = np.zeros((m, w), dtype=bool)
+        ok[valid] = ~trap(self.grid, samples[ii[valid]], samples[jj[valid]])
+        hops, i = [], 0
+        while i < m - 1:
+            far = np.flatnonzero(ok[i])
+            if len(far) == 0:
                 return None
-            ok = ~trap(self.grid, np.broadcast_to(prev, (len(idx), 2)), samples[idx])
-            if not ok.any():
-                return None
-            j = int(idx[np.flatnonzero(ok)[-1]])
-            prev = samples[j]
-            hops.append(prev)
-            samples = samples[j + 1 :]
-        return hops if np.array_equal(prev, nxt) else None
+            i = i + 1 + int(far[-1])
+            hops.append(samples[i])
+        return hops

@@ -5,7 +5,7 @@ one iteration after the previous start if the tick was lost. Then (docs/sitl.md)
 sense (``brain.sensing``) -> ``brain.observe`` -> upload SWARM_STATE (one frame = one UL
 transmission; located agents stop uploading in MEC modes and send the SW_LOCATED beacon)
 [+ SWARM_ASSIST_REQUEST when the last move was a trap with DT available] -> on SWARM_GBEST
-(and the detour mission, if one was asked for) or at the decision deadline ->
+(and the detour mission, if one was asked for), or without a downlink when the next round starts ->
 ``brain.step.onboard_transition`` (B = () shapes) -> fly the new cell in GUIDED, or the
 detour in AUTO (the MEC uploads it and sends MISSION_START). dt2/rw2: the upload is
 retried (flag RETRY) while no SWARM_GBEST came, up to n-2 times. p2p: SWARM_STATE goes to
@@ -45,7 +45,8 @@ class AgentTiming:
     """Fractions of the iteration (sim time) after the round start."""
 
     retry_start: float = 0.55  # dt2/rw2: first retry if no SWARM_GBEST by then (the MEC closes by 0.5)
-    decide: float = 0.9  # decide without (or with what arrived of) the downlink
+    decide: float | None = None  # None: without a downlink, decide when the next round starts
+    #   (a DL is "lost" only once the round is over); a fraction forces an earlier deadline
     lost_tick: float = 0.5  # start round k locally at (schedule + this) if its tick is that late (lost)
     max_lost_ticks: int = 5  # then wait for the MEC (it has stopped or the link is down)
     unsynced_start_wall_s: float = 4.0  # never heard a tick this long after take-off: run rounds locally
@@ -126,8 +127,11 @@ class SwarmAgent:
 
     # ------------------------------------------------------------------ rounds
     def _start_round(self, vehicle, k: int, now_s: float) -> None:
-        if not self.decided:
-            self._decide(vehicle)
+        if not self.decided:  # the previous round's downlink never came: decide without it now
+            if self.mode.mec:
+                self._decide(vehicle)
+            else:
+                self._decide_p2p(vehicle)
         self.round = k
         self.round_t0 = now_s
         self._count(vehicle, "rounds")
@@ -289,7 +293,7 @@ class SwarmAgent:
             return
         if self.decided:
             return
-        if dt >= self.timing.decide * T:
+        if self.timing.decide is not None and dt >= self.timing.decide * T:
             if self.mode.mec:
                 self._decide(vehicle)
             else:

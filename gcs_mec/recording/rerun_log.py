@@ -2,7 +2,7 @@
 every datagram through the link emulator, counters, and a default blueprint.
 
 2-D entities live under ``world/`` in *map-screen metres*: ``u = x_m`` (east),
-``v = height_m - y_m`` (north up on screen, since Rerun's 2-D view has v pointing down).
+``v = north_edge_m - y_m`` (north up on screen, since Rerun's 2-D view has v pointing down).
 Timelines: ``round`` (sequence, the coordination round) and ``sim_time`` (duration,
 seconds of sim time). Entity paths are listed in ``ENTITY_PATHS`` and docs/sitl.md.
 """
@@ -71,7 +71,7 @@ class RunRecorder:
     def __init__(self, path: str | Path, mission, run_id: str, per: np.ndarray | None = None):
         self.path = Path(path)
         self.grid = mission.grid
-        self.height_m = float(self.grid.extent_m[1])
+        self.top_m = float(self.grid.origin_m[1]) + float(self.grid.extent_m[1])  # north edge
         self.rec = rr.RecordingStream("swarm_dt_sitl", recording_id=run_id)
         self.rec.save(str(self.path), default_blueprint=blueprint())
         self._trails: dict[int, list] = {}
@@ -83,14 +83,14 @@ class RunRecorder:
 
     def _uv(self, xy_m) -> np.ndarray:
         a = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-        return np.stack([a[:, 0], self.height_m - a[:, 1]], axis=-1)
+        return np.stack([a[:, 0], self.top_m - a[:, 1]], axis=-1)
 
     def _static(self, mission, per) -> None:
         g = self.grid
         res = g.resolution_m
         occ = np.flipud(g.occupied)  # image row 0 = north edge
         img = np.where(occ, 60, 235).astype(np.uint8)
-        ox, oy = float(g.origin_m[0]), float(g.origin_m[1])
+        ox = float(g.origin_m[0])
         self.rec.log("world/map", rr.Image(img), rr.Transform3D(translation=[ox, 0.0, 0.0], scale=res), static=True)
         if per is not None:
             self.rec.log("world/per", rr.Image(_per_rgba(np.flipud(per))),
@@ -99,7 +99,6 @@ class RunRecorder:
                                                radii=4.0, labels=["leak X"]), static=True)
         self.rec.log("world/base_station", rr.Points2D(self._uv(mission.config.base_station.position_m),
                                                        colors=[0, 90, 255], radii=4.0, labels=["BS"]), static=True)
-        _ = oy
 
     def _time(self, round_: int, sim_t_s: float) -> None:
         self._round = int(round_)

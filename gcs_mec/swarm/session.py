@@ -107,7 +107,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
-                            truth_hz=min(50.0, max(10.0, 4.0 * opts.speedup / cfg.motion.iteration_s)))
+                            truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
         marks = summary.setdefault("startup_s", {})
         orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
