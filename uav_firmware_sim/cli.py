@@ -49,6 +49,12 @@ def build_parser() -> OneLineParser:
     p.add_argument("--app", default=None, metavar="MODULE:FACTORY",
                    help="onboard app factory called with each vehicle (VehicleApp)")
     p.add_argument("--brain", action="store_true", help=f"shorthand for --app {BRAIN_APP}")
+    p.add_argument("--no-leak-broadcast", action="store_true",
+                   help="do not broadcast NAMED_VALUE_FLOAT LEAK_D every iteration (dialect swarm vehicles carry d in SWARM_STATE)")
+    p.add_argument("--spawn-key", default=None, metavar="MODE,N,TAU,RUN",
+                   help="vehicle i's seed = SeedSequence(seed, spawn_key=(MODE,N,TAU,RUN)).spawn(N)[base+i]")
+    p.add_argument("--spawn-index-base", type=int, default=0, metavar="I",
+                   help="agent index of this host's first vehicle within the spawn key's N (default 0)")
     p.add_argument("--stats-json", default=None, metavar="FILE", help="write per-vehicle counters here at exit")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     try:
@@ -93,6 +99,20 @@ def _check(args) -> None:
             raise UsageError("--connect/--connect-port-step: port range out of 1..65535")
 
 
+def _spawn_key(args) -> tuple[int, ...] | None:
+    if args.spawn_key is None:
+        return None
+    try:
+        key = tuple(int(x) for x in args.spawn_key.split(","))
+    except ValueError:
+        raise UsageError(f"--spawn-key: expected MODE,N,TAU,RUN integers, got {args.spawn_key!r}") from None
+    if len(key) != 4 or min(key) < 0:
+        raise UsageError(f"--spawn-key: expected 4 non-negative integers MODE,N,TAU,RUN, got {args.spawn_key!r}")
+    if args.spawn_index_base < 0 or args.spawn_index_base + args.count > key[1]:
+        raise UsageError(f"--spawn-index-base {args.spawn_index_base} + --count {args.count} exceeds N = {key[1]}")
+    return key
+
+
 def _write_stats(path: str, host, totals: dict) -> None:
     import json
 
@@ -113,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         _check(args)
         mission = load_mission_or_usage(args.mission)
         factory = _app_factory(BRAIN_APP if args.brain and args.app is None else args.app)
+        spawn_key = _spawn_key(args)
         signing = None
         if hasattr(args, "signing_key_file"):
             from .signing import SigningError, config_from
@@ -126,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         try:
             host = VehicleHost(mission, args.count, args.sysid_base, args.connect, args.connect_port_step,
                                args.gcs_port_base, args.speedup, args.seed, args.run_id, args.zenoh_connect,
-                               args.zenoh_listen, args.autostart, args.tick_hz, args.truth_hz, factory, signing)
+                               args.zenoh_listen, args.autostart, args.tick_hz, args.truth_hz, factory, signing,
+                               leak_broadcast=not args.no_leak_broadcast, spawn_key=spawn_key,
+                               spawn_index_base=args.spawn_index_base)
         except OSError as exc:
             raise UsageError(f"cannot open link: {exc.strerror or exc}") from None
         except Exception as exc:  # e.g. bad Zenoh endpoint

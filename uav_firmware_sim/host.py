@@ -3,7 +3,8 @@
 Also publishes each vehicle's ground truth on Zenoh ``swarm/<run>/truth/<sysid>`` as JSON
 ``{"sysid", "x_m", "y_m", "z_m", "t_s"}`` (sim seconds) when Zenoh endpoints are given.
 Seeding: ``run_ss = SeedSequence(seed)`` (or injected); vehicle i gets
-``Generator(PCG64(run_ss.spawn(count)[i]))``; its spawn point and LEAK_D noise come from
+``Generator(PCG64(run_ss.spawn(count)[i]))``, or with a spawn key (mode_index, n, tau, run)
+``SeedSequence(seed, spawn_key=key).spawn(n)[index_base + i]`` (ARCHITECTURE.md, "Determinism"); its spawn point and LEAK_D noise come from
 two children of that sequence, so ``vehicle.rng`` stays untouched for the brain.
 """
 
@@ -38,6 +39,23 @@ def spawn_point_m(mission, rng: np.random.Generator, tries: int = 4096) -> np.nd
     return mission.grid.center_m(cells[free[0]])
 
 
+def vehicle_seed_sequences(count: int, seed: int = 0, seed_sequence: np.random.SeedSequence | None = None,
+                           spawn_key: Sequence[int] | None = None, index_base: int = 0) -> list:
+    """Per-vehicle SeedSequences. With ``spawn_key`` = (mode_index, n, tau, run) (the ARCHITECTURE.md
+    contract): vehicle i gets ``SeedSequence(seed, spawn_key=spawn_key).spawn(n)[index_base + i]``;
+    else ``(seed_sequence or SeedSequence(seed)).spawn(count)[i]``."""
+    if spawn_key is not None:
+        key = tuple(int(k) for k in spawn_key)
+        if len(key) != 4 or min(key) < 0:
+            raise ValueError(f"spawn key must be 4 non-negative integers (mode_index, n, tau, run), got {spawn_key!r}")
+        n = key[1]
+        if not 0 <= index_base or index_base + count > n:
+            raise ValueError(f"agents {index_base}..{index_base + count - 1} do not fit in n = {n} of the spawn key")
+        return np.random.SeedSequence(seed, spawn_key=key).spawn(n)[index_base:index_base + count]
+    run_ss = seed_sequence if seed_sequence is not None else np.random.SeedSequence(seed)
+    return run_ss.spawn(count)
+
+
 def zenoh_config(connect: Sequence[str] = (), listen: Sequence[str] = ()):
     """Zenoh peer config: explicit endpoints only, multicast scouting off."""
     import zenoh
@@ -59,7 +77,9 @@ class VehicleHost:
                  zenoh_listen: Sequence[str] = (), autostart: bool = False, tick_hz: float = 20.0,
                  truth_hz: float = 5.0, app_factory: AppFactory | None = None, signing=None,
                  clock: SimClock | None = None, seed_sequence: np.random.SeedSequence | None = None,
-                 start_positions_m: np.ndarray | None = None, gcs_host: str = "127.0.0.1") -> None:
+                 start_positions_m: np.ndarray | None = None, gcs_host: str = "127.0.0.1",
+                 leak_broadcast: bool = True, spawn_key: Sequence[int] | None = None,
+                 spawn_index_base: int = 0) -> None:
         if count < 1 or not 1 <= sysid_base <= 255 or sysid_base + count - 1 > 255:
             raise ValueError("sysids must fit in 1..255")
         if connect is None and gcs_port_base is None:
@@ -75,8 +95,7 @@ class VehicleHost:
         self._signing = signing
         self.gates: list[Any] = []
         mod = mavlink_module()
-        run_ss = seed_sequence if seed_sequence is not None else np.random.SeedSequence(seed)
-        children = run_ss.spawn(count)
+        children = vehicle_seed_sequences(count, seed, seed_sequence, spawn_key, spawn_index_base)
         base_url = LinkUrl.parse(connect) if connect else None
         self.vehicles: list[SimVehicle] = []
         try:
@@ -97,6 +116,7 @@ class VehicleHost:
                     links["gcs"] = UdpLink(f"sys{sysid}.gcs", url, mod, sysid, 1, gate=gate)
                 v = SimVehicle(sysid, mission, self.clock, np.random.Generator(np.random.PCG64(children[i])), links,
                                start_m=start, sensor_rng=np.random.Generator(np.random.PCG64(sensor_ss)), gate=gate)
+                v.leak_broadcast = bool(leak_broadcast)
                 if app_factory is not None:
                     v.app = app_factory(v)
                 for link in links.values():

@@ -18,7 +18,9 @@ from pathlib import Path
 
 from gcs_mec.batch.modes import MODES
 from gcs_mec.cli.common import UsageError, load_mission_or_usage, setup_logging
+from gcs_mec.mec.endpoint import parse_udp_url
 from missions import builtin_mission
+from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 
 DEFAULT_SPEEDUP = 10.0
 
@@ -38,7 +40,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the summary JSON here")
     parser.add_argument("--listen", default=None, metavar="URL",
-                        help="reserved: MAVLink endpoint for external vehicles (see 'serve')")
+                        help="udpin:HOST:PORT: the MEC's endpoint there also admits external (standard MAVLink) "
+                             "vehicles, guided beside the swarm (docs/security_and_external.md)")
+    add_signing_arguments(parser)
     parser.add_argument("--per", type=float, default=None, metavar="X",
                         help="constant packet error rate instead of the mission's PER map")
     parser.add_argument("--no-latency", action="store_true", help="no latency model in the link emulator")
@@ -75,7 +79,12 @@ def _check(args) -> None:
     if args.vehicles_per_host < 1:
         raise UsageError("--vehicles-per-host must be >= 1")
     if args.listen is not None:
-        raise UsageError("--listen: external vehicles are admitted by 'python -m gcs_mec serve' (not in --swarm runs yet)")
+        if not args.listen.startswith(("udpin:", "udp:")):
+            raise UsageError(f"--listen: expected udpin:HOST:PORT, got {args.listen!r}")
+        try:
+            parse_udp_url(args.listen)
+        except ValueError as exc:
+            raise UsageError(f"--listen: {exc}") from None
 
 
 class StatusLine:
@@ -131,6 +140,10 @@ def run(args) -> int:
     setup_logging(args.verbose)
     _check(args)
     mission = load_mission_or_usage(args.mission)
+    try:
+        signing = config_from(mission.name, args.signing_key_file, args.require_signing, link_id=1)
+    except SigningError as exc:
+        raise UsageError(str(exc)) from None
     from gcs_mec.swarm.session import SessionError, SessionOptions, run_session
 
     stop = threading.Event()
@@ -147,7 +160,7 @@ def run(args) -> int:
     opts = SessionOptions(mission=mission, mode=args.mode, n_agents=args.swarm, seed=args.seed, speedup=args.speedup,
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
-                          rerun=not args.no_rerun)
+                          rerun=not args.no_rerun, listen=args.listen, signing=signing)
     summary = None
     code = 0
     try:

@@ -12,6 +12,9 @@ Round k (sim time t0 = start + k * iteration_s on the MEC clock):
 5. at the round's end the evaluator (ground truth, never used by the algorithm) scores
    the converged share; the run stops at the mission's threshold or max iterations.
 p2p: the MEC is only the round clock and the evaluator; vehicles exchange SWARM_STATE.
+External (standard MAVLink) vehicles: frames of EXTERNAL-kind registry records go to
+``external`` (a ``gcs_mec.external.ExternalFleet``); their observations are folded into the
+same twins (slots after the swarm's) and they fly the gbest with standard messages only.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import math
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -32,84 +35,21 @@ from gcs_mec.twin.agent_twins import synced
 from missions import geodesy
 
 from . import messages as m
+from .evaluator import evaluate, leak_estimate
 from .mission_client import MissionUploader, UploadOutcome
-from .registry import SWARM, Registry
+from .registry import EXTERNAL, SWARM, Registry
+from .support import OFFBOARD_MAIN, CoordinatorConfig, MecClock, RunTotals, SwarmGuidance
+
+__all__ = ["Coordinator", "CoordinatorConfig", "MecClock", "RunTotals", "SwarmGuidance"]
 
 log = logging.getLogger(__name__)
-
-OFFBOARD_MAIN = 6  # PX4 main mode of GUIDED/OFFBOARD
-
-
-class MecClock:
-    """MEC sim clock: ``sim_s() = speedup * (wall - t0)``; ``wall_s()`` is UNIX time."""
-
-    def __init__(self, speedup: float, mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time):
-        self.speedup = float(speedup)
-        self._mono = mono
-        self._wall = wall
-        self._t0 = mono()
-
-    def sim_s(self) -> float:
-        return self.speedup * (self._mono() - self._t0)
-
-    def wall_s(self) -> float:
-        return self._wall()
-
-
-@dataclass(frozen=True)
-class CoordinatorConfig:
-    mode: str
-    sysids: tuple[int, ...]
-    iteration_s: float
-    max_iterations: int
-    threshold: float
-    radius_m: float
-    altitude_m: float
-    tau: int = 0
-    collect_frac: float = 0.5
-    ready_timeout_s: float = 60.0  # wall seconds for every vehicle to be airborne in GUIDED
-    heartbeat_timeout_s: float = 5.0  # wall
-    ready_grace_s: float = 3.0  # wall: start without the vehicles still unheard this long after the first
-
-
-@dataclass
-class RunTotals:
-    ul_tx: int = 0
-    ul_ok: int = 0
-    dl_tx: int = 0
-    dl_ok: int = 0
-    drops: int = 0
-    datagrams: int = 0
-    detours: int = 0
-    detours_planned: int = 0
-    detour_failures: int = 0
-    assist_requests: int = 0
-    peer_tx: int = 0
-    peer_ok: int = 0
-    moves: int = 0
-    moves_reported: int = 0
-    msgs_by_type: Counter = field(default_factory=Counter)
-
-
-class SwarmGuidance:
-    """Guidance of dialect vehicles: SWARM_GBEST (the external-vehicle plug-in is separate)."""
-
-    def __init__(self, endpoint, origin):
-        self.endpoint = endpoint
-        self.origin = origin
-
-    def send_gbest(self, sysid: int, round_: int, gbest_m, gbest_d: float, estimate_m) -> bool:
-        lat, lon, _ = geodesy.local_to_geodetic(self.origin, gbest_m[0], gbest_m[1], 0.0)
-        return self.endpoint.send(sysid, m.to_gbest(sysid, round_, gbest_m[0], gbest_m[1], gbest_d,
-                                                    float(lat), float(lon), estimate_m))
-
 
 class Coordinator:
     """Runs the rounds; ``stop`` (threading.Event) ends the run early (Ctrl-C, SIGTERM)."""
 
     def __init__(self, mission, cfg: CoordinatorConfig, endpoint, clock: MecClock, *, bus=None, planner=None,
                  recorder=None, wpl_dir=None, guidance: dict | None = None, registry: Registry | None = None,
-                 on_status: Callable[[dict], None] | None = None):
+                 on_status: Callable[[dict], None] | None = None, external=None):
         self.mission = mission
         self.grid = mission.grid
         self.cfg = cfg
@@ -126,7 +66,11 @@ class Coordinator:
         self.guidance = guidance or {SWARM: SwarmGuidance(endpoint, self.origin)}
         self.index = {s: i for i, s in enumerate(cfg.sysids)}
         self.n = len(cfg.sysids)
-        self.twin = init_twin((), self.n, cfg.tau)
+        self.external = external  # ExternalFleet or None
+        if external is not None:
+            self.guidance.setdefault(EXTERNAL, external)
+        self.slots = {}  # external sysid -> twin slot (n, n+1, ... in order of their first report)
+        self.twin = init_twin((), self.n + cfg.external_slots, cfg.tau)
         self.uploader = MissionUploader(endpoint.send, clock.wall_s)
         self.totals = RunTotals()
         self.round = -1
@@ -162,6 +106,8 @@ class Coordinator:
                 log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
         for out in self.uploader.poll():
             self._upload_done(out)
+        if self.external is not None:
+            self.external.poll()  # observations reach the twins through the fleet's gbest source
         for ev in self.registry.sweep(self.clock.wall_s()):
             self._event(f"vehicle {ev.sysid} {ev.kind}", "WARN")
         self._drain_packets()
@@ -174,6 +120,10 @@ class Coordinator:
             self._event(f"vehicle {sysid} {ev.kind}")
         rec = self.registry.get(sysid)
         if rec is None:
+            return
+        if rec.kind == EXTERNAL:
+            if self.external is not None:
+                self.external.on_message(msg)
             return
         if isinstance(obj, m.Heartbeat):
             rec.mode = obj.custom_mode
@@ -354,15 +304,16 @@ class Coordinator:
             self._plan_detour(req)
 
     def _sync(self, reports: dict[int, m.StateReport]) -> None:
-        ul_ok = np.zeros(self.n, dtype=bool)
+        n_slots = self.twin.pos.shape[-2]
+        ul_ok = np.zeros(n_slots, dtype=bool)
         pos = self.twin.pos.copy()
-        d = np.full(self.n, np.inf)
+        d = np.full(n_slots, np.inf)
         for sysid, rep in reports.items():
-            i = self.index[sysid]
+            i = self.index[sysid] if sysid in self.index else self.slots[sysid]
             ul_ok[i] = True
             pos[i] = self.grid.cell_of(np.array([rep.x_m, rep.y_m]))
             d[i] = rep.distance_m
-        self.twin = twin_update(self.twin, ul_ok, pos, d, self.round, self.cfg.tau)
+        self.twin = twin_update(self.twin, ul_ok, pos, d, max(self.round, 0), self.cfg.tau)
         cell, gd, has = select_gbest(self.twin)
         if bool(has):
             self.gbest_cell = np.asarray(cell)
@@ -392,9 +343,29 @@ class Coordinator:
         for req in self.assists.values():
             self._plan_detour(req)
 
+    def external_gbest(self, rep: m.StateReport) -> tuple[np.ndarray, float, bool]:
+        """ExternalFleet gbest source: fold an external vehicle's observation into the twins
+        (its own slot, taken at its first report), return the twins' gbest."""
+        if rep.sysid not in self.slots:
+            if len(self.slots) >= self.twin.pos.shape[-2] - self.n:
+                log.warning("no twin slot left for external vehicle %d; it flies the swarm's gbest only", rep.sysid)
+                self.slots[rep.sysid] = -1
+            else:
+                self.slots[rep.sysid] = self.n + len([v for v in self.slots.values() if v >= 0])
+                self._event(f"external vehicle {rep.sysid} in twin slot {self.slots[rep.sysid]}")
+        if self.slots[rep.sysid] >= 0:
+            self.totals.external_reports += 1
+            self._sync({rep.sysid: rep})
+        if self.gbest_cell is None:
+            return np.zeros(2, np.int64), math.inf, False
+        return np.asarray(self.gbest_cell), float(self.gbest_d), True
+
     # ------------------------------------------------------------------ detours
     def _plan_detour(self, req: m.AssistRequest) -> None:
         if self.planner is None or self.gbest_cell is None or req.sysid not in self.reports:
+            return
+        if req.sysid in self.uploader.active:  # its previous detour is still being uploaded: let it finish
+            self.totals.detours_busy += 1
             return
         start = self.grid.cell_of(np.array([req.x_m, req.y_m]))
         path = self.planner.plan(start, self.gbest_cell)
@@ -429,79 +400,11 @@ class Coordinator:
 
     # ------------------------------------------------------------------ evaluator
     def _evaluate(self, k: int) -> None:
-        """Score the swarm (the evaluator, never used by the algorithm); record and report.
-
-        MEC modes: round k's uploads carry p_k, the positions after transition k-1, so the
-        share scored here is the batch engine's share after iteration k-1 (``scored_round``);
-        agents that did not upload (located, or UL lost) are placed by ground truth. p2p
-        (no uploads): ground truth at the round's end for everyone. Moves: a changed cell
-        between an agent's successive reports, plus its last move before it fell silent
-        (truth cell != last reported cell).
-        """
-        leak = np.asarray(self.mission.config.leak.position_m, float)
-        truth = self.bus.truth_snapshot() if self.bus is not None else {}
-        use_reports = self.mode.mec
-        sysids, pos, score_xy = [], [], []
-        for s in self.cfg.sysids:
-            t_xy = np.array([truth[s]["x_m"], truth[s]["y_m"]], float) if s in truth else None
-            rep = self.reports.get(s)
-            r_cell = tuple(self.grid.cell_of(np.array([rep.x_m, rep.y_m])).tolist()) if rep is not None else None
-            prev = self.last_cell.get(s)
-            if r_cell is not None:
-                if prev is not None and prev != r_cell:
-                    self.totals.moves_reported += 1
-                self.last_cell[s] = r_cell
-                self._silent.discard(s)
-            elif t_xy is not None and prev is not None and s not in self._silent:
-                self._silent.add(s)  # holding (located) or unheard: count its last move once, by truth
-                if tuple(self.grid.cell_of(t_xy).tolist()) != prev:
-                    self.totals.moves_reported += 1
-                    self.last_cell[s] = tuple(self.grid.cell_of(t_xy).tolist())
-            if use_reports and r_cell is not None:
-                xy = self.grid.center_m(np.asarray(r_cell))
-            elif t_xy is not None:
-                xy = t_xy
-            elif prev is not None:
-                xy = self.grid.center_m(np.asarray(prev))
-            else:
-                continue
-            score_xy.append(xy)
-            if t_xy is not None:
-                sysids.append(s)
-                pos.append(t_xy)
-        self.totals.moves = self.totals.moves_reported
-        sc = np.asarray(score_xy, float).reshape(-1, 2)
-        cells = self.grid.cell_of(sc) if len(sc) else np.zeros((0, 2), np.int64)
-        dist = np.hypot(*(self.grid.center_m(cells) - leak).T) if len(sc) else np.zeros(0)
-        self.share = float((dist <= self.cfg.radius_m).sum()) / self.n
-        self.scored_round = k - 1 if use_reports else k
-        pos_a = np.asarray(pos, float).reshape(-1, 2)
-        tc = self.grid.cell_of(pos_a) if len(pos_a) else np.zeros((0, 2), np.int64)
-        conv = (np.hypot(*(self.grid.center_m(tc) - leak).T) <= self.cfg.radius_m) if len(pos_a) else np.zeros(0, bool)
-        self._update_counts()
-        t = self.totals
-        status = {"round": k, "share": self.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
-                  "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,
-                  "reports": len(self.reports), "alive": len(self.registry.alive()), "lag_s": round(self.lag_s, 4),
-                  "close_s": round(self.t_close_s - self.t_round0, 4),
-                  "first_report_s": round(self.t_first_report_s - self.t_round0, 4) if self.reports else None}
-        self.history.append(status)
-        if self.recorder is not None:
-            g = self.grid.center_m(self.gbest_cell) if self.gbest_cell is not None else None
-            self.recorder.log_round(k, self.clock.sim_s(), sysids, pos_a, conv, g, self.estimate_m, {
-                "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx, "dl_ok": t.dl_ok, "conv_share": self.share,
-                "drops": t.drops, "detours": t.detours, "datagrams": t.datagrams})
-            self.recorder.flush_packets()
-        if self.on_status is not None:
-            self.on_status(status)
+        evaluate(self, k)
 
     def leak_estimate(self) -> np.ndarray:
         """Final leak estimate: multilateration on the synced twins, else the gbest cell centre."""
-        if np.all(np.isfinite(self.estimate_m)):
-            return self.estimate_m
-        if self.gbest_cell is not None:
-            return self.grid.center_m(self.gbest_cell)
-        return np.array([math.nan, math.nan])
+        return leak_estimate(self)
 
     def run(self, stop: threading.Event, check: Callable[[], None] | None = None) -> dict:
         """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds."""

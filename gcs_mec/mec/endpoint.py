@@ -3,8 +3,11 @@
 Frames are parsed with the generated ``swarm_dt`` dialect (one parser per remote address,
 so sequence numbers stay per link) and handed up as ``(msg, addr)``; replies go to the
 address a system id was last heard from. Bad datagrams are counted and logged, never
-raised. A frame-acceptance policy (``accept(msg, addr) -> bool``, e.g. the signing
-module) and a traffic tap (``tap(direction, sysid, raw, t_wall_s)``, e.g. the .tlog
+raised. Frame acceptance: a ``gate`` (``uav_firmware_sim.signing.FrameGate``: attached to
+every parser and to the packer, so outgoing frames are signed; every decoded frame,
+BAD_DATA included, goes through ``gate.accept``; rejections counted by reason, logged at
+the 1st, 2nd, 4th, 8th ... of a reason) and/or an extra policy (``accept(msg, addr) ->
+bool``); a traffic tap (``tap(direction, sysid, raw, t_wall_s)``, e.g. the .tlog
 writer) are pluggable.
 """
 
@@ -52,6 +55,7 @@ class EndpointStats:
     bad_datagrams: int = 0
     rejected_frames: int = 0
     unroutable: int = 0
+    rejected_by_reason: Counter = field(default_factory=Counter)
     rx_by_type: Counter = field(default_factory=Counter)
     tx_by_type: Counter = field(default_factory=Counter)
 
@@ -60,7 +64,7 @@ class MavEndpoint:
     """UDP MAVLink 2 endpoint of the MEC (system 250, component 191)."""
 
     def __init__(self, address: Addr = ("127.0.0.1", 14550), *, sysid: int = MEC_SYSID, compid: int = MEC_COMPID,
-                 accept: Callable | None = None, tap: Callable | None = None, clock=time.time):
+                 accept: Callable | None = None, tap: Callable | None = None, clock=time.time, gate=None):
         self.address = address
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -71,12 +75,16 @@ class MavEndpoint:
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()
         self.packer = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.gate = gate
+        if gate is not None:
+            gate.attach(self.packer)  # outgoing frames signed with the mission key
         self.parsers: dict[Addr, object] = {}
         self.addr_of: dict[int, Addr] = {}
         self.accept = accept
         self.tap = tap
         self.clock = clock
         self.stats = EndpointStats()
+        self._log_counts: dict[str, int] = {}
 
     # ------------------------------------------------------------------ receive
     def poll(self, timeout_s: float) -> list[tuple[object, Addr]]:
@@ -103,29 +111,38 @@ class MavEndpoint:
     def _parse(self, data: bytes, addr: Addr) -> list[tuple[object, Addr]]:
         parser = self.parsers.get(addr)
         if parser is None:
-            parser = self.parsers[addr] = mav.MAVLink(None)
-            parser.robust_parsing = True
+            parser = self.parsers[addr] = self._new_parser()
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises MAVError and struct errors on junk
             self.stats.bad_datagrams += 1
-            log.warning("rejected datagram from %s:%d (%d bytes): %s", addr[0], addr[1], len(data), exc)
+            self._rate_log("junk", "rejected datagram from %s:%d (%d bytes): %s", addr[0], addr[1], len(data), exc)
             return []
         if parser.buf_len() > 0:  # a datagram carries whole frames: a truncated tail is junk
             self.stats.bad_datagrams += 1
-            log.warning("dropped %d trailing bytes of a datagram from %s:%d", parser.buf_len(), addr[0], addr[1])
-            self.parsers[addr] = mav.MAVLink(None)
-            self.parsers[addr].robust_parsing = True
+            self._rate_log("trailing", "dropped %d trailing bytes of a datagram from %s:%d", parser.buf_len(),
+                           addr[0], addr[1])
+            self.parsers[addr] = self._new_parser()
         out = []
         for msg in msgs:
+            if self.gate is not None:
+                verdict = self.gate.accept(msg)  # the one acceptance decision, BAD_DATA included
+                if not verdict.accepted:
+                    self.stats.rejected_by_reason[verdict.reason] += 1
+                    if verdict.reason == "malformed":
+                        self.stats.bad_datagrams += 1
+                    else:
+                        self.stats.rejected_frames += 1
+                    continue
             if msg.get_type() == "BAD_DATA":
                 self.stats.bad_datagrams += 1
-                log.warning("bad MAVLink data from %s:%d: %s", addr[0], addr[1], getattr(msg, "reason", ""))
+                self._rate_log("bad", "bad MAVLink data from %s:%d: %s", addr[0], addr[1], getattr(msg, "reason", ""))
                 continue
             if self.accept is not None and not self.accept(msg, addr):
                 self.stats.rejected_frames += 1
-                log.warning("frame %s from sysid %d at %s:%d rejected by policy", msg.get_type(),
-                            msg.get_srcSystem(), addr[0], addr[1])
+                self.stats.rejected_by_reason["policy"] += 1
+                self._rate_log("policy", "frame %s from sysid %d at %s:%d rejected by policy", msg.get_type(),
+                               msg.get_srcSystem(), addr[0], addr[1])
                 continue
             sysid = msg.get_srcSystem()
             self.addr_of[sysid] = addr
@@ -135,6 +152,18 @@ class MavEndpoint:
                 self.tap("rx", sysid, msg.get_msgbuf(), self.clock())
             out.append((msg, addr))
         return out
+
+    def _new_parser(self):
+        parser = mav.MAVLink(None)
+        parser.robust_parsing = True
+        if self.gate is not None:
+            self.gate.attach(parser)  # signature then timestamp, state changed only by accepted frames
+        return parser
+
+    def _rate_log(self, key: str, fmt: str, *args) -> None:
+        """WARNING at the 1st, 2nd, 4th, 8th ... occurrence of ``key`` (a flood cannot fill the log)."""
+        n = self._log_counts[key] = self._log_counts.get(key, 0) + 1
+        log.log(logging.DEBUG if n & (n - 1) else logging.WARNING, fmt + " (%d so far)", *args, n)
 
     # --------------------------------------------------------------------- send
     def send(self, sysid: int, msg) -> bool:

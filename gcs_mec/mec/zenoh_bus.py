@@ -2,6 +2,8 @@
 
 Subscriptions run on Zenoh's threads and only append to thread-safe buffers; the
 coordinator drains them from its own loop. Loopback endpoints, multicast scouting off.
+``link/packets`` carries columnar batches (``link_emulator.emulator.packets``, format 2);
+they are queued as batches and expanded to one dict per datagram only when drained.
 """
 
 from __future__ import annotations
@@ -34,9 +36,13 @@ class MecBus:
 
         self.run_id = run_id
         self.truth: dict[int, dict] = {}
-        self.packets: deque = deque()
+        self.packets: deque = deque()  # column batches (dicts of lists), see packets.decode_columns
         self.stats: dict = {}
         self.bad_records = 0
+        self.packet_rows = 0  # datagram records received
+        self.packet_batches = 0
+        self.missed_batches = 0  # gaps in the batch sequence numbers
+        self._next_seq: int | None = None
         self._lock = threading.Lock()
         self.session = zenoh.open(zenoh_config(connect, listen))
         self._subs = [
@@ -61,11 +67,24 @@ class MecBus:
                 self.truth[int(rec["sysid"])] = rec
 
     def _on_packet(self, sample) -> None:
-        rec = self._decode(sample)
-        if isinstance(rec, list):
-            self.packets.extend(r for r in rec if isinstance(r, dict))
-        elif isinstance(rec, dict):
-            self.packets.append(rec)
+        from link_emulator.emulator.packets import BatchError, decode_columns
+
+        try:
+            cols = decode_columns(sample.payload.to_bytes())
+        except BatchError as exc:
+            self.bad_records += 1
+            if self.bad_records == 1:
+                log.warning("undecodable packet batch on %s: %s", sample.key_expr, exc)
+            return
+        seq = cols.get("seq")
+        if isinstance(seq, int):
+            if self._next_seq is not None and seq > self._next_seq:
+                self.missed_batches += seq - self._next_seq
+                log.warning("missed %d link/packets batch(es) before seq %d", seq - self._next_seq, seq)
+            self._next_seq = seq + 1
+        self.packet_rows += cols["n"]
+        self.packet_batches += 1
+        self.packets.append(cols)
 
     def _on_stats(self, sample) -> None:
         rec = self._decode(sample)
@@ -77,7 +96,8 @@ class MecBus:
         with self._lock:
             return dict(self.truth)
 
-    def drain_packets(self) -> list[dict]:
+    def drain_packet_columns(self) -> list[dict]:
+        """Received batches as columns ({field: list, "n", "seq"}), oldest first."""
         out = []
         while self.packets:
             try:
@@ -85,6 +105,12 @@ class MecBus:
             except IndexError:
                 break
         return out
+
+    def drain_packets(self) -> list[dict]:
+        """Received datagram records, one dict each (fields of ``packets.FIELDS``), oldest first."""
+        from link_emulator.emulator.packets import rows_of
+
+        return [r for cols in self.drain_packet_columns() for r in rows_of(cols)]
 
     def close(self) -> None:
         for s in self._subs:

@@ -164,6 +164,7 @@ class RunRecorder:
         self.packets += 1
 
     def flush_packets(self) -> None:
+        """Write the buffered packet lines (``link/packets``) and drop points (``world/drops``) in columns."""
         try:
             if self._pk_text:
                 self.rec.send_columns(
@@ -171,10 +172,15 @@ class RunRecorder:
                     indexes=[rr.TimeColumn("sim_time", duration=self._pk_t), rr.TimeColumn("round", sequence=self._pk_r)],
                     columns=rr.TextLog.columns(text=self._pk_text, level=self._pk_level),
                 )
-            for t, r, xy in self._drop_xy:
-                self.rec.set_time("round", sequence=r)
-                self.rec.set_time("sim_time", duration=t)
-                self.rec.log("world/drops", rr.Points2D(self._uv(xy), radii=1.5, colors=[255, 0, 0]))
+            if self._drop_xy:  # one row (one point) per dropped datagram, at its own time
+                t, r, xy = zip(*self._drop_xy)
+                uv = self._uv(np.asarray(xy, dtype=float).reshape(len(xy), 2))
+                self.rec.send_columns(
+                    "world/drops",
+                    indexes=[rr.TimeColumn("sim_time", duration=list(t)), rr.TimeColumn("round", sequence=list(r))],
+                    columns=rr.Points2D.columns(positions=uv, radii=np.full(len(uv), 1.5, dtype=np.float32),
+                                                colors=np.tile(np.array([255, 0, 0, 255], np.uint8), (len(uv), 1))),
+                )
         except Exception as exc:
             log.warning("rerun packet flush failed: %s", exc)
         self._pk_t, self._pk_r, self._pk_text, self._pk_level, self._drop_xy = [], [], [], [], []

@@ -91,6 +91,8 @@ class StackConfig:
     tick_hz: float = 100.0
     truth_hz: float = 40.0
     extra_env: dict = field(default_factory=dict)
+    secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
+    require_signing: bool = False
 
     @property
     def zenoh_endpoint(self) -> str:
@@ -101,10 +103,10 @@ class StackConfig:
         return f"tcp/127.0.0.1:{self.mec_zenoh_port}"
 
 
-def host_seed(cfg: StackConfig, host_index: int) -> int:
-    """Seed of vehicle host j: from SeedSequence(seed, spawn_key=(mode_index, n, tau, 0, j))."""
-    ss = np.random.SeedSequence(cfg.seed, spawn_key=(cfg.mode_index, cfg.n_agents, cfg.tau, 0, host_index))
-    return int(ss.generate_state(1, dtype=np.uint32)[0])
+def spawn_key(cfg: StackConfig, run: int = 0) -> str:
+    """``--spawn-key`` of the vehicle hosts: vehicle i's generator is
+    ``SeedSequence(seed, spawn_key=(mode_index, n, tau, run)).spawn(n)[i]`` (ARCHITECTURE.md)."""
+    return f"{cfg.mode_index},{cfg.n_agents},{cfg.tau},{run}"
 
 
 class Orchestrator:
@@ -155,17 +157,18 @@ class Orchestrator:
     def start_vehicles(self) -> None:
         c = self.cfg
         env = {"SWARM_DT_MODE": c.mode, "SWARM_DT_AGENTS": str(c.n_agents), "SWARM_DT_SYSID_BASE": str(c.sysid_base),
-               **c.extra_env}
+               **c.extra_env, **c.secret_env}
         per_host = max(1, c.vehicles_per_host)
         for j, first in enumerate(range(0, c.n_agents, per_host)):
             count = min(per_host, c.n_agents - first)
             argv = ["uav_firmware_sim", "--mission", str(c.mission_path), "--count", str(count),
                     "--sysid-base", str(c.sysid_base + first), "--connect",
                     f"udpout:127.0.0.1:{c.vehicle_port_base + first}", "--connect-port-step", "1",
-                    "--speedup", repr(c.speedup), "--seed", str(host_seed(c, j)), "--run-id", c.run_id,
+                    "--speedup", repr(c.speedup), "--seed", str(c.seed), "--spawn-key", spawn_key(c),
+                    "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
                     "--zenoh-connect", c.zenoh_endpoint, *(["--zenoh-connect", c.mec_zenoh_endpoint] if c.mec_zenoh_port else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
-                    "--brain"]
+                    "--brain", *(["--require-signing"] if c.require_signing else [])]
             self._spawn(f"vehicles_{j}", argv, env)
 
     def check(self) -> None:

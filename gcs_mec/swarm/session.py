@@ -20,10 +20,14 @@ import numpy as np
 
 from gcs_mec.batch.modes import get_mode
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
+from gcs_mec.mec.evaluator import external_summary
 from gcs_mec.mec.endpoint import MavEndpoint
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
+from gcs_mec.mec.endpoint import parse_udp_url
+from gcs_mec.mec.registry import EXTERNAL
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port, free_udp_range
+from uav_firmware_sim.signing import FrameGate, SigningConfig
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +53,9 @@ class SessionOptions:
     mec_port: int = 0  # 0: a free port
     rerun: bool = True
     ready_timeout_s: float = 60.0
+    listen: str | None = None  # udpin:HOST:PORT: the MEC's endpoint also admits external vehicles there
+    signing: object = None  # uav_firmware_sim.signing.SigningConfig (None: signing off)
+    external_slots: int = 16  # twin slots for external vehicles (with listen)
 
 
 def make_run_id(mode: str, n: int, seed: int) -> str:
@@ -97,13 +104,19 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     tlog = TlogWriter(run_dir / "tlog")
     endpoint = bus = recorder = orch = coord = planner = None
     error: BaseException | None = None
+    signing = opts.signing or SigningConfig()
+    gate = FrameGate(signing, name="mec")
+    summary["signing"] = signing.describe()
     try:
-        endpoint = MavEndpoint(("127.0.0.1", opts.mec_port), tap=tlog.tap)
+        address = parse_udp_url(opts.listen) if opts.listen else ("127.0.0.1", opts.mec_port)
+        endpoint = MavEndpoint(address, tap=tlog.tap, gate=gate)
+        log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
         rng = np.random.default_rng()
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
                             vehicle_port_base=free_udp_range(opts.n_agents, rng), zenoh_port=free_tcp_port(),
-                            mec_zenoh_port=free_tcp_port(),
+                            mec_zenoh_port=free_tcp_port(), secret_env=signing.child_env(),
+                            require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
@@ -130,9 +143,13 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         ccfg = CoordinatorConfig(mode=opts.mode, sysids=sysids, iteration_s=cfg.motion.iteration_s,
                                  max_iterations=opts.max_iterations or cfg.convergence.max_iterations,
                                  threshold=cfg.convergence.threshold, radius_m=cfg.convergence.radius_m,
-                                 altitude_m=cfg.motion.altitude_m, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s)
+                                 altitude_m=cfg.motion.altitude_m, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
+                                 external_slots=opts.external_slots if opts.listen else 0)
         coord = Coordinator(mission, ccfg, endpoint, MecClock(opts.speedup), bus=bus, planner=planner,
                             recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status)
+        if opts.listen:
+            coord.external = _external_fleet(coord, mission, endpoint, planner, opts, run_dir)
+            coord.guidance.setdefault(EXTERNAL, coord.external)
         summary["status"] = "waiting for vehicles"
         ready = _wait_ready(coord, orch, stop)
         if not ready and not stop.is_set():
@@ -181,12 +198,25 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         if stats_file.exists():
             summary["link_stats_file"] = str(stats_file)
         summary["tlogs"] = [str(p) for p in tlog.files()]
+        summary["signing_gate"] = gate.summary()
         _write_json(run_dir / "summary.json", summary)
         root.removeHandler(fh)
         fh.close()
     if error is not None:
         raise error
     return summary
+
+
+def _external_fleet(coord, mission, endpoint, planner, opts: SessionOptions, run_dir: Path):
+    """External (standard MAVLink) vehicles beside the swarm: guided by gcs_mec.external, their
+    observations folded into the coordinator's twins (``Coordinator.external_gbest``)."""
+    from gcs_mec.external import ExternalFleet, GuidanceConfig
+    from gcs_mec.external.server import _write_detour
+
+    guidance = GuidanceConfig(obstacle_twin=get_mode(opts.mode).obstacle_twin, altitude_m=mission.config.motion.altitude_m)
+    return ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
+                         gbest_source=coord.external_gbest,
+                         on_detour=lambda s, k, pts: _write_detour(run_dir, mission, s, k, pts))
 
 
 class _BackgroundPlanner:
@@ -266,9 +296,12 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "leak_estimate": [float(est[0]), float(est[1])], "leak_error_m": err,
         "rrd": str(run_dir / "run.rrd") if recorder is not None else None,
         "msgs_by_type": dict(sorted(t.msgs_by_type.items())),
+        "detours_busy": t.detours_busy, "external_reports": t.external_reports,
+        "external_vehicles": external_summary(coord),
         "mec_endpoint": {"rx_frames": coord.endpoint.stats.rx_frames, "tx_frames": coord.endpoint.stats.tx_frames,
                          "bad_datagrams": coord.endpoint.stats.bad_datagrams,
                          "rejected_frames": coord.endpoint.stats.rejected_frames,
+                         "rejected_by_reason": dict(sorted(coord.endpoint.stats.rejected_by_reason.items())),
                          "rx_by_type": dict(sorted(coord.endpoint.stats.rx_by_type.items())),
                          "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items()))},
         "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}

@@ -53,6 +53,7 @@ class EmulatorConfig:
     unknown_truth: UnknownTruth = UnknownTruth.BS_CELL
     stats_period_s: float = 1.0
     publish_packets: bool = True
+    packet_batch_s: float = 0.05  # link/packets: one columnar batch per this period (see packets.py)
     spin_s: float = 0.0002  # scheduler yields in a loop for the last spin_s before a release
 
     def __post_init__(self) -> None:
@@ -76,6 +77,8 @@ class EmulatorConfig:
             problems.append(f"zenoh mode must be auto, peer or client, got {self.zenoh_mode!r}")
         if not 0.0 <= self.spin_s <= 0.01:
             problems.append(f"release spin must be in 0..10 ms, got {self.spin_s * 1e3:g} ms")
+        if not 0.001 <= self.packet_batch_s <= 10.0:
+            problems.append(f"packet batch period must be in 1 ms..10 s, got {self.packet_batch_s * 1e3:g} ms")
         if not self.stats_period_s > 0:
             problems.append(f"stats period must be positive, got {self.stats_period_s}")
         if problems:

@@ -15,6 +15,7 @@ from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
 from .fate import FateModel, TruthTable
 from .frames import SWARM_STATE_ID, FrameInfo, FrameInspector
 from .latency import ReleaseScheduler, draw_latency_s, release_time_s
+from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats
 from .udp_io import UdpReactor, bind_udp
 from .zenoh_io import Bus
@@ -147,6 +148,10 @@ class BaseStationEdge:
                 sock.close()
             raise
         self.mec_side_ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
+        self.packets = PacketBuffer()
+        self.packet_batches = 0
+        self._flush_stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="bs-edge-packets", daemon=True)
 
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
@@ -156,12 +161,37 @@ class BaseStationEdge:
         self.bus.subscribe(self.keys.up_prefix + "*", self._on_up)
         self.scheduler.start()
         self.reactor.start()
+        if self.cfg.publish_packets:
+            self._flusher.start()
 
     def stop(self) -> None:
         discarded = self.scheduler.stop(drain=False)  # first: no send on a closed socket
         self.reactor.stop()
         if discarded:
             self.stats.count("discarded_at_stop", discarded)
+        self._flush_stop.set()
+        if self._flusher.is_alive():
+            self._flusher.join(timeout=5.0)
+        if self.cfg.publish_packets:
+            self.flush_packets()  # the last rows go out before the final stats
+
+    # -- link/packets batches ---------------------------------------------------------------
+    def _flush_loop(self) -> None:
+        while not self._flush_stop.wait(self.cfg.packet_batch_s):
+            self.flush_packets()
+
+    def flush_packets(self) -> int:
+        """Publish the buffered rows as one batch (nothing when empty); returns the row count."""
+        rows = self.packets.take()
+        if not rows:
+            return 0
+        try:
+            self.bus.publish(self.keys.packets, encode_batch(rows, self.packet_batches), lossless=True)
+            self.packet_batches += 1
+        except Exception as exc:  # a closed session at shutdown: count, never raise
+            self.stats.count("packet_rows_unpublished", len(rows))
+            self._warn("bs-edge: packet batch not published: %s", exc)
+        return len(rows)
 
     # -- latency and ordering -------------------------------------------------------------
     def _delay_s(self, sysid: int, stream: str, legs: tuple) -> float:
@@ -285,12 +315,8 @@ class BaseStationEdge:
     def _account(self, direction: str, sysid: int, peer: int, info: FrameInfo, ok: bool, data: bytes, t_in: float, t_rel: float, per: float) -> None:
         latency_s = t_rel - t_in if ok else None
         self.stats.record(direction, sysid, info.msg, ok, len(data), latency_s, peer=peer)
-        if self.cfg.publish_packets:
-            record = {
-                "t_s": t_in, "dir": direction, "sysid": sysid, "peer": peer, "msg": info.msg,
-                "delivered": ok, "latency_s": latency_s, "bytes": len(data), "per": per,
-            }
-            self.bus.publish(self.keys.packets, json.dumps(record).encode(), lossless=False)
+        if self.cfg.publish_packets:  # FIELDS order of packets.py
+            self.packets.add((t_in, direction, sysid, peer, info.msg, ok, latency_s, len(data), per))
 
 
 def _resolve(host: str, port: int) -> tuple:

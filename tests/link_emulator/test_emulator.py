@@ -372,7 +372,9 @@ def test_signed_frame_forwarded_byte_for_byte():
 
 
 def test_stats_and_packets_published_on_zenoh():
-    stats_records, packets = [], []
+    from link_emulator.emulator.packets import FIELDS, decode_columns, rows_of
+
+    stats_records, batches = [], []
     lock = threading.Lock()
 
     def on_stats(sample):
@@ -381,24 +383,38 @@ def test_stats_and_packets_published_on_zenoh():
 
     def on_packet(sample):
         with lock:
-            packets.append(json.loads(sample.payload.to_bytes()))
+            batches.append(decode_columns(sample.payload.to_bytes()))
 
-    with running(per_override=0.0, stats_period_s=0.1, run_id="r7") as (em, mec, vehicles):
+    n_up = 300
+    with running(n=2, per_override=0.3, stats_period_s=0.1, run_id="r7", packet_batch_s=0.02) as (em, mec, vehicles):
         sub_session = zenoh_client(em.config.zenoh_listen[0])
         subs = [sub_session.declare_subscriber("swarm/r7/link/stats", on_stats),
                 sub_session.declare_subscriber("swarm/r7/link/packets", on_packet)]
         time.sleep(0.3)
-        send(em, vehicles, 1, heartbeat(1))
-        assert mec.recvfrom(1000)
-        assert wait_for(lambda: any(r["totals"]["up"]["delivered"] == 1 for r in stats_records), 3.0)
+        _send_paced(em, vehicles, 1, n_up)
+        send(em, vehicles, 2, b"not mavlink")
+        got = drain(mec, expect=1)
+        mec.sendto(command_to(2), ("127.0.0.1", em.mec_side_ports[2]))  # one downlink
+        assert wait_for(lambda: em.stats()["totals"]["down"]["attempts"] == 1, 3.0)
+        assert wait_for(lambda: any(r["totals"]["up"]["attempts"] == n_up + 1 for r in stats_records), 3.0)
+    final = em.stop()
     assert wait_for(lambda: any(r.get("final") for r in stats_records), 2.0)
     for s in subs:
         s.undeclare()
     sub_session.close()
-    pk = [p for p in packets if p["dir"] == "up"]
-    assert pk and set(pk[0]) >= {"t_s", "dir", "sysid", "peer", "msg", "delivered", "latency_s", "bytes"}
-    assert pk[0]["msg"] == "HEARTBEAT" and pk[0]["delivered"] is True and pk[0]["sysid"] == 1
-    assert pk[0]["bytes"] == len(heartbeat(1))
+    # every attempt has exactly one row, in batches with contiguous sequence numbers
+    assert [b["seq"] for b in batches] == list(range(len(batches))) and len(batches) > 1
+    assert all(len(b[f]) == b["n"] for b in batches for f in FIELDS)
+    rows = [r for b in batches for r in rows_of(b)]
+    up = [r for r in rows if r["dir"] == "up"]
+    assert len(up) == final["totals"]["up"]["attempts"] == n_up + 1
+    assert sum(r["delivered"] for r in up) == final["totals"]["up"]["delivered"] == len(got)
+    hb = [r for r in up if r["msg"] == "HEARTBEAT"]
+    assert len(hb) == n_up and {r["sysid"] for r in hb} == {1} and all(r["bytes"] == len(heartbeat(1)) for r in hb)
+    assert all((r["latency_s"] is None) != r["delivered"] for r in up) and {r["per"] for r in up} == {0.3}
+    assert [r["msg"] for r in up if r["sysid"] == 2] == ["UNPARSED"]
+    down = [r for r in rows if r["dir"] == "down"]
+    assert len(down) == 1 and down[0]["msg"] == "COMMAND_LONG" and down[0]["sysid"] == 2 and down[0]["peer"] == 250
     assert stats_records[-1]["run"] == "r7"
 
 

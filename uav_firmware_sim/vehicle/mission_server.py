@@ -45,7 +45,7 @@ class MissionServer:
         self.retries = retries
         self.plans: dict[int, list[MissionItem]] = {t: [] for t in _TYPES}
         self._upload: _Upload | None = None
-        self.counters = {"uploads": 0, "upload_failed": 0, "downloads": 0, "rerequests": 0}
+        self.counters = {"uploads": 0, "upload_failed": 0, "downloads": 0, "rerequests": 0, "duplicate_items": 0}
 
     @property
     def items(self) -> list[MissionItem]:
@@ -91,6 +91,9 @@ class MissionServer:
     def _on_item(self, msg, reply, peer, wall_s):
         up = self._upload
         if up is None or peer != up.peer or getattr(msg, "mission_type", MISSION) != up.mission_type:
+            return
+        if msg.seq < len(up.items):  # a duplicate (resend crossing our request): already have it
+            self.counters["duplicate_items"] += 1
             return
         if msg.seq != len(up.items):
             self.counters["rerequests"] += 1

@@ -71,6 +71,7 @@ class SimVehicle:
         self._hold_until_s: float | None = None
         self._last_now_s = clock.now_s()
         self._next_leak_s = 0.0
+        self.leak_broadcast = True  # per-iteration NAMED_VALUE_FLOAT LEAK_D (off for dialect swarm vehicles)
         self.leak_d_m = math.nan
         self._sensing = None
 
@@ -238,7 +239,7 @@ class SimVehicle:
         self.missions.tick(wall_s)
         self._fly(dt, now_s)
         self.app.on_tick(self, now_s)
-        if now_s >= self._next_leak_s:
+        if self.leak_broadcast and now_s >= self._next_leak_s:
             self._next_leak_s = now_s + float(self.params["ITER_S"])
             d = self.measure_leak_m()
             if math.isfinite(d):

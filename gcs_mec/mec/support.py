@@ -1,0 +1,81 @@
+"""Plain parts of the MEC's round loop: clock, configuration, run totals, SWARM guidance."""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable
+
+from missions import geodesy
+
+from . import messages as m
+
+OFFBOARD_MAIN = 6  # PX4 main mode of GUIDED/OFFBOARD
+
+
+class MecClock:
+    """MEC sim clock: ``sim_s() = speedup * (wall - t0)``; ``wall_s()`` is UNIX time."""
+
+    def __init__(self, speedup: float, mono: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time):
+        self.speedup = float(speedup)
+        self._mono = mono
+        self._wall = wall
+        self._t0 = mono()
+
+    def sim_s(self) -> float:
+        return self.speedup * (self._mono() - self._t0)
+
+    def wall_s(self) -> float:
+        return self._wall()
+
+
+@dataclass(frozen=True)
+class CoordinatorConfig:
+    mode: str
+    sysids: tuple[int, ...]
+    iteration_s: float
+    max_iterations: int
+    threshold: float
+    radius_m: float
+    altitude_m: float
+    tau: int = 0
+    collect_frac: float = 0.5
+    ready_timeout_s: float = 60.0  # wall seconds for every vehicle to be airborne in GUIDED
+    heartbeat_timeout_s: float = 5.0  # wall
+    ready_grace_s: float = 3.0  # wall: start without the vehicles still unheard this long after the first
+    external_slots: int = 0  # twin slots for external (standard MAVLink) vehicles that join during the run
+
+
+@dataclass
+class RunTotals:
+    ul_tx: int = 0
+    ul_ok: int = 0
+    dl_tx: int = 0
+    dl_ok: int = 0
+    drops: int = 0
+    datagrams: int = 0
+    detours: int = 0
+    detours_planned: int = 0
+    detour_failures: int = 0
+    assist_requests: int = 0
+    peer_tx: int = 0
+    peer_ok: int = 0
+    moves: int = 0
+    moves_reported: int = 0
+    detours_busy: int = 0  # assistance requests not planned: that vehicle's previous upload still running
+    external_reports: int = 0  # observations of external vehicles folded into the twins
+    msgs_by_type: Counter = field(default_factory=Counter)
+
+
+class SwarmGuidance:
+    """Guidance of dialect vehicles: SWARM_GBEST (the external-vehicle plug-in is separate)."""
+
+    def __init__(self, endpoint, origin):
+        self.endpoint = endpoint
+        self.origin = origin
+
+    def send_gbest(self, sysid: int, round_: int, gbest_m, gbest_d: float, estimate_m) -> bool:
+        lat, lon, _ = geodesy.local_to_geodetic(self.origin, gbest_m[0], gbest_m[1], 0.0)
+        return self.endpoint.send(sysid, m.to_gbest(sysid, round_, gbest_m[0], gbest_m[1], gbest_d,
+                                                    float(lat), float(lon), estimate_m))
