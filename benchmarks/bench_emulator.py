@@ -121,7 +121,7 @@ class Sink:
 
 # -- traffic ------------------------------------------------------------------------------------
 def run_rate(pids: dict, mec: socket.socket, vehicles: list, frames: list, base: int, rate: float, seconds: float,
-             echo: bool, sink: Sink | None) -> dict:
+             echo: bool, sink: Sink | None, p2p: bool = False) -> dict:
     n = int(rate * seconds)
     got = echoed = 0
     mec.setblocking(False)
@@ -141,7 +141,7 @@ def run_rate(pids: dict, mec: socket.socket, vehicles: list, frames: list, base:
                     mec.sendto(data, addr)
         except BlockingIOError:
             pass
-        if echo:
+        if echo or p2p:
             for v in vehicles:
                 try:
                     while True:
@@ -165,7 +165,9 @@ def run_rate(pids: dict, mec: socket.socket, vehicles: list, frames: list, base:
         time.sleep(0.002)
     wall = time.perf_counter() - t0
     cpu = {k: 100 * (cpu_s(p) - c0[k]) / wall for k, p in pids.items()}
-    through = n + (got if echo else 0)  # datagrams the emulator handled
+    through = n * (len(vehicles) - 1) if p2p else n + (got if echo else 0)  # datagrams (attempts) the emulator handled
+    if p2p:
+        got = echoed
     recorded = None
     if sink:
         deadline = time.monotonic() + 5.0
@@ -175,7 +177,7 @@ def run_rate(pids: dict, mec: socket.socket, vehicles: list, frames: list, base:
                 break
             time.sleep(0.1)
     return {"offered_per_s": rate, "sent": n, "delivered": got, "echoed": echoed, "through": through,
-            "through_per_s": through / seconds, "loss": 1 - got / n, "recorded": recorded, "cpu": cpu}
+            "through_per_s": through / seconds, "loss": 1 - got / (through if p2p else n), "recorded": recorded, "cpu": cpu}
 
 
 def main() -> int:
@@ -188,6 +190,8 @@ def main() -> int:
     ap.add_argument("--release-spin-ms", default=None)
     ap.add_argument("--per", default="0")
     ap.add_argument("--echo", action="store_true", help="the fake MEC sends every datagram back (downlink)")
+    ap.add_argument("--p2p", action="store_true",
+                    help="offer SWARM_STATE broadcasts (target 0): each becomes vehicles-1 peer copies")
     ap.add_argument("--no-sink", action="store_true", help="no packet subscriber / Rerun recording")
     ap.add_argument("--tree", type=Path, default=ROOT, help="checkout to run emulator and sink from")
     ap.add_argument("--json", type=Path, help="write the results here")
@@ -215,9 +219,11 @@ def main() -> int:
     cmd += ["--no-latency"] if args.no_latency else []
     cmd += ["--no-packet-log"] if args.no_packet_log else []
     cmd += ["--release-spin-ms", args.release_spin_ms] if args.release_spin_ms is not None else []
+    tmp = tempfile.TemporaryDirectory()
+    stats_json = Path(tmp.name) / "link_stats.json"
+    cmd += ["--stats-json", str(stats_json)]
     proc = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, text=True)
     sink = None
-    tmp = tempfile.TemporaryDirectory()
     results = []
     try:
         line = proc.stderr.readline()
@@ -235,18 +241,21 @@ def main() -> int:
             s.bind(("127.0.0.1", 0))
             vehicles.append(s)
             m = mav_mod.MAVLink(None, srcSystem=1 + k, srcComponent=1)
-            frames.append(m.heartbeat_encode(2, 3, 0, 0, 0).pack(m))
+            if args.p2p:
+                frames.append(m.swarm_state_encode(0, 0, 1, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(m))
+            else:
+                frames.append(m.heartbeat_encode(2, 3, 0, 0, 0).pack(m))
         time.sleep(1.0)
         idle = {k: cpu_s(p) for k, p in pids.items()}
         time.sleep(1.0)
         print(f"tree {tree}; {args.vehicles} vehicles, per {args.per}, latency {'off' if args.no_latency else 'mission'}, "
               f"packet log {'off' if args.no_packet_log else 'on'}, sink {'off' if sink is None else 'MecBus+RunRecorder'}, "
-              f"echo {'on' if args.echo else 'off'}; idle CPU "
+              f"echo {'on' if args.echo else 'off'}, {'p2p broadcasts' if args.p2p else 'HEARTBEAT'}; idle CPU "
               + ", ".join(f"{k} {100 * (cpu_s(p) - idle[k]):.0f} %" for k, p in pids.items()))
         print(f"{'offered/s':>9} {'through/s':>9} {'loss':>6} {'recorded':>9} |"
               + "".join(f" {k + ' CPU%':>13}" for k in pids))
         for rate in [float(r) for r in args.rates.split(",")]:
-            r = run_rate(pids, mec, vehicles, frames, base, rate, args.seconds, args.echo, sink)
+            r = run_rate(pids, mec, vehicles, frames, base, rate, args.seconds, args.echo, sink, args.p2p)
             results.append(r)
             rec = "-" if r["recorded"] is None else f"{r['recorded'] / max(r['through'], 1):.1%}"
             print(f"{r['offered_per_s']:>9.0f} {r['through_per_s']:>9.0f} {r['loss']:>6.1%} {rec:>9} |"
@@ -254,6 +263,13 @@ def main() -> int:
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+        if stats_json.exists():
+            st = json.loads(stats_json.read_text())
+            tot = st["totals"]
+            print("emulator: " + ", ".join(f"{d} {tot[d]['delivered']}/{tot[d]['attempts']}" for d in ("up", "down", "peer"))
+                  + f" delivered/attempts; events {st['events']}; max release lateness "
+                  f"{1e3 * st.get('scheduler_max_lateness_s', 0.0):.1f} ms")
+            results.append({"emulator_final": {"totals": tot, "events": st["events"]}})
         if sink is not None:
             try:
                 final = sink.ask("stop")

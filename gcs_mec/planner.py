@@ -29,6 +29,7 @@ log = logging.getLogger("gcs_mec.planner")
 
 _K_OPTS = 6  # uniform subdivisions tried per segment before the greedy fallback
 _SHORTCUT_LOOKAHEAD = 8  # waypoints ahead tried by the greedy shortcut
+_HOPS_CACHE = 200_000  # vertex-pair densifications kept (cleared when full)
 _FAIL = np.zeros((0, 2), dtype=np.int64)  # marker: no valid hop sequence for a segment
 
 
@@ -131,6 +132,8 @@ class DetourPlanner:
         graph = csr_matrix((wts, (rows, cols)), shape=(nv, nv))
         self.dist, self.pred = shortest_path(graph, method="D", directed=False, return_predecessors=True)
         self._ob, self._og, self._si, self._prm, self._keep = ob, og, si, prm, (keep, mv)
+        self._vis_vv = np.zeros((nv, nv), dtype=np.int8)  # vertex-pair visibility: 0 unknown, 1 free, 2 blocked
+        self._hops_vv: dict = {}  # (vertex, vertex) -> densified hops (or _FAIL)
 
     @property
     def roadmap_vertex_count(self) -> int:
@@ -231,7 +234,7 @@ class DetourPlanner:
             order, d = orders[j]
             vis = vis_all[bounds[j] : bounds[j + 1]]
             if vis[-1]:  # goal in sight
-                paths.append([st, g])
+                paths.append(([st, g], [-1, -1]))
                 owners.append(q)
                 continue
             vis = vis[:-1]
@@ -240,9 +243,9 @@ class DetourPlanner:
             else:
                 si_ = order[vis][: int(self.cfg.connect_k)]
                 sc = d[si_]
-            pts = self._route(st, g, si_, sc)
-            if pts is not None:
-                paths.append(pts)
+            r = self._route(st, g, si_, sc)
+            if r is not None:
+                paths.append(r)
                 owners.append(q)
         for q, r in zip(owners, self._finish_many(paths)):
             res[q] = r
@@ -273,24 +276,54 @@ class DetourPlanner:
             if p < 0:
                 return None
             chain.append(p)
-        return [start] + [self.vertices[i] for i in reversed(chain)] + ([end] if end is not None else [])
+        chain.reverse()
+        pts = [start] + [self.vertices[i] for i in chain] + ([end] if end is not None else [])
+        return pts, [-1] + chain + ([-1] if end is not None else [])
 
     def _finish_many(self, paths: list) -> list:
-        """Dedup, prefix, shortcut and densify many point lists with shared vectorised checks."""
-        prepared = []
-        for pts in paths:
+        """Dedup, prefix, shortcut and densify many point lists with shared vectorised checks.
+
+        ``paths`` holds (points, labels): label = roadmap vertex index, -1 for start/goal.
+        Visibility and densified hops between two roadmap vertices are pure functions of the
+        pair and are cached (``_vis_vv``, ``_hops_vv``): routes toward the same goal share
+        most of their chain, so most checks are answered from the caches (same results)."""
+        prepared, labels = [], []
+        for pts, lab in paths:
             pts = [np.asarray(p, dtype=np.int64) for p in pts]
-            pts = [p for i, p in enumerate(pts) if i == 0 or not np.array_equal(p, pts[i - 1])]
-            prepared.append(self._prefix(pts) if len(pts) >= 2 else None)
+            keep = [i for i in range(len(pts)) if i == 0 or not np.array_equal(pts[i], pts[i - 1])]
+            pts = [pts[i] for i in keep]
+            lab = [lab[i] for i in keep]
+            if len(pts) >= 2:
+                pts = self._prefix(pts)
+                lab = lab[: len(pts)]
+                prepared.append(pts)
+            else:
+                prepared.append(None)
+            labels.append(lab)
         ok = [i for i, p in enumerate(prepared) if p is not None]
         if self.cfg.simplify and ok:
-            for i, p in zip(ok, self._shortcut_many([prepared[i] for i in ok])):
-                prepared[i] = p
+            for i, (p, lb) in zip(ok, self._shortcut_many([prepared[i] for i in ok], [labels[i] for i in ok])):
+                prepared[i], labels[i] = p, lb
         out: list = [None] * len(paths)
         if ok:
-            for i, r in zip(ok, self._densify_many([prepared[i] for i in ok])):
+            for i, r in zip(ok, self._densify_many([prepared[i] for i in ok], [labels[i] for i in ok])):
                 if r is not None and len(r):
                     out[i] = r[: int(self.cfg.max_detour_waypoints)]
+        return out
+
+    def _visible(self, frm: np.ndarray, to: np.ndarray, la: np.ndarray, lb: np.ndarray) -> np.ndarray:
+        """~trap(frm, to), answered from the vertex-pair cache where both labels are vertices."""
+        vv = (la >= 0) & (lb >= 0)
+        out = np.empty(len(frm), dtype=bool)
+        code = np.zeros(len(frm), dtype=np.int8)
+        code[vv] = self._vis_vv[la[vv], lb[vv]]
+        todo = code == 0
+        if todo.any():
+            out[todo] = ~trap(self.grid, frm[todo], to[todo])
+            new = todo & vv
+            self._vis_vv[la[new], lb[new]] = np.where(out[new], 1, 2).astype(np.int8)
+        known = ~todo
+        out[known] = code[known] == 1
         return out
 
     def _prefix(self, pts):
@@ -302,44 +335,49 @@ class DetourPlanner:
         k = int(np.searchsorted(cum, budget)) + 1  # keep one vertex beyond the budget
         return pts[: max(2, k + 1)]
 
-    def _shortcut_many(self, paths: list) -> list:
+    def _shortcut_many(self, paths: list, labels: list) -> tuple:
         """Greedy shortcut: from each kept waypoint jump to the farthest visible one of the
-        next ``_SHORTCUT_LOOKAHEAD`` (visibility of all pairs of all paths in one check)."""
+        next ``_SHORTCUT_LOOKAHEAD`` (visibility of all pairs of all paths in one check).
+        Returns a list of (points, labels)."""
         la = _SHORTCUT_LOOKAHEAD
-        frm, to, where = [], [], []
+        frm, to, lfrm, lto, where = [], [], [], [], []
         for pi, pts in enumerate(paths):
             n = len(pts)
             if n <= 2:
                 continue
             arr = np.array(pts, dtype=np.int64)
+            lab = np.asarray(labels[pi], dtype=np.int64)
             ii, kk = np.meshgrid(np.arange(n), np.arange(2, la + 2), indexing="ij")
             jj = ii + kk
             valid = jj < n
             frm.append(arr[ii[valid]])
             to.append(arr[jj[valid]])
+            lfrm.append(lab[ii[valid]])
+            lto.append(lab[jj[valid]])
             where.append((pi, n, valid))
+        out = [(p, lb) for p, lb in zip(paths, labels)]
         if not where:
-            return paths
-        vis_all = ~trap(self.grid, np.concatenate(frm), np.concatenate(to))
-        out = list(paths)
+            return out
+        vis_all = self._visible(np.concatenate(frm), np.concatenate(to), np.concatenate(lfrm), np.concatenate(lto))
         pos = 0
         for pi, n, valid in where:
             vis = np.zeros((n, la), dtype=bool)
             k = int(valid.sum())
             vis[valid] = vis_all[pos : pos + k]
             pos += k
-            pts = paths[pi]
-            kept = [pts[0]]
+            pts, lab = paths[pi], labels[pi]
+            kept, klab = [pts[0]], [lab[0]]
             i = 0
             while i < n - 1:
                 far = np.flatnonzero(vis[i])
                 j = i + 2 + int(far[-1]) if len(far) else i + 1
                 kept.append(pts[j])
+                klab.append(lab[j])
                 i = j
-            out[pi] = kept
+            out[pi] = (kept, klab)
         return out
 
-    def _densify_many(self, paths: list) -> list:
+    def _densify_many(self, paths: list, labels: list | None = None) -> list:
         """Split every segment of every path into hops <= v_max, each a valid straight move.
 
         Every segment is cut uniformly into k0 = ceil(length / v_max) pieces, all checked in
@@ -352,15 +390,24 @@ class DetourPlanner:
         nseg = [len(x) - 1 for x in arrs]
         if len(a) == 0:
             return [None] * len(paths)
+        if labels is None:
+            labels = [[-1] * len(x) for x in arrs]
+        la = np.concatenate([np.asarray(lb[:-1], dtype=np.int64) for lb in labels])
+        lb_ = np.concatenate([np.asarray(lb[1:], dtype=np.int64) for lb in labels])
+        vkeys = [(int(x), int(y)) if x >= 0 and y >= 0 else None for x, y in zip(la, lb_)]
         seg = (b - a).astype(float)
         k0 = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / self.v_max_cells - 1e-9).astype(np.int64))
-        hops: list = [None] * len(a)
+        hops: list = [self._hops_vv.get(k) if k is not None else None for k in vkeys]
+        cached = [h is not None for h in hops]
         # k0 pieces for every segment first; the 5 finer cuts only for the segments that failed
-        for opts, todo in ((np.arange(1), np.arange(len(a))), (np.arange(1, _K_OPTS), None)):
+        first = np.array([s_i for s_i in range(len(a)) if hops[s_i] is None], dtype=np.int64)
+        for opts, todo in ((np.arange(1), first), (np.arange(1, _K_OPTS), None)):
             if todo is None:
                 todo = np.array([s_i for s_i in range(len(a)) if hops[s_i] is None], dtype=np.int64)
                 if len(todo) == 0:
                     break
+            if len(todo) == 0:
+                continue
             no = len(opts)
             seg_of = np.repeat(todo, no)
             kk = k0[seg_of] + np.tile(opts, len(todo))
@@ -380,6 +427,11 @@ class DetourPlanner:
                 hops[s_i] = None if g is None else np.array(g, dtype=np.int64).reshape(-1, 2)
                 if hops[s_i] is None:
                     hops[s_i] = _FAIL
+        if len(self._hops_vv) > _HOPS_CACHE:
+            self._hops_vv.clear()
+        for s_i, k in enumerate(vkeys):
+            if k is not None and not cached[s_i]:
+                self._hops_vv[k] = hops[s_i] if hops[s_i] is _FAIL else hops[s_i].copy()
         out, pos = [], 0
         for n in nseg:
             part = hops[pos : pos + n]

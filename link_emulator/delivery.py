@@ -19,22 +19,36 @@ def per_at(per_map: np.ndarray, cells) -> np.ndarray:
     return np.where(inside, val, 1.0)
 
 
-def transmit(per, rng: np.random.Generator, attempts=1) -> tuple[np.ndarray, np.ndarray]:
-    """Send one packet per sender with up to ``attempts`` tries (int or array, broadcast).
+def _check_per(p: np.ndarray) -> None:
+    if not (p.size == 0 or (float(p.min()) >= 0.0 and float(p.max()) <= 1.0)):
+        raise ValueError("per must be in [0, 1]")
 
-    Each try succeeds independently with probability ``1 - per``; tries stop at the first
-    success. Returns ``(ok, tries)``: bool delivered and int64 tries used (= attempts on
-    failure, 0 where attempts is 0). The number of tries is geometric, so one uniform
-    draw per sender suffices: tries = ceil(log(u) / log(per)).
+
+def single_attempt_ok(per, u) -> np.ndarray:
+    """Delivery of one try from its uniform ``u`` in [0, 1): success iff u > per (always at PER 0).
+
+    The same decision as the geometric draw of :func:`transmit_u` with one attempt
+    (k = floor(log u / log per) + 1 <= 1 <=> u > per), without the logarithms.
+    ``per`` and ``u`` broadcast against each other.
     """
     p = np.asarray(per, dtype=float)
-    if np.any(~((p >= 0.0) & (p <= 1.0))):
-        raise ValueError("per must be in [0, 1]")
+    return (u > p) | (p <= 0.0)
+
+
+def transmit_u(per, u, attempts=1) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`transmit` from pre-drawn uniforms ``u`` (one per sender, shape of the broadcast
+    of ``per`` and ``attempts``)."""
+    p = np.asarray(per, dtype=float)
+    _check_per(p)
     a = np.asarray(attempts)
-    if not np.issubdtype(a.dtype, np.integer) or np.any(a < 0):
+    if not np.issubdtype(a.dtype, np.integer) or (a.size and int(a.min()) < 0):
         raise ValueError(f"attempts must be non-negative integers, got {attempts!r}")
-    p, a = np.broadcast_arrays(p, a.astype(np.int64))
-    u = rng.random(p.shape)
+    a = a.astype(np.int64, copy=False)
+    if a.size == 0 or int(a.max()) <= 1:  # one try (or none): no geometric draw needed
+        ok = single_attempt_ok(p, u) & (a >= 1)
+        tries = np.broadcast_to(a, ok.shape).copy()
+        return ok, tries
+    p, a = np.broadcast_arrays(p, a)
     with np.errstate(divide="ignore", invalid="ignore"):
         # First success at try k with P = per^(k-1) (1 - per): k = floor(log u / log per) + 1.
         k = np.floor(np.log(u) / np.log(p)) + 1.0
@@ -43,3 +57,18 @@ def transmit(per, rng: np.random.Generator, attempts=1) -> tuple[np.ndarray, np.
     ok = k <= a
     tries = np.where(ok, k, a).astype(np.int64)
     return ok, tries
+
+
+def transmit(per, rng: np.random.Generator, attempts=1) -> tuple[np.ndarray, np.ndarray]:
+    """Send one packet per sender with up to ``attempts`` tries (int or array, broadcast).
+
+    Each try succeeds independently with probability ``1 - per``; tries stop at the first
+    success. Returns ``(ok, tries)``: bool delivered and int64 tries used (= attempts on
+    failure, 0 where attempts is 0). The number of tries is geometric, so one uniform
+    draw per sender suffices: tries = ceil(log(u) / log(per)); with a single attempt the
+    test is simply u > per.
+    """
+    p = np.asarray(per, dtype=float)
+    a = np.asarray(attempts)
+    shape = np.broadcast_shapes(p.shape, a.shape)
+    return transmit_u(p, rng.random(shape), a)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs_mec.twin import select_gbest, twin_update
-from link_emulator.delivery import per_at, transmit
+from link_emulator.delivery import per_at, single_attempt_ok, transmit
 
 
 @dataclass(frozen=True)
@@ -97,19 +97,37 @@ def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attemp
 
 
 def p2p_round(agents, per_ul, per_dl, rng):
-    """Peer-to-peer round: gbest per agent = best of the peers heard, its own reading and memory."""
+    """Peer-to-peer round: gbest per agent = best of the peers heard, its own reading and memory.
+
+    Every ordered pair (receiver j, sender i != j) makes one try per leg (one UL try at the
+    sender's PER, one DL try at the receiver's PER), so the tries are exactly n(n-1) per
+    direction and only the successes are random: one uniform per pair and leg, u > PER
+    (:func:`link_emulator.delivery.single_attempt_ok`, the one-attempt case of ``transmit``).
+    The draws per run are the sender legs (n, n) then the receiver legs (n, n), as two
+    ``transmit`` calls on (R, n, n) would draw them.
+    """
     pos, d = agents.pos, agents.d
     n = pos.shape[-2]
+    batch = pos.shape[:-2]
     off = ~np.eye(n, dtype=bool)  # [receiver j, sender i]
-    a = np.broadcast_to(off, pos.shape[:-2] + (n, n)).astype(np.int64)
-    send_per = np.broadcast_to(per_at(per_ul, pos)[..., None, :], a.shape)  # sender i on the last axis
-    recv_per = np.broadcast_to(per_at(per_dl, pos)[..., :, None], a.shape)
-    s_ok, s_tries = transmit(send_per, rng, a)
-    r_ok, r_tries = transmit(recv_per, rng, a)
-    heard = s_ok & r_ok
-    cand_d = np.where(heard, d[..., None, :], np.inf)  # (R, j, i)
-    k = np.argmin(cand_d, axis=-1)
-    kd = np.take_along_axis(cand_d, k[..., None], axis=-1)[..., 0]
+    send_per = per_at(per_ul, pos)  # (R, N) sender i
+    recv_per = per_at(per_dl, pos)  # (R, N) receiver j
+    for p in (send_per, recv_per):
+        if p.size and not (float(p.min()) >= 0.0 and float(p.max()) <= 1.0):
+            raise ValueError("per must be in [0, 1]")
+    u = rng.random(size=batch + (2, n, n))
+    s_ok = single_attempt_ok(send_per[..., None, :], u[..., 0, :, :])
+    s_ok &= off
+    r_ok = single_attempt_ok(recv_per[..., :, None], u[..., 1, :, :])
+    heard = r_ok
+    heard &= s_ok  # (R, j, i); the diagonal is False through s_ok
+    # best peer heard = first heard sender in order of increasing reading (stable: ties -> lower index)
+    perm = np.argsort(d, axis=-1, kind="stable")  # (R, N)
+    hs = np.take_along_axis(heard, np.broadcast_to(perm[..., None, :], heard.shape), axis=-1)
+    first = np.argmax(hs, axis=-1)  # (R, j)
+    any_heard = np.take_along_axis(hs, first[..., None], axis=-1)[..., 0]
+    k = np.take_along_axis(perm, first, axis=-1)  # sender index
+    kd = np.where(any_heard, np.take_along_axis(d, k, axis=-1), np.inf)
     kp = np.take_along_axis(pos, k[..., None], axis=-2)  # (R, N, 2)
     # own reading and own memory
     best_d, best_p = agents.gbest_d, agents.gbest
@@ -121,14 +139,15 @@ def p2p_round(agents, per_ul, per_dl, rng):
     peer_better = kd < best_d
     best_d = np.where(peer_better, kd, best_d)
     best_p = np.where(peer_better[..., None], kp, best_p)
+    pairs = np.full(batch, n * (n - 1), dtype=np.int64)
     res = RoundResult(
         got_gbest=np.ones(d.shape, dtype=bool),
         gbest=best_p,
         gbest_d=best_d,
         assist_rx=np.zeros(d.shape, dtype=bool),
-        ul_tx=s_tries.sum((-1, -2)),
-        dl_tx=r_tries.sum((-1, -2)),
-        ul_ok=s_ok.sum((-1, -2)),
-        dl_ok=heard.sum((-1, -2)),
+        ul_tx=pairs,
+        dl_tx=pairs.copy(),
+        ul_ok=np.count_nonzero(s_ok.reshape(batch + (-1,)), axis=-1).astype(np.int64),
+        dl_ok=np.count_nonzero(heard.reshape(batch + (-1,)), axis=-1).astype(np.int64),
     )
     return res

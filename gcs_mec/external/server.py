@@ -89,8 +89,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     fleet = None
     registry = Registry((), timeout_s=opts.heartbeat_timeout_s)
     try:
-        endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, accept=lambda msg, addr: gate.accept(msg).accepted)
-        gate.attach(endpoint.packer)
+        endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, gate=gate)  # every frame, BAD_DATA too
         summary["listen_address"] = f"{endpoint.address[0]}:{endpoint.address[1]}"
         log.info("MEC serving %s on %s (%s, %s)", mission.name, summary["listen_address"], opts.mode, opts.signing.describe())
         planner = _LazyPlanner(mission) if guidance.obstacle_twin else None
@@ -184,7 +183,9 @@ def _final(fleet, registry, gate, endpoint, tlog) -> dict:
     if endpoint is not None:
         st = endpoint.stats
         out["mec_endpoint"] = {"rx_frames": st.rx_frames, "tx_frames": st.tx_frames, "bad_datagrams": st.bad_datagrams,
-                               "rejected_frames": st.rejected_frames, "rx_by_type": dict(sorted(st.rx_by_type.items())),
+                               "rejected_frames": st.rejected_frames,
+                               "rejected_by_reason": dict(sorted(st.rejected_by_reason.items())),
+                               "rx_by_type": dict(sorted(st.rx_by_type.items())),
                                "tx_by_type": dict(sorted(st.tx_by_type.items()))}
     return out
 

@@ -214,12 +214,20 @@ class Coordinator:
     def run_round(self, k: int) -> float:
         """One coordination round; returns the evaluator's converged share after it."""
         T = self.cfg.iteration_s
-        self.round = k
         if self._t_first is None:
             self._t_first = self.clock.sim_s() - k * T
-        # absolute schedule: round k starts at t_first + k T (an overrun only delays this round)
-        self.lag_s = self.clock.sim_s() - (self._t_first + k * T)  # > 0: this round starts late
-        self.t_round0 = max(self._t_first + k * T, self.clock.sim_s() - 0.5 * T)
+        # absolute schedule: round k starts at t_first + k T. An overrun of more than half a round
+        # (the MEC starved of CPU) skips to the current slot: the vehicles have started those rounds
+        # on their own clocks (lost ticks), so rounds run late with no uploads would be wasted.
+        now = self.clock.sim_s()
+        if now - (self._t_first + k * T) > 0.5 * T:
+            slot = min(int((now - self._t_first) // T), self.cfg.max_iterations - 1)
+            if slot > k:
+                self.totals.rounds_skipped += slot - k
+                k = slot
+        self.round = k
+        self.lag_s = now - (self._t_first + k * T)  # > 0: this round starts late
+        self.t_round0 = self._t_first + k * T
         while self.clock.sim_s() < self.t_round0:
             self._pump(min((self.t_round0 - self.clock.sim_s()) / self.clock.speedup, 0.01))
         self.reports = {}
@@ -410,11 +418,13 @@ class Coordinator:
         """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds."""
         converged = False
         k = 0
+        n_rounds = 0
         while k < self.cfg.max_iterations and not stop.is_set():
-            if check is not None and k % 10 == 0:
+            if check is not None and n_rounds % 10 == 0:
                 check()
+            n_rounds += 1
             share = self.run_round(k)
-            k += 1
+            k = self.round + 1  # run_round may skip rounds the MEC was too late for
             if share >= self.cfg.threshold and self.scored_round >= 0:
                 converged = True
                 k = self.scored_round + 1  # iterations = transitions done when the threshold was met

@@ -116,10 +116,12 @@ class MavEndpoint:
             msgs = parser.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises MAVError and struct errors on junk
             self.stats.bad_datagrams += 1
+            self.stats.rejected_by_reason["malformed"] += 1
             self._rate_log("junk", "rejected datagram from %s:%d (%d bytes): %s", addr[0], addr[1], len(data), exc)
             return []
         if parser.buf_len() > 0:  # a datagram carries whole frames: a truncated tail is junk
             self.stats.bad_datagrams += 1
+            self.stats.rejected_by_reason["malformed"] += 1
             self._rate_log("trailing", "dropped %d trailing bytes of a datagram from %s:%d", parser.buf_len(),
                            addr[0], addr[1])
             self.parsers[addr] = self._new_parser()
@@ -136,6 +138,7 @@ class MavEndpoint:
                     continue
             if msg.get_type() == "BAD_DATA":
                 self.stats.bad_datagrams += 1
+                self.stats.rejected_by_reason["malformed"] += 1
                 self._rate_log("bad", "bad MAVLink data from %s:%d: %s", addr[0], addr[1], getattr(msg, "reason", ""))
                 continue
             if self.accept is not None and not self.accept(msg, addr):

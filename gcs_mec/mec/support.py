@@ -63,6 +63,7 @@ class RunTotals:
     peer_ok: int = 0
     moves: int = 0
     moves_reported: int = 0
+    rounds_skipped: int = 0  # rounds the MEC was more than half a round late for (vehicles ran them alone)
     detours_busy: int = 0  # assistance requests not planned: that vehicle's previous upload still running
     external_reports: int = 0  # observations of external vehicles folded into the twins
     msgs_by_type: Counter = field(default_factory=Counter)

@@ -296,7 +296,7 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "leak_estimate": [float(est[0]), float(est[1])], "leak_error_m": err,
         "rrd": str(run_dir / "run.rrd") if recorder is not None else None,
         "msgs_by_type": dict(sorted(t.msgs_by_type.items())),
-        "detours_busy": t.detours_busy, "external_reports": t.external_reports,
+        "detours_busy": t.detours_busy, "rounds_skipped": t.rounds_skipped, "external_reports": t.external_reports,
         "external_vehicles": external_summary(coord),
         "mec_endpoint": {"rx_frames": coord.endpoint.stats.rx_frames, "tx_frames": coord.endpoint.stats.tx_frames,
                          "bad_datagrams": coord.endpoint.stats.bad_datagrams,

@@ -54,6 +54,7 @@ class EmulatorConfig:
     stats_period_s: float = 1.0
     publish_packets: bool = True
     packet_batch_s: float = 0.05  # link/packets: one columnar batch per this period (see packets.py)
+    shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
     spin_s: float = 0.0002  # scheduler yields in a loop for the last spin_s before a release
 
     def __post_init__(self) -> None:

@@ -117,9 +117,16 @@ class LinkEmulator:
         self.bs_edge.start()
 
     def _start_vehicle_edge(self) -> None:
-        listen, connect = self.config.endpoints("vehicle")
-        bus = self._bus_factory(listen, connect, "vehicle-edge", self.config.zenoh_mode)
-        self._buses.append(bus)
+        cfg = self.config
+        if cfg.role is Role.BOTH and not cfg.zenoh_connect and cfg.shared_session and self.bs_edge is not None:
+            # Both edges in one process, no router: one Zenoh session carries link/up and
+            # link/down between them (delivered in-session, no TCP hop); other programs
+            # still see every key on the listener.
+            bus = self.bs_edge.bus
+        else:
+            listen, connect = cfg.endpoints("vehicle")
+            bus = self._bus_factory(listen, connect, "vehicle-edge", cfg.zenoh_mode)
+            self._buses.append(bus)
         self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock)
         self.vehicle_edge.start()
 
@@ -127,7 +134,7 @@ class LinkEmulator:
         """Wait until each edge's subscriptions are visible to the other (role both)."""
         pairs = []
         sysid = self.config.sysid_base
-        if self.vehicle_edge is not None and self.bs_edge is not None:
+        if self.vehicle_edge is not None and self.bs_edge is not None and self.vehicle_edge.bus is not self.bs_edge.bus:
             pairs = [(self.vehicle_edge.bus, self.keys.up(sysid)), (self.bs_edge.bus, self.keys.down(sysid))]
         for bus, key in pairs:
             wait = getattr(bus, "wait_matching", None)

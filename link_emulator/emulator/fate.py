@@ -78,6 +78,7 @@ class FateModel:
         self._bs_cell = None if base_station_cell is None else np.asarray(base_station_cell)
         self._override = per_override
         self._unknown = UnknownTruth(unknown_truth)
+        self._per_cache: dict[tuple[int, str], tuple[np.ndarray, float]] = {}  # (sysid, dir) -> (cell, per)
 
     def per(self, sysid: int, direction: str) -> float:
         """PER of ``sysid``'s link in ``direction`` ('ul' or 'dl') at its true cell."""
@@ -90,7 +91,12 @@ class FateModel:
             if self._unknown is UnknownTruth.DELIVER or self._bs_cell is None:
                 return 0.0
             cell = self._bs_cell
-        return float(per_at(self._maps[direction], cell))
+        hit = self._per_cache.get((sysid, direction))
+        if hit is not None and hit[0] is cell:  # same truth record (TruthTable stores a new array per update)
+            return hit[1]
+        per = float(per_at(self._maps[direction], cell))
+        self._per_cache[(sysid, direction)] = (cell, per)
+        return per
 
     def draw(self, sysid: int, stream: str, per: float) -> bool:
         """One transmission attempt on ``sysid``'s ``stream`` generator."""

@@ -41,10 +41,14 @@ class ReleaseScheduler:
 
     Waits on a condition (1 us timer slack) until ``spin_s`` before the deadline, then yields
     in a loop, so a release is typically within 0.1 ms of its time (median ~20-50 us on a
-    shared 2-core VM).
+    shared 2-core VM). Spinning is capped at ``spin_budget`` of wall time (per 100 ms window):
+    under a high packet rate the head is almost always within ``spin_s``, and unbounded
+    spinning took a core from the other threads; past the budget it waits on the timer only
+    (typically 0.05-0.1 ms late). Everything due is released in one batch.
     """
 
-    def __init__(self, clock: Callable[[], float] = time.time, spin_s: float = 0.0002, name: str = "release") -> None:
+    def __init__(self, clock: Callable[[], float] = time.time, spin_s: float = 0.0002, name: str = "release",
+                 spin_budget: float = 0.1) -> None:
         self._clock = clock
         self._spin_s = spin_s
         self._heap: list = []
@@ -54,6 +58,10 @@ class ReleaseScheduler:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self.errors = 0
         self.max_lateness_s = 0.0
+        self.spin_budget = spin_budget  # at most this share of wall time spent spinning
+        self._window_t0 = time.monotonic()
+        self._window_spin = 0.0
+        self.spin_skips = 0  # waits that did not spin because the budget was used up
 
     def start(self) -> None:
         self._thread.start()
@@ -82,34 +90,52 @@ class ReleaseScheduler:
             self._thread.join(timeout=5.0)
         return discarded
 
+    def _spin_allowance(self) -> float:
+        """``spin_s`` while this 100 ms window's spinning is under budget, else 0."""
+        if self._spin_s <= 0.0:
+            return 0.0
+        now = time.monotonic()
+        if now - self._window_t0 >= 0.1:
+            self._window_t0, self._window_spin = now, 0.0
+        if self._window_spin < self.spin_budget * 0.1:
+            return self._spin_s
+        self.spin_skips += 1
+        return 0.0
+
     def _run(self) -> None:
         _tight_timer_slack()
+        heap, cv, clock = self._heap, self._cv, self._clock
         while True:
-            with self._cv:
+            with cv:
                 while True:
-                    if self._stopping and not self._heap:
+                    if self._stopping and not heap:
                         return
-                    if self._heap:
-                        wait = self._heap[0][0] - self._clock()
-                        if wait <= self._spin_s or self._stopping:
+                    if heap:
+                        spin = self._spin_allowance()
+                        wait = heap[0][0] - clock()
+                        if wait <= spin or self._stopping:
                             break
-                        self._cv.wait(wait - self._spin_s)
+                        cv.wait(wait - spin)
                     else:
-                        self._cv.wait()
-            heap = self._heap
-            while not self._stopping and heap and self._clock() < heap[0][0]:
-                time.sleep(0)  # head re-read each turn: an earlier arrival is not delayed
-            with self._cv:
-                if not self._heap:
-                    continue
-                if self._heap[0][0] > self._clock() and not self._stopping:
-                    continue
-                t_s, _, fn, args = heapq.heappop(self._heap)
-            late = self._clock() - t_s
-            if late > self.max_lateness_s:
-                self.max_lateness_s = late
-            try:
-                fn(*args)
-            except Exception:  # a failing send must not kill the release thread
-                self.errors += 1
-                log.exception("release callback failed")
+                        cv.wait()
+            if not self._stopping and heap and clock() < heap[0][0]:
+                t_spin = time.monotonic()
+                while not self._stopping and heap and clock() < heap[0][0]:
+                    time.sleep(0)  # head re-read each turn: an earlier arrival is not delayed
+                self._window_spin += time.monotonic() - t_spin
+            # Everything due goes in one batch: under load (many releases per ms, other
+            # threads holding the GIL) a lock round trip per callback made the thread fall behind.
+            with cv:
+                now = clock()
+                due = []
+                while heap and (heap[0][0] <= now or self._stopping):
+                    due.append(heapq.heappop(heap))
+            for t_s, _, fn, args in due:
+                late = clock() - t_s
+                if late > self.max_lateness_s:
+                    self.max_lateness_s = late
+                try:
+                    fn(*args)
+                except Exception:  # a failing send must not kill the release thread
+                    self.errors += 1
+                    log.exception("release callback failed")

@@ -66,14 +66,17 @@ def test_tlogs_parse_with_pymavlink_and_hold_swarm_frames(dt1_run):
     _, s, run_dir = dt1_run
     tlogs = sorted((run_dir / "tlog").glob("*.tlog"))
     assert len(tlogs) == 10
-    conn = mavutil.mavlink_connection(str(tlogs[0]), dialect=dialect_name())
-    names = {}
-    while True:
-        msg = conn.recv_match()
-        if msg is None:
-            break
-        names[msg.get_type()] = names.get(msg.get_type(), 0) + 1
-    assert names.get("SWARM_STATE", 0) >= 1 and names.get("SWARM_GBEST", 0) >= 1 and names.get("SYSTEM_TIME", 0) >= 1
+    per_file = []
+    for tlog in tlogs:
+        conn = mavutil.mavlink_connection(str(tlog), dialect=dialect_name())
+        names = {}
+        while (msg := conn.recv_match()) is not None:
+            names[msg.get_type()] = names.get(msg.get_type(), 0) + 1
+        conn.close()
+        per_file.append(names)
+    assert all(n.get("SYSTEM_TIME", 0) >= 1 and n.get("HEARTBEAT", 0) >= 1 for n in per_file)  # ticks to everyone
+    # agents that spawn within the radius never upload (located); the others do and get DL
+    assert sum(n.get("SWARM_STATE", 0) >= 1 and n.get("SWARM_GBEST", 0) >= 1 for n in per_file) >= 5
 
 
 def test_detours_are_wpl_files(dt1_run):

@@ -71,3 +71,49 @@ def test_run_three_vehicles_autostart_then_sigterm(tmp_path):
         if proc.poll() is None:
             proc.kill()
         g.close()
+
+
+def test_spawn_key_seeds_follow_the_seed_sequence_contract():
+    """Vehicle i of a host = SeedSequence(seed, spawn_key=(mode, n, tau, run)).spawn(n)[base + i]."""
+    import numpy as np
+
+    from uav_firmware_sim.host import vehicle_seed_sequences
+
+    key = (1, 5, 0, 0)
+    ref = np.random.SeedSequence(7, spawn_key=key).spawn(5)
+    two_hosts = vehicle_seed_sequences(3, 7, spawn_key=key) + vehicle_seed_sequences(2, 7, spawn_key=key, index_base=3)
+    for a, b in zip(two_hosts, ref):
+        assert np.array_equal(a.generate_state(4), b.generate_state(4))
+    plain = vehicle_seed_sequences(2, 7)  # without a key: SeedSequence(seed).spawn(count)
+    assert not np.array_equal(plain[0].generate_state(4), ref[0].generate_state(4))
+    with pytest.raises(ValueError):
+        vehicle_seed_sequences(3, 7, spawn_key=key, index_base=3)  # agents 3..5 do not fit in n = 5
+
+
+@pytest.mark.parametrize("args", [
+    ["--spawn-key", "1,2,3"], ["--spawn-key", "a,b,c,d"], ["--spawn-key", "1,2,0,0", "--count", "3"],
+])
+def test_bad_spawn_key_is_one_line_exit_2(args, capsys):
+    from uav_firmware_sim.cli import main
+
+    rc = main(["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--spawn" in err[0]
+
+
+@pytest.mark.parametrize("broadcast", [True, False])
+def test_leak_d_broadcast_flag(broadcast):
+    """--no-leak-broadcast (dialect swarm vehicles) silences the per-iteration LEAK_D; default on."""
+    from missions import load_mission
+    from uav_firmware_sim.host import VehicleHost
+
+    g = Ground()
+    host = VehicleHost(load_mission(MISSION), 1, 60, g.url, speedup=10.0, leak_broadcast=broadcast)
+    host.start_thread()
+    try:
+        seen = g.recv("NAMED_VALUE_FLOAT", 2.0, sysid=60, cond=lambda m: m.name == "LEAK_D")
+        assert (seen is not None) == broadcast
+        assert g.recv("HEARTBEAT", 3.0, sysid=60) is not None  # the vehicle itself is alive either way
+    finally:
+        host.close()
+        g.close()

@@ -39,7 +39,41 @@ def _clamp(v: np.ndarray, lo: int, hi: int) -> np.ndarray:
     return v.astype(np.int64)
 
 
-def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray) -> np.ndarray:
+_PREFILTER_MIN = 8  # segments at least this long (cells, max axis) get the sampled pre-check
+
+
+@lru_cache(maxsize=32)
+def _clearance(grid: OccupancyGrid) -> np.ndarray:
+    """Flattened (padded like ``_padded``) chessboard distance of every cell to the nearest
+    occupied or off-map cell, capped at 2 (uint8: 0 occupied, 1 next to one, 2 clear)."""
+    from scipy.ndimage import distance_transform_cdt
+
+    pad = np.pad(grid.occupied, _PAD, constant_values=True)
+    dist = distance_transform_cdt(~pad, metric="chessboard")
+    return np.minimum(dist, 2).astype(np.uint8).ravel()
+
+
+def _sampled(grid: OccupancyGrid, a: np.ndarray, d: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Exact shortcuts of the supercover test for segments (M, 2) of max-axis length <= m,
+    from points q_k = a + t_k d at steps <= 1/2 cell per axis and their rounded cells c_k:
+
+    - ``hit``: some c_k is occupied (or off the map). q_k lies in the closed square of c_k,
+      so the segment touches an occupied square: blocked.
+    - ``clear``: every c_k has chessboard clearance >= 2. Every point q of the segment is
+      within 1/4 (per axis) of some q_k, so within 3/4 of c_k and >= 1.25 from the centre
+      of every occupied cell: it touches no occupied square (margin 0.75 >> EPS): free.
+    Segments with neither need the exact test."""
+    clr = _clearance(grid)
+    stride = grid.width_cells + 2 * _PAD
+    t = np.arange(2 * m + 1, dtype=float) / max(2 * m, 1)
+    lim_x, lim_y = grid.width_cells + _PAD - 1, grid.height_cells + _PAD - 1
+    cx = _clamp(np.rint(a[:, None, 0] + t * d[:, None, 0]), -_PAD, lim_x) + _PAD
+    cy = _clamp(np.rint(a[:, None, 1] + t * d[:, None, 1]), -_PAD, lim_y) + _PAD
+    c = clr[cy * stride + cx]
+    return (c == 0).any(axis=-1), (c >= 2).all(axis=-1)
+
+
+def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _prefilter: bool = True) -> np.ndarray:
     """True where the straight segment p_from -> p_to touches an occupied or off-map cell."""
     a = np.asarray(p_from, dtype=float)
     b = np.asarray(p_to, dtype=float)
@@ -58,8 +92,17 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray) -
             out = np.zeros(len(a), dtype=bool)
             for k in np.unique(bucket):
                 sel = bucket == k
-                out[sel] = segment_blocked(grid, a[sel], b[sel])
+                out[sel] = segment_blocked(grid, a[sel], b[sel], _prefilter)
             return out
+    if _prefilter and n > _PREFILTER_MIN:
+        # long segments: one clearance lookup per sampled point proves most of them blocked
+        # or free; the exact supercover test below runs only for the rest (same results)
+        a2, d2 = a.reshape(-1, 2), d.reshape(-1, 2)
+        out, clear = _sampled(grid, a2, d2, n - 1)
+        rest = ~out & ~clear
+        if rest.any():
+            out[rest] = segment_blocked(grid, a2[rest], a2[rest] + d2[rest], _prefilter=False)
+        return out.reshape(shape)
     flat, stride = _padded(grid)
     j = np.arange(n, dtype=float) + 0.5
     # crossing parameters of the x = k + 1/2 and y = k + 1/2 lines; unused slots -> t = 1 (end)
