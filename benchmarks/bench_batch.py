@@ -43,13 +43,33 @@ def _peak_mb() -> float:
     return (self_kb + child_kb) / 1024.0
 
 
-def _timed(fn, reps: int):
-    """Median wall time of ``reps`` calls and the last result."""
-    times, res = [], None
+_CPU: dict = {}
+
+
+def _fresh_results(mission) -> None:
+    """Forget the planner's (start, goal) result cache: repeating the same runs would
+    otherwise answer every detour from it, which a sweep (new runs every chunk) never sees.
+    The per-map caches (roadmap, vertex-pair visibility, goal links) stay warm, as in a
+    sweep worker that has run a few chunks."""
+    from gcs_mec.batch import engine
+
+    if hasattr(engine, "_planner_for") and engine._planner_for.cache_info().currsize:
+        engine._planner_for(mission)._cache.clear()
+
+
+def _timed(fn, reps: int, mission=None, key=None):
+    """Median wall time of ``reps`` calls and the last result (median CPU time of this
+    process in ``_CPU[key]``: the machine is shared, CPU time is what a free core would take)."""
+    times, cpus, res = [], [], None
     for _ in range(reps):
-        t0 = time.perf_counter()
+        if mission is not None:
+            _fresh_results(mission)
+        t0, c0 = time.perf_counter(), time.process_time()
         res = fn()
         times.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    if key is not None:
+        _CPU[key] = statistics.median(cpus)
     return statistics.median(times), res
 
 
@@ -91,23 +111,26 @@ def main(argv: list[str] | None = None) -> int:
     run_batch(mission, "dt1", sizes[0], 0, range(1), a.seed, **kw)  # warm caches (PER map, planner roadmap)
 
     per_cfg: dict[tuple[str, int], float] = {}
-    print(f"{'mode':<5} {'n':>4} {'tau':>3} {'s/config':>9} {'s/300 runs':>10} {'agent-it/s':>11} {'conv':>5}")
+    per_cpu: dict[tuple[str, int], float] = {}
+    print(f"{'mode':<5} {'n':>4} {'tau':>3} {'s/config':>9} {'cpu s':>7} {'s/300 runs':>10} {'agent-it/s':>11} {'conv':>5}")
     for mode in MODES + ("dt1@tau3",):
         m, tau = (mode, 0) if "@" not in mode else ("dt1", 3)
         for n in sizes:
-            sec, rows = _timed(lambda: run_batch(mission, m, n, tau, range(runs), a.seed, **kw), reps)
+            sec, rows = _timed(lambda: run_batch(mission, m, n, tau, range(runs), a.seed, **kw), reps, mission, "cfg")
             ai = _agent_iters(rows, n)
             per_cfg[(mode, n)] = sec * PAPER_RUNS / runs
+            per_cpu[(mode, n)] = _CPU["cfg"] * PAPER_RUNS / runs
             conv = np.mean([bool(r["converged"]) for r in rows])
-            print(f"{m:<5} {n:>4} {tau:>3} {sec:>9.2f} {per_cfg[(mode, n)]:>10.1f} {ai / sec:>11.0f} {conv:>5.0%}")
+            print(f"{m:<5} {n:>4} {tau:>3} {sec:>9.2f} {_CPU['cfg']:>7.2f} {per_cfg[(mode, n)]:>10.1f} {ai / sec:>11.0f} {conv:>5.0%}")
 
     planner = _planner(mission)
     n0 = sizes[0]
-    sec_loop, rows_loop = _timed(lambda: run_dt1_loop(mission, n0, base_runs, a.seed, planner=planner), 1 if a.quick else 2)
+    sec_loop, rows_loop = _timed(lambda: (planner._cache.clear(), run_dt1_loop(mission, n0, base_runs, a.seed, planner=planner))[1],
+                                 1 if a.quick else 2)
     ai_loop = _agent_iters(rows_loop, n0) / sec_loop
-    sec_b, rows_b = _timed(lambda: run_batch(mission, "dt1", n0, 0, range(base_runs), a.seed, **kw), reps)
+    sec_b, rows_b = _timed(lambda: run_batch(mission, "dt1", n0, 0, range(base_runs), a.seed, **kw), reps, mission)
     ai_b_same = _agent_iters(rows_b, n0) / sec_b
-    sec_e, rows_e = _timed(lambda: run_batch(mission, "dt1", n0, 0, range(runs), a.seed, **kw), reps)
+    sec_e, rows_e = _timed(lambda: run_batch(mission, "dt1", n0, 0, range(runs), a.seed, **kw), reps, mission)
     ai_b = _agent_iters(rows_e, n0) / sec_e
     print(f"\nplain loop dt1 n={n0}: {base_runs} runs in {sec_loop:.2f} s, {ai_loop:.0f} agent-it/s, "
           f"{sec_loop / base_runs * PAPER_RUNS:.0f} s per 300 runs; "
@@ -116,16 +139,21 @@ def main(argv: list[str] | None = None) -> int:
           f"median iterations {np.median([r['iterations'] for r in rows_e]):.0f}")
     print(f"speed-up vs loop: {ai_b_same / ai_loop:.1f}x (same runs), {ai_b / ai_loop:.1f}x ({runs} runs; target >= 30x)")
 
-    total = 0.0
-    for mode in MODES:
-        f = _fit(sizes, [per_cfg[(mode, n)] for n in sizes])
-        total += sum(f(n) for n in PAPER_SIZES)
-    f_tau = _fit(sizes, [per_cfg[("dt1@tau3", n)] for n in sizes])
-    total += len(PAPER_TAUS) * sum(f_tau(n) for n in PAPER_SIZES)
+    def study(table):
+        total = 0.0
+        for mode in MODES:
+            f = _fit(sizes, [table[(mode, n)] for n in sizes])
+            total += sum(f(n) for n in PAPER_SIZES)
+        f_tau = _fit(sizes, [table[("dt1@tau3", n)] for n in sizes])
+        return total + len(PAPER_TAUS) * sum(f_tau(n) for n in PAPER_SIZES)
+
     n_cfg = len(MODES) * len(PAPER_SIZES) + len(PAPER_TAUS) * len(PAPER_SIZES)
-    wall = total / max(a.workers, 1)
-    print(f"\npaper study: {n_cfg} configs x {PAPER_RUNS} runs: {total / 60:.1f} CPU-min, "
-          f"~{wall / 60:.1f} min on {a.workers} worker(s) (ideal split; target <= 15 min)")
+    total, cpu = study(per_cfg), study(per_cpu)
+    w = max(a.workers, 1)
+    print(f"\npaper study: {n_cfg} configs x {PAPER_RUNS} runs: {total / 60:.1f} min of single-process wall time, "
+          f"~{total / w / 60:.1f} min on {w} worker(s) (ideal split; target <= 15 min); "
+          f"from CPU time (unloaded cores): {cpu / 60:.1f} CPU-min, ~{cpu / w / 60:.1f} min on {w} worker(s); "
+          f"load average {os.getloadavg()[0]:.1f}")
     print(f"peak memory (self + children maxrss): {_peak_mb():.0f} MB (target < 2048 MB)")
     return 0
 

@@ -49,6 +49,7 @@ class DetourPlanner:
         self.v_max_cells = float(v_max_cells)
         self._cache: OrderedDict = OrderedDict()
         self._goal_links: dict = {}
+        self._goal_free_cache: dict = {}
         self._cache_size = cache_size
         self.hits = 0
         self.misses = 0
@@ -210,20 +211,42 @@ class DetourPlanner:
             self._goal_links[gkey] = self._links(goal)
         return self._goal_links[gkey]
 
+    def _link_orders(self, cells: np.ndarray) -> list:
+        """``_link_order`` for M cells (M, 2) at once (same results)."""
+        diff = (self.vertices[None, :, :] - cells[:, None, :]).astype(float)
+        d = np.hypot(diff[..., 0], diff[..., 1])  # (M, V)
+        m = min(2 * int(self.cfg.connect_k), d.shape[1] - 1)
+        if m <= 0:
+            return [self._link_order(c) for c in cells]
+        near = np.argpartition(d, m, axis=-1)[:, : m + 1]
+        dn = np.take_along_axis(d, near, axis=-1)
+        order = np.take_along_axis(near, np.lexsort((near, dn), axis=-1), axis=-1)
+        return [(order[i], d[i]) for i in range(len(cells))]
+
+    def _goal_free(self, goal: np.ndarray) -> np.ndarray:
+        key = (int(goal[0]), int(goal[1]))
+        g = self._goal_free_cache.get(key)
+        if g is None:
+            if len(self._goal_free_cache) > self._cache_size:
+                self._goal_free_cache.clear()
+            g = self._goal_free_cache[key] = self._nearest_free(np.asarray(goal, dtype=np.int64))
+        return g
+
     def _plan_batch(self, starts: list, goals: list) -> list:
         res: list = [None] * len(starts)
         live, gl = [], []
+        st_free = free(self.grid, np.array(starts, dtype=np.int64).reshape(-1, 2))
         for q, (st, g) in enumerate(zip(starts, goals)):
-            if not bool(free(self.grid, st)):
+            if not st_free[q]:
                 continue
-            g = self._nearest_free(g)
-            if not np.array_equal(st, g):
+            g = self._goal_free(g)
+            if st[0] != g[0] or st[1] != g[1]:
                 live.append(q)
                 gl.append(g)
         if not live:
             return res
         # one visibility check: every start to its nearest milestones and to its goal
-        orders = [self._link_order(starts[q]) for q in live]
+        orders = self._link_orders(np.array([starts[q] for q in live], dtype=np.int64))
         frm = np.concatenate([np.broadcast_to(starts[q], (len(o) + 1, 2)) for q, (o, _) in zip(live, orders)])
         to = np.concatenate([np.concatenate([self.vertices[o], g[None, :]]) for (o, _), g in zip(orders, gl)])
         vis_all = ~trap(self.grid, frm, to)
@@ -289,10 +312,11 @@ class DetourPlanner:
         most of their chain, so most checks are answered from the caches (same results)."""
         prepared, labels = [], []
         for pts, lab in paths:
-            pts = [np.asarray(p, dtype=np.int64) for p in pts]
-            keep = [i for i in range(len(pts)) if i == 0 or not np.array_equal(pts[i], pts[i - 1])]
-            pts = [pts[i] for i in keep]
-            lab = [lab[i] for i in keep]
+            arr = np.array(pts, dtype=np.int64).reshape(-1, 2)
+            keep = np.ones(len(arr), dtype=bool)
+            keep[1:] = np.any(arr[1:] != arr[:-1], axis=1)
+            pts = list(arr[keep])
+            lab = [lab[i] for i in np.flatnonzero(keep)]
             if len(pts) >= 2:
                 pts = self._prefix(pts)
                 lab = lab[: len(pts)]
@@ -365,12 +389,14 @@ class DetourPlanner:
             k = int(valid.sum())
             vis[valid] = vis_all[pos : pos + k]
             pos += k
+            # farthest visible of the lookahead per waypoint (i + 1 when none is visible)
+            last = la - 1 - np.argmax(vis[:, ::-1], axis=1)
+            jump = np.where(vis.any(axis=1), np.arange(n) + 2 + last, np.arange(n) + 1).tolist()
             pts, lab = paths[pi], labels[pi]
             kept, klab = [pts[0]], [lab[0]]
             i = 0
             while i < n - 1:
-                far = np.flatnonzero(vis[i])
-                j = i + 2 + int(far[-1]) if len(far) else i + 1
+                j = jump[i]
                 kept.append(pts[j])
                 klab.append(lab[j])
                 i = j

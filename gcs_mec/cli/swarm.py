@@ -33,7 +33,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     parser.add_argument("--speedup", type=float, default=None,
                         help=f"sim time / wall time (default: what the link emulator sustains, at most {DEFAULT_SPEEDUP:g}; "
-                             "10 for --swarm 20, 2.25 for --swarm 100)")
+                             "10 for --swarm 20, 3 for --swarm 100)")
     parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
                         help="stop after N rounds (default: the mission's convergence.max_iterations)")
     parser.add_argument("--tau", type=int, default=0, help="DT synchronisation delay tau in iterations (default 0)")
@@ -56,10 +56,11 @@ EMULATOR_DATAGRAMS_PER_S = 900.0  # what the link emulator carried here (2 share
 
 
 def default_speedup(n_agents: int, mode: str = "dt1", iteration_s: float = 1.0) -> float:
-    """Fastest sim rate the link emulator keeps up with: ~4n datagrams a round (tick, UL, DL,
-    LEAK_D), plus n(n-1) peer frames in p2p; capped at 10 (``--swarm 20`` dt1 on the plant: 500
-    rounds in under a minute) and at least 1."""
-    per_round = 4.0 * n_agents + (n_agents * (n_agents - 1) if mode == "p2p" else 0.0)
+    """Fastest sim rate the stack keeps up with on 2 shared cores: ~3n datagrams a round (tick,
+    UL, DL; the swarm vehicles send no LEAK_D), plus n(n-1) peer frames in p2p; capped at 10 and at
+    least 1. Measured on the plant (dt1): n=20 at 10 converges in ~30 s; n=100 at 3 in 295
+    iterations / 108 s, at 5 in 443 iterations (late downlinks) / 99 s, at 2.25 in 289 / 138 s."""
+    per_round = 3.0 * n_agents + (n_agents * (n_agents - 1) if mode == "p2p" else 0.0)
     return float(min(DEFAULT_SPEEDUP, max(1.0, EMULATOR_DATAGRAMS_PER_S * iteration_s / per_round)))
 
 
@@ -166,12 +167,15 @@ def run(args) -> int:
     try:
         summary = run_session(opts, stop, status)
     except (SessionError, OSError) as exc:
+        summary = getattr(exc, "summary", None)
         status.end()
         sys.stderr.write(f"python -m gcs_mec: error: {str(exc).splitlines()[0] if str(exc) else exc!r}\n")
         code = 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        summary = getattr(exc, "summary", None)
         code = 130
     except Exception as exc:  # a child died, etc.: one line, not a traceback
+        summary = getattr(exc, "summary", None)
         status.end()
         sys.stderr.write(f"python -m gcs_mec: error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}\n")
         code = 1

@@ -39,10 +39,24 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+def _ephemeral_low(default: int = 32768) -> int:
+    try:
+        return int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return default
+
+
 def free_udp_range(count: int, rng: np.random.Generator, tries: int = 50) -> int:
-    """A base port P such that UDP P..P+count-1 are currently free on 127.0.0.1."""
+    """A base port P such that UDP P..P+count-1 are currently free on 127.0.0.1.
+
+    Drawn below the kernel's ephemeral range when there is room, so that no socket bound to
+    port 0 (ours, the children's, anyone's) can take one between this check and the emulator's bind.
+    """
+    hi = _ephemeral_low() - count
+    lo = 10000 if hi > 10000 + 10 * count else 20000
+    hi = hi if hi > lo + 10 * count else 60000 - count
     for _ in range(tries):
-        base = int(rng.integers(20000, 60000 - count))
+        base = int(rng.integers(lo, hi))
         socks = []
         try:
             for p in range(base, base + count):
@@ -91,6 +105,7 @@ class StackConfig:
     tick_hz: float = 100.0
     truth_hz: float = 40.0
     extra_env: dict = field(default_factory=dict)
+    mec_host: str = "127.0.0.1"  # where the emulator reaches the MEC (its --listen host unless a wildcard)
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
 
@@ -134,7 +149,7 @@ class Orchestrator:
         c = self.cfg
         em = ["link_emulator", "--mission", str(c.mission_path), "--run-id", c.run_id, "--vehicles", str(c.n_agents),
               "--sysid-base", str(c.sysid_base), "--vehicle-port-base", str(c.vehicle_port_base),
-              "--mec", f"127.0.0.1:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
+              "--mec", f"{c.mec_host}:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
               "--speedup", repr(c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
         if c.per is not None:
             em += ["--per", repr(c.per)]

@@ -116,6 +116,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
                             vehicle_port_base=free_udp_range(opts.n_agents, rng), zenoh_port=free_tcp_port(),
                             mec_zenoh_port=free_tcp_port(), secret_env=signing.child_env(),
+                            mec_host="127.0.0.1" if endpoint.address[0] in ("0.0.0.0", "") else endpoint.address[0],
                             require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
@@ -203,6 +204,10 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         root.removeHandler(fh)
         fh.close()
     if error is not None:
+        try:
+            error.summary = summary  # the CLI still writes --json
+        except AttributeError:
+            pass
         raise error
     return summary
 

@@ -106,3 +106,11 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
     p, _ = run_swarm(tmp_path, "--swarm", "3", "--mission", str(tmp_path / "missing.toml"))
     assert p.returncode == 2 and "Traceback" not in p.stderr and "not found" in p.stderr
+
+
+@pytest.mark.parametrize("args", [["--listen", "tcp:127.0.0.1:5760"], ["--listen", "udpin:127.0.0.1:notaport"],
+                                  ["--require-signing"], ["--signing-key-file", "/nonexistent/key"]])
+def test_bad_listen_and_signing_flags_are_one_line_exit_2(tmp_path, monkeypatch, args):
+    monkeypatch.delenv("SWARM_SIGNING_KEY", raising=False)
+    p, _ = run_swarm(tmp_path, "--swarm", "2", *args)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr, p.stderr

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_helpers import swarm_cmd, write_easy_mission
+from sitl_helpers import run_bounded, swarm_cmd, write_easy_mission
 
 HERE = Path(__file__).parent
 MAVSDK_SYSID = 31
@@ -43,10 +43,9 @@ def test_mixed_swarm_guides_the_external_mavsdk_vehicle(tmp_path):
                                 "8.5", "52.5", "55"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
     out = tmp_path / "summary.json"
     try:
-        run = subprocess.run(swarm_cmd("--swarm", "5", "--mission", str(mission), "--seed", "2", "--speedup", "10",
-                                       "--listen", f"udpin:127.0.0.1:{port}", "--max-iterations", "400", "--no-rerun",
-                                       "--log-dir", str(tmp_path / "logs"), "--json", str(out)),
-                             capture_output=True, text=True, timeout=55)
+        run = run_bounded(swarm_cmd("--swarm", "5", "--mission", str(mission), "--seed", "2", "--speedup", "10",
+                                    "--listen", f"udpin:127.0.0.1:{port}", "--max-iterations", "400", "--no-rerun",
+                                    "--log-dir", str(tmp_path / "logs"), "--json", str(out)), 55.0)
     finally:
         vehicle.terminate()
         try:
@@ -60,7 +59,7 @@ def test_mixed_swarm_guides_the_external_mavsdk_vehicle(tmp_path):
     assert s["vehicles"][str(MAVSDK_SYSID)]["kind"] == "external"
     assert ext["autopilot"] == 0 and ext["iterations"] >= 2, ext  # MAV_AUTOPILOT_GENERIC, guided by the MEC
     assert s["external_reports"] >= 2  # its LEAK_D observations went into the twins
-    assert ext["within_radius"], ext  # guided to the leak
+    assert ext["within_radius"], json.dumps({"ext": ext, "conv": s["conv_fraction"], "it": s["iterations"]})  # guided to the leak
     assert s["converged"] is True and s["conv_fraction"] >= 0.9, s["conv_fraction"]
     # the external vehicle only ever got common.xml messages from the MEC
     mavlink_module()

@@ -20,7 +20,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from sitl_helpers import swarm_cmd, write_easy_mission
+from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
 from uav_firmware_sim import signing as sg
 from uav_firmware_sim.dialect import dialect_name, mavlink_module
 
@@ -99,8 +99,7 @@ def test_signed_swarm_rejects_attacks_and_keeps_flying(tmp_path):
     finally:
         attacker.close()
         if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5)
+            stop_tree(proc)
     assert proc.returncode == 0, stderr[-2000:]
     s = json.loads(out.read_text())
     rej = s["mec_endpoint"]["rejected_by_reason"]

@@ -39,18 +39,43 @@ def _clamp(v: np.ndarray, lo: int, hi: int) -> np.ndarray:
     return v.astype(np.int64)
 
 
+_BUCKET_WORK = 1 << 14  # below this many (segments x max length) one padded pass beats bucketing
+_QUICK_MIN = 256  # segments per call from which the O(1) certificates pay for their overhead
 _PREFILTER_MIN = 8  # segments at least this long (cells, max axis) get the sampled pre-check
 
 
 @lru_cache(maxsize=32)
 def _clearance(grid: OccupancyGrid) -> np.ndarray:
-    """Flattened (padded like ``_padded``) chessboard distance of every cell to the nearest
-    occupied or off-map cell, capped at 2 (uint8: 0 occupied, 1 next to one, 2 clear)."""
+    """Flattened (padded like ``_padded``) chessboard distance of every cell centre to the
+    nearest occupied or off-map cell centre, capped at 255 (uint8; 0 = occupied)."""
     from scipy.ndimage import distance_transform_cdt
 
     pad = np.pad(grid.occupied, _PAD, constant_values=True)
     dist = distance_transform_cdt(~pad, metric="chessboard")
-    return np.minimum(dist, 2).astype(np.uint8).ravel()
+    return np.minimum(dist, 255).astype(np.uint8).ravel()
+
+
+def _quick(grid: OccupancyGrid, a: np.ndarray, b: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """O(1) exact shortcuts for segments (M, 2) a -> b = a + d:
+
+    - ``hit``: the cell of a or of b is occupied (a and b lie in the closed squares of their
+      rounded cells): blocked.
+    - ``clear``: D(c) - |a - c|_inf - |d|_inf >= 1 with c = round(a) and D the chessboard
+      clearance: every point q of the segment is within |a - c| + |d| of c, hence at least
+      1 (> 1/2 + EPS) from every occupied cell centre, so it touches no occupied square: free.
+    """
+    clr = _clearance(grid)
+    stride = grid.width_cells + 2 * _PAD
+    lim_x, lim_y = grid.width_cells + _PAD - 1, grid.height_cells + _PAD - 1
+    ca = np.rint(a)
+    ia = (_clamp(ca[:, 1].copy(), -_PAD, lim_y) + _PAD) * stride + _clamp(ca[:, 0].copy(), -_PAD, lim_x) + _PAD
+    cb = np.rint(b)
+    ib = (_clamp(cb[:, 1], -_PAD, lim_y) + _PAD) * stride + _clamp(cb[:, 0], -_PAD, lim_x) + _PAD
+    da = clr[ia]
+    hit = (da == 0) | (clr[ib] == 0)
+    e = np.abs(a - ca).max(axis=1)
+    clear = da - e - np.abs(d).max(axis=1) >= 1.0
+    return hit, clear
 
 
 def _sampled(grid: OccupancyGrid, a: np.ndarray, d: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -82,26 +107,43 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _
     shape = a.shape[:-1]
     if a.size == 0:
         return np.zeros(shape, dtype=bool)
+    if _prefilter and a.size >= 2 * _QUICK_MIN:
+        # O(1) certificates first (endpoint in an obstacle; wide clearance around the start);
+        # the remaining segments take the sampled / exact path (same results, less work)
+        a2, b2 = a.reshape(-1, 2), b.reshape(-1, 2)
+        out, clear = _quick(grid, a2, b2, b2 - a2)
+        rest = ~out & ~clear
+        if rest.any():
+            out[rest] = _staged(grid, a2[rest], b2[rest])
+        return out.reshape(shape)
+    return _staged(grid, a, b, exact_only=not _prefilter)
+
+
+def _staged(grid: OccupancyGrid, a: np.ndarray, b: np.ndarray, exact_only: bool = False) -> np.ndarray:
+    """Segments (..., 2): length buckets, the sampled shortcuts for long ones, then the
+    exact supercover test (``exact_only``: the exact test alone)."""
+    shape = a.shape[:-1]
     d = b - a
     ad = np.abs(d)
     n = int(ad.max()) + 1
-    if n > 16 and a.ndim == 2 and len(a) > 1:  # mixed lengths: bucket so short ones are not padded
+    if n > 16 and a.ndim == 2 and len(a) > 1 and len(a) * n > _BUCKET_WORK:
+        # mixed lengths: bucket so short ones are not padded (small calls: padding is cheaper)
         lens = ad.max(axis=-1)
         bucket = np.ceil(np.log2(lens + 2.0)).astype(np.int64)
         if len(np.unique(bucket)) > 1:
             out = np.zeros(len(a), dtype=bool)
             for k in np.unique(bucket):
                 sel = bucket == k
-                out[sel] = segment_blocked(grid, a[sel], b[sel], _prefilter)
+                out[sel] = _staged(grid, a[sel], b[sel], exact_only)
             return out
-    if _prefilter and n > _PREFILTER_MIN:
+    if not exact_only and n > _PREFILTER_MIN:
         # long segments: one clearance lookup per sampled point proves most of them blocked
         # or free; the exact supercover test below runs only for the rest (same results)
         a2, d2 = a.reshape(-1, 2), d.reshape(-1, 2)
         out, clear = _sampled(grid, a2, d2, n - 1)
         rest = ~out & ~clear
         if rest.any():
-            out[rest] = segment_blocked(grid, a2[rest], a2[rest] + d2[rest], _prefilter=False)
+            out[rest] = _staged(grid, a2[rest], a2[rest] + d2[rest], exact_only=True)
         return out.reshape(shape)
     flat, stride = _padded(grid)
     j = np.arange(n, dtype=float) + 0.5
