@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import OrderedDict
+from functools import lru_cache
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -31,6 +32,15 @@ _K_OPTS = 6  # uniform subdivisions tried per segment before the greedy fallback
 _SHORTCUT_LOOKAHEAD = 8  # waypoints ahead tried by the greedy shortcut
 _HOPS_CACHE = 200_000  # vertex-pair densifications kept (cleared when full)
 _FAIL = np.zeros((0, 2), dtype=np.int64)  # marker: no valid hop sequence for a segment
+
+
+@lru_cache(maxsize=256)
+def _pairs(n: int, la: int):
+    """Shortcut candidate pairs of an n-point path: (i, j = i + 2 .. i + la + 1 < n), mask (n, la)."""
+    ii, kk = np.meshgrid(np.arange(n), np.arange(2, la + 2), indexing="ij")
+    jj = ii + kk
+    valid = jj < n
+    return ii[valid], jj[valid], valid
 
 
 def _ompl():
@@ -133,6 +143,7 @@ class DetourPlanner:
         graph = csr_matrix((wts, (rows, cols)), shape=(nv, nv))
         self.dist, self.pred = shortest_path(graph, method="D", directed=False, return_predecessors=True)
         self._ob, self._og, self._si, self._prm, self._keep = ob, og, si, prm, (keep, mv)
+        self._vertices_f = self.vertices.astype(float)
         self._vis_vv = np.zeros((nv, nv), dtype=np.int8)  # vertex-pair visibility: 0 unknown, 1 free, 2 blocked
         self._hops_vv: dict = {}  # (vertex, vertex) -> densified hops (or _FAIL)
 
@@ -213,8 +224,9 @@ class DetourPlanner:
 
     def _link_orders(self, cells: np.ndarray) -> list:
         """``_link_order`` for M cells (M, 2) at once (same results)."""
-        diff = (self.vertices[None, :, :] - cells[:, None, :]).astype(float)
-        d = np.hypot(diff[..., 0], diff[..., 1])  # (M, V)
+        vf = self._vertices_f
+        cf = cells.astype(float)
+        d = np.hypot(vf[None, :, 0] - cf[:, None, 0], vf[None, :, 1] - cf[:, None, 1])  # (M, V), exact ints
         m = min(2 * int(self.cfg.connect_k), d.shape[1] - 1)
         if m <= 0:
             return [self._link_order(c) for c in cells]
@@ -247,10 +259,11 @@ class DetourPlanner:
             return res
         # one visibility check: every start to its nearest milestones and to its goal
         orders = self._link_orders(np.array([starts[q] for q in live], dtype=np.int64))
-        frm = np.concatenate([np.broadcast_to(starts[q], (len(o) + 1, 2)) for q, (o, _) in zip(live, orders)])
+        cnt = np.array([len(o) + 1 for o, _ in orders])
+        frm = np.repeat(np.array([starts[q] for q in live], dtype=np.int64), cnt, axis=0)
         to = np.concatenate([np.concatenate([self.vertices[o], g[None, :]]) for (o, _), g in zip(orders, gl)])
         vis_all = ~trap(self.grid, frm, to)
-        bounds = np.concatenate([[0], np.cumsum([len(o) + 1 for o, _ in orders])])
+        bounds = np.concatenate([[0], np.cumsum(cnt)])
         paths, owners = [], []
         for j, q in enumerate(live):
             st, g = starts[q], gl[j]
@@ -371,13 +384,11 @@ class DetourPlanner:
                 continue
             arr = np.array(pts, dtype=np.int64)
             lab = np.asarray(labels[pi], dtype=np.int64)
-            ii, kk = np.meshgrid(np.arange(n), np.arange(2, la + 2), indexing="ij")
-            jj = ii + kk
-            valid = jj < n
-            frm.append(arr[ii[valid]])
-            to.append(arr[jj[valid]])
-            lfrm.append(lab[ii[valid]])
-            lto.append(lab[jj[valid]])
+            ia, ja, valid = _pairs(n, la)
+            frm.append(arr[ia])
+            to.append(arr[ja])
+            lfrm.append(lab[ia])
+            lto.append(lab[ja])
             where.append((pi, n, valid))
         out = [(p, lb) for p, lb in zip(paths, labels)]
         if not where:

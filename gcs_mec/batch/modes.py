@@ -122,11 +122,12 @@ def p2p_round(agents, per_ul, per_dl, rng):
     heard = r_ok
     heard &= s_ok  # (R, j, i); the diagonal is False through s_ok
     # best peer heard = first heard sender in order of increasing reading (stable: ties -> lower index)
-    perm = np.argsort(d, axis=-1, kind="stable")  # (R, N)
-    hs = np.take_along_axis(heard, np.broadcast_to(perm[..., None, :], heard.shape), axis=-1)
-    first = np.argmax(hs, axis=-1)  # (R, j)
-    any_heard = np.take_along_axis(hs, first[..., None], axis=-1)[..., 0]
-    k = np.take_along_axis(perm, first, axis=-1)  # sender index
+    perm = np.argsort(d, axis=-1, kind="stable")  # (R, N) senders by reading
+    rank = np.empty(perm.shape, dtype=np.int16 if n < 32767 else np.int64)
+    np.put_along_axis(rank, perm, np.arange(n, dtype=rank.dtype)[None, :] if rank.ndim > 1 else np.arange(n, dtype=rank.dtype), axis=-1)
+    first = np.where(heard, rank[..., None, :], n).min(axis=-1)  # (R, j) best rank heard, n = none
+    any_heard = first < n
+    k = np.take_along_axis(perm, np.minimum(first, n - 1).astype(np.int64), axis=-1)  # sender index
     kd = np.where(any_heard, np.take_along_axis(d, k, axis=-1), np.inf)
     kp = np.take_along_axis(pos, k[..., None], axis=-2)  # (R, N, 2)
     # own reading and own memory

@@ -21,6 +21,17 @@ def external_positions(c) -> dict[int, np.ndarray]:
             if a.fix is not None and a.phase != "failed"}
 
 
+def _track_external(c, k: int, ext: dict, leak: np.ndarray) -> None:
+    """Per external vehicle: the closest it came to the leak and the first round it was within the radius."""
+    track = c.__dict__.setdefault("external_track", {})
+    for s, xy in ext.items():
+        d = float(np.hypot(*(xy - leak)))
+        t = track.setdefault(s, {"min_leak_distance_m": math.inf, "reached_radius_round": None})
+        t["min_leak_distance_m"] = min(t["min_leak_distance_m"], round(d, 2))
+        if d <= c.cfg.radius_m and t["reached_radius_round"] is None:
+            t["reached_radius_round"] = k
+
+
 def external_summary(c) -> dict[str, dict]:
     """Per external vehicle: its guidance status and final distance to the leak."""
     fleet = getattr(c, "external", None)
@@ -31,7 +42,8 @@ def external_summary(c) -> dict[str, dict]:
     out = {}
     for s, st in fleet.statuses().items():
         d = float(np.hypot(*(pos[s] - leak))) if s in pos else math.nan
-        out[str(s)] = {**st, "leak_distance_m": round(d, 2), "within_radius": bool(d <= c.cfg.radius_m)}
+        out[str(s)] = {**st, "leak_distance_m": round(d, 2), "within_radius": bool(d <= c.cfg.radius_m),
+                       **c.__dict__.get("external_track", {}).get(s, {})}
     return out
 
 
@@ -78,6 +90,7 @@ def evaluate(c, k: int) -> None:
             pos.append(t_xy)
     c.totals.moves = c.totals.moves_reported
     ext = external_positions(c)  # external vehicles that joined count in the share too (their own fixes)
+    _track_external(c, k, ext, leak)
     sc = np.asarray(score_xy + list(ext.values()), float).reshape(-1, 2)
     cells = c.grid.cell_of(sc) if len(sc) else np.zeros((0, 2), np.int64)
     dist = np.hypot(*(c.grid.center_m(cells) - leak).T) if len(sc) else np.zeros(0)

@@ -70,3 +70,64 @@ def test_recorder_writes_the_documented_entities(tmp_path):
     packets = [c for c in reader.stream() if c.entity_path == "/link/packets"]
     texts = [t for c in packets for t in c.to_record_batch().column("TextLog:text").to_pylist()]
     assert sum("DROPPED" in str(t) for t in texts) == 1 and len(texts) == 3
+
+
+def test_emulator_packet_batches_reach_the_rrd_row_for_row(tmp_path):
+    """Real UDP + Zenoh: LinkEmulator -> link/packets batches -> MecBus -> RunRecorder -> .rrd."""
+    import socket
+    import time
+
+    from rerun.chunk import RrdReader
+
+    from gcs_mec.mec.zenoh_bus import MecBus
+    from link_emulator.emulator import EmulatorConfig, LinkEmulator
+    from missions.schema import Latency, LatencyDirection
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        ep = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    mec = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mec.bind(("127.0.0.1", 0))
+    veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    veh.bind(("127.0.0.1", 0))
+    zero = LatencyDirection(fixed_s=0.0, jitter_s=0.0)
+    cfg = EmulatorConfig(run_id="rec", n_vehicles=2, vehicle_port_base=0, mec_port=mec.getsockname()[1], per_override=0.5,
+                         latency=Latency(uplink=zero, downlink=zero), zenoh_listen=(ep,), packet_batch_s=0.02)
+    mission = load_mission(builtin_mission("paper_plant"))
+    em = LinkEmulator(cfg).start()
+    bus = MecBus("rec", connect=[ep])
+    rec = RunRecorder(tmp_path / "run.rrd", mission, "rec_run")
+    try:
+        time.sleep(0.5)  # subscription visible to the emulator's session
+        packer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        n = 400
+        for k in range(n):
+            veh.sendto(packer.heartbeat_encode(2, 3, 0, k, 0).pack(packer), ("127.0.0.1", em.vehicle_ports[1]))
+            if k % 50 == 49:
+                time.sleep(0.005)
+        rows, deadline = [], time.monotonic() + 5.0
+        while len(rows) < n and time.monotonic() < deadline:
+            rows += bus.drain_packets()
+            time.sleep(0.02)
+        final = em.stop()
+        time.sleep(0.2)
+        rows += bus.drain_packets()
+    finally:
+        em.stop()
+        bus.close()
+        mec.close()
+        veh.close()
+    assert len(rows) == final["totals"]["up"]["attempts"] == n and bus.missed_batches == 0 and bus.packet_batches > 1
+    assert [r["msg"] for r in rows] == ["HEARTBEAT"] * n and [r["t_s"] for r in rows] == sorted(r["t_s"] for r in rows)
+    dropped = sum(not r["delivered"] for r in rows)
+    assert dropped == n - final["totals"]["up"]["delivered"] and 100 < dropped < 300
+    for k, r in enumerate(rows):
+        rec.add_packet(r, k // 100, None if r["delivered"] else np.array([10.0, 20.0]))
+        if k % 100 == 99:
+            rec.flush_packets()
+    rec.close()
+    chunks = list(RrdReader(str(tmp_path / "run.rrd")).stream())
+    texts = [t for c in chunks if c.entity_path == "/link/packets" for t in c.to_record_batch().column("TextLog:text").to_pylist()]
+    assert len(texts) == n and sum("DROPPED" in str(t) for t in texts) == dropped
+    drops = sum(c.to_record_batch().num_rows for c in chunks if c.entity_path == "/world/drops")
+    assert drops == dropped  # one point row per dropped datagram

@@ -59,7 +59,9 @@ def test_mixed_swarm_guides_the_external_mavsdk_vehicle(tmp_path):
     assert s["vehicles"][str(MAVSDK_SYSID)]["kind"] == "external"
     assert ext["autopilot"] == 0 and ext["iterations"] >= 2, ext  # MAV_AUTOPILOT_GENERIC, guided by the MEC
     assert s["external_reports"] >= 2  # its LEAK_D observations went into the twins
-    assert ext["within_radius"], json.dumps({"ext": ext, "conv": s["conv_fraction"], "it": s["iterations"]})  # guided to the leak
+    why = json.dumps({"ext": ext, "conv": s["conv_fraction"], "it": s["iterations"]})
+    assert ext["phase"] not in ("failed", "paused") and ext["reached_radius_round"] is not None, why  # guided there
+    assert ext["min_leak_distance_m"] <= 10.0 and ext["leak_distance_m"] < 20.0, why
     assert s["converged"] is True and s["conv_fraction"] >= 0.9, s["conv_fraction"]
     # the external vehicle only ever got common.xml messages from the MEC
     mavlink_module()

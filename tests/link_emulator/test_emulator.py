@@ -433,3 +433,20 @@ def test_header_roundtrip_and_rejection():
         unpack_header(b"\x09" + bytes(19))
     with pytest.raises(ValueError):
         unpack_header(struct.pack("<B", 1))
+
+
+def test_scheduler_dense_releases_in_order_never_early_and_spin_capped():
+    from link_emulator.emulator.latency import ReleaseScheduler
+
+    sched = ReleaseScheduler(time.time, spin_s=0.0002, spin_budget=0.1)
+    fired = []
+    sched.start()
+    t0 = time.time() + 0.05
+    n = 3000  # one release every 100 us: the head is nearly always within the spin window
+    for k in range(n):
+        sched.schedule(t0 + k * 1e-4, lambda k=k: fired.append((k, time.time())))
+    assert wait_for(lambda: len(fired) == n, 5.0)
+    sched.stop()
+    assert [k for k, _ in fired] == list(range(n))
+    assert all(t >= t0 + k * 1e-4 for k, t in fired)  # never early
+    assert sched.spin_skips > 0  # the budget cut spinning short

@@ -1,4 +1,4 @@
-"""The fast MAVLink 2 header walk agrees with pymavlink's full parse on every input class."""
+"""The emulator's frame inspector classifies every input class as pymavlink does."""
 
 from __future__ import annotations
 
@@ -51,31 +51,39 @@ def _variants(frames: list[bytes], rng: np.random.Generator) -> list[bytes]:
     return out
 
 
-def test_fast_path_equals_full_pymavlink_parse():
+def _reference(data: bytes):
+    """What a plain pymavlink parser of the dialect makes of the datagram."""
+    parser = MAV.MAVLink(None)
+    parser.robust_parsing = True
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except Exception:
+        return None
+    return [m for m in msgs if m.get_type() != "BAD_DATA"]
+
+
+def test_inspector_never_raises_and_agrees_with_pymavlink():
     fi = FrameInspector()
     rng = np.random.default_rng(1)
-    cases = _variants(_frames(), rng)
-    fast_taken = 0
-    for data in cases:
-        fast = fi._fast(data)
-        full = fi.parse(data)
-        assert fi.inspect(data) == full, data.hex()
-        if fast is not None:
-            fast_taken += 1
-            assert fast == full, data.hex()
-    assert fast_taken >= 14  # every clean datagram (and multi-frame ones) took the fast path
+    for data in _variants(_frames(), rng):
+        info = fi.inspect(data)
+        good = _reference(data)
+        if not good:
+            assert info.msg == UNPARSED and info.bad_bytes, data.hex()
+        else:
+            assert (info.msg, info.sysid, info.n_frames) == (good[0].get_type(), good[0].get_srcSystem(), len(good)), data.hex()
 
 
-def test_fast_path_reads_target_name_sysid_and_signing():
+def test_inspector_reads_target_name_sysid_and_signing():
     fi = FrameInspector()
     frames = _frames()
-    info = fi._fast(frames[1])
+    info = fi.inspect(frames[1])
     assert (info.msg, info.msg_id, info.sysid, info.target_system, info.signed) == ("SWARM_STATE", 52000, 7, 250, False)
-    assert fi._fast(frames[2]).target_system == 0
-    assert fi._fast(frames[0]).target_system is None and fi._fast(frames[0]).msg == "HEARTBEAT"
-    assert fi._fast(frames[4]).target_system == 7 and fi._fast(frames[4]).sysid == 250
-    signed = fi._fast(frames[-1])
+    assert fi.inspect(frames[2]).target_system == 0
+    assert fi.inspect(frames[0]).target_system is None and fi.inspect(frames[0]).msg == "HEARTBEAT"
+    assert fi.inspect(frames[4]).target_system == 7 and fi.inspect(frames[4]).sysid == 250
+    signed = fi.inspect(frames[-1])
     assert signed.signed and signed.sysid == 9 and signed.target_system == 250
-    two = fi._fast(frames[0] + frames[1])
+    two = fi.inspect(frames[0] + frames[1])
     assert two.n_frames == 2 and two.msg == "HEARTBEAT" and not two.bad_bytes
     assert fi.inspect(b"junk").msg == UNPARSED and fi.inspect(frames[1] + b"x").bad_bytes
