@@ -32,7 +32,8 @@ def single_attempt_ok(per, u) -> np.ndarray:
     ``per`` and ``u`` broadcast against each other.
     """
     p = np.asarray(per, dtype=float)
-    return (u > p) | (p <= 0.0)
+    # PER <= 0 always delivers (even for u == 0): compare with -1 there, one pass over u
+    return u > np.where(p <= 0.0, -1.0, p)
 
 
 def transmit_u(per, u, attempts=1) -> tuple[np.ndarray, np.ndarray]:

@@ -110,6 +110,7 @@ class ExternalAgent:
         self._target_s = 0.0
         self._arrived_s: float | None = None
         self._requested_s = -math.inf  # last time we asked for a mode change
+        self._detour_end_s = -math.inf  # when our last detour ended (the vehicle may still report its mission mode)
         self._detour_last_seq = -1
         self._detour_goal: np.ndarray | None = None
         self._streams_requested = False
@@ -250,7 +251,11 @@ class ExternalAgent:
 
     def _phase_guiding(self, now: float) -> mm.StateReport | None:
         if not self._in("guided"):
-            if now - self._requested_s > self.cfg.override_grace_s:
+            if self._in("mission") and now - self._detour_end_s < 10.0:
+                # our own detour's mission mode, reported late (HEARTBEAT is 1 Hz): not the pilot
+                if now - self._requested_s > self.cfg.command_retry_s:
+                    self._request_role("guided", now)
+            elif now - self._requested_s > self.cfg.override_grace_s:
                 self._pause(now)
             return None
         self._stream_setpoint(now)
@@ -334,7 +339,10 @@ class ExternalAgent:
         # hold at the detour's end (the latest fix may lag the vehicle by a telemetry period)
         self.target_cell = self._detour_goal if self._detour_goal is not None else self._cell()
         self._detour_goal = None
-        self._enter("engage", self.now())
+        now = self.now()
+        self._detour_end_s = now
+        self._enter("engage", now)
+        self._request_role("guided", now)  # at once: our view of the mode may lag the vehicle by a HEARTBEAT
 
     # ------------------------------------------------------------------ helpers
     def _cell(self) -> np.ndarray:

@@ -70,6 +70,7 @@ class Coordinator:
         if external is not None:
             self.guidance.setdefault(EXTERNAL, external)
         self.slots = {}  # external sysid -> twin slot (n, n+1, ... in order of their first report)
+        self.external_track: dict[int, dict] = {}  # evaluator: per external sysid, closest approach
         self.twin = init_twin((), self.n + cfg.external_slots, cfg.tau)
         self.uploader = MissionUploader(endpoint.send, clock.wall_s)
         self.totals = RunTotals()

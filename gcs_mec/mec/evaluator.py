@@ -23,7 +23,7 @@ def external_positions(c) -> dict[int, np.ndarray]:
 
 def _track_external(c, k: int, ext: dict, leak: np.ndarray) -> None:
     """Per external vehicle: the closest it came to the leak and the first round it was within the radius."""
-    track = c.__dict__.setdefault("external_track", {})
+    track = c.external_track
     for s, xy in ext.items():
         d = float(np.hypot(*(xy - leak)))
         t = track.setdefault(s, {"min_leak_distance_m": math.inf, "reached_radius_round": None})
@@ -43,7 +43,7 @@ def external_summary(c) -> dict[str, dict]:
     for s, st in fleet.statuses().items():
         d = float(np.hypot(*(pos[s] - leak))) if s in pos else math.nan
         out[str(s)] = {**st, "leak_distance_m": round(d, 2), "within_radius": bool(d <= c.cfg.radius_m),
-                       **c.__dict__.get("external_track", {}).get(s, {})}
+                       **c.external_track.get(s, {})}
     return out
 
 
