@@ -111,6 +111,7 @@ class ExternalAgent:
         self._arrived_s: float | None = None
         self._requested_s = -math.inf  # last time we asked for a mode change
         self._detour_end_s = -math.inf  # when our last detour ended (the vehicle may still report its mission mode)
+        self._hb_s = -math.inf  # when the last HEARTBEAT (mode) arrived
         self._detour_last_seq = -1
         self._detour_goal: np.ndarray | None = None
         self._streams_requested = False
@@ -125,6 +126,7 @@ class ExternalAgent:
                 return
             self.autopilot, self.mav_type = int(msg.autopilot), int(msg.type)
             self.custom_mode = int(msg.custom_mode)
+            self._hb_s = now
             self.armed = bool(msg.base_mode & g.mav.MAV_MODE_FLAG_SAFETY_ARMED)
             return
         fix = g.fix_from_mavlink(msg, self.origin, now, self.cfg.use_local_ned)
@@ -218,7 +220,7 @@ class ExternalAgent:
         if self.target_cell is None:
             self.target_cell = self._cell()
         self._stream_setpoint(now)
-        if self._in("guided"):
+        if self._in("guided") and self._hb_s > self._detour_end_s:  # a mode seen before a detour's end is stale
             self._enter("guiding", now)
             self._target_s = now
             return
@@ -252,9 +254,7 @@ class ExternalAgent:
     def _phase_guiding(self, now: float) -> mm.StateReport | None:
         if not self._in("guided"):
             if self._in("mission") and now - self._detour_end_s < 10.0:
-                # our own detour's mission mode, reported late (HEARTBEAT is 1 Hz): not the pilot
-                if now - self._requested_s > self.cfg.command_retry_s:
-                    self._request_role("guided", now)
+                pass  # our own detour's mission mode, reported late (HEARTBEAT 1 Hz): not the pilot
             elif now - self._requested_s > self.cfg.override_grace_s:
                 self._pause(now)
             return None
@@ -341,8 +341,7 @@ class ExternalAgent:
         self._detour_goal = None
         now = self.now()
         self._detour_end_s = now
-        self._enter("engage", now)
-        self._request_role("guided", now)  # at once: our view of the mode may lag the vehicle by a HEARTBEAT
+        self._enter("engage", now)  # engage trusts only a HEARTBEAT newer than this (the detour may outrun 1 Hz)
 
     # ------------------------------------------------------------------ helpers
     def _cell(self) -> np.ndarray:
