@@ -117,7 +117,9 @@ def test_dt2_retries_when_the_first_upload_is_lost(mission):
             return seen[key] > 1  # the first frame of every round "is lost"
         return True
 
-    ep, host, agents, coord = _stack(mission, "dt2", 3, accept=drop_first_upload_of_sysid_2)
+    # speedup 2: the MEC closes at 0.5 iteration, retries start at 0.55 -> 25 ms wall for the GBEST to arrive
+    # (vehicles and MEC share one interpreter here: GIL switches alone can take 5-10 ms)
+    ep, host, agents, coord = _stack(mission, "dt2", 3, accept=drop_first_upload_of_sysid_2, speedup=2.0)
     try:
         for k in range(6):
             coord.run_round(k)
