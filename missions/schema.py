@@ -126,7 +126,7 @@ class Planner(_Frozen):
 
 
 class LinkBudget(_Frozen):
-    """Radio link between UAVs and the BS (docs/radio.md): 3GPP TR 38.901 path loss,
+    """Radio link between UAVs and the BS (README "Radio channel and PER map"): 3GPP TR 38.901 path loss,
     obstacle-map LOS, correlated log-normal shadowing, uncoded-modulation PER."""
 
     scenario: Literal["InF-SL", "InF-DL", "InF-SH", "InF-DH", "InF-HH", "UMi-StreetCanyon", "UMa", "RMa"] = "InF-DH"
