@@ -21,6 +21,7 @@ import numpy as np
 
 from .dialect import mavlink_module
 from .vehicle import LinkUrl, SimClock, SimVehicle, UdpLink
+from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for every process
 
 log = logging.getLogger(__name__)
 
@@ -54,18 +55,6 @@ def vehicle_seed_sequences(count: int, seed: int = 0, seed_sequence: np.random.S
         return np.random.SeedSequence(seed, spawn_key=key).spawn(n)[index_base:index_base + count]
     run_ss = seed_sequence if seed_sequence is not None else np.random.SeedSequence(seed)
     return run_ss.spawn(count)
-
-
-def zenoh_config(connect: Sequence[str] = (), listen: Sequence[str] = ()):
-    """Zenoh peer config: explicit endpoints only, multicast scouting off."""
-    import zenoh
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
 
 
 class VehicleHost:
@@ -147,7 +136,7 @@ class VehicleHost:
     def _open_zenoh(self, connect, listen) -> None:
         import zenoh
 
-        self._zenoh = zenoh.open(zenoh_config(connect, listen))
+        self._zenoh = zenoh.open(zenoh_config(listen=listen, connect=connect, mode="peer"))
         for v in self.vehicles:
             self._pubs[v.sysid] = self._zenoh.declare_publisher(f"swarm/{self.run_id}/truth/{v.sysid}")
         log.info("publishing ground truth on swarm/%s/truth/* (connect %s, listen %s)", self.run_id,

@@ -50,3 +50,34 @@ def setup_logging(verbose: bool = False) -> None:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+
+
+def dispatch(prog: str, package: str, subcommands: dict[str, tuple[str, str]], usage: str,
+             argv: list[str], default: str = "run") -> int:
+    """Run ``package.<module>`` for the subcommand in ``argv[0]`` (``default`` when absent).
+
+    ``subcommands`` maps a name to (module, help); each module offers
+    ``add_arguments(parser)`` and ``run(args) -> int``. Usage errors: one line, exit 2.
+    """
+    import importlib
+
+    if argv and argv[0] in ("-h", "--help"):
+        sys.stdout.write(usage + "".join(f"  {k:<14} {v[1]}\n" for k, v in subcommands.items()))
+        return 0
+    name = argv[0] if argv and argv[0] in subcommands else default
+    if argv and argv[0] == name:
+        argv = argv[1:]
+    module_name, help_text = subcommands[name]
+    module = importlib.import_module(f"{package}.{module_name}")
+    full_prog = prog + ("" if name == default else f" {name}")
+    parser = OneLineParser(prog=full_prog, description=help_text)
+    module.add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return int(module.run(args) or 0)
+    except UsageError as exc:
+        sys.stderr.write(f"{full_prog}: error: {exc}\n")
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        sys.stderr.write(f"{full_prog}: interrupted\n")
+        return 130

@@ -13,19 +13,9 @@ import logging
 import threading
 from collections import deque
 from typing import Sequence
+from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for every process
 
 log = logging.getLogger(__name__)
-
-
-def zenoh_config(connect: Sequence[str] = (), listen: Sequence[str] = ()):
-    import zenoh
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
 
 
 class MecBus:
@@ -44,7 +34,7 @@ class MecBus:
         self.missed_batches = 0  # gaps in the batch sequence numbers
         self._next_seq: int | None = None
         self._lock = threading.Lock()
-        self.session = zenoh.open(zenoh_config(connect, listen))
+        self.session = zenoh.open(zenoh_config(listen=listen, connect=connect, mode="peer"))
         self._subs = [
             self.session.declare_subscriber(f"swarm/{run_id}/truth/*", self._on_truth),
             self.session.declare_subscriber(f"swarm/{run_id}/link/packets", self._on_packet),
