@@ -27,6 +27,7 @@ from gcs_mec.mec.endpoint import MavEndpoint, parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.recording.tlog import TlogWriter
 from uav_firmware_sim.signing import FrameGate, SigningConfig
+from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 
 from .adapter import GuidanceConfig
 from .fleet import ExternalFleet
@@ -69,17 +70,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     guidance = _guidance_for(opts)
     run_id = opts.run_id or f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}_serve_{opts.mode}"
     run_dir = Path(opts.log_dir) / run_id
-    run_dir.mkdir(parents=True, exist_ok=True)
-    fh = logging.FileHandler(run_dir / "mec.log")
-    fh.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
-    fh.setLevel(logging.INFO)
-    root = logging.getLogger()
-    root.addHandler(fh)
-    if root.level > logging.INFO or root.level == logging.NOTSET:
-        root.setLevel(logging.INFO)
-        for h in root.handlers:
-            if h is not fh and isinstance(h, logging.StreamHandler) and h.level == logging.NOTSET:
-                h.setLevel(logging.WARNING)
+    fh = attach_run_log(run_dir)
     t_start = time.monotonic()
     summary: dict = {"run_id": run_id, "kind": "serve", "mode": opts.mode, "mission": str(mission.path),
                      "listen": opts.listen, "signing": opts.signing.describe(), "status": "starting"}
@@ -131,8 +122,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         summary["tlogs"] = [str(p) for p in tlog.files()]
         _write_json(run_dir / "summary.json", summary)
         log.info("MEC stopped: %s", summary["status"])
-        root.removeHandler(fh)
-        fh.close()
+        detach_run_log(fh)
     return summary
 
 

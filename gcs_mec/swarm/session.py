@@ -28,6 +28,7 @@ from gcs_mec.mec.endpoint import parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port, free_udp_range
 from uav_firmware_sim.signing import FrameGate, SigningConfig
+from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 
 log = logging.getLogger(__name__)
 
@@ -86,17 +87,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     mode = get_mode(opts.mode)
     run_id = opts.run_id or make_run_id(opts.mode, opts.n_agents, opts.seed)
     run_dir = Path(opts.log_dir) / run_id
-    run_dir.mkdir(parents=True, exist_ok=True)
-    fh = logging.FileHandler(run_dir / "mec.log")
-    fh.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
-    fh.setLevel(logging.INFO)
-    root = logging.getLogger()
-    root.addHandler(fh)
-    if root.level > logging.INFO or root.level == logging.NOTSET:
-        root.setLevel(logging.INFO)
-        for h in root.handlers:
-            if h is not fh and isinstance(h, logging.StreamHandler) and h.level == logging.NOTSET:
-                h.setLevel(logging.WARNING)
+    fh = attach_run_log(run_dir)
     sysids = tuple(range(1, opts.n_agents + 1))
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
@@ -201,8 +192,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         summary["tlogs"] = [str(p) for p in tlog.files()]
         summary["signing_gate"] = gate.summary()
         _write_json(run_dir / "summary.json", summary)
-        root.removeHandler(fh)
-        fh.close()
+        detach_run_log(fh)
     if error is not None:
         try:
             error.summary = summary  # the CLI still writes --json
