@@ -11,36 +11,9 @@ import pytest
 from gcs_mec.__main__ import main
 from missions import OccupancyGrid, builtin_mission
 from missions.mapfile import save_map_yaml
+from mission_helpers import TINY_TOML, tiny_mission
 
-TOML = """
-[mission]
-name = "tiny"
-[map]
-yaml = "maps/tiny.yaml"
-extent_m = [20.0, 15.0]
-[geodetic_origin]
-lat_deg = 50.0
-lon_deg = 8.0
-alt_m = 100.0
-[leak]
-position_m = [15.25, 3.25]
-[base_station]
-position_m = [2.25, 12.25]
-antenna_height_m = 8.0
-[spawn]
-min_m = [1.0, 1.0]
-max_m = [19.0, 14.0]
-"""
-
-
-def tiny_mission(tmp_path, text=TOML):
-    occ = np.zeros((30, 40), bool)
-    occ[10:20, 10:30] = True
-    (tmp_path / "maps").mkdir(exist_ok=True)
-    save_map_yaml(OccupancyGrid(occ, 0.5, (0.0, 0.0)), tmp_path / "maps" / "tiny.yaml")
-    path = tmp_path / "tiny.toml"
-    path.write_text(text)
-    return path
+TOML = TINY_TOML
 
 
 def _break_image(mode):
