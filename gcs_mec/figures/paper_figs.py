@@ -107,7 +107,8 @@ def _grouped_violins(ax, runs, modes: Sequence[str], ns: list[int], column: str)
     ax.set_ylim(lo - 0.09 * (hi - lo), hi)
     for x, c, tot, col in counts:  # converged / all runs under each violin
         ax.text(x, 0.012, f"{c}/{tot}" if tot else "", transform=ax.get_xaxis_transform(), ha="center", va="bottom",
-                fontsize=4.8 if len(counts) > 12 else 5.5, color=col if c else "0.45")
+                fontsize=4.8 if len(counts) > 12 else 5.5, rotation=90 if len(counts) > 12 else 0,
+                color=col if c else "0.45")
     ax.set_xticks(range(len(ns)), [str(n) for n in ns])
     ax.set_xlim(-0.6, len(ns) - 0.4)
     ax.set_xlabel("Swarm size [agents]")
