@@ -4,7 +4,7 @@ import pytest
 from gcs_mec.batch import run_batch, run_trace
 from gcs_mec.batch.engine import ROW_FIELDS
 from missions import load_mission
-from tiny_mission import write_tiny_mission
+from mission_helpers import write_tiny_mission
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from gcs_mec.__main__ import main
-from tiny_mission import write_tiny_mission
+from mission_helpers import write_tiny_mission
 
 
 @pytest.fixture(scope="module")

@@ -14,40 +14,13 @@ import pytest
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
 from gcs_mec.mec.endpoint import MavEndpoint
 from missions import load_mission
-from missions.grid import OccupancyGrid
-from missions.mapfile import save_map_yaml
 from uav_firmware_sim.host import VehicleHost
 from uav_firmware_sim.swarm_agent import SwarmAgent
-
-TOML = """
-[mission]
-name = "agent_test"
-[map]
-yaml = "m.yaml"
-extent_m = [60.0, 60.0]
-[geodetic_origin]
-lat_deg = 49.0
-lon_deg = 7.0
-alt_m = 200.0
-[leak]
-position_m = [30.5, 32.5]
-[base_station]
-position_m = [30.5, 28.5]
-antenna_height_m = 8.0
-[spawn]
-min_m = [5.0, 5.0]
-max_m = [55.0, 55.0]
-"""
-
+from mission_helpers import write_easy_mission
 
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory):
-    d = tmp_path_factory.mktemp("agent_mission")
-    occ = np.zeros((60, 60), bool)
-    occ[22:25, 15:45] = True
-    save_map_yaml(OccupancyGrid(occ, 1.0, (0.0, 0.0)), d / "m.yaml")
-    (d / "m.toml").write_text(TOML)
-    return load_mission(d / "m.toml")
+    return load_mission(write_easy_mission(tmp_path_factory.mktemp("agent_mission")))
 
 
 class _Truth:
