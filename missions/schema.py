@@ -2,7 +2,7 @@
 
 One schema for every package. Unknown keys are errors (``extra="forbid"``); every
 physical value carries its unit in its name. The TOML layout mirrors these classes
-one table per class (see README, "Mission format").
+one table per class (see docs/missions.md, "Mission format").
 """
 
 from __future__ import annotations
@@ -126,7 +126,7 @@ class Planner(_Frozen):
 
 
 class LinkBudget(_Frozen):
-    """Radio link between UAVs and the BS (README "Radio channel and PER map"): 3GPP TR 38.901 path loss,
+    """Radio link between UAVs and the BS (docs/radio.md): 3GPP TR 38.901 path loss,
     obstacle-map LOS, correlated log-normal shadowing, uncoded-modulation PER."""
 
     scenario: Literal["InF-SL", "InF-DL", "InF-SH", "InF-DH", "InF-HH", "UMi-StreetCanyon", "UMa", "RMa"] = "InF-DH"

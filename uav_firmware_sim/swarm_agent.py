@@ -1,7 +1,7 @@
 """SwarmAgent: the VehicleApp that runs the onboard swarm brain once per coordination round.
 
 Round k starts when the MEC's round tick (SYSTEM_TIME from sysid 250) arrives, or locally
-one iteration after the previous start if the tick was lost. Then (README "The SITL stack end to end"):
+one iteration after the previous start if the tick was lost. Then (docs/sitl.md):
 sense (``brain.sensing``) -> ``brain.observe`` -> upload SWARM_STATE (one frame = one UL
 transmission; located agents stop uploading in MEC modes and send the SW_LOCATED beacon)
 [+ SWARM_ASSIST_REQUEST when the last move was a trap with DT available] -> on SWARM_GBEST

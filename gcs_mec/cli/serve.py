@@ -1,7 +1,7 @@
 """``python -m gcs_mec serve``: the MEC alone, a MAVLink endpoint for vehicles it did not start.
 
 Standard autopilots (ArduPilot, PX4, MAVSDK servers, real vehicles through mavlink-router)
-that send to ``--listen`` are guided with common.xml (README "Signing and external vehicles").
+that send to ``--listen`` are guided with common.xml (docs/drop-in.md).
 Runs until Ctrl-C / SIGTERM, then writes ``<log-dir>/<run>/summary.json`` and exits 0
 (2 on bad input, 1 on a run error). Keys: ``--signing-key-file`` or $SWARM_SIGNING_KEY,
 never on the command line.

@@ -41,7 +41,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the summary JSON here")
     parser.add_argument("--listen", default=None, metavar="URL",
                         help="udpin:HOST:PORT: the MEC's endpoint there also admits external (standard MAVLink) "
-                             "vehicles, guided beside the swarm (README, 'Signing and external vehicles')")
+                             "vehicles, guided beside the swarm (docs/drop-in.md)")
     add_signing_arguments(parser)
     parser.add_argument("--per", type=float, default=None, metavar="X",
                         help="constant packet error rate instead of the mission's PER map")

@@ -1,4 +1,4 @@
-"""The MEC's round loop over the network (README "The SITL stack end to end", "Round protocol").
+"""The MEC's round loop over the network (docs/sitl.md, "Round protocol").
 
 Round k (sim time t0 = start + k * iteration_s on the MEC clock):
 1. tick: SYSTEM_TIME (time_boot_ms = MEC sim time) to every live swarm vehicle;
@@ -173,7 +173,7 @@ class Coordinator:
         self._update_counts()
 
     def _update_counts(self) -> None:
-        """UL/DL counters (README "The SITL stack end to end"): MEC-side frames + the emulator's drop records."""
+        """UL/DL counters (docs/sitl.md): MEC-side frames + the emulator's drop records."""
         t = self.totals
         st = self.endpoint.stats
         if self.mode.mec:

@@ -4,7 +4,7 @@ every datagram through the link emulator, counters, and a default blueprint.
 2-D entities live under ``world/`` in *map-screen metres*: ``u = x_m`` (east),
 ``v = north_edge_m - y_m`` (north up on screen, since Rerun's 2-D view has v pointing down).
 Timelines: ``round`` (sequence, the coordination round) and ``sim_time`` (duration,
-seconds of sim time). Entity paths are listed in ``ENTITY_PATHS`` and README "The SITL stack end to end".
+seconds of sim time). Entity paths are listed in ``ENTITY_PATHS`` and docs/sitl.md.
 """
 
 from __future__ import annotations

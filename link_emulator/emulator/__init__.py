@@ -1,7 +1,7 @@
 """The Zenoh link emulator: UDP MAVLink in, Zenoh across, lossy and delayed UDP out.
 
 ``LinkEmulator(config, mission).start()`` runs a vehicle-side edge, a base-station edge
-or both (see ``README "Zenoh link emulator"``); ``stats()`` returns the counters and ``stop()``
+or both (see ``docs/link-emulator.md``); ``stats()`` returns the counters and ``stop()``
 flushes them.
 """
 

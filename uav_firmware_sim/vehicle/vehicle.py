@@ -4,7 +4,7 @@ The vehicle is driven by its host: ``on_readable(link)`` for incoming datagrams 
 ``tick()`` at the host rate (flight, protocol timeouts, app, telemetry). Kinematics run
 in sim time (``clock.now_s()``), telemetry rates in wall time.
 
-App-facing API (see :mod:`.app` and README "Simulated vehicles"): ``sysid``, ``rng``, ``clock``,
+App-facing API (see :mod:`.app` and docs/vehicles.md): ``sysid``, ``rng``, ``clock``,
 ``now_s``, ``mission``, ``params``, ``position_m`` (ENU (2,)), ``position3_m``, ``cell``,
 ``mode``, ``set_mode(name)``, ``armed``, ``arm()``, ``disarm()``, ``takeoff()``, ``land()``,
 ``set_position_target_m(x, y)``, ``upload_mission_local(waypoints_m)``, ``send(msg)``,
