@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from gcs_mec.cli.common import dispatch
+from missions.cli import dispatch
 
 SUBCOMMANDS = {
     "check-mission": ("check_mission", "load and validate a mission file; print a JSON summary"),

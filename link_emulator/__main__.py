@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from gcs_mec.cli.common import dispatch
+from missions.cli import dispatch
 
 SUBCOMMANDS = {
     "per-map": ("per_map", "write a mission's PER map as per.npy and per.png"),

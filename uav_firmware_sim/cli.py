@@ -7,7 +7,7 @@ import logging
 import signal
 import sys
 
-from gcs_mec.cli.common import EXIT_USAGE, OneLineParser, UsageError, load_mission_or_usage, setup_logging
+from missions.cli import EXIT_USAGE, OneLineParser, UsageError, load_mission_or_usage, setup_logging
 
 log = logging.getLogger("uav_firmware_sim.cli")
 

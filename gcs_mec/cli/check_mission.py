@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs_mec.cli.common import load_mission_or_usage
+from missions.cli import load_mission_or_usage
 from missions import Mission
 from missions.connectivity import label_free
 

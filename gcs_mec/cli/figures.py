@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from gcs_mec.cli.common import UsageError, setup_logging
+from missions.cli import UsageError, setup_logging
 from missions import MissionError
 
 FIGURE_NAMES = ("fig3_snapshots", "fig4_moves", "fig5_traffic", "fig6_random_walk", "fig7_delay")

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from gcs_mec.batch.modes import MODES
-from gcs_mec.cli.common import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 
 

@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcs_mec.cli.common import UsageError, csv_list, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, csv_list, load_mission_or_usage, setup_logging
 
 log = logging.getLogger("gcs_mec.cli.sweep")
 

@@ -10,7 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
-from gcs_mec.cli.common import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, setup_logging
 
 log = logging.getLogger("link_emulator.cli.emulate")
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_mec.cli.common import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, setup_logging
 
 log = logging.getLogger("link_emulator.cli.per_map")
 

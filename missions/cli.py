@@ -1,4 +1,8 @@
-"""Shared CLI plumbing: one-line usage errors (exit 2), mission loading, logging set-up."""
+"""CLI plumbing shared by every ``__main__`` of every package: one-line usage errors (exit 2),
+mission loading, logging set-up, checked numeric flags and the subcommand dispatcher.
+
+It lives in ``missions`` (the bottom of the import graph) so that no package reaches up for it.
+"""
 
 from __future__ import annotations
 
@@ -41,6 +45,31 @@ def csv_list(kind, name: str):
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name}: expected comma-separated values, got {text!r}") from None
 
+    return parse
+
+
+def number(kind=float, *, min_value=None, max_value=None, min_inclusive=True, name: str = "value"):
+    """argparse type for a finite number in a range (NaN and inf are always refused).
+
+    ``number(float, min_value=0, min_inclusive=False)`` accepts only positive finite floats; the
+    error names the flag's value and the bound, as one line.
+    """
+    import math
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+        if isinstance(value, float) and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        if min_value is not None and (value < min_value or (not min_inclusive and value == min_value)):
+            raise argparse.ArgumentTypeError(f"must be {'>=' if min_inclusive else '>'} {min_value}, got {text!r}")
+        if max_value is not None and value > max_value:
+            raise argparse.ArgumentTypeError(f"must be <= {max_value}, got {text!r}")
+        return value
+
+    parse.__name__ = name
     return parse
 
 
