@@ -9,8 +9,8 @@ transmission; located agents stop uploading in MEC modes and send the SW_LOCATED
 ``brain.step.onboard_transition`` (B = () shapes) -> fly the new cell in GUIDED, or the
 detour in AUTO (the MEC uploads it and sends MISSION_START). dt2/rw2: the upload is
 retried (flag RETRY) while no SWARM_GBEST came, up to n-2 times. p2p: SWARM_STATE goes to
-every peer; the gbest is the best of what was heard (``twin_update``/``select_gbest`` on
-a local twin, exactly the batch engine's p2p rule), decided when all peers were heard.
+every peer; the gbest is the best of what was heard (
+``brain.modes.peer_gbest``, the batch engine's p2p rule), decided when all peers were heard.
 
 Configuration (the host's ``--brain`` factory gets only the vehicle): environment
 ``SWARM_DT_MODE`` (dt1|dt2|p2p|rw1|rw2), ``SWARM_DT_AGENTS`` (n), ``SWARM_DT_SYSID_BASE``.
@@ -25,10 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs_mec.batch.modes import attempts_per_exchange, get_mode
-from gcs_mec.twin import init_twin, select_gbest, twin_update
-
 from .brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
+from .brain.modes import attempts_per_exchange, get_mode, peer_gbest
 from .brain.sensing import measure_distance_m
 from .dialect import mavlink_module
 
@@ -88,7 +86,6 @@ class SwarmAgent:
         self.await_detour = False
         self.detour_cells = None
         self.pending_detour = None
-        self.peer_twin = init_twin((), self.n, 0) if not self.mode.mec else None
         self.heard: dict[int, dict] = {}  # p2p: round -> {sysid: (cell, d)}
         self.started = False
         self.last_flags = 0
@@ -209,17 +206,18 @@ class SwarmAgent:
         heard = self.heard.pop(self.round, {})
         for r in [r for r in self.heard if r < self.round]:
             del self.heard[r]
-        ok = np.zeros(self.n, dtype=bool)
+        me = vehicle.sysid - self.sysid_base
+        heard_m = np.zeros((self.n, self.n), dtype=bool)
         pos = np.zeros((self.n, 2), dtype=np.int64)
         d = np.full(self.n, np.inf)
-        me = vehicle.sysid - self.sysid_base
         for j, (cell, dist) in list(heard.items()) + [(me, (self.state.pos, float(self.state.d)))]:
             if 0 <= j < self.n:
-                ok[j], pos[j], d[j] = True, cell, dist
-        self.peer_twin = twin_update(self.peer_twin, ok, pos, d, max(self.round, 0), 0)
-        cell, gd, has = select_gbest(self.peer_twin)
-        self.got = bool(has)
-        self.gbest, self.gbest_d = np.asarray(cell), float(gd)
+                heard_m[me, j], pos[j], d[j] = True, cell, dist
+        s = self.state
+        gb, gd = peer_gbest(heard_m, pos, d, np.broadcast_to(s.gbest, (self.n, 2)), np.broadcast_to(s.gbest_d, self.n),
+                            np.broadcast_to(s.has_gbest, self.n))
+        self.got = True
+        self.gbest, self.gbest_d = gb[me], float(gd[me])
         self._decide(vehicle)
 
     # ------------------------------------------------------------------ VehicleApp

@@ -23,42 +23,9 @@ import numpy as np
 
 from gcs_mec.twin import select_gbest, twin_update
 from link_emulator.delivery import per_at, single_attempt_ok, transmit
+from uav_firmware_sim.brain.modes import MODES, Mode, attempts_per_exchange, get_mode, peer_gbest
 
-
-@dataclass(frozen=True)
-class Mode:
-    name: str
-    index: int  # seed spawn_key component
-    mec: bool  # agent twins on the MEC (gbest selection)
-    obstacle_twin: bool  # DT detour assistance
-    retries: bool  # dt2 / rw2 retry semantics
-
-
-MODES: dict[str, Mode] = {
-    m.name: m
-    for m in (
-        Mode("dt1", 0, True, True, False),
-        Mode("dt2", 1, True, True, True),
-        Mode("p2p", 2, False, False, False),
-        Mode("rw1", 3, True, False, False),
-        Mode("rw2", 4, True, False, True),
-    )
-}
-
-
-def get_mode(name: str) -> Mode:
-    try:
-        return MODES[name]
-    except KeyError:
-        raise ValueError(f"unknown mode {name!r} (choose from {', '.join(MODES)})") from None
-
-
-def attempts_per_exchange(mode: Mode, n_agents: int, retries_cfg) -> int:
-    """Attempts per direction per round: 1, or 1 + retries (n-2 by default) in dt2/rw2."""
-    if not mode.retries:
-        return 1
-    extra = n_agents - 2 if retries_cfg == "n-2" else int(retries_cfg)
-    return 1 + max(int(extra), 0)
+__all__ = ["MODES", "Mode", "RoundResult", "attempts_per_exchange", "get_mode", "mec_round", "p2p_round"]
 
 
 @dataclass(frozen=True)
@@ -121,25 +88,7 @@ def p2p_round(agents, per_ul, per_dl, rng):
     r_ok = single_attempt_ok(recv_per[..., :, None], u[..., 1, :, :])
     heard = r_ok
     heard &= s_ok  # (R, j, i); the diagonal is False through s_ok
-    # best peer heard = first heard sender in order of increasing reading (stable: ties -> lower index)
-    perm = np.argsort(d, axis=-1, kind="stable")  # (R, N) senders by reading
-    rank = np.empty(perm.shape, dtype=np.int16 if n < 32767 else np.int64)
-    np.put_along_axis(rank, perm, np.arange(n, dtype=rank.dtype)[None, :] if rank.ndim > 1 else np.arange(n, dtype=rank.dtype), axis=-1)
-    first = np.where(heard, rank[..., None, :], n).min(axis=-1)  # (R, j) best rank heard, n = none
-    any_heard = first < n
-    k = np.take_along_axis(perm, np.minimum(first, n - 1).astype(np.int64), axis=-1)  # sender index
-    kd = np.where(any_heard, np.take_along_axis(d, k, axis=-1), np.inf)
-    kp = np.take_along_axis(pos, k[..., None], axis=-2)  # (R, N, 2)
-    # own reading and own memory
-    best_d, best_p = agents.gbest_d, agents.gbest
-    has = agents.has_gbest
-    best_d = np.where(has, best_d, np.inf)
-    own_better = d < best_d
-    best_d = np.where(own_better, d, best_d)
-    best_p = np.where(own_better[..., None], pos, best_p)
-    peer_better = kd < best_d
-    best_d = np.where(peer_better, kd, best_d)
-    best_p = np.where(peer_better[..., None], kp, best_p)
+    best_p, best_d = peer_gbest(heard, pos, d, agents.gbest, agents.gbest_d, agents.has_gbest)
     pairs = np.full(batch, n * (n - 1), dtype=np.int64)
     res = RoundResult(
         got_gbest=np.ones(d.shape, dtype=bool),

@@ -15,7 +15,7 @@ import threading
 import time
 from pathlib import Path
 
-from gcs_mec.batch.modes import MODES
+from uav_firmware_sim.brain.modes import MODES
 from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 
@@ -50,7 +50,7 @@ def run(args) -> int:
         raise UsageError(str(exc)) from None
     from gcs_mec.external.adapter import GuidanceConfig
     from gcs_mec.external.server import ServeOptions, serve
-    from gcs_mec.batch.modes import get_mode
+    from uav_firmware_sim.brain.modes import get_mode
 
     guidance = GuidanceConfig(obstacle_twin=get_mode(args.mode).obstacle_twin,
                               altitude_m=args.altitude or mission.config.motion.altitude_m,

@@ -16,7 +16,7 @@ import threading
 import time
 from pathlib import Path
 
-from gcs_mec.batch.modes import MODES
+from uav_firmware_sim.brain.modes import MODES
 from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from gcs_mec.mec.endpoint import parse_udp_url
 from missions import builtin_mission

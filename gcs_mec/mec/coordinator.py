@@ -29,7 +29,7 @@ from typing import Callable
 
 import numpy as np
 
-from gcs_mec.batch.modes import get_mode
+from uav_firmware_sim.brain.modes import get_mode
 from gcs_mec.twin import init_twin, multilaterate, select_gbest, twin_update
 from gcs_mec.twin.agent_twins import synced
 from missions import geodesy

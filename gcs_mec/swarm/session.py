@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_mec.batch.modes import get_mode
+from uav_firmware_sim.brain.modes import get_mode
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
 from gcs_mec.mec.evaluator import external_summary
 from gcs_mec.mec.endpoint import MavEndpoint
