@@ -40,7 +40,7 @@ def run_dt1_loop(mission, n_agents: int, runs: int, seed: int, tau: int = 0, pla
     for run in range(runs):
         t0 = time.perf_counter()
         rng = run_generator(seed, get_mode("dt1").index, n_agents, tau, run)
-        agents = [init_agents(p, slots) for p in spawn(mission, n_agents, rng)]
+        agents = [init_agents(p, slots) for p in spawn(mission, n_agents, seed, [run])[0]]
         twin = init_twin((), n_agents, tau)
         ul_tx = dl_tx = moves = 0
         converged = False

@@ -36,6 +36,26 @@ def single_attempt_ok(per, u) -> np.ndarray:
     return u > np.where(p <= 0.0, -1.0, p)
 
 
+def first_success_try(per, u) -> np.ndarray:
+    """The try (1, 2, ..., inf) at which an exchange with per-try PER ``per`` first succeeds,
+    from one uniform ``u`` in (0, 1): P(k) = per^(k-1) (1 - per), k = floor(log u / log per) + 1.
+    ``k == 1`` iff ``u > per`` (:func:`single_attempt_ok`)."""
+    p = np.asarray(per, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.floor(np.log(u) / np.log(p)) + 1.0
+    k = np.where(p <= 0.0, 1.0, np.where(p >= 1.0, np.inf, k))
+    return np.where(np.isnan(k), 1.0, k)
+
+
+def attempt_delivered(per: float, u: float, attempt: int) -> bool:
+    """Fate of try ``attempt`` (0-based) of an exchange whose uniform is ``u``: delivered iff it
+    is the first successful try. The link emulator decides each datagram of a keyed exchange
+    this way, so its datagrams reproduce :func:`transmit` of the batch engine exactly."""
+    if attempt == 0:
+        return bool(single_attempt_ok(per, u))
+    return bool(first_success_try(per, u) == attempt + 1)
+
+
 def transmit_u(per, u, attempts=1) -> tuple[np.ndarray, np.ndarray]:
     """:func:`transmit` from pre-drawn uniforms ``u`` (one per sender, shape of the broadcast
     of ``per`` and ``attempts``)."""
@@ -50,11 +70,7 @@ def transmit_u(per, u, attempts=1) -> tuple[np.ndarray, np.ndarray]:
         tries = np.broadcast_to(a, ok.shape).copy()
         return ok, tries
     p, a = np.broadcast_arrays(p, a)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # First success at try k with P = per^(k-1) (1 - per): k = floor(log u / log per) + 1.
-        k = np.floor(np.log(u) / np.log(p)) + 1.0
-    k = np.where(p <= 0.0, 1.0, np.where(p >= 1.0, np.inf, k))
-    k = np.where(np.isnan(k), 1.0, k)
+    k = first_success_try(p, u)
     ok = k <= a
     tries = np.where(ok, k, a).astype(np.int64)
     return ok, tries

@@ -2,10 +2,14 @@
 
 Also publishes each vehicle's ground truth on Zenoh ``swarm/<run>/truth/<sysid>`` as JSON
 ``{"sysid", "x_m", "y_m", "z_m", "t_s"}`` (sim seconds) when Zenoh endpoints are given.
-Seeding: ``run_ss = SeedSequence(seed)`` (or injected); vehicle i gets
-``Generator(PCG64(run_ss.spawn(count)[i]))``, or with a spawn key (mode_index, n, tau, run)
-``SeedSequence(seed, spawn_key=key).spawn(n)[index_base + i]`` (ARCHITECTURE.md, "Determinism"); its spawn point and LEAK_D noise come from
-two children of that sequence, so ``vehicle.rng`` stays untouched for the brain.
+Seeding: the spawn cells are ``missions.draws.spawn_agents`` (the batch engine's spawn: n
+distinct free cells of run ``run`` of the spawn key (mode_index, n, tau, run), or of run 0
+with n = count without one), vehicle i being agent ``index_base + i``; ``vehicle.draw_key``
+= (seed, run, agent) keys the swarm brain's counter-based draws (docs/study.md,
+"Determinism"). ``vehicle.rng`` (other apps) is ``Generator(PCG64(run_ss.spawn(count)[i]))``
+with ``run_ss = SeedSequence(seed)`` (or injected), or with a spawn key
+``SeedSequence(seed, spawn_key=key).spawn(n)[index_base + i]``; LEAK_D noise comes from a
+child of that sequence, so ``vehicle.rng`` stays untouched for the brain.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from missions.draws import spawn_agents
+
 from .dialect import mavlink_module
 from .vehicle import LinkUrl, SimClock, SimVehicle, UdpLink
 from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for every process
@@ -28,16 +34,10 @@ log = logging.getLogger(__name__)
 AppFactory = Callable[[SimVehicle], Any]
 
 
-def spawn_point_m(mission, rng: np.random.Generator, tries: int = 4096) -> np.ndarray:
-    """A uniformly drawn free cell centre inside the mission's spawn box (local metres)."""
-    lo = np.asarray(mission.config.spawn.min_m, float)
-    hi = np.asarray(mission.config.spawn.max_m, float)
-    pts = rng.uniform(lo, hi, size=(tries, 2))
-    cells = mission.grid.cell_of(pts)
-    free = np.flatnonzero(mission.grid.is_free(cells))
-    if free.size == 0:
-        raise ValueError("no free cell found in the spawn box")
-    return mission.grid.center_m(cells[free[0]])
+def spawn_points_m(mission, n_agents: int, seed: int, run: int = 0) -> np.ndarray:
+    """Cell centres (n, 2) of the run's n distinct spawn cells (local metres): the batch
+    engine's draw (``missions.draws.spawn_agents``)."""
+    return mission.grid.center_m(spawn_agents(mission.spawn_cells, n_agents, seed, [run])[0])
 
 
 def vehicle_seed_sequences(count: int, seed: int = 0, seed_sequence: np.random.SeedSequence | None = None,
@@ -85,16 +85,18 @@ class VehicleHost:
         self.gates: list[Any] = []
         mod = mavlink_module()
         children = vehicle_seed_sequences(count, seed, seed_sequence, spawn_key, spawn_index_base)
+        run = int(spawn_key[3]) if spawn_key is not None else 0
+        first = int(spawn_index_base) if spawn_key is not None else 0
+        if start_positions_m is None:
+            n_key = int(spawn_key[1]) if spawn_key is not None else count
+            start_positions_m = spawn_points_m(mission, n_key, seed, run)[first:first + count]
         base_url = LinkUrl.parse(connect) if connect else None
         self.vehicles: list[SimVehicle] = []
         try:
             for i in range(count):
                 sysid = sysid_base + i
-                spawn_ss, sensor_ss = children[i].spawn(2)
-                if start_positions_m is not None:
-                    start = np.asarray(start_positions_m, float)[i]
-                else:
-                    start = spawn_point_m(mission, np.random.Generator(np.random.PCG64(spawn_ss)))
+                _, sensor_ss = children[i].spawn(2)
+                start = np.asarray(start_positions_m, float)[i]
                 gate = self._gate(sysid)
                 links: dict[str, UdpLink] = {}
                 if base_url is not None:
@@ -106,6 +108,7 @@ class VehicleHost:
                 v = SimVehicle(sysid, mission, self.clock, np.random.Generator(np.random.PCG64(children[i])), links,
                                start_m=start, sensor_rng=np.random.Generator(np.random.PCG64(sensor_ss)), gate=gate)
                 v.leak_broadcast = bool(leak_broadcast)
+                v.draw_key = (int(seed), run, first + i)  # the brain's keyed draws (agent = index in the run)
                 if app_factory is not None:
                     v.app = app_factory(v)
                 for link in links.values():

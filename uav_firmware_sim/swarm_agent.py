@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from missions.draws import KeyedDraws
+
 from .brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
 from .brain.modes import attempts_per_exchange, get_mode, peer_gbest
 from .brain.sensing import measure_distance_m
@@ -70,7 +72,8 @@ class SwarmAgent:
         self.iteration_s = float(mission.config.motion.iteration_s)
         self.noise_m = float(mission.config.sensor.distance_noise_m)
         self.max_retries = attempts_per_exchange(self.mode, self.n, mission.config.twin.retries_dt2) - 1
-        self.rng = vehicle.rng
+        seed, run, agent = getattr(vehicle, "draw_key", (0, 0, vehicle.sysid - self.sysid_base))
+        self.draws = KeyedDraws(int(seed), np.int64(run), np.int64(agent))  # the batch engine's numbers
         self.state = init_agents(self.grid.cell_of(vehicle.position_m), self.params.detour_slots)
         self.round = -1
         self.round_t0 = math.nan
@@ -134,7 +137,8 @@ class SwarmAgent:
         self._count(vehicle, "rounds")
         self.got = False
         self.retries = 0
-        d = measure_distance_m(self.state.pos, self.mission.leak_cell, self.grid.resolution_m, self.noise_m, self.rng)
+        d = measure_distance_m(self.state.pos, self.mission.leak_cell, self.grid.resolution_m, self.noise_m,
+                               self.draws.at(k))
         self.state = observe(self.state, d, self.params)
         self.decided = False
         self.await_detour = False
@@ -179,7 +183,7 @@ class SwarmAgent:
                             detour=det, detour_len=dlen, may_request_assist=self.mode.obstacle_twin,
                             stationary_on_failure=self.mode.retries)
         before = self.state.pos.copy()
-        self.state, out = onboard_transition(self.state, inputs, self.rng, self.params)
+        self.state, out = onboard_transition(self.state, inputs, self.draws.at(max(self.round, 0)), self.params)
         self._count(vehicle, "moves", int(bool(out.moved)))
         self.last_flags = ((mav.SWARM_STATE_FLAG_TRAPPED if bool(out.trap) else 0)
                            | (mav.SWARM_STATE_FLAG_RANDOM_WALK if bool(out.random_walk) else 0)

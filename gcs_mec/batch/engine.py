@@ -4,8 +4,10 @@ Per iteration: sense -> observe -> mode round (UL, twin, gbest, DL) -> detours f
 assistance requests that got through -> onboard transition. A run stops at the first
 iteration where the share of agents within ``convergence.radius_m`` of the leak (true
 positions) reaches ``convergence.threshold``, or at ``max_iterations``; finished runs are
-dropped from the arrays. Every run draws only from its own Generator (see ``rng.py``),
-so rows do not depend on batching or on the number of worker processes.
+dropped from the arrays. Every random number is a counter-based draw keyed by (seed, run,
+agent, iteration, purpose, attempt) (``missions.draws``, docs/study.md "Determinism"), the
+same numbers the SITL vehicles and the link emulator draw, so rows do not depend on
+batching or on the number of worker processes. ``per`` replaces the PER maps by a constant.
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ from functools import lru_cache
 import numpy as np
 
 from gcs_mec.batch.modes import attempts_per_exchange, get_mode, mec_round, p2p_round
-from gcs_mec.batch.rng import RunRngs, run_generator
 from gcs_mec.twin import init_twin, multilaterate
 from link_emulator.per_map import per_map
+from missions.draws import KeyedDraws, spawn_agents
 from missions.loader import spawn_cells
 from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
 from uav_firmware_sim.brain.sensing import measure_distance_m, true_distance_m
@@ -45,18 +47,27 @@ def _spawn_cells(mission) -> np.ndarray:
     return spawn_cells(mission.grid, mission.config.spawn.min_m, mission.config.spawn.max_m)
 
 
-def spawn(mission, n_agents: int, rng: np.random.Generator) -> np.ndarray:
-    """N distinct free cells drawn uniformly in the spawn box."""
-    cells = _spawn_cells(mission)
-    if len(cells) < n_agents:
-        raise ValueError(f"spawn box has {len(cells)} free cells, fewer than {n_agents} agents")
-    return cells[rng.choice(len(cells), size=n_agents, replace=False)]
+def spawn(mission, n_agents: int, seed: int, runs) -> np.ndarray:
+    """(R, n) distinct free cells per run, drawn uniformly in the spawn box (the SITL hosts
+    call the same ``missions.draws.spawn_agents``)."""
+    return spawn_agents(_spawn_cells(mission), n_agents, seed, runs)
+
+
+def per_maps(mission, per: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(UL, DL) PER maps, or constant maps of ``per`` (``sweep --per``, the SITL's ``--per``)."""
+    if per is None:
+        return per_map(mission, "ul"), per_map(mission, "dl")
+    if not 0.0 <= float(per) <= 1.0:
+        raise ValueError(f"per must be in [0, 1], got {per}")
+    const = np.full(mission.grid.shape, float(per))
+    return const, const
 
 
 class _Sim:
     """Arrays of the active runs of one (mode, n_agents, tau) configuration."""
 
-    def __init__(self, mission, mode_name: str, n_agents: int, tau: int, runs, seed: int, planner=None):
+    def __init__(self, mission, mode_name: str, n_agents: int, tau: int, runs, seed: int, planner=None,
+                 per: float | None = None):
         self.mission = mission
         self.mode = get_mode(mode_name)
         self.n = int(n_agents)
@@ -71,12 +82,13 @@ class _Sim:
         self.threshold = cfg.convergence.threshold
         self.max_it = cfg.convergence.max_iterations
         self.attempts = attempts_per_exchange(self.mode, self.n, cfg.twin.retries_dt2)
-        self.per_ul = per_map(mission, "ul")
-        self.per_dl = per_map(mission, "dl")
+        self.per_ul, self.per_dl = per_maps(mission, per)
         self.planner = planner if planner is not None or not self.mode.obstacle_twin else _planner_for(mission)
         self.runs = np.asarray(list(runs), dtype=np.int64)
-        self.rr = RunRngs([run_generator(seed, self.mode.index, self.n, self.tau, r) for r in self.runs])
-        pos = np.stack([spawn(mission, self.n, g) for g in self.rr.gens]) if len(self.runs) else np.zeros((0, self.n, 2), np.int64)
+        self.rr = KeyedDraws(int(seed), self.runs[:, None], np.arange(self.n))
+        link = {"ul": 1, "dl": 1} if self.mode.mec else {"peer_ul": self.n, "peer_dl": self.n}
+        self.draw_counts = {"sensor": 1, "pso": 6, "walk": 2 * self.params.rw_candidates, **link}
+        pos = spawn(mission, self.n, seed, self.runs)
         self.agents = init_agents(pos, self.params.detour_slots)
         self.twin = init_twin((len(self.runs),), self.n, self.tau)
         z = lambda: np.zeros(len(self.runs), dtype=np.int64)  # noqa: E731
@@ -86,12 +98,13 @@ class _Sim:
     def step(self):
         """One iteration for every active run; returns the converged share per run."""
         a = self.agents
-        d = measure_distance_m(a.pos, self.leak_cell, self.res, self.noise, self.rr)
+        rr = self.rr.at(self.t).prefetch(self.draw_counts)  # one Philox pass per iteration
+        d = measure_distance_m(a.pos, self.leak_cell, self.res, self.noise, rr)
         a = observe(a, d, self.params)
         if self.mode.mec:
-            self.twin, rnd = mec_round(self.mode, self.twin, a, self.per_ul, self.per_dl, self.rr, self.t, self.tau, self.attempts)
+            self.twin, rnd = mec_round(self.mode, self.twin, a, self.per_ul, self.per_dl, rr, self.t, self.tau, self.attempts)
         else:
-            rnd = p2p_round(a, self.per_ul, self.per_dl, self.rr)
+            rnd = p2p_round(a, self.per_ul, self.per_dl, rr)
         det, dlen = None, None
         if rnd.assist_rx.any():
             det = np.zeros(a.detour.shape, dtype=np.int64)
@@ -107,7 +120,7 @@ class _Sim:
             got_gbest=rnd.got_gbest, gbest=rnd.gbest, gbest_d=rnd.gbest_d, detour=det, detour_len=dlen,
             may_request_assist=self.mode.obstacle_twin, stationary_on_failure=self.mode.retries,
         )
-        a, out = onboard_transition(a, inputs, self.rr, self.params)
+        a, out = onboard_transition(a, inputs, rr, self.params)
         self.agents = a
         self.ul_tx += rnd.ul_tx
         self.dl_tx += rnd.dl_tx
@@ -141,10 +154,12 @@ class _Sim:
             setattr(self, k, getattr(self, k)[mask])
 
 
-def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, planner=None) -> list[dict]:
-    """Simulate ``runs`` (run indices) of one configuration; one result dict per run, in run order."""
+def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, planner=None,
+              per: float | None = None) -> list[dict]:
+    """Simulate ``runs`` (run indices) of one configuration; one result dict per run, in run order.
+    ``per``: a constant packet error rate instead of the mission's PER maps."""
     t0 = time.perf_counter()
-    sim = _Sim(mission, mode, n_agents, tau, runs, seed, planner)
+    sim = _Sim(mission, mode, n_agents, tau, runs, seed, planner, per)
     rows: dict[int, dict] = {}
     iters = 0
 
@@ -178,10 +193,11 @@ def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, plan
     return out
 
 
-def run_trace(mission, mode: str, n_agents: int, seed: int, run: int = 0, tau: int = 0, until_threshold: bool = True) -> dict:
+def run_trace(mission, mode: str, n_agents: int, seed: int, run: int = 0, tau: int = 0, until_threshold: bool = True,
+              per: float | None = None) -> dict:
     """Per-iteration arrays of one run: positions (T+1, N, 2) cells (row 0 = spawn), gbest (T+1, 2)
     (the MEC's best-so-far, or the best agent's gbest in p2p), converged share (T+1,)."""
-    sim = _Sim(mission, mode, n_agents, tau, [run], seed)
+    sim = _Sim(mission, mode, n_agents, tau, [run], seed, per=per)
     pos, gb, share = [sim.agents.pos[0].copy()], [sim.agents.pos[0][0].copy()], [float(sim.conv_share()[0])]
     while sim.t < sim.max_it:
         s = float(sim.step()[0])
@@ -201,4 +217,4 @@ def run_trace(mission, mode: str, n_agents: int, seed: int, run: int = 0, tau: i
     }
 
 
-__all__ = ["ROW_FIELDS", "run_batch", "run_trace", "spawn"]
+__all__ = ["ROW_FIELDS", "per_maps", "run_batch", "run_trace", "spawn"]

@@ -23,6 +23,7 @@ import numpy as np
 
 from gcs_mec.twin import select_gbest, twin_update
 from link_emulator.delivery import per_at, single_attempt_ok, transmit
+from missions.draws import for_purpose
 from uav_firmware_sim.brain.modes import MODES, Mode, attempts_per_exchange, get_mode, peer_gbest
 
 __all__ = ["MODES", "Mode", "RoundResult", "attempts_per_exchange", "get_mode", "mec_round", "p2p_round"]
@@ -44,11 +45,11 @@ def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attemp
     """dt1/dt2/rw1/rw2 round over (R, N) agents. Returns ``(twin, RoundResult)``."""
     uploading = ~agents.located
     a = np.where(uploading, attempts, 0)
-    ul_ok, ul_tries = transmit(per_at(per_ul, agents.pos), rng, a)
+    ul_ok, ul_tries = transmit(per_at(per_ul, agents.pos), for_purpose(rng, "ul"), a)
     twin = twin_update(twin, ul_ok, agents.pos, agents.d, t, tau)
     gbest, gd, has = select_gbest(twin)
     dl_a = np.where(ul_ok & has[..., None], attempts, 0)
-    dl_ok, dl_tries = transmit(per_at(per_dl, agents.pos), rng, dl_a)
+    dl_ok, dl_tries = transmit(per_at(per_dl, agents.pos), for_purpose(rng, "dl"), dl_a)
     n = agents.pos.shape[-2]
     res = RoundResult(
         got_gbest=dl_ok,
@@ -70,8 +71,9 @@ def p2p_round(agents, per_ul, per_dl, rng):
     sender's PER, one DL try at the receiver's PER), so the tries are exactly n(n-1) per
     direction and only the successes are random: one uniform per pair and leg, u > PER
     (:func:`link_emulator.delivery.single_attempt_ok`, the one-attempt case of ``transmit``).
-    The draws per run are the sender legs (n, n) then the receiver legs (n, n), as two
-    ``transmit`` calls on (R, n, n) would draw them.
+    Keyed draws (missions.draws): the sender leg of pair (j, i) is uniform j of sender i's
+    "peer_ul" key, the receiver leg uniform i of receiver j's "peer_dl" key (a plain Generator
+    draws the sender legs (n, n) then the receiver legs (n, n)).
     """
     pos, d = agents.pos, agents.d
     n = pos.shape[-2]
@@ -82,10 +84,11 @@ def p2p_round(agents, per_ul, per_dl, rng):
     for p in (send_per, recv_per):
         if p.size and not (float(p.min()) >= 0.0 and float(p.max()) <= 1.0):
             raise ValueError("per must be in [0, 1]")
-    u = rng.random(size=batch + (2, n, n))
-    s_ok = single_attempt_ok(send_per[..., None, :], u[..., 0, :, :])
+    u_send = np.swapaxes(for_purpose(rng, "peer_ul").random(size=batch + (n, n)), -1, -2)  # [j, i] of sender i
+    u_recv = for_purpose(rng, "peer_dl").random(size=batch + (n, n))  # [j, i] of receiver j
+    s_ok = single_attempt_ok(send_per[..., None, :], u_send)
     s_ok &= off
-    r_ok = single_attempt_ok(recv_per[..., :, None], u[..., 1, :, :])
+    r_ok = single_attempt_ok(recv_per[..., :, None], u_recv)
     heard = r_ok
     heard &= s_ok  # (R, j, i); the diagonal is False through s_ok
     best_p, best_d = peer_gbest(heard, pos, d, agents.gbest, agents.gbest_d, agents.has_gbest)

@@ -31,6 +31,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mission", default=str(builtin_mission("paper_plant")), metavar="FILE",
                         help="mission TOML (default missions/paper_plant.toml)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    parser.add_argument("--run", type=int, default=0, metavar="R",
+                        help="Monte Carlo run index: spawn and random numbers of sweep row R (default 0)")
     parser.add_argument("--speedup", type=float, default=None,
                         help=f"sim time / wall time (default: what the link emulator sustains, at most {DEFAULT_SPEEDUP:g}; "
                              "10 for --swarm 20, 3 for --swarm 100)")
@@ -73,6 +75,8 @@ def _check(args) -> None:
         raise UsageError(f"--speedup must be in (0, 1e4), got {args.speedup:g}")
     if args.max_iterations is not None and args.max_iterations < 1:
         raise UsageError("--max-iterations must be >= 1")
+    if args.seed < 0 or args.run < 0:
+        raise UsageError("--seed and --run must be >= 0")
     if args.tau < 0 or args.tau > 50:
         raise UsageError("--tau must be 0..50")
     if args.per is not None and not 0.0 <= args.per <= 1.0:
@@ -158,7 +162,8 @@ def run(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     status = StatusLine()
-    opts = SessionOptions(mission=mission, mode=args.mode, n_agents=args.swarm, seed=args.seed, speedup=args.speedup,
+    opts = SessionOptions(mission=mission, mode=args.mode, n_agents=args.swarm, seed=args.seed, run=args.run,
+                          speedup=args.speedup,
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
                           rerun=not args.no_rerun, listen=args.listen, signing=signing)

@@ -34,6 +34,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--taus", type=csv_list(int, "--taus"), default=[0],
                         help="DT sync delays in iterations, applied to every mode given (default 0)")
     parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    parser.add_argument("--per", type=float, default=None, metavar="X",
+                        help="constant packet error rate instead of the mission's PER map (as the SITL's --per)")
     parser.add_argument("--out", required=True, help="output folder (runs.csv, sweep.json)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
     parser.add_argument("--chunk", type=int, default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
@@ -65,6 +67,8 @@ def _validate(args, modes_known) -> None:
         raise UsageError(f"--chunk: must be at least 1, got {args.chunk}")
     if args.seed < 0:
         raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+    if args.per is not None and not 0.0 <= args.per <= 1.0:
+        raise UsageError(f"--per: must be in [0, 1], got {args.per:g}")
 
 
 def _key(row) -> tuple:
@@ -140,10 +144,11 @@ def run(args) -> int:
     except OSError as exc:
         raise UsageError(f"--out: cannot create {out} ({exc.strerror})") from None
     csv_path = out / "runs.csv"
+    _check_same_per(out / "sweep.json", args.per)
     done = _done_keys(csv_path, ROW_FIELDS)
     meta = {
         "mission": str(mission.path), "modes": args.modes, "sizes": args.sizes, "runs": args.runs,
-        "taus": args.taus, "seed": args.seed, "workers": args.workers, "chunk": args.chunk,
+        "taus": args.taus, "seed": args.seed, "per": args.per, "workers": args.workers, "chunk": args.chunk,
         "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -169,7 +174,7 @@ def run(args) -> int:
             bar.update(len(rows))
 
         try:
-            for rows in run_parallel(mpath, tasks, args.seed, args.workers):
+            for rows in run_parallel(mpath, tasks, args.seed, args.workers, per=args.per):
                 emit(rows)
         finally:
             fh.flush()
@@ -179,6 +184,16 @@ def run(args) -> int:
     sys.stderr.write(f"sweep: {finished} runs in {wall:.1f} s ({finished / max(wall, 1e-9):.1f} runs/s), "
                      f"{len(done)} already in {csv_path}\n")
     return 0
+
+
+def _check_same_per(meta_path: Path, per) -> None:
+    """Rows of one folder share one PER setting (the resume key has no PER column)."""
+    try:
+        old = json.loads(meta_path.read_text()).get("per")
+    except (OSError, ValueError, AttributeError):
+        return
+    if old != per:
+        raise UsageError(f"--per: {meta_path.parent} holds rows with --per {old}; use another --out")
 
 
 def _bar(total: int, disabled: bool):

@@ -99,6 +99,7 @@ class StackConfig:
     sysid_base: int = 1
     mode_index: int = 0
     tau: int = 0
+    run: int = 0  # Monte Carlo run index R (spawn, brain draws and keyed fates, as batch row R)
     per: float | None = None
     no_latency: bool = False
     vehicles_per_host: int = 25
@@ -118,10 +119,10 @@ class StackConfig:
         return f"tcp/127.0.0.1:{self.mec_zenoh_port}"
 
 
-def spawn_key(cfg: StackConfig, run: int = 0) -> str:
-    """``--spawn-key`` of the vehicle hosts: vehicle i's generator is
-    ``SeedSequence(seed, spawn_key=(mode_index, n, tau, run)).spawn(n)[i]`` (ARCHITECTURE.md)."""
-    return f"{cfg.mode_index},{cfg.n_agents},{cfg.tau},{run}"
+def spawn_key(cfg: StackConfig) -> str:
+    """``--spawn-key`` of the vehicle hosts (mode_index, n, tau, run): n and run key the spawn
+    cells and the brain's draws (docs/study.md, "Determinism")."""
+    return f"{cfg.mode_index},{cfg.n_agents},{cfg.tau},{cfg.run}"
 
 
 class Orchestrator:
@@ -150,6 +151,7 @@ class Orchestrator:
         em = ["link_emulator", "--mission", str(c.mission_path), "--run-id", c.run_id, "--vehicles", str(c.n_agents),
               "--sysid-base", str(c.sysid_base), "--vehicle-port-base", str(c.vehicle_port_base),
               "--mec", f"{c.mec_host}:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
+              "--run", str(c.run),
               "--speedup", repr(c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
         if c.per is not None:
             em += ["--per", repr(c.per)]

@@ -43,6 +43,7 @@ class SessionOptions:
     mode: str
     n_agents: int
     seed: int = 0
+    run: int = 0  # Monte Carlo run index (the sweep row's run)
     speedup: float = 10.0
     max_iterations: int | None = None
     tau: int = 0
@@ -89,7 +90,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     run_dir = Path(opts.log_dir) / run_id
     fh = attach_run_log(run_dir)
     sysids = tuple(range(1, opts.n_agents + 1))
-    summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed,
+    summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
                      "per_override": opts.per, "latency": not opts.no_latency, "status": "starting"}
     tlog = TlogWriter(run_dir / "tlog")
@@ -109,7 +110,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             mec_zenoh_port=free_tcp_port(), secret_env=signing.child_env(),
                             mec_host="127.0.0.1" if endpoint.address[0] in ("0.0.0.0", "") else endpoint.address[0],
                             require_signing=signing.require,
-                            proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, per=opts.per,
+                            proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))

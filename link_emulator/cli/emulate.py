@@ -58,6 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--zenoh-connect", action="append", metavar="EP", help=f"Zenoh connect endpoint, repeatable (vehicle-edge default {DEFAULT_ZENOH_ENDPOINT})")
     a("--zenoh-mode", choices=["auto", "peer", "client"], default="auto", help="session mode (default auto: client if it only connects, else peer)")
     a("--seed", type=int, default=0, help="seed of the drop and jitter draws (default 0)")
+    a("--run", type=int, default=0, metavar="R", help="Monte Carlo run index keying the swarm exchanges' fates (default 0)")
     a("--speedup", type=_positive_float, default=1.0, metavar="X", help="divide all delays by X (sim time runs X times faster)")
     a("--per", type=_unit_float, default=None, metavar="X", help="constant PER everywhere instead of the mission's PER map")
     a("--no-latency", action="store_true", help="release datagrams without the latency model")
@@ -86,7 +87,7 @@ def build_config(args: argparse.Namespace):
             mec_host=args.mec[0], mec_port=args.mec[1], role=Role(args.role),
             zenoh_listen=_endpoints(args.zenoh_listen), zenoh_connect=_endpoints(args.zenoh_connect),
             zenoh_mode=args.zenoh_mode,
-            seed=args.seed, speedup=args.speedup, per_override=args.per,
+            seed=args.seed, run_index=args.run, speedup=args.speedup, per_override=args.per,
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,

@@ -46,6 +46,7 @@ class EmulatorConfig:
     zenoh_connect: tuple[str, ...] | None = None
     zenoh_mode: str = "auto"  # auto: client if a session only connects, else peer
     seed: int = 0
+    run_index: int = 0  # Monte Carlo run R: keys the swarm exchanges' fates (fate.py)
     speedup: float = 1.0
     per_override: float | None = None
     latency_enabled: bool = True
@@ -68,6 +69,8 @@ class EmulatorConfig:
             problems.append(f"vehicle ports {self.vehicle_port_base}..+{self.n_vehicles - 1} out of range")
         if not 1 <= self.mec_port <= 65535:
             problems.append(f"MEC port {self.mec_port} out of range")
+        if not (0 <= self.seed < 2**64 and 0 <= self.run_index < 2**32):
+            problems.append(f"seed and run must be non-negative (seed {self.seed}, run {self.run_index})")
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
             problems.append(f"speedup must be a positive number, got {self.speedup}")
         if self.per_override is not None and not 0.0 <= self.per_override <= 1.0:

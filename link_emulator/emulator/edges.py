@@ -230,7 +230,7 @@ class BaseStationEdge:
         lat = self.latency.uplink
         with self._lock:
             per = self.fate.per(sysid, "ul")
-            ok = self.fate.draw(sysid, "up", per)
+            ok = self.fate.draw(sysid, "up", per, payload, info.msg)
             t_rel = self._release(("up", sysid), ingress_t_s, self._delay_s(sysid, "lat_up", (lat,)), ok)
             if ok:
                 self.scheduler.schedule(t_rel, self._send_mec, sysid, payload)
@@ -250,9 +250,9 @@ class BaseStationEdge:
         legs = (self.latency.uplink, self.latency.downlink)
         with self._lock:
             per_ul = self.fate.per(sender, "ul")
-            ok_ul = self.fate.draw(sender, "peer_ul", per_ul)
+            ok_ul = self.fate.draw(sender, "peer_ul", per_ul, payload, info.msg, peer=receiver)
             per_dl = self.fate.per(receiver, "dl")
-            ok_dl = self.fate.draw(receiver, "peer_dl", per_dl)
+            ok_dl = self.fate.draw(receiver, "peer_dl", per_dl, payload, info.msg, peer=sender)
             ok = ok_ul and ok_dl
             t_rel = self._release(("peer", sender, receiver), ingress_t_s, self._delay_s(sender, "lat_peer", legs), ok)
         self.stats.peer_leg("ul", ok_ul)
@@ -278,7 +278,7 @@ class BaseStationEdge:
         lat = self.latency.downlink
         with self._lock:
             per = self.fate.per(sysid, "dl")
-            ok = self.fate.draw(sysid, "down", per)
+            ok = self.fate.draw(sysid, "down", per, data, info.msg)
             t_rel = self._release(("down", sysid), ingress_t_s, self._delay_s(sysid, "lat_down", (lat,)), ok)
         if ok:
             self.bus.publish(self.keys.down(sysid), data, pack_header("down", MEC_SYSID, ingress_t_s, t_rel))

@@ -106,6 +106,7 @@ class LinkEmulator:
         fate = FateModel(
             cfg.sysids, cfg.seed, truth=truth, per_maps=per_maps, base_station_cell=bs_cell,
             per_override=cfg.per_override, unknown_truth=cfg.unknown_truth,
+            draw_key=(cfg.seed, cfg.run_index, cfg.sysid_base),
         )
         listen, connect = cfg.endpoints("bs")
         bus = self._bus_factory(listen, connect, "bs-edge", cfg.zenoh_mode)

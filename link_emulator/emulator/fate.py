@@ -1,4 +1,12 @@
-"""Per-datagram fate: PER at the vehicle's true cell, one draw via ``delivery.transmit``."""
+"""Per-datagram fate: PER at the vehicle's true cell, one draw via ``delivery.transmit``.
+
+Keyed fates (``draw_key`` = (seed, run, sysid_base)): the datagrams of the swarm's exchanges
+(SWARM_STATE up, SWARM_GBEST down, SWARM_STATE peer copies) draw the counter-based uniform
+of (seed, run, agent, round, direction, attempt) (``missions.draws``), the attempt being the
+count of that exchange's datagrams seen so far, and are delivered as the batch engine's
+``transmit`` decides (``delivery.attempt_delivered``): the same fates in both worlds. Other
+datagrams (ticks, heartbeats, mission protocol) draw from the per-vehicle streams.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +16,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from link_emulator.delivery import per_at, transmit
+from link_emulator.delivery import attempt_delivered, per_at, single_attempt_ok, transmit
+from missions.draws import uniform_at
 
 from .config import UnknownTruth
 
@@ -17,6 +26,7 @@ log = logging.getLogger(__name__)
 # Independent random streams of each vehicle (SeedSequence(seed).spawn(n)[i].spawn(len(STREAMS))).
 STREAMS = ("up", "down", "peer_ul", "peer_dl", "lat_up", "lat_down", "lat_peer")
 LINK_DIRECTIONS = ("ul", "dl")
+_KEYED_MSGS = ("SWARM_STATE", "SWARM_GBEST")
 
 
 def vehicle_generators(seed: int, sysids: Sequence[int]) -> dict[int, dict[str, np.random.Generator]]:
@@ -69,6 +79,7 @@ class FateModel:
         base_station_cell: np.ndarray | None,
         per_override: float | None = None,
         unknown_truth: UnknownTruth = UnknownTruth.BS_CELL,
+        draw_key: tuple[int, int, int] | None = None,
     ) -> None:
         if per_override is None and (per_maps is None or truth is None):
             raise ValueError("FateModel needs per_maps and a truth table unless per_override is set")
@@ -79,6 +90,9 @@ class FateModel:
         self._override = per_override
         self._unknown = UnknownTruth(unknown_truth)
         self._per_cache: dict[tuple[int, str], tuple[np.ndarray, float]] = {}  # (sysid, dir) -> (cell, per)
+        self._key = draw_key
+        self._attempts: dict[tuple, int] = {}  # (direction, sysid, round) -> datagrams seen
+        self._parser = None
 
     def per(self, sysid: int, direction: str) -> float:
         """PER of ``sysid``'s link in ``direction`` ('ul' or 'dl') at its true cell."""
@@ -98,7 +112,44 @@ class FateModel:
         self._per_cache[(sysid, direction)] = (cell, per)
         return per
 
-    def draw(self, sysid: int, stream: str, per: float) -> bool:
-        """One transmission attempt on ``sysid``'s ``stream`` generator."""
+    def draw(self, sysid: int, stream: str, per: float, payload: bytes | None = None, msg: str | None = None,
+             peer: int | None = None) -> bool:
+        """One transmission attempt: keyed for the swarm's exchanges (module docstring), else
+        on ``sysid``'s ``stream`` generator. ``peer``: the other end of a peer leg."""
+        if self._key is not None and payload is not None and msg in _KEYED_MSGS:
+            rnd = self._round_of(payload)
+            if rnd is not None:
+                return self._keyed(sysid, stream, per, rnd, peer)
         ok, _ = transmit(np.float64(per), self.rngs[sysid][stream], attempts=1)
         return bool(ok)
+
+    def _round_of(self, payload: bytes) -> int | None:
+        if self._parser is None:
+            from .frames import dialect_module
+
+            self._parser = dialect_module()
+        parser = self._parser.MAVLink(None)
+        parser.robust_parsing = True
+        try:
+            msgs = parser.parse_buffer(payload) or []
+        except Exception:
+            return None
+        for m in msgs:
+            if m.get_type() in _KEYED_MSGS:
+                return int(m.round)
+        return None
+
+    def _keyed(self, sysid: int, stream: str, per: float, rnd: int, peer: int | None) -> bool:
+        seed, run, base = self._key
+        agent = sysid - base
+        if stream in ("peer_ul", "peer_dl"):  # one try per ordered pair and leg: uniform number <peer>
+            u = uniform_at(seed, run, agent, rnd, stream, 0, int(peer) - base)
+            return bool(single_attempt_ok(per, u))
+        direction = "ul" if stream == "up" else "dl"
+        k = (direction, sysid, rnd)
+        attempt = self._attempts.get(k, 0)
+        self._attempts[k] = attempt + 1
+        if len(self._attempts) > 65536:  # old rounds: forget (rounds only move forward)
+            for old in [x for x in self._attempts if x[2] < rnd - 4]:
+                del self._attempts[old]
+        return attempt_delivered(per, uniform_at(seed, run, agent, rnd, direction, 0, 0), attempt)

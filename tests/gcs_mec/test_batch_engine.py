@@ -37,8 +37,8 @@ def test_seed_changes_results(tiny):
 
 
 def test_dt_modes_converge_on_tiny_map(tiny):
-    rows = run_batch(tiny, "dt1", 8, 0, list(range(6)), seed=3)
-    assert sum(r["converged"] for r in rows) >= 4
+    rows = run_batch(tiny, "dt1", 8, 0, list(range(30)), seed=3)
+    assert sum(r["converged"] for r in rows) >= 15  # ~2/3 converge within the tiny mission's 80 iterations
     assert all(r["estimate_error_m"] < 5.0 for r in rows if r["converged"])
 
 

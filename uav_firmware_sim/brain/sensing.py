@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from missions.draws import for_purpose
+
 
 def true_distance_m(cells: np.ndarray, leak_cell: np.ndarray, resolution_m: float) -> np.ndarray:
     """Euclidean distance in metres between cell centres (leading batch shape of ``cells``)."""
@@ -12,8 +14,9 @@ def true_distance_m(cells: np.ndarray, leak_cell: np.ndarray, resolution_m: floa
 
 
 def measure_distance_m(cells, leak_cell, resolution_m: float, noise_m: float, rng: np.random.Generator) -> np.ndarray:
-    """One noisy reading per agent: true distance plus uniform noise U[-noise_m, noise_m]."""
+    """One noisy reading per agent: true distance plus uniform noise U[-noise_m, noise_m]
+    (purpose "sensor" of keyed draws)."""
     d = true_distance_m(cells, leak_cell, resolution_m)
     if noise_m > 0:
-        d = d + rng.uniform(-noise_m, noise_m, size=d.shape)
+        d = d + for_purpose(rng, "sensor").uniform(-noise_m, noise_m, size=d.shape)
     return d

@@ -21,6 +21,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from missions.draws import for_purpose
+
 from .pso import candidate, pso_velocity
 from .random_walk import correlated_walk
 from .state import AgentState, BrainParams, StepInputs, StepOutputs
@@ -72,8 +74,9 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
         didx = np.where(new, 0, didx)
 
     # All random draws have a fixed shape per iteration (determinism independent of branches).
-    vel_pso = pso_velocity(pos, state.vel, state.pbest, gbest, params, rng)
-    rw_u = rng.random(size=bshape + (params.rw_candidates, 2))
+    # keyed draws (missions.draws): purpose "pso" (r1, r2, xi) and "walk" (the walk's candidates)
+    vel_pso = pso_velocity(pos, state.vel, state.pbest, gbest, params, for_purpose(rng, "pso"))
+    rw_u = for_purpose(rng, "walk").random(size=bshape + (params.rw_candidates, 2))
 
     located = state.located
     following = ~located & (didx < dlen)
