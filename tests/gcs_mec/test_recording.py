@@ -8,7 +8,7 @@ import pytest
 from gcs_mec.mec import messages as m
 from gcs_mec.recording.rerun_log import ENTITY_PATHS, RunRecorder, entity_paths
 from gcs_mec.recording.tlog import TlogWriter
-from gcs_mec.recording.wpl import format_wpl, read_wpl, write_wpl
+from gcs_mec.recording.wpl import read_wpl, write_wpl
 from missions import builtin_mission, load_mission
 from uav_firmware_sim.dialect import dialect_name, mavlink_module
 
@@ -38,10 +38,14 @@ def test_wpl_round_trip_and_malformed(tmp_path):
     p = write_wpl(tmp_path / "d" / "4_17.waypoints", (49.0, 7.0, 280.0), [(49.0001, 7.0002, 10.0), (49.0003, 7.0001, 10.0)])
     rows = read_wpl(p)
     assert rows[0][:3] == (0, 0, 16) and rows[1][1:3] == (3, 16) and rows[2][3] == pytest.approx(49.0003)
-    assert format_wpl((0, 0, 0), []).startswith("QGC WPL 110\n")
+    assert p.read_text().startswith("QGC WPL 110\n")
+    from pymavlink import mavwp
+
+    wp = mavwp.MAVWPLoader()
+    assert wp.load(str(p)) == 3  # QGC's own reader (pymavlink) takes the file
     bad = tmp_path / "bad.waypoints"
     bad.write_text("QGC WPL 110\n0\t1\t0\n")
-    with pytest.raises(ValueError, match="12 tab-separated"):
+    with pytest.raises(ValueError, match="not a readable QGC WPL file"):
         read_wpl(bad)
 
 

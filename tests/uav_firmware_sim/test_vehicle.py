@@ -134,7 +134,10 @@ def test_message_interval_changes_rate(sim):
     time.sleep(0.1)
     g.drain()
     assert g.count("ATTITUDE", 0.6, 7) == 0
-    assert g.count("ATTITUDE", 0.01, 8) >= 0  # other vehicle unaffected (not asserted on rate)
+    # the other vehicle is unaffected: still its default 4 Hz interval, and still streaming
+    assert g.command(8, mav.MAV_CMD_GET_MESSAGE_INTERVAL, aid).result == 0
+    assert g.recv("MESSAGE_INTERVAL", 2, 8).interval_us == 250_000
+    assert g.recv("ATTITUDE", 2, 8) is not None
     # REQUEST_MESSAGE answered once; AUTOPILOT_VERSION via capabilities request
     assert g.command(7, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1).result == 0
     av = g.recv("AUTOPILOT_VERSION", 2, 7)
