@@ -35,7 +35,7 @@ from gcs_mec.twin.agent_twins import synced
 from missions import geodesy
 
 from . import messages as m
-from .evaluator import evaluate, leak_estimate
+from .evaluator import Evaluator, external_positions, leak_estimate
 from .mission_client import MissionUploader, UploadOutcome
 from .registry import EXTERNAL, SWARM, Registry
 from .support import OFFBOARD_MAIN, CoordinatorConfig, MecClock, RunTotals, SwarmGuidance
@@ -70,7 +70,7 @@ class Coordinator:
         if external is not None:
             self.guidance.setdefault(EXTERNAL, external)
         self.slots = {}  # external sysid -> twin slot (n, n+1, ... in order of their first report)
-        self.external_track: dict[int, dict] = {}  # evaluator: per external sysid, closest approach
+        self.evaluator = Evaluator(mission, cfg.sysids, cfg.radius_m, use_reports=self.mode.mec)
         self.twin = init_twin((), self.n + cfg.external_slots, cfg.tau)
         self.uploader = MissionUploader(endpoint.send, clock.wall_s)
         self.totals = RunTotals()
@@ -83,7 +83,6 @@ class Coordinator:
         self.gbest_d = math.inf
         self.estimate_m = np.array([math.nan, math.nan])
         self.located: set[int] = set()
-        self.last_cell: dict[int, tuple] = {}
         self.truth_cell: dict[int, tuple] = {}
         self.reported_cell: dict[int, tuple] = {}
         self.share = 0.0
@@ -94,7 +93,6 @@ class Coordinator:
         self._first_ready: float | None = None
         self._early: dict[int, dict] = {}
         self.drops_by: Counter = Counter()
-        self._silent: set[int] = set()
         self.scored_round = -1
         self._next_hb = 0.0
 
@@ -409,11 +407,34 @@ class Coordinator:
 
     # ------------------------------------------------------------------ evaluator
     def _evaluate(self, k: int) -> None:
-        evaluate(self, k)
+        """Score the round (evaluator, ground truth), then record and report it."""
+        truth = self.bus.truth_snapshot() if self.bus is not None else {}
+        sc = self.evaluator.score(k, self.reports, truth, external_positions(self.external))
+        self.share, self.scored_round = sc.share, sc.scored_round
+        self.totals.moves = self.totals.moves_reported = sc.moves
+        self._update_counts()
+        t = self.totals
+        status = {"round": k, "share": self.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
+                  "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,
+                  "reports": len(self.reports), "alive": len(self.registry.alive()), "lag_s": round(self.lag_s, 4),
+                  "close_s": round(self.t_close_s - self.t_round0, 4),
+                  "first_report_s": round(self.t_first_report_s - self.t_round0, 4) if self.reports else None}
+        self.history.append(status)
+        if self.recorder is not None:
+            g = self.grid.center_m(self.gbest_cell) if self.gbest_cell is not None else None
+            self.recorder.log_round(k, self.clock.sim_s(), sc.sysids, sc.truth_xy, sc.converged, g, self.estimate_m, {
+                "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx, "dl_ok": t.dl_ok, "conv_share": self.share,
+                "drops": t.drops, "detours": t.detours, "datagrams": t.datagrams})
+            self.recorder.flush_packets()
+        if self.on_status is not None:
+            self.on_status(status)
 
     def leak_estimate(self) -> np.ndarray:
         """Final leak estimate: multilateration on the synced twins, else the gbest cell centre."""
-        return leak_estimate(self)
+        return leak_estimate(self.estimate_m, self.gbest_cell, self.grid)
+
+    def external_summary(self) -> dict[str, dict]:
+        return self.evaluator.external_summary(self.external)
 
     def run(self, stop: threading.Event, check: Callable[[], None] | None = None) -> dict:
         """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds."""

@@ -1,125 +1,136 @@
 """The MEC's evaluator: scores the converged share with ground truth (never used by the algorithm).
 
-Swarm vehicles are scored as described in ``evaluate``; external (standard MAVLink) vehicles
-that joined the run are scored by their own position telemetry (they have no ground truth
-on Zenoh), so a mixed run only ends at the threshold when they are there too.
+Swarm vehicles are scored as described in :meth:`Evaluator.score`; external (standard
+MAVLink) vehicles that joined the run are scored by their own position telemetry (they have
+no ground truth on Zenoh), so a mixed run only ends at the threshold when they are there too.
+The evaluator keeps its own memory (last reported cells, moves, external tracks) and returns
+a :class:`Score`; it never touches the coordinator.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
 
-def external_positions(c) -> dict[int, np.ndarray]:
+def external_positions(fleet) -> dict[int, np.ndarray]:
     """Latest local position (m) of each guided external vehicle (joined, with a fix, not failed)."""
-    fleet = getattr(c, "external", None)
     if fleet is None:
         return {}
     return {s: np.array([a.fix.east_m, a.fix.north_m], float) for s, a in sorted(fleet.agents.items())
             if a.fix is not None and a.phase != "failed"}
 
 
-def _track_external(c, k: int, ext: dict, leak: np.ndarray) -> None:
-    """Per external vehicle: the closest it came to the leak and the first round it was within the radius."""
-    track = c.external_track
-    for s, xy in ext.items():
-        d = float(np.hypot(*(xy - leak)))
-        t = track.setdefault(s, {"min_leak_distance_m": math.inf, "reached_radius_round": None})
-        t["min_leak_distance_m"] = min(t["min_leak_distance_m"], round(d, 2))
-        if d <= c.cfg.radius_m and t["reached_radius_round"] is None:
-            t["reached_radius_round"] = k
+@dataclass(frozen=True)
+class Score:
+    """One round's evaluation."""
+
+    share: float  # converged share (swarm + joined external vehicles)
+    scored_round: int  # the batch iteration this share belongs to (MEC modes: k - 1)
+    moves: int  # moves counted so far
+    sysids: list = field(default_factory=list)  # vehicles with ground truth ...
+    truth_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # ... their true positions (m)
+    converged: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # ... and whether within the radius
 
 
-def external_summary(c) -> dict[str, dict]:
-    """Per external vehicle: its guidance status and final distance to the leak."""
-    fleet = getattr(c, "external", None)
-    if fleet is None:
-        return {}
-    leak = np.asarray(c.mission.config.leak.position_m, float)
-    pos = external_positions(c)
-    out = {}
-    for s, st in fleet.statuses().items():
-        d = float(np.hypot(*(pos[s] - leak))) if s in pos else math.nan
-        out[str(s)] = {**st, "leak_distance_m": round(d, 2), "within_radius": bool(d <= c.cfg.radius_m),
-                       **c.external_track.get(s, {})}
-    return out
+class Evaluator:
+    """Scores rounds for ``sysids`` of ``mission``; ``use_reports``: MEC modes (score uploads)."""
 
+    def __init__(self, mission, sysids, radius_m: float, use_reports: bool):
+        self.grid = mission.grid
+        self.leak = np.asarray(mission.config.leak.position_m, float)
+        self.sysids = tuple(sysids)
+        self.radius_m = float(radius_m)
+        self.use_reports = bool(use_reports)
+        self.last_cell: dict[int, tuple] = {}
+        self.silent: set[int] = set()
+        self.moves = 0
+        self.external_track: dict[int, dict] = {}  # per external sysid: closest approach
 
-def evaluate(c, k: int) -> None:
-    """Score the swarm (the evaluator, never used by the algorithm); record and report.
+    def _cell(self, xy) -> tuple:
+        return tuple(self.grid.cell_of(np.asarray(xy, float)).tolist())
 
-    MEC modes: round k's uploads carry p_k, the positions after transition k-1, so the
-    share scored here is the batch engine's share after iteration k-1 (``scored_round``);
-    agents that did not upload (located, or UL lost) are placed by ground truth. p2p
-    (no uploads): ground truth at the round's end for everyone. Moves: a changed cell
-    between an agent's successive reports, plus its last move before it fell silent
-    (truth cell != last reported cell).
-    """
-    leak = np.asarray(c.mission.config.leak.position_m, float)
-    truth = c.bus.truth_snapshot() if c.bus is not None else {}
-    use_reports = c.mode.mec
-    sysids, pos, score_xy = [], [], []
-    for s in c.cfg.sysids:
-        t_xy = np.array([truth[s]["x_m"], truth[s]["y_m"]], float) if s in truth else None
-        rep = c.reports.get(s)
-        r_cell = tuple(c.grid.cell_of(np.array([rep.x_m, rep.y_m])).tolist()) if rep is not None else None
-        prev = c.last_cell.get(s)
+    def _count_move(self, s: int, r_cell, t_xy) -> None:
+        """A changed cell between successive reports, plus the last move before falling silent."""
+        prev = self.last_cell.get(s)
         if r_cell is not None:
             if prev is not None and prev != r_cell:
-                c.totals.moves_reported += 1
-            c.last_cell[s] = r_cell
-            c._silent.discard(s)
-        elif t_xy is not None and prev is not None and s not in c._silent:
-            c._silent.add(s)  # holding (located) or unheard: count its last move once, by truth
-            if tuple(c.grid.cell_of(t_xy).tolist()) != prev:
-                c.totals.moves_reported += 1
-                c.last_cell[s] = tuple(c.grid.cell_of(t_xy).tolist())
-        if use_reports and r_cell is not None:
-            xy = c.grid.center_m(np.asarray(r_cell))
-        elif t_xy is not None:
-            xy = t_xy
-        elif prev is not None:
-            xy = c.grid.center_m(np.asarray(prev))
-        else:
-            continue
-        score_xy.append(xy)
-        if t_xy is not None:
-            sysids.append(s)
-            pos.append(t_xy)
-    c.totals.moves = c.totals.moves_reported
-    ext = external_positions(c)  # external vehicles that joined count in the share too (their own fixes)
-    _track_external(c, k, ext, leak)
-    sc = np.asarray(score_xy + list(ext.values()), float).reshape(-1, 2)
-    cells = c.grid.cell_of(sc) if len(sc) else np.zeros((0, 2), np.int64)
-    dist = np.hypot(*(c.grid.center_m(cells) - leak).T) if len(sc) else np.zeros(0)
-    c.share = float((dist <= c.cfg.radius_m).sum()) / (c.n + len(ext))
-    c.scored_round = k - 1 if use_reports else k
-    pos_a = np.asarray(pos, float).reshape(-1, 2)
-    tc = c.grid.cell_of(pos_a) if len(pos_a) else np.zeros((0, 2), np.int64)
-    conv = (np.hypot(*(c.grid.center_m(tc) - leak).T) <= c.cfg.radius_m) if len(pos_a) else np.zeros(0, bool)
-    c._update_counts()
-    t = c.totals
-    status = {"round": k, "share": c.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
-              "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,
-              "reports": len(c.reports), "alive": len(c.registry.alive()), "lag_s": round(c.lag_s, 4),
-              "close_s": round(c.t_close_s - c.t_round0, 4),
-              "first_report_s": round(c.t_first_report_s - c.t_round0, 4) if c.reports else None}
-    c.history.append(status)
-    if c.recorder is not None:
-        g = c.grid.center_m(c.gbest_cell) if c.gbest_cell is not None else None
-        c.recorder.log_round(k, c.clock.sim_s(), sysids, pos_a, conv, g, c.estimate_m, {
-            "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx, "dl_ok": t.dl_ok, "conv_share": c.share,
-            "drops": t.drops, "detours": t.detours, "datagrams": t.datagrams})
-        c.recorder.flush_packets()
-    if c.on_status is not None:
-        c.on_status(status)
+                self.moves += 1
+            self.last_cell[s] = r_cell
+            self.silent.discard(s)
+        elif t_xy is not None and prev is not None and s not in self.silent:
+            self.silent.add(s)  # holding (located) or unheard: count its last move once, by truth
+            if self._cell(t_xy) != prev:
+                self.moves += 1
+                self.last_cell[s] = self._cell(t_xy)
 
-def leak_estimate(c) -> np.ndarray:
+    def score(self, k: int, reports: dict, truth: dict, external: dict[int, np.ndarray]) -> Score:
+        """Round ``k``: ``reports`` sysid -> StateReport of this round, ``truth`` sysid -> truth record,
+        ``external`` sysid -> position (m).
+
+        MEC modes: round k's uploads carry p_k, the positions after transition k-1, so the
+        share scored here is the batch engine's share after iteration k-1 (``scored_round``);
+        agents that did not upload (located, or UL lost) are placed by ground truth. p2p (no
+        uploads): ground truth at the round's end for everyone.
+        """
+        sysids, pos, score_xy = [], [], []
+        for s in self.sysids:
+            t_xy = np.array([truth[s]["x_m"], truth[s]["y_m"]], float) if s in truth else None
+            rep = reports.get(s)
+            r_cell = self._cell([rep.x_m, rep.y_m]) if rep is not None else None
+            prev = self.last_cell.get(s)
+            self._count_move(s, r_cell, t_xy)
+            if self.use_reports and r_cell is not None:
+                xy = self.grid.center_m(np.asarray(r_cell))
+            elif t_xy is not None:
+                xy = t_xy
+            elif prev is not None:
+                xy = self.grid.center_m(np.asarray(prev))
+            else:
+                continue
+            score_xy.append(xy)
+            if t_xy is not None:
+                sysids.append(s)
+                pos.append(t_xy)
+        self._track_external(k, external)
+        sc = np.asarray(score_xy + list(external.values()), float).reshape(-1, 2)
+        share = float(self._within(sc).sum()) / (len(self.sysids) + len(external))
+        pos_a = np.asarray(pos, float).reshape(-1, 2)
+        return Score(share, k - 1 if self.use_reports else k, self.moves, sysids, pos_a, self._within(pos_a))
+
+    def _within(self, xy: np.ndarray) -> np.ndarray:
+        """Cell centres of ``xy`` within the convergence radius of the leak."""
+        if not len(xy):
+            return np.zeros(0, bool)
+        return np.hypot(*(self.grid.center_m(self.grid.cell_of(xy)) - self.leak).T) <= self.radius_m
+
+    def _track_external(self, k: int, ext: dict) -> None:
+        for s, xy in ext.items():
+            d = float(np.hypot(*(xy - self.leak)))
+            t = self.external_track.setdefault(s, {"min_leak_distance_m": math.inf, "reached_radius_round": None})
+            t["min_leak_distance_m"] = min(t["min_leak_distance_m"], round(d, 2))
+            if d <= self.radius_m and t["reached_radius_round"] is None:
+                t["reached_radius_round"] = k
+
+    def external_summary(self, fleet) -> dict[str, dict]:
+        """Per external vehicle: its guidance status and final distance to the leak."""
+        if fleet is None:
+            return {}
+        pos = external_positions(fleet)
+        out = {}
+        for s, st in fleet.statuses().items():
+            d = float(np.hypot(*(pos[s] - self.leak))) if s in pos else math.nan
+            out[str(s)] = {**st, "leak_distance_m": round(d, 2), "within_radius": bool(d <= self.radius_m),
+                           **self.external_track.get(s, {})}
+        return out
+
+
+def leak_estimate(estimate_m: np.ndarray, gbest_cell, grid) -> np.ndarray:
     """Final leak estimate: multilateration on the synced twins, else the gbest cell centre."""
-    if np.all(np.isfinite(c.estimate_m)):
-        return c.estimate_m
-    if c.gbest_cell is not None:
-        return c.grid.center_m(c.gbest_cell)
+    if np.all(np.isfinite(estimate_m)):
+        return estimate_m
+    if gbest_cell is not None:
+        return grid.center_m(gbest_cell)
     return np.array([math.nan, math.nan])

@@ -20,7 +20,6 @@ import numpy as np
 
 from uav_firmware_sim.brain.modes import get_mode
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
-from gcs_mec.mec.evaluator import external_summary
 from gcs_mec.mec.endpoint import MavEndpoint
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
@@ -293,7 +292,7 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "rrd": str(run_dir / "run.rrd") if recorder is not None else None,
         "msgs_by_type": dict(sorted(t.msgs_by_type.items())),
         "detours_busy": t.detours_busy, "rounds_skipped": t.rounds_skipped, "external_reports": t.external_reports,
-        "external_vehicles": external_summary(coord),
+        "external_vehicles": coord.external_summary(),
         "mec_endpoint": {"rx_frames": coord.endpoint.stats.rx_frames, "tx_frames": coord.endpoint.stats.tx_frames,
                          "bad_datagrams": coord.endpoint.stats.bad_datagrams,
                          "rejected_frames": coord.endpoint.stats.rejected_frames,
