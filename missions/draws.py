@@ -100,13 +100,26 @@ def _to_unit(w: np.ndarray) -> np.ndarray:
 
 def uniform_at(seed: int, run: int, agent: int, iteration: int, purpose: str, attempt: int = 0, index: int = 0) -> float:
     """Uniform number ``index`` of one key: ``uniforms(..., count=index + 1)[..., index]``
-    without computing the blocks before it (one datagram's fate in the link emulator)."""
+    without computing the blocks before it, in plain integer arithmetic (a few microseconds:
+    one datagram's fate in the link emulator)."""
     block, word = divmod(int(index), 4)
-    c0 = np.uint64((purpose_id(purpose) << 24) | (int(attempt) << 8) | block)
+    c0 = (purpose_id(purpose) << 24) | (int(attempt) << 8) | block
     seed = int(seed)
-    words = philox4x32(c0, np.uint64(iteration & 0xFFFFFFFF), np.uint64(agent & 0xFFFFFFFF),
-                       np.uint64(run & 0xFFFFFFFF), seed & 0xFFFFFFFF, seed >> 32)
-    return float(_to_unit(np.asarray(words[word])))
+    words = _philox_scalar(c0, int(iteration) & 0xFFFFFFFF, int(agent) & 0xFFFFFFFF, int(run) & 0xFFFFFFFF,
+                           seed & 0xFFFFFFFF, seed >> 32)
+    return (words[word] + 0.5) * (1.0 / 4294967296.0)
+
+
+def _philox_scalar(c0: int, c1: int, c2: int, c3: int, k0: int, k1: int) -> tuple[int, int, int, int]:
+    """:func:`philox4x32` for one counter, on Python ints."""
+    m0, m1 = int(_M0), int(_M1)
+    for _ in range(_ROUNDS):
+        p0 = m0 * c0
+        p1 = m1 * c2
+        c0, c1, c2, c3 = (p1 >> 32) ^ c1 ^ k0, p1 & 0xFFFFFFFF, (p0 >> 32) ^ c3 ^ k1, p0 & 0xFFFFFFFF
+        k0 = (k0 + _W0) & 0xFFFFFFFF
+        k1 = (k1 + _W1) & 0xFFFFFFFF
+    return c0, c1, c2, c3
 
 
 @dataclass(frozen=True)
