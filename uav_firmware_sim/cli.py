@@ -36,6 +36,8 @@ def build_parser() -> OneLineParser:
                    help="link URL of vehicle 0, e.g. udpout:127.0.0.1:14600 (MEC / link emulator)")
     p.add_argument("--connect-port-step", type=int, default=1,
                    help="vehicle i uses port + i*step (default 1; 0 = all share one port)")
+    p.add_argument("--connect-ports", default=None, metavar="P0,P1,...",
+                   help="vehicle i uses port Pi of this list instead of port + i*step (ports the link emulator got from the OS)")
     p.add_argument("--gcs-port-base", type=int, default=None,
                    help="vehicle i also sends to a ground station on udp 127.0.0.1:P+i")
     p.add_argument("--speedup", type=_positive(float, "speedup"), default=1.0, help="sim time = X * wall time")
@@ -97,6 +99,13 @@ def _check(args) -> None:
         last = url.port + (args.count - 1) * args.connect_port_step
         if args.connect_port_step < 0 or not 0 < last <= 65535:
             raise UsageError("--connect/--connect-port-step: port range out of 1..65535")
+    if args.connect_ports is not None:
+        try:
+            args.connect_ports = [int(v) for v in args.connect_ports.split(",")]
+        except ValueError:
+            raise UsageError(f"--connect-ports: expected comma-separated port numbers, got {args.connect_ports!r}") from None
+        if args.connect is None or len(args.connect_ports) != args.count or not all(0 < v <= 65535 for v in args.connect_ports):
+            raise UsageError(f"--connect-ports: needs --connect and {args.count} ports in 1..65535")
 
 
 def _spawn_key(args) -> tuple[int, ...] | None:
@@ -149,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
                                args.gcs_port_base, args.speedup, args.seed, args.run_id, args.zenoh_connect,
                                args.zenoh_listen, args.autostart, args.tick_hz, args.truth_hz, factory, signing,
                                leak_broadcast=not args.no_leak_broadcast, spawn_key=spawn_key,
-                               spawn_index_base=args.spawn_index_base)
+                               spawn_index_base=args.spawn_index_base, connect_ports=args.connect_ports)
         except OSError as exc:
             raise UsageError(f"cannot open link: {exc.strerror or exc}") from None
         except Exception as exc:  # e.g. bad Zenoh endpoint

@@ -68,7 +68,7 @@ class VehicleHost:
                  clock: SimClock | None = None, seed_sequence: np.random.SeedSequence | None = None,
                  start_positions_m: np.ndarray | None = None, gcs_host: str = "127.0.0.1",
                  leak_broadcast: bool = True, spawn_key: Sequence[int] | None = None,
-                 spawn_index_base: int = 0) -> None:
+                 spawn_index_base: int = 0, connect_ports: Sequence[int] | None = None) -> None:
         if count < 1 or not 1 <= sysid_base <= 255 or sysid_base + count - 1 > 255:
             raise ValueError("sysids must fit in 1..255")
         if connect is None and gcs_port_base is None:
@@ -100,7 +100,8 @@ class VehicleHost:
                 gate = self._gate(sysid)
                 links: dict[str, UdpLink] = {}
                 if base_url is not None:
-                    url = base_url.with_port(base_url.port + i * connect_port_step)
+                    port = connect_ports[i] if connect_ports is not None else base_url.port + i * connect_port_step
+                    url = base_url.with_port(int(port))
                     links["mec"] = UdpLink(f"sys{sysid}.mec", url, mod, sysid, 1, gate=gate)
                 if gcs_port_base is not None:
                     url = LinkUrl("udpout", gcs_host, gcs_port_base + i)

@@ -8,6 +8,7 @@ process survives the run (normal end, exception, Ctrl-C, SIGTERM).
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
@@ -17,8 +18,6 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -37,39 +36,6 @@ def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _ephemeral_low(default: int = 32768) -> int:
-    try:
-        return int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
-    except (OSError, ValueError, IndexError):
-        return default
-
-
-def free_udp_range(count: int, rng: np.random.Generator, tries: int = 50) -> int:
-    """A base port P such that UDP P..P+count-1 are currently free on 127.0.0.1.
-
-    Drawn below the kernel's ephemeral range when there is room, so that no socket bound to
-    port 0 (ours, the children's, anyone's) can take one between this check and the emulator's bind.
-    """
-    hi = _ephemeral_low() - count
-    lo = 10000 if hi > 10000 + 10 * count else 20000
-    hi = hi if hi > lo + 10 * count else 60000 - count
-    for _ in range(tries):
-        base = int(rng.integers(lo, hi))
-        socks = []
-        try:
-            for p in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise OSError("no free UDP port range found")
 
 
 def wait_tcp(port: int, timeout_s: float) -> bool:
@@ -92,7 +58,6 @@ class StackConfig:
     seed: int
     speedup: float
     mec_port: int
-    vehicle_port_base: int
     zenoh_port: int
     proc_dir: Path
     mec_zenoh_port: int = 0  # the MEC's own Zenoh listener (ground truth comes straight from the hosts)
@@ -109,6 +74,11 @@ class StackConfig:
     mec_host: str = "127.0.0.1"  # where the emulator reaches the MEC (its --listen host unless a wildcard)
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
+
+    @property
+    def ports_file(self) -> Path:
+        """The link emulator's {sysid: UDP port} (its vehicle-facing ports are bound by the OS)."""
+        return self.proc_dir / "emulator_ports.json"
 
     @property
     def zenoh_endpoint(self) -> str:
@@ -132,6 +102,7 @@ class Orchestrator:
         self.cfg = cfg
         self.children: list[tuple[str, subprocess.Popen, object]] = []
         self.pgid: int | None = None
+        self.vehicle_ports: dict[int, int] = {}
         cfg.proc_dir.mkdir(parents=True, exist_ok=True)
 
     def _spawn(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
@@ -149,7 +120,7 @@ class Orchestrator:
     def start(self, wait: bool = True, ready_timeout_s: float = 30.0) -> None:
         c = self.cfg
         em = ["link_emulator", "--mission", str(c.mission_path), "--run-id", c.run_id, "--vehicles", str(c.n_agents),
-              "--sysid-base", str(c.sysid_base), "--vehicle-port-base", str(c.vehicle_port_base),
+              "--sysid-base", str(c.sysid_base), "--vehicle-port-base", "0", "--ports-json", str(c.ports_file),
               "--mec", f"{c.mec_host}:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
               "--run", str(c.run),
               "--speedup", repr(c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
@@ -167,20 +138,25 @@ class Orchestrator:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.check()
-            if wait_tcp(c.zenoh_port, 0.2):
+            if c.ports_file.is_file() and wait_tcp(c.zenoh_port, 0.2):
+                self.vehicle_ports = {int(k): int(v) for k, v in json.loads(c.ports_file.read_text()).items()}
                 return
-        raise ChildError("link_emulator", None, f"Zenoh endpoint {c.zenoh_endpoint} not up in {timeout_s:g} s")
+            time.sleep(0.02)
+        raise ChildError("link_emulator", None, f"Zenoh endpoint {c.zenoh_endpoint} or its UDP ports not up in {timeout_s:g} s")
 
     def start_vehicles(self) -> None:
         c = self.cfg
         env = {"SWARM_DT_MODE": c.mode, "SWARM_DT_AGENTS": str(c.n_agents), "SWARM_DT_SYSID_BASE": str(c.sysid_base),
                **c.extra_env, **c.secret_env}
         per_host = max(1, c.vehicles_per_host)
+        if not self.vehicle_ports:
+            self.wait_emulator()
         for j, first in enumerate(range(0, c.n_agents, per_host)):
             count = min(per_host, c.n_agents - first)
+            ports = [self.vehicle_ports[c.sysid_base + first + i] for i in range(count)]
             argv = ["uav_firmware_sim", "--mission", str(c.mission_path), "--count", str(count),
                     "--sysid-base", str(c.sysid_base + first), "--connect",
-                    f"udpout:127.0.0.1:{c.vehicle_port_base + first}", "--connect-port-step", "1",
+                    f"udpout:127.0.0.1:{ports[0]}", "--connect-ports", ",".join(map(str, ports)),
                     "--speedup", repr(c.speedup), "--seed", str(c.seed), "--spawn-key", spawn_key(c),
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
                     "--zenoh-connect", c.zenoh_endpoint, *(["--zenoh-connect", c.mec_zenoh_endpoint] if c.mec_zenoh_port else []),

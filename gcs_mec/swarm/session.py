@@ -25,7 +25,7 @@ from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL
-from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port, free_udp_range
+from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 
@@ -102,10 +102,9 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         address = parse_udp_url(opts.listen) if opts.listen else ("127.0.0.1", opts.mec_port)
         endpoint = MavEndpoint(address, tap=tlog.tap, gate=gate)
         log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
-        rng = np.random.default_rng()
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
-                            vehicle_port_base=free_udp_range(opts.n_agents, rng), zenoh_port=free_tcp_port(),
+                            zenoh_port=free_tcp_port(),
                             mec_zenoh_port=free_tcp_port(), secret_env=signing.child_env(),
                             mec_host="127.0.0.1" if endpoint.address[0] in ("0.0.0.0", "") else endpoint.address[0],
                             require_signing=signing.require,

@@ -64,6 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--no-latency", action="store_true", help="release datagrams without the latency model")
     a("--unknown-truth", choices=[u.value for u in UnknownTruth], default=UnknownTruth.BS_CELL.value, help="PER for a vehicle without a truth report (default bs-cell)")
     a("--stats-json", metavar="FILE", help="write the final stats JSON here on exit")
+    a("--ports-json", metavar="FILE", help="write {sysid: vehicle-facing UDP port} here once bound (with --vehicle-port-base 0: ports from the OS)")
     a("--stats-period", type=_positive_float, default=1.0, metavar="S", help="seconds between swarm/<run>/link/stats records (default 1)")
     a("--no-packet-log", action="store_true", help="do not publish the per-datagram records on swarm/<run>/link/packets")
     a("--packet-batch-ms", type=_positive_float, default=50.0, metavar="MS", help="publish the per-datagram records as one columnar batch every MS ms (default 50)")
@@ -113,8 +114,8 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.verbose)
     cfg = build_config(args)
-    if args.vehicle_port_base == 0:
-        raise UsageError("--vehicle-port-base must be a port number > 0")
+    if args.vehicle_port_base == 0 and not args.ports_json:
+        raise UsageError("--vehicle-port-base 0 (ports from the OS) needs --ports-json to tell the vehicles")
     if args.stats_json and not Path(args.stats_json).resolve().parent.is_dir():
         raise UsageError(f"--stats-json: folder of {args.stats_json} does not exist")
     mission = None
@@ -138,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
         except (UdpBindError, BusError, ValueError) as exc:
             raise UsageError(str(exc)) from None
         ports = emulator.vehicle_ports
+        if args.ports_json:
+            _write_stats(args.ports_json, {str(k): int(v) for k, v in sorted(ports.items())})
         parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"]
         if ports:
             parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysid_base}..{cfg.sysids[-1]})")
