@@ -19,6 +19,7 @@ import numpy as np
 from gcs_mec.batch.modes import attempts_per_exchange, get_mode, mec_round, p2p_round
 from gcs_mec.batch.rng import RunRngs, run_generator
 from gcs_mec.twin import init_twin, multilaterate
+from gcs_mec.twin import small_fleet as sf
 from link_emulator.per_map import per_map
 from missions.loader import spawn_cells
 from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
@@ -45,9 +46,17 @@ def _spawn_cells(mission) -> np.ndarray:
     return spawn_cells(mission.grid, mission.config.spawn.min_m, mission.config.spawn.max_m)
 
 
-def spawn(mission, n_agents: int, rng: np.random.Generator) -> np.ndarray:
-    """N distinct free cells drawn uniformly in the spawn box."""
+@lru_cache(maxsize=8)
+def _ring_cells(mission, ring_m: tuple) -> np.ndarray:
     cells = _spawn_cells(mission)
+    d = np.linalg.norm(mission.grid.center_m(cells) - np.asarray(mission.config.leak.position_m), axis=-1)
+    return cells[(d >= ring_m[0]) & (d <= ring_m[1])]
+
+
+def spawn(mission, n_agents: int, rng: np.random.Generator, ring_m: tuple | None = None) -> np.ndarray:
+    """N distinct free cells drawn uniformly in the spawn box (``ring_m``: only those
+    (r_min, r_max) metres from the leak)."""
+    cells = _spawn_cells(mission) if ring_m is None else _ring_cells(mission, tuple(ring_m))
     if len(cells) < n_agents:
         raise ValueError(f"spawn box has {len(cells)} free cells, fewer than {n_agents} agents")
     return cells[rng.choice(len(cells), size=n_agents, replace=False)]
@@ -56,7 +65,8 @@ def spawn(mission, n_agents: int, rng: np.random.Generator) -> np.ndarray:
 class _Sim:
     """Arrays of the active runs of one (mode, n_agents, tau) configuration."""
 
-    def __init__(self, mission, mode_name: str, n_agents: int, tau: int, runs, seed: int, planner=None):
+    def __init__(self, mission, mode_name: str, n_agents: int, tau: int, runs, seed: int, planner=None,
+                 small_fleet: sf.SmallFleetConfig | None = None, spawn_ring_m: tuple | None = None):
         self.mission = mission
         self.mode = get_mode(mode_name)
         self.n = int(n_agents)
@@ -76,9 +86,12 @@ class _Sim:
         self.planner = planner if planner is not None or not self.mode.obstacle_twin else _planner_for(mission)
         self.runs = np.asarray(list(runs), dtype=np.int64)
         self.rr = RunRngs([run_generator(seed, self.mode.index, self.n, self.tau, r) for r in self.runs])
-        pos = np.stack([spawn(mission, self.n, g) for g in self.rr.gens]) if len(self.runs) else np.zeros((0, self.n, 2), np.int64)
+        pos = np.stack([spawn(mission, self.n, g, spawn_ring_m) for g in self.rr.gens]) if len(self.runs) else np.zeros((0, self.n, 2), np.int64)
         self.agents = init_agents(pos, self.params.detour_slots)
         self.twin = init_twin((len(self.runs),), self.n, self.tau)
+        # small fleets (beyond the paper, off unless asked): the MEC guides to its estimate
+        self.sf = small_fleet if small_fleet is not None and self.mode.mec and small_fleet.active(self.n) else None
+        self.sf_state = sf.init_small_fleet((len(self.runs),), self.n, self.sf) if self.sf is not None else None
         z = lambda: np.zeros(len(self.runs), dtype=np.int64)  # noqa: E731
         self.ul_tx, self.dl_tx, self.ul_ok, self.dl_ok, self.moves, self.detours = z(), z(), z(), z(), z(), z()
         self.t = 0
@@ -103,6 +116,8 @@ class _Sim:
                     det[r, i, : len(path)] = path
                     dlen[r, i] = len(path)
             self.detours += (dlen > 0).sum(-1)
+        if self.sf is not None:
+            det, dlen = self._small_fleet(a, rnd, det, dlen)
         inputs = StepInputs(
             got_gbest=rnd.got_gbest, gbest=rnd.gbest, gbest_d=rnd.gbest_d, detour=det, detour_len=dlen,
             may_request_assist=self.mode.obstacle_twin, stationary_on_failure=self.mode.retries,
@@ -117,6 +132,20 @@ class _Sim:
         self.t += 1
         return self.conv_share()
 
+    def _small_fleet(self, a, rnd, det, dlen):
+        """Readings that reached the twin this iteration -> guidance riding on the downlink."""
+        fresh = (self.twin.t_sync == self.t - self.tau) & (self.t >= self.tau)
+        g = self.mission.grid
+        self.sf_state = sf.record(self.sf_state, fresh, g.center_m(self.twin.pos), self.twin.d)
+        following = a.detour_idx < a.detour_len
+        self.sf_state, gd = sf.guide(self.sf_state, g, a.pos, a.located, rnd.got_gbest, following, self.sf,
+                                     self.params.v_max_cells)
+        sdet, slen, planned = sf.detour_arrays(gd, a.pos, self.planner, self.params.detour_slots)
+        self.detours += planned.sum(-1)
+        if det is None:
+            return sdet, slen
+        return np.where((slen > 0)[..., None, None], sdet, det), np.where(slen > 0, slen, dlen)
+
     def conv_share(self):
         return (true_distance_m(self.agents.pos, self.leak_cell, self.res) <= self.radius).mean(-1)
 
@@ -129,6 +158,9 @@ class _Sim:
             pos, d, valid = self.agents.pos, self.agents.d, np.ones(self.agents.d.shape, bool)
             fallback = self.agents.gbest[np.arange(len(self.runs)), np.argmin(self.agents.gbest_d, -1)]
         est, _ = multilaterate(g.center_m(pos), np.where(valid, d, np.nan))
+        if self.sf is not None:  # the small-fleet rule's estimate uses every reading, not the last ones
+            sf_est = sf.leak_estimate(self.sf_state, self.sf)[0]
+            est = np.where(np.isnan(sf_est), est, sf_est)
         est = np.where(np.isnan(est), g.center_m(fallback), est)
         return np.linalg.norm(est - self.leak_m, axis=-1)
 
@@ -136,15 +168,21 @@ class _Sim:
         self.agents = take(self.agents, mask)
         self.twin = take(self.twin, mask)
         self.rr = self.rr.subset(mask)
+        if self.sf_state is not None:
+            self.sf_state = take(self.sf_state, mask)
         self.runs = self.runs[mask]
         for k in ("ul_tx", "dl_tx", "ul_ok", "dl_ok", "moves", "detours"):
             setattr(self, k, getattr(self, k)[mask])
 
 
-def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, planner=None) -> list[dict]:
-    """Simulate ``runs`` (run indices) of one configuration; one result dict per run, in run order."""
+def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, planner=None,
+              small_fleet: sf.SmallFleetConfig | None = None, spawn_ring_m: tuple | None = None) -> list[dict]:
+    """Simulate ``runs`` (run indices) of one configuration; one result dict per run, in run order.
+
+    ``small_fleet``: the MEC's small-fleet rule (``gcs_mec.twin.small_fleet``) for sizes it
+    covers (None: the paper's behaviour); ``spawn_ring_m``: start (r_min, r_max) m from the leak."""
     t0 = time.perf_counter()
-    sim = _Sim(mission, mode, n_agents, tau, runs, seed, planner)
+    sim = _Sim(mission, mode, n_agents, tau, runs, seed, planner, small_fleet, spawn_ring_m)
     rows: dict[int, dict] = {}
     iters = 0
 
@@ -178,10 +216,11 @@ def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, plan
     return out
 
 
-def run_trace(mission, mode: str, n_agents: int, seed: int, run: int = 0, tau: int = 0, until_threshold: bool = True) -> dict:
+def run_trace(mission, mode: str, n_agents: int, seed: int, run: int = 0, tau: int = 0, until_threshold: bool = True,
+              small_fleet: sf.SmallFleetConfig | None = None, spawn_ring_m: tuple | None = None) -> dict:
     """Per-iteration arrays of one run: positions (T+1, N, 2) cells (row 0 = spawn), gbest (T+1, 2)
     (the MEC's best-so-far, or the best agent's gbest in p2p), converged share (T+1,)."""
-    sim = _Sim(mission, mode, n_agents, tau, [run], seed)
+    sim = _Sim(mission, mode, n_agents, tau, [run], seed, small_fleet=small_fleet, spawn_ring_m=spawn_ring_m)
     pos, gb, share = [sim.agents.pos[0].copy()], [sim.agents.pos[0][0].copy()], [float(sim.conv_share()[0])]
     while sim.t < sim.max_it:
         s = float(sim.step()[0])
