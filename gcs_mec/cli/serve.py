@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from gcs_mec.batch.modes import MODES
+from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
 from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 
@@ -36,6 +37,7 @@ def add_arguments(parser) -> None:
                         help="SITL only: synthesise LEAK_D from the mission's leak for vehicles without the sensor")
     parser.add_argument("--altitude", type=float, default=None, metavar="M",
                         help="flight altitude above home in m (default: the mission's motion.altitude_m)")
+    add_small_fleet_arguments(parser, default="auto")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -54,7 +56,8 @@ def run(args) -> int:
 
     guidance = GuidanceConfig(obstacle_twin=get_mode(args.mode).obstacle_twin,
                               altitude_m=args.altitude or mission.config.motion.altitude_m,
-                              auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor)
+                              auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor,
+                              small_fleet=small_fleet_from(args, mission))
     opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
                         log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance)
     stop = threading.Event()

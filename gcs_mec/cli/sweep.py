@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
 from missions.cli import UsageError, csv_list, load_mission_or_usage, setup_logging
 
 log = logging.getLogger("gcs_mec.cli.sweep")
@@ -38,6 +39,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
     parser.add_argument("--chunk", type=int, default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_small_fleet_arguments(parser, default="off")  # the paper's study: off unless asked
     parser.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -144,6 +146,7 @@ def run(args) -> int:
     meta = {
         "mission": str(mission.path), "modes": args.modes, "sizes": args.sizes, "runs": args.runs,
         "taus": args.taus, "seed": args.seed, "workers": args.workers, "chunk": args.chunk,
+        "small_fleet": args.small_fleet, "small_fleet_below": args.small_fleet_below,
         "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -169,7 +172,7 @@ def run(args) -> int:
             bar.update(len(rows))
 
         try:
-            for rows in run_parallel(mpath, tasks, args.seed, args.workers):
+            for rows in run_parallel(mpath, tasks, args.seed, args.workers, small_fleet_from(args, mission)):
                 emit(rows)
         finally:
             fh.flush()

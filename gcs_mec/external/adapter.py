@@ -24,6 +24,7 @@ import numpy as np
 
 from gcs_mec.mec import messages as mm
 from gcs_mec.mec.mission_client import MissionUploader, UploadOutcome
+from gcs_mec.twin.small_fleet import SmallFleetConfig
 from uav_firmware_sim.brain.sensing import measure_distance_m
 from uav_firmware_sim.brain.state import BrainParams, StepInputs, init_agents
 from uav_firmware_sim.brain.step import onboard_transition
@@ -34,6 +35,7 @@ from . import guidance as g
 log = logging.getLogger(__name__)
 
 GbestSource = Callable[[mm.StateReport], tuple[np.ndarray, float, bool]]
+SmallFleetHook = Callable[[mm.StateReport, np.ndarray, bool], object]  # -> external.small_fleet.Move | None
 PHASES = ("init", "takeoff", "engage", "guiding", "detour", "paused", "failed")
 
 
@@ -54,6 +56,7 @@ class GuidanceConfig:
     virtual_sensor: bool = False  # SITL only: synthesise LEAK_D from the mission's leak
     setpoint_frame: str = "global"  # "global" (GLOBAL_INT, any autopilot) or "local_ned"
     use_local_ned: bool = False  # trust LOCAL_POSITION_NED (only if its origin is the mission origin)
+    small_fleet: SmallFleetConfig | None = None  # fewer vehicles than PSO needs: fly to the estimate (None: off)
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,8 @@ class ExternalAgent:
     def __init__(self, sysid: int, mission, params: BrainParams, rng: np.random.Generator,
                  send: Callable[[object], None], now: Callable[[], float], config: GuidanceConfig = GuidanceConfig(),
                  planner=None, gbest_source: GbestSource | None = None, compid: int = 1,
-                 on_detour: Callable[[int, int, list], None] | None = None) -> None:
+                 on_detour: Callable[[int, int, list], None] | None = None,
+                 small_fleet: SmallFleetHook | None = None) -> None:
         self.sysid, self.compid = int(sysid), int(compid)
         self.mission = mission
         self.origin = mission.config.geodetic_origin
@@ -89,6 +93,7 @@ class ExternalAgent:
         self.planner = planner
         self.gbest_source = gbest_source
         self.on_detour = on_detour  # (sysid, round, [(lat_deg, lon_deg, rel_alt_m)]) e.g. a WPL writer
+        self.small_fleet = small_fleet  # (report, cell, located) -> Move | None (gcs_mec.external.small_fleet)
         self.tol_m = config.arrive_tol_m if config.arrive_tol_m is not None else 0.75 * self.grid.resolution_m
         self.phase = "init"
         self.reason = ""
@@ -288,6 +293,11 @@ class ExternalAgent:
         if not has:  # no twin yet: the agent's own pbest is the best it knows
             gcell, gd, has = self.state.pbest, float(self.state.pbest_d), True
         self.round += 1
+        move = self.small_fleet(report, cell, bool(self.state.located)) if self.small_fleet is not None else None
+        if move is not None:  # a small fleet: the MEC's estimate or pattern, not PSO
+            if not (move.detour and self._start_detour(cell, move.goal)):
+                self._set_target(move.step, now)
+            return report
         if self.cfg.obstacle_twin and bool(self.state.assist_pending) and self._start_detour(cell, gcell):
             self.state = replace(self.state, assist_pending=np.asarray(False))
             return report

@@ -20,6 +20,7 @@ from uav_firmware_sim.brain.state import params_from_mission
 
 from . import autopilot_modes as am
 from .adapter import ExternalAgent, GbestSource, GuidanceConfig
+from .small_fleet import FleetGuide
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +71,7 @@ class ExternalFleet:
         self.agents: dict[int, ExternalAgent] = {}
         self.ignored: dict[int, str] = {}
         self.reports: list[mm.StateReport] = []
+        self.small = FleetGuide(mission, config.small_fleet) if config.small_fleet is not None else None
 
     def _agent_for(self, msg) -> ExternalAgent | None:
         sysid = msg.get_srcSystem()
@@ -84,11 +86,18 @@ class ExternalFleet:
         agent = ExternalAgent(sysid, self.mission, self.params, np.random.Generator(np.random.PCG64(ss)),
                               send=lambda m, s=sysid: self.send(s, m), now=self.now, config=self.config,
                               planner=self.planner, gbest_source=self.gbest_source,
-                              compid=msg.get_srcComponent(), on_detour=self.on_detour)
+                              compid=msg.get_srcComponent(), on_detour=self.on_detour, small_fleet=self._small_hook())
         self.agents[sysid] = agent
         log.info("external vehicle %d (%s) joined", sysid,
                  {am.MAV_AUTOPILOT_PX4: "PX4", am.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}.get(msg.autopilot, "generic, PX4 modes"))
         return agent
+
+    def _small_hook(self):
+        """The small-fleet rule for a new agent; it counts the vehicles still guidable each time."""
+        if self.small is None:
+            return None
+        size = lambda: sum(a.phase != "failed" for a in self.agents.values())  # noqa: E731
+        return lambda report, cell, located: self.small.move(report, cell, located, size())
 
     def on_message(self, msg) -> None:
         """Feed one accepted frame (any vehicle; non-autopilots and dialect vehicles are ignored)."""

@@ -54,8 +54,11 @@ def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
 
     if opts.guidance is not None:
         return opts.guidance
+    from gcs_mec.twin.small_fleet import config_for
+
     return GuidanceConfig(obstacle_twin=get_mode(opts.mode).obstacle_twin,
-                          altitude_m=opts.mission.config.motion.altitude_m)
+                          altitude_m=opts.mission.config.motion.altitude_m,
+                          small_fleet=config_for("auto", mission=opts.mission))  # serve's default
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -168,6 +171,7 @@ def _final(fleet, registry, gate, endpoint, tlog) -> dict:
         out["ignored_systems"] = {str(s): why for s, why in fleet.ignored.items()}
         out["reports"] = len(fleet.reports)
         out["detours"] = sum(a.detours_uploaded for a in fleet.agents.values())
+        out["small_fleet"] = fleet.small.status() if fleet.small is not None else "off"
     out["vehicles"] = {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                        for r in registry.records.values()}
     if endpoint is not None:

@@ -23,8 +23,12 @@ MAVSDK_SYSID = 31
 
 
 # ----------------------------------------------------------------------------- the vehicle process
-def vehicle_main(mec_port: int, mission_path: str, east_m: float, north_m: float, lifetime_s: float) -> None:
-    """A point-mass quadrotor whose MAVLink side is entirely MAVSDK's autopilot server."""
+def vehicle_main(mec_port: int, mission_path: str, east_m: float, north_m: float, lifetime_s: float,
+                 within_m: float | None = None) -> None:
+    """A point-mass quadrotor whose MAVLink side is entirely MAVSDK's autopilot server.
+
+    With ``within_m`` it prints a ``within`` event (distance, path flown, time) the first
+    time it is that close to the leak."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action_server import action_server as acs
     from mavsdk.plugins.mavlink_direct_server import mavlink_direct_server as mds
@@ -96,8 +100,10 @@ def vehicle_main(mec_port: int, mission_path: str, east_m: float, north_m: float
     direct.subscribe_message("SET_POSITION_TARGET_GLOBAL_INT", on_setpoint)
     emit("ready")
     dt, speed = 0.05, 40.0  # m/s: a fast point mass keeps the test short
-    t_end = time.monotonic() + lifetime_s
+    t0 = time.monotonic()
+    t_end = t0 + lifetime_s
     next_leak = 0.0
+    path_m, within_sent = 0.0, within_m is None
     while time.monotonic() < t_end:
         with lock:
             if st["mode"] == "MISSION" and st["idx"] < len(st["items"]):
@@ -108,6 +114,7 @@ def vehicle_main(mec_port: int, mission_path: str, east_m: float, north_m: float
                 step = np.asarray(tgt) - st["pos"]
                 dist = float(np.linalg.norm(step))
                 st["pos"] = st["pos"] + (step if dist <= speed * dt else step * speed * dt / dist)
+                path_m += float(np.hypot(*(step[:2] if dist <= speed * dt else step[:2] * speed * dt / dist)))
                 if dist < 0.05:
                     if st["mode"] == "TAKEOFF":
                         st["mode"] = "HOLD"
@@ -124,6 +131,9 @@ def vehicle_main(mec_port: int, mission_path: str, east_m: float, north_m: float
         if now >= next_leak:
             next_leak = now + 0.1
             d = float(np.hypot(*(pos[:2] - leak)))
+            if not within_sent and d <= within_m:
+                within_sent = True
+                emit("within", d=d, path_m=path_m, t_s=now - t0)
             direct.send_message(mds.MavlinkMessage("NAMED_VALUE_FLOAT", MAVSDK_SYSID, 1, 0, 0, json.dumps(
                 {"time_boot_ms": int(now * 1000) & 0xFFFFFFFF, "name": "LEAK_D", "value": d})))
         time.sleep(dt)
@@ -201,4 +211,5 @@ def test_mavsdk_autopilot_server_guided_by_mec(tmp_path):
 
 
 if __name__ == "__main__":
-    vehicle_main(int(sys.argv[1]), sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]))
+    vehicle_main(int(sys.argv[1]), sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]),
+                 float(sys.argv[6]) if len(sys.argv) > 6 else None)
