@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -23,6 +22,7 @@ import pytest
 
 import test_external_mavsdk as vehicle
 from missions import builtin_mission, load_mission
+from sitl_helpers import stop_tree
 from test_serve import free_udp_port, serve_cmd, wait_bound
 
 START_CELL = (258, 242)  # 85.1 m from the leak, bearing 200 degrees; the straight line crosses a wall
@@ -60,17 +60,10 @@ def test_lone_mavsdk_autopilot_reaches_the_leak_through_serve(tmp_path):
                                 stderr=subprocess.DEVNULL, text=True, env=env)
         threading.Thread(target=vehicle._events, args=(proc, events), daemon=True).start()
         within = _wait_event(events, "within", proc, 80.0)
-        mec.send_signal(signal.SIGTERM)
-        _, err = mec.communicate(timeout=20)
     finally:
-        for p in (proc, mec):
-            if p is not None and p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(timeout=5)
+        if proc is not None:
+            stop_tree(proc, grace_s=5.0)
+        _, err = stop_tree(mec, grace_s=20.0)  # SIGTERM: serve writes summary.json and exits 0
     summary = json.loads((Path(tmp_path) / "lone" / "summary.json").read_text())
     ext = summary["external_vehicles"][str(vehicle.MAVSDK_SYSID)]
     small = summary["small_fleet"]

@@ -25,6 +25,11 @@ def plant():
     return load_mission(builtin_mission("paper_plant"))
 
 
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return load_mission(write_tiny_mission(tmp_path_factory.mktemp("tiny")))
+
+
 def _strip(rows):
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
@@ -39,16 +44,16 @@ def test_lone_and_paired_vehicles_reach_the_leak_within_120_s(plant, n):
     assert np.median([r["estimate_error_m"] for r in rows]) < 1.0
 
 
-def test_flag_off_leaves_rows_unchanged_and_on_changes_them(plant):
-    base = _strip(run_batch(plant, "dt1", 3, 0, range(4), 5))
-    assert _strip(run_batch(plant, "dt1", 3, 0, range(4), 5, small_fleet=None)) == base
-    inactive = sf.config_for("auto", below=3, mission=plant)  # 3 vehicles are not fewer than 3
-    assert _strip(run_batch(plant, "dt1", 3, 0, range(4), 5, small_fleet=inactive)) == base
-    active = _strip(run_batch(plant, "dt1", 3, 0, range(4), 5, small_fleet=sf.config_for("auto", mission=plant)))
+def test_flag_off_leaves_rows_unchanged_and_on_changes_them(tiny):
+    base = _strip(run_batch(tiny, "dt1", 3, 0, range(4), 5))
+    assert _strip(run_batch(tiny, "dt1", 3, 0, range(4), 5, small_fleet=None)) == base
+    inactive = sf.config_for("auto", below=3, mission=tiny)  # 3 vehicles are not fewer than 3
+    assert _strip(run_batch(tiny, "dt1", 3, 0, range(4), 5, small_fleet=inactive)) == base
+    active = _strip(run_batch(tiny, "dt1", 3, 0, range(4), 5, small_fleet=sf.config_for("auto", mission=tiny)))
     assert active != base
     # p2p has no MEC: the rule never applies
-    assert _strip(run_batch(plant, "p2p", 3, 0, range(2), 5, small_fleet=inactive)) == \
-        _strip(run_batch(plant, "p2p", 3, 0, range(2), 5))
+    on = sf.config_for("auto", mission=tiny)
+    assert _strip(run_batch(tiny, "p2p", 3, 0, range(2), 5, small_fleet=on)) == _strip(run_batch(tiny, "p2p", 3, 0, range(2), 5))
 
 
 def test_collinear_readings_are_never_trusted_a_triangle_is(plant):
