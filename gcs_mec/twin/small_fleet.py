@@ -154,7 +154,7 @@ def leak_estimate(state: SmallFleetState, cfg: SmallFleetConfig):
     sigma = np.where(np.isfinite(rms), uncertainty_m(state.pos_m, state.d_m, np.nan_to_num(est), cfg.noise_std_m),
                      np.inf)
     n = np.isfinite(state.d_m).sum(-1)
-    d_min = np.where(n > 0, np.nanmin(np.where(n[..., None] > 0, state.d_m, 0.0), axis=-1), np.inf)
+    d_min = np.min(np.where(np.isfinite(state.d_m), state.d_m, np.inf), axis=-1)  # best reading (inf: none)
     bound = np.maximum(cfg.sigma_max_m, cfg.sigma_rel * d_min)
     trusted = (n >= cfg.min_readings) & (rms <= cfg.residual_max_m) & (sigma <= bound)
     return est, rms, sigma, trusted
