@@ -9,7 +9,7 @@ no sockets, no clock; the :class:`~gcs_mec.external.adapter.ExternalAgent` turns
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -34,17 +34,31 @@ class FleetGuide:
         self.grid = mission.grid
         self.cfg = cfg
         self.v_max_cells = mission.v_max_cells
-        self.n = max(cfg.below - 1, 1)  # the rule never guides more vehicles at once
+        self.n = 0  # one agent slot per system id ever seen; never reused
         self.slots: dict[int, int] = {}
-        self.state = sf.init_small_fleet((), self.n, cfg)
-        self.pos = np.zeros((self.n, 2), np.int64)
+        self.state = sf.init_small_fleet((), 0, cfg)
+        self.pos = np.zeros((0, 2), np.int64)
         self.moves = 0
+
+    def _slot(self, sysid: int) -> int:
+        """The vehicle's agent slot; a new system id gets a new slot (the per-agent arrays grow)."""
+        if sysid not in self.slots:
+            fresh = sf.init_small_fleet((), 1, self.cfg)
+            s = self.state
+            self.state = replace(s, anchor_m=np.concatenate([s.anchor_m, fresh.anchor_m]),
+                                 vertex=np.concatenate([s.vertex, fresh.vertex]),
+                                 leg_age=np.concatenate([s.leg_age, fresh.leg_age]),
+                                 sent_goal=np.concatenate([s.sent_goal, fresh.sent_goal]))
+            self.pos = np.concatenate([self.pos, np.zeros((1, 2), np.int64)])
+            self.slots[sysid] = self.n
+            self.n += 1
+        return self.slots[sysid]
 
     def move(self, report: mm.StateReport, cell, located: bool, fleet_size: int) -> Move | None:
         """Record one observation; the vehicle's next move, or None (rule inactive, or located: hold)."""
         if not self.cfg.active(fleet_size):
             return None
-        slot = self.slots.setdefault(report.sysid, len(self.slots) % self.n)
+        slot = self._slot(report.sysid)
         one = np.zeros(self.n, bool)
         one[slot] = True
         pos_m = np.zeros((self.n, 2))
