@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
 from missions.cli import UsageError, csv_list, load_mission_or_usage, setup_logging
 
 log = logging.getLogger("gcs_mec.cli.sweep")
@@ -40,6 +41,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
     parser.add_argument("--chunk", type=int, default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_small_fleet_arguments(parser, default="off")  # the paper's study: off unless asked
     parser.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -144,11 +146,12 @@ def run(args) -> int:
     except OSError as exc:
         raise UsageError(f"--out: cannot create {out} ({exc.strerror})") from None
     csv_path = out / "runs.csv"
-    _check_same_per(out / "sweep.json", args.per)
+    settings = _row_settings(args)
+    _check_same_settings(out / "sweep.json", settings)
     done = _done_keys(csv_path, ROW_FIELDS)
     meta = {
         "mission": str(mission.path), "modes": args.modes, "sizes": args.sizes, "runs": args.runs,
-        "taus": args.taus, "seed": args.seed, "per": args.per, "workers": args.workers, "chunk": args.chunk,
+        "taus": args.taus, "seed": args.seed, **settings, "workers": args.workers, "chunk": args.chunk,
         "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -174,7 +177,8 @@ def run(args) -> int:
             bar.update(len(rows))
 
         try:
-            for rows in run_parallel(mpath, tasks, args.seed, args.workers, per=args.per):
+            for rows in run_parallel(mpath, tasks, args.seed, args.workers, per=args.per,
+                                     small_fleet=small_fleet_from(args, mission)):
                 emit(rows)
         finally:
             fh.flush()
@@ -186,14 +190,24 @@ def run(args) -> int:
     return 0
 
 
-def _check_same_per(meta_path: Path, per) -> None:
-    """Rows of one folder share one PER setting (the resume key has no PER column)."""
+def _row_settings(args) -> dict:
+    """The settings that change rows but are not columns of the resume key (flag -> value)."""
+    return {"per": args.per, "small_fleet": args.small_fleet, "small_fleet_below": args.small_fleet_below}
+
+
+def _check_same_settings(meta_path: Path, settings: dict) -> None:
+    """Rows of one folder share one value of each row setting: resuming with another is refused."""
     try:
-        old = json.loads(meta_path.read_text()).get("per")
-    except (OSError, ValueError, AttributeError):
+        old = json.loads(meta_path.read_text())
+    except (OSError, ValueError):
         return
-    if old != per:
-        raise UsageError(f"--per: {meta_path.parent} holds rows with --per {old}; use another --out")
+    if not isinstance(old, dict):
+        return
+    for key, value in settings.items():
+        if key in old and old[key] != value:
+            flag = "--" + key.replace("_", "-")
+            was = "unset" if old[key] is None else old[key]
+            raise UsageError(f"{flag}: {meta_path.parent} holds rows made with {flag} {was}; use another --out")
 
 
 def _bar(total: int, disabled: bool):
