@@ -13,7 +13,7 @@ from missions.schema import Latency
 
 from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
 from .fate import FateModel, TruthTable
-from .frames import SWARM_STATE_ID, FrameInfo, FrameInspector
+from .frames import FrameInfo, FrameInspector
 from .latency import ReleaseScheduler, draw_latency_s, release_time_s
 from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats
@@ -242,7 +242,7 @@ class BaseStationEdge:
             return []
         if target in self.sysids and target != sysid:
             return [target]
-        if target == 0 and info.msg_id == SWARM_STATE_ID:
+        if target == 0 and info.msg == "SWARM_STATE":
             return [s for s in sorted(self.sysids) if s != sysid]
         return []
 

@@ -14,7 +14,6 @@ from types import ModuleType
 log = logging.getLogger(__name__)
 
 UNPARSED = "UNPARSED"
-SWARM_STATE_ID = 52000
 
 
 def dialect_module() -> ModuleType:

@@ -8,6 +8,7 @@ pymavlink's mavutil for the .tlog files, the WPL parser for the detours.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -77,6 +78,25 @@ def test_tlogs_parse_with_pymavlink_and_hold_swarm_frames(dt1_run):
     assert all(n.get("SYSTEM_TIME", 0) >= 1 and n.get("HEARTBEAT", 0) >= 1 for n in per_file)  # ticks to everyone
     # agents that spawn within the radius never upload (located); the others do and get DL
     assert sum(n.get("SWARM_STATE", 0) >= 1 and n.get("SWARM_GBEST", 0) >= 1 for n in per_file) >= 5
+
+
+def test_tlogs_read_clean_with_mavlogdump_default_dialect(dt1_run):
+    """mavlogdump.py (ardupilotmega, like MAVProxy and MAVExplorer) finds no BAD_DATA: our ids clash with nothing."""
+    import shutil
+    import subprocess
+
+    _, _, run_dir = dt1_run
+    tool = shutil.which("mavlogdump.py")
+    if tool is None:
+        pytest.skip("mavlogdump.py (pymavlink) not on PATH")
+    types: set[str] = set()
+    for tlog in sorted((run_dir / "tlog").glob("*.tlog"))[:4]:
+        out = subprocess.run([sys.executable, tool, "--show-types", str(tlog)], capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 0, out.stderr[-500:]
+        types |= set(out.stdout.split())
+    assert "BAD_DATA" not in types, sorted(types)
+    assert {"HEARTBEAT", "UNKNOWN_64200", "UNKNOWN_64201"} <= types, sorted(types)  # SWARM_STATE / _GBEST
 
 
 def test_detours_are_wpl_files(dt1_run):

@@ -78,7 +78,7 @@ def test_inspector_reads_target_name_sysid_and_signing():
     fi = FrameInspector()
     frames = _frames()
     info = fi.inspect(frames[1])
-    assert (info.msg, info.msg_id, info.sysid, info.target_system, info.signed) == ("SWARM_STATE", 52000, 7, 250, False)
+    assert (info.msg, info.msg_id, info.sysid, info.target_system, info.signed) == ("SWARM_STATE", 64200, 7, 250, False)
     assert fi.inspect(frames[2]).target_system == 0
     assert fi.inspect(frames[0]).target_system is None and fi.inspect(frames[0]).msg == "HEARTBEAT"
     assert fi.inspect(frames[4]).target_system == 7 and fi.inspect(frames[4]).sysid == 250

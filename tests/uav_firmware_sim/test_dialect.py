@@ -1,4 +1,4 @@
-"""The generated swarm_dt dialect: round trips, CRC extra, unknown ids, cache safety."""
+"""The generated swarm_dt dialect: round trips, CRC extra, unknown ids, ids no registered dialect uses, cache safety."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def test_swarm_state_round_trip():
     out = rx.parse_buffer(buf)
     assert len(out) == 1
     got = out[0]
-    assert got.get_type() == "SWARM_STATE" and got.get_msgId() == 52000
+    assert got.get_type() == "SWARM_STATE" and got.get_msgId() == 64200
     assert (got.round, got.x, got.y, got.distance, got.flags) == (42, 12.5, -3.25, 17.75, 18)
     assert (got.get_srcSystem(), got.get_srcComponent()) == (3, 1)
     for name in ("SWARM_GBEST", "SWARM_ASSIST_REQUEST"):
@@ -59,6 +59,77 @@ def test_unknown_message_id_is_reported_not_raised():
     buf[7:10] = (61000).to_bytes(3, "little")
     (m,) = rx.parse_buffer(bytes(buf))
     assert m.get_type() == "UNKNOWN_61000"
+
+
+def _registered_xml():
+    """Every XML of pymavlink's all.xml (its includes, recursively), parsed by mavparse."""
+    from pymavlink.generator import mavparse
+
+    todo, seen, out = [dialect._pymavlink_xml_dir() / "all.xml"], set(), []
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        xml = mavparse.MAVXML(str(path), mavparse.PROTOCOL_2_0)
+        out.append(xml)
+        todo.extend(path.parent / inc for inc in xml.include)
+    return out
+
+
+def test_ids_clash_with_no_registered_dialect():
+    import contextlib
+    import io
+
+    from pymavlink.dialects.v20 import all as all_xml
+    from pymavlink.dialects.v20 import ardupilotmega
+    from pymavlink.generator import mavparse
+
+    ours = mavparse.MAVXML(str(dialect.XML_PATH), mavparse.PROTOCOL_2_0)
+    assert {m.name: m.id for m in ours.message} == {"SWARM_STATE": 64200, "SWARM_GBEST": 64201,
+                                                     "SWARM_ASSIST_REQUEST": 64202}
+    for ref in (all_xml, ardupilotmega):
+        taken = {cls.msgname: msg_id for msg_id, cls in ref.mavlink_map.items()}
+        for m in ours.message:
+            assert m.id not in ref.mavlink_map, (m.name, m.id, ref.mavlink_map.get(m.id))
+            assert m.name not in taken, m.name
+        for enum in ours.enum:
+            if enum.name in ref.enums:  # extending a registered enum (e.g. MAV_CMD): its values must be free
+                assert not {e.value for e in enum.entry} & set(ref.enums[enum.name]), enum.name
+            names = {e.name for es in ref.enums.values() for e in es.values()}
+            assert not {e.name for e in enum.entry} & names, enum.name
+    assert "MAV_CMD" not in {e.name for e in ours.enum}  # no command ids of our own
+    # mavgen's own duplicate check over all.xml plus ours (what a GCS decoding everything would build)
+    with contextlib.redirect_stdout(io.StringIO()) as chatter:
+        clash = mavparse.check_duplicates(_registered_xml() + [ours])
+    assert not clash, chatter.getvalue()[-500:]
+
+
+def test_tlog_of_our_frames_reads_clean_with_the_ardupilot_dialect(tmp_path):
+    """mavlogdump / MAVProxy read .tlog files with ardupilotmega: SWARM_* must be UNKNOWN, never BAD_DATA."""
+    from pymavlink import mavutil
+
+    from gcs_mec.recording.tlog import TlogWriter
+
+    tx, _ = _pair()
+    frames = [mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(tx),
+              mav.MAVLink_swarm_state_message(250, 191, 1, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(tx),
+              mav.MAVLink_swarm_gbest_message(3, 1, 1, 1.0, 2.0, 3.0, 0, 0, 0.0, 0.0).pack(tx),
+              mav.MAVLink_swarm_assist_request_message(250, 191, 1, 1.0, 2.0, 3.0, 4.0, 0).pack(tx)]
+    writer = TlogWriter(tmp_path)
+    for i, raw in enumerate(frames):
+        writer.tap("tx", 3, raw, 1.8e9 + i)
+    writer.close()
+    before = mavutil.current_dialect
+    try:
+        conn = mavutil.mavlink_connection(str(writer.path(3)), dialect="ardupilotmega")
+        names = []
+        while (msg := conn.recv_match()) is not None:
+            names.append(msg.get_type())
+        conn.close()
+    finally:
+        mavutil.set_dialect(before)
+    assert names == ["HEARTBEAT", "UNKNOWN_64200", "UNKNOWN_64201", "UNKNOWN_64202"]
 
 
 def test_mavutil_uses_the_dialect():

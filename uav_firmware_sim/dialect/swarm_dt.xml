@@ -2,7 +2,14 @@
 <!-- swarm_dt: this project's MAVLink dialect. It includes common.xml the way
      ardupilotmega.xml does and adds only what no standard message covers:
      the DT round's uplink state, the global best, assistance requests and p2p exchange.
-     Python bindings are generated from this file by pymavlink's mavgen (never hand-packed). -->
+     Python bindings are generated from this file by pymavlink's mavgen (never hand-packed).
+
+     Ids: messages 64200-64299 (64200 SWARM_STATE, 64201 SWARM_GBEST, 64202 SWARM_ASSIST_REQUEST);
+     this dialect defines no MAV_CMD. No dialect in pymavlink's all.xml (nor ardupilotmega.xml)
+     uses this block: all.xml's next free official block grows from 52100 below 60000, and
+     storm32/AVSSUAS hold 60000-60099. Staying below 65536 keeps the ids valid in uint16 fields
+     such as MESSAGE_INTERVAL.message_id. tests/uav_firmware_sim/test_dialect.py checks every id.
+     A ground station decodes SWARM_* by name only with this XML (or all.xml plus this one). -->
 <mavlink>
   <include>common.xml</include>
   <version>2</version>
@@ -23,7 +30,7 @@
     </enum>
   </enums>
   <messages>
-    <message id="52000" name="SWARM_STATE">
+    <message id="64200" name="SWARM_STATE">
       <description>Agent to MEC (uplink) or to a peer (p2p): the agent's state (p_i^t, d_i^t) for coordination round `round`. One frame is one uplink transmission.</description>
       <field type="uint8_t" name="target_system">System ID of the receiver (MEC or peer); 0 = broadcast.</field>
       <field type="uint8_t" name="target_component">Component ID of the receiver.</field>
@@ -36,7 +43,7 @@
       <field type="float" name="pbest_distance" units="m">Distance measured at pbest.</field>
       <field type="uint8_t" name="flags" enum="SWARM_STATE_FLAGS" display="bitmask">State flags.</field>
     </message>
-    <message id="52001" name="SWARM_GBEST">
+    <message id="64201" name="SWARM_GBEST">
       <description>MEC to agent (downlink), or peer-derived: the global best position selected on the synchronised twins for round `round`. Not bound to any agent id.</description>
       <field type="uint8_t" name="target_system">System ID of the agent.</field>
       <field type="uint8_t" name="target_component">Component ID of the agent.</field>
@@ -49,7 +56,7 @@
       <field type="float" name="estimate_x" units="m">MEC leak estimate (multilateration), east; NaN if none.</field>
       <field type="float" name="estimate_y" units="m">MEC leak estimate, north; NaN if none.</field>
     </message>
-    <message id="52002" name="SWARM_ASSIST_REQUEST">
+    <message id="64202" name="SWARM_ASSIST_REQUEST">
       <description>Agent to MEC: trapped, please plan a detour (answered with a mission upload).</description>
       <field type="uint8_t" name="target_system">System ID of the MEC.</field>
       <field type="uint8_t" name="target_component">Component ID of the MEC.</field>
