@@ -1,6 +1,6 @@
 """SwarmAgent: the VehicleApp that runs the onboard swarm brain once per coordination round.
 
-Round k starts when the MEC's round tick (SYSTEM_TIME from sysid 250) arrives, or locally
+Round k starts when the MEC's round tick (SYSTEM_TIME from MEC_SYSID) arrives, or locally
 one iteration after the previous start if the tick was lost. Then (docs/sitl.md):
 sense (``brain.sensing``) -> ``brain.observe`` -> upload SWARM_STATE (one frame = one UL
 transmission; located agents stop uploading in MEC modes and send the SW_LOCATED beacon)
@@ -30,12 +30,11 @@ from gcs_mec.twin import init_twin, select_gbest, twin_update
 
 from .brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
 from .brain.sensing import measure_distance_m
-from .dialect import mavlink_module
+from .dialect import MEC_COMPID, MEC_SYSID, mavlink_module
 
 log = logging.getLogger(__name__)
 mav = mavlink_module()
 
-MEC_SYSID = 250
 LOCATED_NAME = b"SW_LOCATED"
 OFFBOARD = "OFFBOARD"
 
@@ -114,7 +113,8 @@ class SwarmAgent:
         flags = self.last_flags | (mav.SWARM_STATE_FLAG_RETRY if retry else 0)
         if bool(s.located):
             flags |= mav.SWARM_STATE_FLAG_CONVERGED
-        return mav.MAVLink_swarm_state_message(target, 1 if target == MEC_SYSID else 1, self.round & 0xFFFFFFFF,
+        compid = MEC_COMPID if target == MEC_SYSID else mav.MAV_COMP_ID_AUTOPILOT1
+        return mav.MAVLink_swarm_state_message(target, compid, self.round & 0xFFFFFFFF,
                                                float(p[0]), float(p[1]), float(s.d), float(pb[0]), float(pb[1]),
                                                float(s.pbest_d) if math.isfinite(float(s.pbest_d)) else float(s.d),
                                                flags)
@@ -122,7 +122,7 @@ class SwarmAgent:
     def _assist_msg(self):
         s = self.state
         p = self._centre(s.pos)
-        return mav.MAVLink_swarm_assist_request_message(MEC_SYSID, 191, self.round & 0xFFFFFFFF, float(p[0]), float(p[1]),
+        return mav.MAVLink_swarm_assist_request_message(MEC_SYSID, MEC_COMPID, self.round & 0xFFFFFFFF, float(p[0]), float(p[1]),
                                                         float(p[0]), float(p[1]), mav.SWARM_ASSIST_REASON_TRAP)
 
     # ------------------------------------------------------------------ rounds

@@ -93,7 +93,7 @@ class ExternalAgent:
         self.phase = "init"
         self.reason = ""
         self.autopilot: int | None = None
-        self.mav_type = 2
+        self.mav_type = g.mav.MAV_TYPE_QUADROTOR
         self.custom_mode = 0
         self.armed = False
         self.fix: g.Fix | None = None
@@ -146,7 +146,7 @@ class ExternalAgent:
                 self._on_upload(outcome)
         elif isinstance(dom, mm.MissionProgress) and self.phase == "detour" and dom.seq >= self._detour_last_seq >= 0:
             self._detour_finished("last detour item reached")
-        elif isinstance(dom, mm.CommandAck) and dom.result not in (0, 5):  # ACCEPTED, IN_PROGRESS
+        elif isinstance(dom, mm.CommandAck) and dom.result not in (g.mav.MAV_RESULT_ACCEPTED, g.mav.MAV_RESULT_IN_PROGRESS):
             log.info("vehicle %d: command %d answered MAV_RESULT %d", self.sysid, dom.command, dom.result)
 
     def set_gbest(self, cell, d_m: float, has: bool = True) -> None:

@@ -1,68 +1,50 @@
-"""Custom flight modes of standard autopilots, as data, chosen by HEARTBEAT.autopilot.
+"""Custom flight modes of standard autopilots, through pymavlink's mode tables.
 
 The MEC needs only a few *roles* of a vehicle it guides: ``guided`` (flies position
-setpoints), ``mission`` (flies an uploaded mission), ``hold``, ``rtl``, ``land``.
-Each autopilot names and encodes them differently:
+setpoints), ``mission`` (flies an uploaded mission), ``hold``, ``rtl``, ``land``,
+``takeoff``. The mode names and numbers are pymavlink's (the tables MAVProxy shows), never
+copied here; this module only says which mode plays which role:
 
-- ArduPilot (MAV_AUTOPILOT_ARDUPILOTMEGA = 3): ``custom_mode`` is the mode number of
-  the vehicle family (Copter GUIDED 4, AUTO 3, LOITER 5, RTL 6, LAND 9, ...).
-  MAV_CMD_DO_SET_MODE: param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = number.
-- PX4 (MAV_AUTOPILOT_PX4 = 12): ``custom_mode = main << 16 | sub << 24``
-  (OFFBOARD = main 6; AUTO = main 4 with sub READY 1, TAKEOFF 2, LOITER 3, MISSION 4,
-  RTL 5, LAND 6). MAV_CMD_DO_SET_MODE: param1 = flag, param2 = main, param3 = sub.
-- MAV_AUTOPILOT_GENERIC (0): MAVSDK's autopilot server components (ActionServer)
-  report GENERIC but decode and report modes the PX4 way, so GENERIC uses the PX4 table.
+- ArduPilot (MAV_AUTOPILOT_ARDUPILOTMEGA): ``custom_mode`` is the mode number of the
+  vehicle family, ``mavutil.mode_mapping_bynumber(HEARTBEAT.type)`` (Copter GUIDED 4,
+  AUTO 3, ...). MAV_CMD_DO_SET_MODE: param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+  param2 = number.
+- PX4 (MAV_AUTOPILOT_PX4): ``custom_mode = main << 16 | sub << 24``; names and (main, sub)
+  from ``mavutil.px4_map``, decoded by ``mavutil.interpret_px4_mode`` (OFFBOARD, MISSION,
+  LOITER, RTL, LAND, TAKEOFF, ...). MAV_CMD_DO_SET_MODE: param1 = flag, param2 = main,
+  param3 = sub.
+- MAV_AUTOPILOT_GENERIC: MAVSDK's autopilot server components (ActionServer) report
+  GENERIC but decode and report modes the PX4 way, so GENERIC uses the PX4 table.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-MAV_AUTOPILOT_GENERIC = 0
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+from pymavlink import mavutil
+
+from uav_firmware_sim.dialect import mavlink_module
+from uav_firmware_sim.vehicle.modes import px4_custom_mode, px4_mode_name
+
+_mav = mavlink_module()
+MAV_AUTOPILOT_GENERIC = _mav.MAV_AUTOPILOT_GENERIC
+MAV_AUTOPILOT_ARDUPILOTMEGA = _mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+MAV_AUTOPILOT_PX4 = _mav.MAV_AUTOPILOT_PX4
 
 ROLES = ("guided", "mission", "hold", "rtl", "land", "takeoff")
 
-# ArduPilot mode numbers per vehicle family (ArduCopter/Plane/Rover mode.h).
-ARDUPILOT_COPTER: dict[str, int] = {
-    "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
-    "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15, "POSHOLD": 16,
-    "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20, "SMART_RTL": 21,
-    "FLOWHOLD": 22, "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27,
-}
-ARDUPILOT_PLANE: dict[str, int] = {
-    "MANUAL": 0, "CIRCLE": 1, "STABILIZE": 2, "TRAINING": 3, "ACRO": 4, "FBWA": 5, "FBWB": 6,
-    "CRUISE": 7, "AUTOTUNE": 8, "AUTO": 10, "RTL": 11, "LOITER": 12, "TAKEOFF": 13, "GUIDED": 15,
-    "QSTABILIZE": 17, "QHOVER": 18, "QLOITER": 19, "QLAND": 20, "QRTL": 21,
-}
-ARDUPILOT_ROVER: dict[str, int] = {
-    "MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6, "SIMPLE": 7,
-    "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15,
-}
-_ARDU_ROLES = {
-    "copter": {"guided": "GUIDED", "mission": "AUTO", "hold": "LOITER", "rtl": "RTL", "land": "LAND", "takeoff": "GUIDED"},
-    "plane": {"guided": "GUIDED", "mission": "AUTO", "hold": "LOITER", "rtl": "RTL", "land": "QLAND", "takeoff": "TAKEOFF"},
-    "rover": {"guided": "GUIDED", "mission": "AUTO", "hold": "HOLD", "rtl": "RTL", "land": "HOLD", "takeoff": "GUIDED"},
-}
-_ARDU_TABLES = {"copter": ARDUPILOT_COPTER, "plane": ARDUPILOT_PLANE, "rover": ARDUPILOT_ROVER}
-
-# PX4 (px4_custom_mode.h): main modes and AUTO sub-modes.
-PX4_MAIN: dict[str, int] = {
-    "MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7,
-    "RATTITUDE": 8, "SIMPLE": 9, "TERMINATION": 10,
-}
-PX4_AUTO_SUB: dict[str, int] = {
-    "READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6, "FOLLOW_TARGET": 8,
-    "PRECLAND": 9, "VTOL_TAKEOFF": 10,
-}
-_PX4_ROLES = {"guided": ("OFFBOARD", None), "mission": ("AUTO", "MISSION"), "hold": ("AUTO", "LOITER"),
-              "rtl": ("AUTO", "RTL"), "land": ("AUTO", "LAND"), "takeoff": ("AUTO", "TAKEOFF")}
-
-# MAV_TYPE values grouped into ArduPilot families
-_PLANE_TYPES = {1, 16, 19, 20, 21, 22, 23, 24, 25}  # FIXED_WING, FLAPPING_WING, VTOL_*
-_ROVER_TYPES = {10, 11, 12}  # GROUND_ROVER, SURFACE_BOAT, SUBMARINE (Sub has its own table; rare here)
+# which mode of a pymavlink ArduPilot table plays each role (keyed by the table itself)
+_ARDU_ROLES = (
+    (mavutil.mode_mapping_acm, "copter",
+     {"guided": "GUIDED", "mission": "AUTO", "hold": "LOITER", "rtl": "RTL", "land": "LAND", "takeoff": "GUIDED"}),
+    (mavutil.mode_mapping_apm, "plane",
+     {"guided": "GUIDED", "mission": "AUTO", "hold": "LOITER", "rtl": "RTL", "land": "QLAND", "takeoff": "TAKEOFF"}),
+    (mavutil.mode_mapping_rover, "rover",
+     {"guided": "GUIDED", "mission": "AUTO", "hold": "HOLD", "rtl": "RTL", "land": "HOLD", "takeoff": "GUIDED"}),
+)
+_PX4_ROLES = {"guided": "OFFBOARD", "mission": "MISSION", "hold": "LOITER", "rtl": "RTL", "land": "LAND",
+              "takeoff": "TAKEOFF"}
+_PX4_LIKE = (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_GENERIC)
 
 
 class ModeError(ValueError):
@@ -85,26 +67,15 @@ class ModeRequest:
     param3: float  # MAV_CMD_DO_SET_MODE param3
 
 
+def ardupilot_modes(mav_type: int) -> dict[int, str]:
+    """pymavlink's ArduPilot number -> name table for HEARTBEAT.type (Copter's if the type is unknown)."""
+    return mavutil.mode_mapping_bynumber(mav_type) or mavutil.mode_mapping_acm
+
+
 def ardupilot_family(mav_type: int) -> str:
-    """``copter`` / ``plane`` / ``rover`` from HEARTBEAT.type."""
-    if mav_type in _PLANE_TYPES:
-        return "plane"
-    if mav_type in _ROVER_TYPES:
-        return "rover"
-    return "copter"
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4 custom_mode of (main, sub): ``main << 16 | sub << 24``."""
-    return ((int(main) & 0xFF) << 16) | ((int(sub) & 0xFF) << 24)
-
-
-def px4_main_sub(custom_mode: int) -> tuple[int, int]:
-    """(main, sub) of a PX4 custom_mode."""
-    return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
-
-
-_PX4_LIKE = (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_GENERIC)
+    """``copter`` / ``plane`` / ``rover`` (or ``other``: no role table) from HEARTBEAT.type."""
+    table = ardupilot_modes(mav_type)
+    return next((family for t, family, _ in _ARDU_ROLES if t is table), "other")
 
 
 def supports(autopilot: int) -> bool:
@@ -112,70 +83,58 @@ def supports(autopilot: int) -> bool:
     return autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA or autopilot in _PX4_LIKE
 
 
-def mode_request(autopilot: int, name: str, mav_type: int = 2) -> ModeRequest:
-    """Request for a mode given by name (``GUIDED``, ``AUTO``, ``OFFBOARD``, ``AUTO.MISSION``)."""
+def mode_request(autopilot: int, name: str, mav_type: int = _mav.MAV_TYPE_QUADROTOR) -> ModeRequest:
+    """Request for a mode given by name (``GUIDED``, ``AUTO``, ``OFFBOARD``, ``MISSION``; PX4 also ``AUTO.MISSION``)."""
     n = name.strip().upper()
+    flag = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        table = _ARDU_TABLES[ardupilot_family(mav_type)]
-        if n not in table:
+        number = {v: k for k, v in ardupilot_modes(mav_type).items()}.get(n)
+        if number is None:
             raise ModeError(autopilot, name, f"not an ArduPilot {ardupilot_family(mav_type)} mode")
-        num = table[n]
-        return ModeRequest(n, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, num, float(num), 0.0)
+        return ModeRequest(n, flag, number, float(number), 0.0)
     if autopilot in _PX4_LIKE:
-        main_name, _, sub_name = n.partition(".")
-        if main_name not in PX4_MAIN:
-            raise ModeError(autopilot, name, "not a PX4 main mode")
-        sub = 0
-        if sub_name:
-            if main_name != "AUTO" or sub_name not in PX4_AUTO_SUB:
-                raise ModeError(autopilot, name, "not a PX4 AUTO sub-mode")
-            sub = PX4_AUTO_SUB[sub_name]
-        main = PX4_MAIN[main_name]
-        return ModeRequest(n, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(main, sub), float(main), float(sub))
+        n = n.removeprefix("AUTO.")  # QGC-style AUTO.MISSION = pymavlink's MISSION
+        if n not in mavutil.px4_map:
+            raise ModeError(autopilot, name, "not a PX4 mode")
+        _, main, sub = mavutil.px4_map[n]
+        return ModeRequest(n, flag, px4_custom_mode(main, sub), float(main), float(sub))
     raise ModeError(autopilot, name, "no custom-mode table for this autopilot")
 
 
-def role_request(autopilot: int, role: str, mav_type: int = 2) -> ModeRequest:
+def role_request(autopilot: int, role: str, mav_type: int = _mav.MAV_TYPE_QUADROTOR) -> ModeRequest:
     """Request for a role (``guided``, ``mission``, ``hold``, ``rtl``, ``land``, ``takeoff``)."""
     if role not in ROLES:
         raise ModeError(autopilot, role, f"unknown role; expected one of {', '.join(ROLES)}")
     if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return mode_request(autopilot, _ARDU_ROLES[ardupilot_family(mav_type)][role], mav_type)
+        table = ardupilot_modes(mav_type)
+        roles = next((r for t, _, r in _ARDU_ROLES if t is table), None)
+        if roles is None:
+            raise ModeError(autopilot, role, f"no role table for ArduPilot MAV_TYPE {mav_type}")
+        return mode_request(autopilot, roles[role], mav_type)
     if autopilot in _PX4_LIKE:
-        main, sub = _PX4_ROLES[role]
-        return mode_request(autopilot, main + (f".{sub}" if sub else ""), mav_type)
+        return mode_request(autopilot, _PX4_ROLES[role], mav_type)
     raise ModeError(autopilot, role, "no custom-mode table for this autopilot")
 
 
-def mode_name(autopilot: int, custom_mode: int, mav_type: int = 2) -> str | None:
-    """Name of a HEARTBEAT custom_mode (``GUIDED``, ``AUTO.MISSION``, ``OFFBOARD``), None if unknown."""
+def mode_name(autopilot: int, custom_mode: int, mav_type: int = _mav.MAV_TYPE_QUADROTOR) -> str | None:
+    """Name of a HEARTBEAT custom_mode (``GUIDED``, ``MISSION``, ``OFFBOARD``), None if unknown."""
     if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        table = _ARDU_TABLES[ardupilot_family(mav_type)]
-        return next((k for k, v in table.items() if v == int(custom_mode)), None)
+        return ardupilot_modes(mav_type).get(int(custom_mode))
     if autopilot in _PX4_LIKE:
-        main, sub = px4_main_sub(custom_mode)
-        main_name = next((k for k, v in PX4_MAIN.items() if v == main), None)
-        if main_name == "AUTO":
-            sub_name = next((k for k, v in PX4_AUTO_SUB.items() if v == sub), None)
-            return f"AUTO.{sub_name}" if sub_name else "AUTO"
-        return main_name
+        return px4_mode_name(custom_mode)
     return None
 
 
-def in_role(autopilot: int, custom_mode: int, role: str, mav_type: int = 2) -> bool:
+def in_role(autopilot: int, custom_mode: int, role: str, mav_type: int = _mav.MAV_TYPE_QUADROTOR) -> bool:
     """True when a HEARTBEAT's custom_mode is the mode of ``role`` on this autopilot."""
     try:
         want = role_request(autopilot, role, mav_type)
     except ModeError:
         return False
-    if autopilot in _PX4_LIKE:
-        return px4_main_sub(custom_mode) == px4_main_sub(want.custom_mode)
-    return int(custom_mode) == want.custom_mode
+    return mode_name(autopilot, custom_mode, mav_type) == want.name
 
 
 __all__ = [
-    "ARDUPILOT_COPTER", "ARDUPILOT_PLANE", "ARDUPILOT_ROVER", "MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_AUTOPILOT_GENERIC",
-    "MAV_AUTOPILOT_PX4",
-    "PX4_AUTO_SUB", "PX4_MAIN", "ROLES", "ModeError", "ModeRequest", "ardupilot_family", "in_role", "mode_name",
-    "mode_request", "px4_custom_mode", "px4_main_sub", "role_request", "supports",
+    "MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_AUTOPILOT_GENERIC", "MAV_AUTOPILOT_PX4", "ROLES", "ModeError", "ModeRequest",
+    "ardupilot_family", "ardupilot_modes", "in_role", "mode_name", "mode_request", "role_request", "supports",
 ]

@@ -17,13 +17,15 @@ import numpy as np
 from gcs_mec.mec import messages as mm
 from gcs_mec.twin import init_twin, select_gbest, twin_update
 from uav_firmware_sim.brain.state import params_from_mission
+from uav_firmware_sim.dialect import mavlink_module
 
 from . import autopilot_modes as am
 from .adapter import ExternalAgent, GbestSource, GuidanceConfig
 
 log = logging.getLogger(__name__)
+mav = mavlink_module()
 
-_NOT_VEHICLES = {6, 18, 26, 27}  # MAV_TYPE_GCS, ONBOARD_CONTROLLER, GIMBAL, ADSB
+_NOT_VEHICLES = {mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_GIMBAL, mav.MAV_TYPE_ADSB}
 EXTERNAL_SEED_KEY = 0xE7  # spawn_key tag of the external agents' generators
 
 

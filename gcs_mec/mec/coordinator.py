@@ -33,12 +33,13 @@ from gcs_mec.batch.modes import get_mode
 from gcs_mec.twin import init_twin, multilaterate, select_gbest, twin_update
 from gcs_mec.twin.agent_twins import synced
 from missions import geodesy
+from uav_firmware_sim.vehicle.modes import px4_mode_name
 
 from . import messages as m
 from .evaluator import evaluate, leak_estimate
 from .mission_client import MissionUploader, UploadOutcome
 from .registry import EXTERNAL, SWARM, Registry
-from .support import OFFBOARD_MAIN, CoordinatorConfig, MecClock, RunTotals, SwarmGuidance
+from .support import CoordinatorConfig, MecClock, RunTotals, SwarmGuidance
 
 __all__ = ["Coordinator", "CoordinatorConfig", "MecClock", "RunTotals", "SwarmGuidance"]
 
@@ -89,7 +90,7 @@ class Coordinator:
         self.share = 0.0
         self.history: list[dict] = []
         self.ready_s = math.nan
-        self._modes: dict[int, int] = {}
+        self._modes: dict[int, str | None] = {}
         self._t_first: float | None = None
         self._first_ready: float | None = None
         self._early: dict[int, dict] = {}
@@ -128,7 +129,7 @@ class Coordinator:
             return
         if isinstance(obj, m.Heartbeat):
             rec.mode = obj.custom_mode
-            self._modes[sysid] = (obj.custom_mode >> 16) & 0xFF
+            self._modes[sysid] = px4_mode_name(obj.custom_mode)
         elif isinstance(obj, m.StateReport):
             self._on_state(obj)
         elif isinstance(obj, m.AssistRequest):
@@ -188,7 +189,7 @@ class Coordinator:
     # ------------------------------------------------------------------ start-up
     def ready_sysids(self) -> set[int]:
         """Vehicles whose last HEARTBEAT reported GUIDED (OFFBOARD): airborne, brain running."""
-        return {s for s in self.cfg.sysids if self._modes.get(s) == OFFBOARD_MAIN}
+        return {s for s in self.cfg.sysids if self._modes.get(s) == "OFFBOARD"}
 
     def wait_ready(self, stop: threading.Event) -> bool:
         """Until every expected vehicle is heard and reports GUIDED (airborne, brain running)."""

@@ -61,7 +61,7 @@ class EndpointStats:
 
 
 class MavEndpoint:
-    """UDP MAVLink 2 endpoint of the MEC (system 250, component 191)."""
+    """UDP MAVLink 2 endpoint of the MEC (system MEC_SYSID 254, component MEC_COMPID 191)."""
 
     def __init__(self, address: Addr = ("127.0.0.1", 14550), *, sysid: int = MEC_SYSID, compid: int = MEC_COMPID,
                  accept: Callable | None = None, tap: Callable | None = None, clock=time.time, gate=None):

@@ -11,10 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from uav_firmware_sim.dialect import mavlink_module
-
-MEC_SYSID = 250
-MEC_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+from uav_firmware_sim.dialect import MEC_COMPID, MEC_SYSID, mavlink_module
 
 mav = mavlink_module()
 

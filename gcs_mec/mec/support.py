@@ -11,8 +11,6 @@ from missions import geodesy
 
 from . import messages as m
 
-OFFBOARD_MAIN = 6  # PX4 main mode of GUIDED/OFFBOARD
-
 
 class MecClock:
     """MEC sim clock: ``sim_s() = speedup * (wall - t0)``; ``wall_s()`` is UNIX time."""

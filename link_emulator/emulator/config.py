@@ -8,8 +8,8 @@ from dataclasses import dataclass
 from enum import Enum
 
 from missions.schema import Latency
+from uav_firmware_sim.dialect import MEC_SYSID
 
-MEC_SYSID = 250
 EMULATOR_SYSID = 251
 DEFAULT_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
 DIRECTIONS = ("up", "down", "peer")

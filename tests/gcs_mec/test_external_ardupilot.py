@@ -15,6 +15,7 @@ from gcs_mec.external import ExternalAgent, GuidanceConfig
 from gcs_mec.external import guidance as g
 from missions import builtin_mission, geodesy, load_mission
 from uav_firmware_sim.brain.state import params_from_mission
+from uav_firmware_sim.dialect import MEC_COMPID, MEC_SYSID
 
 mav = g.mav
 AP, QUAD = 3, 2
@@ -106,10 +107,10 @@ def test_ardupilot_copter_sequence():
     assert count.count == 3  # home placeholder + 2 waypoints (ArduPilot never flies item 0)
     items = []
     for seq in range(count.count):
-        out = step(copter.frame(mav.MAVLink_mission_request_int_message(250, 191, seq, 0)), dt=0.01)
+        out = step(copter.frame(mav.MAVLink_mission_request_int_message(MEC_SYSID, MEC_COMPID, seq, 0)), dt=0.01)
         items += [m for m in out if m.get_type() == "MISSION_ITEM_INT"]
     assert [i.seq for i in items] == [0, 1, 2] and {i.frame for i in items} == {mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
-    out = step(copter.frame(mav.MAVLink_mission_ack_message(250, 191, 0, 0)), dt=0.01)
+    out = step(copter.frame(mav.MAVLink_mission_ack_message(MEC_SYSID, MEC_COMPID, 0, 0)), dt=0.01)
     assert cmds(out, mav.MAV_CMD_MISSION_START) and cmds(out, mav.MAV_CMD_DO_SET_MODE)[0].param2 == AUTO
     copter.mode = AUTO
     step(copter.heartbeat(), copter.frame(mav.MAVLink_mission_item_reached_message(2)))

@@ -1,17 +1,24 @@
-"""Custom-mode tables of ArduPilot and PX4 (data, encodings, round trips)."""
+"""Custom modes of ArduPilot and PX4 through pymavlink's tables (roles, encodings, round trips)."""
 
 from __future__ import annotations
 
 import pytest
 
+from pymavlink import mavutil
+
 from gcs_mec.external import autopilot_modes as am
+from uav_firmware_sim.vehicle.modes import px4_custom_mode
 
 AP, PX4 = am.MAV_AUTOPILOT_ARDUPILOTMEGA, am.MAV_AUTOPILOT_PX4
 QUAD, FIXED_WING, ROVER = 2, 1, 10
 
 
 def test_ardupilot_copter_numbers():
-    assert {k: am.ARDUPILOT_COPTER[k] for k in ("STABILIZE", "AUTO", "GUIDED", "LOITER", "RTL", "LAND")} == {
+    assert am.ardupilot_modes(QUAD) is mavutil.mode_mapping_acm  # pymavlink's table, not a copy
+    assert am.ardupilot_modes(FIXED_WING) is mavutil.mode_mapping_apm
+    assert am.ardupilot_modes(ROVER) is mavutil.mode_mapping_rover
+    assert {k: am.mode_request(AP, k, QUAD).custom_mode for k in ("STABILIZE", "AUTO", "GUIDED", "LOITER", "RTL",
+                                                                   "LAND")} == {
         "STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
     req = am.role_request(AP, "guided", QUAD)
     assert (req.name, req.custom_mode, req.param2, req.param3, req.base_mode) == ("GUIDED", 4, 4.0, 0.0, 1)
@@ -21,14 +28,16 @@ def test_ardupilot_copter_numbers():
 
 
 def test_px4_encoding():
-    assert am.px4_custom_mode(6) == 6 << 16 == 393216
+    assert px4_custom_mode(6) == 6 << 16 == 393216
     mission = am.role_request(PX4, "mission")
     assert mission.custom_mode == (4 << 16) | (4 << 24)
     assert (mission.param2, mission.param3) == (4.0, 4.0)  # DO_SET_MODE: main, sub
-    assert am.px4_main_sub(mission.custom_mode) == (4, 4)
-    assert am.mode_name(PX4, am.px4_custom_mode(4, 5)) == "AUTO.RTL"
-    assert am.mode_name(PX4, am.px4_custom_mode(6)) == "OFFBOARD"
-    assert am.role_request(PX4, "land").custom_mode == am.px4_custom_mode(4, 6)
+    assert mission.name == "MISSION" and mavutil.px4_map["MISSION"][1:] == (4, 4)
+    assert am.mode_name(PX4, px4_custom_mode(4, 5)) == "RTL" == mavutil.interpret_px4_mode(0, px4_custom_mode(4, 5))
+    assert am.mode_name(PX4, px4_custom_mode(6)) == "OFFBOARD"
+    assert am.mode_name(PX4, px4_custom_mode(4, 1)) == "READY" and am.mode_name(PX4, px4_custom_mode(9)) is None
+    assert am.role_request(PX4, "land").custom_mode == px4_custom_mode(4, 6)
+    assert am.mode_request(PX4, "AUTO.MISSION") == mission  # QGC's name for it
 
 
 @pytest.mark.parametrize("autopilot", [AP, PX4])

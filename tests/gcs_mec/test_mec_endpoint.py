@@ -13,7 +13,7 @@ from gcs_mec.mec.endpoint import EndpointError, MavEndpoint, parse_udp_url
 from gcs_mec.mec.mission_client import MissionUploader
 from gcs_mec.mec.registry import EXTERNAL, SWARM, Registry
 from missions import builtin_mission, geodesy, load_mission
-from uav_firmware_sim.dialect import mavlink_module
+from uav_firmware_sim.dialect import MEC_COMPID, MEC_SYSID, mavlink_module
 from uav_firmware_sim.host import VehicleHost
 
 mav = mavlink_module()
@@ -38,7 +38,7 @@ def test_endpoint_parses_routes_and_counts_bad_input():
         peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         peer.bind(("127.0.0.1", 0))
         packer = mav.MAVLink(None, srcSystem=7, srcComponent=1)
-        state = mav.MAVLink_swarm_state_message(250, 191, 4, 10.5, 20.5, 33.0, 10.5, 20.5, 33.0, 16)
+        state = mav.MAVLink_swarm_state_message(MEC_SYSID, MEC_COMPID, 4, 10.5, 20.5, 33.0, 10.5, 20.5, 33.0, 16)
         peer.sendto(state.pack(packer), ep.address)
         peer.sendto(b"\xfd\x09garbage that is not mavlink", ep.address)
         got = _pump(ep, lambda g: len(g) >= 1)
@@ -49,7 +49,7 @@ def test_endpoint_parses_routes_and_counts_bad_input():
         assert ep.send(7, m.to_gbest(7, 4, 1.0, 2.0, 3.0, 49.0, 7.0))
         data, _ = peer.recvfrom(4096)
         reply = mav.MAVLink(None).parse_buffer(data)[0]
-        assert reply.get_type() == "SWARM_GBEST" and reply.get_srcSystem() == 250 and reply.round == 4
+        assert reply.get_type() == "SWARM_GBEST" and reply.get_srcSystem() == MEC_SYSID and reply.round == 4
         _pump(ep, lambda g: True, 0.2)
         assert ep.stats.bad_datagrams >= 1 and ep.stats.rx_by_type["SWARM_STATE"] == 1
         assert not ep.send(99, m.to_heartbeat()) and ep.stats.unroutable == 1

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from sitl_helpers import run_bounded, swarm_cmd, write_easy_mission
+from uav_firmware_sim.dialect import MEC_SYSID
 
 HERE = Path(__file__).parent
 MAVSDK_SYSID = 31
@@ -70,7 +71,7 @@ def test_mixed_swarm_guides_the_external_mavsdk_vehicle(tmp_path):
     conn = mavutil.mavlink_connection(str(Path(s["tlogs"][0]).parent / f"{MAVSDK_SYSID}.tlog"), dialect=dialect_name())
     sent = set()
     while (msg := conn.recv_match()) is not None:
-        if msg.get_srcSystem() == 250:
+        if msg.get_srcSystem() == MEC_SYSID:
             sent.add(msg.get_type())
     assert "SET_POSITION_TARGET_GLOBAL_INT" in sent and "HEARTBEAT" in sent
     assert not any(n.startswith("SWARM_") or n == "SYSTEM_TIME" for n in sent), sent

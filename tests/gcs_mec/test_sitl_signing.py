@@ -22,7 +22,7 @@ import pytest
 
 from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
 from uav_firmware_sim import signing as sg
-from uav_firmware_sim.dialect import dialect_name, mavlink_module
+from uav_firmware_sim.dialect import MEC_SYSID, dialect_name, mavlink_module
 
 mav = mavlink_module()
 PASSPHRASE = "correct horse battery staple, plant 7"
@@ -41,7 +41,7 @@ def _poison(sysid: int, key: bytes | None, ticks: int | None = None) -> bytes:
     if key is not None:
         m.signing.secret_key, m.signing.link_id, m.signing.sign_outgoing = key, 1, True
         m.signing.timestamp = ticks if ticks is not None else sg.now_ticks()
-    return mav.MAVLink_swarm_state_message(250, 1, 0, FAKE[0], FAKE[1], 0.0, FAKE[0], FAKE[1], 0.0, 0).pack(m)
+    return mav.MAVLink_swarm_state_message(MEC_SYSID, 1, 0, FAKE[0], FAKE[1], 0.0, FAKE[0], FAKE[1], 0.0, 0).pack(m)
 
 
 def _captured_frame(tlog: Path, deadline: float) -> tuple[bytes, int]:

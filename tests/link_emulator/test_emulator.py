@@ -16,7 +16,7 @@ import zenoh
 from link_emulator.emulator import EmulatorConfig, LinkEmulator, Role
 from missions import builtin_mission, load_mission
 from missions.schema import Latency, LatencyDirection
-from uav_firmware_sim.dialect import mavlink_module
+from uav_firmware_sim.dialect import MEC_COMPID, MEC_SYSID, mavlink_module
 
 MAV = mavlink_module()
 NO_LATENCY = Latency(uplink=LatencyDirection(fixed_s=0.0, jitter_s=0.0), downlink=LatencyDirection(fixed_s=0.0, jitter_s=0.0))
@@ -52,7 +52,7 @@ def swarm_state(sysid: int, target: int, round_: int = 1) -> bytes:
 
 
 def command_to(sysid: int, seq: int = 0) -> bytes:
-    mav = MAV.MAVLink(None, srcSystem=250, srcComponent=191)
+    mav = MAV.MAVLink(None, srcSystem=MEC_SYSID, srcComponent=MEC_COMPID)
     return mav.command_long_encode(sysid, 1, 400, 0, float(seq), 0, 0, 0, 0, 0, 0).pack(mav)
 
 
@@ -359,7 +359,7 @@ def test_signed_frame_forwarded_byte_for_byte():
     mav = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
     mav.signing.secret_key = bytes(range(32))
     mav.signing.link_id, mav.signing.sign_outgoing, mav.signing.timestamp = 3, True, 123456
-    frame = mav.swarm_state_encode(250, 191, 4, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(mav)
+    frame = mav.swarm_state_encode(MEC_SYSID, MEC_COMPID, 4, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(mav)
     assert len(frame) > 13 and frame[2] & 0x01  # really signed
     with running(per_override=0.0) as (em, mec, vehicles):
         send(em, vehicles, 1, frame)
@@ -414,7 +414,7 @@ def test_stats_and_packets_published_on_zenoh():
     assert all((r["latency_s"] is None) != r["delivered"] for r in up) and {r["per"] for r in up} == {0.3}
     assert [r["msg"] for r in up if r["sysid"] == 2] == ["UNPARSED"]
     down = [r for r in rows if r["dir"] == "down"]
-    assert len(down) == 1 and down[0]["msg"] == "COMMAND_LONG" and down[0]["sysid"] == 2 and down[0]["peer"] == 250
+    assert len(down) == 1 and down[0]["msg"] == "COMMAND_LONG" and down[0]["sysid"] == 2 and down[0]["peer"] == MEC_SYSID
     assert stats_records[-1]["run"] == "r7"
 
 

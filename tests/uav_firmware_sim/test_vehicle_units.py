@@ -51,8 +51,14 @@ def test_speed_is_v_max_per_iteration_of_sim_time(mission):
 
 
 def test_px4_mode_encoding_round_trip():
-    for name in modes.MODES:
+    from pymavlink import mavutil
+
+    for name in modes.FLOWN:
         assert modes.from_custom_mode(modes.custom_mode(name)) == name
+        assert mavutil.interpret_px4_mode(0, modes.custom_mode(name)) == name  # pymavlink decodes ours
+    assert modes.custom_mode("OFFBOARD") == 6 << 16 and modes.custom_mode("MISSION") == (4 << 16) | (4 << 24)
+    assert modes.from_main_sub(4, 1) == "LOITER" and modes.from_main_sub(1, 0) == "POSCTL"  # AUTO.READY, MANUAL
+    assert modes.from_main_sub(5, 0) is None and modes.from_main_sub(4, 0) is None  # ACRO, AUTO without sub
     assert modes.canonical("guided") == "OFFBOARD" and modes.canonical("AUTO") == "MISSION"
     with pytest.raises(KeyError):
         modes.canonical("WARP")

@@ -6,17 +6,17 @@ import time
 
 from pymavlink import mavutil
 
-from uav_firmware_sim.dialect import dialect_name, mavlink_module
+from uav_firmware_sim.dialect import MEC_COMPID, MEC_SYSID, dialect_name, mavlink_module
 
 mav = mavlink_module()
 
 
 class Ground:
-    """pymavlink ``udpin`` station on 127.0.0.1:<free port> (sysid 250, comp 191)."""
+    """pymavlink ``udpin`` station on 127.0.0.1:<free port> (the MEC's ids, MEC_SYSID / MEC_COMPID)."""
 
     def __init__(self) -> None:
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect=dialect_name(),
-                                               source_system=250, source_component=191)
+                                               source_system=MEC_SYSID, source_component=MEC_COMPID)
         self.port = self.conn.port.getsockname()[1]
         self.url = f"udpout:127.0.0.1:{self.port}"
         self.mav = self.conn.mav

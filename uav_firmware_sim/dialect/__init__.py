@@ -9,6 +9,10 @@ result is installed by atomic rename.
 The module is also registered as ``pymavlink.dialects.v20.swarm_dt`` so that
 ``mavutil.mavlink_connection(url, dialect=dialect_name())`` works in this process
 (:func:`dialect_name` and :func:`mavlink_module` both generate and register it).
+
+The network's reserved ids are defined once, in the XML (enum SWARM_SYSTEM_ID), and read
+here from the generated module: ``from uav_firmware_sim.dialect import MEC_SYSID``
+(254), ``MEC_COMPID`` (MAV_COMP_ID_ONBOARD_COMPUTER, 191), ``VEHICLE_SYSID_MAX`` (250).
 """
 
 from __future__ import annotations
@@ -144,4 +148,15 @@ def mavlink_module() -> ModuleType:
     return _module
 
 
-__all__ = ["DIALECT", "dialect_name", "ensure_generated", "mavlink_module", "register_with_mavutil"]
+_RESERVED = {"MEC_SYSID": "SWARM_SYSTEM_ID_MEC", "MEC_COMPID": "MAV_COMP_ID_ONBOARD_COMPUTER",
+             "VEHICLE_SYSID_MAX": "SWARM_SYSTEM_ID_VEHICLE_MAX"}
+
+
+def __getattr__(name: str) -> int:
+    """``MEC_SYSID``, ``MEC_COMPID``, ``VEHICLE_SYSID_MAX`` from the generated module (PEP 562)."""
+    if name in _RESERVED:
+        return int(getattr(mavlink_module(), _RESERVED[name]))
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["DIALECT", "MEC_COMPID", "MEC_SYSID", "VEHICLE_SYSID_MAX", "dialect_name", "ensure_generated", "mavlink_module", "register_with_mavutil"]

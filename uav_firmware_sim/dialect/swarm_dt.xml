@@ -23,6 +23,11 @@
       <entry value="8" name="SWARM_STATE_FLAG_RANDOM_WALK"><description>The last move was a random-walk step.</description></entry>
       <entry value="16" name="SWARM_STATE_FLAG_RETRY"><description>This frame is a retry of the round's upload (dt2/rw2).</description></entry>
     </enum>
+    <enum name="SWARM_SYSTEM_ID">
+      <description>System ids of one swarm_dt network. Vehicles use 1 .. SWARM_SYSTEM_ID_VEHICLE_MAX; the MEC's id lies outside that range and is not 255, the default of QGroundControl, MAVProxy and Mission Planner, so a ground station attached beside the MEC keeps its own identity.</description>
+      <entry value="250" name="SWARM_SYSTEM_ID_VEHICLE_MAX"><description>Highest vehicle system id of one network (250 per network, as Skybrush; larger fleets use several networks).</description></entry>
+      <entry value="254" name="SWARM_SYSTEM_ID_MEC"><description>The MEC (digital twin, ground side of the rounds): source of SWARM_GBEST and of the round tick SYSTEM_TIME, target of SWARM_STATE uplinks.</description></entry>
+    </enum>
     <enum name="SWARM_ASSIST_REASON">
       <description>Why an agent asks the MEC for assistance.</description>
       <entry value="0" name="SWARM_ASSIST_REASON_TRAP"><description>PSO candidate lies in an obstacle region (Trap indicator = 1).</description></entry>

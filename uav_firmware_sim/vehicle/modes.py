@@ -1,56 +1,63 @@
-"""Flight modes, reported the PX4 way (MAV_AUTOPILOT_PX4 custom modes).
+"""Flight modes, reported the PX4 way (MAV_AUTOPILOT_PX4 custom modes), through pymavlink.
 
-PX4 encoding: ``custom_mode = main_mode << 16 | sub_mode << 24``. MAVSDK and MAVProxy
-decode these names. ``GUIDED`` is an alias of OFFBOARD and ``AUTO`` of MISSION.
+PX4 encoding: ``custom_mode = main_mode << 16 | sub_mode << 24``. Names and (main, sub)
+are pymavlink's ``mavutil.px4_map``; decoding is ``mavutil.interpret_px4_mode`` (the one
+PX4 decoder of the project: the MEC's ``gcs_mec.external.autopilot_modes`` calls
+:func:`px4_mode_name` too). MAVSDK and MAVProxy show the same names. This vehicle flies
+the modes in :data:`FLOWN`; the aliases map other names (and PX4 main modes it flies as
+position control) onto them.
 """
 
 from __future__ import annotations
 
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+from pymavlink import mavutil
 
-# canonical name -> (main, sub)
-MODES: dict[str, tuple[int, int]] = {
-    "POSCTL": (MAIN_POSCTL, 0),
-    "OFFBOARD": (MAIN_OFFBOARD, 0),
-    "TAKEOFF": (MAIN_AUTO, SUB_TAKEOFF),
-    "LOITER": (MAIN_AUTO, SUB_LOITER),
-    "MISSION": (MAIN_AUTO, SUB_MISSION),
-    "RTL": (MAIN_AUTO, SUB_RTL),
-    "LAND": (MAIN_AUTO, SUB_LAND),
-}
+# the PX4 modes this simulated vehicle flies (pymavlink's px4_map names)
+FLOWN = ("POSCTL", "OFFBOARD", "TAKEOFF", "LOITER", "MISSION", "RTL", "LAND")
 ALIASES = {"GUIDED": "OFFBOARD", "AUTO": "MISSION", "HOLD": "LOITER", "ALTCTL": "POSCTL", "MANUAL": "POSCTL",
-           "STABILIZED": "POSCTL"}
-# main modes accepted over MAVLink but flown as position control
-_MAIN_FALLBACK = {MAIN_MANUAL: "POSCTL", MAIN_ALTCTL: "POSCTL", MAIN_STABILIZED: "POSCTL", MAIN_POSCTL: "POSCTL",
-                  MAIN_OFFBOARD: "OFFBOARD"}
+           "STABILIZED": "POSCTL", "READY": "LOITER"}
+_AUTO_READY = (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_READY)
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4 custom_mode of (main, sub): ``main << 16 | sub << 24`` (pymavlink decodes, never encodes)."""
+    return ((int(main) & 0xFF) << 16) | ((int(sub) & 0xFF) << 24)
+
+
+def px4_mode_name(custom: int) -> str | None:
+    """pymavlink's name of a PX4 custom_mode (``OFFBOARD``, ``MISSION``, ``READY``), None if unknown."""
+    custom = int(custom) & 0xFFFFFFFF
+    name = mavutil.interpret_px4_mode(0, custom)
+    if name != "UNKNOWN":
+        return name
+    main_sub = ((custom >> 16) & 0xFF, (custom >> 24) & 0xFF)
+    return "READY" if main_sub == _AUTO_READY else None  # AUTO.READY: interpret_px4_mode has no name for it
 
 
 def canonical(name: str) -> str:
     """Canonical mode name of ``name`` (case-insensitive, aliases resolved); KeyError if unknown."""
     n = name.strip().upper()
     n = ALIASES.get(n, n)
-    if n not in MODES:
+    if n not in FLOWN:
         raise KeyError(name)
     return n
 
 
 def custom_mode(name: str) -> int:
-    main, sub = MODES[canonical(name)]
-    return (main << 16) | (sub << 24)
+    """HEARTBEAT custom_mode of a flown mode (or alias)."""
+    _, main, sub = mavutil.px4_map[canonical(name)]
+    return px4_custom_mode(main, sub)
 
 
 def from_custom_mode(custom: int) -> str | None:
-    """Mode name of a PX4 custom_mode value (from DO_SET_MODE param2/param3 or SET_MODE)."""
-    main = (int(custom) >> 16) & 0xFF
-    sub = (int(custom) >> 24) & 0xFF
-    return from_main_sub(main, sub)
+    """Flown mode of a PX4 custom_mode value (SET_MODE), None if this vehicle does not fly it."""
+    name = px4_mode_name(custom)
+    try:
+        return canonical(name) if name is not None else None
+    except KeyError:
+        return None
 
 
 def from_main_sub(main: int, sub: int) -> str | None:
-    if main == MAIN_AUTO:
-        for name, (m, s) in MODES.items():
-            if m == MAIN_AUTO and s == sub:
-                return name
-        return "LOITER" if sub == SUB_READY else None
-    return _MAIN_FALLBACK.get(main)
+    """Flown mode of DO_SET_MODE's (param2 main, param3 sub)."""
+    return from_custom_mode(px4_custom_mode(main, sub))

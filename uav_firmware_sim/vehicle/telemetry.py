@@ -84,7 +84,7 @@ def global_position_int(v: "SimVehicle"):
 def gps_raw_int(v: "SimVehicle"):
     lat, lon, alt = _global(v)
     spd = float(np.hypot(*v.velocity3_m_s[:2]))
-    return mav.MAVLink_gps_raw_int_message(int(v.clock.wall_s() * 1e6), 3, int(round(lat * 1e7)),
+    return mav.MAVLink_gps_raw_int_message(int(v.clock.wall_s() * 1e6), mav.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
                                            int(round(lon * 1e7)), int(round(alt * 1000)), 80, 120,
                                            int(spd * 100), 65535, 12)
 
