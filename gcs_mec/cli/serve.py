@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from gcs_mec.batch.modes import MODES
+from gcs_mec.external.gcs_forward import add_gcs_arguments
 from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 
@@ -36,6 +37,7 @@ def add_arguments(parser) -> None:
                         help="SITL only: synthesise LEAK_D from the mission's leak for vehicles without the sensor")
     parser.add_argument("--altitude", type=float, default=None, metavar="M",
                         help="flight altitude above home in m (default: the mission's motion.altitude_m)")
+    add_gcs_arguments(parser)  # --gcs-out URL (repeatable), --gcs-commands
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -56,7 +58,8 @@ def run(args) -> int:
                               altitude_m=args.altitude or mission.config.motion.altitude_m,
                               auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor)
     opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
-                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance)
+                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance,
+                        gcs_out=tuple(args.gcs_out), gcs_commands=args.gcs_commands)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stderr.isatty()

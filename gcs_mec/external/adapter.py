@@ -35,6 +35,7 @@ log = logging.getLogger(__name__)
 
 GbestSource = Callable[[mm.StateReport], tuple[np.ndarray, float, bool]]
 PHASES = ("init", "takeoff", "engage", "guiding", "detour", "paused", "failed")
+GUIDING_PHASES = ("takeoff", "engage", "guiding", "detour")  # the MEC flies the vehicle
 
 
 @dataclass(frozen=True)
@@ -398,4 +399,4 @@ class ExternalAgent:
         return None
 
 
-__all__ = ["AgentStatus", "ExternalAgent", "GuidanceConfig", "PHASES"]
+__all__ = ["AgentStatus", "ExternalAgent", "GUIDING_PHASES", "GuidanceConfig", "PHASES"]

@@ -17,10 +17,10 @@ import numpy as np
 from gcs_mec.mec import messages as mm
 from gcs_mec.twin import init_twin, select_gbest, twin_update
 from uav_firmware_sim.brain.state import params_from_mission
-from uav_firmware_sim.dialect import mavlink_module
+from uav_firmware_sim.dialect import MEC_SYSID, mavlink_module
 
 from . import autopilot_modes as am
-from .adapter import ExternalAgent, GbestSource, GuidanceConfig
+from .adapter import GUIDING_PHASES, ExternalAgent, GbestSource, GuidanceConfig
 
 log = logging.getLogger(__name__)
 mav = mavlink_module()
@@ -93,7 +93,13 @@ class ExternalFleet:
         return agent
 
     def on_message(self, msg) -> None:
-        """Feed one accepted frame (any vehicle; non-autopilots and dialect vehicles are ignored)."""
+        """Feed one accepted frame (any vehicle; non-autopilots and dialect vehicles are ignored).
+
+        Frames addressed to another system (a ground station's COMMAND_ACK or mission
+        protocol, with ``serve --gcs-out``) are not for the MEC and are ignored.
+        """
+        if getattr(msg, "target_system", 0) not in (0, MEC_SYSID):
+            return
         if msg.get_type().startswith("SWARM_"):
             self._dialect(msg.get_srcSystem())
             return
@@ -131,6 +137,11 @@ class ExternalFleet:
             return False
         agent.set_gbest(self.mission.grid.cell_of(np.asarray(gbest_m, float)), gbest_d, True)
         return True
+
+    def guides(self, sysid: int) -> bool:
+        """True while the MEC flies vehicle ``sysid`` (takeoff, engage, guiding, detour)."""
+        agent = self.agents.get(sysid)
+        return agent is not None and agent.phase in GUIDING_PHASES
 
     def statuses(self) -> dict[int, dict]:
         return {s: a.status().__dict__ for s, a in self.agents.items()}

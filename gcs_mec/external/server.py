@@ -31,6 +31,7 @@ from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 
 from .adapter import GuidanceConfig
 from .fleet import ExternalFleet
+from .gcs_forward import GcsOut
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +48,8 @@ class ServeOptions:
     guidance: GuidanceConfig | None = None  # default: from the mode and the mission
     heartbeat_timeout_s: float = 5.0
     status_period_s: float = 1.0
+    gcs_out: tuple[str, ...] = ()  # ground station outputs (gcs_forward.GcsOut)
+    gcs_commands: str = "guard"
 
 
 def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
@@ -78,6 +81,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     gate = FrameGate(opts.signing, name="mec")
     endpoint = None
     fleet = None
+    gcs = None
     registry = Registry((), timeout_s=opts.heartbeat_timeout_s)
     try:
         endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, gate=gate)  # every frame, BAD_DATA too
@@ -86,6 +90,8 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         planner = _LazyPlanner(mission) if guidance.obstacle_twin else None
         fleet = ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
                               on_detour=lambda s, k, pts: _write_detour(run_dir, mission, s, k, pts))
+        if opts.gcs_out:
+            gcs = GcsOut(opts.gcs_out, endpoint, fleet.guides, opts.gcs_commands)
         summary["status"] = "serving"
         next_hb = next_status = 0.0
         while not stop.is_set():
@@ -93,8 +99,12 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
                 try:
                     registry.seen(msg.get_srcSystem(), addr, time.monotonic(), msg)
                     fleet.on_message(msg)
+                    if gcs is not None:
+                        gcs.on_vehicle_frame(msg)
                 except Exception:  # one bad frame never stops the MEC
                     log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
+            if gcs is not None:
+                gcs.poll()
             fleet.poll()
             now = time.monotonic()
             registry.sweep(now)
@@ -112,6 +122,9 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         raise
     finally:
         summary.update(_final(fleet, registry, gate, endpoint, tlog))
+        if gcs is not None:
+            summary["gcs_out"] = gcs.summary()
+            gcs.close()
         summary["wall_s"] = round(time.monotonic() - t_start, 3)
         for closer in (endpoint, tlog):
             if closer is not None:
