@@ -30,12 +30,11 @@ from gcs_mec.twin import init_twin, select_gbest, twin_update
 
 from .brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
 from .brain.sensing import measure_distance_m
-from .dialect import MEC_COMPID, MEC_SYSID, mavlink_module
+from .dialect import LOCATED_NAME, MEC_COMPID, MEC_SYSID, mavlink_module
 
 log = logging.getLogger(__name__)
 mav = mavlink_module()
 
-LOCATED_NAME = b"SW_LOCATED"
 OFFBOARD = "OFFBOARD"
 
 
@@ -153,7 +152,7 @@ class SwarmAgent:
             return
         if bool(self.state.located):
             vehicle.send(mav.MAVLink_named_value_int_message(int(vehicle.clock.wall_s() * 1000) & 0xFFFFFFFF,
-                                                             LOCATED_NAME, self.round))
+                                                             LOCATED_NAME.encode(), self.round))
             self._decide(vehicle)  # located: hold (no upload, no downlink)
             return
         vehicle.send(self._state_msg(MEC_SYSID, False))

@@ -35,6 +35,7 @@ log = logging.getLogger(__name__)
 
 GbestSource = Callable[[mm.StateReport], tuple[np.ndarray, float, bool]]
 PHASES = ("init", "takeoff", "engage", "guiding", "detour", "paused", "failed")
+_ACK_OK = (g.mav.MAV_RESULT_ACCEPTED, g.mav.MAV_RESULT_IN_PROGRESS)
 GUIDING_PHASES = ("takeoff", "engage", "guiding", "detour")  # the MEC flies the vehicle
 
 
@@ -147,7 +148,7 @@ class ExternalAgent:
                 self._on_upload(outcome)
         elif isinstance(dom, mm.MissionProgress) and self.phase == "detour" and dom.seq >= self._detour_last_seq >= 0:
             self._detour_finished("last detour item reached")
-        elif isinstance(dom, mm.CommandAck) and dom.result not in (g.mav.MAV_RESULT_ACCEPTED, g.mav.MAV_RESULT_IN_PROGRESS):
+        elif isinstance(dom, mm.CommandAck) and dom.result not in _ACK_OK:
             log.info("vehicle %d: command %d answered MAV_RESULT %d", self.sysid, dom.command, dom.result)
 
     def set_gbest(self, cell, d_m: float, has: bool = True) -> None:

@@ -58,7 +58,7 @@ STEERING_COMMANDS = frozenset({mav.MAV_CMD_DO_REPOSITION, mav.MAV_CMD_NAV_TAKEOF
 
 @dataclass(frozen=True)
 class GcsOutput:
-    """One ``--gcs-out``: ``udp:``/``udpout:HOST:PORT`` sends there; ``udpin:HOST:PORT`` binds and answers the last sender."""
+    """One ``--gcs-out``: ``udp:``/``udpout:HOST:PORT`` sends there; ``udpin:HOST:PORT`` binds, answers the last sender."""
 
     url: str
     host: str
@@ -170,7 +170,8 @@ class GcsForwarder:
         name = msg.get_type()
         if name in STEERING_MESSAGES:
             return name
-        if name in MISSION_UPLOAD and getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION) == mav.MAV_MISSION_TYPE_MISSION:
+        plan = getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION)  # fence and rally uploads pass
+        if name in MISSION_UPLOAD and plan == mav.MAV_MISSION_TYPE_MISSION:
             return name
         if name in ("COMMAND_LONG", "COMMAND_INT") and msg.command in STEERING_COMMANDS:
             return f"{name}:{_command_name(msg.command)}"
@@ -233,7 +234,8 @@ class GcsOut:
             for out in self.outputs:
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 self.socks.append(s)
-                s.bind((out.host, out.port) if out.listen else ("127.0.0.1" if out.host.startswith("127.") else "0.0.0.0", 0))
+                local = "127.0.0.1" if out.host.startswith("127.") else "0.0.0.0"  # loopback GCS: loopback only
+                s.bind((out.host, out.port) if out.listen else (local, 0))
                 s.setblocking(False)
                 self.peers.append(None if out.listen else (out.host, out.port))
         except OSError as exc:
@@ -291,5 +293,5 @@ class GcsOut:
             s.close()
 
 
-__all__ = ["GcsForwarder", "add_gcs_arguments", "GcsOut", "GcsOutput", "MISSION_UPLOAD", "POLICIES", "STEERING_COMMANDS",
-           "STEERING_MESSAGES", "parse_gcs_url"]
+__all__ = ["GcsForwarder", "GcsOut", "GcsOutput", "MISSION_UPLOAD", "POLICIES", "STEERING_COMMANDS", "STEERING_MESSAGES",
+           "add_gcs_arguments", "parse_gcs_url"]

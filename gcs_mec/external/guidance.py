@@ -21,13 +21,12 @@ import numpy as np
 from missions import geodesy
 from uav_firmware_sim.brain.state import AgentState, BrainParams, StepInputs, StepOutputs
 from uav_firmware_sim.brain.step import observe, onboard_transition
-from uav_firmware_sim.dialect import mavlink_module
+from uav_firmware_sim.dialect import LEAK_NAME, mavlink_module
 
 from . import autopilot_modes as am
 
 mav = mavlink_module()
 
-LEAK_NAME = "LEAK_D"
 # position only: ignore velocity, acceleration, yaw and yaw rate
 TYPE_MASK_POSITION = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
                       | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from uav_firmware_sim.dialect import MEC_COMPID, MEC_SYSID, mavlink_module
+from uav_firmware_sim.dialect import LOCATED_NAME, MEC_COMPID, MEC_SYSID, mavlink_module
 
 mav = mavlink_module()
 
@@ -119,9 +119,6 @@ class LocatedBeacon:
 
     sysid: int
     round: int
-
-
-LOCATED_NAME = "SW_LOCATED"
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import signal
 import subprocess
 import sys
 import time
@@ -22,6 +21,8 @@ import numpy as np
 import pytest
 
 from gcs_mec.external.gcs_forward import GcsForwarder, parse_gcs_url
+from mavsdk_helpers import first as _first
+from sitl_helpers import stop_tree
 from uav_firmware_sim.dialect import MEC_SYSID, mavlink_module
 
 mav = mavlink_module()
@@ -117,14 +118,6 @@ def test_gcs_url_and_policy_errors_are_one_line():
 
 
 # ----------------------------------------------------------------------------- a real ground station
-async def _first(agen, timeout_s: float, cond=lambda x: True):
-    async def run():
-        async for x in agen:
-            if cond(x):
-                return x
-    return await asyncio.wait_for(run(), timeout_s)
-
-
 async def _ground_station(port: int, watched: int, truth, origin) -> dict:
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
@@ -186,19 +179,17 @@ def test_mavsdk_ground_station_watches_a_vehicle_serve_guides(tmp_path):
                            speedup=10.0, seed=5, start_positions_m=np.array([[300.5, 330.5], [310.5, 330.5]]))
         host.start_thread()
         watched, other = host.vehicles
-        seen = asyncio.run(asyncio.wait_for(
-            _ground_station(gcs_port, watched.sysid, lambda: watched.position_m.tolist(), mission.config.geodetic_origin),
-            60))
+        station = _ground_station(gcs_port, watched.sysid, lambda: watched.position_m.tolist(),
+                                  mission.config.geodetic_origin)
+        seen = asyncio.run(asyncio.wait_for(station, 60))
         time.sleep(2.0)  # a HEARTBEAT or two (1 Hz) for the MEC to see the operator's mode and pause
         watched_mode, other_mode = watched.mode, other.mode
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
+        _, err = stop_tree(proc)  # SIGTERM: the MEC writes its summary
     finally:
         if host is not None:
             host.close()
         if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+            stop_tree(proc)
     assert proc.returncode == 0, err[-2000:]
     assert seen["systems"] == [41, 42] and seen["mode"] == "OFFBOARD", seen
     assert seen["position_error_m"] < 15.0 and seen["relative_alt_m"] > 5.0, seen  # the guided vehicle, airborne

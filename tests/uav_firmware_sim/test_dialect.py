@@ -105,6 +105,15 @@ def test_ids_clash_with_no_registered_dialect():
     assert not clash, chatter.getvalue()[-500:]
 
 
+def test_reserved_system_ids_come_from_the_xml():
+    assert dialect.MEC_SYSID == mav.SWARM_SYSTEM_ID_MEC == 254
+    assert dialect.VEHICLE_SYSID_MAX == mav.SWARM_SYSTEM_ID_VEHICLE_MAX == 250
+    assert dialect.MEC_SYSID > dialect.VEHICLE_SYSID_MAX and dialect.MEC_SYSID != 255  # 255: QGC/MAVProxy default
+    assert dialect.MEC_COMPID == mav.MAV_COMP_ID_ONBOARD_COMPUTER
+    with pytest.raises(AttributeError):
+        dialect.NOT_AN_ID  # noqa: B018
+
+
 def test_tlog_of_our_frames_reads_clean_with_the_ardupilot_dialect(tmp_path):
     """mavlogdump / MAVProxy read .tlog files with ardupilotmega: SWARM_* must be UNKNOWN, never BAD_DATA."""
     from pymavlink import mavutil

@@ -17,6 +17,7 @@ from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPla
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
+from mavsdk_helpers import first as _first  # noqa: E402
 from missions import builtin_mission, load_mission  # noqa: E402
 from missions.geodesy import local_to_geodetic  # noqa: E402
 from uav_firmware_sim.host import VehicleHost  # noqa: E402
@@ -30,14 +31,6 @@ def _free_udp_port() -> int:
     port = s.getsockname()[1]
     s.close()
     return port
-
-
-async def _first(agen, timeout: float, cond=lambda x: True):
-    async def run():
-        async for x in agen:
-            if cond(x):
-                return x
-    return await asyncio.wait_for(run(), timeout)
 
 
 async def _scenario(mission, host: VehicleHost, port: int) -> None:

@@ -13,6 +13,8 @@ The module is also registered as ``pymavlink.dialects.v20.swarm_dt`` so that
 The network's reserved ids are defined once, in the XML (enum SWARM_SYSTEM_ID), and read
 here from the generated module: ``from uav_firmware_sim.dialect import MEC_SYSID``
 (254), ``MEC_COMPID`` (MAV_COMP_ID_ONBOARD_COMPUTER, 191), ``VEHICLE_SYSID_MAX`` (250).
+The names of the NAMED_VALUE_* messages our vehicles send (common.xml carries them, so
+they cannot live in the XML) are defined here: :data:`LEAK_NAME`, :data:`LOCATED_NAME`.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ from types import ModuleType  # noqa: E402
 log = logging.getLogger(__name__)
 
 DIALECT = "swarm_dt"
+LEAK_NAME = "LEAK_D"  # NAMED_VALUE_FLOAT: a leak distance reading, metres
+LOCATED_NAME = "SW_LOCATED"  # NAMED_VALUE_INT = round: the agent located the leak and stopped uploading
 HERE = Path(__file__).resolve().parent
 XML_PATH = HERE / f"{DIALECT}.xml"
 GENERATED_DIR = HERE / "generated"
@@ -159,4 +163,5 @@ def __getattr__(name: str) -> int:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["DIALECT", "MEC_COMPID", "MEC_SYSID", "VEHICLE_SYSID_MAX", "dialect_name", "ensure_generated", "mavlink_module", "register_with_mavutil"]
+__all__ = ["DIALECT", "LEAK_NAME", "LOCATED_NAME", "MEC_COMPID", "MEC_SYSID", "VEHICLE_SYSID_MAX", "dialect_name",
+           "ensure_generated", "mavlink_module", "register_with_mavutil"]

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ..dialect import LEAK_NAME
 from . import commands, kinematics, modes
 from .app import NullApp
 from .convert import MissionItem, item_from_local, mav
@@ -243,7 +244,8 @@ class SimVehicle:
             self._next_leak_s = now_s + float(self.params["ITER_S"])
             d = self.measure_leak_m()
             if math.isfinite(d):
-                self.broadcast(mav.MAVLink_named_value_float_message(int(wall_s * 1000) & 0xFFFFFFFF, b"LEAK_D", d))
+                self.broadcast(mav.MAVLink_named_value_float_message(int(wall_s * 1000) & 0xFFFFFFFF,
+                                                                     LEAK_NAME.encode(), d))
         for mid in self.streams.due(wall_s):
             self.broadcast(BUILDERS[mid](self))
 
