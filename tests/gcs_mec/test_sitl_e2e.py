@@ -89,12 +89,12 @@ def test_tlogs_read_clean_with_mavlogdump_default_dialect(dt1_run):
     tool = shutil.which("mavlogdump.py")
     if tool is None:
         pytest.skip("mavlogdump.py (pymavlink) not on PATH")
-    types: set[str] = set()
-    for tlog in sorted((run_dir / "tlog").glob("*.tlog"))[:4]:
-        out = subprocess.run([sys.executable, tool, "--show-types", str(tlog)], capture_output=True, text=True,
-                             timeout=60)
-        assert out.returncode == 0, out.stderr[-500:]
-        types |= set(out.stdout.split())
+    joined = run_dir / "all_vehicles.tlog"  # a .tlog is timestamped frames back to back: one file, one tool run
+    joined.write_bytes(b"".join(f.read_bytes() for f in sorted((run_dir / "tlog").glob("*.tlog"))))
+    out = subprocess.run([sys.executable, tool, "--show-types", str(joined)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr[-500:]
+    types = set(out.stdout.split())
     assert "BAD_DATA" not in types, sorted(types)
     assert {"HEARTBEAT", "UNKNOWN_64200", "UNKNOWN_64201"} <= types, sorted(types)  # SWARM_STATE / _GBEST
 
