@@ -49,6 +49,11 @@ def custom_mode(name: str) -> int:
     return px4_custom_mode(main, sub)
 
 
+def base_mode(name: str) -> int:
+    """HEARTBEAT base_mode flags of a flown mode (pymavlink's px4_map; SAFETY_ARMED is the caller's)."""
+    return int(mavutil.px4_map[canonical(name)][0])
+
+
 def from_custom_mode(custom: int) -> str | None:
     """Flown mode of a PX4 custom_mode value (SET_MODE), None if this vehicle does not fly it."""
     name = px4_mode_name(custom)

@@ -54,9 +54,7 @@ def _ms(v: "SimVehicle") -> int:
 
 
 def heartbeat(v: "SimVehicle"):
-    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if v.mode != "POSCTL":
-        base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_AUTO_ENABLED
+    base = modes.base_mode(v.mode)
     if v.armed:
         base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
     status = mav.MAV_STATE_ACTIVE if v.armed else mav.MAV_STATE_STANDBY
