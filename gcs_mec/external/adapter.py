@@ -209,7 +209,7 @@ class ExternalAgent:
         if self._tries > 4 * self.cfg.mode_tries:
             self._fail("takeoff did not complete")
             return
-        ap = self.autopilot == am.MAV_AUTOPILOT_ARDUPILOTMEGA
+        ap = self.autopilot == g.mav.MAV_AUTOPILOT_ARDUPILOTMEGA
         if ap and not self._in("guided"):
             self._request_role("guided", now)
         elif not self.armed:

@@ -27,9 +27,6 @@ from uav_firmware_sim.dialect import mavlink_module
 from uav_firmware_sim.vehicle.modes import px4_custom_mode, px4_mode_name
 
 _mav = mavlink_module()
-MAV_AUTOPILOT_GENERIC = _mav.MAV_AUTOPILOT_GENERIC
-MAV_AUTOPILOT_ARDUPILOTMEGA = _mav.MAV_AUTOPILOT_ARDUPILOTMEGA
-MAV_AUTOPILOT_PX4 = _mav.MAV_AUTOPILOT_PX4
 
 ROLES = ("guided", "mission", "hold", "rtl", "land", "takeoff")
 
@@ -44,7 +41,7 @@ _ARDU_ROLES = (
 )
 _PX4_ROLES = {"guided": "OFFBOARD", "mission": "MISSION", "hold": "LOITER", "rtl": "RTL", "land": "LAND",
               "takeoff": "TAKEOFF"}
-_PX4_LIKE = (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_GENERIC)
+_PX4_LIKE = (_mav.MAV_AUTOPILOT_PX4, _mav.MAV_AUTOPILOT_GENERIC)
 
 
 class ModeError(ValueError):
@@ -80,14 +77,14 @@ def ardupilot_family(mav_type: int) -> str:
 
 def supports(autopilot: int) -> bool:
     """True for autopilots with a custom-mode table (ArduPilot, PX4, generic/MAVSDK)."""
-    return autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA or autopilot in _PX4_LIKE
+    return autopilot == _mav.MAV_AUTOPILOT_ARDUPILOTMEGA or autopilot in _PX4_LIKE
 
 
 def mode_request(autopilot: int, name: str, mav_type: int = _mav.MAV_TYPE_QUADROTOR) -> ModeRequest:
     """Request for a mode given by name (``GUIDED``, ``AUTO``, ``OFFBOARD``, ``MISSION``; PX4 also ``AUTO.MISSION``)."""
     n = name.strip().upper()
     flag = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    if autopilot == _mav.MAV_AUTOPILOT_ARDUPILOTMEGA:
         number = {v: k for k, v in ardupilot_modes(mav_type).items()}.get(n)
         if number is None:
             raise ModeError(autopilot, name, f"not an ArduPilot {ardupilot_family(mav_type)} mode")
@@ -105,7 +102,7 @@ def role_request(autopilot: int, role: str, mav_type: int = _mav.MAV_TYPE_QUADRO
     """Request for a role (``guided``, ``mission``, ``hold``, ``rtl``, ``land``, ``takeoff``)."""
     if role not in ROLES:
         raise ModeError(autopilot, role, f"unknown role; expected one of {', '.join(ROLES)}")
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    if autopilot == _mav.MAV_AUTOPILOT_ARDUPILOTMEGA:
         table = ardupilot_modes(mav_type)
         roles = next((r for t, _, r in _ARDU_ROLES if t is table), None)
         if roles is None:
@@ -118,7 +115,7 @@ def role_request(autopilot: int, role: str, mav_type: int = _mav.MAV_TYPE_QUADRO
 
 def mode_name(autopilot: int, custom_mode: int, mav_type: int = _mav.MAV_TYPE_QUADROTOR) -> str | None:
     """Name of a HEARTBEAT custom_mode (``GUIDED``, ``MISSION``, ``OFFBOARD``), None if unknown."""
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    if autopilot == _mav.MAV_AUTOPILOT_ARDUPILOTMEGA:
         return ardupilot_modes(mav_type).get(int(custom_mode))
     if autopilot in _PX4_LIKE:
         return px4_mode_name(custom_mode)
@@ -135,6 +132,6 @@ def in_role(autopilot: int, custom_mode: int, role: str, mav_type: int = _mav.MA
 
 
 __all__ = [
-    "MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_AUTOPILOT_GENERIC", "MAV_AUTOPILOT_PX4", "ROLES", "ModeError", "ModeRequest",
+    "ROLES", "ModeError", "ModeRequest",
     "ardupilot_family", "ardupilot_modes", "in_role", "mode_name", "mode_request", "role_request", "supports",
 ]

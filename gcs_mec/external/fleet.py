@@ -89,7 +89,7 @@ class ExternalFleet:
                               compid=msg.get_srcComponent(), on_detour=self.on_detour)
         self.agents[sysid] = agent
         log.info("external vehicle %d (%s) joined", sysid,
-                 {am.MAV_AUTOPILOT_PX4: "PX4", am.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}.get(msg.autopilot, "generic, PX4 modes"))
+                 {mav.MAV_AUTOPILOT_PX4: "PX4", mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}.get(msg.autopilot, "generic, PX4 modes"))
         return agent
 
     def on_message(self, msg) -> None:

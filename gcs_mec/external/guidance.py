@@ -133,7 +133,7 @@ def detour_waypoints(origin, grid, cells, altitude_m, autopilot: int) -> list[tu
     """
     lat_e7, lon_e7, alt = setpoint_global(origin, grid, np.asarray(cells).reshape(-1, 2), altitude_m)
     pts = [(int(a) / 1e7, int(b) / 1e7, float(h)) for a, b, h in zip(lat_e7, lon_e7, alt)]
-    if autopilot == am.MAV_AUTOPILOT_ARDUPILOTMEGA and pts:
+    if autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA and pts:
         pts = [pts[0]] + pts
     return pts
 
@@ -177,7 +177,7 @@ def to_arm(target_system: int, target_component: int, arm: bool = True, confirma
 
 def takeoff_param7_m(autopilot: int, altitude_m: float, fix: Fix | None) -> float:
     """NAV_TAKEOFF param7: ArduPilot takes metres above home, PX4 (and MAVSDK) AMSL metres."""
-    if autopilot == am.MAV_AUTOPILOT_ARDUPILOTMEGA or fix is None or not math.isfinite(fix.amsl_m):
+    if autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA or fix is None or not math.isfinite(fix.amsl_m):
         return float(altitude_m)
     return float(fix.amsl_m - fix.up_m + altitude_m)
 

@@ -9,7 +9,7 @@ from pymavlink import mavutil
 from gcs_mec.external import autopilot_modes as am
 from uav_firmware_sim.vehicle.modes import px4_custom_mode
 
-AP, PX4 = am.MAV_AUTOPILOT_ARDUPILOTMEGA, am.MAV_AUTOPILOT_PX4
+AP, PX4 = mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavutil.mavlink.MAV_AUTOPILOT_PX4
 QUAD, FIXED_WING, ROVER = 2, 1, 10
 
 
