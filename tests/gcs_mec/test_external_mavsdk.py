@@ -145,7 +145,9 @@ def test_mavsdk_autopilot_server_guided_by_mec(tmp_path):
     from gcs_mec.mec.endpoint import MavEndpoint
     from gcs_mec.planner import DetourPlanner
     from missions import builtin_mission, load_mission
+    from uav_firmware_sim.dialect import mavlink_module
 
+    mav = mavlink_module()
     mission = load_mission(builtin_mission("paper_plant"))
     leak = np.asarray(mission.leak_cell)
     start = mission.grid.center_m(leak + np.array([-20, 25]))
@@ -186,7 +188,8 @@ def test_mavsdk_autopilot_server_guided_by_mec(tmp_path):
         assert run_until(lambda: agent.detours_uploaded == 1 and agent.phase == "guiding", 30.0), \
             (agent.status(), events)
         mission_ev = [e for e in events if e["event"] == "mission"]
-        assert mission_ev and mission_ev[-1]["frames"] == [6] and mission_ev[-1]["commands"] == [16]
+        assert mission_ev and mission_ev[-1]["frames"] == [mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT] \
+            and mission_ev[-1]["commands"] == [mav.MAV_CMD_NAV_WAYPOINT]
         assert {"event": "mode", "value": "MISSION"} in events
         assert sum(e["event"] == "reached" for e in events) == mission_ev[-1]["n"]
         assert {"event": "mode", "value": "OFFBOARD"} in events[events.index(mission_ev[-1]):]
