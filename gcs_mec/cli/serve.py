@@ -17,6 +17,7 @@ from pathlib import Path
 
 from uav_firmware_sim.brain.modes import MODES
 from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
+from gcs_mec.external.gcs_forward import add_gcs_arguments
 from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 
@@ -38,6 +39,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--altitude", type=float, default=None, metavar="M",
                         help="flight altitude above home in m (default: the mission's motion.altitude_m)")
     add_small_fleet_arguments(parser, default="auto")
+    add_gcs_arguments(parser)  # --gcs-out URL (repeatable), --gcs-commands
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -59,7 +61,8 @@ def run(args) -> int:
                               auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor,
                               small_fleet=small_fleet_from(args, mission))
     opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
-                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance)
+                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance,
+                        gcs_out=tuple(args.gcs_out), gcs_commands=args.gcs_commands)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stderr.isatty()

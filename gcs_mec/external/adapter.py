@@ -37,6 +37,8 @@ log = logging.getLogger(__name__)
 GbestSource = Callable[[mm.StateReport], tuple[np.ndarray, float, bool]]
 SmallFleetHook = Callable[[mm.StateReport, np.ndarray, bool], object]  # -> external.small_fleet.Move | None
 PHASES = ("init", "takeoff", "engage", "guiding", "detour", "paused", "failed")
+_ACK_OK = (g.mav.MAV_RESULT_ACCEPTED, g.mav.MAV_RESULT_IN_PROGRESS)
+GUIDING_PHASES = ("takeoff", "engage", "guiding", "detour")  # the MEC flies the vehicle
 
 
 @dataclass(frozen=True)
@@ -98,7 +100,7 @@ class ExternalAgent:
         self.phase = "init"
         self.reason = ""
         self.autopilot: int | None = None
-        self.mav_type = 2
+        self.mav_type = g.mav.MAV_TYPE_QUADROTOR
         self.custom_mode = 0
         self.armed = False
         self.fix: g.Fix | None = None
@@ -151,7 +153,7 @@ class ExternalAgent:
                 self._on_upload(outcome)
         elif isinstance(dom, mm.MissionProgress) and self.phase == "detour" and dom.seq >= self._detour_last_seq >= 0:
             self._detour_finished("last detour item reached")
-        elif isinstance(dom, mm.CommandAck) and dom.result not in (0, 5):  # ACCEPTED, IN_PROGRESS
+        elif isinstance(dom, mm.CommandAck) and dom.result not in _ACK_OK:
             log.info("vehicle %d: command %d answered MAV_RESULT %d", self.sysid, dom.command, dom.result)
 
     def set_gbest(self, cell, d_m: float, has: bool = True) -> None:
@@ -212,7 +214,7 @@ class ExternalAgent:
         if self._tries > 4 * self.cfg.mode_tries:
             self._fail("takeoff did not complete")
             return
-        ap = self.autopilot == am.MAV_AUTOPILOT_ARDUPILOTMEGA
+        ap = self.autopilot == g.mav.MAV_AUTOPILOT_ARDUPILOTMEGA
         if ap and not self._in("guided"):
             self._request_role("guided", now)
         elif not self.armed:
@@ -408,4 +410,4 @@ class ExternalAgent:
         return None
 
 
-__all__ = ["AgentStatus", "ExternalAgent", "GuidanceConfig", "PHASES"]
+__all__ = ["AgentStatus", "ExternalAgent", "GUIDING_PHASES", "GuidanceConfig", "PHASES"]
