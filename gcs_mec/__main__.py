@@ -15,6 +15,7 @@ SUBCOMMANDS = {
     "check-mission": ("check_mission", "load and validate a mission file; print a JSON summary"),
     "sweep": ("sweep", "batch Monte Carlo study (the paper's five modes)"),
     "figures": ("figures", "the paper's figures and summary.md from a sweep folder"),
+    "report": ("report", "rebuild a run folder's report.png / report.pdf"),
     "serve": ("serve", "run the MEC alone as a MAVLink endpoint for external vehicles"),
     "run": ("swarm", "the whole SITL stack on this machine (the default)"),
 }

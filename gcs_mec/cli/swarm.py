@@ -21,6 +21,7 @@ from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from gcs_mec.mec.endpoint import parse_udp_url
 from missions import builtin_mission
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
+from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
 
 DEFAULT_SPEEDUP = 10.0
 
@@ -49,6 +50,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--vehicles-per-host", type=int, default=25, metavar="K",
                         help="vehicles per vehicle-host process (default 25)")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -79,6 +81,12 @@ def _check(args) -> None:
         raise UsageError("--per must be in [0, 1]")
     if args.vehicles_per_host < 1:
         raise UsageError("--vehicles-per-host must be >= 1")
+    try:
+        args.viewer = viewer_options(args)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.no_rerun and args.viewer.live:
+        raise UsageError("--spawn/--connect need the recording: drop --no-rerun")
     if args.listen is not None:
         if not args.listen.startswith(("udpin:", "udp:")):
             raise UsageError(f"--listen: expected udpin:HOST:PORT, got {args.listen!r}")
@@ -161,7 +169,7 @@ def run(args) -> int:
     opts = SessionOptions(mission=mission, mode=args.mode, n_agents=args.swarm, seed=args.seed, speedup=args.speedup,
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
-                          rerun=not args.no_rerun, listen=args.listen, signing=signing)
+                          rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer)
     summary = None
     code = 0
     try:
@@ -184,6 +192,9 @@ def run(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     if summary is not None:
+        from gcs_mec.report import write_report
+
+        write_report(Path(args.log_dir) / summary["run_id"])
         _print_summary(summary)
         if stop.is_set() and summary.get("status") == "interrupted":
             code = 130

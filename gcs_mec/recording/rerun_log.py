@@ -1,82 +1,103 @@
-"""The run's Rerun recording (``logs/<run>/run.rrd``): map layers, vehicles, gbest, detours,
-every datagram through the link emulator, counters, and a default blueprint.
+"""The run's Rerun recording (``logs/<run>/run.rrd``, and a live viewer with ``--spawn`` /
+``--connect``): map layers, vehicles, gbest, detours, every datagram through the link
+emulator, per-round plots and a default blueprint (``rerun_blueprint``).
 
 2-D entities live under ``world/`` in *map-screen metres*: ``u = x_m`` (east),
 ``v = north_edge_m - y_m`` (north up on screen, since Rerun's 2-D view has v pointing down).
-Timelines: ``round`` (sequence, the coordination round) and ``sim_time`` (duration,
-seconds of sim time). Entity paths are listed in ``ENTITY_PATHS`` and docs/sitl.md.
+One clock: timelines ``round`` (sequence) and ``sim_time`` (duration, sim seconds). The
+emulator stamps its datagram records with its own clock (UNIX wall seconds for a real-time
+run); the recorder maps them onto sim time from the (wall, sim) pairs it sees at every round
+and event, so ``link/packets`` and ``world/drops`` share the rounds' timeline. Rerun's
+automatic ``log_time`` timeline is turned off.
+
+The recorder is self-sufficient: drop positions come from the vehicle positions it was given
+for the round, per-round delivery and latency from the counters and the datagram records,
+the leak-estimate error from the mission's leak. Entity paths: ``ENTITY_PATHS``.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
+
+from .rerun_blueprint import COLORS, DRAW_ORDER, ENTITY_PATHS, SERIES, blueprint, legend_markdown, nice_scale_m
+from .rerun_sinks import ViewerOptions, compact_rrd, open_sinks
 
 log = logging.getLogger(__name__)
 
-ENTITY_PATHS = {
-    "world/map": "occupancy map (static image; white free, dark obstacle)",
-    "world/per": "PER map (static RGBA image over the map; red high, yellow low PER)",
-    "world/leak": "true leak source X (static)",
-    "world/base_station": "base station (static)",
-    "world/vehicles": "vehicle positions (ground truth from Zenoh), labelled by sysid, per round",
-    "world/trails": "each vehicle's trail (line strips, last 200 rounds)",
-    "world/gbest": "MEC gbest per round",
-    "world/leak_estimate": "MEC multilateration estimate per round",
-    "world/detours/<sysid>_<round>": "each planned detour path",
-    "link/packets": "one text line per datagram through the emulator (dir, sysid, msg, delivered/dropped, latency)",
-    "world/drops": "position of the sender of each dropped datagram (points)",
-    "counters/<name>": "time series: ul_tx, ul_ok, dl_tx, dl_ok, conv_share, drops, detours, datagrams",
-    "mec/events": "MEC events: joins, timeouts, assistance requests, upload outcomes",
-}
+__all__ = ["ENTITY_PATHS", "RunRecorder", "entity_paths", "per_rgba"]
 
 _TRAIL = 200
+_UNIX_S = 1e9  # packet stamps above this are UNIX wall seconds, below it already sim seconds
 
 
-def _per_rgba(per: np.ndarray) -> np.ndarray:
-    """PER in [0, 1] -> RGBA (yellow low -> red high), semi-transparent."""
+def per_rgba(per: np.ndarray) -> np.ndarray:
+    """PER in [0, 1] -> RGBA, yellow low -> red high; more opaque where more is lost."""
     p = np.clip(np.nan_to_num(per, nan=1.0), 0.0, 1.0)
     rgba = np.empty(p.shape + (4,), dtype=np.uint8)
     rgba[..., 0] = 255
-    rgba[..., 1] = (230 * (1.0 - p)).astype(np.uint8)
-    rgba[..., 2] = 40
-    rgba[..., 3] = 110
+    rgba[..., 1] = (220 * (1.0 - p)).astype(np.uint8)
+    rgba[..., 2] = 30
+    rgba[..., 3] = (50 + 150 * p).astype(np.uint8)
     return rgba
 
 
-def blueprint() -> rrb.Blueprint:
-    """Default layout: the map on the left, counters and the packet log on the right."""
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(origin="/world", name="map (metres)"),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/counters", name="counters"),
-                rrb.TextLogView(origin="/link/packets", name="datagrams"),
-                rrb.TextLogView(origin="/mec/events", name="MEC events"),
-            ),
-            column_shares=[3, 2],
-        ),
-        rrb.TimePanel(state="expanded"),
-        collapse_panels=False,
-    )
+class _SimClock:
+    """Maps the emulator's packet stamps onto sim time from (wall, sim) anchors."""
+
+    def __init__(self, wall: Callable[[], float]):
+        self.wall = wall
+        self.walls: list[float] = []
+        self.sims: list[float] = []
+
+    def anchor(self, sim_t_s: float) -> None:
+        w = self.wall()
+        if self.walls and w <= self.walls[-1]:
+            self.sims[-1] = max(self.sims[-1], sim_t_s)
+            return
+        self.walls.append(w)
+        self.sims.append(float(sim_t_s))
+
+    def sim_of(self, t_s: np.ndarray) -> np.ndarray:
+        t = np.asarray(t_s, float)
+        if not self.walls or not np.any(t > _UNIX_S):
+            return t
+        w, s = np.asarray(self.walls), np.asarray(self.sims)
+        out = np.interp(t, w, s)
+        if len(w) > 1 and w[-1] > w[0]:
+            slope = (s[-1] - s[0]) / (w[-1] - w[0])
+            late = t > w[-1]
+            out[late] = s[-1] + (t[late] - w[-1]) * slope
+        return np.where(t > _UNIX_S, out, t)
 
 
 class RunRecorder:
-    """Writes one run's recording to ``path``; every method is cheap and never raises on I/O."""
+    """Writes one run's recording to ``path`` (and live sinks); never raises on I/O."""
 
-    def __init__(self, path: str | Path, mission, run_id: str, per: np.ndarray | None = None):
+    def __init__(self, path: str | Path, mission, run_id: str, per: np.ndarray | None = None,
+                 viewer: ViewerOptions | None = None, wall: Callable[[], float] = time.time, compact: bool = True):
         self.path = Path(path)
         self.grid = mission.grid
+        self.leak_m = np.asarray(mission.config.leak.position_m, float)
+        self.radius_m = float(mission.config.convergence.radius_m)
         self.top_m = float(self.grid.origin_m[1]) + float(self.grid.extent_m[1])  # north edge
+        self.compact = compact
         self.rec = rr.RecordingStream("swarm_dt_sitl", recording_id=run_id)
-        self.rec.save(str(self.path), default_blueprint=blueprint())
+        rr.set_log_time_enabled(False, recording=self.rec)
+        ox, w = float(self.grid.origin_m[0]), float(self.grid.extent_m[0])
+        self.sinks = open_sinks(self.rec, self.path, viewer,
+                                blueprint(((ox, ox + w), (0.0, float(self.grid.extent_m[1])))))
+        self.clock = _SimClock(wall)
         self._trails: dict[int, list] = {}
-        self._pk_t, self._pk_r, self._pk_text, self._pk_level = [], [], [], []
-        self._drop_xy: list = []
+        self._pos: dict[int, np.ndarray] = {}  # last position per sysid (drop points)
+        self._detours: dict[int, tuple[np.ndarray, int]] = {}  # sysid -> (end point uv, clear-by round)
+        self._pk: list[tuple] = []  # (t_s, round, text, level, dir, delivered, latency_s, sysid, xy)
+        self._last: dict[str, float] = {}
         self.packets = 0
         self._round = 0
         self._static(mission, per)
@@ -85,59 +106,134 @@ class RunRecorder:
         a = np.asarray(xy_m, dtype=float).reshape(-1, 2)
         return np.stack([a[:, 0], self.top_m - a[:, 1]], axis=-1)
 
-    def _static(self, mission, per) -> None:
+    def _image(self, entity: str, img: np.ndarray, order: str) -> None:
         g = self.grid
-        res = g.resolution_m
-        occ = np.flipud(g.occupied)  # image row 0 = north edge
-        img = np.where(occ, 60, 235).astype(np.uint8)
-        ox = float(g.origin_m[0])
-        self.rec.log("world/map", rr.Image(img), rr.Transform3D(translation=[ox, 0.0, 0.0], scale=res), static=True)
+        self.rec.log(entity, rr.Image(img, draw_order=DRAW_ORDER[order]),
+                     rr.Transform3D(translation=[float(g.origin_m[0]), 0.0, 0.0], scale=g.resolution_m), static=True)
+
+    def _static(self, mission, per) -> None:
+        occ = np.flipud(self.grid.occupied)  # image row 0 = north edge
+        base = np.empty(occ.shape + (3,), np.uint8)
+        base[:] = COLORS["free"]
+        base[occ] = COLORS["obstacle"]
+        self._image("world/map", base, "map")
+        g = self.grid  # the map's frame in mission metres, for readers (the report) that undo the u/v flip
+        self.rec.log("world/map", rr.AnyValues(origin_m=[float(v) for v in g.origin_m],
+                                               extent_m=[float(v) for v in g.extent_m],
+                                               radius_m=self.radius_m), static=True)
         if per is not None:
-            self.rec.log("world/per", rr.Image(_per_rgba(np.flipud(per))),
-                         rr.Transform3D(translation=[ox, 0.0, 0.0], scale=res), static=True)
-        self.rec.log("world/leak", rr.Points2D(self._uv(mission.config.leak.position_m), colors=[255, 0, 0],
-                                               radii=4.0, labels=["leak X"]), static=True)
-        self.rec.log("world/base_station", rr.Points2D(self._uv(mission.config.base_station.position_m),
-                                                       colors=[0, 90, 255], radii=4.0, labels=["BS"]), static=True)
+            self._image("world/per", per_rgba(np.flipud(per)), "per")
+        obst = np.zeros(occ.shape + (4,), np.uint8)
+        obst[occ] = (*COLORS["obstacle"], 255)
+        self._image("world/obstacles", obst, "obstacles")
+        self._scale_bar()
+        pts = rr.Points2D
+        self.rec.log("world/leak", pts(self._uv(self.leak_m), colors=[COLORS["leak"]], radii=5.0, labels=["leak"],
+                                       draw_order=DRAW_ORDER["points"] + 2), static=True)
+        self.rec.log("world/base_station", pts(self._uv(mission.config.base_station.position_m),
+                                               colors=[COLORS["base_station"]], radii=5.0, labels=["BS"],
+                                               show_labels=False, draw_order=DRAW_ORDER["points"]), static=True)
+        self.rec.log("legend", rr.TextDocument(legend_markdown(self._scale_m, mission.config.motion.iteration_s),
+                                               media_type="text/markdown"), static=True)
+        for entity, (name, rgb) in SERIES.items():
+            self.rec.log(entity, rr.SeriesLines(colors=[rgb], names=[name], widths=[2.0]), static=True)
+
+    def _scale_bar(self) -> None:
+        g = self.grid
+        w, h = float(g.extent_m[0]), float(g.extent_m[1])
+        self._scale_m = nice_scale_m(w)
+        x0, v0 = float(g.origin_m[0]) + 0.04 * w, 0.96 * h
+        tick = 0.012 * h
+        strips = [[[x0, v0], [x0 + self._scale_m, v0]], [[x0, v0 - tick], [x0, v0 + tick]],
+                  [[x0 + self._scale_m, v0 - tick], [x0 + self._scale_m, v0 + tick]]]
+        self.rec.log("world/scale", rr.LineStrips2D(strips, radii=max(0.3, 0.004 * w), colors=[COLORS["scale"]],
+                                                    labels=[f"{self._scale_m:g} m", "", ""],
+                                                    draw_order=DRAW_ORDER["points"]), static=True)
 
     def _time(self, round_: int, sim_t_s: float) -> None:
         self._round = int(round_)
+        self.clock.anchor(sim_t_s)
         self.rec.set_time("round", sequence=int(round_))
         self.rec.set_time("sim_time", duration=float(sim_t_s))
 
     def log_round(self, round_: int, sim_t_s: float, sysids, positions_m, converged, gbest_m=None,
                   estimate_m=None, counters: dict | None = None) -> None:
-        """Vehicles, trails, gbest, estimate and counters of one round."""
+        """Vehicles, trails, gbest, estimate, detour clearing and the per-round plots of one round."""
         try:
             self._time(round_, sim_t_s)
             if len(sysids):
-                uv = self._uv(positions_m)
-                conv = np.asarray(converged, dtype=bool)
-                colors = np.where(conv[:, None], [[30, 200, 60]], [[20, 20, 220]]).astype(np.uint8)
-                self.rec.log("world/vehicles", rr.Points2D(uv, radii=2.5, colors=colors,
-                                                           labels=[str(s) for s in sysids]))
-                for s, p in zip(sysids, uv):
-                    tr = self._trails.setdefault(int(s), [])
-                    tr.append(p)
-                    del tr[:-_TRAIL]
-                self.rec.log("world/trails", rr.LineStrips2D([np.asarray(t) for t in self._trails.values()],
-                                                             radii=0.4, colors=[80, 80, 200]))
-            if gbest_m is not None and np.all(np.isfinite(gbest_m)):
-                self.rec.log("world/gbest", rr.Points2D(self._uv(gbest_m), radii=3.5, colors=[255, 140, 0],
-                                                        labels=["gbest"]))
-            if estimate_m is not None and np.all(np.isfinite(estimate_m)):
-                self.rec.log("world/leak_estimate", rr.Points2D(self._uv(estimate_m), radii=3.0,
-                                                                colors=[200, 0, 200], labels=["estimate"]))
-            for name, value in (counters or {}).items():
-                self.rec.log(f"counters/{name}", rr.Scalars(float(value)))
+                self._vehicles(sysids, positions_m, converged)
+            self._point("world/gbest", gbest_m, COLORS["gbest"], 3.5)
+            self._point("world/leak_estimate", estimate_m, COLORS["estimate"], 3.5)
+            self._plots(counters or {}, gbest_m, estimate_m)
         except Exception as exc:  # recording must never break the run
             log.warning("rerun log_round failed: %s", exc)
 
+    def _vehicles(self, sysids, positions_m, converged) -> None:
+        uv = self._uv(positions_m)
+        conv = np.asarray(converged, dtype=bool).reshape(-1)
+        colors = np.where(conv[:, None], [COLORS["vehicle_converged"]], [COLORS["vehicle"]]).astype(np.uint8)
+        self.rec.log("world/vehicles", rr.Points2D(uv, radii=2.5, colors=colors, labels=[str(s) for s in sysids],
+                                                   show_labels=False, draw_order=DRAW_ORDER["points"]))
+        xy = np.asarray(positions_m, float).reshape(-1, 2)
+        for s, p, q in zip(sysids, uv, xy):
+            s = int(s)
+            self._pos[s] = q
+            tr = self._trails.setdefault(s, [])
+            tr.append(p)
+            del tr[:-_TRAIL]
+            self._clear_flown_detour(s, p)
+        self.rec.log("world/trails", rr.LineStrips2D([np.asarray(t) for t in self._trails.values()], radii=0.4,
+                                                     colors=[COLORS["trail"]], draw_order=DRAW_ORDER["trails"]))
+
+    def _clear_flown_detour(self, sysid: int, uv) -> None:
+        d = self._detours.get(sysid)
+        if d is None:
+            return
+        end, clear_by = d
+        if self._round >= clear_by or float(np.hypot(*(np.asarray(uv) - end))) <= 1.5 * self.grid.resolution_m:
+            self.rec.log(f"world/detours/{sysid}", rr.Clear(recursive=False))
+            del self._detours[sysid]
+
+    def _point(self, entity: str, xy_m, color, radius: float) -> None:
+        if xy_m is not None and np.all(np.isfinite(xy_m)):
+            self.rec.log(entity, rr.Points2D(self._uv(xy_m), radii=radius, colors=[color],
+                                             draw_order=DRAW_ORDER["points"] + 1))
+
+    def _scalar(self, entity: str, value) -> None:
+        if value is not None and np.isfinite(value):
+            self.rec.log(entity, rr.Scalars(float(value)))
+
+    def _plots(self, counters: dict, gbest_m, estimate_m) -> None:
+        if "conv_share" in counters:
+            self._scalar("plots/converged/share_pct", 100.0 * float(counters["conv_share"]))
+        for name, xy in (("estimate_m", estimate_m), ("gbest_m", gbest_m)):
+            if xy is not None and np.all(np.isfinite(xy)):
+                self._scalar(f"plots/leak_error/{name}", float(np.hypot(*(np.asarray(xy, float) - self.leak_m))))
+        for leg in ("ul", "dl"):
+            tx, ok = counters.get(f"{leg}_tx"), counters.get(f"{leg}_ok")
+            if tx is None or ok is None:
+                continue
+            dtx, dok = float(tx) - self._last.get(f"{leg}_tx", 0.0), float(ok) - self._last.get(f"{leg}_ok", 0.0)
+            self._last[f"{leg}_tx"], self._last[f"{leg}_ok"] = float(tx), float(ok)
+            if dtx > 0:
+                self._scalar(f"plots/delivery/{leg}_pct", 100.0 * min(max(dok / dtx, 0.0), 1.0))
+        for leg, direction in (("ul", "up"), ("dl", "down")):
+            lat = [r[6] for r in self._pk if r[4] == direction and r[5] and r[6] is not None]
+            if lat:
+                self._scalar(f"plots/latency/{leg}_ms", 1e3 * float(np.mean(lat)))
+        for name, value in counters.items():
+            if name != "conv_share":
+                self.rec.log(f"counters/{name}", rr.Scalars(float(value)))
+
     def log_detour(self, sysid: int, round_: int, sim_t_s: float, path_m) -> None:
+        """The detour ``sysid`` starts flying (replaces its previous one); cleared once flown."""
         try:
             self._time(round_, sim_t_s)
-            self.rec.log(f"world/detours/{sysid}_{round_}", rr.LineStrips2D([self._uv(path_m)], radii=0.8,
-                                                                             colors=[255, 0, 200]))
+            uv = self._uv(path_m)
+            self.rec.log(f"world/detours/{sysid}", rr.LineStrips2D([uv], radii=0.8, colors=[COLORS["detour"]],
+                                                                    draw_order=DRAW_ORDER["detours"]))
+            self._detours[int(sysid)] = (uv[-1], int(round_) + len(uv) + 3)
         except Exception as exc:
             log.warning("rerun log_detour failed: %s", exc)
 
@@ -149,49 +245,63 @@ class RunRecorder:
             log.warning("rerun log_event failed: %s", exc)
 
     def add_packet(self, rec: dict, round_: int, sender_xy_m=None) -> None:
-        """Buffer one ``link/packets`` record (flushed in columns by :meth:`flush_packets`)."""
+        """Buffer one ``link/packets`` record (written in columns by :meth:`flush_packets`)."""
         delivered = bool(rec.get("delivered", True))
         lat = rec.get("latency_s")
         text = (f"{rec.get('dir', '?'):>4} sysid={rec.get('sysid')} peer={rec.get('peer')} {rec.get('msg', '?')} "
                 f"{'ok' if delivered else 'DROPPED'} latency={'-' if lat is None else f'{1e3 * float(lat):.1f} ms'} "
                 f"{rec.get('bytes', '?')} B")
-        self._pk_t.append(float(rec.get("t_s", 0.0) or 0.0))
-        self._pk_r.append(int(round_))
-        self._pk_text.append(text)
-        self._pk_level.append("INFO" if delivered else "WARN")
-        if not delivered and sender_xy_m is not None:
-            self._drop_xy.append((float(rec.get("t_s", 0.0) or 0.0), int(round_), sender_xy_m))
+        self._pk.append((float(rec.get("t_s", 0.0) or 0.0), int(round_), text, "INFO" if delivered else "WARN",
+                         rec.get("dir"), delivered, lat, rec.get("sysid"), sender_xy_m))
         self.packets += 1
 
     def flush_packets(self) -> None:
         """Write the buffered packet lines (``link/packets``) and drop points (``world/drops``) in columns."""
+        rows, self._pk = self._pk, []
+        if not rows:
+            return
         try:
-            if self._pk_text:
-                self.rec.send_columns(
-                    "link/packets",
-                    indexes=[rr.TimeColumn("sim_time", duration=self._pk_t), rr.TimeColumn("round", sequence=self._pk_r)],
-                    columns=rr.TextLog.columns(text=self._pk_text, level=self._pk_level),
-                )
-            if self._drop_xy:  # one row (one point) per dropped datagram, at its own time
-                t, r, xy = zip(*self._drop_xy)
-                uv = self._uv(np.asarray(xy, dtype=float).reshape(len(xy), 2))
-                self.rec.send_columns(
-                    "world/drops",
-                    indexes=[rr.TimeColumn("sim_time", duration=list(t)), rr.TimeColumn("round", sequence=list(r))],
-                    columns=rr.Points2D.columns(positions=uv, radii=np.full(len(uv), 1.5, dtype=np.float32),
-                                                colors=np.tile(np.array([255, 0, 0, 255], np.uint8), (len(uv), 1))),
-                )
+            t = self.clock.sim_of(np.array([r[0] for r in rows]))
+            if self.clock.sims:
+                t = np.maximum(t, self.clock.sims[0])  # traffic before the first round: at its start
+            rnd = [r[1] for r in rows]
+            self.rec.send_columns("link/packets", indexes=[rr.TimeColumn("sim_time", duration=t),
+                                                           rr.TimeColumn("round", sequence=rnd)],
+                                  columns=rr.TextLog.columns(text=[r[2] for r in rows], level=[r[3] for r in rows]))
+            self._flush_drops(rows, t)
         except Exception as exc:
             log.warning("rerun packet flush failed: %s", exc)
-        self._pk_t, self._pk_r, self._pk_text, self._pk_level, self._drop_xy = [], [], [], [], []
+
+    def _flush_drops(self, rows: list[tuple], t: np.ndarray) -> None:
+        keep, xy = [], []
+        for i, r in enumerate(rows):
+            if r[5]:
+                continue
+            p = r[8] if r[8] is not None else self._pos.get(int(r[7]) if r[7] is not None else -1)
+            if p is not None:
+                keep.append(i)
+                xy.append(np.asarray(p, float).reshape(2))
+        if not keep:
+            return
+        uv = self._uv(np.asarray(xy))
+        self.rec.send_columns(
+            "world/drops",
+            indexes=[rr.TimeColumn("sim_time", duration=t[keep]), rr.TimeColumn("round", sequence=[rows[i][1] for i in keep])],
+            columns=rr.Points2D.columns(positions=uv, radii=np.full(len(uv), 1.2, dtype=np.float32),
+                                        colors=np.tile(np.array([*COLORS["drop"], 200], np.uint8), (len(uv), 1)),
+                                        draw_order=np.full(len(uv), DRAW_ORDER["drops"], dtype=np.float32)),
+        )
 
     def close(self) -> None:
+        """Flush, close every sink, then compact the file's chunks."""
         self.flush_packets()
         try:
             self.rec.flush()
             self.rec.disconnect()
         except Exception as exc:
             log.warning("rerun close failed: %s", exc)
+        if self.compact:
+            compact_rrd(self.path)
 
 
 def entity_paths(rrd_path: str | Path) -> set[str]:

@@ -57,6 +57,7 @@ class SessionOptions:
     listen: str | None = None  # udpin:HOST:PORT: the MEC's endpoint also admits external vehicles there
     signing: object = None  # uav_firmware_sim.signing.SigningConfig (None: signing off)
     external_slots: int = 16  # twin slots for external vehicles (with listen)
+    viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer (--spawn / --connect)
 
 
 def make_run_id(mode: str, n: int, seed: int) -> str:
@@ -126,7 +127,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                 per = per_map(mission, "ul")
             except Exception as exc:  # the map layer is optional, the run is not
                 log.warning("no PER layer: %s", exc)
-            recorder = RunRecorder(run_dir / "run.rrd", mission, run_id, per)
+            recorder = RunRecorder(run_dir / "run.rrd", mission, run_id, per, viewer=opts.viewer)
         marks["recorder"] = round(time.monotonic() - t_start, 3)
         orch.wait_emulator()
         marks["emulator"] = round(time.monotonic() - t_start, 3)
