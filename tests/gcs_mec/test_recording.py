@@ -45,31 +45,77 @@ def test_wpl_round_trip_and_malformed(tmp_path):
         read_wpl(bad)
 
 
-def test_recorder_writes_the_documented_entities(tmp_path):
+STATIC = {"world/map", "world/per", "world/obstacles", "world/scale", "world/leak", "world/base_station", "legend"}
+
+
+def _documented(ents: set[str]) -> dict[str, str]:
+    """ENTITY_PATHS with the <sysid>/<name> patterns matched against the entities present."""
+    out = {}
+    for key in ENTITY_PATHS:
+        if "<" in key:
+            stem = "/" + key.split("<")[0]
+            out[key] = next((e for e in sorted(ents) if e.startswith(stem)), "/" + key)
+        else:
+            out[key] = "/" + key
+    return out
+
+
+def test_recorder_writes_the_documented_entities_on_one_sim_clock(tmp_path):
+    from gcs_mec.recording.rerun_read import entity_rows, timelines
+
     mission = load_mission(builtin_mission("paper_plant"))
     per = np.random.default_rng(0).random(mission.grid.shape)
-    rec = RunRecorder(tmp_path / "run.rrd", mission, "test_run", per)
-    for k in range(3):
-        rec.add_packet({"t_s": k + 0.1, "dir": "up", "sysid": 1, "peer": 250, "msg": "SWARM_STATE", "delivered": k != 1,
-                        "latency_s": 0.005, "bytes": 42}, k, sender_xy_m=np.array([10.0, 20.0]))
+    wall = {"t": 1_797_000_000.0}  # the emulator stamps datagrams in UNIX seconds; rounds are sim seconds
+    rec = RunRecorder(tmp_path / "run.rrd", mission, "test_run", per, wall=lambda: wall["t"])
+    rec.log_event(0, 0.0, "vehicle 1 joined")
+    for k in range(6):
+        wall["t"] += 0.1  # speedup 10: one round of sim time per 0.1 s of wall time
+        rec.add_packet({"t_s": wall["t"] - 0.05, "dir": "up", "sysid": 1, "peer": 250, "msg": "SWARM_STATE",
+                        "delivered": k != 1, "latency_s": 0.005, "bytes": 42}, k)  # no sender position given
         rec.log_round(k, float(k), [1, 2], np.array([[10.0 + k, 20.0], [30.0, 40.0 - k]]), [False, True],
-                      np.array([300.0, 300.0]), np.array([338.0, 271.0]), {"ul_tx": k, "conv_share": 0.5})
-    rec.log_detour(1, 2, 2.0, np.array([[10.0, 20.0], [15.0, 22.0]]))
-    rec.log_event(2, 2.0, "vehicle 1 joined")
+                      np.array([300.0, 300.0]), np.array([338.0, 271.0]),
+                      {"ul_tx": 2 * k, "ul_ok": k, "dl_tx": k, "dl_ok": k, "conv_share": 0.5})
+        rec.flush_packets()
+        if k == 2:
+            rec.log_detour(1, 2, 2.0, np.array([[12.0, 20.0], [16.0, 20.0]]))  # flown at round 5 (x = 15)
+    rec.log_event(5, 5.0, "vehicle 1 timed out")
     rec.close()
-    ents = entity_paths(tmp_path / "run.rrd")
-    for e in ("/world/map", "/world/per", "/world/leak", "/world/base_station", "/world/vehicles", "/world/trails",
-              "/world/gbest", "/world/leak_estimate", "/world/detours/1_2", "/world/drops", "/link/packets",
-              "/counters/ul_tx", "/counters/conv_share", "/mec/events"):
-        assert e in ents, (e, sorted(ents))
-    assert all(k.split("/<")[0].startswith(("world", "link", "counters", "mec")) for k in ENTITY_PATHS)
-    from rerun.chunk import RrdReader
+    rows = entity_rows(tmp_path / "run.rrd")
+    for key, ent in _documented(set(rows)).items():
+        assert ent in rows, (key, sorted(rows))
+    tl = timelines(tmp_path / "run.rrd")
+    assert all(not tl[e] for e in ("/" + s for s in STATIC)), {e: tl[e] for e in STATIC if tl.get("/" + e)}
+    assert all(t == {"round", "sim_time"} for e, t in tl.items() if t), tl  # no log_time / log_tick
+    pk = rows["/link/packets"]
+    assert [round(r["sim_time"], 6) for r in pk] == [0.0, 0.5, 1.5, 2.5, 3.5, 4.5]  # UNIX stamps -> sim seconds
+    assert sum("DROPPED" in r["TextLog:text"][0] for r in pk) == 1
+    drops = rows["/world/drops"]  # the drop is placed where the recorder last saw vehicle 1 (round 1)
+    assert len(drops) == 1 and drops[0]["round"] == 1 and drops[0]["Points2D:positions"][0][0] == 11.0
+    det = rows["/world/detours/1"]
+    assert det[0]["round"] == 2 and len(det[0]["LineStrips2D:strips"][0]) == 2
+    assert det[-1]["round"] == 5 and not det[-1].get("LineStrips2D:strips")  # cleared once flown
+    ul = [(r["round"], r["Scalars:scalars"][0]) for r in rows["/plots/delivery/ul_pct"] if "round" in r]
+    assert ul == [(k, 50.0) for k in range(1, 6)]
+    assert rows["/plots/converged/share_pct"][-1]["Scalars:scalars"] == [50.0]
+    assert rows["/plots/leak_error/estimate_m"][-1]["Scalars:scalars"][0] == pytest.approx(0.707, abs=1e-3)
+    assert rows["/plots/latency/ul_ms"][-1]["Scalars:scalars"][0] == pytest.approx(5.0)
+    assert all(k.split("/")[0] in ("world", "link", "plots", "counters", "mec", "legend") for k in ENTITY_PATHS)
 
-    reader = RrdReader(str(tmp_path / "run.rrd"))
-    assert len(reader.blueprints()) == 1  # the default layout travels with the recording
-    packets = [c for c in reader.stream() if c.entity_path == "/link/packets"]
-    texts = [t for c in packets for t in c.to_record_batch().column("TextLog:text").to_pylist()]
-    assert sum("DROPPED" in str(t) for t in texts) == 1 and len(texts) == 3
+
+def test_blueprint_read_back_has_the_views_and_their_entities(tmp_path):
+    from gcs_mec.recording.rerun_read import blueprint_views
+
+    rec = RunRecorder(tmp_path / "run.rrd", load_mission(builtin_mission("paper_plant")), "bp_run", compact=False)
+    rec.close()
+    views = {v["origin"]: v for v in blueprint_views(tmp_path / "run.rrd")}
+    want = {"/world": "2D", "/legend": "TextDocument", "/plots/converged": "TimeSeries", "/plots/leak_error": "TimeSeries",
+            "/plots/delivery": "TimeSeries", "/plots/latency": "TimeSeries", "/link/packets": "TextLog",
+            "/mec/events": "TextLog", "/counters": "TimeSeries"}
+    assert {o: v["class"] for o, v in views.items()} == want
+    assert all(v["contents"] == ["$origin/**"] for v in views.values())
+    for key in ENTITY_PATHS:  # every documented entity is shown by some view
+        assert any(("/" + key).startswith(o) for o in views), key
+    assert views["/world"]["name"] == "map (metres)"
 
 
 def test_emulator_packet_batches_reach_the_rrd_row_for_row(tmp_path):
@@ -131,3 +177,82 @@ def test_emulator_packet_batches_reach_the_rrd_row_for_row(tmp_path):
     assert len(texts) == n and sum("DROPPED" in str(t) for t in texts) == dropped
     drops = sum(c.to_record_batch().num_rows for c in chunks if c.entity_path == "/world/drops")
     assert drops == dropped  # one point row per dropped datagram
+
+
+@pytest.fixture()
+def rerun_server(tmp_path):
+    """A Rerun gRPC server (the ``rerun`` CLI of rerun-sdk) that saves what it receives; yields (url, path)."""
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "server.rrd"
+    for _ in range(3):  # a port another process takes between probe and bind: try another
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        log = open(tmp_path / "server.log", "w")
+        proc = subprocess.Popen([sys.executable, "-m", "rerun_cli", "--bind", "127.0.0.1", "--port", str(port),
+                                 "--save", str(out)], stdout=log, stderr=subprocess.STDOUT,
+                                env={**__import__("os").environ, "RERUN_ANALYTICS": "0"})
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if "Listening for gRPC" in (tmp_path / "server.log").read_text():
+                break
+            time.sleep(0.1)
+        if proc.poll() is None:
+            break
+    try:
+        yield f"rerun+http://127.0.0.1:{port}/proxy", out
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        log.close()
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the server's copy ends when we stop it
+def test_real_swarm_run_streams_to_a_rerun_server_and_records_every_entity(tmp_path, rerun_server):
+    """``python -m gcs_mec --swarm 5 --connect URL``: run.rrd and the server's copy hold every documented
+    entity; the time-varying ones are on the shared round / sim_time timeline; the folder has its report."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from sitl_helpers import run_swarm, write_easy_mission
+
+    from gcs_mec.recording.rerun_read import entity_rows, timelines
+
+    url, server_rrd = rerun_server
+    mission = write_easy_mission(tmp_path / "mission")
+    p, s = run_swarm(tmp_path, "--swarm", "5", "--mission", str(mission), "--seed", "3", "--speedup", "20",
+                     "--max-iterations", "30", "--per", "0.2", "--connect", url, timeout_s=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    run_dir = Path(s["rrd"]).parent
+    rows = entity_rows(run_dir / "run.rrd")
+    tl = timelines(run_dir / "run.rrd")
+    documented = _documented(set(rows))
+    if not s["detours_planned"]:
+        documented.pop("world/detours/<sysid>")
+    for key, ent in documented.items():
+        assert ent in rows, (key, sorted(rows))
+        if key in STATIC:
+            continue
+        assert tl[ent] == {"round", "sim_time"}, (ent, tl[ent])
+    rounds = [r["sim_time"] for r in rows["/world/vehicles"]]
+    assert len(rounds) == s["iterations"] == 30
+    t_lo, t_hi = min(r["sim_time"] for e in rows for r in rows[e] if r.get("sim_time") is not None), max(rounds) + 2.0
+    for ent in ("/link/packets", "/world/drops"):  # one clock: no UNIX wall seconds anywhere
+        ts = [r["sim_time"] for r in rows[ent]]
+        assert t_lo <= min(ts) and max(ts) <= t_hi, (ent, min(ts), max(ts), t_hi)
+    ev = [r["sim_time"] for r in rows["/mec/events"]]  # shutdown events come after the last round
+    assert t_lo <= min(ev) and max(ev) < t_hi + 120.0, ev
+    # the summary counts to the end of the last round; the recording also keeps the shutdown traffic
+    n_pk, n_drop = len(rows["/link/packets"]), len(rows["/world/drops"])
+    assert s["datagrams"] <= n_pk <= s["datagrams"] + 50 and s["dropped"] <= n_drop <= s["dropped"] + 50 and n_drop > 0
+    server = entity_rows(server_rrd)  # the live stream carried the same recording
+    assert len(server["/world/vehicles"]) == 30 and len(server["/link/packets"]) == n_pk
+    assert (run_dir / "report.png").stat().st_size > 50_000 and (run_dir / "report.pdf").exists()
+    assert json.loads((run_dir / "summary.json").read_text())["run_id"] == s["run_id"]
