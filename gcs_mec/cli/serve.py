@@ -18,6 +18,7 @@ from pathlib import Path
 from gcs_mec.batch.modes import MODES
 from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
+from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
 
 
 def add_arguments(parser) -> None:
@@ -36,6 +37,8 @@ def add_arguments(parser) -> None:
                         help="SITL only: synthesise LEAK_D from the mission's leak for vehicles without the sensor")
     parser.add_argument("--altitude", type=float, default=None, metavar="M",
                         help="flight altitude above home in m (default: the mission's motion.altitude_m)")
+    parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -46,8 +49,11 @@ def run(args) -> int:
         raise UsageError(f"--listen: expected udpin:HOST:PORT, got {args.listen!r}")
     try:
         signing = config_from(mission.name, args.signing_key_file, args.require_signing, link_id=1)
-    except SigningError as exc:
+        viewer = viewer_options(args)
+    except (SigningError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    if args.no_rerun and viewer.live:
+        raise UsageError("--spawn/--connect need the recording: drop --no-rerun")
     from gcs_mec.external.adapter import GuidanceConfig
     from gcs_mec.external.server import ServeOptions, serve
     from gcs_mec.batch.modes import get_mode
@@ -56,7 +62,8 @@ def run(args) -> int:
                               altitude_m=args.altitude or mission.config.motion.altitude_m,
                               auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor)
     opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
-                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance)
+                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance,
+                        rerun=not args.no_rerun, viewer=viewer)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stderr.isatty()
@@ -84,6 +91,9 @@ def run(args) -> int:
     if tty:
         sys.stderr.write("\n")
     run_dir = Path(args.log_dir) / summary["run_id"]
+    from gcs_mec.report import write_report
+
+    write_report(run_dir)
     sys.stdout.write(f"serve {summary['run_id']}: {summary['status']}  vehicles {len(summary.get('external_vehicles', {}))}"
                      f"  iterations {summary.get('reports', 0)}  detours {summary.get('detours', 0)}"
                      f"  rejected {sum(v for k, v in summary['signing_gate'].items() if k != 'accepted')}\n"

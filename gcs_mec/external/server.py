@@ -47,6 +47,8 @@ class ServeOptions:
     guidance: GuidanceConfig | None = None  # default: from the mode and the mission
     heartbeat_timeout_s: float = 5.0
     status_period_s: float = 1.0
+    rerun: bool = True  # write run.rrd (gcs_mec.recording.fleet_recording)
+    viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer
 
 
 def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
@@ -79,13 +81,22 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     endpoint = None
     fleet = None
     registry = Registry((), timeout_s=opts.heartbeat_timeout_s)
+    recorder = None
     try:
         endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, gate=gate)  # every frame, BAD_DATA too
         summary["listen_address"] = f"{endpoint.address[0]}:{endpoint.address[1]}"
         log.info("MEC serving %s on %s (%s, %s)", mission.name, summary["listen_address"], opts.mode, opts.signing.describe())
         planner = _LazyPlanner(mission) if guidance.obstacle_twin else None
+        recorder = _recorder(opts, run_dir, run_id)
+        summary["rrd"] = str(run_dir / "run.rrd") if recorder is not None else None
+
+        def on_detour(s, k, pts):
+            _write_detour(run_dir, mission, s, k, pts)
+            if recorder is not None:
+                recorder.on_detour(s, k, pts)
+
         fleet = ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
-                              on_detour=lambda s, k, pts: _write_detour(run_dir, mission, s, k, pts))
+                              on_detour=on_detour)
         summary["status"] = "serving"
         next_hb = next_status = 0.0
         while not stop.is_set():
@@ -96,6 +107,8 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
                 except Exception:  # one bad frame never stops the MEC
                     log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
             fleet.poll()
+            if recorder is not None:
+                recorder.sample(fleet)
             now = time.monotonic()
             registry.sweep(now)
             if now >= next_hb:  # GCS heartbeat, 1 Hz: autopilots see a ground station
@@ -113,7 +126,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     finally:
         summary.update(_final(fleet, registry, gate, endpoint, tlog))
         summary["wall_s"] = round(time.monotonic() - t_start, 3)
-        for closer in (endpoint, tlog):
+        for closer in (endpoint, tlog, recorder):
             if closer is not None:
                 try:
                     closer.close()
@@ -124,6 +137,19 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         log.info("MEC stopped: %s", summary["status"])
         detach_run_log(fh)
     return summary
+
+
+def _recorder(opts: ServeOptions, run_dir: Path, run_id: str):
+    """serve's run.rrd (and live viewer), or None with ``rerun=False`` or when Rerun fails to start."""
+    if not opts.rerun:
+        return None
+    from gcs_mec.recording.fleet_recording import FleetRecorder
+
+    try:
+        return FleetRecorder(run_dir / "run.rrd", opts.mission, run_id, viewer=opts.viewer)
+    except Exception as exc:  # noqa: BLE001 - the MEC serves without its recording
+        log.warning("no run.rrd: %s", exc)
+        return None
 
 
 class _LazyPlanner:

@@ -84,7 +84,7 @@ def _series(ax, d: RunData, names: list[tuple[str, str, str]], ylabel: str, titl
             ax.plot(k, v, "-", color=color, lw=1.2, label=label)
             drawn = True
     if not drawn:
-        ax.text(0.5, 0.5, "not recorded", ha="center", va="center", transform=ax.transAxes, color="0.5")
+        ax.text(0.5, 0.5, "not recorded in this run", ha="center", va="center", transform=ax.transAxes, color="0.5")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
