@@ -14,6 +14,7 @@ nav:
   - Radio channel and PER map: radio.md
   - Batch engine, study and figures: study.md
   - SITL stack: sitl.md
+  - Reviewing a run (Rerun, report): review.md
   - Simulated vehicles: vehicles.md
   - Link emulator: link-emulator.md
   - Drop-in endpoint and signing: drop-in.md

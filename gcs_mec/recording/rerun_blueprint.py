@@ -107,7 +107,7 @@ def blueprint(map_bounds_m: tuple[tuple[float, float], tuple[float, float]] | No
             rrb.Vertical(*plots, logs, row_shares=[1, 1, 1, 1, 1.4]),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(state="expanded", timeline="round"),
+        rrb.TimePanel(state="collapsed", timeline="round"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )

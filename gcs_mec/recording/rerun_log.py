@@ -36,6 +36,11 @@ _TRAIL = 200
 _UNIX_S = 1e9  # packet stamps above this are UNIX wall seconds, below it already sim seconds
 
 
+def _ui(points: float) -> float:
+    """A radius in screen points (Rerun's negative radii), the same size at every zoom and map size."""
+    return -abs(float(points))
+
+
 def per_rgba(per: np.ndarray) -> np.ndarray:
     """PER in [0, 1] -> RGBA, yellow low -> red high; more opaque where more is lost."""
     p = np.clip(np.nan_to_num(per, nan=1.0), 0.0, 1.0)
@@ -128,10 +133,10 @@ class RunRecorder:
         self._image("world/obstacles", obst, "obstacles")
         self._scale_bar()
         pts = rr.Points2D
-        self.rec.log("world/leak", pts(self._uv(self.leak_m), colors=[COLORS["leak"]], radii=5.0, labels=["leak"],
+        self.rec.log("world/leak", pts(self._uv(self.leak_m), colors=[COLORS["leak"]], radii=_ui(7.0), labels=["leak"],
                                        draw_order=DRAW_ORDER["points"] + 2), static=True)
         self.rec.log("world/base_station", pts(self._uv(mission.config.base_station.position_m),
-                                               colors=[COLORS["base_station"]], radii=5.0, labels=["BS"],
+                                               colors=[COLORS["base_station"]], radii=_ui(6.0), labels=["BS"],
                                                show_labels=False, draw_order=DRAW_ORDER["points"]), static=True)
         self.rec.log("legend", rr.TextDocument(legend_markdown(self._scale_m, mission.config.motion.iteration_s),
                                                media_type="text/markdown"), static=True)
@@ -146,7 +151,7 @@ class RunRecorder:
         tick = 0.012 * h
         strips = [[[x0, v0], [x0 + self._scale_m, v0]], [[x0, v0 - tick], [x0, v0 + tick]],
                   [[x0 + self._scale_m, v0 - tick], [x0 + self._scale_m, v0 + tick]]]
-        self.rec.log("world/scale", rr.LineStrips2D(strips, radii=max(0.3, 0.004 * w), colors=[COLORS["scale"]],
+        self.rec.log("world/scale", rr.LineStrips2D(strips, radii=_ui(1.5), colors=[COLORS["scale"]],
                                                     labels=[f"{self._scale_m:g} m", "", ""],
                                                     draw_order=DRAW_ORDER["points"]), static=True)
 
@@ -163,8 +168,8 @@ class RunRecorder:
             self._time(round_, sim_t_s)
             if len(sysids):
                 self._vehicles(sysids, positions_m, converged)
-            self._point("world/gbest", gbest_m, COLORS["gbest"], 3.5)
-            self._point("world/leak_estimate", estimate_m, COLORS["estimate"], 3.5)
+            self._point("world/gbest", gbest_m, COLORS["gbest"], 5.5)
+            self._point("world/leak_estimate", estimate_m, COLORS["estimate"], 5.5)
             self._plots(counters or {}, gbest_m, estimate_m)
         except Exception as exc:  # recording must never break the run
             log.warning("rerun log_round failed: %s", exc)
@@ -173,7 +178,7 @@ class RunRecorder:
         uv = self._uv(positions_m)
         conv = np.asarray(converged, dtype=bool).reshape(-1)
         colors = np.where(conv[:, None], [COLORS["vehicle_converged"]], [COLORS["vehicle"]]).astype(np.uint8)
-        self.rec.log("world/vehicles", rr.Points2D(uv, radii=2.5, colors=colors, labels=[str(s) for s in sysids],
+        self.rec.log("world/vehicles", rr.Points2D(uv, radii=_ui(4.0), colors=colors, labels=[str(s) for s in sysids],
                                                    show_labels=False, draw_order=DRAW_ORDER["points"]))
         xy = np.asarray(positions_m, float).reshape(-1, 2)
         for s, p, q in zip(sysids, uv, xy):
@@ -183,7 +188,7 @@ class RunRecorder:
             tr.append(p)
             del tr[:-_TRAIL]
             self._clear_flown_detour(s, p)
-        self.rec.log("world/trails", rr.LineStrips2D([np.asarray(t) for t in self._trails.values()], radii=0.4,
+        self.rec.log("world/trails", rr.LineStrips2D([np.asarray(t) for t in self._trails.values()], radii=_ui(1.0),
                                                      colors=[COLORS["trail"]], draw_order=DRAW_ORDER["trails"]))
 
     def _clear_flown_detour(self, sysid: int, uv) -> None:
@@ -197,7 +202,7 @@ class RunRecorder:
 
     def _point(self, entity: str, xy_m, color, radius: float) -> None:
         if xy_m is not None and np.all(np.isfinite(xy_m)):
-            self.rec.log(entity, rr.Points2D(self._uv(xy_m), radii=radius, colors=[color],
+            self.rec.log(entity, rr.Points2D(self._uv(xy_m), radii=_ui(radius), colors=[color],
                                              draw_order=DRAW_ORDER["points"] + 1))
 
     def _scalar(self, entity: str, value) -> None:
@@ -231,7 +236,7 @@ class RunRecorder:
         try:
             self._time(round_, sim_t_s)
             uv = self._uv(path_m)
-            self.rec.log(f"world/detours/{sysid}", rr.LineStrips2D([uv], radii=0.8, colors=[COLORS["detour"]],
+            self.rec.log(f"world/detours/{sysid}", rr.LineStrips2D([uv], radii=_ui(2.0), colors=[COLORS["detour"]],
                                                                     draw_order=DRAW_ORDER["detours"]))
             self._detours[int(sysid)] = (uv[-1], int(round_) + len(uv) + 3)
         except Exception as exc:
@@ -287,7 +292,7 @@ class RunRecorder:
         self.rec.send_columns(
             "world/drops",
             indexes=[rr.TimeColumn("sim_time", duration=t[keep]), rr.TimeColumn("round", sequence=[rows[i][1] for i in keep])],
-            columns=rr.Points2D.columns(positions=uv, radii=np.full(len(uv), 1.2, dtype=np.float32),
+            columns=rr.Points2D.columns(positions=uv, radii=np.full(len(uv), -2.5, dtype=np.float32),
                                         colors=np.tile(np.array([*COLORS["drop"], 200], np.uint8), (len(uv), 1)),
                                         draw_order=np.full(len(uv), DRAW_ORDER["drops"], dtype=np.float32)),
         )

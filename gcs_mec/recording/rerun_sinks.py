@@ -93,7 +93,7 @@ def compact_rrd(path: Path, timeout_s: float = 120.0) -> bool:
     tmp = path.with_suffix(".compact.rrd")
     env = dict(os.environ, RERUN_ANALYTICS="0")
     try:
-        subprocess.run([*cli, "rrd", "optimize", "--profile", "live", str(path), "-o", str(tmp)], env=env,
+        subprocess.run([*cli, "rrd", "optimize", str(path), "-o", str(tmp)], env=env,
                        check=True, timeout=timeout_s, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         tmp.replace(path)
         return True

@@ -1,0 +1,124 @@
+"""The run report: report.png / report.pdf from a run folder's own files (run.rrd, rounds.jsonl, summary.json)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from gcs_mec.__main__ import main
+from gcs_mec.recording.rerun_log import RunRecorder
+from gcs_mec.report import load_run
+from missions import builtin_mission, load_mission
+
+
+def _png_size(path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def _recorded_run(folder, rounds: int = 12):
+    mission = load_mission(builtin_mission("paper_plant"))
+    folder.mkdir(parents=True, exist_ok=True)
+    rec = RunRecorder(folder / "run.rrd", mission, "report_run", np.zeros(mission.grid.shape))
+    for k in range(rounds):
+        pos = np.array([[100.0 + 10 * k, 200.0], [400.0, 400.0 - 10 * k]])
+        rec.log_round(k, float(k), [3, 7], pos, [False, k > 8], np.array([330.5, 280.5]), np.array([338.0, 271.0 + k]),
+                      {"ul_tx": 2 * (k + 1), "ul_ok": 2 * (k + 1) - k % 2, "dl_tx": k, "dl_ok": k, "conv_share": k / rounds})
+        if k == 3:
+            rec.log_detour(3, 3, 3.0, np.array([[130.0, 200.0], [140.0, 230.0], [150.0, 260.0]]))
+    rec.close()
+    (folder / "summary.json").write_text(json.dumps({"run_id": "report_run", "mode": "dt1", "n_agents": 2, "seed": 0,
+                                                      "converged": False, "iterations": rounds}))
+    return folder
+
+
+def test_report_is_rebuilt_from_the_recording(tmp_path, capsys):
+    run = _recorded_run(tmp_path / "run")
+    assert main(["report", str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "report.png" in out and (run / "report.pdf").stat().st_size > 10_000
+    assert _png_size(run / "report.png") == (1800, 1032)
+    d = load_run(run)
+    assert d.source == "run.rrd" and sorted(d.tracks) == [3, 7] and d.tracks[3].shape == (12, 2)
+    assert d.tracks[3][-1] == pytest.approx([210.0, 200.0])  # back in mission metres (north up)
+    assert d.leak_m == pytest.approx([338.5, 271.5]) and d.radius_m == 10.0
+    assert len(d.detours) == 1 and d.detours[0][2][-1] == pytest.approx([150.0, 260.0])
+    k, v = d.series["ul_pct"]
+    assert list(k) == list(range(12)) and set(np.round(v)) == {50.0, 100.0}
+    assert d.series["estimate_err_m"][1][0] == pytest.approx(np.hypot(0.5, 0.5))
+    assert d.extent_m == (0.0, 600.0, 0.0, 600.0) and d.per_rgba.shape == (600, 600, 4)
+
+
+def test_report_falls_back_to_rounds_jsonl_and_rejects_an_empty_folder(tmp_path, capsys):
+    run = tmp_path / "norerun"
+    run.mkdir()
+    rows = [{"round": k, "share": k / 10, "ul_tx": 5 * (k + 1), "ul_ok": 4 * (k + 1), "dl_tx": 4 * (k + 1),
+             "dl_ok": 4 * (k + 1)} for k in range(10)]
+    (run / "rounds.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert main(["report", str(run)]) == 0 and (run / "report.png").exists()
+    d = load_run(run)
+    assert d.source == "rounds.jsonl" and d.extent_m is None
+    assert list(d.series["ul_pct"][1]) == [80.0] * 10 and d.series["converged_pct"][1][-1] == pytest.approx(90.0)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    capsys.readouterr()
+    assert main(["report", str(empty)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no run.rrd and no rounds.jsonl" in err[0]
+
+
+@pytest.mark.slow
+def test_serve_run_gets_a_recording_and_a_report(tmp_path):
+    """``serve`` guiding one standard simulated vehicle: run.rrd with its track, and report.png."""
+    from uav_firmware_sim.host import VehicleHost
+
+    from gcs_mec.recording.rerun_read import entity_rows
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mission_path = builtin_mission("paper_plant")
+    proc = subprocess.Popen([sys.executable, "-m", "gcs_mec", "serve", "--listen", f"udpin:127.0.0.1:{port}",
+                             "--mission", str(mission_path), "--mode", "rw1", "--log-dir", str(tmp_path),
+                             "--run-id", "served"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    host = None
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not (tmp_path / "served" / "mec.log").exists():
+            time.sleep(0.05)
+        while time.monotonic() < deadline and "serving" not in (tmp_path / "served" / "mec.log").read_text():
+            time.sleep(0.05)
+        host = VehicleHost(load_mission(mission_path), 1, sysid_base=41, connect=f"udpout:127.0.0.1:{port}",
+                           speedup=10.0, seed=5, start_positions_m=np.array([[300.5, 330.5]]))
+        host.start_thread()
+        vehicle = host.vehicles[0]
+        deadline = time.monotonic() + 25
+        while time.monotonic() < deadline and not (vehicle.mode == "OFFBOARD" and vehicle.airborne):
+            time.sleep(0.1)
+        assert vehicle.mode == "OFFBOARD" and vehicle.airborne
+        time.sleep(2.5)  # a few samples of the guided vehicle
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if host is not None:
+            host.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == 0, err
+    run = tmp_path / "served"
+    rows = entity_rows(run / "run.rrd")
+    labelled = [r for r in rows["/world/vehicles"] if r.get("Points2D:labels") == ["41"]]
+    assert len(labelled) >= 2 and all(r["round"] is not None and r["sim_time"] is not None for r in labelled)
+    assert any("external vehicle 41 joined" in r["TextLog:text"][0] for r in rows["/mec/events"])
+    assert json.loads((run / "summary.json").read_text())["rrd"] == str(run / "run.rrd")
+    assert _png_size(run / "report.png") == (1800, 1032) and (run / "report.pdf").exists()
+    assert "Traceback" not in err
