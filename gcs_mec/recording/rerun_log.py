@@ -228,8 +228,7 @@ class RunRecorder:
             if lat:
                 self._scalar(f"plots/latency/{leg}_ms", 1e3 * float(np.mean(lat)))
         for name, value in counters.items():
-            if name != "conv_share":
-                self.rec.log(f"counters/{name}", rr.Scalars(float(value)))
+            self.rec.log(f"counters/{name}", rr.Scalars(float(value)))
 
     def log_detour(self, sysid: int, round_: int, sim_t_s: float, path_m) -> None:
         """The detour ``sysid`` starts flying (replaces its previous one); cleared once flown."""
