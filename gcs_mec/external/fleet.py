@@ -101,6 +101,14 @@ class ExternalFleet:
         size = lambda: sum(a.phase != "failed" for a in self.agents.values())  # noqa: E731
         return lambda report, cell, located: self.small.move(report, cell, located, size())
 
+    @property
+    def estimate_m(self):
+        """The small-fleet rule's leak estimate (x, y) m, or None (rule off or estimate ill-posed)."""
+        if self.small is None:
+            return None
+        est = self.small.status()["estimate_m"]
+        return None if est is None else np.asarray(est, float)
+
     def on_message(self, msg) -> None:
         """Feed one accepted frame (any vehicle; non-autopilots and dialect vehicles are ignored).
 
