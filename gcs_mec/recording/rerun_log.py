@@ -68,6 +68,16 @@ class _SimClock:
         self.walls.append(w)
         self.sims.append(float(sim_t_s))
 
+    def rate(self) -> float:
+        """Sim seconds per wall second (the run's speed-up) over the last 20 anchors since the run
+        started (anchors before the sim clock moved are left out); 1 until it has moved."""
+        s = np.asarray(self.sims[-20:])
+        w = np.asarray(self.walls[-20:])
+        j = int(np.flatnonzero(s == s[0])[-1]) if len(s) else 0
+        if len(s) < 2 or w[-1] <= w[j] or s[-1] <= s[j]:
+            return 1.0
+        return float((s[-1] - s[j]) / (w[-1] - w[j]))
+
     def sim_of(self, t_s: np.ndarray) -> np.ndarray:
         t = np.asarray(t_s, float)
         if not self.walls or not np.any(t > _UNIX_S):
@@ -251,7 +261,9 @@ class RunRecorder:
     def add_packet(self, rec: dict, round_: int, sender_xy_m=None) -> None:
         """Buffer one ``link/packets`` record (written in columns by :meth:`flush_packets`)."""
         delivered = bool(rec.get("delivered", True))
-        lat = rec.get("latency_s")
+        lat = rec.get("latency_s")  # the emulator's wall-clock delay: shown in sim time, like every stamp
+        if lat is not None and float(rec.get("t_s", 0.0) or 0.0) > _UNIX_S:
+            lat = float(lat) * self.clock.rate()
         text = (f"{rec.get('dir', '?'):>4} sysid={rec.get('sysid')} peer={rec.get('peer')} {rec.get('msg', '?')} "
                 f"{'ok' if delivered else 'DROPPED'} latency={'-' if lat is None else f'{1e3 * float(lat):.1f} ms'} "
                 f"{rec.get('bytes', '?')} B")

@@ -102,7 +102,8 @@ def test_recorder_writes_the_documented_entities_on_one_sim_clock(tmp_path):
     assert ul == [(k, 50.0) for k in range(1, 6)]
     assert rows["/plots/converged/share_pct"][-1]["Scalars:scalars"] == [50.0]
     assert rows["/plots/leak_error/estimate_m"][-1]["Scalars:scalars"][0] == pytest.approx(0.707, abs=1e-3)
-    assert rows["/plots/latency/ul_ms"][-1]["Scalars:scalars"][0] == pytest.approx(5.0)
+    # 5 ms of wall-clock delay at speedup 10 is 50 ms of sim time, like every other stamp
+    assert rows["/plots/latency/ul_ms"][-1]["Scalars:scalars"][0] == pytest.approx(50.0)
     assert all(k.split("/")[0] in ("world", "link", "plots", "counters", "mec", "legend") for k in ENTITY_PATHS)
 
 
