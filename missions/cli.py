@@ -37,13 +37,15 @@ def load_mission_or_usage(path: str | Path) -> Mission:
 
 
 def csv_list(kind, name: str):
-    """argparse type for comma-separated lists (``10,20,30``)."""
+    """argparse type for comma-separated lists (``10,20,30``); ``kind`` may be a :func:`number` type."""
 
     def parse(text: str):
         try:
             return [kind(v) for v in text.split(",") if v.strip() != ""]
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name}: expected comma-separated values, got {text!r}") from None
+        except argparse.ArgumentTypeError as exc:  # a checked element type (``number``)
+            raise argparse.ArgumentTypeError(f"{exc} (in {text!r})") from None
 
     return parse
 

@@ -15,7 +15,9 @@ Vec2 = tuple[FiniteFloat, FiniteFloat]
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    """Base of every table: unknown keys, NaN and +-inf are errors in every float field."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, allow_inf_nan=False)
 
 
 class MissionMeta(_Frozen):

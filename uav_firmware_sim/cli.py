@@ -7,7 +7,7 @@ import logging
 import signal
 import sys
 
-from missions.cli import EXIT_USAGE, OneLineParser, UsageError, load_mission_or_usage, setup_logging
+from missions.cli import EXIT_USAGE, OneLineParser, UsageError, load_mission_or_usage, number, setup_logging
 
 log = logging.getLogger("uav_firmware_sim.cli")
 
@@ -15,31 +15,26 @@ BRAIN_APP = "uav_firmware_sim.swarm_agent:make_app"
 
 
 def _positive(kind, name):
-    def parse(text):
-        try:
-            v = kind(text)
-        except ValueError:
-            raise ValueError(f"{name}: not a number: {text!r}") from None
-        if v <= 0:
-            raise ValueError(f"{name}: must be > 0, got {text}")
-        return v
-    parse.__name__ = name
-    return parse
+    return number(kind, min_value=0, min_inclusive=False, name=name)
+
+
+_SYSID = number(int, min_value=1, max_value=255)
+_PORT = number(int, min_value=1, max_value=65535)
 
 
 def build_parser() -> OneLineParser:
     p = OneLineParser(prog="uav_firmware_sim", description="Simulated PX4-flavoured MAVLink 2 quadrotors (SITL).")
     p.add_argument("--mission", required=True, help="mission TOML (e.g. missions/paper_plant.toml)")
-    p.add_argument("--count", type=int, default=1, help="number of vehicles (default 1)")
-    p.add_argument("--sysid-base", type=int, default=1, help="system id of vehicle 0 (default 1)")
+    p.add_argument("--count", type=_SYSID, default=1, help="number of vehicles (default 1)")
+    p.add_argument("--sysid-base", type=_SYSID, default=1, help="system id of vehicle 0 (default 1)")
     p.add_argument("--connect", default=None,
                    help="link URL of vehicle 0, e.g. udpout:127.0.0.1:14600 (MEC / link emulator)")
-    p.add_argument("--connect-port-step", type=int, default=1,
+    p.add_argument("--connect-port-step", type=number(int, min_value=0, max_value=65535), default=1,
                    help="vehicle i uses port + i*step (default 1; 0 = all share one port)")
-    p.add_argument("--gcs-port-base", type=int, default=None,
+    p.add_argument("--gcs-port-base", type=_PORT, default=None,
                    help="vehicle i also sends to a ground station on udp 127.0.0.1:P+i")
     p.add_argument("--speedup", type=_positive(float, "speedup"), default=1.0, help="sim time = X * wall time")
-    p.add_argument("--seed", type=int, default=0, help="run seed (per-vehicle generators spawned from it)")
+    p.add_argument("--seed", type=number(int, min_value=0), default=0, help="run seed (per-vehicle generators spawned from it)")
     p.add_argument("--run-id", default="run", help="run id in Zenoh keys swarm/<run>/truth/<sysid>")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="EP", help="Zenoh endpoint to connect")
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="EP", help="Zenoh endpoint to listen on")
@@ -53,7 +48,7 @@ def build_parser() -> OneLineParser:
                    help="do not broadcast NAMED_VALUE_FLOAT LEAK_D every iteration (dialect swarm vehicles carry d in SWARM_STATE)")
     p.add_argument("--spawn-key", default=None, metavar="MODE,N,TAU,RUN",
                    help="vehicle i's seed = SeedSequence(seed, spawn_key=(MODE,N,TAU,RUN)).spawn(N)[base+i]")
-    p.add_argument("--spawn-index-base", type=int, default=0, metavar="I",
+    p.add_argument("--spawn-index-base", type=number(int, min_value=0), default=0, metavar="I",
                    help="agent index of this host's first vehicle within the spawn key's N (default 0)")
     p.add_argument("--stats-json", default=None, metavar="FILE", help="write per-vehicle counters here at exit")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")

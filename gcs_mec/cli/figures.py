@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from missions.cli import UsageError, setup_logging
+from missions.cli import UsageError, number, setup_logging
 from missions import MissionError
 
 FIGURE_NAMES = ("fig3_snapshots", "fig4_moves", "fig5_traffic", "fig6_random_walk", "fig7_delay")
@@ -17,8 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", metavar="FILE", help="mission TOML for Fig. 3 (default: sweep.json's mission)")
     parser.add_argument("--out", metavar="OUTDIR", help="where to write figures and summary.md (default: DIR)")
     parser.add_argument("--only", metavar="NAMES", help=f"comma-separated subset of {','.join(FIGURE_NAMES)}")
-    parser.add_argument("--snapshot-agents", type=int, default=40, metavar="N", help="swarm size of Fig. 3's run (40)")
-    parser.add_argument("--seed", type=int, default=None, help="seed of Fig. 3's run (default: the sweep's seed)")
+    parser.add_argument("--snapshot-agents", type=number(int, min_value=1, max_value=10_000), default=40, metavar="N", help="swarm size of Fig. 3's run (40)")
+    parser.add_argument("--seed", type=number(int, min_value=0), default=None, help="seed of Fig. 3's run (default: the sweep's seed)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from gcs_mec.batch.modes import MODES
-from missions.cli import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 
 
@@ -29,13 +29,13 @@ def add_arguments(parser) -> None:
     add_signing_arguments(parser)
     parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
     parser.add_argument("--run-id", default=None, help="run folder name (default <UTC time>_serve_<mode>)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the external agents' PSO generators")
+    parser.add_argument("--seed", type=number(int, min_value=0), default=0, help="seed of the external agents' PSO generators")
     parser.add_argument("--no-takeoff", action="store_true",
                         help="never arm or take off; guide only vehicles already airborne")
     parser.add_argument("--virtual-leak-sensor", action="store_true",
                         help="SITL only: synthesise LEAK_D from the mission's leak for vehicles without the sensor")
-    parser.add_argument("--altitude", type=float, default=None, metavar="M",
-                        help="flight altitude above home in m (default: the mission's motion.altitude_m)")
+    parser.add_argument("--altitude", type=number(float, min_value=0, min_inclusive=False, max_value=10_000), default=None,
+                        metavar="M", help="flight altitude above home in m, > 0 (default: the mission's motion.altitude_m)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -53,7 +53,7 @@ def run(args) -> int:
     from gcs_mec.batch.modes import get_mode
 
     guidance = GuidanceConfig(obstacle_twin=get_mode(args.mode).obstacle_twin,
-                              altitude_m=args.altitude or mission.config.motion.altitude_m,
+                              altitude_m=mission.config.motion.altitude_m if args.altitude is None else args.altitude,
                               auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor)
     opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
                         log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance)

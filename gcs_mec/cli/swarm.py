@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from gcs_mec.batch.modes import MODES
-from missions.cli import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 from gcs_mec.mec.endpoint import parse_udp_url
 from missions import builtin_mission
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
@@ -26,27 +26,27 @@ DEFAULT_SPEEDUP = 10.0
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--swarm", type=int, default=5, metavar="N", help="number of vehicles (default 5)")
+    parser.add_argument("--swarm", type=number(int, min_value=1, max_value=200), default=5, metavar="N", help="number of vehicles (default 5)")
     parser.add_argument("--mode", default="dt1", choices=sorted(MODES), help="coordination mode (default dt1)")
     parser.add_argument("--mission", default=str(builtin_mission("paper_plant")), metavar="FILE",
                         help="mission TOML (default missions/paper_plant.toml)")
-    parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    parser.add_argument("--speedup", type=float, default=None,
+    parser.add_argument("--seed", type=number(int, min_value=0), default=0, help="run seed (default 0)")
+    parser.add_argument("--speedup", type=number(float, min_value=0, min_inclusive=False, max_value=1e4), default=None,
                         help=f"sim time / wall time (default: what the link emulator sustains, at most {DEFAULT_SPEEDUP:g}; "
                              "10 for --swarm 20, 3 for --swarm 100)")
-    parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
+    parser.add_argument("--max-iterations", type=number(int, min_value=1), default=None, metavar="N",
                         help="stop after N rounds (default: the mission's convergence.max_iterations)")
-    parser.add_argument("--tau", type=int, default=0, help="DT synchronisation delay tau in iterations (default 0)")
+    parser.add_argument("--tau", type=number(int, min_value=0, max_value=50), default=0, help="DT synchronisation delay tau in iterations (default 0)")
     parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the summary JSON here")
     parser.add_argument("--listen", default=None, metavar="URL",
                         help="udpin:HOST:PORT: the MEC's endpoint there also admits external (standard MAVLink) "
                              "vehicles, guided beside the swarm (docs/drop-in.md)")
     add_signing_arguments(parser)
-    parser.add_argument("--per", type=float, default=None, metavar="X",
+    parser.add_argument("--per", type=number(float, min_value=0.0, max_value=1.0), default=None, metavar="X",
                         help="constant packet error rate instead of the mission's PER map")
     parser.add_argument("--no-latency", action="store_true", help="no latency model in the link emulator")
-    parser.add_argument("--vehicles-per-host", type=int, default=25, metavar="K",
+    parser.add_argument("--vehicles-per-host", type=number(int, min_value=1), default=25, metavar="K",
                         help="vehicles per vehicle-host process (default 25)")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")

@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from missions.cli import UsageError, csv_list, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, csv_list, load_mission_or_usage, number, setup_logging
 
 log = logging.getLogger("gcs_mec.cli.sweep")
 
@@ -28,15 +28,15 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mission", required=True, help="mission TOML")
     parser.add_argument("--modes", type=csv_list(str, "--modes"), default=DEFAULT_MODES.split(","),
                         help=f"comma-separated modes (default {DEFAULT_MODES})")
-    parser.add_argument("--sizes", type=csv_list(int, "--sizes"), default=[int(v) for v in DEFAULT_SIZES.split(",")],
+    parser.add_argument("--sizes", type=csv_list(number(int, min_value=2, max_value=10_000), "--sizes"), default=[int(v) for v in DEFAULT_SIZES.split(",")],
                         help=f"swarm sizes (default {DEFAULT_SIZES})")
-    parser.add_argument("--runs", type=int, default=300, help="Monte Carlo runs per configuration (default 300)")
-    parser.add_argument("--taus", type=csv_list(int, "--taus"), default=[0],
+    parser.add_argument("--runs", type=number(int, min_value=1), default=300, help="Monte Carlo runs per configuration (default 300)")
+    parser.add_argument("--taus", type=csv_list(number(int, min_value=0), "--taus"), default=[0],
                         help="DT sync delays in iterations, applied to every mode given (default 0)")
-    parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    parser.add_argument("--seed", type=number(int, min_value=0), default=0, help="master seed (default 0)")
     parser.add_argument("--out", required=True, help="output folder (runs.csv, sweep.json)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
-    parser.add_argument("--chunk", type=int, default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
+    parser.add_argument("--workers", type=number(int, min_value=1), default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
+    parser.add_argument("--chunk", type=number(int, min_value=1), default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("-v", "--verbose", action="store_true")
 

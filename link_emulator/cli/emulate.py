@@ -10,7 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
-from missions.cli import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 
 log = logging.getLogger("link_emulator.cli.emulate")
 
@@ -22,24 +22,9 @@ def _host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def _unit_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
+_unit_float = number(float, min_value=0.0, max_value=1.0)
+_positive_float = number(float, min_value=0.0, min_inclusive=False)
+_port = number(int, min_value=1, max_value=65535)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,16 +33,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
     a("--mission", metavar="FILE", help="mission TOML (PER map, latency model); required unless --role vehicle-edge")
     a("--run-id", default="default", help="run id in the Zenoh keys swarm/<run>/... (default: default)")
-    a("--vehicles", type=int, default=1, metavar="N", help="number of vehicles (default 1)")
-    a("--sysid-base", type=int, default=1, metavar="K", help="sysid of vehicle 0 (default 1)")
-    a("--vehicle-port-base", type=int, default=14600, metavar="P", help="vehicle i talks to UDP P+i (default 14600)")
+    a("--vehicles", type=number(int, min_value=1, max_value=200), default=1, metavar="N", help="number of vehicles (default 1)")
+    a("--sysid-base", type=number(int, min_value=1, max_value=255), default=1, metavar="K", help="sysid of vehicle 0 (default 1)")
+    a("--vehicle-port-base", type=_port, default=14600, metavar="P", help="vehicle i talks to UDP P+i (default 14600)")
     a("--vehicle-host", default="127.0.0.1", help="address the vehicle ports bind to (default 127.0.0.1)")
     a("--mec", type=_host_port, default=("127.0.0.1", 14550), metavar="HOST:PORT", help="MEC UDP endpoint (default 127.0.0.1:14550)")
     a("--role", choices=[r.value for r in Role], default=Role.BOTH.value, help="which edge(s) to run (default both)")
     a("--zenoh-listen", action="append", metavar="EP", help=f"Zenoh listen endpoint, repeatable; 'none' for none (bs-edge default {DEFAULT_ZENOH_ENDPOINT})")
     a("--zenoh-connect", action="append", metavar="EP", help=f"Zenoh connect endpoint, repeatable (vehicle-edge default {DEFAULT_ZENOH_ENDPOINT})")
     a("--zenoh-mode", choices=["auto", "peer", "client"], default="auto", help="session mode (default auto: client if it only connects, else peer)")
-    a("--seed", type=int, default=0, help="seed of the drop and jitter draws (default 0)")
+    a("--seed", type=number(int, min_value=0), default=0, help="seed of the drop and jitter draws (default 0)")
     a("--speedup", type=_positive_float, default=1.0, metavar="X", help="divide all delays by X (sim time runs X times faster)")
     a("--per", type=_unit_float, default=None, metavar="X", help="constant PER everywhere instead of the mission's PER map")
     a("--no-latency", action="store_true", help="release datagrams without the latency model")
@@ -66,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--stats-period", type=_positive_float, default=1.0, metavar="S", help="seconds between swarm/<run>/link/stats records (default 1)")
     a("--no-packet-log", action="store_true", help="do not publish the per-datagram records on swarm/<run>/link/packets")
     a("--packet-batch-ms", type=_positive_float, default=50.0, metavar="MS", help="publish the per-datagram records as one columnar batch every MS ms (default 50)")
-    a("--release-spin-ms", type=float, default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
+    a("--release-spin-ms", type=number(float, min_value=0.0, max_value=1000.0), default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
     a("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -112,8 +97,6 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.verbose)
     cfg = build_config(args)
-    if args.vehicle_port_base == 0:
-        raise UsageError("--vehicle-port-base must be a port number > 0")
     if args.stats_json and not Path(args.stats_json).resolve().parent.is_dir():
         raise UsageError(f"--stats-json: folder of {args.stats_json} does not exist")
     mission = None

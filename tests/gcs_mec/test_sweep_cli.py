@@ -45,7 +45,7 @@ def test_workers_do_not_change_rows_and_resume_skips(tiny_path, tmp_path):
     "args,needle",
     [
         (["--modes", "dt9"], "unknown mode"),
-        (["--sizes", "1"], "at least 2"),
+        (["--sizes", "1"], "must be >= 2"),
         (["--runs", "0"], "--runs"),
         (["--taus", "-1"], "--taus"),
         (["--sizes", "a,b"], "--sizes"),

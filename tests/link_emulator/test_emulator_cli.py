@@ -91,7 +91,7 @@ def test_signal_exit_flushes_stats_json(tmp_path, sig):
 @pytest.mark.parametrize(
     "argv, needle",
     [
-        (["--vehicles", "0", "--mission", MISSION], "vehicles must be in 1..200"),
+        (["--vehicles", "0", "--mission", MISSION], "--vehicles"),
         (["--per", "1.5", "--mission", MISSION], "--per"),
         (["--mec", "nohostport", "--mission", MISSION], "--mec"),
         (["--speedup", "-1", "--mission", MISSION], "--speedup"),
