@@ -19,6 +19,13 @@ pymavlink's; this module only fixes three weaknesses of pymavlink 2.4.x
 Outgoing frames are signed by pymavlink with our key and a timestamp (10 us units
 since 2015-01-01 UTC) that is strictly increasing and never lags the wall clock.
 
+The gate relies on three pymavlink internals, checked by :func:`check_pymavlink` when a
+gate attaches: ``MAVLink.check_signature(msgbuf, srcSystem, srcComponent)`` called by
+``decode`` (replaced per object), the ``MAVLinkSigning`` attributes (``secret_key``,
+``link_id``, ``sign_outgoing``, ``allow_unsigned_callback``, ``timestamp``) and the BAD_DATA
+reason ``"Invalid signature"``. pyproject.toml pins pymavlink to the versions this is
+tested on (:data:`TESTED_PYMAVLINK`).
+
 Keys come from a file (``--signing-key-file``) or the ``SWARM_SIGNING_KEY`` environment
 variable: 64 hex digits are the raw 32-byte key, anything else is a passphrase hashed
 with SHA-256 (the MAVProxy / Mission Planner ``signing setup <passphrase>`` rule).
@@ -47,7 +54,24 @@ EPOCH_2015_S = 1420070400  # MAVLink signing epoch, 2015-01-01T00:00:00Z
 TICKS_PER_S = 100_000  # signing timestamps count 10 us ticks
 NEW_STREAM_WINDOW_S = 60.0  # spec: a new stream may be at most one minute behind us
 _SIGNED_FLAG = 0x01  # MAVLINK_IFLAG_SIGNED
+TESTED_PYMAVLINK = ("2.4.49", "2.4.50")  # keep in step with the pin in pyproject.toml
+_SIGNING_ATTRS = ("secret_key", "link_id", "sign_outgoing", "allow_unsigned_callback", "timestamp", "stream_timestamps")
 REASONS = ("accepted", "unsigned", "bad_signature", "replay", "future_timestamp", "unknown_id", "malformed")
+
+
+def check_pymavlink(mav: Any) -> None:
+    """Raise RuntimeError (one line) if ``mav`` lacks the pymavlink internals the gate patches."""
+    import inspect
+
+    check = getattr(type(mav), "check_signature", None)
+    params = list(inspect.signature(check).parameters) if callable(check) else []
+    missing = [a for a in _SIGNING_ATTRS if not hasattr(getattr(mav, "signing", None), a)]
+    if params[1:] != ["msgbuf", "srcSystem", "srcComponent"] or missing:
+        import pymavlink
+
+        raise RuntimeError(f"pymavlink {getattr(pymavlink, '__version__', '?')}: signing hooks changed "
+                           f"(check_signature{tuple(params[1:])}, missing {missing}); the gate is tested on "
+                           f"pymavlink {', '.join(TESTED_PYMAVLINK)} (docs/drop-in.md)")
 
 
 class SigningError(ValueError):
@@ -238,6 +262,8 @@ class FrameGate:
         mav.robust_parsing = True  # rejections surface as BAD_DATA, never as exceptions
         if self.config.key is None:
             return mav
+        if not isinstance(mav.signing, _ClockedSigning):
+            check_pymavlink(mav)
         signing = mav.signing if isinstance(mav.signing, _ClockedSigning) else _ClockedSigning(mav.signing, self._clock)
         signing.secret_key = self.config.key
         signing.link_id = self.config.link_id
@@ -372,6 +398,6 @@ def _src_of(raw: bytes) -> tuple[int, int]:
 
 
 __all__ = [
-    "KEY_ENV", "REASONS", "FrameGate", "SigningConfig", "SigningError", "Verdict", "add_signing_arguments",
+    "KEY_ENV", "REASONS", "TESTED_PYMAVLINK", "FrameGate", "check_pymavlink", "SigningConfig", "SigningError", "Verdict", "add_signing_arguments",
     "apply_to", "config_from", "fingerprint", "key_from_passphrase", "load_key", "now_ticks", "parse_secret",
 ]

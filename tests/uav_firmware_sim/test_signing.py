@@ -211,3 +211,38 @@ def test_gate_verifies_frames_from_parsers_it_never_attached(udp):
     reasons = [v.reason for d in (frame, heartbeat(forger), frame, heartbeat(sender(None)), heartbeat(legit))
                for v in deliver(udp, plain, gate, d)]
     assert reasons == ["accepted", "bad_signature", "replay", "unsigned", "accepted"]
+
+
+def test_pymavlink_is_a_tested_version_with_the_hooks_the_gate_patches():
+    """The gate patches pymavlink internals, so pymavlink is pinned to the versions tested here."""
+    import inspect
+    import re
+    import tomllib
+    from pathlib import Path
+
+    import pymavlink
+
+    assert pymavlink.__version__ in sg.TESTED_PYMAVLINK
+    pin = [d for d in tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())["project"]["dependencies"]
+           if d.startswith("pymavlink")][0]
+    low, high = re.fullmatch(r"pymavlink>=([\d.]+),<([\d.]+)", pin).groups()
+    def ver(v):
+        return tuple(int(x) for x in v.split("."))
+
+    assert low == sg.TESTED_PYMAVLINK[0] and ver(high) > ver(sg.TESTED_PYMAVLINK[-1])
+    sg.check_pymavlink(MAV.MAVLink(None))
+    decode = inspect.getsource(MAV.MAVLink.decode)
+    assert "self.check_signature(msgbuf, srcSystem, srcComponent)" in decode and '"Invalid signature"' in decode
+    assert "allow_unsigned_callback" in decode
+
+
+def test_gate_refuses_a_pymavlink_without_the_hooks():
+    class Changed:
+        robust_parsing = False
+        signing = object()
+
+        def check_signature(self, buf):
+            return True
+
+    with pytest.raises(RuntimeError, match="signing hooks changed"):
+        sg.FrameGate(sg.SigningConfig(KEY)).attach(Changed())
