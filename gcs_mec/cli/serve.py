@@ -36,6 +36,8 @@ def add_arguments(parser) -> None:
                         help="SITL only: synthesise LEAK_D from the mission's leak for vehicles without the sensor")
     parser.add_argument("--altitude", type=number(float, min_value=0, min_inclusive=False, max_value=10_000), default=None,
                         metavar="M", help="flight altitude above home in m, > 0 (default: the mission's motion.altitude_m)")
+    parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=64, metavar="N",
+                        help="admit at most N vehicles (by HEARTBEAT); one more is refused and counted (default 64)")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -56,7 +58,8 @@ def run(args) -> int:
                               altitude_m=mission.config.motion.altitude_m if args.altitude is None else args.altitude,
                               auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor)
     opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
-                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance)
+                        log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance,
+                        max_vehicles=args.max_vehicles)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stderr.isatty()
@@ -86,6 +89,7 @@ def run(args) -> int:
     run_dir = Path(args.log_dir) / summary["run_id"]
     sys.stdout.write(f"serve {summary['run_id']}: {summary['status']}  vehicles {len(summary.get('external_vehicles', {}))}"
                      f"  iterations {summary.get('reports', 0)}  detours {summary.get('detours', 0)}"
-                     f"  rejected {sum(v for k, v in summary['signing_gate'].items() if k != 'accepted')}\n"
+                     f"  rejected {sum(v for k, v in summary['signing_gate'].items() if k != 'accepted')}"
+                     f"  not admitted {sum(summary.get('admission', {}).get('dropped_frames', {}).values())}\n"
                      f"  logs {run_dir}\n")
     return 0

@@ -48,6 +48,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-latency", action="store_true", help="no latency model in the link emulator")
     parser.add_argument("--vehicles-per-host", type=number(int, min_value=1), default=25, metavar="K",
                         help="vehicles per vehicle-host process (default 25)")
+    parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=None, metavar="N",
+                        help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
@@ -77,6 +79,8 @@ def _check(args) -> None:
         raise UsageError("--tau must be 0..50")
     if args.per is not None and not 0.0 <= args.per <= 1.0:
         raise UsageError("--per must be in [0, 1]")
+    if args.max_vehicles is not None and args.max_vehicles < args.swarm:
+        raise UsageError(f"--max-vehicles {args.max_vehicles} is less than --swarm {args.swarm}")
     if args.vehicles_per_host < 1:
         raise UsageError("--vehicles-per-host must be >= 1")
     if args.listen is not None:
@@ -161,7 +165,8 @@ def run(args) -> int:
     opts = SessionOptions(mission=mission, mode=args.mode, n_agents=args.swarm, seed=args.seed, speedup=args.speedup,
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
-                          rerun=not args.no_rerun, listen=args.listen, signing=signing)
+                          rerun=not args.no_rerun, listen=args.listen, signing=signing,
+                          max_vehicles=args.max_vehicles)
     summary = None
     code = 0
     try:

@@ -28,17 +28,33 @@ EXTERNAL_SEED_KEY = 0xE7  # spawn_key tag of the external agents' generators
 
 
 class SharedTwin:
-    """Agent twins of the external vehicles (tau = 0), one slot per system id."""
+    """Agent twins of the external vehicles (tau = 0), one slot per system id.
+
+    Slots are never shared: a vehicle that arrives when every slot is taken is refused
+    (``refused``; its observations are not stored, it flies the others' gbest), never
+    wrapped into a used slot. The MEC's admission cap (``Registry.max_vehicles``) keeps
+    this from happening in ``serve``.
+    """
 
     def __init__(self, max_agents: int = 64) -> None:
         self.slots: dict[int, int] = {}
+        self.refused: set[int] = set()
         self.twin = init_twin((), max_agents, 0)
         self.t = 0
 
     def update(self, report: mm.StateReport, grid) -> tuple[np.ndarray, float, bool]:
         """Store one observation, return the twin's gbest ``(cell, d_m, has)``."""
         n = self.twin.pos.shape[-2]
-        slot = self.slots.setdefault(report.sysid, len(self.slots) % n)
+        slot = self.slots.get(report.sysid)
+        if slot is None and len(self.slots) >= n:
+            if report.sysid not in self.refused:
+                self.refused.add(report.sysid)
+                log.warning("no twin slot left for external vehicle %d (%d in use); its observations are not stored",
+                            report.sysid, n)
+            cell, best_d, has = select_gbest(self.twin)
+            return np.asarray(cell), float(best_d), bool(has)
+        if slot is None:
+            slot = self.slots[report.sysid] = len(self.slots)
         ok = np.zeros(n, dtype=bool)
         ok[slot] = True
         pos = np.zeros((n, 2), dtype=np.int64)

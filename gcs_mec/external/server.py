@@ -47,6 +47,7 @@ class ServeOptions:
     guidance: GuidanceConfig | None = None  # default: from the mode and the mission
     heartbeat_timeout_s: float = 5.0
     status_period_s: float = 1.0
+    max_vehicles: int = 64  # admission cap (docs/drop-in.md, "Admission"); also the shared twin's slots
 
 
 def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
@@ -78,21 +79,22 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     gate = FrameGate(opts.signing, name="mec")
     endpoint = None
     fleet = None
-    registry = Registry((), timeout_s=opts.heartbeat_timeout_s)
+    registry = Registry((), timeout_s=opts.heartbeat_timeout_s, max_vehicles=opts.max_vehicles)
     try:
         endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, gate=gate)  # every frame, BAD_DATA too
         summary["listen_address"] = f"{endpoint.address[0]}:{endpoint.address[1]}"
         log.info("MEC serving %s on %s (%s, %s)", mission.name, summary["listen_address"], opts.mode, opts.signing.describe())
         planner = _LazyPlanner(mission) if guidance.obstacle_twin else None
         fleet = ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
-                              on_detour=lambda s, k, pts: _write_detour(run_dir, mission, s, k, pts))
+                              max_agents=opts.max_vehicles, on_detour=lambda s, k, pts: _write_detour(run_dir, mission, s, k, pts))
         summary["status"] = "serving"
         next_hb = next_status = 0.0
         while not stop.is_set():
             for msg, addr in endpoint.poll(0.02):
                 try:
                     registry.seen(msg.get_srcSystem(), addr, time.monotonic(), msg)
-                    fleet.on_message(msg)
+                    if msg.get_srcSystem() in registry:  # admitted by a HEARTBEAT; the rest is dropped
+                        fleet.on_message(msg)
                 except Exception:  # one bad frame never stops the MEC
                     log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
             fleet.poll()
@@ -170,6 +172,7 @@ def _final(fleet, registry, gate, endpoint, tlog) -> dict:
         out["detours"] = sum(a.detours_uploaded for a in fleet.agents.values())
     out["vehicles"] = {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                        for r in registry.records.values()}
+    out["admission"] = registry.admission_summary()
     if endpoint is not None:
         st = endpoint.stats
         out["mec_endpoint"] = {"rx_frames": st.rx_frames, "tx_frames": st.tx_frames, "bad_datagrams": st.bad_datagrams,

@@ -25,7 +25,7 @@ from gcs_mec.mec.endpoint import MavEndpoint
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
-from gcs_mec.mec.registry import EXTERNAL
+from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port, free_udp_range
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log
@@ -57,6 +57,7 @@ class SessionOptions:
     listen: str | None = None  # udpin:HOST:PORT: the MEC's endpoint also admits external vehicles there
     signing: object = None  # uav_firmware_sim.signing.SigningConfig (None: signing off)
     external_slots: int = 16  # twin slots for external vehicles (with listen)
+    max_vehicles: int | None = None  # admission cap (default n_agents, + external_slots with listen)
 
 
 def make_run_id(mode: str, n: int, seed: int) -> str:
@@ -137,8 +138,10 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                                  threshold=cfg.convergence.threshold, radius_m=cfg.convergence.radius_m,
                                  altitude_m=cfg.motion.altitude_m, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
                                  external_slots=opts.external_slots if opts.listen else 0)
+        cap = opts.max_vehicles or opts.n_agents + (opts.external_slots if opts.listen else 0)
+        registry = Registry(sysids, timeout_s=ccfg.heartbeat_timeout_s, max_vehicles=cap)
         coord = Coordinator(mission, ccfg, endpoint, MecClock(opts.speedup), bus=bus, planner=planner,
-                            recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status)
+                            recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status, registry=registry)
         if opts.listen:
             coord.external = _external_fleet(coord, mission, endpoint, planner, opts, run_dir)
             coord.guidance.setdefault(EXTERNAL, coord.external)
@@ -301,6 +304,7 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
                          "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items()))},
         "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                      for r in coord.registry.records.values()},
+        "admission": coord.registry.admission_summary(),
         "ready_sim_s": coord.ready_s,
         "round_lag_s": _quantiles([h.get("lag_s", 0.0) for h in coord.history]),
         "round_close_s": _quantiles([h.get("close_s", 0.0) for h in coord.history]),

@@ -110,3 +110,19 @@ def test_standard_vehicle_guided_detoured_and_paused_by_operator(sitl):
 
     assert gate.summary()["accepted"] > 50 and gate.rejected_total() == 0
     assert host.gates[0].summary()["accepted"] > 20 and host.gates[0].rejected_total() == 0
+
+
+def test_shared_twin_never_wraps_a_vehicle_into_a_used_slot():
+    """SharedTwin: the (n+1)-th vehicle is refused, not folded into slot 0 over the first one."""
+    from gcs_mec.external.fleet import SharedTwin
+    from gcs_mec.mec import messages as m
+
+    grid = load_mission(builtin_mission("paper_plant")).grid
+    twin = SharedTwin(max_agents=3)
+    for sysid, d in ((1, 40.0), (2, 30.0), (3, 20.0)):
+        twin.update(m.StateReport(sysid, 0, 100.5 + sysid, 100.5, d, 0.0, 0.0, d, 0), grid)
+    before = twin.twin.pos.copy()
+    cell, best_d, has = twin.update(m.StateReport(4, 0, 300.5, 300.5, 0.5, 0.0, 0.0, 0.5, 0), grid)
+    assert twin.slots == {1: 0, 2: 1, 3: 2} and twin.refused == {4}
+    assert np.array_equal(twin.twin.pos, before)  # slot 0 still holds vehicle 1
+    assert has and best_d == 20.0 and tuple(cell) == tuple(grid.cell_of(np.array([103.5, 100.5])))

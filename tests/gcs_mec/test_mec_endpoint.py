@@ -83,17 +83,42 @@ def test_endpoint_errors_carry_the_address():
         parse_udp_url("udpin:host:notaport")
 
 
+def _hb():
+    return mav.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
+
+
 def test_registry_join_timeout_rejoin_and_kinds():
+    hb, state = _hb(), mav.MAVLink_swarm_state_message(250, 191, 4, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0)
     reg = Registry([1, 2], timeout_s=1.0)
-    assert reg.seen(1, ("127.0.0.1", 5), 0.0).kind == "joined"
-    assert reg.seen(1, ("127.0.0.1", 5), 0.5) is None
-    assert reg.seen(42, ("127.0.0.1", 6), 0.5).kind == "joined"
+    assert reg.seen(1, ("127.0.0.1", 5), 0.0, hb).kind == "joined"
+    assert reg.seen(1, ("127.0.0.1", 5), 0.5, state) is None and reg.get(1).last_seen_s == 0.5
+    assert reg.seen(42, ("127.0.0.1", 6), 0.5, hb).kind == "joined"
     assert reg.get(1).kind == SWARM and reg.get(42).kind == EXTERNAL
     events = reg.sweep(2.0)
     assert sorted(e.sysid for e in events) == [1, 42] and not reg.get(1).alive
-    assert reg.seen(1, ("127.0.0.1", 7), 2.1).kind == "rejoined" and reg.get(1).addr == ("127.0.0.1", 7)
+    assert reg.seen(1, ("127.0.0.1", 7), 2.05, state) is None and not reg.get(1).alive  # only a HEARTBEAT
+    assert reg.seen(1, ("127.0.0.1", 7), 2.1, hb).kind == "rejoined" and reg.get(1).addr == ("127.0.0.1", 7)
     strict = Registry([1], admit=lambda sysid, msg: SWARM if sysid == 1 else None)
-    assert strict.seen(9, None, 0.0).kind == "refused" and 9 not in strict
+    assert strict.seen(9, None, 0.0, hb).kind == "refused" and 9 not in strict
+    assert strict.admission_summary()["refused_systems"] == {"9": "refused"}
+
+
+def test_registry_admits_on_heartbeat_only_and_caps_without_wrapping():
+    hb, state = _hb(), mav.MAVLink_swarm_state_message(250, 191, 4, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0)
+    reg = Registry([1, 2], timeout_s=1.0, max_vehicles=4)
+    for sysid in (7, 8, 9):
+        assert reg.seen(sysid, None, 0.0, state) is None and sysid not in reg  # no HEARTBEAT, no record
+    assert reg.dropped["no_heartbeat"] == 3
+    assert reg.seen(50, None, 0.1, hb).kind == "joined" and reg.seen(51, None, 0.1, hb).kind == "joined"
+    assert reg.seen(52, None, 0.2, hb).kind == "refused" and 52 not in reg  # two others: the cap
+    assert reg.seen(52, None, 0.3, hb) is None and reg.dropped["max_vehicles"] == 2
+    assert reg.seen(2, None, 0.4, hb).kind == "joined"  # the swarm's own slots stay reserved
+    reg.sweep(5.0)  # everyone lost: their slots are kept for their rejoin, not handed out
+    assert reg.seen(53, None, 5.1, hb).kind == "refused" and reg.seen(50, None, 5.1, hb).kind == "rejoined"
+    summary = reg.admission_summary()
+    assert summary["admitted"] == 3 and summary["refused_systems"] == {"52": "max_vehicles", "53": "max_vehicles"}
+    with pytest.raises(ValueError):
+        Registry([1, 2, 3], max_vehicles=2)
 
 
 def test_detour_upload_to_a_real_vehicle_and_a_per_vehicle_failure(tmp_path):

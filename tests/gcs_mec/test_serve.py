@@ -21,32 +21,10 @@ from missions import builtin_mission, load_mission
 from uav_firmware_sim import signing as sg
 from uav_firmware_sim.dialect import mavlink_module
 from uav_firmware_sim.host import VehicleHost
+from udp_helpers import free_udp_port, serve_cmd, wait_bound
 
 PASSPHRASE = "serve test passphrase, mission paper_plant"
 KEY = sg.key_from_passphrase(PASSPHRASE)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_bound(port: int, proc, timeout_s: float = 20.0) -> bool:
-    """True once another process holds UDP ``port`` (the MEC endpoint is listening)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end and proc.poll() is None:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                return True
-        time.sleep(0.05)
-    return False
-
-
-def serve_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "gcs_mec", "serve", *args]
 
 
 def test_serve_requires_a_key_when_signing_is_required(tmp_path):

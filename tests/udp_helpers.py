@@ -1,0 +1,83 @@
+"""Shared by the tests that run ``python -m gcs_mec serve`` / ``python -m uav_firmware_sim`` as real
+processes over loopback UDP: free ports, waiting for a bind, a fake MAVLink peer."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+
+from uav_firmware_sim import signing as sg
+from uav_firmware_sim.dialect import mavlink_module
+
+MAV = mavlink_module()
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_bound(port: int, proc, timeout_s: float = 20.0) -> bool:
+    """True once another process holds UDP ``port`` (the endpoint is listening)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and proc.poll() is None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+def serve_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "gcs_mec", "serve", *args]
+
+
+def stop(proc: subprocess.Popen, timeout_s: float = 20.0) -> tuple[str, str]:
+    """SIGTERM, wait, SIGKILL if it hangs; returns (stdout, stderr)."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        return proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate(timeout=10)
+
+
+class Peer:
+    """A fake MAVLink system on its own UDP socket: sends frames, collects what comes back."""
+
+    def __init__(self, sysid: int, dest: tuple[str, int], key: bytes | None = None, compid: int = 1):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.dest = dest
+        self.mav = MAV.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        if key is not None:
+            self.mav.signing.secret_key, self.mav.signing.link_id, self.mav.signing.sign_outgoing = key, 1, True
+            self.mav.signing.timestamp = sg.now_ticks()
+        self.parser = MAV.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.received: list = []
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.dest)
+
+    def heartbeat(self, mav_type: int = 2, autopilot: int = 12) -> None:
+        self.send(MAV.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, 4, 3))
+
+    def poll(self) -> list:
+        while True:
+            try:
+                data = self.sock.recv(65535)
+            except BlockingIOError:
+                break
+            self.received += [m for m in self.parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+        return self.received
+
+    def close(self) -> None:
+        self.sock.close()
