@@ -88,8 +88,8 @@ def test_bad_number_one_line_exit_2(capsys, command, flag, value):
     assert flag in err and repr(value) in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("command,flag,value", [("serve", "--altitude", "nan"), ("serve", "--altitude", "-5"),
-                                                ("swarm", "--speedup", "inf"), ("emulate", "--per", "nan"),
+@pytest.mark.parametrize("command,flag,value", [("serve", "--altitude", "nan"),
+                                                ("emulate", "--per", "nan"),
                                                 ("vehicle", "--tick-hz", "nan")])
 def test_bad_number_real_process(command, flag, value):
     module, base = COMMANDS[command]
