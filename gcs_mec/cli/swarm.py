@@ -105,7 +105,7 @@ class StatusLine:
     def __call__(self, st: dict) -> None:
         text = (f"round {st['round']:4d}  converged {100 * st['share']:5.1f}%  UL {st['ul_ok']}/{st['ul_tx']}  "
                 f"DL {st['dl_ok']}/{st['dl_tx']}  detours {st['detours']}  dropped {st['drops']}  "
-                f"vehicles {st['alive']}")
+                f"vehicles {st['alive']}" + (f"  lost {st['lost']}" if st.get("lost") else ""))
         now = time.monotonic()
         if self.tty:
             self.stream.write("\r" + text + "\x1b[K")
@@ -135,6 +135,10 @@ def _print_summary(s: dict) -> None:
         f"  leak estimate ({leak[0]:.1f}, {leak[1]:.1f}) m, error {float(s.get('leak_error_m') or float('nan')):.1f} m",
         f"  wall {s.get('wall_s')} s  recording {s.get('rrd')}",
     ]
+    loss = s.get("vehicle_loss") or {}
+    if loss.get("lost"):
+        lines.append(f"  vehicles lost {loss['lost']} (rounds {', '.join(str(e['round']) for e in loss['timed_out'])}), "
+                     f"rejoined {len(loss['rejoined'])}, convergence judged over {loss['judged_over']}")
     if s.get("error"):
         lines.append(f"  error: {s['error']}")
     sys.stdout.write("\n".join(lines) + "\n")

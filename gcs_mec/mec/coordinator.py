@@ -97,6 +97,7 @@ class Coordinator:
         self._silent: set[int] = set()
         self.scored_round = -1
         self._next_hb = 0.0
+        self.vehicle_events: list[dict] = []  # joined / rejoined / timed_out, with the round (summary.json)
 
     # ------------------------------------------------------------------ plumbing
     def _pump(self, timeout_wall_s: float) -> None:
@@ -111,6 +112,7 @@ class Coordinator:
             self.external.poll()  # observations reach the twins through the fleet's gbest source
         for ev in self.registry.sweep(self.clock.wall_s()):
             self._event(f"vehicle {ev.sysid} {ev.kind}", "WARN")
+            self._note(ev)
         self._drain_packets()
 
     def _dispatch(self, msg, addr) -> None:
@@ -119,6 +121,7 @@ class Coordinator:
         ev = self.registry.seen(sysid, addr, self.clock.wall_s(), msg)
         if ev is not None and ev.kind != "refused":
             self._event(f"vehicle {sysid} {ev.kind}")
+            self._note(ev)
         rec = self.registry.get(sysid)
         if rec is None:
             return
@@ -142,6 +145,15 @@ class Coordinator:
             out = self.uploader.on_ack(obj)
             if out is not None:
                 self._upload_done(out)
+
+    def _note(self, ev) -> None:
+        self.vehicle_events.append({"sysid": ev.sysid, "event": ev.kind, "round": self.round,
+                                    "t_wall_s": round(ev.t_s, 3)})
+
+    def lost_sysids(self) -> set[int]:
+        """Swarm vehicles the MEC has marked lost (timed out, not rejoined): not scored."""
+        return {s for s in self.cfg.sysids
+                if (r := self.registry.get(s)) is not None and not r.alive and r.timeouts > 0}
 
     def _event(self, text: str, level: str = "INFO") -> None:
         log.info(text)

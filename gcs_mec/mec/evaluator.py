@@ -55,13 +55,17 @@ def evaluate(c, k: int) -> None:
     agents that did not upload (located, or UL lost) are placed by ground truth. p2p
     (no uploads): ground truth at the round's end for everyone. Moves: a changed cell
     between an agent's successive reports, plus its last move before it fell silent
-    (truth cell != last reported cell).
+    (truth cell != last reported cell). Vehicles the MEC has marked lost (heartbeat time-out,
+    not rejoined) are not scored: the share is over the vehicles still alive.
     """
     leak = np.asarray(c.mission.config.leak.position_m, float)
     truth = c.bus.truth_snapshot() if c.bus is not None else {}
     use_reports = c.mode.mec
     sysids, pos, score_xy = [], [], []
+    lost = c.lost_sysids() if hasattr(c, "lost_sysids") else set()  # judged over the vehicles still alive
     for s in c.cfg.sysids:
+        if s in lost:
+            continue
         t_xy = np.array([truth[s]["x_m"], truth[s]["y_m"]], float) if s in truth else None
         rep = c.reports.get(s)
         r_cell = tuple(c.grid.cell_of(np.array([rep.x_m, rep.y_m])).tolist()) if rep is not None else None
@@ -94,7 +98,7 @@ def evaluate(c, k: int) -> None:
     sc = np.asarray(score_xy + list(ext.values()), float).reshape(-1, 2)
     cells = c.grid.cell_of(sc) if len(sc) else np.zeros((0, 2), np.int64)
     dist = np.hypot(*(c.grid.center_m(cells) - leak).T) if len(sc) else np.zeros(0)
-    c.share = float((dist <= c.cfg.radius_m).sum()) / (c.n + len(ext))
+    c.share = float((dist <= c.cfg.radius_m).sum()) / max(c.n - len(lost) + len(ext), 1)
     c.scored_round = k - 1 if use_reports else k
     pos_a = np.asarray(pos, float).reshape(-1, 2)
     tc = c.grid.cell_of(pos_a) if len(pos_a) else np.zeros((0, 2), np.int64)
@@ -103,7 +107,8 @@ def evaluate(c, k: int) -> None:
     t = c.totals
     status = {"round": k, "share": c.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
               "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,
-              "reports": len(c.reports), "alive": len(c.registry.alive()), "lag_s": round(c.lag_s, 4),
+              "reports": len(c.reports), "alive": len(c.registry.alive()), "lost": len(lost),
+              "lag_s": round(c.lag_s, 4),
               "close_s": round(c.t_close_s - c.t_round0, 4),
               "first_report_s": round(c.t_first_report_s - c.t_round0, 4) if c.reports else None}
     c.history.append(status)

@@ -131,6 +131,7 @@ class Orchestrator:
         self.cfg = cfg
         self.children: list[tuple[str, subprocess.Popen, object]] = []
         self.pgid: int | None = None
+        self.exited_hosts: dict[str, int] = {}  # vehicle hosts that died: the MEC marks their vehicles lost
         cfg.proc_dir.mkdir(parents=True, exist_ok=True)
 
     def _spawn(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
@@ -187,11 +188,24 @@ class Orchestrator:
             self._spawn(f"vehicles_{j}", argv, env)
 
     def check(self) -> None:
-        """Raise :class:`ChildError` if a child has exited."""
+        """Raise :class:`ChildError` if the emulator, or every vehicle host, has exited.
+
+        A vehicle host that dies (crash, ``kill -9``) is logged once and tolerated: the MEC
+        marks its vehicles lost after its heartbeat time-out and flies on with the others
+        (docs/faults.md)."""
+        hosts = [c for c in self.children if c[0].startswith("vehicles_")]
         for name, proc, _ in self.children:
             rc = proc.poll()
-            if rc is not None:
+            if rc is None:
+                continue
+            if not name.startswith("vehicles_"):
                 raise ChildError(name, rc, self.tail(name))
+            if name not in self.exited_hosts:
+                self.exited_hosts[name] = rc
+                log.warning("vehicle host %s (pid %d) exited with %s; its vehicles will time out", name, proc.pid, rc)
+        if hosts and len(self.exited_hosts) == len(hosts):
+            name, proc, _ = hosts[-1]
+            raise ChildError(name, proc.poll(), "every vehicle host has exited: " + self.tail(name))
 
     def tail(self, name: str, n_bytes: int = 2000) -> str:
         try:

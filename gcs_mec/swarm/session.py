@@ -271,6 +271,16 @@ def _quantiles(xs) -> dict:
     return {"p50": round(float(np.median(a)), 4), "p90": round(float(np.quantile(a, 0.9)), 4), "max": round(float(a.max()), 4)}
 
 
+def _loss_summary(coord) -> dict:
+    """Vehicles the MEC marked lost (and when), those still lost at the end, and rejoins."""
+    ev = coord.vehicle_events
+    lost_ever = sorted({e["sysid"] for e in ev if e["event"] == "timed_out"})
+    lost_now = sorted(coord.lost_sysids())
+    return {"lost": len(lost_ever), "lost_at_end": lost_now, "judged_over": coord.n - len(lost_now),
+            "timed_out": [e for e in ev if e["event"] == "timed_out"],
+            "rejoined": [e for e in ev if e["event"] == "rejoined"]}
+
+
 def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> None:
     try:
         with open(run_dir / "rounds.jsonl", "w") as f:
@@ -305,6 +315,7 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                      for r in coord.registry.records.values()},
         "admission": coord.registry.admission_summary(),
+        "vehicle_loss": _loss_summary(coord),
         "ready_sim_s": coord.ready_s,
         "round_lag_s": _quantiles([h.get("lag_s", 0.0) for h in coord.history]),
         "round_close_s": _quantiles([h.get("close_s", 0.0) for h in coord.history]),
