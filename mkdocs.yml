@@ -17,6 +17,7 @@ nav:
   - Simulated vehicles: vehicles.md
   - Link emulator: link-emulator.md
   - Drop-in endpoint and signing: drop-in.md
+  - Faults, attacks and bad input: faults.md
   - Performance: performance.md
   - Tests, benchmarks, environment: testing.md
   - Architecture: ARCHITECTURE.md

@@ -8,7 +8,7 @@ datagram is read by the target: in batches, each waiting until the target's sock
 so that its parser, not the guard, sees the fuzz. Kernel drops are printed (expected 0).
 
     python benchmarks/bench_fuzz.py                        # 10^6 to each (the issue's figure)
-    python benchmarks/bench_fuzz.py --datagrams 20000 --vehicle-datagrams 8000   # the test suite's run
+    python benchmarks/bench_fuzz.py --datagrams 10000 --vehicle-datagrams 4000   # the test suite's run
     python benchmarks/bench_fuzz.py --target mec --json out.json
 
 Exit status 0 when every check passes, 1 otherwise.
@@ -37,13 +37,17 @@ MISSION = str(builtin_mission("paper_plant"))
 LEGIT_SYSID = 240  # the fuzz uses system ids 1..199 only, so this one is the legitimate client's
 
 
-def udp_queue(port: int) -> tuple[int, int]:
-    """(rx_queue bytes, kernel drops) of the UDP socket bound to ``port`` (Linux /proc/net/udp)."""
+def udp_state(port: int) -> tuple[int, int] | None:
+    """(rx_queue bytes, kernel drops) of the UDP socket bound to ``port`` (Linux /proc/net/udp); None if unbound."""
     for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
         f = line.split()
         if int(f[1].split(":")[1], 16) == port:
             return int(f[4].split(":")[1], 16), int(f[-1])
-    return 0, 0
+    return None
+
+
+def udp_queue(port: int) -> tuple[int, int]:
+    return udp_state(port) or (0, 0)
 
 
 def free_port() -> int:
@@ -52,16 +56,24 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_bound(port: int, proc, timeout_s: float = 30.0) -> None:
+def wait_listening(port: int, proc, timeout_s: float = 30.0) -> None:
     end = time.monotonic() + timeout_s
-    while time.monotonic() < end and proc.poll() is None:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                return
+    while udp_state(port) is None:
+        if proc.poll() is not None or time.monotonic() > end:
+            raise RuntimeError(f"target never bound UDP {port} (exit {proc.poll()})")
         time.sleep(0.05)
-    raise RuntimeError(f"target never bound UDP {port} (exit {proc.poll()})")
+
+
+def finish(proc, res: dict) -> None:
+    """SIGTERM the target, wait for a clean exit; exit code and traceback into ``res``."""
+    proc.terminate()
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    res["exit_code"] = proc.returncode
+    res["traceback"] = "Traceback" in err
 
 
 def blast(proc, dest: tuple[str, int], n: int, seed: int, rate_per_s: float | None, batch: int = 200,
@@ -129,19 +141,13 @@ def run_mec(n: int, seed: int, workdir: Path) -> dict:
     cmd = [sys.executable, "-m", "gcs_mec", "serve", "--listen", f"udpin:127.0.0.1:{port}", "--mission", MISSION,
            "--mode", "rw1", "--no-takeoff", "--max-vehicles", "254", "--log-dir", str(workdir), "--run-id", "fuzz"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    res: dict = {"crashed": True, "legit_client_served": False}
     try:
-        wait_bound(port, proc)
+        wait_listening(port, proc)
         res = blast(proc, ("127.0.0.1", port), n, seed, None, checkpoint=max(n // 10, 1))
         res["legit_client_served"] = (not res["crashed"]) and legit_mec_client(port)
     finally:
-        proc.terminate()
-        try:
-            _, err = proc.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            _, err = proc.communicate()
-    res["exit_code"] = proc.returncode
-    res["traceback"] = "Traceback" in err
+        finish(proc, res)
     summary = workdir / "fuzz" / "summary.json"
     if summary.exists():
         s = json.loads(summary.read_text())
@@ -179,21 +185,15 @@ def run_vehicle(n: int, seed: int, workdir: Path, rate_per_s: float) -> dict:
     cmd = [sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--connect",
            f"udpout:127.0.0.1:{gcs.getsockname()[1]}", "--stats-json", str(stats)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    res: dict = {"crashed": True, "legit_client_served": False}
     try:
         gcs.settimeout(30.0)
         _, vehicle_addr = gcs.recvfrom(65535)  # its first HEARTBEAT: where it listens
         res = blast(proc, vehicle_addr, n, seed, rate_per_s, batch=100, checkpoint=max(n // 10, 1))
         res["legit_client_served"] = (not res["crashed"]) and legit_vehicle_client(gcs, vehicle_addr)
     finally:
-        proc.terminate()
-        try:
-            _, err = proc.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            _, err = proc.communicate()
+        finish(proc, res)
         gcs.close()
-    res["exit_code"] = proc.returncode
-    res["traceback"] = "Traceback" in err
     if stats.exists():
         s = json.loads(stats.read_text())
         links = [v for v in s.get("vehicles", {}).values()] if isinstance(s.get("vehicles"), dict) else []
