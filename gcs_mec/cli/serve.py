@@ -18,7 +18,7 @@ from pathlib import Path
 from uav_firmware_sim.brain.modes import MODES
 from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
 from gcs_mec.external.gcs_forward import add_gcs_arguments
-from missions.cli import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
 
@@ -32,13 +32,15 @@ def add_arguments(parser) -> None:
     add_signing_arguments(parser)
     parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
     parser.add_argument("--run-id", default=None, help="run folder name (default <UTC time>_serve_<mode>)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the external agents' PSO generators")
+    parser.add_argument("--seed", type=number(int, min_value=0), default=0, help="seed of the external agents' PSO generators")
     parser.add_argument("--no-takeoff", action="store_true",
                         help="never arm or take off; guide only vehicles already airborne")
     parser.add_argument("--virtual-leak-sensor", action="store_true",
                         help="SITL only: synthesise LEAK_D from the mission's leak for vehicles without the sensor")
-    parser.add_argument("--altitude", type=float, default=None, metavar="M",
-                        help="flight altitude above home in m (default: the mission's motion.altitude_m)")
+    parser.add_argument("--altitude", type=number(float, min_value=0, min_inclusive=False, max_value=10_000), default=None,
+                        metavar="M", help="flight altitude above home in m, > 0 (default: the mission's motion.altitude_m)")
+    parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=64, metavar="N",
+                        help="admit at most N vehicles (by HEARTBEAT); one more is refused and counted (default 64)")
     add_small_fleet_arguments(parser, default="auto")
     add_gcs_arguments(parser)  # --gcs-out URL (repeatable), --gcs-commands
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
@@ -63,13 +65,13 @@ def run(args) -> int:
     from uav_firmware_sim.brain.modes import get_mode
 
     guidance = GuidanceConfig(obstacle_twin=get_mode(args.mode).obstacle_twin,
-                              altitude_m=args.altitude or mission.config.motion.altitude_m,
+                              altitude_m=mission.config.motion.altitude_m if args.altitude is None else args.altitude,
                               auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor,
                               small_fleet=small_fleet_from(args, mission))
     opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
                         log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance,
                         gcs_out=tuple(args.gcs_out), gcs_commands=args.gcs_commands,
-                        rerun=not args.no_rerun, viewer=viewer)
+                        rerun=not args.no_rerun, viewer=viewer, max_vehicles=args.max_vehicles)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stderr.isatty()
@@ -102,6 +104,7 @@ def run(args) -> int:
     write_report(run_dir)
     sys.stdout.write(f"serve {summary['run_id']}: {summary['status']}  vehicles {len(summary.get('external_vehicles', {}))}"
                      f"  iterations {summary.get('reports', 0)}  detours {summary.get('detours', 0)}"
-                     f"  rejected {sum(v for k, v in summary['signing_gate'].items() if k != 'accepted')}\n"
+                     f"  rejected {sum(v for k, v in summary['signing_gate'].items() if k != 'accepted')}"
+                     f"  not admitted {sum(summary.get('admission', {}).get('dropped_frames', {}).values())}\n"
                      f"  logs {run_dir}\n")
     return 0

@@ -52,6 +52,7 @@ class ServeOptions:
     gcs_commands: str = "guard"
     rerun: bool = True  # write run.rrd (gcs_mec.recording.fleet_recording)
     viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer
+    max_vehicles: int = 64  # admission cap (docs/drop-in.md, "Admission"); also the shared twin's slots
 
 
 def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
@@ -87,7 +88,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     endpoint = None
     fleet = None
     gcs = None
-    registry = Registry((), timeout_s=opts.heartbeat_timeout_s)
+    registry = Registry((), timeout_s=opts.heartbeat_timeout_s, max_vehicles=opts.max_vehicles)
     recorder = None
     try:
         endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, gate=gate)  # every frame, BAD_DATA too
@@ -103,7 +104,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
                 recorder.on_detour(s, k, pts)
 
         fleet = ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
-                              on_detour=on_detour)
+                              max_agents=opts.max_vehicles, on_detour=on_detour)
         if opts.gcs_out:
             gcs = GcsOut(opts.gcs_out, endpoint, fleet.guides, opts.gcs_commands)
         summary["status"] = "serving"
@@ -112,9 +113,10 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
             for msg, addr in endpoint.poll(0.02):
                 try:
                     registry.seen(msg.get_srcSystem(), addr, time.monotonic(), msg)
-                    fleet.on_message(msg)
-                    if gcs is not None:
-                        gcs.on_vehicle_frame(msg)
+                    if msg.get_srcSystem() in registry:  # admitted by a HEARTBEAT; the rest is dropped
+                        fleet.on_message(msg)
+                        if gcs is not None:
+                            gcs.on_vehicle_frame(msg)
                 except Exception:  # one bad frame never stops the MEC
                     log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
             if gcs is not None:
@@ -213,6 +215,7 @@ def _final(fleet, registry, gate, endpoint, tlog) -> dict:
         out["small_fleet"] = fleet.small.status() if fleet.small is not None else "off"
     out["vehicles"] = {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                        for r in registry.records.values()}
+    out["admission"] = registry.admission_summary()
     if endpoint is not None:
         st = endpoint.stats
         out["mec_endpoint"] = {"rx_frames": st.rx_frames, "tx_frames": st.tx_frames, "bad_datagrams": st.bad_datagrams,

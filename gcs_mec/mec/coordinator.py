@@ -96,6 +96,7 @@ class Coordinator:
         self.drops_by: Counter = Counter()
         self.scored_round = -1
         self._next_hb = 0.0
+        self.vehicle_events: list[dict] = []  # joined / rejoined / timed_out, with the round (summary.json)
 
     # ------------------------------------------------------------------ plumbing
     def _pump(self, timeout_wall_s: float) -> None:
@@ -110,6 +111,7 @@ class Coordinator:
             self.external.poll()  # observations reach the twins through the fleet's gbest source
         for ev in self.registry.sweep(self.clock.wall_s()):
             self._event(f"vehicle {ev.sysid} {ev.kind}", "WARN")
+            self._note(ev)
         self._drain_packets()
 
     def _dispatch(self, msg, addr) -> None:
@@ -118,6 +120,7 @@ class Coordinator:
         ev = self.registry.seen(sysid, addr, self.clock.wall_s(), msg)
         if ev is not None and ev.kind != "refused":
             self._event(f"vehicle {sysid} {ev.kind}")
+            self._note(ev)
         rec = self.registry.get(sysid)
         if rec is None:
             return
@@ -141,6 +144,15 @@ class Coordinator:
             out = self.uploader.on_ack(obj)
             if out is not None:
                 self._upload_done(out)
+
+    def _note(self, ev) -> None:
+        self.vehicle_events.append({"sysid": ev.sysid, "event": ev.kind, "round": self.round,
+                                    "t_wall_s": round(ev.t_s, 3)})
+
+    def lost_sysids(self) -> set[int]:
+        """Swarm vehicles the MEC has marked lost (timed out, not rejoined): not scored."""
+        return {s for s in self.cfg.sysids
+                if (r := self.registry.get(s)) is not None and not r.alive and r.timeouts > 0}
 
     def _event(self, text: str, level: str = "INFO") -> None:
         log.info(text)
@@ -410,14 +422,16 @@ class Coordinator:
     def _evaluate(self, k: int) -> None:
         """Score the round (evaluator, ground truth), then record and report it."""
         truth = self.bus.truth_snapshot() if self.bus is not None else {}
-        sc = self.evaluator.score(k, self.reports, truth, external_positions(self.external))
+        lost = frozenset(self.lost_sysids())  # judged over the vehicles still alive
+        sc = self.evaluator.score(k, self.reports, truth, external_positions(self.external), lost)
         self.share, self.scored_round = sc.share, sc.scored_round
         self.totals.moves = self.totals.moves_reported = sc.moves
         self._update_counts()
         t = self.totals
         status = {"round": k, "share": self.share, "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx,
                   "dl_ok": t.dl_ok, "detours": t.detours, "drops": t.drops, "datagrams": t.datagrams,
-                  "reports": len(self.reports), "alive": len(self.registry.alive()), "lag_s": round(self.lag_s, 4),
+                  "reports": len(self.reports), "alive": len(self.registry.alive()), "lost": len(lost),
+                  "lag_s": round(self.lag_s, 4),
                   "close_s": round(self.t_close_s - self.t_round0, 4),
                   "first_report_s": round(self.t_first_report_s - self.t_round0, 4) if self.reports else None}
         self.history.append(status)
