@@ -120,12 +120,9 @@ class DetourPlanner:
         prm.setProblemDefinition(pdef)
         prm.setup()
         n_target = int(self.cfg.roadmap_vertices)
-        deadline = time.perf_counter() + float(self.cfg.roadmap_seconds) * 10.0
-        prm.growRoadmapPtc(
-            ob.PlannerTerminationCondition(lambda: prm.milestoneCount() >= n_target or time.perf_counter() > deadline)
-        )
-        if prm.milestoneCount() < n_target:
-            log.warning("roadmap stopped at %d of %d milestones (time cap)", prm.milestoneCount(), n_target)
+        # size = milestone count, never wall time: the sampler always returns a valid state, so
+        # every PRM iteration adds one milestone and the roadmap is a function of (map, seed, size)
+        prm.growRoadmapPtc(ob.PlannerTerminationCondition(lambda: prm.milestoneCount() >= n_target))
         pd = ob.PlannerData(si)
         prm.getPlannerData(pd)
         nv = pd.numVertices()
@@ -140,6 +137,7 @@ class DetourPlanner:
         cols = np.asarray(cols, dtype=np.int64)
         wts = np.linalg.norm((self.vertices[rows] - self.vertices[cols]).astype(float), axis=1) + 1e-9
         self.n_edges = len(rows) // 2
+        self.edges = np.stack([rows, cols], axis=1)  # (2E, 2) vertex index pairs, both directions
         graph = csr_matrix((wts, (rows, cols)), shape=(nv, nv))
         self.dist, self.pred = shortest_path(graph, method="D", directed=False, return_predecessors=True)
         self._ob, self._og, self._si, self._prm, self._keep = ob, og, si, prm, (keep, mv)
@@ -150,6 +148,15 @@ class DetourPlanner:
     @property
     def roadmap_vertex_count(self) -> int:
         return int(self._prm.milestoneCount())
+
+    def roadmap_digest(self) -> str:
+        """SHA-256 of the roadmap's vertices and (sorted) edges: equal digests, equal roadmaps."""
+        import hashlib
+
+        e = self.edges[np.lexsort((self.edges[:, 1], self.edges[:, 0]))] if len(self.edges) else self.edges
+        h = hashlib.sha256(np.ascontiguousarray(self.vertices, dtype=np.int64).tobytes())
+        h.update(np.ascontiguousarray(e, dtype=np.int64).tobytes())
+        return h.hexdigest()
 
     # --- queries -------------------------------------------------------------------------
     def plan(self, start_cell, goal_cell) -> np.ndarray | None:

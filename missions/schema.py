@@ -115,8 +115,6 @@ class Twin(_Frozen):
 class Planner(_Frozen):
     """MEC detour planner (OMPL PRM roadmap, built once per map)."""
 
-    roadmap_seconds: PositiveFloat = Field(2.0, description="cap on roadmap construction time")
-    query_seconds: PositiveFloat = 0.2
     simplify: bool = True
     max_detour_waypoints: PositiveInt = 32
     roadmap_vertices: PositiveInt = Field(1500, description="PRM milestones (deterministic roadmap size)")
