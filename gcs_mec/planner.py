@@ -527,3 +527,13 @@ class DetourPlanner:
             i = i + 1 + int(far[-1])
             hops.append(samples[i])
         return hops
+
+
+def make_planner(grid: OccupancyGrid, planner_config, v_max_cells: float = 5.0):
+    """The planner ``planner.roadmap`` selects: one global PRM (``"global"``) or the paper's
+    incremental visibility roadmap grown per query (``"incremental"``)."""
+    if getattr(planner_config, "roadmap", "global") == "incremental":
+        from gcs_mec.incremental_planner import IncrementalPlanner
+
+        return IncrementalPlanner(grid, planner_config, v_max_cells=v_max_cells)
+    return DetourPlanner(grid, planner_config, v_max_cells=v_max_cells)

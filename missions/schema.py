@@ -86,7 +86,14 @@ class Pso(_Frozen):
     explore_iterations: int = Field(
         20, ge=0, description="random-walk iterations of an agent that reached the gbest region without locating the leak"
     )
-    assist_after_traps: PositiveInt = Field(2, description="consecutive Traps before a DT assistance request")
+    assist_after_traps: PositiveInt = Field(
+        2, description="consecutive Traps before a DT assistance request (the paper: 1, at once; docs/study.md)"
+    )
+    random_walk: Literal["correlated", "independent"] = Field(
+        "correlated",
+        description="'independent': each step a fresh uniform sample in the v_max disc (the paper); "
+        "'correlated': keep the heading while the full step stays valid (docs/study.md)",
+    )
 
     @model_validator(mode="after")
     def _range(self) -> "Pso":
@@ -110,11 +117,22 @@ class Convergence(_Frozen):
 class Twin(_Frozen):
     sync_delay_iter: int = Field(0, ge=0, description="tau_i: DT sync delay in iterations")
     retries_dt2: Literal["n-2"] | int = "n-2"
+    dt2_retry: Literal["ul_dl", "ul"] = Field(
+        "ul_dl", description="'ul': dt2/rw2 retry only the upload, one downlink attempt (the paper); 'ul_dl': both"
+    )
+    dt2_hover: Literal["not_twice", "every_failure"] = Field(
+        "not_twice", description="dt2/rw2 hover after a failed exchange: in every such round (the paper) or never twice running"
+    )
 
 
 class Planner(_Frozen):
-    """MEC detour planner (OMPL PRM roadmap, built once per map)."""
+    """MEC detour planner: one global OMPL PRM roadmap per map, or the paper's incremental
+    visibility roadmap grown per query from its start and goal (docs/study.md)."""
 
+    roadmap: Literal["global", "incremental"] = "global"
+    incremental_batch: PositiveInt = Field(24, description="samples added per growth step of the incremental roadmap")
+    incremental_max_samples: PositiveInt = Field(240, description="sample cap of one incremental query")
+    incremental_radius_m: PositiveFloat = Field(60.0, description="longest edge tried between incremental samples")
     simplify: bool = True
     max_detour_waypoints: PositiveInt = 32
     roadmap_vertices: PositiveInt = Field(1500, description="PRM milestones (deterministic roadmap size)")

@@ -35,9 +35,9 @@ ROW_FIELDS = (
 
 @lru_cache(maxsize=8)
 def _planner_for(mission):
-    from gcs_mec.planner import DetourPlanner
+    from gcs_mec.planner import make_planner
 
-    return DetourPlanner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
+    return make_planner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
 
 
 @lru_cache(maxsize=8)
@@ -71,6 +71,7 @@ class _Sim:
         self.threshold = cfg.convergence.threshold
         self.max_it = cfg.convergence.max_iterations
         self.attempts = attempts_per_exchange(self.mode, self.n, cfg.twin.retries_dt2)
+        self.dl_attempts = self.attempts if cfg.twin.dt2_retry == "ul_dl" else 1
         self.per_ul = per_map(mission, "ul")
         self.per_dl = per_map(mission, "dl")
         self.planner = planner if planner is not None or not self.mode.obstacle_twin else _planner_for(mission)
@@ -89,7 +90,8 @@ class _Sim:
         d = measure_distance_m(a.pos, self.leak_cell, self.res, self.noise, self.rr)
         a = observe(a, d, self.params)
         if self.mode.mec:
-            self.twin, rnd = mec_round(self.mode, self.twin, a, self.per_ul, self.per_dl, self.rr, self.t, self.tau, self.attempts)
+            self.twin, rnd = mec_round(self.mode, self.twin, a, self.per_ul, self.per_dl, self.rr, self.t, self.tau, self.attempts,
+                                       self.dl_attempts)
         else:
             rnd = p2p_round(a, self.per_ul, self.per_dl, self.rr)
         det, dlen = None, None

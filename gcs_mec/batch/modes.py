@@ -73,14 +73,17 @@ class RoundResult:
     dl_ok: np.ndarray
 
 
-def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attempts: int):
-    """dt1/dt2/rw1/rw2 round over (R, N) agents. Returns ``(twin, RoundResult)``."""
+def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attempts: int, dl_attempts: int | None = None):
+    """dt1/dt2/rw1/rw2 round over (R, N) agents. Returns ``(twin, RoundResult)``.
+
+    ``dl_attempts`` (default ``attempts``): downlink attempts to each agent whose upload
+    succeeded; 1 is the paper's dt2 rule (``twin.dt2_retry = "ul"``: only uploads retry)."""
     uploading = ~agents.located
     a = np.where(uploading, attempts, 0)
     ul_ok, ul_tries = transmit(per_at(per_ul, agents.pos), rng, a)
     twin = twin_update(twin, ul_ok, agents.pos, agents.d, t, tau)
     gbest, gd, has = select_gbest(twin)
-    dl_a = np.where(ul_ok & has[..., None], attempts, 0)
+    dl_a = np.where(ul_ok & has[..., None], attempts if dl_attempts is None else dl_attempts, 0)
     dl_ok, dl_tries = transmit(per_at(per_dl, agents.pos), rng, dl_a)
     n = agents.pos.shape[-2]
     res = RoundResult(

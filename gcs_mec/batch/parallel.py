@@ -13,17 +13,21 @@ from functools import lru_cache
 
 
 @lru_cache(maxsize=4)
-def _mission(path: str):
+def _mission(path: str, profile: str | None = None, overrides: tuple = ()):
     from missions import load_mission
+    from missions.profiles import apply_profile, with_overrides
 
-    return load_mission(path)
+    m = apply_profile(load_mission(path), profile)
+    return with_overrides(m, dict(overrides)) if overrides else m
 
 
-def run_task(mission_path: str, mode: str, n_agents: int, tau: int, runs: list[int], seed: int) -> list[dict]:
-    """One chunk: ``run_batch`` on the (cached) mission at ``mission_path``."""
+def run_task(mission_path: str, mode: str, n_agents: int, tau: int, runs: list[int], seed: int,
+             profile: str | None = None, overrides: tuple = ()) -> list[dict]:
+    """One chunk: ``run_batch`` on the (cached) mission at ``mission_path`` with ``profile``
+    (missions.profiles) and ``overrides`` ((dotted key, value) pairs) applied."""
     from gcs_mec.batch.engine import run_batch
 
-    return run_batch(_mission(str(mission_path)), mode, n_agents, tau, runs, seed)
+    return run_batch(_mission(str(mission_path), profile, tuple(overrides)), mode, n_agents, tau, runs, seed)
 
 
 def chunk_tasks(configs: Iterable[tuple[str, int, int, list[int]]], chunk: int) -> list[tuple]:
@@ -43,7 +47,8 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int = 1) -> Iterator[list[dict]]:
+def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int = 1, profile: str | None = None,
+                 overrides: tuple = ()) -> Iterator[list[dict]]:
     """Yield the rows of each task (mode, n_agents, tau, runs) as it finishes.
 
     ``workers == 1`` runs in this process. Closing the generator (or Ctrl-C) cancels the
@@ -51,12 +56,12 @@ def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int 
     """
     if workers <= 1 or len(tasks) <= 1:
         for mode, n, tau, runs in tasks:
-            yield run_task(mission_path, mode, n, tau, runs, seed)
+            yield run_task(mission_path, mode, n, tau, runs, seed, profile, overrides)
         return
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
     pending: set = set()
     try:
-        pending = {pool.submit(run_task, mission_path, m, n, tau, r, seed) for m, n, tau, r in tasks}
+        pending = {pool.submit(run_task, mission_path, m, n, tau, r, seed, profile, overrides) for m, n, tau, r in tasks}
         while pending:
             ready, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in ready:

@@ -37,8 +37,16 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="output folder (runs.csv, sweep.json)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
     parser.add_argument("--chunk", type=int, default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
+    add_profile_argument(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("-v", "--verbose", action="store_true")
+
+
+def add_profile_argument(parser) -> None:
+    from missions.profiles import PROFILES
+
+    parser.add_argument("--profile", choices=list(PROFILES), default=None,
+                        help="rule profile applied to the mission (docs/study.md, 'Profiles'; default: the file's values)")
 
 
 def _validate(args, modes_known) -> None:
@@ -108,49 +116,70 @@ def _done_keys(path: Path, fields) -> set:
         raise UsageError(f"{path}: cannot read ({exc.strerror})") from None
 
 
-def _tasks(args, done: set) -> list[tuple]:
+def _tasks(grid: dict, done: set) -> list[tuple]:
     from gcs_mec.batch.parallel import chunk_tasks
 
     configs = []
-    for mode in args.modes:
-        for n in args.sizes:
-            for tau in args.taus:
-                todo = [r for r in range(args.runs) if (mode, n, tau, r, args.seed) not in done]
+    for mode in grid["modes"]:
+        for n in grid["sizes"]:
+            for tau in grid["taus"]:
+                todo = [r for r in range(grid["runs"]) if (mode, n, tau, r, grid["seed"]) not in done]
                 if todo:
                     configs.append((mode, n, tau, todo))
-    return chunk_tasks(configs, args.chunk)
+    return chunk_tasks(configs, grid["chunk"])
 
 
-def run(args) -> int:
-    setup_logging(args.verbose)
+def package_versions() -> dict:
+    """Versions of the packages results can depend on (recorded in sweep.json)."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("numpy", "scipy", "ompl", "pymavlink", "pydantic", "eclipse-zenoh", "matplotlib", "gcs-mec"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    return out
+
+
+def _check_same_rules(out: Path, profile, overrides: dict, has_rows: bool) -> None:
+    """Rows of one folder must come from one rule set: refuse to mix profiles or overrides."""
+    path = out / "sweep.json"
+    if not has_rows or not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return
+    if old.get("profile") != profile or (old.get("overrides") or {}) != overrides:
+        raise UsageError(f"--out: {out} holds runs of profile {old.get('profile')!r} with overrides "
+                         f"{old.get('overrides') or {}}; use another folder for profile {profile!r} with overrides {overrides}")
+
+
+def run_grid(mission, grid: dict, out: Path, profile: str | None = None, overrides: dict | None = None,
+             workers: int = 1, progress: bool = True, meta_extra: dict | None = None) -> dict:
+    """Run the configurations of ``grid`` (modes, sizes, taus, runs, seed, chunk) missing from
+    ``out``/runs.csv, appending rows as chunks finish. ``mission`` is the file's mission (the
+    workers apply ``profile`` and ``overrides`` themselves). Returns counts and wall time."""
     from gcs_mec.batch.engine import ROW_FIELDS
-    from gcs_mec.batch.modes import MODES
     from gcs_mec.batch.parallel import run_parallel
 
-    _validate(args, list(MODES))
-    mission = load_mission_or_usage(args.mission)
-    from gcs_mec.batch.engine import _spawn_cells
-
-    for n in args.sizes:
-        if len(_spawn_cells(mission)) < n:
-            raise UsageError(f"--sizes: {n} agents do not fit the spawn box of {args.mission}")
-    out = Path(args.out)
+    overrides = dict(overrides or {})
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"--out: cannot create {out} ({exc.strerror})") from None
     csv_path = out / "runs.csv"
     done = _done_keys(csv_path, ROW_FIELDS)
-    meta = {
-        "mission": str(mission.path), "modes": args.modes, "sizes": args.sizes, "runs": args.runs,
-        "taus": args.taus, "seed": args.seed, "workers": args.workers, "chunk": args.chunk,
-        "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
+    _check_same_rules(out, profile, overrides, bool(done))
+    meta = {"mission": str(mission.path), **grid, "profile": profile, "overrides": overrides, "workers": workers,
+            "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "packages": package_versions(), **(meta_extra or {})}
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
-    tasks = _tasks(args, done)
+    tasks = _tasks(grid, done)
     total = sum(len(t[3]) for t in tasks)
     new_file = not csv_path.is_file() or csv_path.stat().st_size == 0
-    mpath = str(mission.path)
     t0 = time.perf_counter()
     finished = 0
     with csv_path.open("a", newline="") as fh:
@@ -158,27 +187,44 @@ def run(args) -> int:
         if new_file:
             writer.writeheader()
             fh.flush()
-        bar = _bar(total, args.no_progress)
-
-        def emit(rows):
-            nonlocal finished
-            for row in rows:
-                writer.writerow(row)
-            fh.flush()
-            finished += len(rows)
-            bar.update(len(rows))
-
+        bar = _bar(total, not progress)
         try:
-            for rows in run_parallel(mpath, tasks, args.seed, args.workers):
-                emit(rows)
+            for rows in run_parallel(str(mission.path), tasks, grid["seed"], workers, profile,
+                                     tuple(sorted(overrides.items()))):
+                writer.writerows(rows)
+                fh.flush()
+                finished += len(rows)
+                bar.update(len(rows))
         finally:
             fh.flush()
             bar.close()
     wall = time.perf_counter() - t0
-    log.info("%d runs in %.1f s (%.1f runs/s); %d already done", finished, wall, finished / max(wall, 1e-9), len(done))
+    log.info("%d runs in %.1f s; %d already done", finished, wall, len(done))
+    return {"finished": finished, "already": len(done), "wall_s": wall, "csv": csv_path}
+
+
+def run(args) -> int:
+    setup_logging(args.verbose)
+    from gcs_mec.batch.modes import MODES
+
+    _validate(args, list(MODES))
+    mission = load_mission_or_usage(args.mission)
+    _check_sizes(mission, args.sizes, args.mission)
+    grid = {"modes": args.modes, "sizes": args.sizes, "runs": args.runs, "taus": args.taus, "seed": args.seed,
+            "chunk": args.chunk}
+    res = run_grid(mission, grid, Path(args.out), args.profile, workers=args.workers, progress=not args.no_progress)
+    wall, finished = res["wall_s"], res["finished"]
     sys.stderr.write(f"sweep: {finished} runs in {wall:.1f} s ({finished / max(wall, 1e-9):.1f} runs/s), "
-                     f"{len(done)} already in {csv_path}\n")
+                     f"{res['already']} already in {res['csv']}\n")
     return 0
+
+
+def _check_sizes(mission, sizes, where) -> None:
+    from gcs_mec.batch.engine import _spawn_cells
+
+    for n in sizes:
+        if len(_spawn_cells(mission)) < n:
+            raise UsageError(f"--sizes: {n} agents do not fit the spawn box of {where}")
 
 
 def _bar(total: int, disabled: bool):

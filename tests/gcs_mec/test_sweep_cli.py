@@ -68,3 +68,17 @@ def test_unreadable_mission_exit_2(tmp_path):
     p = subprocess.run([sys.executable, "-m", "gcs_mec", "sweep", "--mission", str(tmp_path / "nope.toml"),
                         "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "nope.toml" in p.stderr
+
+
+def test_profile_recorded_with_versions_and_never_mixed(tiny_path, tmp_path, capsys):
+    out = tmp_path / "prof"
+    args = ["sweep", "--mission", str(tiny_path), "--modes", "rw2", "--sizes", "3", "--runs", "2", "--seed", "2",
+            "--out", str(out), "--no-progress", "--workers", "1"]
+    assert main([*args, "--profile", "paper"]) == 0
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["profile"] == "paper" and meta["packages"]["numpy"] and "ompl" in meta["packages"]
+    capsys.readouterr()
+    assert main([*args, "--profile", "ours"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "profile 'paper'" in err[0]
+    assert main([*args, "--profile", "paper"]) == 0  # the same profile resumes

@@ -30,6 +30,24 @@ def random_walk(grid: OccupancyGrid, pos, v_max_cells: float, rng: np.random.Gen
     return np.where(np.any(ok, axis=-1)[..., None], pick, p)
 
 
+class _Drawn:
+    """A stand-in generator that hands out pre-drawn uniforms (the walk's fixed-shape draw)."""
+
+    def __init__(self, u) -> None:
+        self._u = u
+
+    def random(self, size=None):
+        return self._u
+
+
+def independent_walk(grid: OccupancyGrid, pos, v_max_cells: float, u):
+    """The paper's walk, from pre-drawn uniforms ``u`` (..., K, 2): every step is the first
+    valid of K fresh uniform samples in the v_max disc, with no memory of the last step
+    (the paper: "feasible neighboring positions sampled within a bounded movement region
+    constrained by the maximum UAV velocity"). ``pos`` where no sample is valid."""
+    return random_walk(grid, pos, v_max_cells, _Drawn(u), candidates=u.shape[-2])
+
+
 def correlated_walk(grid: OccupancyGrid, pos, heading, v_max_cells: float, u, candidates: int | None = None):
     """Random walk with heading persistence, from pre-drawn uniforms ``u`` (..., K, 2).
 
@@ -49,13 +67,7 @@ def correlated_walk(grid: OccupancyGrid, pos, heading, v_max_cells: float, u, ca
     out = ahead.copy()
     redo = ~keep
     if redo.any():
-        uu = u[redo]
-
-        class _Sub:
-            def random(self, size=None):
-                return uu
-
-        out[redo] = random_walk(grid, p[redo], v_max_cells, _Sub(), candidates=u.shape[-2])
+        out[redo] = independent_walk(grid, p[redo], v_max_cells, u[redo])
     disp = (out - p).astype(float)
     n = np.hypot(disp[..., 0], disp[..., 1])
     new_h = np.where(n[..., None] > 0, disp / np.maximum(n, 1e-12)[..., None], 0.0)

@@ -26,6 +26,8 @@ class BrainParams:
     explore_iterations: int = 20  # random-walk iterations after reaching the gbest region unsuccessfully
     assist_after_traps: int = 2  # consecutive Traps before an assistance request (1 = at once)
     rw_candidates: int = 8
+    random_walk: str = "correlated"  # "independent": the paper's memoryless walk (pso.random_walk)
+    hover_every_failure: bool = False  # dt2/rw2 hover in every failed round (twin.dt2_hover, the paper)
     repair_steps: int = 8
     detour_slots: int = 32
 
@@ -120,6 +122,8 @@ def params_from_mission(mission, grid: OccupancyGrid | None = None) -> BrainPara
         gbest_region_cells=cfg.convergence.gbest_region_m / res,
         explore_iterations=cfg.pso.explore_iterations,
         assist_after_traps=cfg.pso.assist_after_traps,
+        random_walk=cfg.pso.random_walk,
+        hover_every_failure=cfg.twin.dt2_hover == "every_failure",
         detour_slots=cfg.planner.max_detour_waypoints,
     )
 

@@ -22,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 
 from .pso import candidate, pso_velocity
-from .random_walk import correlated_walk
+from .random_walk import correlated_walk, independent_walk
 from .state import AgentState, BrainParams, StepInputs, StepOutputs
 from .validation import repair, trap
 
@@ -79,7 +79,9 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
     following = ~located & (didx < dlen)
     # dt2/rw2: hover in a round whose exchange failed (the retries took the round), but not in
     # two rounds running: then fall back to the dt1 rule so dead zones do not freeze agents.
-    stationary = _b(inputs.stationary_on_failure, bshape) & ~got & ~following & ~state.hovered
+    stationary = _b(inputs.stationary_on_failure, bshape) & ~got & ~following
+    if not params.hover_every_failure:
+        stationary &= ~state.hovered
     free_agent = ~located & ~following & ~stationary
     explore_left = np.where(gbest_moved | located | following, 0, state.explore_left)
     exploring = free_agent & (explore_left > 0)
@@ -110,7 +112,9 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
     assist = dt_trap & ((trap_count >= params.assist_after_traps) | ~repaired)
     rw_mask = wander | (is_trap & ~dt_trap)
     heading = np.where((pso_mask & ~rw_mask)[..., None] | following[..., None], 0.0, state.heading)
-    if rw_mask.any():
+    if rw_mask.any() and params.random_walk == "independent":
+        new_pos[rw_mask] = independent_walk(g, pos[rw_mask], vmax, rw_u[rw_mask])
+    elif rw_mask.any():
         new_pos[rw_mask], heading[rw_mask] = correlated_walk(g, pos[rw_mask], heading[rw_mask], vmax, rw_u[rw_mask])
     explore_left = np.where(exploring | start_explore, np.maximum(explore_left - 1, 0), explore_left)
 
