@@ -14,6 +14,7 @@ from missions.cli import dispatch
 SUBCOMMANDS = {
     "check-mission": ("check_mission", "load and validate a mission file; print a JSON summary"),
     "sweep": ("sweep", "batch Monte Carlo study (the paper's five modes)"),
+    "study": ("study", "the paper's whole study for a profile: sweeps, figures, claims (resumable)"),
     "figures": ("figures", "the paper's figures and summary.md from a sweep folder"),
     "serve": ("serve", "run the MEC alone as a MAVLink endpoint for external vehicles"),
     "run": ("swarm", "the whole SITL stack on this machine (the default)"),

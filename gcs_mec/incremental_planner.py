@@ -44,18 +44,18 @@ class IncrementalPlanner(DetourPlanner):
 
     def _plan_batch(self, starts: list, goals: list) -> list:
         res: list = [None] * len(starts)
-        paths, owners = [], []
         st_free = free(self.grid, np.array(starts, dtype=np.int64).reshape(-1, 2))
+        live, pairs = [], []
         for q, (st, g) in enumerate(zip(starts, goals)):
-            if not st_free[q]:
-                continue
             g = self._goal_free(g)
-            if st[0] == g[0] and st[1] == g[1]:
-                continue
-            pts = self._grow(np.asarray(st, dtype=np.int64), np.asarray(g, dtype=np.int64))
-            if pts is not None:
-                paths.append((pts, [-1] * len(pts)))
-                owners.append(q)
+            if st_free[q] and (st[0] != g[0] or st[1] != g[1]):
+                live.append(q)
+                pairs.append((np.asarray(st, dtype=np.int64), np.asarray(g, dtype=np.int64)))
+        if not live:
+            return res
+        grown = self._grow_many(pairs)
+        paths = [(pts, [-1] * len(pts)) for pts in grown if pts is not None]
+        owners = [q for q, pts in zip(live, grown) if pts is not None]
         for q, r in zip(owners, self._finish_many(paths)):
             res[q] = r
         return res
@@ -72,55 +72,81 @@ class IncrementalPlanner(DetourPlanner):
         cells = np.rint(lo + u * (hi - lo)).astype(np.int64)
         return cells[free(g, cells)][:want]
 
-    def _grow(self, start: np.ndarray, goal: np.ndarray):
-        """Node path start -> goal (or toward it) over the grown visibility graph, or None."""
-        ss = np.random.SeedSequence([int(self.cfg.seed) & 0xFFFFFFFF, *map(int, start), *map(int, goal)])
-        rng = np.random.Generator(np.random.PCG64(ss))
-        nodes = np.stack([start, goal])
-        rows, cols = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
-        if not trap(self.grid, start, goal):
-            return [start, goal]
-        k, drawn = 0, 0
-        while drawn < int(self.cfg.incremental_max_samples):
-            new = self._samples(rng, start, goal, k)
-            k += 1
-            drawn += int(self.cfg.incremental_batch)
-            if len(new) == 0:
-                continue
-            m0 = len(nodes)
-            nodes = np.concatenate([nodes, new])
-            ii, jj = np.meshgrid(np.arange(m0, len(nodes)), np.arange(len(nodes)), indexing="ij")
-            ii, jj = ii.ravel(), jj.ravel()
-            keep = jj < ii
-            ii, jj = ii[keep], jj[keep]
-            d = np.hypot(*(nodes[ii] - nodes[jj]).astype(float).T)
-            near = (d <= self._radius) & (d > 0)
-            ii, jj = ii[near], jj[near]
-            vis = ~trap(self.grid, nodes[ii], nodes[jj])
-            rows.append(ii[vis])
-            cols.append(jj[vis])
-            graph = self._graph(nodes, rows, cols)
-            _, comp = connected_components(graph, directed=False)
-            if comp[0] == comp[1]:
-                return self._path(graph, nodes, 1)
-        graph = self._graph(nodes, rows, cols)
-        _, comp = connected_components(graph, directed=False)
-        reach = np.flatnonzero(comp == comp[0])
-        if len(reach) <= 1:
-            return None
-        dg = np.hypot(*(nodes[reach] - goal).astype(float).T)
-        return self._path(graph, nodes, int(reach[np.lexsort((reach, dg))[0]]))
+    def _grow_many(self, pairs: list) -> list:
+        """Node paths start -> goal (or toward it) for many queries grown in lockstep, or None each.
+
+        Every query keeps its own nodes, generator and edges (a block of one graph), so its
+        answer is the same as when asked alone; the visibility checks and the connectivity of
+        all queries share one call per growth step."""
+        q_n = len(pairs)
+        rngs = [np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+            [int(self.cfg.seed) & 0xFFFFFFFF, *map(int, s), *map(int, g)]))) for s, g in pairs]
+        nodes = [np.stack([s, g]) for s, g in pairs]
+        direct = ~trap(self.grid, np.array([s for s, _ in pairs]), np.array([g for _, g in pairs]))
+        out: list = [[s, g] if direct[i] else None for i, (s, g) in enumerate(pairs)]
+        active = [i for i in range(q_n) if not direct[i]]
+        edges: list = [[] for _ in range(q_n)]  # per query: (E, 2) local index pairs
+        steps = -(-int(self.cfg.incremental_max_samples) // int(self.cfg.incremental_batch))
+        for k in range(steps):
+            if not active:
+                break
+            frm, to, owner = [], [], []
+            for i in active:
+                new = self._samples(rngs[i], pairs[i][0], pairs[i][1], k)
+                m0 = len(nodes[i])
+                nodes[i] = np.concatenate([nodes[i], new])
+                ii, jj = np.triu_indices(len(nodes[i]), 1)  # jj > ii; keep pairs with a new node
+                keep = jj >= m0
+                ii, jj = ii[keep], jj[keep]
+                d = np.hypot(*(nodes[i][ii] - nodes[i][jj]).astype(float).T)
+                near = (d <= self._radius) & (d > 0)
+                frm.append(np.stack([ii[near], jj[near]], axis=1))
+                owner.append(np.full(int(near.sum()), i))
+                to.append(len(frm[-1]))
+            cand = np.concatenate(frm) if frm else np.zeros((0, 2), np.int64)
+            who = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+            a = np.concatenate([nodes[i][f[:, 0]] for i, f in zip(active, frm)]) if len(cand) else np.zeros((0, 2), np.int64)
+            b = np.concatenate([nodes[i][f[:, 1]] for i, f in zip(active, frm)]) if len(cand) else np.zeros((0, 2), np.int64)
+            vis = ~trap(self.grid, a, b) if len(cand) else np.zeros(0, bool)
+            for i in active:
+                edges[i].append(cand[(who == i) & vis])
+            joined = self._joined(nodes, edges, active)
+            for i in [i for i in active if joined[i]]:
+                out[i] = self._path(nodes[i], np.concatenate(edges[i]), 1)
+            active = [i for i in active if not joined[i]]
+        for i in active:  # not connected: toward the node of start's component closest to the goal
+            out[i] = self._toward(nodes[i], np.concatenate(edges[i]) if edges[i] else np.zeros((0, 2), np.int64),
+                                  pairs[i][1])
+        return out
 
     @staticmethod
-    def _graph(nodes, rows, cols):
-        r, c = np.concatenate(rows), np.concatenate(cols)
-        w = np.hypot(*(nodes[r] - nodes[c]).astype(float).T) + 1e-9
-        return coo_matrix((w, (r, c)), shape=(len(nodes), len(nodes))).tocsr()
+    def _joined(nodes: list, edges: list, active: list) -> dict:
+        """Per active query: start and goal in one component (one block-diagonal graph for all)."""
+        off = np.cumsum([0] + [len(nodes[i]) for i in active])
+        e = [np.concatenate(edges[i]) + off[j] for j, i in enumerate(active)]
+        e = np.concatenate(e) if e else np.zeros((0, 2), np.int64)
+        g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(off[-1], off[-1]))
+        _, comp = connected_components(g, directed=False)
+        return {i: bool(comp[off[j]] == comp[off[j] + 1]) for j, i in enumerate(active)}
 
     @staticmethod
-    def _path(graph, nodes, target: int) -> list:
-        _, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)
+    def _graph(nodes: np.ndarray, e: np.ndarray):
+        w = np.hypot(*(nodes[e[:, 0]] - nodes[e[:, 1]]).astype(float).T) + 1e-9
+        return coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(nodes), len(nodes))).tocsr()
+
+    def _path(self, nodes: np.ndarray, e: np.ndarray, target: int) -> list:
+        _, pred = dijkstra(self._graph(nodes, e), directed=False, indices=0, return_predecessors=True)
         chain = [target]
         while chain[-1] != 0:
             chain.append(int(pred[chain[-1]]))
         return [nodes[i] for i in reversed(chain)]
+
+    def _toward(self, nodes: np.ndarray, e: np.ndarray, goal: np.ndarray):
+        if len(e) == 0:
+            return None
+        _, comp = connected_components(self._graph(nodes, e), directed=False)
+        reach = np.flatnonzero(comp == comp[0])
+        if len(reach) <= 1:
+            return None
+        dg = np.hypot(*(nodes[reach] - goal).astype(float).T)
+        return self._path(nodes, e, int(reach[np.lexsort((reach, dg))[0]]))

@@ -130,9 +130,9 @@ class Planner(_Frozen):
     visibility roadmap grown per query from its start and goal (docs/study.md)."""
 
     roadmap: Literal["global", "incremental"] = "global"
-    incremental_batch: PositiveInt = Field(24, description="samples added per growth step of the incremental roadmap")
-    incremental_max_samples: PositiveInt = Field(240, description="sample cap of one incremental query")
-    incremental_radius_m: PositiveFloat = Field(60.0, description="longest edge tried between incremental samples")
+    incremental_batch: PositiveInt = Field(16, description="samples added per growth step of the incremental roadmap")
+    incremental_max_samples: PositiveInt = Field(96, description="sample cap of one incremental query")
+    incremental_radius_m: PositiveFloat = Field(40.0, description="longest edge tried between incremental samples")
     simplify: bool = True
     max_detour_waypoints: PositiveInt = 32
     roadmap_vertices: PositiveInt = Field(1500, description="PRM milestones (deterministic roadmap size)")

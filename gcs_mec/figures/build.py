@@ -9,7 +9,7 @@ from typing import Any, Callable
 
 from . import paper_figs
 from .runs import RunsTableError, load_runs, load_sweep_meta
-from .summary import render_summary
+from .summary import render_combined, render_summary
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +93,23 @@ def make_all(sweep_dir: str | Path, out_dir: str | Path | None = None, mission: 
             rep.skipped[name] = str(exc)
     for name, why in rep.skipped.items():
         log.warning("%s skipped: %s", name, why)
-    text = render_summary(runs, rep.made, rep.skipped, meta)
+    text = render_summary(runs, rep.made, rep.skipped, meta, sensitivity=load_sensitivity(sweep_dir))
     rep.summary = out / "summary.md"
     rep.summary.write_text(text, encoding="utf-8")
     return rep
+
+
+def load_sensitivity(sweep_dir: Path):
+    """The longer-cap sensitivity runs of a study folder (``sensitivity/runs.csv``), or None."""
+    p = Path(sweep_dir) / "sensitivity" / "runs.csv"
+    return load_runs(p) if p.is_file() else None
+
+
+def combined_summary(dirs: dict[str, Path], path: Path) -> Path:
+    """One claims table for several profile folders (name -> study folder) into ``path``."""
+    tables = {name: (load_runs(Path(d) / "runs.csv"), load_sensitivity(Path(d)),
+                     load_sweep_meta(Path(d) / "sweep.json")) for name, d in dirs.items()}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(render_combined(tables), encoding="utf-8")
+    return path

@@ -18,6 +18,7 @@ from matplotlib.patches import Patch
 from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, MaxNLocator, NullLocator
 
 from . import stats
+from .claims import cell, rw_ratio
 from .style import DOUBLE_IN, TAU_CMAP, colour, label, paper_style, save
 
 log = logging.getLogger(__name__)
@@ -199,7 +200,7 @@ def fig_random_walk(runs: Any, out_base: Path, modes: Sequence[str] = RW_MODES, 
         fig, ax = plt.subplots(figsize=(DOUBLE_IN, 2.5), layout="constrained")
         ax2 = ax.twinx()
         for j, m in enumerate(modes):
-            ratio = np.array([stats.uplink_ratio(runs, m, n, ref) for n in ns])
+            ratio = np.array([rw_ratio(runs, m, n) for n in ns])
             x = np.arange(len(ns)) + (j - (k - 1) / 2) * width
             ax.bar(x, ratio, width * 0.95, color=colour(m), alpha=0.8, label=f"{label(m)}: uplink / {label(ref)}")
             for xi, r in zip(x, ratio):
@@ -216,7 +217,7 @@ def fig_random_walk(runs: Any, out_base: Path, modes: Sequence[str] = RW_MODES, 
         ax.set_xlim(-0.6, len(ns) - 0.4)
         ax.set_xlabel("Swarm size [agents]")
         ax.set_ylabel(f"Uplink relative to {label(ref)} [x]")
-        top = max(1.5, np.nanmax([stats.uplink_ratio(runs, m, n, ref) for m in modes for n in ns] + [1.0]) * 1.15)
+        top = max(1.5, np.nanmax([rw_ratio(runs, m, n) for m in modes for n in ns] + [1.0]) * 1.15)
         ax.set_ylim(-0.12 * top, top)  # a strip under the bars' baseline where 0 % rates stay visible
         ax.axhline(0.0, color="k", lw=0.6)
         ax.yaxis.set_major_locator(MaxNLocator(6, min_n_ticks=3))
@@ -229,48 +230,35 @@ def fig_random_walk(runs: Any, out_base: Path, modes: Sequence[str] = RW_MODES, 
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
         fig.legend(h1 + h2, l1 + l2, loc="outside upper center", ncol=3, fontsize=6.5)
-        ax.set_title(f"Bars: median uplink (all runs) / {label(ref)} median uplink (converged runs); "
-                     f"n/a: no converged {label(ref)} run", loc="right", fontsize=6.5, color="0.3")
+        ax.set_title(f"Bars: mean uplink (all runs) / {label(ref)} mean uplink to 90 %; lines: share of runs "
+                     f"that reached 90 %; n/a: no {label(ref)} run reached 90 %", loc="right", fontsize=6.5, color="0.3")
         return save(fig, out_base)
 
 
 def fig_delay(runs: Any, out_base: Path, mode: str = "dt1") -> list[Path]:
-    """Fig. 7: mean dt1 moves to 90 % convergence by swarm size, one bar per sync delay tau."""
+    """Fig. 7 on the paper's axes: mean dt1 moves to 90 % convergence against the sync delay tau,
+    one line per swarm size (error bars: bootstrap 95 % CI of the mean; runs that reached 90 %)."""
     runs = stats._cols(runs)
     ts = stats.taus(runs, mode)
     if not ts or ts == [0]:
         raise NoData(f"no {mode} runs with a sync delay tau > 0")
     ns = stats.sizes(runs, (mode,), tau=None)
     cmap = plt.get_cmap(TAU_CMAP)
-    k = len(ts)
-    width = 0.8 / k
     with paper_style():
         fig, ax = plt.subplots(figsize=(0.75 * DOUBLE_IN, 2.4), layout="constrained")
-        t_max = max(max(ts), 1)
-        for j, t in enumerate(ts):
-            means, errs, cnt = [], [], []
-            for n in ns:
-                v = stats.values(runs, mode, n, "moves", tau=t, converged_only=True)
-                means.append(v.mean() if v.size else np.nan)
-                errs.append(1.96 * v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else 0.0)
-                cnt.append((v.size, int(((runs["mode"] == mode) & (runs["n_agents"] == n) & (runs["tau"] == t)).sum())))
-            x = np.arange(len(ns)) + (j - (k - 1) / 2) * width
-            rgba = cmap(0.9 * t / t_max)
-            txt = "k" if 0.299 * rgba[0] + 0.587 * rgba[1] + 0.114 * rgba[2] > 0.55 else "white"
-            ax.bar(x, means, width * 0.92, yerr=errs, color=rgba, label=f"τ = {t}",
-                   error_kw={"elinewidth": 0.5, "capsize": 1.0, "capthick": 0.5})
-            if len(ns) * k <= 40:
-                for xi, (c_, tot) in zip(x, cnt):
-                    ax.text(xi, 0.01, f"{c_}/{tot}" if tot else "", transform=ax.get_xaxis_transform(), ha="center",
-                            va="bottom", fontsize=4.5, rotation=90, color=txt if c_ else "0.45")
-        ax.set_xticks(range(len(ns)), [str(n) for n in ns])
-        ax.set_xlim(-0.6, len(ns) - 0.4)
-        ax.set_xlabel("Swarm size [agents]")
+        for j, n in enumerate(ns):
+            cells = [cell(runs, mode, n, "moves", t) for t in ts]
+            y = np.array([c_.mean if not c_.bound else np.nan for c_ in cells])
+            lo = np.array([c_.lo for c_ in cells])
+            hi = np.array([c_.hi for c_ in cells])
+            err = np.vstack([np.nan_to_num(y - lo), np.nan_to_num(hi - y)])
+            ax.errorbar(ts, y, yerr=err, color=cmap(0.9 * j / max(len(ns) - 1, 1)), marker="o", ms=2.5, lw=0.9,
+                        elinewidth=0.5, capsize=1.2, label=f"n = {n}")
+        ax.set_xticks(ts)
+        ax.set_xlabel("DT synchronisation delay τ [iterations]")
         ax.set_ylabel("Mean moves to 90 % convergence")
-        ax.grid(axis="x", visible=False)
-        fig.legend(*ax.get_legend_handles_labels(), title="DT synchronisation delay [iterations]", ncol=min(k, 6),
-                   loc="outside upper center", fontsize=6.5, title_fontsize=7)
-        counted = " (converged/all in each bar)" if len(ns) * k <= 40 else ""
-        ax.set_title(f"{label(mode)}, converged runs only{counted}; error bars: 95 % CI of the mean",
+        fig.legend(*ax.get_legend_handles_labels(), title="Swarm size", ncol=min(len(ns), 5), loc="outside upper center",
+                   fontsize=6.5, title_fontsize=7)
+        ax.set_title(f"{label(mode)}, runs that reached 90 % only; error bars: bootstrap 95 % CI of the mean",
                      fontsize=6.5, loc="right", color="0.3")
         return save(fig, out_base)

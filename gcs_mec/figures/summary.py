@@ -6,6 +6,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from . import claims as claims_mod
 from . import stats
 
 FEW_CONVERGED = 5
@@ -38,15 +39,43 @@ def medians_table(rows: Iterable[Mapping]) -> str:
     return "\n".join(lines)
 
 
-def claims_table(claims: Iterable[stats.Claim]) -> str:
-    lines = ["| # | paper's claim | measured here | verdict |", "|---|---|---|---|"]
-    for i, c in enumerate(claims, 1):
-        lines.append(f"| {i} | {c.statement} | {c.measured} | **{c.verdict}** |")
-    return "\n".join(lines)
+def _study_line(meta: Mapping | None) -> list[str]:
+    st = (meta or {}).get("study")
+    if not st:
+        return []
+    frm = "from an empty folder" if st.get("from_empty") else "resumed (wall time of the last session)"
+    return [f"Study wall time {st['wall_s']:.0f} s {frm}; {st['agent_iterations'] / 1e6:.1f} M agent-iterations, "
+            f"{st['agent_iterations_per_s'] / 1e6:.2f} M agent-iterations/s; parts: "
+            + ", ".join(f"{k} {v['wall_s']:.0f} s" for k, v in st["parts"].items()), ""]
+
+
+def _claims_section(results: Mapping[str, list]) -> list[str]:
+    out = ["## Paper claims (the paper's statistics)", "",
+           "Verdict rules are fixed in `gcs_mec/figures/claims.py`. Means are over runs that reached 90 % "
+           "(bootstrap 95 % CI), with the share that reached 90 % beside them; runs cut off by the cap are "
+           "censored (a metric over them is a lower bound, '>=').", "",
+           claims_mod.claims_markdown(results), ""]
+    for name, res in results.items():
+        out += [f"### Claim details ({name})", ""]
+        for r in res:
+            if r.details:
+                out += [f"**{r.key}**", "", *r.details, ""]
+    return out
+
+
+def render_combined(tables: Mapping[str, tuple]) -> str:
+    """Claims of several profiles side by side: name -> (runs, sensitivity runs or None, meta)."""
+    out = ["# The paper's claims under each profile", ""]
+    for name, (runs, _, meta) in tables.items():
+        out += [f"- **{name}**: {len(stats._cols(runs)['mode'])} runs, seed {meta.get('seed')}, "
+                f"mission {meta.get('mission')}"] + [f"  {x}" for x in _study_line(meta) if x]
+    out.append("")
+    results = {name: claims_mod.evaluate(runs, sens) for name, (runs, sens, _) in tables.items()}
+    return "\n".join(out + _claims_section(results))
 
 
 def render_summary(runs: Any, made: Mapping[str, list] | None = None, skipped: Mapping[str, str] | None = None,
-                   meta: Mapping | None = None) -> str:
+                   meta: Mapping | None = None, sensitivity: Any = None) -> str:
     """The whole summary.md text for a runs table (pure: no I/O)."""
     c = stats._cols(runs)
     rows = stats.summary_rows(c)
@@ -54,17 +83,19 @@ def render_summary(runs: Any, made: Mapping[str, list] | None = None, skipped: M
     delayed = [r for r in rows if r["tau"] != 0]
     out = ["# Monte Carlo summary", ""]
     if meta:
-        keep = {k: meta[k] for k in ("mission", "seed") if k in meta}  # the rest comes from the table (sweeps may append)
+        keep = {k: meta[k] for k in ("mission", "seed", "profile") if k in meta}  # the rest comes from the table
         if keep:
             out += ["Sweep: " + ", ".join(f"{k}={v}" for k, v in keep.items()), ""]
+        out += _study_line(meta)
     ns = sorted({int(n) for n in c["n_agents"]})
     ts = sorted({int(t) for t in c["tau"]})
     out += [f"{len(c['mode'])} runs; modes {', '.join(stats.modes_present(c))}; swarm sizes {', '.join(map(str, ns))}; "
             f"tau {', '.join(map(str, ts))}.", "",
             "Medians with [25th-75th percentile]. Moves, traffic, iterations and estimate error are over "
             "**converged runs only** (runs reaching 90 % of agents within the convergence radius); "
-            "the convergence rate is over all runs.", "",
-            "## Paper claims", "", claims_table(stats.evaluate_claims(c)), ""]
+            "the convergence rate is over all runs.", ""]
+    profile = str((meta or {}).get("profile") or "this sweep")
+    out += _claims_section({profile: claims_mod.evaluate(c, sensitivity)})
     few = [f"{r['mode']}/{r['n_agents']}" + (f"/tau{r['tau']}" if r["tau"] else "") for r in rows
            if round(r["conv_rate"] * r["runs"]) < FEW_CONVERGED]
     if few:

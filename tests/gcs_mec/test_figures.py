@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from gcs_mec.figures import RunsTableError, as_columns, load_runs, make_all
-from gcs_mec.figures import paper_figs, stats
+from gcs_mec.figures import claims, paper_figs, stats
 from gcs_mec.figures.runs import REQUIRED_COLUMNS
 from gcs_mec.figures.snapshots import fig_snapshots, phase_indices
 from gcs_mec.figures.summary import render_summary
@@ -23,7 +23,7 @@ SIZES = (10, 20, 40)
 
 
 def synth_runs(runs=12, sizes=SIZES, dt_moves=1.0, p2p_moves=2.0, rw_ratio=11.0, rw_conv=0.1,
-               dt2_ul=1.5, dt2_dl=0.8, tau_effect=0.02, taus=(0, 1, 2, 3), seed=0) -> list[dict]:
+               dt2_ul=1.5, dt2_dl=0.8, tau_effect=0.02, taus=(0, 1, 2, 3), seed=0, dt2_it=0.8) -> list[dict]:
     """A runs table with known answers (moves/traffic factors relative to dt1)."""
     rng = np.random.default_rng(seed)
     rows = []
@@ -31,7 +31,7 @@ def synth_runs(runs=12, sizes=SIZES, dt_moves=1.0, p2p_moves=2.0, rw_ratio=11.0,
     def add(mode, n, tau, r, conv, it, moves, ul, dl):
         rows.append(dict(mode=mode, n_agents=n, tau=tau, run=r, seed=seed, converged=bool(conv), iterations=int(it),
                          moves=int(moves), ul_tx=int(ul), dl_tx=int(dl), ul_ok=int(0.9 * ul), dl_ok=int(0.9 * dl),
-                         conv_fraction=0.95 if conv else 0.5, estimate_error_m=float(rng.uniform(0.5, 3)),
+                         conv_fraction=0.95 if conv else 0.1, estimate_error_m=float(rng.uniform(0.5, 3)),
                          detours=int(rng.integers(0, 5)), wall_s=0.01))
 
     for n in sizes:
@@ -40,7 +40,7 @@ def synth_runs(runs=12, sizes=SIZES, dt_moves=1.0, p2p_moves=2.0, rw_ratio=11.0,
             base_mv = n * it * 0.8
             ul1, dl1 = n * it, 0.9 * n * it
             add("dt1", n, 0, r, True, it, base_mv * dt_moves, ul1, dl1)
-            add("dt2", n, 0, r, True, it, base_mv * dt_moves * 0.95, ul1 * dt2_ul, dl1 * dt2_dl)
+            add("dt2", n, 0, r, True, it * dt2_it, base_mv * dt_moves * 0.95, ul1 * dt2_ul, dl1 * dt2_dl)
             add("p2p", n, 0, r, True, it * 2, base_mv * p2p_moves, n * (n - 1) * it * 2, n * (n - 1) * it * 2)
             for m in ("rw1", "rw2"):
                 conv = r < int(round(rw_conv * runs))
@@ -122,40 +122,46 @@ def test_snapshots_figure(tmp_path):
     assert phase_indices(np.array([0, 0.1, 0.2])) == (0, 1, 2)
 
 
-def _verdicts(rows):
-    return {c.key: c.verdict for c in stats.evaluate_claims(rows)}
+ALL_CLAIMS = ("moves", "traffic", "dl_below_ul", "dt2_vs_dt1", "dt2_rounds", "random_walk", "delay", "complexity")
+
+
+def _verdicts(rows, sens=None):
+    return {c.key: c.verdict for c in claims.evaluate(as_columns(rows), sens)}
 
 
 def test_claims_hold_on_paper_like_data():
-    v = _verdicts(synth_runs())
-    assert v == {k: stats.HOLDS for k in ("moves", "traffic", "dl_below_ul", "dt2_vs_dt1", "random_walk", "delay")}
+    assert _verdicts(synth_runs()) == {k: stats.HOLDS for k in ALL_CLAIMS}
 
 
 def test_claims_fail_on_opposite_data():
     v = _verdicts(synth_runs(dt_moves=3.0, p2p_moves=1.0, rw_ratio=1.0, rw_conv=0.9, dt2_ul=0.5, dt2_dl=1.5,
-                             tau_effect=0.3))
-    assert v["moves"] == stats.FAILS
-    assert v["dt2_vs_dt1"] == stats.FAILS
-    assert v["random_walk"] == stats.FAILS
-    assert v["delay"] == stats.FAILS
+                             tau_effect=0.3, dt2_it=1.2))
+    for k in ("moves", "dt2_vs_dt1", "dt2_rounds", "random_walk", "delay"):
+        assert v[k] == stats.FAILS, k
 
 
 def test_claims_partly_and_no_data():
-    rows = synth_runs(rw_ratio=11.0, rw_conv=0.9, tau_effect=0.06)  # ratio ok, conv rate too high; 18 % at tau 3
+    rows = synth_runs(rw_ratio=11.0, rw_conv=0.9, tau_effect=0.06)  # ratio ok, agents converged too high; 12 % mean change
     v = _verdicts(rows)
     assert v["random_walk"] == stats.PARTLY and v["delay"] == stats.PARTLY
     only_dt1 = [r for r in rows if r["mode"] == "dt1" and r["tau"] == 0]
     v = _verdicts(only_dt1)
-    assert v["moves"] == v["random_walk"] == v["delay"] == stats.NO_DATA
+    assert v["moves"] == v["random_walk"] == v["delay"] == v["complexity"] == stats.NO_DATA
 
 
 def test_numbers_in_claims_and_stats(table):
     ch = stats.tau_changes(table)
     assert ch[(20, 2)] == pytest.approx(4.0, abs=1e-6)  # 2 % per tau step, built in
-    assert stats.uplink_ratio(table, "rw1", 40) == pytest.approx(11.0, rel=1e-2)
+    assert claims.rw_ratio(table, "rw1", 40) == pytest.approx(11.0, rel=1e-2)
     assert stats.conv_rate(table, "rw2", 10) == pytest.approx(1 / 12)
-    rw = next(c for c in stats.evaluate_claims(table) if c.key == "random_walk")
-    assert "n=40" in rw.measured and "11.0x" in rw.measured
+    res = {c.key: c for c in claims.evaluate(table)}
+    rw = res["random_walk"]
+    assert "n=40" in rw.measured and "11.0x" in rw.measured and "agents converged at the end: 17%" in rw.measured
+    assert "dt1 1.00" in res["complexity"].measured and "p2p 2.0" in res["complexity"].measured
+    c = claims.cell(table, "rw1", 40, "ul_tx")
+    assert c.lo <= c.mean <= c.hi and c.censored == 11 and c.reached == pytest.approx(1 / 12)
+    assert "reached 8%, 11 censored" in c.fmt()
+    assert claims.cell(table, "rw1", 40, "ul_tx") == c  # bootstrap seeded by the cell: reproducible
     med, q1, q3 = stats.median_iqr(np.arange(1, 6))
     assert (med, q1, q3) == (3.0, 2.0, 4.0)
 
@@ -163,7 +169,7 @@ def test_numbers_in_claims_and_stats(table):
 def test_summary_markdown(table):
     text = render_summary(table, skipped={"fig3_snapshots": "no mission"})
     assert "| dt1 | 40 | 0 | 12 | 100 % |" in text
-    assert text.count("**holds**") == 6
+    assert text.count("**holds**") == 8
     assert "fig3_snapshots: **skipped** (no mission)" in text
     assert "tau=3" in text
 
@@ -230,8 +236,20 @@ def test_cli_subprocess_one_line():
 
 def test_claims_use_p2p_lower_bound_when_p2p_never_converges():
     rows = [dict(r, converged=False) if r["mode"] == "p2p" else r for r in synth_runs(runs=4, taus=(0,))]
-    moves = next(c for c in stats.evaluate_claims(rows) if c.key == "moves")
-    assert moves.verdict == stats.HOLDS and "<0.4" in moves.measured and "lower bound" in moves.measured
-    # DT slower than P2P's all-runs lower bound: the bound cannot confirm the claim
+    moves = next(c for c in claims.evaluate(as_columns(rows)) if c.key == "moves")
+    assert moves.verdict == stats.HOLDS and any(">=" in d for d in moves.details) and "<=0.5" in "".join(moves.details)
     rows = [dict(r, converged=False) if r["mode"] == "p2p" else r for r in synth_runs(runs=4, taus=(0,), dt_moves=5.0)]
-    assert next(c for c in stats.evaluate_claims(rows) if c.key == "moves").verdict == stats.FAILS
+    assert next(c for c in claims.evaluate(as_columns(rows)) if c.key == "moves").verdict == stats.FAILS
+
+
+def test_sensitivity_line_and_combined_summary(tmp_path):
+    rows = synth_runs(runs=6, taus=(0,))
+    sens = as_columns([dict(r, iterations=2000, ul_tx=r["ul_tx"] * 3) for r in rows if r["mode"] in ("rw1", "rw2")])
+    rw = next(c for c in claims.evaluate(as_columns(rows), sens) if c.key == "random_walk")
+    assert "sensitivity, cap 2000: rw1: >=33.0x" in rw.measured
+    from gcs_mec.figures.summary import render_combined
+
+    meta = {"seed": 1, "mission": "m.toml", "profile": "paper"}
+    text = render_combined({"paper": (rows, sens, meta), "ours": (rows, None, dict(meta, profile="ours"))})
+    assert "| paper: measured | paper: verdict | ours: measured | ours: verdict |" in text
+    assert text.count("| 4b |") == 1 and "### Claim details (ours)" in text

@@ -7,12 +7,17 @@ test_pathloss.py.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
 from link_emulator.channel import path_loss_db
 
-ns3 = pytest.importorskip("ns", reason="ns-3 Python bindings not installed (pip install ns3)")
+if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+    import ns as ns3  # in CI (.ci/run installs the ns3 extra) a missing binding is a failure, never a skip
+else:
+    ns3 = pytest.importorskip("ns", reason="ns-3 Python bindings not installed (pip install -e '.[ns3]')")
 ns = ns3.ns
 
 MODELS = {
