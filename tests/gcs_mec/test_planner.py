@@ -3,7 +3,8 @@ import time
 import numpy as np
 import pytest
 
-from gcs_mec.planner import DetourPlanner
+from gcs_mec.incremental_planner import IncrementalPlanner
+from gcs_mec.planner import DetourPlanner, make_planner
 from missions.grid import OccupancyGrid
 from missions.schema import Planner
 from uav_firmware_sim.brain.validation import trap
@@ -54,3 +55,23 @@ def test_roadmap_deterministic(wall, planner):
     other = DetourPlanner(wall, Planner(roadmap_vertices=250), v_max_cells=4.0)
     assert np.array_equal(other.vertices, planner.vertices) and other.n_edges == planner.n_edges
     assert np.array_equal(other.plan((5, 5), (35, 5)), planner.plan((5, 5), (35, 5)))
+
+
+def test_incremental_roadmap_is_per_query_and_history_free(wall):
+    cfg = Planner(roadmap="incremental", roadmap_vertices=250)
+    inc = make_planner(wall, cfg, v_max_cells=4.0)
+    assert isinstance(inc, IncrementalPlanner) and inc.roadmap_vertex_count == 0  # no global roadmap
+    glob = make_planner(wall, Planner(roadmap_vertices=250), v_max_cells=4.0)
+    assert isinstance(glob, DetourPlanner) and glob.roadmap_vertex_count >= 250
+    queries = [((5, 5), (35, 5)), ((15, 20), (30, 10)), ((35, 35), (3, 3))]
+    first = [inc.plan(s, g) for s, g in queries]
+    fresh = make_planner(wall, cfg, v_max_cells=4.0)
+    again = [fresh.plan(s, g) for s, g in reversed(queries)][::-1]  # other order, other instance
+    for (s, g), p, q in zip(queries, first, again):
+        assert p is not None and np.array_equal(p, q)
+        prev = np.array(s)
+        for wp in p:  # every hop a valid straight move <= v_max
+            assert not trap(wall, prev, wp) and np.hypot(*(wp - prev)) <= 4.0 + 1e-9
+            prev = wp
+        assert tuple(p[-1]) == g
+    assert any(not np.array_equal(p, glob.plan(s, g)) for (s, g), p in zip(queries, first))

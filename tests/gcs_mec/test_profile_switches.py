@@ -1,20 +1,15 @@
-"""The MEC-side profile switches (dt2 retry rule, roadmap) and profile-keyed determinism."""
+"""The dt2 retry switch and profile-keyed determinism (the roadmap switch: test_planner.py)."""
 
 import numpy as np
 import pytest
 
 from gcs_mec.batch.engine import run_batch
 from gcs_mec.batch.modes import MODES, attempts_per_exchange, mec_round
-from gcs_mec.incremental_planner import IncrementalPlanner
-from gcs_mec.planner import DetourPlanner, make_planner
 from gcs_mec.twin import init_twin
 from missions import load_mission
-from missions.grid import OccupancyGrid
 from missions.profiles import apply_profile, with_overrides
-from missions.schema import Planner
 from tests.mission_helpers import write_easy_mission
 from uav_firmware_sim.brain import init_agents
-from uav_firmware_sim.brain.validation import trap
 
 
 def test_paper_dt2_rule_sends_one_downlink_per_successful_upload():
@@ -32,34 +27,6 @@ def test_paper_dt2_rule_sends_one_downlink_per_successful_upload():
     assert np.array_equal(paper.dl_tx, paper.ul_ok)  # paper: one DL attempt per agent heard, no retries
     assert (ours.dl_tx > ours.ul_ok).all()  # ours: the downlink retries too
     assert paper.dl_ok.sum() < ours.dl_ok.sum()
-
-
-@pytest.fixture(scope="module")
-def wall():
-    occ = np.zeros((40, 40), dtype=bool)
-    occ[0:30, 20] = True
-    occ[25, 5:20] = True
-    return OccupancyGrid(occ, 1.0, (0.0, 0.0))
-
-
-def test_incremental_roadmap_is_per_query_and_history_free(wall):
-    cfg = Planner(roadmap="incremental", roadmap_vertices=250)
-    inc = make_planner(wall, cfg, v_max_cells=4.0)
-    assert isinstance(inc, IncrementalPlanner) and inc.roadmap_vertex_count == 0  # no global roadmap
-    glob = make_planner(wall, Planner(roadmap_vertices=250), v_max_cells=4.0)
-    assert isinstance(glob, DetourPlanner) and glob.roadmap_vertex_count >= 250
-    queries = [((5, 5), (35, 5)), ((15, 20), (30, 10)), ((35, 35), (3, 3))]
-    first = [inc.plan(s, g) for s, g in queries]
-    fresh = make_planner(wall, cfg, v_max_cells=4.0)
-    again = [fresh.plan(s, g) for s, g in reversed(queries)][::-1]  # other order, other instance
-    for (s, g), p, q in zip(queries, first, again):
-        assert p is not None and np.array_equal(p, q)
-        prev = np.array(s)
-        for wp in p:  # every hop a valid straight move <= v_max
-            assert not trap(wall, prev, wp) and np.hypot(*(wp - prev)) <= 4.0 + 1e-9
-            prev = wp
-        assert tuple(p[-1]) == g
-    assert any(not np.array_equal(p, glob.plan(s, g)) for (s, g), p in zip(queries, first))
 
 
 def test_rows_depend_only_on_profile_seed_and_config(tmp_path):
