@@ -1,6 +1,6 @@
 """SwarmAgent: the VehicleApp that runs the onboard swarm brain once per coordination round.
 
-Round k starts when the MEC's round tick (SYSTEM_TIME from sysid 250) arrives, or locally
+Round k starts when the MEC's round tick (SYSTEM_TIME from MEC_SYSID) arrives, or locally
 one iteration after the previous start if the tick was lost. Then (docs/sitl.md):
 sense (``brain.sensing``) -> ``brain.observe`` -> upload SWARM_STATE (one frame = one UL
 transmission; located agents stop uploading in MEC modes and send the SW_LOCATED beacon)
@@ -9,8 +9,8 @@ transmission; located agents stop uploading in MEC modes and send the SW_LOCATED
 ``brain.step.onboard_transition`` (B = () shapes) -> fly the new cell in GUIDED, or the
 detour in AUTO (the MEC uploads it and sends MISSION_START). dt2/rw2: the upload is
 retried (flag RETRY) while no SWARM_GBEST came, up to n-2 times. p2p: SWARM_STATE goes to
-every peer; the gbest is the best of what was heard (``twin_update``/``select_gbest`` on
-a local twin, exactly the batch engine's p2p rule), decided when all peers were heard.
+every peer; the gbest is the best of what was heard (
+``brain.modes.peer_gbest``, the batch engine's p2p rule), decided when all peers were heard.
 
 Configuration (the host's ``--brain`` factory gets only the vehicle): environment
 ``SWARM_DT_MODE`` (dt1|dt2|p2p|rw1|rw2), ``SWARM_DT_AGENTS`` (n), ``SWARM_DT_SYSID_BASE``.
@@ -25,18 +25,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs_mec.batch.modes import attempts_per_exchange, get_mode
-from gcs_mec.twin import init_twin, select_gbest, twin_update
+from missions.draws import KeyedDraws
 
 from .brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
+from .brain.modes import attempts_per_exchange, get_mode, peer_gbest
 from .brain.sensing import measure_distance_m
-from .dialect import mavlink_module
+from .dialect import LOCATED_NAME, MEC_COMPID, MEC_SYSID, mavlink_module
 
 log = logging.getLogger(__name__)
 mav = mavlink_module()
 
-MEC_SYSID = 250
-LOCATED_NAME = b"SW_LOCATED"
 OFFBOARD = "OFFBOARD"
 
 
@@ -72,7 +70,8 @@ class SwarmAgent:
         self.iteration_s = float(mission.config.motion.iteration_s)
         self.noise_m = float(mission.config.sensor.distance_noise_m)
         self.max_retries = attempts_per_exchange(self.mode, self.n, mission.config.twin.retries_dt2) - 1
-        self.rng = vehicle.rng
+        seed, run, agent = getattr(vehicle, "draw_key", (0, 0, vehicle.sysid - self.sysid_base))
+        self.draws = KeyedDraws(int(seed), np.int64(run), np.int64(agent))  # the batch engine's numbers
         self.state = init_agents(self.grid.cell_of(vehicle.position_m), self.params.detour_slots)
         self.round = -1
         self.round_t0 = math.nan
@@ -88,7 +87,6 @@ class SwarmAgent:
         self.await_detour = False
         self.detour_cells = None
         self.pending_detour = None
-        self.peer_twin = init_twin((), self.n, 0) if not self.mode.mec else None
         self.heard: dict[int, dict] = {}  # p2p: round -> {sysid: (cell, d)}
         self.started = False
         self.last_flags = 0
@@ -114,7 +112,8 @@ class SwarmAgent:
         flags = self.last_flags | (mav.SWARM_STATE_FLAG_RETRY if retry else 0)
         if bool(s.located):
             flags |= mav.SWARM_STATE_FLAG_CONVERGED
-        return mav.MAVLink_swarm_state_message(target, 1 if target == MEC_SYSID else 1, self.round & 0xFFFFFFFF,
+        compid = MEC_COMPID if target == MEC_SYSID else mav.MAV_COMP_ID_AUTOPILOT1
+        return mav.MAVLink_swarm_state_message(target, compid, self.round & 0xFFFFFFFF,
                                                float(p[0]), float(p[1]), float(s.d), float(pb[0]), float(pb[1]),
                                                float(s.pbest_d) if math.isfinite(float(s.pbest_d)) else float(s.d),
                                                flags)
@@ -122,7 +121,7 @@ class SwarmAgent:
     def _assist_msg(self):
         s = self.state
         p = self._centre(s.pos)
-        return mav.MAVLink_swarm_assist_request_message(MEC_SYSID, 191, self.round & 0xFFFFFFFF, float(p[0]), float(p[1]),
+        return mav.MAVLink_swarm_assist_request_message(MEC_SYSID, MEC_COMPID, self.round & 0xFFFFFFFF, float(p[0]), float(p[1]),
                                                         float(p[0]), float(p[1]), mav.SWARM_ASSIST_REASON_TRAP)
 
     # ------------------------------------------------------------------ rounds
@@ -137,7 +136,8 @@ class SwarmAgent:
         self._count(vehicle, "rounds")
         self.got = False
         self.retries = 0
-        d = measure_distance_m(self.state.pos, self.mission.leak_cell, self.grid.resolution_m, self.noise_m, self.rng)
+        d = measure_distance_m(self.state.pos, self.mission.leak_cell, self.grid.resolution_m, self.noise_m,
+                               self.draws.at(k))
         self.state = observe(self.state, d, self.params)
         self.decided = False
         self.await_detour = False
@@ -153,7 +153,7 @@ class SwarmAgent:
             return
         if bool(self.state.located):
             vehicle.send(mav.MAVLink_named_value_int_message(int(vehicle.clock.wall_s() * 1000) & 0xFFFFFFFF,
-                                                             LOCATED_NAME, self.round))
+                                                             LOCATED_NAME.encode(), self.round))
             self._decide(vehicle)  # located: hold (no upload, no downlink)
             return
         vehicle.send(self._state_msg(MEC_SYSID, False))
@@ -182,7 +182,7 @@ class SwarmAgent:
                             detour=det, detour_len=dlen, may_request_assist=self.mode.obstacle_twin,
                             stationary_on_failure=self.mode.retries)
         before = self.state.pos.copy()
-        self.state, out = onboard_transition(self.state, inputs, self.rng, self.params)
+        self.state, out = onboard_transition(self.state, inputs, self.draws.at(max(self.round, 0)), self.params)
         self._count(vehicle, "moves", int(bool(out.moved)))
         self.last_flags = ((mav.SWARM_STATE_FLAG_TRAPPED if bool(out.trap) else 0)
                            | (mav.SWARM_STATE_FLAG_RANDOM_WALK if bool(out.random_walk) else 0)
@@ -209,17 +209,18 @@ class SwarmAgent:
         heard = self.heard.pop(self.round, {})
         for r in [r for r in self.heard if r < self.round]:
             del self.heard[r]
-        ok = np.zeros(self.n, dtype=bool)
+        me = vehicle.sysid - self.sysid_base
+        heard_m = np.zeros((self.n, self.n), dtype=bool)
         pos = np.zeros((self.n, 2), dtype=np.int64)
         d = np.full(self.n, np.inf)
-        me = vehicle.sysid - self.sysid_base
         for j, (cell, dist) in list(heard.items()) + [(me, (self.state.pos, float(self.state.d)))]:
             if 0 <= j < self.n:
-                ok[j], pos[j], d[j] = True, cell, dist
-        self.peer_twin = twin_update(self.peer_twin, ok, pos, d, max(self.round, 0), 0)
-        cell, gd, has = select_gbest(self.peer_twin)
-        self.got = bool(has)
-        self.gbest, self.gbest_d = np.asarray(cell), float(gd)
+                heard_m[me, j], pos[j], d[j] = True, cell, dist
+        s = self.state
+        gb, gd = peer_gbest(heard_m, pos, d, np.broadcast_to(s.gbest, (self.n, 2)), np.broadcast_to(s.gbest_d, self.n),
+                            np.broadcast_to(s.has_gbest, self.n))
+        self.got = True
+        self.gbest, self.gbest_d = gb[me], float(gd[me])
         self._decide(vehicle)
 
     # ------------------------------------------------------------------ VehicleApp

@@ -23,42 +23,10 @@ import numpy as np
 
 from gcs_mec.twin import select_gbest, twin_update
 from link_emulator.delivery import per_at, single_attempt_ok, transmit
+from missions.draws import for_purpose
+from uav_firmware_sim.brain.modes import MODES, Mode, attempts_per_exchange, get_mode, peer_gbest
 
-
-@dataclass(frozen=True)
-class Mode:
-    name: str
-    index: int  # seed spawn_key component
-    mec: bool  # agent twins on the MEC (gbest selection)
-    obstacle_twin: bool  # DT detour assistance
-    retries: bool  # dt2 / rw2 retry semantics
-
-
-MODES: dict[str, Mode] = {
-    m.name: m
-    for m in (
-        Mode("dt1", 0, True, True, False),
-        Mode("dt2", 1, True, True, True),
-        Mode("p2p", 2, False, False, False),
-        Mode("rw1", 3, True, False, False),
-        Mode("rw2", 4, True, False, True),
-    )
-}
-
-
-def get_mode(name: str) -> Mode:
-    try:
-        return MODES[name]
-    except KeyError:
-        raise ValueError(f"unknown mode {name!r} (choose from {', '.join(MODES)})") from None
-
-
-def attempts_per_exchange(mode: Mode, n_agents: int, retries_cfg) -> int:
-    """Attempts per direction per round: 1, or 1 + retries (n-2 by default) in dt2/rw2."""
-    if not mode.retries:
-        return 1
-    extra = n_agents - 2 if retries_cfg == "n-2" else int(retries_cfg)
-    return 1 + max(int(extra), 0)
+__all__ = ["MODES", "Mode", "RoundResult", "attempts_per_exchange", "get_mode", "mec_round", "p2p_round"]
 
 
 @dataclass(frozen=True)
@@ -80,11 +48,11 @@ def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attemp
     succeeded; 1 is the paper's dt2 rule (``twin.dt2_retry = "ul"``: only uploads retry)."""
     uploading = ~agents.located
     a = np.where(uploading, attempts, 0)
-    ul_ok, ul_tries = transmit(per_at(per_ul, agents.pos), rng, a)
+    ul_ok, ul_tries = transmit(per_at(per_ul, agents.pos), for_purpose(rng, "ul"), a)
     twin = twin_update(twin, ul_ok, agents.pos, agents.d, t, tau)
     gbest, gd, has = select_gbest(twin)
     dl_a = np.where(ul_ok & has[..., None], attempts if dl_attempts is None else dl_attempts, 0)
-    dl_ok, dl_tries = transmit(per_at(per_dl, agents.pos), rng, dl_a)
+    dl_ok, dl_tries = transmit(per_at(per_dl, agents.pos), for_purpose(rng, "dl"), dl_a)
     n = agents.pos.shape[-2]
     res = RoundResult(
         got_gbest=dl_ok,
@@ -106,8 +74,9 @@ def p2p_round(agents, per_ul, per_dl, rng):
     sender's PER, one DL try at the receiver's PER), so the tries are exactly n(n-1) per
     direction and only the successes are random: one uniform per pair and leg, u > PER
     (:func:`link_emulator.delivery.single_attempt_ok`, the one-attempt case of ``transmit``).
-    The draws per run are the sender legs (n, n) then the receiver legs (n, n), as two
-    ``transmit`` calls on (R, n, n) would draw them.
+    Keyed draws (missions.draws): the sender leg of pair (j, i) is uniform j of sender i's
+    "peer_ul" key, the receiver leg uniform i of receiver j's "peer_dl" key (a plain Generator
+    draws the sender legs (n, n) then the receiver legs (n, n)).
     """
     pos, d = agents.pos, agents.d
     n = pos.shape[-2]
@@ -118,31 +87,14 @@ def p2p_round(agents, per_ul, per_dl, rng):
     for p in (send_per, recv_per):
         if p.size and not (float(p.min()) >= 0.0 and float(p.max()) <= 1.0):
             raise ValueError("per must be in [0, 1]")
-    u = rng.random(size=batch + (2, n, n))
-    s_ok = single_attempt_ok(send_per[..., None, :], u[..., 0, :, :])
+    u_send = np.swapaxes(for_purpose(rng, "peer_ul").random(size=batch + (n, n)), -1, -2)  # [j, i] of sender i
+    u_recv = for_purpose(rng, "peer_dl").random(size=batch + (n, n))  # [j, i] of receiver j
+    s_ok = single_attempt_ok(send_per[..., None, :], u_send)
     s_ok &= off
-    r_ok = single_attempt_ok(recv_per[..., :, None], u[..., 1, :, :])
+    r_ok = single_attempt_ok(recv_per[..., :, None], u_recv)
     heard = r_ok
     heard &= s_ok  # (R, j, i); the diagonal is False through s_ok
-    # best peer heard = first heard sender in order of increasing reading (stable: ties -> lower index)
-    perm = np.argsort(d, axis=-1, kind="stable")  # (R, N) senders by reading
-    rank = np.empty(perm.shape, dtype=np.int16 if n < 32767 else np.int64)
-    np.put_along_axis(rank, perm, np.arange(n, dtype=rank.dtype)[None, :] if rank.ndim > 1 else np.arange(n, dtype=rank.dtype), axis=-1)
-    first = np.where(heard, rank[..., None, :], n).min(axis=-1)  # (R, j) best rank heard, n = none
-    any_heard = first < n
-    k = np.take_along_axis(perm, np.minimum(first, n - 1).astype(np.int64), axis=-1)  # sender index
-    kd = np.where(any_heard, np.take_along_axis(d, k, axis=-1), np.inf)
-    kp = np.take_along_axis(pos, k[..., None], axis=-2)  # (R, N, 2)
-    # own reading and own memory
-    best_d, best_p = agents.gbest_d, agents.gbest
-    has = agents.has_gbest
-    best_d = np.where(has, best_d, np.inf)
-    own_better = d < best_d
-    best_d = np.where(own_better, d, best_d)
-    best_p = np.where(own_better[..., None], pos, best_p)
-    peer_better = kd < best_d
-    best_d = np.where(peer_better, kd, best_d)
-    best_p = np.where(peer_better[..., None], kp, best_p)
+    best_p, best_d = peer_gbest(heard, pos, d, agents.gbest, agents.gbest_d, agents.has_gbest)
     pairs = np.full(batch, n * (n - 1), dtype=np.int64)
     res = RoundResult(
         got_gbest=np.ones(d.shape, dtype=bool),

@@ -16,11 +16,12 @@ import threading
 import time
 from pathlib import Path
 
-from gcs_mec.batch.modes import MODES
+from uav_firmware_sim.brain.modes import MODES
 from missions.cli import UsageError, load_mission_or_usage, setup_logging
 from gcs_mec.mec.endpoint import parse_udp_url
 from missions import builtin_mission
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
+from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
 
 DEFAULT_SPEEDUP = 10.0
 
@@ -31,6 +32,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mission", default=str(builtin_mission("paper_plant")), metavar="FILE",
                         help="mission TOML (default missions/paper_plant.toml)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    parser.add_argument("--run", type=int, default=0, metavar="R",
+                        help="Monte Carlo run index: spawn and random numbers of sweep row R (default 0)")
     parser.add_argument("--speedup", type=float, default=None,
                         help=f"sim time / wall time (default: what the link emulator sustains, at most {DEFAULT_SPEEDUP:g}; "
                              "10 for --swarm 20, 3 for --swarm 100)")
@@ -49,6 +52,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--vehicles-per-host", type=int, default=25, metavar="K",
                         help="vehicles per vehicle-host process (default 25)")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -73,12 +77,20 @@ def _check(args) -> None:
         raise UsageError(f"--speedup must be in (0, 1e4), got {args.speedup:g}")
     if args.max_iterations is not None and args.max_iterations < 1:
         raise UsageError("--max-iterations must be >= 1")
+    if args.seed < 0 or args.run < 0:
+        raise UsageError("--seed and --run must be >= 0")
     if args.tau < 0 or args.tau > 50:
         raise UsageError("--tau must be 0..50")
     if args.per is not None and not 0.0 <= args.per <= 1.0:
         raise UsageError("--per must be in [0, 1]")
     if args.vehicles_per_host < 1:
         raise UsageError("--vehicles-per-host must be >= 1")
+    try:
+        args.viewer = viewer_options(args)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.no_rerun and args.viewer.live:
+        raise UsageError("--spawn/--connect need the recording: drop --no-rerun")
     if args.listen is not None:
         if not args.listen.startswith(("udpin:", "udp:")):
             raise UsageError(f"--listen: expected udpin:HOST:PORT, got {args.listen!r}")
@@ -158,10 +170,11 @@ def run(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     status = StatusLine()
-    opts = SessionOptions(mission=mission, mode=args.mode, n_agents=args.swarm, seed=args.seed, speedup=args.speedup,
+    opts = SessionOptions(mission=mission, mode=args.mode, n_agents=args.swarm, seed=args.seed, run=args.run,
+                          speedup=args.speedup,
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
-                          rerun=not args.no_rerun, listen=args.listen, signing=signing)
+                          rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer)
     summary = None
     code = 0
     try:
@@ -184,6 +197,9 @@ def run(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     if summary is not None:
+        from gcs_mec.report import write_report
+
+        write_report(Path(args.log_dir) / summary["run_id"])
         _print_summary(summary)
         if stop.is_set() and summary.get("status") == "interrupted":
             code = 130

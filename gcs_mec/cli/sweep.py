@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
 from missions.cli import UsageError, csv_list, load_mission_or_usage, setup_logging
 
 log = logging.getLogger("gcs_mec.cli.sweep")
@@ -34,11 +35,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--taus", type=csv_list(int, "--taus"), default=[0],
                         help="DT sync delays in iterations, applied to every mode given (default 0)")
     parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    parser.add_argument("--per", type=float, default=None, metavar="X",
+                        help="constant packet error rate instead of the mission's PER map (as the SITL's --per)")
     parser.add_argument("--out", required=True, help="output folder (runs.csv, sweep.json)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
     parser.add_argument("--chunk", type=int, default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
     add_profile_argument(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_small_fleet_arguments(parser, default="off")  # the paper's study: off unless asked
     parser.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -73,6 +77,8 @@ def _validate(args, modes_known) -> None:
         raise UsageError(f"--chunk: must be at least 1, got {args.chunk}")
     if args.seed < 0:
         raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+    if args.per is not None and not 0.0 <= args.per <= 1.0:
+        raise UsageError(f"--per: must be in [0, 1], got {args.per:g}")
 
 
 def _key(row) -> tuple:
@@ -143,25 +149,14 @@ def package_versions() -> dict:
     return out
 
 
-def _check_same_rules(out: Path, profile, overrides: dict, has_rows: bool) -> None:
-    """Rows of one folder must come from one rule set: refuse to mix profiles or overrides."""
-    path = out / "sweep.json"
-    if not has_rows or not path.is_file():
-        return
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return
-    if old.get("profile") != profile or (old.get("overrides") or {}) != overrides:
-        raise UsageError(f"--out: {out} holds runs of profile {old.get('profile')!r} with overrides "
-                         f"{old.get('overrides') or {}}; use another folder for profile {profile!r} with overrides {overrides}")
-
-
 def run_grid(mission, grid: dict, out: Path, profile: str | None = None, overrides: dict | None = None,
-             workers: int = 1, progress: bool = True, meta_extra: dict | None = None) -> dict:
+             workers: int = 1, progress: bool = True, meta_extra: dict | None = None, settings: dict | None = None,
+             run_options: dict | None = None) -> dict:
     """Run the configurations of ``grid`` (modes, sizes, taus, runs, seed, chunk) missing from
     ``out``/runs.csv, appending rows as chunks finish. ``mission`` is the file's mission (the
-    workers apply ``profile`` and ``overrides`` themselves). Returns counts and wall time."""
+    workers apply ``profile`` and ``overrides`` themselves); ``settings`` are the other row
+    settings (recorded; a folder never mixes two values), ``run_options`` their ``run_batch``
+    options. Returns counts and wall time."""
     from gcs_mec.batch.engine import ROW_FIELDS
     from gcs_mec.batch.parallel import run_parallel
 
@@ -171,9 +166,10 @@ def run_grid(mission, grid: dict, out: Path, profile: str | None = None, overrid
     except OSError as exc:
         raise UsageError(f"--out: cannot create {out} ({exc.strerror})") from None
     csv_path = out / "runs.csv"
+    settings = {"profile": profile, "overrides": overrides, **(settings or {})}
+    _check_same_settings(out / "sweep.json", settings)
     done = _done_keys(csv_path, ROW_FIELDS)
-    _check_same_rules(out, profile, overrides, bool(done))
-    meta = {"mission": str(mission.path), **grid, "profile": profile, "overrides": overrides, "workers": workers,
+    meta = {"mission": str(mission.path), **grid, **settings, "workers": workers,
             "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "packages": package_versions(), **(meta_extra or {})}
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -190,7 +186,7 @@ def run_grid(mission, grid: dict, out: Path, profile: str | None = None, overrid
         bar = _bar(total, not progress)
         try:
             for rows in run_parallel(str(mission.path), tasks, grid["seed"], workers, profile,
-                                     tuple(sorted(overrides.items()))):
+                                     tuple(sorted(overrides.items())), **(run_options or {})):
                 writer.writerows(rows)
                 fh.flush()
                 finished += len(rows)
@@ -212,7 +208,9 @@ def run(args) -> int:
     _check_sizes(mission, args.sizes, args.mission)
     grid = {"modes": args.modes, "sizes": args.sizes, "runs": args.runs, "taus": args.taus, "seed": args.seed,
             "chunk": args.chunk}
-    res = run_grid(mission, grid, Path(args.out), args.profile, workers=args.workers, progress=not args.no_progress)
+    res = run_grid(mission, grid, Path(args.out), args.profile, workers=args.workers, progress=not args.no_progress,
+                   settings=_row_settings(args),
+                   run_options={"per": args.per, "small_fleet": small_fleet_from(args, mission)})
     wall, finished = res["wall_s"], res["finished"]
     sys.stderr.write(f"sweep: {finished} runs in {wall:.1f} s ({finished / max(wall, 1e-9):.1f} runs/s), "
                      f"{res['already']} already in {res['csv']}\n")
@@ -225,6 +223,26 @@ def _check_sizes(mission, sizes, where) -> None:
     for n in sizes:
         if len(_spawn_cells(mission)) < n:
             raise UsageError(f"--sizes: {n} agents do not fit the spawn box of {where}")
+
+
+def _row_settings(args) -> dict:
+    """The settings that change rows but are not columns of the resume key (flag -> value)."""
+    return {"per": args.per, "small_fleet": args.small_fleet, "small_fleet_below": args.small_fleet_below}
+
+
+def _check_same_settings(meta_path: Path, settings: dict) -> None:
+    """Rows of one folder share one value of each row setting: resuming with another is refused."""
+    try:
+        old = json.loads(meta_path.read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(old, dict):
+        return
+    for key, value in settings.items():
+        if key in old and old[key] != value:
+            flag = "--" + key.replace("_", "-") if key != "overrides" else "overrides"
+            was = "unset" if old[key] is None else old[key]
+            raise UsageError(f"{flag}: {meta_path.parent} holds rows made with {flag} {was}; use another --out")
 
 
 def _bar(total: int, disabled: bool):

@@ -13,7 +13,7 @@ from missions.schema import Latency
 
 from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
 from .fate import FateModel, TruthTable
-from .frames import SWARM_STATE_ID, FrameInfo, FrameInspector
+from .frames import FrameInfo, FrameInspector
 from .latency import ReleaseScheduler, draw_latency_s, release_time_s
 from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats
@@ -230,7 +230,7 @@ class BaseStationEdge:
         lat = self.latency.uplink
         with self._lock:
             per = self.fate.per(sysid, "ul")
-            ok = self.fate.draw(sysid, "up", per)
+            ok = self.fate.draw(sysid, "up", per, payload, info.msg)
             t_rel = self._release(("up", sysid), ingress_t_s, self._delay_s(sysid, "lat_up", (lat,)), ok)
             if ok:
                 self.scheduler.schedule(t_rel, self._send_mec, sysid, payload)
@@ -242,7 +242,7 @@ class BaseStationEdge:
             return []
         if target in self.sysids and target != sysid:
             return [target]
-        if target == 0 and info.msg_id == SWARM_STATE_ID:
+        if target == 0 and info.msg == "SWARM_STATE":
             return [s for s in sorted(self.sysids) if s != sysid]
         return []
 
@@ -250,9 +250,9 @@ class BaseStationEdge:
         legs = (self.latency.uplink, self.latency.downlink)
         with self._lock:
             per_ul = self.fate.per(sender, "ul")
-            ok_ul = self.fate.draw(sender, "peer_ul", per_ul)
+            ok_ul = self.fate.draw(sender, "peer_ul", per_ul, payload, info.msg, peer=receiver)
             per_dl = self.fate.per(receiver, "dl")
-            ok_dl = self.fate.draw(receiver, "peer_dl", per_dl)
+            ok_dl = self.fate.draw(receiver, "peer_dl", per_dl, payload, info.msg, peer=sender)
             ok = ok_ul and ok_dl
             t_rel = self._release(("peer", sender, receiver), ingress_t_s, self._delay_s(sender, "lat_peer", legs), ok)
         self.stats.peer_leg("ul", ok_ul)
@@ -278,7 +278,7 @@ class BaseStationEdge:
         lat = self.latency.downlink
         with self._lock:
             per = self.fate.per(sysid, "dl")
-            ok = self.fate.draw(sysid, "down", per)
+            ok = self.fate.draw(sysid, "down", per, data, info.msg)
             t_rel = self._release(("down", sysid), ingress_t_s, self._delay_s(sysid, "lat_down", (lat,)), ok)
         if ok:
             self.bus.publish(self.keys.down(sysid), data, pack_header("down", MEC_SYSID, ingress_t_s, t_rel))

@@ -70,6 +70,21 @@ def test_unreadable_mission_exit_2(tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr and "nope.toml" in p.stderr
 
 
+@pytest.mark.parametrize("first,second,flag", [
+    ((), ("--per", "0.3"), "--per"),
+    ((), ("--small-fleet", "auto"), "--small-fleet"),
+])
+def test_resume_with_another_row_setting_is_refused(tiny_path, tmp_path, capsys, first, second, flag):
+    """Rows of one folder share every row-changing setting: a resume with another value would mix them."""
+    assert _sweep(tiny_path, tmp_path / "r", *first) == 0
+    before = (tmp_path / "r" / "runs.csv").read_text()
+    capsys.readouterr()
+    assert _sweep(tiny_path, tmp_path / "r", *second) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"sweep: error: {flag}: " in err[0] and "use another --out" in err[0]
+    assert (tmp_path / "r" / "runs.csv").read_text() == before
+
+
 def test_profile_recorded_with_versions_and_never_mixed(tiny_path, tmp_path, capsys):
     out = tmp_path / "prof"
     args = ["sweep", "--mission", str(tiny_path), "--modes", "rw2", "--sizes", "3", "--runs", "2", "--seed", "2",
@@ -80,5 +95,5 @@ def test_profile_recorded_with_versions_and_never_mixed(tiny_path, tmp_path, cap
     capsys.readouterr()
     assert main([*args, "--profile", "ours"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "profile 'paper'" in err[0]
+    assert len(err) == 1 and "--profile: " in err[0] and "--profile paper" in err[0]
     assert main([*args, "--profile", "paper"]) == 0  # the same profile resumes
