@@ -19,6 +19,7 @@ from functools import lru_cache
 import numpy as np
 
 from gcs_mec.batch.modes import attempts_per_exchange, get_mode, mec_round, p2p_round
+from uav_firmware_sim.brain.modes import downlink_attempts
 from gcs_mec.twin import init_twin, multilaterate
 from gcs_mec.twin import small_fleet as sf
 from link_emulator.per_map import per_map
@@ -93,7 +94,7 @@ class _Sim:
         self.threshold = cfg.convergence.threshold
         self.max_it = cfg.convergence.max_iterations
         self.attempts = attempts_per_exchange(self.mode, self.n, cfg.twin.retries_dt2)
-        self.dl_attempts = self.attempts if cfg.twin.dt2_retry == "ul_dl" else 1
+        self.dl_attempts = downlink_attempts(self.mode, self.n, cfg.twin.retries_dt2, cfg.twin.dt2_retry)
         self.per_ul, self.per_dl = per_maps(mission, per)
         self.planner = planner if planner is not None or not self.mode.obstacle_twin else _planner_for(mission)
         self.runs = np.asarray(list(runs), dtype=np.int64)

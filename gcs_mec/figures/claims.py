@@ -323,7 +323,7 @@ def claim_delay(c) -> ClaimResult:
     words = ("\"the average coverage moves remain relatively stable across all tested delay values and swarm sizes\" "
              "(Fig. 7)")
     stat = (f"Fig. 7: average moves to 90 % per size and tau = 0..5. Ours: mean change vs tau = 0 with 95 % CI; holds "
-            f"if mean |change| <= {TAU_MEAN_ABS_PCT:g} % and no CI wholly beyond +-{TAU_CELL_PCT:g} %")
+            f"if mean abs. change <= {TAU_MEAN_ABS_PCT:g} % and no CI wholly beyond +-{TAU_CELL_PCT:g} %")
     ts = [t for t in taus(c) if t > 0]
     if not ts:
         return ClaimResult("delay", words, stat, "no dt1 runs with tau > 0", NO_DATA)
@@ -345,7 +345,7 @@ def claim_delay(c) -> ClaimResult:
         return ClaimResult("delay", words, stat, "no converged dt1 runs", NO_DATA)
     mean_abs = float(np.mean(np.abs(changes)))
     v = HOLDS if mean_abs <= TAU_MEAN_ABS_PCT and not any(far) else PARTLY if mean_abs <= TAU_CELL_PCT else FAILS
-    measured = (f"mean |change| {mean_abs:.1f} % over {len(changes)} (n, tau) cells, largest {max(changes, key=abs):+.1f} %; "
+    measured = (f"mean abs. change {mean_abs:.1f} % over {len(changes)} (n, tau) cells, largest {max(changes, key=abs):+.1f} %; "
                 f"{sum(far)} cell(s) with the CI beyond +-{TAU_CELL_PCT:g} %")
     return ClaimResult("delay", words, stat, measured, v, tuple(
         ["dt1 mean moves change vs tau = 0 [%] (95 % CI):", ""] + _table(["n", "tau=0 mean"] + [f"tau={t}" for t in ts], rows)))

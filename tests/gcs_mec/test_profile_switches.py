@@ -27,6 +27,9 @@ def test_paper_dt2_rule_sends_one_downlink_per_successful_upload():
     assert np.array_equal(paper.dl_tx, paper.ul_ok)  # paper: one DL attempt per agent heard, no retries
     assert (ours.dl_tx > ours.ul_ok).all()  # ours: the downlink retries too
     assert paper.dl_ok.sum() < ours.dl_ok.sum()
+    from uav_firmware_sim.brain.modes import downlink_attempts
+
+    assert downlink_attempts(m, n, "n-2", "ul") == 1 and downlink_attempts(m, n, "n-2", "ul_dl") == att == n - 1
 
 
 def test_rows_depend_only_on_profile_seed_and_config(tmp_path):

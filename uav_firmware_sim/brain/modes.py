@@ -64,6 +64,12 @@ def attempts_per_exchange(mode: Mode, n_agents: int, retries_cfg) -> int:
     return 1 + max(int(extra), 0)
 
 
+def downlink_attempts(mode: Mode, n_agents: int, retries_cfg, dt2_retry: str = "ul_dl") -> int:
+    """Downlink attempts per round to an agent whose upload succeeded: as many as the uplink's
+    (``twin.dt2_retry = "ul_dl"``, ours) or one (``"ul"``, the paper: only uploads retry)."""
+    return attempts_per_exchange(mode, n_agents, retries_cfg) if dt2_retry == "ul_dl" else 1
+
+
 def peer_gbest(heard, pos, d, gbest, gbest_d, has_gbest):
     """The p2p gbest rule: best of the peers heard, the agent's own reading and its memory.
 
