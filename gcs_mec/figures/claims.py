@@ -151,26 +151,44 @@ def _rfmt(r: tuple[float, float, float], bound: str = "") -> str:
 def _compare(c, modes: tuple[str, ...], ref: str, column: str, ok, ns: list[int]):
     """Per size and mode: (ratio to ref, flag, detail row)."""
     flags, spans, rows = [], {m: {} for m in modes}, []
+    never: dict[str, list[int]] = {}
     for n in ns:
         rc = cell(c, ref, n, column)
         row = [str(n), rc.fmt()]
+        if rc.bound:
+            never.setdefault(ref, []).append(n)
         for m in modes:
             mc = cell(c, m, n, column)
             r = ratio(mc, rc)
             bound = "<=" if rc.bound and not mc.bound else ""  # ref is a lower bound: ratio an upper bound
+            if mc.bound:
+                never.setdefault(m, []).append(n)
             if np.isfinite(r[0]):
                 spans[m][n] = r
                 flags.append(bool(ok(r[2] if not bound else r[0])) and not mc.bound)
             row += [mc.fmt(), _rfmt(r, bound)]
         rows.append(row)
     head = ["n", f"{ref} mean"] + [h for m in modes for h in (f"{m} mean", f"{m}/{ref}")]
+    spans["_never"] = never
     return flags, spans, _table(head, rows)
+
+
+def _never_note(*span_dicts) -> str:
+    """'; no run reached 90 %: dt1 at n=20,40 (its mean is a lower bound: cannot confirm "below")'."""
+    never: dict[str, set] = {}
+    for sp in span_dicts:
+        for m, ns in sp.get("_never", {}).items():
+            never.setdefault(m, set()).update(ns)
+    if not never:
+        return ""
+    parts = [f"{m} at n={','.join(map(str, sorted(v)))}" for m, v in never.items()]
+    return "; no run reached 90 %: " + ", ".join(parts) + " (means over all runs: lower bounds, '>=')"
 
 
 def claim_moves(c) -> ClaimResult:
     ns = sizes(c, ("dt1", "dt2", "p2p"))
     flags, spans, tab = _compare(c, ("dt1", "dt2"), "p2p", "moves", lambda hi: hi < 1, ns)
-    measured = "; ".join(f"{m}/p2p mean moves {_span(spans[m])}" for m in ("dt1", "dt2"))
+    measured = "; ".join(f"{m}/p2p mean moves {_span(spans[m])}" for m in ("dt1", "dt2")) + _never_note(spans)
     return ClaimResult(
         "moves", "\"achieving equivalent 90% convergence requires significantly more movement operations across all "
         "agents in P2P mode compared to DT modes\" (Fig. 4)",
@@ -188,6 +206,7 @@ def claim_traffic(c) -> ClaimResult:
         flags += f
         below += fb
         parts += [f"{m}/p2p {name} {_span(spans[m])}" for m in ("dt1", "dt2")]
+        never = _never_note(spans)
         details += [f"{name} transmissions per run (mean [95 % CI]):", ""] + tab + [""]
     v = _verdict(flags)
     if v == FAILS and _verdict(below) != FAILS:
@@ -196,7 +215,7 @@ def claim_traffic(c) -> ClaimResult:
         "traffic", "\"the consumption of communication resources in both DT mode 1 and DT mode 2 is significantly "
         "lower than that in the P2P mode\" (Fig. 5)",
         f"Fig. 5: violins of UL and DL transmissions per run. Ours: ratio of means; holds at n if CI <= {FAR_BELOW:g}",
-        "; ".join(parts), v, tuple(details))
+        "; ".join(parts) + never, v, tuple(details))
 
 
 def claim_dl_below_ul(c) -> ClaimResult:
@@ -228,7 +247,7 @@ def claim_dt2_vs_dt1(c) -> ClaimResult:
         "dt2_vs_dt1", "\"transmissions in the uplink in DT mode 2 are higher than those in DT mode 1, while "
         "transmissions in the downlink are lower\" (Fig. 5)",
         "Fig. 5 (violins). Ours: ratio of means; holds at n if CI(UL) > 1 and CI(DL) < 1",
-        f"dt2/dt1 UL {_span(su['dt2'])}; DL {_span(sd['dt2'])}", _verdict(flags),
+        f"dt2/dt1 UL {_span(su['dt2'])}; DL {_span(sd['dt2'])}" + _never_note(su), _verdict(flags),
         tuple(["UL per run:", ""] + tu + ["", "DL per run:", ""] + td))
 
 
@@ -269,8 +288,8 @@ def _rw_line(c, m: str, n: int) -> tuple[tuple[float, float, float], Cell, Cell,
     r = ratio(allruns, ref) if not ref.bound else (np.nan,) * 3
     ag = agents_converged(c, m, n)
     ge = ">=" if allruns.censored else ""
-    return r, allruns, ag, f"{m}: {ge}{r[0]:.1f}x dt1 UL [{r[1]:.1f}, {r[2]:.1f}], runs reached 90 %: " \
-                           f"{allruns.reached:.0%}, agents converged at the end: {ag.mean:.0%}"
+    txt = f"{ge}{r[0]:.1f}x dt1 UL [{r[1]:.1f}, {r[2]:.1f}]" if np.isfinite(r[0]) else "UL ratio n/a (no dt1 run reached 90 %)"
+    return r, allruns, ag, f"{m}: {txt}, runs reached 90 %: {allruns.reached:.0%}, agents converged at the end: {ag.mean:.0%}"
 
 
 def rw_ratio(runs: Any, mode: str, n: int) -> float:
