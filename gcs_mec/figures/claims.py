@@ -351,7 +351,8 @@ def claim_delay(c) -> ClaimResult:
         base = cell(c, "dt1", n, "moves", 0)
         row = [str(n), base.fmt()]
         for t in ts:
-            r = ratio(cell(c, "dt1", n, "moves", t), base)
+            ct = cell(c, "dt1", n, "moves", t)
+            r = ratio(ct, base) if not (ct.bound or base.bound) else (np.nan,) * 3  # lower bounds say nothing here
             if np.isfinite(r[0]):
                 pct = [100 * (v - 1) for v in r]
                 changes.append(pct[0])
@@ -361,7 +362,7 @@ def claim_delay(c) -> ClaimResult:
                 row.append("-")
         rows.append(row)
     if not changes:
-        return ClaimResult("delay", words, stat, "no converged dt1 runs", NO_DATA)
+        return ClaimResult("delay", words, stat, "no (n, tau) where dt1 runs reached 90 % at both tau and 0", NO_DATA)
     mean_abs = float(np.mean(np.abs(changes)))
     v = HOLDS if mean_abs <= TAU_MEAN_ABS_PCT and not any(far) else PARTLY if mean_abs <= TAU_CELL_PCT else FAILS
     measured = (f"mean abs. change {mean_abs:.1f} % over {len(changes)} (n, tau) cells, largest {max(changes, key=abs):+.1f} %; "
