@@ -19,6 +19,7 @@ from functools import lru_cache
 import numpy as np
 
 from gcs_mec.batch.modes import attempts_per_exchange, get_mode, mec_round, p2p_round
+from uav_firmware_sim.brain.modes import downlink_attempts
 from gcs_mec.twin import init_twin, multilaterate
 from gcs_mec.twin import small_fleet as sf
 from link_emulator.per_map import per_map
@@ -38,9 +39,9 @@ ROW_FIELDS = (
 
 @lru_cache(maxsize=8)
 def _planner_for(mission):
-    from gcs_mec.planner import DetourPlanner
+    from gcs_mec.planner import make_planner
 
-    return DetourPlanner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
+    return make_planner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
 
 
 @lru_cache(maxsize=8)
@@ -93,6 +94,7 @@ class _Sim:
         self.threshold = cfg.convergence.threshold
         self.max_it = cfg.convergence.max_iterations
         self.attempts = attempts_per_exchange(self.mode, self.n, cfg.twin.retries_dt2)
+        self.dl_attempts = downlink_attempts(self.mode, self.n, cfg.twin.retries_dt2, cfg.twin.dt2_retry)
         self.per_ul, self.per_dl = per_maps(mission, per)
         self.planner = planner if planner is not None or not self.mode.obstacle_twin else _planner_for(mission)
         self.runs = np.asarray(list(runs), dtype=np.int64)
@@ -116,7 +118,8 @@ class _Sim:
         d = measure_distance_m(a.pos, self.leak_cell, self.res, self.noise, rr)
         a = observe(a, d, self.params)
         if self.mode.mec:
-            self.twin, rnd = mec_round(self.mode, self.twin, a, self.per_ul, self.per_dl, rr, self.t, self.tau, self.attempts)
+            self.twin, rnd = mec_round(self.mode, self.twin, a, self.per_ul, self.per_dl, rr, self.t, self.tau, self.attempts,
+                                       self.dl_attempts)
         else:
             rnd = p2p_round(a, self.per_ul, self.per_dl, rr)
         det, dlen = None, None

@@ -83,3 +83,17 @@ def test_resume_with_another_row_setting_is_refused(tiny_path, tmp_path, capsys,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"sweep: error: {flag}: " in err[0] and "use another --out" in err[0]
     assert (tmp_path / "r" / "runs.csv").read_text() == before
+
+
+def test_profile_recorded_with_versions_and_never_mixed(tiny_path, tmp_path, capsys):
+    out = tmp_path / "prof"
+    args = ["sweep", "--mission", str(tiny_path), "--modes", "rw2", "--sizes", "3", "--runs", "2", "--seed", "2",
+            "--out", str(out), "--no-progress", "--workers", "1"]
+    assert main([*args, "--profile", "paper"]) == 0
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["profile"] == "paper" and meta["packages"]["numpy"] and "ompl" in meta["packages"]
+    capsys.readouterr()
+    assert main([*args, "--profile", "ours"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--profile: " in err[0] and "--profile paper" in err[0]
+    assert main([*args, "--profile", "paper"]) == 0  # the same profile resumes

@@ -1,0 +1,152 @@
+"""The paper's detour planner: an incremental visibility roadmap grown per query.
+
+The paper: "Instead of constructing a dense global roadmap, the proposed method incrementally
+connects feasible sampled waypoints according to obstacle free visibility constraints".
+A query (start, goal) starts from those two waypoints and adds batches of free cells sampled
+in a box around them (the box widens with every batch), connecting each new sample to every
+earlier node it sees within ``planner.incremental_radius_m`` (a straight move without Trap,
+:func:`uav_firmware_sim.brain.validation.trap`), until start and goal share a component or
+``incremental_max_samples`` are drawn (then the node of start's component closest to the goal
+is the target). The shortest node path is shortcut and densified like the global planner's
+(:class:`gcs_mec.planner.DetourPlanner`), so every hop is a valid move <= v_max.
+
+Determinism: the samples come from a generator seeded by (``planner.seed``, start, goal), so a
+query's answer is a pure function of (start, goal), whatever was asked before or elsewhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from gcs_mec.planner import DetourPlanner
+from uav_firmware_sim.brain.validation import free, trap
+
+_DRAW_FACTOR = 4  # uniform cells drawn per wanted free sample (rejection of obstacle cells)
+
+
+class IncrementalPlanner(DetourPlanner):
+    """``plan(start, goal)`` / ``plan_many`` like :class:`DetourPlanner`, no global roadmap."""
+
+    def _build(self) -> None:
+        self.vertices = np.zeros((0, 2), dtype=np.int64)
+        self.edges = np.zeros((0, 2), dtype=np.int64)
+        self.n_edges = 0
+        self._vertices_f = self.vertices.astype(float)
+        self._vis_vv = np.zeros((0, 0), dtype=np.int8)
+        self._hops_vv: dict = {}
+        self._radius = float(self.cfg.incremental_radius_m) / float(self.grid.resolution_m)
+
+    @property
+    def roadmap_vertex_count(self) -> int:
+        return 0
+
+    def _plan_batch(self, starts: list, goals: list) -> list:
+        res: list = [None] * len(starts)
+        st_free = free(self.grid, np.array(starts, dtype=np.int64).reshape(-1, 2))
+        live, pairs = [], []
+        for q, (st, g) in enumerate(zip(starts, goals)):
+            g = self._goal_free(g)
+            if st_free[q] and (st[0] != g[0] or st[1] != g[1]):
+                live.append(q)
+                pairs.append((np.asarray(st, dtype=np.int64), np.asarray(g, dtype=np.int64)))
+        if not live:
+            return res
+        grown = self._grow_many(pairs)
+        paths = [(pts, [-1] * len(pts)) for pts in grown if pts is not None]
+        owners = [q for q, pts in zip(live, grown) if pts is not None]
+        for q, r in zip(owners, self._finish_many(paths)):
+            res[q] = r
+        return res
+
+    def _samples(self, rng: np.random.Generator, start, goal, k: int) -> np.ndarray:
+        """Up to ``incremental_batch`` free cells in the k-th (wider) box around start and goal."""
+        g = self.grid
+        span = float(np.hypot(*(goal - start).astype(float)))
+        margin = max(2.0 * self.v_max_cells, 0.5 * span) * (1.0 + 0.5 * k)
+        lo = np.maximum(np.minimum(start, goal) - margin, 0)
+        hi = np.minimum(np.maximum(start, goal) + margin, [g.width_cells - 1, g.height_cells - 1])
+        want = int(self.cfg.incremental_batch)
+        u = rng.random((_DRAW_FACTOR * want, 2))
+        cells = np.rint(lo + u * (hi - lo)).astype(np.int64)
+        return cells[free(g, cells)][:want]
+
+    def _grow_many(self, pairs: list) -> list:
+        """Node paths start -> goal (or toward it) for many queries grown in lockstep, or None each.
+
+        Every query keeps its own nodes, generator and edges (a block of one graph), so its
+        answer is the same as when asked alone; the visibility checks and the connectivity of
+        all queries share one call per growth step."""
+        q_n = len(pairs)
+        rngs = [np.random.Generator(np.random.PCG64(np.random.SeedSequence(
+            [int(self.cfg.seed) & 0xFFFFFFFF, *map(int, s), *map(int, g)]))) for s, g in pairs]
+        nodes = [np.stack([s, g]) for s, g in pairs]
+        direct = ~trap(self.grid, np.array([s for s, _ in pairs]), np.array([g for _, g in pairs]))
+        out: list = [[s, g] if direct[i] else None for i, (s, g) in enumerate(pairs)]
+        active = [i for i in range(q_n) if not direct[i]]
+        edges: list = [[] for _ in range(q_n)]  # per query: (E, 2) local index pairs
+        steps = -(-int(self.cfg.incremental_max_samples) // int(self.cfg.incremental_batch))
+        for k in range(steps):
+            if not active:
+                break
+            frm, to, owner = [], [], []
+            for i in active:
+                new = self._samples(rngs[i], pairs[i][0], pairs[i][1], k)
+                m0 = len(nodes[i])
+                nodes[i] = np.concatenate([nodes[i], new])
+                ii, jj = np.triu_indices(len(nodes[i]), 1)  # jj > ii; keep pairs with a new node
+                keep = jj >= m0
+                ii, jj = ii[keep], jj[keep]
+                d = np.hypot(*(nodes[i][ii] - nodes[i][jj]).astype(float).T)
+                near = (d <= self._radius) & (d > 0)
+                frm.append(np.stack([ii[near], jj[near]], axis=1))
+                owner.append(np.full(int(near.sum()), i))
+                to.append(len(frm[-1]))
+            cand = np.concatenate(frm) if frm else np.zeros((0, 2), np.int64)
+            who = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+            a = np.concatenate([nodes[i][f[:, 0]] for i, f in zip(active, frm)]) if len(cand) else np.zeros((0, 2), np.int64)
+            b = np.concatenate([nodes[i][f[:, 1]] for i, f in zip(active, frm)]) if len(cand) else np.zeros((0, 2), np.int64)
+            vis = ~trap(self.grid, a, b) if len(cand) else np.zeros(0, bool)
+            for i in active:
+                edges[i].append(cand[(who == i) & vis])
+            joined = self._joined(nodes, edges, active)
+            for i in [i for i in active if joined[i]]:
+                out[i] = self._path(nodes[i], np.concatenate(edges[i]), 1)
+            active = [i for i in active if not joined[i]]
+        for i in active:  # not connected: toward the node of start's component closest to the goal
+            out[i] = self._toward(nodes[i], np.concatenate(edges[i]) if edges[i] else np.zeros((0, 2), np.int64),
+                                  pairs[i][1])
+        return out
+
+    @staticmethod
+    def _joined(nodes: list, edges: list, active: list) -> dict:
+        """Per active query: start and goal in one component (one block-diagonal graph for all)."""
+        off = np.cumsum([0] + [len(nodes[i]) for i in active])
+        e = [np.concatenate(edges[i]) + off[j] for j, i in enumerate(active)]
+        e = np.concatenate(e) if e else np.zeros((0, 2), np.int64)
+        g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(off[-1], off[-1]))
+        _, comp = connected_components(g, directed=False)
+        return {i: bool(comp[off[j]] == comp[off[j] + 1]) for j, i in enumerate(active)}
+
+    @staticmethod
+    def _graph(nodes: np.ndarray, e: np.ndarray):
+        w = np.hypot(*(nodes[e[:, 0]] - nodes[e[:, 1]]).astype(float).T) + 1e-9
+        return coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(nodes), len(nodes))).tocsr()
+
+    def _path(self, nodes: np.ndarray, e: np.ndarray, target: int) -> list:
+        _, pred = dijkstra(self._graph(nodes, e), directed=False, indices=0, return_predecessors=True)
+        chain = [target]
+        while chain[-1] != 0:
+            chain.append(int(pred[chain[-1]]))
+        return [nodes[i] for i in reversed(chain)]
+
+    def _toward(self, nodes: np.ndarray, e: np.ndarray, goal: np.ndarray):
+        if len(e) == 0:
+            return None
+        _, comp = connected_components(self._graph(nodes, e), directed=False)
+        reach = np.flatnonzero(comp == comp[0])
+        if len(reach) <= 1:
+            return None
+        dg = np.hypot(*(nodes[reach] - goal).astype(float).T)
+        return self._path(nodes, e, int(reach[np.lexsort((reach, dg))[0]]))
