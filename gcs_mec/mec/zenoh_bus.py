@@ -32,7 +32,7 @@ class MecBus:
         self.packet_rows = 0  # datagram records received
         self.packet_batches = 0
         self.missed_batches = 0  # gaps in the batch sequence numbers
-        self._next_seq: int | None = None
+        self._next_seq: dict = {}  # shard (None: unsharded) -> next batch seq
         self._lock = threading.Lock()
         self.session = zenoh.open(zenoh_config(listen=listen, connect=connect, mode="peer"))
         self._subs = [
@@ -66,12 +66,13 @@ class MecBus:
             if self.bad_records == 1:
                 log.warning("undecodable packet batch on %s: %s", sample.key_expr, exc)
             return
-        seq = cols.get("seq")
+        seq, shard = cols.get("seq"), cols.get("shard")  # a sharded emulator counts batches per shard
         if isinstance(seq, int):
-            if self._next_seq is not None and seq > self._next_seq:
-                self.missed_batches += seq - self._next_seq
-                log.warning("missed %d link/packets batch(es) before seq %d", seq - self._next_seq, seq)
-            self._next_seq = seq + 1
+            expected = self._next_seq.get(shard)
+            if expected is not None and seq > expected:
+                self.missed_batches += seq - expected
+                log.warning("missed %d link/packets batch(es) before seq %d", seq - expected, seq)
+            self._next_seq[shard] = seq + 1
         self.packet_rows += cols["n"]
         self.packet_batches += 1
         self.packets.append(cols)

@@ -42,6 +42,13 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _shard(text: str) -> tuple[int, int]:
+    index, sep, count = text.partition("/")
+    if not sep or not index.isdigit() or not count.isdigit() or not 1 <= int(index) <= int(count):
+        raise argparse.ArgumentTypeError(f"expected I/K with 1 <= I <= K, got {text!r}")
+    return int(index) - 1, int(count)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from link_emulator.emulator.config import DEFAULT_ZENOH_ENDPOINT, Role, UnknownTruth
 
@@ -50,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--run-id", default="default", help="run id in the Zenoh keys swarm/<run>/... (default: default)")
     a("--vehicles", type=int, default=1, metavar="N", help="number of vehicles (default 1)")
     a("--sysid-base", type=int, default=1, metavar="K", help="sysid of vehicle 0 (default 1)")
+    a("--shard", type=_shard, default=(0, 1), metavar="I/K",
+      help="serve only the I-th of K contiguous slices of the --vehicles (one process per slice, same run and "
+           "Zenoh keys; p2p copies cross slices); default 1/1")
     a("--vehicle-port-base", type=int, default=14600, metavar="P", help="vehicle i talks to UDP P+i (default 14600)")
     a("--vehicle-host", default="127.0.0.1", help="address the vehicle ports bind to (default 127.0.0.1)")
     a("--mec", type=_host_port, default=("127.0.0.1", 14550), metavar="HOST:PORT", help="MEC UDP endpoint (default 127.0.0.1:14550)")
@@ -90,7 +100,7 @@ def build_config(args: argparse.Namespace):
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,
-            spin_s=args.release_spin_ms / 1000.0,
+            spin_s=args.release_spin_ms / 1000.0, shard=args.shard,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -112,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.verbose)
     cfg = build_config(args)
+    # A thread that wants the GIL gets it within 0.5 ms (default 5 ms): the release threads
+    # must fire on time while the decider works through a batch.
+    sys.setswitchinterval(0.0005)
     if args.vehicle_port_base == 0:
         raise UsageError("--vehicle-port-base must be a port number > 0")
     if args.stats_json and not Path(args.stats_json).resolve().parent.is_dir():
@@ -137,9 +150,10 @@ def run(args: argparse.Namespace) -> int:
         except (UdpBindError, BusError, ValueError) as exc:
             raise UsageError(str(exc)) from None
         ports = emulator.vehicle_ports
-        parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"]
+        parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"
+                 + (f" shard={cfg.shard[0] + 1}/{cfg.shard[1]}" if cfg.shard[1] > 1 else "")]
         if ports:
-            parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysid_base}..{cfg.sysids[-1]})")
+            parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysids[0]}..{cfg.sysids[-1]})")
         if emulator.bs_edge is not None:
             parts.append(f"MEC {cfg.mec_host}:{cfg.mec_port}")
         listen = cfg.endpoints("bs" if cfg.role is not Role.VEHICLE_EDGE else "vehicle")[0]

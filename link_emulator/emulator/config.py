@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
 from enum import Enum
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from missions.schema import Latency
 
@@ -13,6 +15,29 @@ MEC_SYSID = 250
 EMULATOR_SYSID = 251
 DEFAULT_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
 DIRECTIONS = ("up", "down", "peer")
+MAX_VEHICLES = 200
+MAX_SYSID = 249
+
+
+def shard_sysids(sysids: tuple[int, ...], index: int, count: int) -> tuple[int, ...]:
+    """Contiguous slice ``index`` of ``count`` (sizes differ by at most one, first slices larger)."""
+    n = len(sysids)
+    lo = index * (n // count) + min(index, n % count)
+    return sysids[lo : lo + n // count + (1 if index < n % count else 0)]
+
+
+_LABELS = {"n_vehicles": "vehicles", "per_override": "per", "spin_s": "release spin s", "mec_port": "MEC port",
+           "packet_batch_s": "packet batch period s", "stats_period_s": "stats period s"}
+
+
+def _one_line(exc: ValidationError) -> str:
+    """A pydantic error as ``field: problem; field: problem`` (one line, every problem)."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(_LABELS.get(str(p), str(p)) for p in err["loc"])
+        msg = err["msg"].removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}" if loc else msg)
+    return "; ".join(parts)
 
 
 class Role(str, Enum):
@@ -29,65 +54,78 @@ class UnknownTruth(str, Enum):
     DELIVER = "deliver"  # PER 0
 
 
-@dataclass(frozen=True)
-class EmulatorConfig:
-    """Everything the emulator needs besides the mission. Times in seconds."""
+class EmulatorConfig(BaseModel):
+    """Everything the emulator needs besides the mission. Times in seconds.
+
+    Validated by pydantic; every problem is reported at once in one ``ValueError`` line
+    (``field: problem; field: problem``), which the CLI turns into a usage error.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
     run_id: str = "default"
-    n_vehicles: int = 1
-    sysid_base: int = 1
+    n_vehicles: int = Field(1, ge=1, le=MAX_VEHICLES)
+    sysid_base: int = Field(1, ge=1)
     vehicle_host: str = "127.0.0.1"
-    vehicle_port_base: int = 14600  # 0: ephemeral ports (library/tests only)
+    vehicle_port_base: int = Field(14600, ge=0, le=65535)  # 0: ephemeral ports (library/tests only)
     mec_host: str = "127.0.0.1"
-    mec_port: int = 14550
+    mec_port: int = Field(14550, ge=1, le=65535)
     mec_bind_host: str | None = None  # None: 127.0.0.1 for a loopback MEC, else 0.0.0.0
     role: Role = Role.BOTH
     zenoh_listen: tuple[str, ...] | None = None  # None: role default
     zenoh_connect: tuple[str, ...] | None = None
-    zenoh_mode: str = "auto"  # auto: client if a session only connects, else peer
-    seed: int = 0
-    speedup: float = 1.0
-    per_override: float | None = None
+    zenoh_mode: Literal["auto", "peer", "client"] = "auto"  # auto: client if a session only connects, else peer
+    seed: int = Field(0, ge=0)
+    speedup: float = Field(1.0, gt=0.0, allow_inf_nan=False)
+    per_override: float | None = Field(None, ge=0.0, le=1.0)
     latency_enabled: bool = True
     latency: Latency | None = None  # None: the mission's [latency]
     unknown_truth: UnknownTruth = UnknownTruth.BS_CELL
-    stats_period_s: float = 1.0
+    stats_period_s: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     publish_packets: bool = True
-    packet_batch_s: float = 0.05  # link/packets: one columnar batch per this period (see packets.py)
+    packet_batch_s: float = Field(0.05, ge=0.001, le=10.0)  # link/packets: one columnar batch per period (packets.py)
     shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
-    spin_s: float = 0.0002  # scheduler yields in a loop for the last spin_s before a release
+    spin_s: float = Field(0.0002, ge=0.0, le=0.01)  # scheduler yields in a loop for the last spin_s before a release
+    shard: tuple[int, int] = (0, 1)  # (index, count): this process serves slice index of count (see shard_sysids)
 
-    def __post_init__(self) -> None:
+    def __init__(self, **data) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as exc:
+            raise ValueError(_one_line(exc)) from None
+
+    @field_validator("run_id")
+    @classmethod
+    def _key_chunk(cls, v: str) -> str:
+        if not v or any(c in v for c in "/*$?#"):
+            raise ValueError(f"run id {v!r} must be a non-empty key chunk without / * $ ? #")
+        return v
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "EmulatorConfig":
         problems = []
-        if not 1 <= self.n_vehicles <= 200:
-            problems.append(f"vehicles must be in 1..200, got {self.n_vehicles}")
         last = self.sysid_base + self.n_vehicles - 1
-        if self.sysid_base < 1 or last > 249:
-            problems.append(f"vehicle sysids {self.sysid_base}..{last} must lie in 1..249 (250 MEC, 251 emulator)")
-        if self.vehicle_port_base != 0 and not (1 <= self.vehicle_port_base and self.vehicle_port_base + self.n_vehicles - 1 <= 65535):
+        if last > MAX_SYSID:
+            problems.append(f"vehicle sysids {self.sysid_base}..{last} must lie in 1..{MAX_SYSID} "
+                            f"({MEC_SYSID} MEC, {EMULATOR_SYSID} emulator)")
+        if self.vehicle_port_base and self.vehicle_port_base + self.n_vehicles - 1 > 65535:
             problems.append(f"vehicle ports {self.vehicle_port_base}..+{self.n_vehicles - 1} out of range")
-        if not 1 <= self.mec_port <= 65535:
-            problems.append(f"MEC port {self.mec_port} out of range")
-        if not (self.speedup > 0 and math.isfinite(self.speedup)):
-            problems.append(f"speedup must be a positive number, got {self.speedup}")
-        if self.per_override is not None and not 0.0 <= self.per_override <= 1.0:
-            problems.append(f"per must be in [0, 1], got {self.per_override}")
-        if not self.run_id or any(c in self.run_id for c in "/*$?#"):
-            problems.append(f"run id {self.run_id!r} must be a non-empty key chunk without / * $ ? #")
-        if self.zenoh_mode not in ("auto", "peer", "client"):
-            problems.append(f"zenoh mode must be auto, peer or client, got {self.zenoh_mode!r}")
-        if not 0.0 <= self.spin_s <= 0.01:
-            problems.append(f"release spin must be in 0..10 ms, got {self.spin_s * 1e3:g} ms")
-        if not 0.001 <= self.packet_batch_s <= 10.0:
-            problems.append(f"packet batch period must be in 1 ms..10 s, got {self.packet_batch_s * 1e3:g} ms")
-        if not self.stats_period_s > 0:
-            problems.append(f"stats period must be positive, got {self.stats_period_s}")
+        index, count = self.shard
+        if not (1 <= count <= self.n_vehicles and 0 <= index < count):
+            problems.append(f"shard {index + 1}/{count} must have 1 <= index <= count <= vehicles ({self.n_vehicles})")
         if problems:
             raise ValueError("; ".join(problems))
+        return self
+
+    @property
+    def all_sysids(self) -> tuple[int, ...]:
+        """Every vehicle of the run (all shards): broadcast targets, truth, the random streams."""
+        return tuple(range(self.sysid_base, self.sysid_base + self.n_vehicles))
 
     @property
     def sysids(self) -> tuple[int, ...]:
-        return tuple(range(self.sysid_base, self.sysid_base + self.n_vehicles))
+        """The vehicles this process serves (its shard's contiguous slice of ``all_sysids``)."""
+        return shard_sysids(self.all_sysids, *self.shard)
 
     def vehicle_port(self, sysid: int) -> int:
         return 0 if self.vehicle_port_base == 0 else self.vehicle_port_base + sysid - self.sysid_base

@@ -7,6 +7,7 @@ import logging
 import math
 import socket
 import threading
+from collections import deque
 from collections.abc import Callable
 
 from missions.schema import Latency
@@ -14,13 +15,27 @@ from missions.schema import Latency
 from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
 from .fate import FateModel, TruthTable
 from .frames import SWARM_STATE_ID, FrameInfo, FrameInspector
-from .latency import ReleaseScheduler, draw_latency_s, release_time_s
+from .decide import BatchDecider
+from .latency import ReleaseScheduler
 from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats
 from .udp_io import UdpReactor, bind_udp
 from .zenoh_io import Bus
 
 log = logging.getLogger(__name__)
+
+
+def _subscription_keys(prefix: str, config: EmulatorConfig) -> list[str]:
+    """One wildcard when this process serves the whole run, else one key per own vehicle
+    (a shard then receives nothing of the others' traffic)."""
+    if config.shard[1] == 1:
+        return [prefix + "*"]
+    return [f"{prefix}{s}" for s in config.sysids]
+
+
+def _shard_label(config: EmulatorConfig) -> str | None:
+    index, count = config.shard
+    return None if count == 1 else f"{index + 1}/{count}"
 
 
 def _sysid_of_key(key: str, prefix: str) -> int | None:
@@ -62,7 +77,8 @@ class VehicleEdge:
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_vehicle(s, data, addr))
-        self.bus.subscribe(self.keys.down_prefix + "*", self._on_down)
+        for key in _subscription_keys(self.keys.down_prefix, self.cfg):
+            self.bus.subscribe(key, self._on_down)
         self.scheduler.start()
         self.reactor.start()
 
@@ -114,7 +130,16 @@ class VehicleEdge:
 
 
 class BaseStationEdge:
-    """Decides every fate, draws latencies, talks UDP to the MEC (one socket per vehicle)."""
+    """Decides every fate, draws latencies, talks UDP to the MEC (one socket per vehicle).
+
+    Arrivals (``link/up`` samples on Zenoh's thread, MEC datagrams on the UDP thread) only
+    go into an inbox; one decider thread takes everything that arrived since its last turn
+    and decides it as a batch (``decide.BatchDecider``: vectorised draws per stream). Release
+    times are computed from the ingress stamps, so batching adds no latency as long as a
+    turn is shorter than the modelled delay.
+    """
+
+    MAX_BATCH = 512  # bounds one turn (GIL hold) so the release threads stay on time
 
     def __init__(
         self,
@@ -131,13 +156,18 @@ class BaseStationEdge:
         self.cfg, self.bus, self.stats, self.clock = config, bus, stats, clock
         self.keys = Keys(config.run_id)
         self.fate, self.truth, self.latency, self.inspector = fate, truth, latency, inspector
-        self.sysids = frozenset(config.sysids)
+        self.sysids = frozenset(config.sysids)  # served here (this shard)
+        self.swarm = frozenset(config.all_sysids)  # every vehicle of the run (p2p targets, truth)
         self.mec_addr = _resolve(config.mec_host, config.mec_port)
         bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
         self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
         self.reactor = UdpReactor(name="bs-edge-udp")
-        self._lock = threading.Lock()
-        self._prev_release: dict[tuple, float] = {}
+        self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled)
+        self._inbox: deque = deque()
+        self._wake = threading.Event()
+        self._stopping = False
+        self._decide_thread = threading.Thread(target=self._decide_loop, name="bs-edge-decide", daemon=True)
+        self.batches = 0
         self._warn = _RateLimitedWarning(log)
         self.sockets: dict[int, socket.socket] = {}
         try:
@@ -158,15 +188,22 @@ class BaseStationEdge:
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_mec(s, data, addr))
         if self.truth is not None:
             self.bus.subscribe(self.keys.truth_prefix + "*", self._on_truth)
-        self.bus.subscribe(self.keys.up_prefix + "*", self._on_up)
+        for key in _subscription_keys(self.keys.up_prefix, self.cfg):
+            self.bus.subscribe(key, self._on_up)
+        self._decide_thread.start()
         self.scheduler.start()
         self.reactor.start()
         if self.cfg.publish_packets:
             self._flusher.start()
 
     def stop(self) -> None:
+        self._stopping = True  # the decider decides what has arrived, then exits
+        self._wake.set()
+        if self._decide_thread.is_alive():
+            self._decide_thread.join(timeout=5.0)
         discarded = self.scheduler.stop(drain=False)  # first: no send on a closed socket
         self.reactor.stop()
+        discarded += len(self._inbox)  # arrived after the decider's last turn
         if discarded:
             self.stats.count("discarded_at_stop", discarded)
         self._flush_stop.set()
@@ -186,29 +223,15 @@ class BaseStationEdge:
         if not rows:
             return 0
         try:
-            self.bus.publish(self.keys.packets, encode_batch(rows, self.packet_batches), lossless=True)
+            payload = encode_batch(rows, self.packet_batches, shard=_shard_label(self.cfg))
+            self.bus.publish(self.keys.packets, payload, lossless=True)
             self.packet_batches += 1
         except Exception as exc:  # a closed session at shutdown: count, never raise
             self.stats.count("packet_rows_unpublished", len(rows))
             self._warn("bs-edge: packet batch not published: %s", exc)
         return len(rows)
 
-    # -- latency and ordering -------------------------------------------------------------
-    def _delay_s(self, sysid: int, stream: str, legs: tuple) -> float:
-        rng = self.fate.rngs[sysid][stream]
-        total = 0.0
-        for leg in legs:  # always draw, so the stream does not depend on --no-latency
-            total += float(draw_latency_s(leg.fixed_s, leg.jitter_s, rng, speedup=self.cfg.speedup))
-        return total if self.cfg.latency_enabled else 0.0
-
-    def _release(self, stream_key: tuple, ingress_t_s: float, delay_s: float, delivered: bool) -> float:
-        prev = self._prev_release.get(stream_key, -math.inf)
-        t = float(release_time_s(ingress_t_s, delay_s, prev, self.latency.reorder))
-        if delivered:
-            self._prev_release[stream_key] = max(prev, t)
-        return t
-
-    # -- uplink and peer (from the vehicle edge) ------------------------------------------
+    # -- arrivals: into the inbox ------------------------------------------------------------
     def _on_up(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         sysid = _sysid_of_key(key, self.keys.up_prefix)
         if sysid not in self.sysids:
@@ -221,46 +244,77 @@ class BaseStationEdge:
             self.stats.count("bad_header")
             self._warn("bs-edge: %s on %s", exc, key)
             return
-        info = self._inspect(payload)
-        targets = self._peer_targets(sysid, info)
-        if targets:
-            for receiver in targets:
-                self._peer_copy(sysid, receiver, payload, info, ingress_t_s)
-            return
-        lat = self.latency.uplink
-        with self._lock:
-            per = self.fate.per(sysid, "ul")
-            ok = self.fate.draw(sysid, "up", per)
-            t_rel = self._release(("up", sysid), ingress_t_s, self._delay_s(sysid, "lat_up", (lat,)), ok)
-            if ok:
-                self.scheduler.schedule(t_rel, self._send_mec, sysid, payload)
-        self._account("up", sysid, MEC_SYSID, info, ok, payload, ingress_t_s, t_rel, per)
+        self._arrive(("up", sysid, payload, ingress_t_s))
+
+    def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
+        ingress_t_s = self.clock()
+        if addr[:2] != self.mec_addr[:2]:
+            self.stats.count("foreign_source")
+        self._arrive(("down", sysid, data, ingress_t_s))
+
+    def _arrive(self, item: tuple) -> None:
+        self._inbox.append(item)
+        if not self._wake.is_set():
+            self._wake.set()
+
+    # -- the decider thread ------------------------------------------------------------------
+    def _decide_loop(self) -> None:
+        inbox, wake = self._inbox, self._wake
+        while True:
+            wake.wait(0.5)
+            wake.clear()
+            while inbox:
+                batch = []
+                try:
+                    while len(batch) < self.MAX_BATCH:
+                        batch.append(inbox.popleft())
+                except IndexError:
+                    pass
+                try:
+                    self._decide(batch)
+                except Exception:  # never lose the thread; the batch is counted
+                    self.stats.count("decide_errors", len(batch))
+                    log.exception("bs-edge: deciding a batch of %d failed", len(batch))
+            if self._stopping and not inbox:
+                return
+
+    def _decide(self, batch: list[tuple]) -> None:
+        txs = []
+        for kind, sysid, payload, t_in in batch:
+            info = self._inspect(payload)
+            if kind == "up":
+                targets = self._peer_targets(sysid, info)
+                if targets:
+                    txs.extend(("peer", sysid, r, info, payload, t_in) for r in targets)
+                    continue
+            txs.append((kind, sysid, MEC_SYSID, info, payload, t_in))
+        ok, t_rel, per, (ul_ok, dl_ok) = self.decider.decide(txs)
+        sends = []
+        for tx, delivered, t in zip(txs, ok, t_rel):
+            if not delivered:
+                continue
+            direction, sysid, peer, _, payload, t_in = tx
+            if direction == "up":
+                sends.append((t, self._send_mec, sysid, payload))
+            elif direction == "down":
+                self.bus.publish(self.keys.down(sysid), payload, pack_header("down", MEC_SYSID, t_in, t))
+            else:
+                self.bus.publish(self.keys.down(peer), payload, pack_header("peer", sysid, t_in, t))
+        self.scheduler.schedule_many(sends)
+        if ul_ok:
+            self.stats.peer_legs_many(ul_ok, dl_ok)
+        self._account(txs, ok, t_rel, per)
+        self.batches += 1
 
     def _peer_targets(self, sysid: int, info: FrameInfo) -> list[int]:
         target = info.target_system
         if target is None:
             return []
-        if target in self.sysids and target != sysid:
+        if target in self.swarm and target != sysid:
             return [target]
         if target == 0 and info.msg_id == SWARM_STATE_ID:
-            return [s for s in sorted(self.sysids) if s != sysid]
+            return [s for s in sorted(self.swarm) if s != sysid]
         return []
-
-    def _peer_copy(self, sender: int, receiver: int, payload: bytes, info: FrameInfo, ingress_t_s: float) -> None:
-        legs = (self.latency.uplink, self.latency.downlink)
-        with self._lock:
-            per_ul = self.fate.per(sender, "ul")
-            ok_ul = self.fate.draw(sender, "peer_ul", per_ul)
-            per_dl = self.fate.per(receiver, "dl")
-            ok_dl = self.fate.draw(receiver, "peer_dl", per_dl)
-            ok = ok_ul and ok_dl
-            t_rel = self._release(("peer", sender, receiver), ingress_t_s, self._delay_s(sender, "lat_peer", legs), ok)
-        self.stats.peer_leg("ul", ok_ul)
-        self.stats.peer_leg("dl", ok_dl)
-        if ok:
-            self.bus.publish(self.keys.down(receiver), payload, pack_header("peer", sender, ingress_t_s, t_rel))
-        per = 1.0 - (1.0 - per_ul) * (1.0 - per_dl)
-        self._account("peer", sender, receiver, info, ok, payload, ingress_t_s, t_rel, per)
 
     def _send_mec(self, sysid: int, data: bytes) -> None:
         try:
@@ -269,21 +323,6 @@ class BaseStationEdge:
             self.stats.count("send_errors")
             self._warn("bs-edge: send to MEC %s failed: %s", self.mec_addr, exc)
 
-    # -- downlink (from the MEC) ----------------------------------------------------------
-    def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
-        ingress_t_s = self.clock()
-        if addr[:2] != self.mec_addr[:2]:
-            self.stats.count("foreign_source")
-        info = self._inspect(data)
-        lat = self.latency.downlink
-        with self._lock:
-            per = self.fate.per(sysid, "dl")
-            ok = self.fate.draw(sysid, "down", per)
-            t_rel = self._release(("down", sysid), ingress_t_s, self._delay_s(sysid, "lat_down", (lat,)), ok)
-        if ok:
-            self.bus.publish(self.keys.down(sysid), data, pack_header("down", MEC_SYSID, ingress_t_s, t_rel))
-        self._account("down", sysid, MEC_SYSID, info, ok, data, ingress_t_s, t_rel, per)
-
     # -- truth, inspection, accounting -----------------------------------------------------
     def _on_truth(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         key_sysid = _sysid_of_key(key, self.keys.truth_prefix)
@@ -291,7 +330,7 @@ class BaseStationEdge:
             rec = json.loads(payload)
             sysid = rec["sysid"]
             x_m, y_m = float(rec["x_m"]), float(rec["y_m"])
-            if not isinstance(sysid, int) or sysid not in self.sysids or (key_sysid is not None and key_sysid != sysid):
+            if not isinstance(sysid, int) or sysid not in self.swarm or (key_sysid is not None and key_sysid != sysid):
                 raise ValueError(f"sysid {sysid!r} on {key} is not a vehicle of this run")
             if not (math.isfinite(x_m) and math.isfinite(y_m)):
                 raise ValueError("non-finite position")
@@ -312,11 +351,15 @@ class BaseStationEdge:
             self.stats.count("signed")
         return info
 
-    def _account(self, direction: str, sysid: int, peer: int, info: FrameInfo, ok: bool, data: bytes, t_in: float, t_rel: float, per: float) -> None:
-        latency_s = t_rel - t_in if ok else None
-        self.stats.record(direction, sysid, info.msg, ok, len(data), latency_s, peer=peer)
+    def _account(self, txs: list[tuple], ok: list[bool], t_rel: list[float], per: list[float]) -> None:
+        stats_rows, packet_rows = [], []
+        for (direction, sysid, peer, info, payload, t_in), delivered, t, p in zip(txs, ok, t_rel, per):
+            latency_s = t - t_in if delivered else None
+            stats_rows.append((direction, sysid, info.msg, delivered, len(payload), latency_s, peer))
+            packet_rows.append((t_in, direction, sysid, peer, info.msg, delivered, latency_s, len(payload), p))
+        self.stats.record_many(stats_rows)
         if self.cfg.publish_packets:  # FIELDS order of packets.py
-            self.packets.add((t_in, direction, sysid, peer, info.msg, ok, latency_s, len(data), per))
+            self.packets.extend(packet_rows)
 
 
 def _resolve(host: str, port: int) -> tuple:

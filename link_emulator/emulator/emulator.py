@@ -103,8 +103,8 @@ class LinkEmulator:
             bs_cell = mission.base_station_cell
         elif mission is not None:
             truth = TruthTable(mission.grid)  # tracked for the stats even when PER is constant
-        fate = FateModel(
-            cfg.sysids, cfg.seed, truth=truth, per_maps=per_maps, base_station_cell=bs_cell,
+        fate = FateModel(  # streams for every vehicle of the run: a shard draws the DL leg of p2p copies to others
+            cfg.all_sysids, cfg.seed, truth=truth, per_maps=per_maps, base_station_cell=bs_cell,
             per_override=cfg.per_override, unknown_truth=cfg.unknown_truth,
         )
         listen, connect = cfg.endpoints("bs")
@@ -203,6 +203,7 @@ class LinkEmulator:
         c = self.config
         return {
             "vehicles": c.n_vehicles, "sysid_base": c.sysid_base, "seed": c.seed, "speedup": c.speedup,
+            "shard": f"{c.shard[0] + 1}/{c.shard[1]}", "served_sysids": [c.sysids[0], c.sysids[-1]],
             "per_override": c.per_override, "latency_enabled": c.latency_enabled,
             "unknown_truth": c.unknown_truth.value, "mec": f"{c.mec_host}:{c.mec_port}",
         }

@@ -98,7 +98,9 @@ class FateModel:
         self._per_cache[(sysid, direction)] = (cell, per)
         return per
 
-    def draw(self, sysid: int, stream: str, per: float) -> bool:
-        """One transmission attempt on ``sysid``'s ``stream`` generator."""
-        ok, _ = transmit(np.float64(per), self.rngs[sysid][stream], attempts=1)
-        return bool(ok)
+    def draw(self, sysid: int, stream: str, per):
+        """One transmission attempt on ``sysid``'s ``stream`` generator; ``per`` may be an
+        array (that stream's packets in order: one vectorised ``transmit``, the same draws
+        as one call per packet) and then a bool array is returned."""
+        ok, _ = transmit(np.asarray(per, dtype=np.float64), self.rngs[sysid][stream], attempts=1)
+        return bool(ok) if np.ndim(ok) == 0 else ok

@@ -26,6 +26,27 @@ def release_time_s(ingress_t_s, latency_s, prev_release_t_s, reorder: bool):
     return own if reorder else np.maximum(own, prev_release_t_s)
 
 
+def release_times_s(ingress_t_s, latency_s, prev_release_t_s: float, reorder: bool, delivered):
+    """:func:`release_time_s` over one stream's packets in arrival order (vectorised).
+
+    Packet i leaves at ``max(ingress_i + latency_i, latest release of the delivered packets
+    before it, prev_release_t_s)`` (lost packets hold nobody up). Returns ``(t, prev)``:
+    the release times and the stream's new previous release. Same values as calling
+    :func:`release_time_s` packet by packet.
+    """
+    own = np.asarray(ingress_t_s, dtype=float) + np.asarray(latency_s, dtype=float)
+    ok = np.asarray(delivered, dtype=bool)
+    if reorder:
+        t = own
+    else:
+        # the running max of delivered release times equals the running max of their own times
+        held = np.maximum.accumulate(np.where(ok, own, -np.inf))
+        before = np.concatenate(([prev_release_t_s], np.maximum(held[:-1], prev_release_t_s)))
+        t = release_time_s(own, 0.0, before, reorder)
+    last = t[ok].max() if ok.any() else -np.inf
+    return t, max(prev_release_t_s, float(last))
+
+
 def _tight_timer_slack(slack_ns: int = 1000) -> None:
     """Linux: shrink this thread's timer slack (default 50 us) so timed waits wake on time."""
     try:
@@ -69,6 +90,16 @@ class ReleaseScheduler:
     def schedule(self, t_s: float, fn: Callable, *args) -> None:
         with self._cv:
             heapq.heappush(self._heap, (t_s, next(self._seq), fn, args))
+            self._cv.notify()
+
+    def schedule_many(self, entries: list[tuple]) -> None:
+        """Queue ``(t_s, fn, *args)`` entries under one lock (a batch from the bs edge)."""
+        if not entries:
+            return
+        with self._cv:
+            heap, seq = self._heap, self._seq
+            for t_s, fn, *args in entries:
+                heapq.heappush(heap, (t_s, next(seq), fn, tuple(args)))
             self._cv.notify()
 
     def pending(self) -> int:

@@ -38,6 +38,10 @@ class PacketBuffer:
         with self._lock:
             self._rows.append(row)
 
+    def extend(self, rows: list[tuple]) -> None:
+        with self._lock:
+            self._rows.extend(rows)
+
     def take(self) -> list[tuple]:
         with self._lock:
             rows, self._rows = self._rows, []
@@ -47,10 +51,13 @@ class PacketBuffer:
         return len(self._rows)
 
 
-def encode_batch(rows: list[tuple], seq: int, role: str = "bs-edge") -> bytes:
-    """Rows (tuples in ``FIELDS`` order) -> one columnar JSON payload."""
+def encode_batch(rows: list[tuple], seq: int, role: str = "bs-edge", shard: str | None = None) -> bytes:
+    """Rows (tuples in ``FIELDS`` order) -> one columnar JSON payload. A sharded emulator
+    adds ``"shard": "i/K"``; ``seq`` counts per shard."""
     cols = list(zip(*rows)) if rows else [()] * len(FIELDS)
     doc: dict = {"format": FORMAT, "version": VERSION, "seq": seq, "n": len(rows), "role": role}
+    if shard is not None:
+        doc["shard"] = shard
     for name, col in zip(FIELDS, cols):
         doc[name] = list(col)
     return json.dumps(doc, separators=(",", ":")).encode()
@@ -77,14 +84,14 @@ def decode_columns(payload: bytes) -> dict:
             if not isinstance(col, list) or len(col) != n:
                 raise BatchError(f"column {name!r} missing or not {n} long")
             cols[name] = col
-        cols["n"], cols["seq"] = n, doc.get("seq")
+        cols["n"], cols["seq"], cols["shard"] = n, doc.get("seq"), doc.get("shard")
         return cols
     records = doc if isinstance(doc, list) else [doc]
     records = [r for r in records if isinstance(r, dict)]
     if not records:
         raise BatchError("neither a packet batch nor a packet record")
     cols = {name: [r.get(name) for r in records] for name in FIELDS}
-    cols["n"], cols["seq"] = len(records), None
+    cols["n"], cols["seq"], cols["shard"] = len(records), None, None
     return cols
 
 

@@ -40,16 +40,33 @@ class LinkStats:
     def record(self, direction: str, sysid: int, msg: str, delivered: bool, nbytes: int, latency_s: float | None = None, peer: int | None = None) -> None:
         """One transmission (attempt) on ``direction`` by/for vehicle ``sysid``."""
         with self._lock:
-            _add(self._totals[direction], delivered, nbytes)
-            _add(self._vehicles[sysid].setdefault(direction, _cell()), delivered, nbytes)
-            if peer is not None and direction == "peer":
-                _add(self._vehicles[peer].setdefault("peer_rx", _cell()), delivered, nbytes)
-            _add(self._messages[direction].setdefault(msg, _cell()), delivered, nbytes)
-            if delivered and latency_s is not None:
-                lat = self._latency[direction]
-                lat["n"] += 1
-                lat["sum_s"] += latency_s
-                lat["max_s"] = max(lat["max_s"], latency_s)
+            self._record(direction, sysid, msg, delivered, nbytes, latency_s, peer)
+
+    def _record(self, direction: str, sysid: int, msg: str, delivered: bool, nbytes: int, latency_s, peer) -> None:
+        """Caller holds the lock."""
+        _add(self._totals[direction], delivered, nbytes)
+        _add(self._vehicles[sysid].setdefault(direction, _cell()), delivered, nbytes)
+        if peer is not None and direction == "peer":
+            _add(self._vehicles[peer].setdefault("peer_rx", _cell()), delivered, nbytes)
+        _add(self._messages[direction].setdefault(msg, _cell()), delivered, nbytes)
+        if delivered and latency_s is not None:
+            lat = self._latency[direction]
+            lat["n"] += 1
+            lat["sum_s"] += latency_s
+            lat["max_s"] = max(lat["max_s"], latency_s)
+
+    def record_many(self, rows) -> None:
+        """``record`` for many ``(direction, sysid, msg, delivered, nbytes, latency_s, peer)`` under one lock."""
+        with self._lock:
+            for direction, sysid, msg, delivered, nbytes, latency_s, peer in rows:
+                self._record(direction, sysid, msg, delivered, nbytes, latency_s, peer)
+
+    def peer_legs_many(self, ul_ok, dl_ok) -> None:
+        """Peer-leg outcomes of a batch (two sequences of bools)."""
+        with self._lock:
+            for leg, oks in (("ul", ul_ok), ("dl", dl_ok)):
+                self._peer_legs[leg]["attempts"] += len(oks)
+                self._peer_legs[leg]["ok"] += int(sum(oks))
 
     def peer_leg(self, leg: str, ok: bool) -> None:
         with self._lock:

@@ -419,8 +419,14 @@ def test_stats_and_packets_published_on_zenoh():
 
 
 def test_bad_config_is_a_value_error_with_all_problems():
-    with pytest.raises(ValueError, match="vehicles must be in 1..200.*speedup"):
-        EmulatorConfig(n_vehicles=0, speedup=0.0)
+    with pytest.raises(ValueError, match=r"^vehicles: .*greater than or equal to 1; speedup: .*greater than 0$"):
+        EmulatorConfig(n_vehicles=0, speedup=0.0)  # every problem, on one line
+    with pytest.raises(ValueError, match="run id 'a/b'.*zenoh_mode.*per: .*less than or equal to 1"):
+        EmulatorConfig(run_id="a/b", zenoh_mode="x", per_override=2.0)
+    with pytest.raises(ValueError, match="shard 3/2"):
+        EmulatorConfig(n_vehicles=4, shard=(2, 2))
+    with pytest.raises(ValueError, match="vehicles: Extra inputs are not permitted"):
+        EmulatorConfig(vehicles=3)  # a misspelt field is an error, not ignored
     with pytest.raises(ValueError, match="249"):
         EmulatorConfig(n_vehicles=10, sysid_base=245)
 

@@ -91,7 +91,8 @@ def test_signal_exit_flushes_stats_json(tmp_path, sig):
 @pytest.mark.parametrize(
     "argv, needle",
     [
-        (["--vehicles", "0", "--mission", MISSION], "vehicles must be in 1..200"),
+        (["--vehicles", "0", "--mission", MISSION], "vehicles: Input should be greater than or equal to 1"),
+        (["--vehicles", "20", "--shard", "3/2", "--mission", MISSION], "--shard"),
         (["--per", "1.5", "--mission", MISSION], "--per"),
         (["--mec", "nohostport", "--mission", MISSION], "--mec"),
         (["--speedup", "-1", "--mission", MISSION], "--speedup"),

@@ -1,0 +1,131 @@
+"""Batched bs-edge decisions equal per-datagram ones; shards of one run share the Zenoh keys."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from link_emulator.emulator import EmulatorConfig, LinkEmulator
+from link_emulator.emulator.config import shard_sysids
+from link_emulator.emulator.decide import BatchDecider
+from link_emulator.emulator.fate import FateModel
+from link_emulator.emulator.frames import FrameInfo
+from link_emulator.emulator.latency import draw_latency_s, release_time_s, release_times_s
+from missions.schema import Latency, LatencyDirection
+
+from test_emulator import NO_LATENCY, drain, heartbeat, swarm_state, udp_socket, wait_for, zenoh_endpoint
+
+LAT = Latency(uplink=LatencyDirection(fixed_s=0.005, jitter_s=0.002),
+              downlink=LatencyDirection(fixed_s=0.003, jitter_s=0.004))
+
+
+def _random_txs(rng: np.random.Generator, n: int, sysids=(1, 2, 3)) -> list[tuple]:
+    info = FrameInfo("HEARTBEAT", 0, 1, None, 1)
+    txs, t = [], 1000.0
+    for _ in range(n):
+        t += float(rng.exponential(0.0005))
+        direction = str(rng.choice(["up", "down", "peer"]))
+        sender = int(rng.choice(sysids))
+        peer = int(rng.choice([s for s in sysids if s != sender])) if direction == "peer" else 250
+        txs.append((direction, sender, peer, info, b"x", t))
+    return txs
+
+
+def _reference(fate: FateModel, txs, latency: Latency, reorder: bool) -> tuple[list, list]:
+    """The per-datagram decisions (one draw per call), as the edges made them before batching."""
+    prev: dict = {}
+    oks, rels = [], []
+    for direction, sysid, peer, _, _, t_in in txs:
+        if direction == "peer":
+            ok = fate.draw(sysid, "peer_ul", fate.per(sysid, "ul")) & fate.draw(peer, "peer_dl", fate.per(peer, "dl"))
+            legs, stream, key = (latency.uplink, latency.downlink), "lat_peer", ("peer", sysid, peer)
+        else:
+            fs, pd, stream = {"up": ("up", "ul", "lat_up"), "down": ("down", "dl", "lat_down")}[direction]
+            ok = fate.draw(sysid, fs, fate.per(sysid, pd))
+            legs, key = ((latency.uplink,) if direction == "up" else (latency.downlink,)), (direction, sysid)
+        delay = 0.0
+        for leg in legs:
+            delay += float(draw_latency_s(leg.fixed_s, leg.jitter_s, fate.rngs[sysid][stream]))
+        p = prev.get(key, -math.inf)
+        t = float(release_time_s(t_in, delay, p, reorder))
+        if ok:
+            prev[key] = max(p, t)
+        oks.append(bool(ok))
+        rels.append(t)
+    return oks, rels
+
+
+@pytest.mark.parametrize("reorder", [False, True])
+def test_batches_decide_exactly_as_one_datagram_at_a_time(reorder):
+    latency = LAT.model_copy(update={"reorder": reorder})
+    txs = _random_txs(np.random.default_rng(5), 900)
+
+    def fate() -> FateModel:
+        return FateModel((1, 2, 3), 11, truth=None, per_maps=None, base_station_cell=None, per_override=0.4)
+
+    want_ok, want_t = _reference(fate(), txs, latency, reorder)
+    decider = BatchDecider(fate(), latency)
+    got_ok, got_t = [], []
+    i = 0
+    for size in [1, 7, 300, 2, 90, 500]:  # batch boundaries must not matter
+        ok, t, per, _ = decider.decide(txs[i : i + size])
+        got_ok += ok
+        got_t += t
+        i += size
+    assert i == len(txs)
+    assert got_ok == want_ok and 0.2 < np.mean(got_ok) < 0.6
+    assert got_t == want_t  # bit for bit
+    if not reorder:  # order kept per stream among the delivered
+        for key in (("up", 1, 250), ("down", 2, 250), ("peer", 1, 3)):
+            rel = [t for tx, t, ok in zip(txs, got_t, got_ok) if ok and tx[:3] == key]
+            assert len(rel) > 10 and rel == sorted(rel)
+
+
+def test_release_times_lost_packets_hold_nobody_up():
+    t, prev = release_times_s([0.0, 1.0, 2.0, 3.0], [5.0, 1.0, 0.5, 0.1], 0.0, False, [False, True, True, True])
+    assert t.tolist() == [5.0, 2.0, 2.5, 3.1] and prev == 3.1
+    t, prev = release_times_s([0.0], [1.0], 7.0, False, [False])
+    assert t.tolist() == [7.0] and prev == 7.0
+
+
+def test_shard_slices_cover_the_run_once():
+    sysids = tuple(range(1, 201))
+    for count in (1, 2, 3, 7):
+        parts = [shard_sysids(sysids, i, count) for i in range(count)]
+        assert sum(parts, ()) == sysids and max(map(len, parts)) - min(map(len, parts)) <= 1
+
+
+def test_two_shards_one_run_p2p_crosses_shards():
+    """Two emulator processes' worth (in-process here) serve vehicles 1-2 and 3-4 of one run."""
+    ep, mec = zenoh_endpoint(), udp_socket()
+    common = dict(n_vehicles=4, vehicle_port_base=0, mec_port=mec.getsockname()[1], per_override=0.0, latency=NO_LATENCY)
+    a = LinkEmulator(EmulatorConfig(shard=(0, 2), zenoh_listen=(ep,), **common)).start()
+    b = LinkEmulator(EmulatorConfig(shard=(1, 2), zenoh_connect=(ep,), **common)).start()
+    vehicles = {s: udp_socket() for s in range(1, 5)}
+    port = {**a.vehicle_ports, **b.vehicle_ports}
+    try:
+        assert sorted(a.vehicle_ports) == [1, 2] and sorted(b.vehicle_ports) == [3, 4]
+        for s, sock in vehicles.items():  # every vehicle announces itself, through its own shard
+            sock.sendto(heartbeat(s), ("127.0.0.1", port[s]))
+        assert len(drain(mec, quiet_s=0.2, expect=4)) == 4
+        deadline = time.monotonic() + 5.0
+        got4: list = []
+        while not got4 and time.monotonic() < deadline:  # until shard b's subscriptions reached shard a
+            vehicles[1].sendto(swarm_state(1, target=4, round_=3), ("127.0.0.1", port[1]))
+            got4 = drain(vehicles[4], quiet_s=0.1)
+        assert got4, "a unicast from shard 1 never reached vehicle 4 on shard 2"
+        vehicles[3].sendto(swarm_state(3, target=0, round_=8), ("127.0.0.1", port[3]))  # broadcast from shard 2
+        got = {s: drain(vehicles[s], quiet_s=0.2, expect=1) for s in (1, 2, 4)}
+        assert all(len(v) == 1 for v in got.values()), {s: len(v) for s, v in got.items()}
+        assert wait_for(lambda: b.stats()["totals"]["peer"]["attempts"] == 3)
+        sa, sb = a.stats(), b.stats()
+    finally:
+        b.stop(), a.stop()
+        for s in [mec, *vehicles.values()]:
+            s.close()
+    assert set(sa["vehicles"]) >= {"1", "2"} and not {"3", "4"} & {k for k, v in sa["vehicles"].items() if "up" in v}
+    assert sb["vehicles"]["3"]["up"]["attempts"] == 1 and sb["totals"]["up"]["attempts"] == 2
+    assert sb["events"].get("unknown_sysid", 0) == 0 and sa["events"].get("unknown_sysid", 0) == 0
