@@ -1,23 +1,31 @@
-"""Datagrams per second through ``python -m link_emulator``, end to end with the packet records.
+"""Datagrams per second through ``python -m link_emulator``, end to end with every packet recorded.
 
-Starts the emulator as a subprocess (--per, the mission's latency unless --no-latency) and,
-unless --no-sink, a *sink* subprocess that does what the MEC does with the packet records:
-``gcs_mec.mec.zenoh_bus.MecBus`` subscribes ``swarm/<run>/link/packets``, every 50 ms the
-records are drained and handed one by one to ``RunRecorder.add_packet`` (as
-``Coordinator._drain_packets`` does), and every 100 ms (a round) ``flush_packets`` writes
-them to a real ``.rrd``. This process offers HEARTBEAT datagrams from N vehicle sockets at
-a fixed rate and counts what reaches a fake MEC socket; with --echo the fake MEC sends each
-datagram back (downlink), so every offered datagram makes two through the emulator.
+Processes (all on this machine, all counted in the CPU columns):
+- ``emulator``: ``python -m link_emulator`` with ``--per``, a fixed latency (a copy of the
+  paper_plant mission with ``[latency]`` fixed ``--latency-ms``, jitter 0, so the model's
+  delay of every datagram is known), the packet log on. ``--shards K`` starts K emulator
+  processes on one run (``--shard i/K``), shard 1 listening on Zenoh, the others connected.
+- ``gen``: one load generator per shard. It offers HEARTBEATs (each one unique) from that
+  shard's vehicle sockets at ``rate / K`` per second, and its fake MEC socket (the shard's
+  ``--mec``) counts what arrives and, with ``--echo``, sends every datagram back (downlink),
+  so each offered datagram makes two through the emulator. Receive times are the kernel's
+  (SO_TIMESTAMPNS), so the generator's own lag does not count as emulator latency.
+- ``sink``: what the MEC does with the packet records: ``MecBus`` subscribes
+  ``swarm/<run>/link/packets``, every 50 ms the rows go through ``RunRecorder.add_packet``
+  and every 100 ms ``flush_packets`` writes them into a real ``.rrd``, which is read back at
+  the end and its ``/link/packets`` rows counted.
 
-Per rate it prints: datagrams/s through the emulator (offered, delivered), records/s that
-reached the sink, and CPU in % of one core of the emulator, the sink and this traffic
-generator (utime+stime from /proc). At the end the sink reads its .rrd back and the number
-of ``link/packets`` rows is compared with the emulator's attempt count.
+Per offered rate it prints: datagrams/s offered to the emulator (up + echoed down) and
+carried, the loss (should equal the PER), the share recorded by the sink, the added latency
+(measured one-way delay minus the model's) p50 / p99 / max per direction, kernel UDP
+receive-buffer drops on the host, CPU in % of one core per process (utime+stime from /proc),
+and what else used the cores meanwhile (load average, the busiest other processes).
 
-    python benchmarks/bench_emulator.py [--vehicles 5] [--rates 1000,2000,4000,8000] [--seconds 3]
-        [--echo] [--per 0.1] [--no-sink] [--no-packet-log] [--tree DIR]
+    python benchmarks/bench_emulator.py [--vehicles 10] [--shards 1] [--rates 4000,8000,16000]
+        [--seconds 5] [--echo] [--per 0.1] [--latency-ms 5] [--no-sink] [--no-packet-log]
+        [--tree DIR] [--json FILE]
 
-``--tree DIR`` runs emulator and sink from another checkout (before/after comparisons).
+``--tree DIR`` runs the emulator and the sink from another checkout (before/after comparisons).
 """
 
 from __future__ import annotations
@@ -25,7 +33,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
+import selectors
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -33,12 +44,20 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
 
 
 def cpu_s(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def udp_rcvbuf_errors() -> int:
+    lines = [ln.split() for ln in Path("/proc/net/snmp").read_text().splitlines() if ln.startswith("Udp:")]
+    return int(dict(zip(lines[0], lines[1])).get("RcvbufErrors", 0))
 
 
 def free_port(kind=socket.SOCK_STREAM) -> int:
@@ -47,21 +66,134 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
+def udp_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s
+
+
+def recv_stamped(sock: socket.socket):
+    """(data, addr, kernel receive time in UNIX s) or None when nothing is queued."""
+    try:
+        data, anc, _, addr = sock.recvmsg(2048, 64)
+    except (BlockingIOError, InterruptedError):
+        return None
+    t = time.time()
+    for level, kind, raw in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            sec, nsec = struct.unpack("qq", raw[:16])
+            t = sec + nsec * 1e-9
+    return data, addr, t
+
+
+# -- the load generator (one per shard) --------------------------------------------------------
+def gen_main(args) -> int:
+    sys.path.insert(0, str(Path.cwd()))
+    from uav_firmware_sim.dialect import mavlink_module
+
+    mod = mavlink_module()
+    sysids, ports = json.loads(args.sysids), json.loads(args.ports)
+    mec, vehicles = udp_socket(), [udp_socket() for _ in sysids]
+    mavs = [mod.MAVLink(None, srcSystem=s, srcComponent=1) for s in sysids]
+    counter = [0]
+
+    def frames(n: int) -> list[bytes]:  # unique bytes per datagram: custom_mode counts
+        out = []
+        for i in range(n):
+            k = i % len(mavs)
+            counter[0] += 1
+            if args.p2p:
+                out.append(mavs[k].swarm_state_encode(0, 0, counter[0] & 0xFFFF, 1.0, 2.0, 3.0, 1.0, 2.0, float(counter[0]), 0).pack(mavs[k]))
+            else:
+                out.append(mavs[k].heartbeat_encode(2, 3, 0, counter[0], 0).pack(mavs[k]))
+        return out
+
+    print(json.dumps({"mec_port": mec.getsockname()[1]}), flush=True)
+    for line in sys.stdin:
+        cmd = json.loads(line)
+        if cmd.get("stop"):
+            break
+        batch = frames(int(cmd["rate"] * cmd["seconds"]))
+        print(json.dumps(offer(batch, cmd, mec, vehicles, ports, args.echo)), flush=True)
+    return 0
+
+
+def offer(batch: list[bytes], cmd: dict, mec, vehicles, ports, echo: bool) -> dict:
+    """Send ``batch`` at ``cmd['rate']``/s from ``cmd['t0']`` in 1 ms bursts; receive meanwhile."""
+    sel = selectors.DefaultSelector()
+    sel.register(mec, selectors.EVENT_READ, "mec")
+    for v in vehicles:
+        sel.register(v, selectors.EVENT_READ, "vehicle")
+    sent_t: dict[bytes, float] = {}
+    echo_t: dict[bytes, float] = {}
+    up_ms, down_ms = [], []
+    got = echoed = back = 0
+    rate, t0, n = cmd["rate"], cmd["t0"], len(batch)
+    time.sleep(max(0.0, t0 - time.time()))
+    i, nv = 0, len(vehicles)
+    end = t0 + n / rate + 1.0  # the in-flight tail
+    while True:
+        now = time.time()
+        due = min(n, int((now - t0) * rate) + 1)
+        while i < due:
+            k = i % nv
+            sent_t[batch[i]] = time.time()
+            vehicles[k].sendto(batch[i], ("127.0.0.1", ports[k]))
+            i += 1
+        if i >= n and now >= end:
+            break
+        for key, _ in sel.select(timeout=0.001):
+            sock = key.fileobj
+            while (r := recv_stamped(sock)) is not None:
+                data, addr, t_rx = r
+                if key.data == "mec":
+                    got += 1
+                    t_tx = sent_t.get(data)
+                    if t_tx is not None:
+                        up_ms.append(1e3 * (t_rx - t_tx))
+                    if echo:
+                        echo_t[data] = time.time()
+                        mec.sendto(data, addr)
+                        echoed += 1
+                else:
+                    back += 1
+                    t_tx = echo_t.get(data, sent_t.get(data))
+                    if t_tx is not None:
+                        down_ms.append(1e3 * (t_rx - t_tx))
+    sel.close()
+    return {"sent": n, "got": got, "echoed": echoed, "back": back, "up_ms": up_ms, "down_ms": down_ms,
+            "wall_s": time.time() - t0}
+
+
+class Child:
+    """A subprocess speaking one JSON line per request on stdin/stdout."""
+
+    def __init__(self, argv: list[str], cwd: Path):
+        self.proc = subprocess.Popen(argv, cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                     env={**os.environ, "PYTHONPATH": str(cwd)})
+        self.first = json.loads(self.proc.stdout.readline())
+
+    def send(self, obj) -> None:
+        self.proc.stdin.write((obj if isinstance(obj, str) else json.dumps(obj)) + "\n")
+        self.proc.stdin.flush()
+
+    def read(self) -> dict:
+        return json.loads(self.proc.stdout.readline())
+
+
 # -- the sink (MEC side of the packet records) -------------------------------------------------
 def sink_main(args) -> int:
     sys.path.insert(0, str(Path.cwd()))
-    import numpy as np
-
     from gcs_mec.mec.zenoh_bus import MecBus
     from gcs_mec.recording.rerun_log import RunRecorder
     from missions import builtin_mission, load_mission
 
-    mission = load_mission(builtin_mission("paper_plant"))
-    recorder = RunRecorder(args.rrd, mission, "bench")
+    recorder = RunRecorder(args.rrd, load_mission(builtin_mission("paper_plant")), "bench")
     bus = MecBus("bench", connect=[args.connect])
-    rows = 0
-    lock = threading.Lock()
-    stop = threading.Event()
+    rows, lock, stop = 0, threading.Lock(), threading.Event()
     xy = np.array([100.0, 100.0])
 
     def pump() -> None:
@@ -81,11 +213,10 @@ def sink_main(args) -> int:
     th.start()
     print(json.dumps({"ready": True}), flush=True)
     for line in sys.stdin:
-        cmd = line.strip()
-        if cmd == "count":
+        if line.strip() == "count":
             with lock:
                 print(json.dumps({"rows": rows}), flush=True)
-        elif cmd == "stop":
+        elif line.strip() == "stop":
             break
     stop.set()
     th.join()
@@ -93,196 +224,228 @@ def sink_main(args) -> int:
         for rec in bus.drain_packets():
             recorder.add_packet(rec, 0)
             rows += 1
-    stats = bus.stats
+    missed = bus.missed_batches
     bus.close()
     recorder.close()
     from rerun.chunk import RrdReader
 
     rrd_rows = sum(c.to_record_batch().num_rows for c in RrdReader(str(args.rrd)).stream()
                    if c.entity_path == "/link/packets")
-    attempts = sum(v.get("attempts", 0) for v in stats.get("totals", {}).values()) if stats else None
-    print(json.dumps({"rows": rows, "rrd_rows": rrd_rows, "last_stats_attempts": attempts,
+    print(json.dumps({"rows": rows, "rrd_rows": rrd_rows, "missed_batches": missed,
                       "rrd_bytes": Path(args.rrd).stat().st_size}), flush=True)
     return 0
 
 
-class Sink:
-    def __init__(self, cwd: Path, endpoint: str, rrd: Path):
-        self.proc = subprocess.Popen(
-            [sys.executable, str(Path(__file__).resolve()), "--sink", "--connect", endpoint, "--rrd", str(rrd)],
-            cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        assert json.loads(self.proc.stdout.readline()).get("ready")
+# -- the host: what else runs on the cores -----------------------------------------------------
+def process_cpu() -> dict[int, tuple[str, float]]:
+    import psutil
 
-    def ask(self, cmd: str) -> dict:
-        self.proc.stdin.write(cmd + "\n")
-        self.proc.stdin.flush()
-        return json.loads(self.proc.stdout.readline())
-
-
-# -- traffic ------------------------------------------------------------------------------------
-def run_rate(pids: dict, mec: socket.socket, vehicles: list, frames: list, base: int, rate: float, seconds: float,
-             echo: bool, sink: Sink | None, p2p: bool = False) -> dict:
-    n = int(rate * seconds)
-    got = echoed = 0
-    mec.setblocking(False)
-    for v in vehicles:
-        v.setblocking(False)
-    rows0 = sink.ask("count")["rows"] if sink else 0
-    c0 = {k: cpu_s(p) for k, p in pids.items()}
-    t0 = time.perf_counter()
-
-    def receive() -> None:
-        nonlocal got, echoed
+    out = {}
+    for p in psutil.process_iter(["name", "cmdline", "cpu_times"]):
         try:
-            while True:
-                data, addr = mec.recvfrom(2048)
-                got += 1
-                if echo:
-                    mec.sendto(data, addr)
-        except BlockingIOError:
-            pass
-        if echo or p2p:
-            for v in vehicles:
-                try:
-                    while True:
-                        v.recv(2048)
-                        echoed += 1
-                except BlockingIOError:
-                    pass
+            t = p.info["cpu_times"]
+            cmd = " ".join(p.info["cmdline"] or [p.info["name"] or "?"])
+            out[p.pid] = (cmd, t.user + t.system)
+        except (TypeError, AttributeError):
+            continue
+    return out
 
-    for i in range(n):
-        k = i % len(vehicles)
-        vehicles[k].sendto(frames[k], ("127.0.0.1", base + k))
-        target = t0 + (i + 1) / rate
-        while True:  # receive while pacing
-            receive()
-            if time.perf_counter() >= target:
-                break
-            time.sleep(min(0.0005, max(0.0, target - time.perf_counter())))
-    end = time.perf_counter() + 1.0
-    while time.perf_counter() < end:  # the in-flight tail (latency)
-        receive()
-        time.sleep(0.002)
-    wall = time.perf_counter() - t0
+
+def others(before: dict, after: dict, ours: set[int], wall_s: float, top: int = 3) -> str:
+    busy = []
+    for pid, (cmd, t) in after.items():
+        if pid in ours or pid not in before:
+            continue
+        share = 100 * (t - before[pid][1]) / wall_s
+        if share >= 1:
+            busy.append((share, re.sub(r"\s+", " ", cmd)[:60]))
+    busy.sort(reverse=True)
+    total = sum(s for s, _ in busy)
+    return f"others {total:.0f} % ({'; '.join(f'{s:.0f} % {c}' for s, c in busy[:top]) or '-'})"
+
+
+# -- orchestration -----------------------------------------------------------------------------
+def bench_mission(tmp: Path, latency_ms: float) -> Path:
+    """paper_plant with a fixed latency (jitter 0): every datagram's modelled delay is known."""
+    from missions import builtin_mission
+
+    src = Path(builtin_mission("paper_plant"))
+    text = src.read_text().replace('yaml = "maps/', f'yaml = "{src.parent.as_posix()}/maps/')
+    lat = f"fixed_s = {latency_ms / 1e3}\njitter_s = 0.0\n"
+    path = tmp / "bench_mission.toml"
+    path.write_text(text + f"\n[latency.uplink]\n{lat}\n[latency.downlink]\n{lat}")
+    return path
+
+
+def start_emulators(args, tree: Path, mission: Path, endpoint: str, mec_ports: list[int], base: int, tmp: Path):
+    procs, stats = [], []
+    for i in range(args.shards):
+        stats.append(tmp / f"link_stats_{i}.json")
+        cmd = [sys.executable, "-m", "link_emulator", "--mission", str(mission), "--per", args.per,
+               "--vehicles", str(args.vehicles), "--vehicle-port-base", str(base), "--run-id", "bench",
+               "--mec", f"127.0.0.1:{mec_ports[i]}", "--stats-json", str(stats[-1])]
+        if args.shards > 1:
+            cmd += ["--shard", f"{i + 1}/{args.shards}"]
+        cmd += ["--zenoh-listen", endpoint] if i == 0 else ["--zenoh-connect", endpoint]
+        cmd += ["--no-packet-log"] if args.no_packet_log else []
+        cmd += ["--release-spin-ms", args.release_spin_ms] if args.release_spin_ms is not None else []
+        p = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
+        line = p.stderr.readline()
+        if "ready" not in line:
+            raise RuntimeError(f"emulator {i + 1} did not start: {line.strip()}")
+        threading.Thread(target=p.stderr.read, daemon=True).start()  # never block on a full pipe
+        procs.append(p)
+    return procs, stats
+
+
+def percentiles(values: list[float]) -> str:
+    if not values:
+        return "     -      -      -"
+    a = np.asarray(values)
+    return f"{np.percentile(a, 50):6.2f} {np.percentile(a, 99):6.2f} {a.max():6.1f}"
+
+
+def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dict, ours: set[int]) -> dict:
+    rows0 = sink.read() if sink and not sink.send("count") else None
+    c0, host0, drops0, load0 = {k: cpu_s(p) for k, p in pids.items()}, process_cpu(), udp_rcvbuf_errors(), os.getloadavg()
+    t0 = time.time() + 0.5
+    for g in gens:
+        g.send({"rate": rate / len(gens), "seconds": args.seconds, "t0": t0})
+    res = [g.read() for g in gens]
+    wall = time.time() - t0
     cpu = {k: 100 * (cpu_s(p) - c0[k]) / wall for k, p in pids.items()}
-    through = n * (len(vehicles) - 1) if p2p else n + (got if echo else 0)  # datagrams (attempts) the emulator handled
-    if p2p:
-        got = echoed
+    busy = others(host0, process_cpu(), ours, wall)
+    sent = sum(r["sent"] for r in res)
+    got = sum(r["got"] for r in res)
+    echoed = sum(r["echoed"] for r in res)
+    offered = sent + echoed  # datagrams handed to the emulator
+    carried = got + sum(r["back"] for r in res)
     recorded = None
     if sink:
         deadline = time.monotonic() + 5.0
-        while True:  # wait for the records to catch up (bounded)
-            recorded = sink.ask("count")["rows"] - rows0
-            if recorded >= through or time.monotonic() > deadline:
+        while True:  # the records' tail (bounded)
+            sink.send("count")
+            recorded = sink.read()["rows"] - rows0["rows"]
+            if recorded >= offered or time.monotonic() > deadline:
                 break
             time.sleep(0.1)
-    return {"offered_per_s": rate, "sent": n, "delivered": got, "echoed": echoed, "through": through,
-            "through_per_s": through / seconds, "loss": 1 - got / (through if p2p else n), "recorded": recorded, "cpu": cpu}
+    up = [d - args.latency_ms for r in res for d in r["up_ms"]]
+    down = [d - args.latency_ms * (2 if args.p2p else 1) for r in res for d in r["down_ms"]]
+    return {"offered_up_per_s": rate, "offered_per_s": offered / args.seconds, "carried_per_s": carried / args.seconds,
+            "loss_up": 1 - got / max(sent, 1), "recorded_share": None if recorded is None else recorded / max(offered, 1),
+            "added_up_ms": up, "added_down_ms": down, "udp_drops": udp_rcvbuf_errors() - drops0, "cpu": cpu,
+            "others": busy, "load": [load0, os.getloadavg()]}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicles", type=int, default=5)
-    ap.add_argument("--rates", default="500,1000,2000,4000,8000")
-    ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--no-latency", action="store_true")
+    ap.add_argument("--vehicles", type=int, default=10)
+    ap.add_argument("--shards", type=int, default=1, help="emulator processes (each with its own load generator)")
+    ap.add_argument("--rates", default="4000,8000,16000", help="offered uplink datagrams/s (echo doubles them)")
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--latency-ms", type=float, default=5.0, help="fixed one-way latency of the model (jitter 0)")
     ap.add_argument("--no-packet-log", action="store_true")
     ap.add_argument("--release-spin-ms", default=None)
     ap.add_argument("--per", default="0")
     ap.add_argument("--echo", action="store_true", help="the fake MEC sends every datagram back (downlink)")
-    ap.add_argument("--p2p", action="store_true",
-                    help="offer SWARM_STATE broadcasts (target 0): each becomes vehicles-1 peer copies")
+    ap.add_argument("--p2p", action="store_true", help="offer SWARM_STATE broadcasts: each becomes vehicles-1 peer copies")
     ap.add_argument("--no-sink", action="store_true", help="no packet subscriber / Rerun recording")
-    ap.add_argument("--tree", type=Path, default=ROOT, help="checkout to run emulator and sink from")
+    ap.add_argument("--tree", type=Path, default=ROOT, help="checkout to run the emulator and the sink from")
     ap.add_argument("--json", type=Path, help="write the results here")
-    ap.add_argument("--sink", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--connect", help=argparse.SUPPRESS)
-    ap.add_argument("--rrd", help=argparse.SUPPRESS)
+    for hidden in ("--gen", "--sink"):
+        ap.add_argument(hidden, action="store_true", help=argparse.SUPPRESS)
+    for hidden in ("--connect", "--rrd", "--sysids", "--ports"):
+        ap.add_argument(hidden, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.sink:
         return sink_main(args)
+    if args.gen:
+        return gen_main(args)
+    return orchestrate(args)
 
+
+def orchestrate(args) -> int:
     tree = args.tree.resolve()
-    sys.path.insert(0, str(tree))
-    from missions import builtin_mission
-    from uav_firmware_sim.dialect import mavlink_module
+    sys.path.insert(0, str(ROOT))
+    from link_emulator.emulator.config import shard_sysids
 
-    mav_mod = mavlink_module()
-    mec = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    mec.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    mec.bind(("127.0.0.1", 0))
-    base = free_port(socket.SOCK_DGRAM)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cmd = [sys.executable, "-m", "link_emulator", "--mission", str(builtin_mission("paper_plant")), "--per", args.per,
-           "--vehicles", str(args.vehicles), "--vehicle-port-base", str(base),
-           "--mec", f"127.0.0.1:{mec.getsockname()[1]}", "--zenoh-listen", endpoint, "--run-id", "bench"]
-    cmd += ["--no-latency"] if args.no_latency else []
-    cmd += ["--no-packet-log"] if args.no_packet_log else []
-    cmd += ["--release-spin-ms", args.release_spin_ms] if args.release_spin_ms is not None else []
     tmp = tempfile.TemporaryDirectory()
-    stats_json = Path(tmp.name) / "link_stats.json"
-    cmd += ["--stats-json", str(stats_json)]
-    proc = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, text=True)
-    sink = None
+    tmpd = Path(tmp.name)
+    mission = bench_mission(tmpd, args.latency_ms)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    base = free_port(socket.SOCK_DGRAM)
+    sysids = tuple(range(1, args.vehicles + 1))
+    gens = []
+    me = [sys.executable, str(Path(__file__).resolve())]
+    for i in range(args.shards):
+        mine = shard_sysids(sysids, i, args.shards)
+        gens.append(Child(me + ["--gen", "--sysids", json.dumps(mine), "--ports", json.dumps([base + s - 1 for s in mine])]
+                          + (["--echo"] if args.echo else []) + (["--p2p"] if args.p2p else []), ROOT))
+    emus, stats_files = start_emulators(args, tree, mission, endpoint, [g.first["mec_port"] for g in gens], base, tmpd)
+    sink = None if args.no_sink else Child(me + ["--sink", "--connect", endpoint, "--rrd", str(tmpd / "bench.rrd")], tree)
+    pids = {f"emulator{i + 1}": p.pid for i, p in enumerate(emus)}
+    pids |= {f"gen{i + 1}": g.proc.pid for i, g in enumerate(gens)}
+    pids |= {"sink": sink.proc.pid} if sink else {}
+    ours = {os.getpid(), *pids.values()}
     results = []
     try:
-        line = proc.stderr.readline()
-        if "ready" not in line:
-            print("emulator did not start:", line.strip(), file=sys.stderr)
-            return 1
-        pids = {"emulator": proc.pid, "bench": os.getpid()}
-        if not args.no_sink:
-            sink = Sink(tree, endpoint, Path(tmp.name) / "bench.rrd")
-            pids["sink"] = sink.proc.pid
-        vehicles, frames = [], []
-        for k in range(args.vehicles):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-            s.bind(("127.0.0.1", 0))
-            vehicles.append(s)
-            m = mav_mod.MAVLink(None, srcSystem=1 + k, srcComponent=1)
-            if args.p2p:
-                frames.append(m.swarm_state_encode(0, 0, 1, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(m))
-            else:
-                frames.append(m.heartbeat_encode(2, 3, 0, 0, 0).pack(m))
-        time.sleep(1.0)
-        idle = {k: cpu_s(p) for k, p in pids.items()}
-        time.sleep(1.0)
-        print(f"tree {tree}; {args.vehicles} vehicles, per {args.per}, latency {'off' if args.no_latency else 'mission'}, "
-              f"packet log {'off' if args.no_packet_log else 'on'}, sink {'off' if sink is None else 'MecBus+RunRecorder'}, "
-              f"echo {'on' if args.echo else 'off'}, {'p2p broadcasts' if args.p2p else 'HEARTBEAT'}; idle CPU "
-              + ", ".join(f"{k} {100 * (cpu_s(p) - idle[k]):.0f} %" for k, p in pids.items()))
-        print(f"{'offered/s':>9} {'through/s':>9} {'loss':>6} {'recorded':>9} |"
-              + "".join(f" {k + ' CPU%':>13}" for k in pids))
+        time.sleep(1.5)  # Zenoh sessions meet
+        print(f"tree {tree}; {args.vehicles} vehicles on {args.shards} emulator process(es), per {args.per}, latency "
+              f"{args.latency_ms} ms fixed, packet log {'off' if args.no_packet_log else 'on'}, sink "
+              f"{'off' if sink is None else 'MecBus+RunRecorder -> .rrd'}, echo {'on' if args.echo else 'off'}, "
+              f"{'p2p broadcasts' if args.p2p else 'HEARTBEAT'}; {os.cpu_count()} cores")
+        print(f"{'up/s':>6} {'offered/s':>9} {'carried/s':>9} {'loss':>6} {'recorded':>8} | added ms up p50 p99 max"
+              f" | down p50 p99 max | udp drops | CPU % " + " ".join(pids))
         for rate in [float(r) for r in args.rates.split(",")]:
-            r = run_rate(pids, mec, vehicles, frames, base, rate, args.seconds, args.echo, sink, args.p2p)
-            results.append(r)
-            rec = "-" if r["recorded"] is None else f"{r['recorded'] / max(r['through'], 1):.1%}"
-            print(f"{r['offered_per_s']:>9.0f} {r['through_per_s']:>9.0f} {r['loss']:>6.1%} {rec:>9} |"
-                  + "".join(f" {r['cpu'][k]:>13.0f}" for k in pids), flush=True)
+            r = run_rate(rate, args, gens, sink, pids, ours)
+            results.append({k: v for k, v in r.items() if not k.startswith("added")}
+                           | {k: percentiles(v) for k, v in r.items() if k.startswith("added")})
+            rec = "-" if r["recorded_share"] is None else f"{r['recorded_share']:.1%}"
+            print(f"{rate:>6.0f} {r['offered_per_s']:>9.0f} {r['carried_per_s']:>9.0f} {r['loss_up']:>6.1%} {rec:>8} | "
+                  f"{percentiles(r['added_up_ms'])} | {percentiles(r['added_down_ms'])} | {r['udp_drops']:>9} | "
+                  + " ".join(f"{r['cpu'][k]:.0f}" for k in pids), flush=True)
+            print(f"{'':>6} host: load {r['load'][0][0]:.1f} -> {r['load'][1][0]:.1f}; {r['others']}", flush=True)
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-        if stats_json.exists():
-            st = json.loads(stats_json.read_text())
-            tot = st["totals"]
-            print("emulator: " + ", ".join(f"{d} {tot[d]['delivered']}/{tot[d]['attempts']}" for d in ("up", "down", "peer"))
-                  + f" delivered/attempts; events {st['events']}; max release lateness "
-                  f"{1e3 * st.get('scheduler_max_lateness_s', 0.0):.1f} ms")
-            results.append({"emulator_final": {"totals": tot, "events": st["events"]}})
-        if sink is not None:
-            try:
-                final = sink.ask("stop")
-                print(f"sink: {final['rows']} records, {final['rrd_rows']} link/packets rows read back from the .rrd "
-                      f"({final['rrd_bytes'] / 1e6:.1f} MB); emulator's last stats: {final['last_stats_attempts']} attempts")
-                results.append({"sink_final": final})
-            except Exception as exc:  # noqa: BLE001 - a report, not a test
-                print(f"sink failed: {exc}", file=sys.stderr)
-            sink.proc.wait(timeout=30)
+        for g in gens:
+            g.send({"stop": True})
+        emu_cpu_s = sum(cpu_s(p.pid) for p in emus)  # before they exit: the load-independent cost figure
+        for p in emus:
+            p.terminate()
+        for p in emus:
+            p.wait(timeout=20)
+        report_final(stats_files, sink, results, emu_cpu_s)
+        for g in gens:
+            g.proc.wait(timeout=10)
         tmp.cleanup()
     if args.json:
         args.json.write_text(json.dumps(results, indent=1) + "\n")
     return 0
+
+
+def report_final(stats_files: list[Path], sink: Child | None, results: list, emu_cpu_s: float) -> None:
+    attempts = 0
+    for i, path in enumerate(stats_files):
+        if not path.exists():
+            print(f"emulator {i + 1}: no final stats", file=sys.stderr)
+            continue
+        st = json.loads(path.read_text())
+        tot = st["totals"]
+        attempts += sum(tot[d]["attempts"] for d in ("up", "down", "peer"))
+        print(f"emulator {i + 1}: " + ", ".join(f"{d} {tot[d]['delivered']}/{tot[d]['attempts']}" for d in ("up", "down", "peer"))
+              + f" delivered/attempts; events {st['events']}; max release lateness {1e3 * st.get('scheduler_max_lateness_s', 0.0):.1f} ms")
+        results.append({"emulator_final": {"totals": tot, "events": st["events"]}})
+    if attempts:
+        us = 1e6 * emu_cpu_s / attempts
+        print(f"emulator CPU: {emu_cpu_s:.1f} s for {attempts} datagrams = {us:.1f} us per datagram "
+              f"(one free core: about {1e6 / us:,.0f} datagrams/s per emulator process)")
+        results.append({"emulator_cpu_us_per_datagram": us})
+    if sink is not None:
+        sink.send("stop")
+        final = sink.read()
+        print(f"sink: {final['rows']} records, {final['rrd_rows']} /link/packets rows read back from the .rrd "
+              f"({final['rrd_bytes'] / 1e6:.1f} MB), {final['missed_batches']} missed batches; emulator attempts {attempts}")
+        results.append({"sink_final": final})
+        sink.proc.wait(timeout=30)
 
 
 if __name__ == "__main__":

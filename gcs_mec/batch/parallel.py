@@ -1,7 +1,10 @@
-"""Run chunks of Monte Carlo runs on worker processes; rows come back as chunks finish.
+"""Run chunks of Monte Carlo runs on worker processes or a Dask cluster; rows come back as chunks finish.
 
 Workers load the mission (and build the detour roadmap) once per process. Results do not
-depend on the number of workers or the chunking (see ``rng.py``).
+depend on the number of workers, the chunking or the engine (see ``rng.py``). With
+``cluster=ADDRESS`` the chunks go to an existing Dask distributed scheduler (the
+``cluster`` extra); its workers need this package and the mission file at the same path
+(a shared file system, as on SLURM; see docs/distributed.md).
 """
 
 from __future__ import annotations
@@ -43,12 +46,21 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int = 1) -> Iterator[list[dict]]:
+class ClusterError(RuntimeError):
+    """The Dask scheduler cannot be reached (or ``distributed`` is not installed)."""
+
+
+def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int = 1,
+                 cluster: str | None = None) -> Iterator[list[dict]]:
     """Yield the rows of each task (mode, n_agents, tau, runs) as it finishes.
 
-    ``workers == 1`` runs in this process. Closing the generator (or Ctrl-C) cancels the
-    tasks not started yet.
+    ``workers == 1`` runs in this process; ``cluster`` (a Dask scheduler address) runs on
+    that cluster's workers instead. Closing the generator (or Ctrl-C) cancels the tasks not
+    started yet.
     """
+    if cluster is not None:
+        yield from _run_on_cluster(mission_path, tasks, seed, cluster)
+        return
     if workers <= 1 or len(tasks) <= 1:
         for mode, n, tau, runs in tasks:
             yield run_task(mission_path, mode, n, tau, runs, seed)
@@ -73,3 +85,33 @@ def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int 
                 proc.join(timeout=5)
         else:
             pool.shutdown(wait=True)
+
+
+def connect_cluster(address: str, timeout_s: float = 10.0):
+    """A ``distributed.Client`` on ``address``; ``ClusterError`` (one line) when it fails."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ClusterError("--cluster needs Dask distributed: pip install 'swarm-dt-sitl[cluster]'") from None
+    try:
+        return Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ClusterError(f"cannot reach the Dask scheduler at {address}: {str(exc).splitlines()[0]}") from None
+
+
+def _run_on_cluster(mission_path: str, tasks: list[tuple], seed: int, address: str) -> Iterator[list[dict]]:
+    """One Dask task per chunk (``pure=False``: a resumed sweep recomputes nothing it skipped)."""
+    from distributed import as_completed
+
+    client = connect_cluster(address)
+    futures = []
+    try:
+        futures = [client.submit(run_task, mission_path, m, n, tau, r, seed, pure=False)
+                   for m, n, tau, r in tasks]
+        for fut in as_completed(futures, loop=client.loop):
+            yield fut.result()
+    finally:
+        pending = [f for f in futures if not f.done()]
+        if pending:
+            client.cancel(pending)
+        client.close()

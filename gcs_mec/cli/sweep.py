@@ -37,6 +37,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, help="output folder (runs.csv, sweep.json)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
     parser.add_argument("--chunk", type=int, default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
+    parser.add_argument("--cluster", metavar="ADDRESS", help="run on this Dask scheduler (tcp://host:8786) instead of "
+                        "local --workers; see docs/distributed.md")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("-v", "--verbose", action="store_true")
 
@@ -125,7 +127,7 @@ def run(args) -> int:
     setup_logging(args.verbose)
     from gcs_mec.batch.engine import ROW_FIELDS
     from gcs_mec.batch.modes import MODES
-    from gcs_mec.batch.parallel import run_parallel
+    from gcs_mec.batch.parallel import ClusterError, run_parallel
 
     _validate(args, list(MODES))
     mission = load_mission_or_usage(args.mission)
@@ -143,7 +145,7 @@ def run(args) -> int:
     done = _done_keys(csv_path, ROW_FIELDS)
     meta = {
         "mission": str(mission.path), "modes": args.modes, "sizes": args.sizes, "runs": args.runs,
-        "taus": args.taus, "seed": args.seed, "workers": args.workers, "chunk": args.chunk,
+        "taus": args.taus, "seed": args.seed, "workers": args.workers, "chunk": args.chunk, "cluster": args.cluster,
         "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -169,8 +171,10 @@ def run(args) -> int:
             bar.update(len(rows))
 
         try:
-            for rows in run_parallel(mpath, tasks, args.seed, args.workers):
+            for rows in run_parallel(mpath, tasks, args.seed, args.workers, cluster=args.cluster):
                 emit(rows)
+        except ClusterError as exc:
+            raise UsageError(str(exc)) from None
         finally:
             fh.flush()
             bar.close()
