@@ -1,4 +1,4 @@
-"""``python -m link_emulator``: the Zenoh link emulator (default) and ``per-map``.
+"""``python -m link_emulator``: the Zenoh link emulator (default), ``per-map`` and ``router``.
 
 Subcommands live in ``link_emulator.cli.<name>`` with ``add_arguments(parser)`` and
 ``run(args) -> int``.
@@ -13,9 +13,11 @@ from missions.cli import dispatch
 SUBCOMMANDS = {
     "per-map": ("per_map", "write a mission's PER map as per.npy and per.png"),
     "run": ("emulate", "run the Zenoh link emulator between vehicles and the MEC (the default)"),
+    "router": ("router", "a Zenoh router for runs split over several hosts (no zenohd needed)"),
 }
 
-USAGE = "usage: python -m link_emulator [run] --mission FILE ... | per-map --mission FILE --out DIR\n\n"
+USAGE = ("usage: python -m link_emulator [run] --mission FILE ... | per-map --mission FILE --out DIR"
+         " | router --listen EP\n\n")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -98,6 +98,7 @@ def test_signal_exit_flushes_stats_json(tmp_path, sig):
         (["--speedup", "-1", "--mission", MISSION], "--speedup"),
         (["--role", "router", "--mission", MISSION], "--role"),
         (["--per", "0"], "--mission is required"),
+        (["router", "--listen", "tcp/not-an-address"], "zenoh router:"),
         (["--mission", "/nonexistent/m.toml"], "mission file not found"),
         (["--mission", MISSION, "--per", "0", "--stats-json", "/nonexistent/dir/s.json"], "does not exist"),
     ],

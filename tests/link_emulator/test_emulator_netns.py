@@ -2,9 +2,10 @@
 
 Vehicle host (namespace A): ``python -m uav_firmware_sim`` (3 PX4-flavoured vehicles) and the
 emulator's vehicle edge (``python -m link_emulator --role vehicle-edge``), on A's loopback.
-Edge server (namespace B): the emulator's bs edge and the MEC (``python -m gcs_mec serve``),
-on B's loopback. Only Zenoh crosses the "network" (tcp to B's veth address: link/up,
-link/down, truth). The addresses are a private /30 that exists only inside the two
+Edge server (namespace B): a Zenoh router (``python -m link_emulator router``), the
+emulator's bs edge and the MEC (``python -m gcs_mec serve``), on B's loopback. Every Zenoh
+session connects to the router with an explicit endpoint; only Zenoh crosses the "network"
+(tcp to B's veth address: link/up, link/down, truth). The addresses are a private /30 that exists only inside the two
 namespaces this test makes; they are deleted (with every process in them) on every exit path.
 Needs root and iproute2; with ``CI=true`` a missing prerequisite fails instead of skipping.
 """
@@ -132,8 +133,10 @@ def test_swarm_converges_across_two_network_namespaces(namespaces, tmp_path):
     procs = Procs(tmp_path)
     speed = "20"
     try:
+        procs.start("router", NS_B, "link_emulator", "router", "--listen", ZENOH, ready="; ready")
         procs.start("bs_edge", NS_B, "link_emulator", "--role", "bs-edge", "--mission", str(mission_path),
-                    "--run-id", "ns", "--vehicles", str(N), "--zenoh-listen", ZENOH, "--mec", "127.0.0.1:14550",
+                    "--run-id", "ns", "--vehicles", str(N), "--zenoh-connect", ZENOH, "--zenoh-listen", "none",
+                    "--mec", "127.0.0.1:14550",
                     "--speedup", speed, "--stats-period", "0.5", "--stats-json", str(tmp_path / "bs_stats.json"),
                     ready="; ready")
         procs.start("mec", NS_B, "gcs_mec", "serve", "--listen", "udpin:127.0.0.1:14550", "--mission", str(mission_path),
@@ -152,7 +155,7 @@ def test_swarm_converges_across_two_network_namespaces(namespaces, tmp_path):
         codes = procs.stop()
     seen = json.loads(observer.stdout.strip().splitlines()[-1]) if observer.stdout.strip() else {"stderr": observer.stderr}
     assert seen.get("converged"), (seen, {n: (tmp_path / f"{n}.log").read_text()[-800:] for n in procs.procs})
-    assert codes == {"bs_edge": 0, "mec": 0, "vehicle_edge": 0, "vehicles": 0}
+    assert codes == {"router": 0, "bs_edge": 0, "mec": 0, "vehicle_edge": 0, "vehicles": 0}
     bs = json.loads((tmp_path / "bs_stats.json").read_text())
     ve = json.loads((tmp_path / "ve_stats.json").read_text())
     # all vehicles within the convergence radius at once, from the bs edge's own truth (the MEC
