@@ -314,6 +314,7 @@ def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dic
     res = [g.read() for g in gens]
     wall = time.time() - t0
     cpu = {k: 100 * (cpu_s(p) - c0[k]) / wall for k, p in pids.items()}
+    emu_cpu = sum(v for k, v in cpu.items() if k.startswith("emulator")) * wall / 100
     busy = others(host0, process_cpu(), ours, wall)
     sent = sum(r["sent"] for r in res)
     got = sum(r["got"] for r in res)
@@ -333,7 +334,7 @@ def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dic
     down = [d - args.latency_ms * (2 if args.p2p else 1) for r in res for d in r["down_ms"]]
     return {"offered_up_per_s": rate, "offered_per_s": offered / args.seconds, "carried_per_s": carried / args.seconds,
             "loss_up": 1 - got / max(sent, 1), "recorded_share": None if recorded is None else recorded / max(offered, 1),
-            "added_up_ms": up, "added_down_ms": down, "udp_drops": udp_rcvbuf_errors() - drops0, "cpu": cpu,
+            "emulator_us_per_datagram": 1e6 * emu_cpu / max(offered, 1), "added_up_ms": up, "added_down_ms": down, "udp_drops": udp_rcvbuf_errors() - drops0, "cpu": cpu,
             "others": busy, "load": [load0, os.getloadavg()]}
 
 
@@ -394,14 +395,15 @@ def orchestrate(args) -> int:
               f"{args.latency_ms} ms fixed, packet log {'off' if args.no_packet_log else 'on'}, sink "
               f"{'off' if sink is None else 'MecBus+RunRecorder -> .rrd'}, echo {'on' if args.echo else 'off'}, "
               f"{'p2p broadcasts' if args.p2p else 'HEARTBEAT'}; {os.cpu_count()} cores")
-        print(f"{'up/s':>6} {'offered/s':>9} {'carried/s':>9} {'loss':>6} {'recorded':>8} | added ms up p50 p99 max"
+        print(f"{'up/s':>6} {'offered/s':>9} {'carried/s':>9} {'loss':>6} {'recorded':>8} {'emu us/dg':>9} | added ms up p50 p99 max"
               f" | down p50 p99 max | udp drops | CPU % " + " ".join(pids))
         for rate in [float(r) for r in args.rates.split(",")]:
             r = run_rate(rate, args, gens, sink, pids, ours)
             results.append({k: v for k, v in r.items() if not k.startswith("added")}
                            | {k: percentiles(v) for k, v in r.items() if k.startswith("added")})
             rec = "-" if r["recorded_share"] is None else f"{r['recorded_share']:.1%}"
-            print(f"{rate:>6.0f} {r['offered_per_s']:>9.0f} {r['carried_per_s']:>9.0f} {r['loss_up']:>6.1%} {rec:>8} | "
+            print(f"{rate:>6.0f} {r['offered_per_s']:>9.0f} {r['carried_per_s']:>9.0f} {r['loss_up']:>6.1%} {rec:>8} "
+                  f"{r['emulator_us_per_datagram']:>9.1f} | "
                   f"{percentiles(r['added_up_ms'])} | {percentiles(r['added_down_ms'])} | {r['udp_drops']:>9} | "
                   + " ".join(f"{r['cpu'][k]:.0f}" for k in pids), flush=True)
             print(f"{'':>6} host: load {r['load'][0][0]:.1f} -> {r['load'][1][0]:.1f}; {r['others']}", flush=True)
@@ -436,8 +438,8 @@ def report_final(stats_files: list[Path], sink: Child | None, results: list, emu
         results.append({"emulator_final": {"totals": tot, "events": st["events"]}})
     if attempts:
         us = 1e6 * emu_cpu_s / attempts
-        print(f"emulator CPU: {emu_cpu_s:.1f} s for {attempts} datagrams = {us:.1f} us per datagram "
-              f"(one free core: about {1e6 / us:,.0f} datagrams/s per emulator process)")
+        print(f"emulator CPU over its lifetime (start-up included): {emu_cpu_s:.1f} s for {attempts} datagrams "
+              f"= {us:.1f} us per datagram")
         results.append({"emulator_cpu_us_per_datagram": us})
     if sink is not None:
         sink.send("stop")

@@ -23,7 +23,7 @@ import numpy as np
 from missions.schema import Latency
 
 from .fate import FateModel
-from .latency import draw_latency_s, release_times_s
+from .latency import latency_from_u, release_times_s
 
 # direction -> (fate stream, PER direction, latency stream)
 _ONE_LEG = {"up": ("up", "ul", "lat_up"), "down": ("down", "dl", "lat_down")}
@@ -91,16 +91,21 @@ class BatchDecider:
         return ok, (ul_ok, dl_ok)
 
     def _delays(self, n: int, groups: dict) -> np.ndarray:
-        """Always drawn, so the streams do not depend on ``latency_enabled``."""
-        delay = np.zeros(n)
+        """Uniforms drawn per stream (in order), delays computed once for the batch. Always
+        drawn, so the streams do not depend on ``latency_enabled``."""
+        u = np.zeros((n, 2))
+        fixed = np.zeros((n, 2))
+        jitter = np.zeros((n, 2))
+        rngs = self.fate.rngs
         for (vehicle, stream, n_legs), idx in groups.items():
+            u[idx, :n_legs] = rngs[vehicle][stream].random((len(idx), n_legs))
             legs = self._legs[n_legs][stream]
-            fixed = np.array([leg.fixed_s for leg in legs])
-            jitter = np.array([leg.jitter_s for leg in legs])
-            rng = self.fate.rngs[vehicle][stream]
-            d = draw_latency_s(fixed, jitter, rng, size=(len(idx), n_legs), speedup=self.speedup)
-            delay[idx] = d.sum(axis=1)
-        return delay if self.latency_enabled else np.zeros(n)
+            fixed[idx, :n_legs] = [leg.fixed_s for leg in legs]
+            jitter[idx, :n_legs] = [leg.jitter_s for leg in legs]
+        if not self.latency_enabled:
+            return np.zeros(n)
+        d = latency_from_u(fixed, jitter, u, self.speedup)
+        return d[:, 0] + d[:, 1]  # a one-leg row's second column is 0 (fixed 0, jitter 0)
 
 
 def _append(groups: dict, key: tuple, i: int, per: float) -> None:

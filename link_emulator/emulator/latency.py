@@ -16,8 +16,12 @@ log = logging.getLogger(__name__)
 
 def draw_latency_s(fixed_s, jitter_s, rng: np.random.Generator, size=None, speedup: float = 1.0) -> np.ndarray:
     """One-way delay ``(fixed_s + U[0, jitter_s]) / speedup`` (vectorised, one uniform per packet)."""
-    u = rng.random(size)
-    return (np.asarray(fixed_s) + u * np.asarray(jitter_s)) / speedup
+    return latency_from_u(fixed_s, jitter_s, rng.random(size), speedup)
+
+
+def latency_from_u(fixed_s, jitter_s, u, speedup: float = 1.0) -> np.ndarray:
+    """:func:`draw_latency_s` from pre-drawn uniforms ``u`` (broadcast against the legs)."""
+    return (np.asarray(fixed_s) + np.asarray(u) * np.asarray(jitter_s)) / speedup
 
 
 def release_time_s(ingress_t_s, latency_s, prev_release_t_s, reorder: bool):
@@ -36,6 +40,9 @@ def release_times_s(ingress_t_s, latency_s, prev_release_t_s: float, reorder: bo
     """
     own = np.asarray(ingress_t_s, dtype=float) + np.asarray(latency_s, dtype=float)
     ok = np.asarray(delivered, dtype=bool)
+    if own.size == 1:  # the common small case without numpy's per-call overhead
+        t1 = float(own[0]) if reorder else max(float(own[0]), prev_release_t_s)
+        return np.array([t1]), max(prev_release_t_s, t1) if bool(ok[0]) else prev_release_t_s
     if reorder:
         t = own
     else:

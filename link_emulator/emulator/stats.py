@@ -56,10 +56,42 @@ class LinkStats:
             lat["max_s"] = max(lat["max_s"], latency_s)
 
     def record_many(self, rows) -> None:
-        """``record`` for many ``(direction, sysid, msg, delivered, nbytes, latency_s, peer)`` under one lock."""
+        """``record`` for many ``(direction, sysid, msg, delivered, nbytes, latency_s, peer)``: rows
+        with the same cell keys are summed first (a batch has few), then applied under one lock."""
+        cells: dict[tuple, list] = {}
+        lat = {d: [0, 0.0, 0.0] for d in DIRECTIONS}
+        for direction, sysid, msg, delivered, nbytes, latency_s, peer in rows:
+            key = (direction, sysid, msg, peer if direction == "peer" else None)
+            c = cells.get(key)
+            if c is None:
+                c = cells[key] = [0, 0, 0, 0]
+            c[0] += 1
+            c[2] += nbytes
+            if delivered:
+                c[1] += 1
+                c[3] += nbytes
+                if latency_s is not None:
+                    acc = lat[direction]
+                    acc[0] += 1
+                    acc[1] += latency_s
+                    acc[2] = max(acc[2], latency_s)
         with self._lock:
-            for direction, sysid, msg, delivered, nbytes, latency_s, peer in rows:
-                self._record(direction, sysid, msg, delivered, nbytes, latency_s, peer)
+            for (direction, sysid, msg, peer), (n, ok, b_all, b_ok) in cells.items():
+                targets = [self._totals[direction], self._vehicles[sysid].setdefault(direction, _cell()),
+                           self._messages[direction].setdefault(msg, _cell())]
+                if peer is not None:
+                    targets.append(self._vehicles[peer].setdefault("peer_rx", _cell()))
+                for t in targets:
+                    t["attempts"] += n
+                    t["delivered"] += ok
+                    t["bytes_attempted"] += b_all
+                    t["bytes_delivered"] += b_ok
+            for direction, (n, total, mx) in lat.items():
+                if n:
+                    agg = self._latency[direction]
+                    agg["n"] += n
+                    agg["sum_s"] += total
+                    agg["max_s"] = max(agg["max_s"], mx)
 
     def peer_legs_many(self, ul_ok, dl_ok) -> None:
         """Peer-leg outcomes of a batch (two sequences of bools)."""

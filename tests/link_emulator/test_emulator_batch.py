@@ -129,3 +129,26 @@ def test_two_shards_one_run_p2p_crosses_shards():
     assert set(sa["vehicles"]) >= {"1", "2"} and not {"3", "4"} & {k for k, v in sa["vehicles"].items() if "up" in v}
     assert sb["vehicles"]["3"]["up"]["attempts"] == 1 and sb["totals"]["up"]["attempts"] == 2
     assert sb["events"].get("unknown_sysid", 0) == 0 and sa["events"].get("unknown_sysid", 0) == 0
+
+
+def test_stats_of_a_batch_equal_row_by_row_stats():
+    from link_emulator.emulator.stats import LinkStats
+
+    rng = np.random.default_rng(2)
+    rows = []
+    for _ in range(500):
+        direction = str(rng.choice(["up", "down", "peer"]))
+        ok = bool(rng.random() < 0.7)
+        rows.append((direction, int(rng.integers(1, 4)), str(rng.choice(["HEARTBEAT", "UNPARSED"])), ok,
+                     int(rng.integers(10, 60)), float(rng.random()) if ok else None,
+                     int(rng.integers(1, 4)) if direction == "peer" else 250))
+    one, many = LinkStats("r", "bs-edge", clock=lambda: 0.0), LinkStats("r", "bs-edge", clock=lambda: 0.0)
+    for r in rows:
+        one.record(*r)
+    many.record_many(rows[:123])
+    many.record_many(rows[123:])
+    a, b = one.snapshot(), many.snapshot()
+    assert a["totals"] == b["totals"] and a["vehicles"] == b["vehicles"] and a["messages"] == b["messages"]
+    for d in ("up", "down", "peer"):
+        assert a["latency"][d]["n"] == b["latency"][d]["n"] and a["latency"][d]["max_s"] == b["latency"][d]["max_s"]
+        assert a["latency"][d]["mean_s"] == pytest.approx(b["latency"][d]["mean_s"], rel=1e-12)
