@@ -16,6 +16,7 @@ nav:
   - SITL stack: sitl.md
   - Simulated vehicles: vehicles.md
   - Link emulator: link-emulator.md
+  - Beyond one machine: distributed.md
   - Drop-in endpoint and signing: drop-in.md
   - Performance: performance.md
   - Tests, benchmarks, environment: testing.md

@@ -132,11 +132,12 @@ class VehicleEdge:
 class BaseStationEdge:
     """Decides every fate, draws latencies, talks UDP to the MEC (one socket per vehicle).
 
-    Arrivals (``link/up`` samples on Zenoh's thread, MEC datagrams on the UDP thread) only
-    go into an inbox; one decider thread takes everything that arrived since its last turn
-    and decides it as a batch (``decide.BatchDecider``: vectorised draws per stream). Release
-    times are computed from the ingress stamps, so batching adds no latency as long as a
-    turn is shorter than the modelled delay.
+    Arrivals (``link/up`` samples on Zenoh's thread, MEC datagrams on the UDP thread) go
+    into an inbox. An arrival that finds nothing queued and nobody deciding is decided at
+    once on its own thread; under load the backlog goes to the decider thread, which takes
+    everything queued as one batch (``decide.BatchDecider``: vectorised draws per stream).
+    Release times are computed from the ingress stamps, so batching adds no latency as long
+    as a turn is shorter than the modelled delay.
     """
 
     MAX_BATCH = 512  # bounds one turn (GIL hold) so the release threads stay on time
@@ -165,6 +166,7 @@ class BaseStationEdge:
         self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled)
         self._inbox: deque = deque()
         self._wake = threading.Event()
+        self._decide_lock = threading.Lock()  # whoever holds it decides (decider thread or an idle arrival)
         self._stopping = False
         self._decide_thread = threading.Thread(target=self._decide_loop, name="bs-edge-decide", daemon=True)
         self.batches = 0
@@ -253,30 +255,46 @@ class BaseStationEdge:
         self._arrive(("down", sysid, data, ingress_t_s))
 
     def _arrive(self, item: tuple) -> None:
-        self._inbox.append(item)
+        """Queue an arrival. With nothing else queued and the decider idle, decide it right
+        here (no thread hop: the low-rate latency of the per-datagram path); otherwise wake
+        the decider, which then takes the whole backlog as one batch."""
+        inbox = self._inbox
+        inbox.append(item)
+        if len(inbox) == 1 and self._decide_lock.acquire(blocking=False):
+            try:
+                self._drain()
+            finally:
+                self._decide_lock.release()
+            if not inbox:
+                return
         if not self._wake.is_set():
             self._wake.set()
 
     # -- the decider thread ------------------------------------------------------------------
     def _decide_loop(self) -> None:
-        inbox, wake = self._inbox, self._wake
         while True:
-            wake.wait(0.5)
-            wake.clear()
-            while inbox:
-                batch = []
-                try:
-                    while len(batch) < self.MAX_BATCH:
-                        batch.append(inbox.popleft())
-                except IndexError:
-                    pass
-                try:
-                    self._decide(batch)
-                except Exception:  # never lose the thread; the batch is counted
-                    self.stats.count("decide_errors", len(batch))
-                    log.exception("bs-edge: deciding a batch of %d failed", len(batch))
-            if self._stopping and not inbox:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            with self._decide_lock:
+                self._drain()
+            if self._stopping and not self._inbox:
                 return
+
+    def _drain(self) -> None:
+        """Decide everything queued, in batches of at most MAX_BATCH (caller holds the lock)."""
+        inbox = self._inbox
+        while inbox:
+            batch = []
+            try:
+                while len(batch) < self.MAX_BATCH:
+                    batch.append(inbox.popleft())
+            except IndexError:
+                pass
+            try:
+                self._decide(batch)
+            except Exception:  # never lose the thread; the batch is counted
+                self.stats.count("decide_errors", len(batch))
+                log.exception("bs-edge: deciding a batch of %d failed", len(batch))
 
     def _decide(self, batch: list[tuple]) -> None:
         txs = []
