@@ -36,8 +36,9 @@ class BatchDecider:
         self.fate, self.latency = fate, latency
         self.speedup, self.latency_enabled = speedup, latency_enabled
         self._prev_release: dict[tuple, float] = {}
-        self._legs = {1: {"lat_up": (latency.uplink,), "lat_down": (latency.downlink,)},
-                      2: {"lat_peer": (latency.uplink, latency.downlink)}}
+        up, down = latency.uplink, latency.downlink  # rows: up, down, peer (UL leg + DL leg)
+        self._fixed = np.array([[up.fixed_s, 0.0], [down.fixed_s, 0.0], [up.fixed_s, down.fixed_s]])
+        self._jitter = np.array([[up.jitter_s, 0.0], [down.jitter_s, 0.0], [up.jitter_s, down.jitter_s]])
 
     def decide(self, txs: Sequence[tuple]) -> tuple[list[bool], list[float], list[float], tuple[list, list]]:
         """``(delivered, release_t_s, per, (peer_ul_ok, peer_dl_ok))`` of ``txs``, in order.
@@ -46,7 +47,8 @@ class BatchDecider:
         transmissions are computed but hold up nothing.
         """
         n = len(txs)
-        per = np.empty(n)
+        per = [0.0] * n
+        codes = [0] * n  # row of _LEG_TABLE: 0 up, 1 down, 2 peer
         fate_groups: dict[tuple, tuple[list, list]] = {}
         lat_groups: dict[tuple, list] = {}
         order_groups: dict[tuple, list] = {}
@@ -57,6 +59,7 @@ class BatchDecider:
                 _append(fate_groups, (sysid, "peer_ul"), i, p_ul)
                 _append(fate_groups, (peer, "peer_dl"), i, p_dl)
                 per[i] = 1.0 - (1.0 - p_ul) * (1.0 - p_dl)
+                codes[i] = 2
                 lat_groups.setdefault((sysid, "lat_peer", 2), []).append(i)
                 order_groups.setdefault(("peer", sysid, peer), []).append(i)
                 continue
@@ -64,47 +67,50 @@ class BatchDecider:
             p = fate.per(sysid, per_dir)
             _append(fate_groups, (sysid, stream), i, p)
             per[i] = p
+            codes[i] = 0 if direction == "up" else 1
             lat_groups.setdefault((sysid, lat_stream, 1), []).append(i)
             order_groups.setdefault((direction, sysid), []).append(i)
         ok, legs = self._fates(n, fate_groups)
-        delay = self._delays(n, lat_groups)
-        t_in = np.fromiter((tx[5] for tx in txs), dtype=float, count=n)
-        t_rel = np.empty(n)
-        reorder = self.latency.reorder
+        delay = self._delays(n, codes, lat_groups).tolist()
+        t_rel = [0.0] * n
+        reorder, prev_release = self.latency.reorder, self._prev_release
         for key, idx in order_groups.items():
-            t, self._prev_release[key] = release_times_s(
-                t_in[idx], delay[idx], self._prev_release.get(key, -math.inf), reorder, ok[idx])
-            t_rel[idx] = t
-        return ok.tolist(), t_rel.tolist(), per.tolist(), legs
+            prev = prev_release.get(key, -math.inf)
+            if len(idx) == 1:  # plain floats: the common case at low rates
+                i = idx[0]
+                t_rel[i], prev_release[key] = release_times_s(txs[i][5], delay[i], prev, reorder, ok[i])
+                continue
+            t, prev_release[key] = release_times_s([txs[i][5] for i in idx], [delay[i] for i in idx], prev,
+                                                   reorder, [ok[i] for i in idx])
+            for i, t_i in zip(idx, t.tolist()):
+                t_rel[i] = t_i
+        return ok, t_rel, per, legs
 
-    def _fates(self, n: int, groups: dict) -> tuple[np.ndarray, tuple[list, list]]:
-        ok = np.ones(n, dtype=bool)
+    def _fates(self, n: int, groups: dict) -> tuple[list[bool], tuple[list, list]]:
+        ok = [True] * n
         ul_ok: list[bool] = []
         dl_ok: list[bool] = []
         for (vehicle, stream), (idx, pers) in groups.items():
-            got = np.atleast_1d(self.fate.draw(vehicle, stream, np.array(pers)))
-            ok[idx] &= got
+            got = self.fate.draw(vehicle, stream, pers[0] if len(pers) == 1 else np.array(pers))
+            got = [got] if isinstance(got, bool) else got.tolist()
+            for i, g in zip(idx, got):
+                ok[i] = ok[i] and g
             if stream == "peer_ul":
-                ul_ok.extend(got.tolist())
+                ul_ok.extend(got)
             elif stream == "peer_dl":
-                dl_ok.extend(got.tolist())
+                dl_ok.extend(got)
         return ok, (ul_ok, dl_ok)
 
-    def _delays(self, n: int, groups: dict) -> np.ndarray:
+    def _delays(self, n: int, codes: list[int], groups: dict) -> np.ndarray:
         """Uniforms drawn per stream (in order), delays computed once for the batch. Always
         drawn, so the streams do not depend on ``latency_enabled``."""
         u = np.zeros((n, 2))
-        fixed = np.zeros((n, 2))
-        jitter = np.zeros((n, 2))
         rngs = self.fate.rngs
         for (vehicle, stream, n_legs), idx in groups.items():
             u[idx, :n_legs] = rngs[vehicle][stream].random((len(idx), n_legs))
-            legs = self._legs[n_legs][stream]
-            fixed[idx, :n_legs] = [leg.fixed_s for leg in legs]
-            jitter[idx, :n_legs] = [leg.jitter_s for leg in legs]
         if not self.latency_enabled:
             return np.zeros(n)
-        d = latency_from_u(fixed, jitter, u, self.speedup)
+        d = latency_from_u(self._fixed[codes], self._jitter[codes], u, self.speedup)
         return d[:, 0] + d[:, 1]  # a one-leg row's second column is 0 (fixed 0, jitter 0)
 
 

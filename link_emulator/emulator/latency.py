@@ -36,13 +36,15 @@ def release_times_s(ingress_t_s, latency_s, prev_release_t_s: float, reorder: bo
     Packet i leaves at ``max(ingress_i + latency_i, latest release of the delivered packets
     before it, prev_release_t_s)`` (lost packets hold nobody up). Returns ``(t, prev)``:
     the release times and the stream's new previous release. Same values as calling
-    :func:`release_time_s` packet by packet.
+    :func:`release_time_s` packet by packet. One packet may be given as plain floats (then
+    ``t`` is a float).
     """
+    if isinstance(ingress_t_s, float):  # one packet as plain floats (no numpy call overhead)
+        own1 = ingress_t_s + latency_s
+        t1 = own1 if reorder else max(own1, prev_release_t_s)
+        return t1, (max(prev_release_t_s, t1) if delivered else prev_release_t_s)
     own = np.asarray(ingress_t_s, dtype=float) + np.asarray(latency_s, dtype=float)
     ok = np.asarray(delivered, dtype=bool)
-    if own.size == 1:  # the common small case without numpy's per-call overhead
-        t1 = float(own[0]) if reorder else max(float(own[0]), prev_release_t_s)
-        return np.array([t1]), max(prev_release_t_s, t1) if bool(ok[0]) else prev_release_t_s
     if reorder:
         t = own
     else:
