@@ -22,11 +22,13 @@ def _mission(path: str):
     return load_mission(path)
 
 
-def run_task(mission_path: str, mode: str, n_agents: int, tau: int, runs: list[int], seed: int) -> list[dict]:
-    """One chunk: ``run_batch`` on the (cached) mission at ``mission_path``."""
+def run_task(mission_path: str, mode: str, n_agents: int, tau: int, runs: list[int], seed: int,
+             **options) -> list[dict]:
+    """One chunk: ``run_batch`` on the (cached) mission at ``mission_path``; ``options`` are
+    ``run_batch``'s keyword options (``per``, ``small_fleet``)."""
     from gcs_mec.batch.engine import run_batch
 
-    return run_batch(_mission(str(mission_path)), mode, n_agents, tau, runs, seed)
+    return run_batch(_mission(str(mission_path)), mode, n_agents, tau, runs, seed, **options)
 
 
 def chunk_tasks(configs: Iterable[tuple[str, int, int, list[int]]], chunk: int) -> list[tuple]:
@@ -51,7 +53,7 @@ class ClusterError(RuntimeError):
 
 
 def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int = 1,
-                 cluster: str | None = None) -> Iterator[list[dict]]:
+                 cluster: str | None = None, **options) -> Iterator[list[dict]]:
     """Yield the rows of each task (mode, n_agents, tau, runs) as it finishes.
 
     ``workers == 1`` runs in this process; ``cluster`` (a Dask scheduler address) runs on
@@ -59,16 +61,16 @@ def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int 
     started yet.
     """
     if cluster is not None:
-        yield from _run_on_cluster(mission_path, tasks, seed, cluster)
+        yield from _run_on_cluster(mission_path, tasks, seed, cluster, options)
         return
     if workers <= 1 or len(tasks) <= 1:
         for mode, n, tau, runs in tasks:
-            yield run_task(mission_path, mode, n, tau, runs, seed)
+            yield run_task(mission_path, mode, n, tau, runs, seed, **options)
         return
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
     pending: set = set()
     try:
-        pending = {pool.submit(run_task, mission_path, m, n, tau, r, seed) for m, n, tau, r in tasks}
+        pending = {pool.submit(run_task, mission_path, m, n, tau, r, seed, **options) for m, n, tau, r in tasks}
         while pending:
             ready, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in ready:
@@ -99,14 +101,15 @@ def connect_cluster(address: str, timeout_s: float = 10.0):
         raise ClusterError(f"cannot reach the Dask scheduler at {address}: {str(exc).splitlines()[0]}") from None
 
 
-def _run_on_cluster(mission_path: str, tasks: list[tuple], seed: int, address: str) -> Iterator[list[dict]]:
+def _run_on_cluster(mission_path: str, tasks: list[tuple], seed: int, address: str,
+                    options: dict) -> Iterator[list[dict]]:
     """One Dask task per chunk (``pure=False``: a resumed sweep recomputes nothing it skipped)."""
     from distributed import as_completed
 
     client = connect_cluster(address)
     futures = []
     try:
-        futures = [client.submit(run_task, mission_path, m, n, tau, r, seed, pure=False)
+        futures = [client.submit(run_task, mission_path, m, n, tau, r, seed, pure=False, **options)
                    for m, n, tau, r in tasks]
         for fut in as_completed(futures, loop=client.loop):
             yield fut.result()

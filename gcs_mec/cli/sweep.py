@@ -16,7 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from missions.cli import UsageError, csv_list, load_mission_or_usage, setup_logging
+from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
+from missions.cli import UsageError, csv_list, load_mission_or_usage, number, setup_logging
 
 log = logging.getLogger("gcs_mec.cli.sweep")
 
@@ -28,18 +29,21 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mission", required=True, help="mission TOML")
     parser.add_argument("--modes", type=csv_list(str, "--modes"), default=DEFAULT_MODES.split(","),
                         help=f"comma-separated modes (default {DEFAULT_MODES})")
-    parser.add_argument("--sizes", type=csv_list(int, "--sizes"), default=[int(v) for v in DEFAULT_SIZES.split(",")],
+    parser.add_argument("--sizes", type=csv_list(number(int, min_value=2, max_value=10_000), "--sizes"), default=[int(v) for v in DEFAULT_SIZES.split(",")],
                         help=f"swarm sizes (default {DEFAULT_SIZES})")
-    parser.add_argument("--runs", type=int, default=300, help="Monte Carlo runs per configuration (default 300)")
-    parser.add_argument("--taus", type=csv_list(int, "--taus"), default=[0],
+    parser.add_argument("--runs", type=number(int, min_value=1), default=300, help="Monte Carlo runs per configuration (default 300)")
+    parser.add_argument("--taus", type=csv_list(number(int, min_value=0), "--taus"), default=[0],
                         help="DT sync delays in iterations, applied to every mode given (default 0)")
-    parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    parser.add_argument("--seed", type=number(int, min_value=0), default=0, help="master seed (default 0)")
+    parser.add_argument("--per", type=number(float, min_value=0, max_value=1), default=None, metavar="X",
+                        help="constant packet error rate instead of the mission's PER map (as the SITL's --per)")
     parser.add_argument("--out", required=True, help="output folder (runs.csv, sweep.json)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
-    parser.add_argument("--chunk", type=int, default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
+    parser.add_argument("--workers", type=number(int, min_value=1), default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
+    parser.add_argument("--chunk", type=number(int, min_value=1), default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
     parser.add_argument("--cluster", metavar="ADDRESS", help="run on this Dask scheduler (tcp://host:8786) instead of "
                         "local --workers; see docs/distributed.md")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_small_fleet_arguments(parser, default="off")  # the paper's study: off unless asked
     parser.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -67,6 +71,8 @@ def _validate(args, modes_known) -> None:
         raise UsageError(f"--chunk: must be at least 1, got {args.chunk}")
     if args.seed < 0:
         raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+    if args.per is not None and not 0.0 <= args.per <= 1.0:
+        raise UsageError(f"--per: must be in [0, 1], got {args.per:g}")
 
 
 def _key(row) -> tuple:
@@ -142,10 +148,13 @@ def run(args) -> int:
     except OSError as exc:
         raise UsageError(f"--out: cannot create {out} ({exc.strerror})") from None
     csv_path = out / "runs.csv"
+    settings = _row_settings(args)
+    _check_same_settings(out / "sweep.json", settings)
     done = _done_keys(csv_path, ROW_FIELDS)
     meta = {
         "mission": str(mission.path), "modes": args.modes, "sizes": args.sizes, "runs": args.runs,
-        "taus": args.taus, "seed": args.seed, "workers": args.workers, "chunk": args.chunk, "cluster": args.cluster,
+        "taus": args.taus, "seed": args.seed, **settings, "workers": args.workers, "chunk": args.chunk,
+        "cluster": args.cluster,
         "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -171,7 +180,8 @@ def run(args) -> int:
             bar.update(len(rows))
 
         try:
-            for rows in run_parallel(mpath, tasks, args.seed, args.workers, cluster=args.cluster):
+            for rows in run_parallel(mpath, tasks, args.seed, args.workers, cluster=args.cluster, per=args.per,
+                                     small_fleet=small_fleet_from(args, mission)):
                 emit(rows)
         except ClusterError as exc:
             raise UsageError(str(exc)) from None
@@ -183,6 +193,26 @@ def run(args) -> int:
     sys.stderr.write(f"sweep: {finished} runs in {wall:.1f} s ({finished / max(wall, 1e-9):.1f} runs/s), "
                      f"{len(done)} already in {csv_path}\n")
     return 0
+
+
+def _row_settings(args) -> dict:
+    """The settings that change rows but are not columns of the resume key (flag -> value)."""
+    return {"per": args.per, "small_fleet": args.small_fleet, "small_fleet_below": args.small_fleet_below}
+
+
+def _check_same_settings(meta_path: Path, settings: dict) -> None:
+    """Rows of one folder share one value of each row setting: resuming with another is refused."""
+    try:
+        old = json.loads(meta_path.read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(old, dict):
+        return
+    for key, value in settings.items():
+        if key in old and old[key] != value:
+            flag = "--" + key.replace("_", "-")
+            was = "unset" if old[key] is None else old[key]
+            raise UsageError(f"{flag}: {meta_path.parent} holds rows made with {flag} {was}; use another --out")
 
 
 def _bar(total: int, disabled: bool):

@@ -18,15 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_mec.batch.modes import get_mode
+from uav_firmware_sim.brain.modes import get_mode
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
-from gcs_mec.mec.evaluator import external_summary
 from gcs_mec.mec.endpoint import MavEndpoint
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
-from gcs_mec.mec.registry import EXTERNAL
-from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port, free_udp_range
+from gcs_mec.mec.registry import EXTERNAL, Registry
+from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 
@@ -43,6 +42,7 @@ class SessionOptions:
     mode: str
     n_agents: int
     seed: int = 0
+    run: int = 0  # Monte Carlo run index (the sweep row's run)
     speedup: float = 10.0
     max_iterations: int | None = None
     tau: int = 0
@@ -57,6 +57,8 @@ class SessionOptions:
     listen: str | None = None  # udpin:HOST:PORT: the MEC's endpoint also admits external vehicles there
     signing: object = None  # uav_firmware_sim.signing.SigningConfig (None: signing off)
     external_slots: int = 16  # twin slots for external vehicles (with listen)
+    viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer (--spawn / --connect)
+    max_vehicles: int | None = None  # admission cap (default n_agents, + external_slots with listen)
 
 
 def make_run_id(mode: str, n: int, seed: int) -> str:
@@ -89,7 +91,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     run_dir = Path(opts.log_dir) / run_id
     fh = attach_run_log(run_dir)
     sysids = tuple(range(1, opts.n_agents + 1))
-    summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed,
+    summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
                      "per_override": opts.per, "latency": not opts.no_latency, "status": "starting"}
     tlog = TlogWriter(run_dir / "tlog")
@@ -102,14 +104,13 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         address = parse_udp_url(opts.listen) if opts.listen else ("127.0.0.1", opts.mec_port)
         endpoint = MavEndpoint(address, tap=tlog.tap, gate=gate)
         log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
-        rng = np.random.default_rng()
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
-                            vehicle_port_base=free_udp_range(opts.n_agents, rng), zenoh_port=free_tcp_port(),
+                            zenoh_port=free_tcp_port(),
                             mec_zenoh_port=free_tcp_port(), secret_env=signing.child_env(),
                             mec_host="127.0.0.1" if endpoint.address[0] in ("0.0.0.0", "") else endpoint.address[0],
                             require_signing=signing.require,
-                            proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, per=opts.per,
+                            proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
@@ -126,7 +127,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                 per = per_map(mission, "ul")
             except Exception as exc:  # the map layer is optional, the run is not
                 log.warning("no PER layer: %s", exc)
-            recorder = RunRecorder(run_dir / "run.rrd", mission, run_id, per)
+            recorder = RunRecorder(run_dir / "run.rrd", mission, run_id, per, viewer=opts.viewer)
         marks["recorder"] = round(time.monotonic() - t_start, 3)
         orch.wait_emulator()
         marks["emulator"] = round(time.monotonic() - t_start, 3)
@@ -137,8 +138,10 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                                  threshold=cfg.convergence.threshold, radius_m=cfg.convergence.radius_m,
                                  altitude_m=cfg.motion.altitude_m, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
                                  external_slots=opts.external_slots if opts.listen else 0)
+        cap = opts.max_vehicles or opts.n_agents + (opts.external_slots if opts.listen else 0)
+        registry = Registry(sysids, timeout_s=ccfg.heartbeat_timeout_s, max_vehicles=cap)
         coord = Coordinator(mission, ccfg, endpoint, MecClock(opts.speedup), bus=bus, planner=planner,
-                            recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status)
+                            recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status, registry=registry)
         if opts.listen:
             coord.external = _external_fleet(coord, mission, endpoint, planner, opts, run_dir)
             coord.guidance.setdefault(EXTERNAL, coord.external)
@@ -268,6 +271,16 @@ def _quantiles(xs) -> dict:
     return {"p50": round(float(np.median(a)), 4), "p90": round(float(np.quantile(a, 0.9)), 4), "max": round(float(a.max()), 4)}
 
 
+def _loss_summary(coord) -> dict:
+    """Vehicles the MEC marked lost (and when), those still lost at the end, and rejoins."""
+    ev = coord.vehicle_events
+    lost_ever = sorted({e["sysid"] for e in ev if e["event"] == "timed_out"})
+    lost_now = sorted(coord.lost_sysids())
+    return {"lost": len(lost_ever), "lost_at_end": lost_now, "judged_over": coord.n - len(lost_now),
+            "timed_out": [e for e in ev if e["event"] == "timed_out"],
+            "rejoined": [e for e in ev if e["event"] == "rejoined"]}
+
+
 def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> None:
     try:
         with open(run_dir / "rounds.jsonl", "w") as f:
@@ -292,7 +305,7 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "rrd": str(run_dir / "run.rrd") if recorder is not None else None,
         "msgs_by_type": dict(sorted(t.msgs_by_type.items())),
         "detours_busy": t.detours_busy, "rounds_skipped": t.rounds_skipped, "external_reports": t.external_reports,
-        "external_vehicles": external_summary(coord),
+        "external_vehicles": coord.external_summary(),
         "mec_endpoint": {"rx_frames": coord.endpoint.stats.rx_frames, "tx_frames": coord.endpoint.stats.tx_frames,
                          "bad_datagrams": coord.endpoint.stats.bad_datagrams,
                          "rejected_frames": coord.endpoint.stats.rejected_frames,
@@ -301,6 +314,8 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
                          "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items()))},
         "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                      for r in coord.registry.records.values()},
+        "admission": coord.registry.admission_summary(),
+        "vehicle_loss": _loss_summary(coord),
         "ready_sim_s": coord.ready_s,
         "round_lag_s": _quantiles([h.get("lag_s", 0.0) for h in coord.history]),
         "round_close_s": _quantiles([h.get("close_s", 0.0) for h in coord.history]),

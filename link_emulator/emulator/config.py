@@ -10,8 +10,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from missions.schema import Latency
+from uav_firmware_sim.dialect import MEC_SYSID
 
-MEC_SYSID = 250
 EMULATOR_SYSID = 251
 DEFAULT_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
 DIRECTIONS = ("up", "down", "peer")
@@ -75,7 +75,8 @@ class EmulatorConfig(BaseModel):
     zenoh_listen: tuple[str, ...] | None = None  # None: role default
     zenoh_connect: tuple[str, ...] | None = None
     zenoh_mode: Literal["auto", "peer", "client"] = "auto"  # auto: client if a session only connects, else peer
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, lt=2**64)
+    run_index: int = Field(0, ge=0, lt=2**32)  # Monte Carlo run R: keys the swarm exchanges' fates (fate.py)
     speedup: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     per_override: float | None = Field(None, ge=0.0, le=1.0)
     latency_enabled: bool = True

@@ -2,9 +2,11 @@
 
 The bs edge hands over every transmission that arrived since the last batch. Draws are
 made per random stream, vectorised: one ``FateModel.draw`` (one ``delivery.transmit``) per
-(vehicle, stream) and one ``draw_latency_s`` per (vehicle, latency stream), each over that
-stream's transmissions in arrival order, so the values are exactly those of one call per
-datagram (a Generator's ``random(k)`` is ``k`` calls of ``random()``). Release times keep
+(vehicle, stream) and one block of latency uniforms per (vehicle, latency stream), each over
+that stream's transmissions in arrival order, so the values are exactly those of one call
+per datagram (a Generator's ``random(k)`` is ``k`` calls of ``random()``). The swarm
+exchanges' keyed datagrams (``FateModel.keyed``: counter-based draws keyed by round and
+attempt) are drawn one by one, in arrival order, with their payload. Release times keep
 the order per vehicle and direction (per sender-receiver pair for peer copies) with
 :func:`release_times_s`. Nothing here does I/O; one thread (the bs edge's decider) owns it.
 
@@ -53,11 +55,21 @@ class BatchDecider:
         lat_groups: dict[tuple, list] = {}
         order_groups: dict[tuple, list] = {}
         fate = self.fate
-        for i, (direction, sysid, peer, _info, _payload, _t) in enumerate(txs):
+        keyed: dict[int, bool] = {}  # tx index -> fate of the swarm exchanges' keyed datagrams
+        keyed_legs: tuple[list, list] = ([], [])
+        for i, (direction, sysid, peer, info, payload, _t) in enumerate(txs):
+            is_keyed = fate.keyed(info.msg)  # keyed: one draw per datagram, in arrival order
             if direction == "peer":
                 p_ul, p_dl = fate.per(sysid, "ul"), fate.per(peer, "dl")
-                _append(fate_groups, (sysid, "peer_ul"), i, p_ul)
-                _append(fate_groups, (peer, "peer_dl"), i, p_dl)
+                if is_keyed:
+                    ok_ul = fate.draw(sysid, "peer_ul", p_ul, payload, info.msg, peer=peer)
+                    ok_dl = fate.draw(peer, "peer_dl", p_dl, payload, info.msg, peer=sysid)
+                    keyed[i] = ok_ul and ok_dl
+                    keyed_legs[0].append(ok_ul)
+                    keyed_legs[1].append(ok_dl)
+                else:
+                    _append(fate_groups, (sysid, "peer_ul"), i, p_ul)
+                    _append(fate_groups, (peer, "peer_dl"), i, p_dl)
                 per[i] = 1.0 - (1.0 - p_ul) * (1.0 - p_dl)
                 codes[i] = 2
                 lat_groups.setdefault((sysid, "lat_peer", 2), []).append(i)
@@ -65,12 +77,19 @@ class BatchDecider:
                 continue
             stream, per_dir, lat_stream = _ONE_LEG[direction]
             p = fate.per(sysid, per_dir)
-            _append(fate_groups, (sysid, stream), i, p)
+            if is_keyed:
+                keyed[i] = fate.draw(sysid, stream, p, payload, info.msg)
+            else:
+                _append(fate_groups, (sysid, stream), i, p)
             per[i] = p
             codes[i] = 0 if direction == "up" else 1
             lat_groups.setdefault((sysid, lat_stream, 1), []).append(i)
             order_groups.setdefault((direction, sysid), []).append(i)
         ok, legs = self._fates(n, fate_groups)
+        for i, k_ok in keyed.items():
+            ok[i] = k_ok
+        legs[0].extend(keyed_legs[0])
+        legs[1].extend(keyed_legs[1])
         delay = self._delays(n, codes, lat_groups).tolist()
         t_rel = [0.0] * n
         reorder, prev_release = self.latency.reorder, self._prev_release

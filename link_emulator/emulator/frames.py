@@ -15,7 +15,6 @@ from typing import NamedTuple
 log = logging.getLogger(__name__)
 
 UNPARSED = "UNPARSED"
-SWARM_STATE_ID = 52000
 
 
 def dialect_module() -> ModuleType:

@@ -22,7 +22,7 @@ import pytest
 
 from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
 from uav_firmware_sim import signing as sg
-from uav_firmware_sim.dialect import dialect_name, mavlink_module
+from uav_firmware_sim.dialect import MEC_SYSID, dialect_name, mavlink_module
 
 mav = mavlink_module()
 PASSPHRASE = "correct horse battery staple, plant 7"
@@ -41,23 +41,25 @@ def _poison(sysid: int, key: bytes | None, ticks: int | None = None) -> bytes:
     if key is not None:
         m.signing.secret_key, m.signing.link_id, m.signing.sign_outgoing = key, 1, True
         m.signing.timestamp = ticks if ticks is not None else sg.now_ticks()
-    return mav.MAVLink_swarm_state_message(250, 1, 0, FAKE[0], FAKE[1], 0.0, FAKE[0], FAKE[1], 0.0, 0).pack(m)
+    return mav.MAVLink_swarm_state_message(MEC_SYSID, 1, 0, FAKE[0], FAKE[1], 0.0, FAKE[0], FAKE[1], 0.0, 0).pack(m)
 
 
-def _captured_frame(tlog: Path, deadline: float) -> tuple[bytes, int]:
-    """A legitimate signed SWARM_STATE of vehicle 1 from the MEC's tlog (raw bytes, its round)."""
+def _captured_frame(tlog_dir: Path, deadline: float) -> tuple[bytes, int]:
+    """A legitimate signed SWARM_STATE of any vehicle from the MEC's tlogs (raw bytes, its round).
+
+    Any vehicle: one that spawned within the convergence radius never uploads (it sends the
+    located beacon instead)."""
     from pymavlink import mavutil
 
     while time.monotonic() < deadline:
-        if tlog.exists():
+        for tlog in sorted(tlog_dir.glob("*.tlog")):
             conn = mavutil.mavlink_connection(str(tlog), dialect=dialect_name())
-            while (msg := conn.recv_match(type="SWARM_STATE")) is not None:
-                if msg.get_srcSystem() == 1:
-                    conn.close()
-                    return bytes(msg.get_msgbuf()), int(msg.round)
+            msg = conn.recv_match(type="SWARM_STATE")
             conn.close()
+            if msg is not None:
+                return bytes(msg.get_msgbuf()), int(msg.round)
         time.sleep(0.2)
-    raise AssertionError("no SWARM_STATE of vehicle 1 in the tlog")
+    raise AssertionError("no SWARM_STATE in the tlogs")
 
 
 def test_signed_swarm_rejects_attacks_and_keeps_flying(tmp_path):
@@ -80,7 +82,7 @@ def test_signed_swarm_rejects_attacks_and_keeps_flying(tmp_path):
         while time.monotonic() < deadline and not list(log_dir.glob("*/tlog/1.tlog")):
             time.sleep(0.1)
         argv = [" ".join(p.cmdline()) for p in psutil.Process(proc.pid).children(recursive=True)]
-        raw, captured_round = _captured_frame(next(log_dir.glob("*/tlog/1.tlog")), deadline)
+        raw, captured_round = _captured_frame(next(log_dir.glob("*/tlog/1.tlog")).parent, deadline)
         dest = ("127.0.0.1", port)
         for _ in range(5):
             attacker.sendto(_poison(1, None), dest)  # (a) unsigned, as vehicle 1

@@ -45,7 +45,7 @@ def test_workers_do_not_change_rows_and_resume_skips(tiny_path, tmp_path):
     "args,needle",
     [
         (["--modes", "dt9"], "unknown mode"),
-        (["--sizes", "1"], "at least 2"),
+        (["--sizes", "1"], "must be >= 2"),
         (["--runs", "0"], "--runs"),
         (["--taus", "-1"], "--taus"),
         (["--sizes", "a,b"], "--sizes"),
@@ -68,3 +68,18 @@ def test_unreadable_mission_exit_2(tmp_path):
     p = subprocess.run([sys.executable, "-m", "gcs_mec", "sweep", "--mission", str(tmp_path / "nope.toml"),
                         "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "nope.toml" in p.stderr
+
+
+@pytest.mark.parametrize("first,second,flag", [
+    ((), ("--per", "0.3"), "--per"),
+    ((), ("--small-fleet", "auto"), "--small-fleet"),
+])
+def test_resume_with_another_row_setting_is_refused(tiny_path, tmp_path, capsys, first, second, flag):
+    """Rows of one folder share every row-changing setting: a resume with another value would mix them."""
+    assert _sweep(tiny_path, tmp_path / "r", *first) == 0
+    before = (tmp_path / "r" / "runs.csv").read_text()
+    capsys.readouterr()
+    assert _sweep(tiny_path, tmp_path / "r", *second) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"sweep: error: {flag}: " in err[0] and "use another --out" in err[0]
+    assert (tmp_path / "r" / "runs.csv").read_text() == before

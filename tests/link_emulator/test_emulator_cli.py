@@ -91,7 +91,7 @@ def test_signal_exit_flushes_stats_json(tmp_path, sig):
 @pytest.mark.parametrize(
     "argv, needle",
     [
-        (["--vehicles", "0", "--mission", MISSION], "vehicles: Input should be greater than or equal to 1"),
+        (["--vehicles", "0", "--mission", MISSION], "--vehicles"),
         (["--vehicles", "20", "--shard", "3/2", "--mission", MISSION], "--shard"),
         (["--per", "1.5", "--mission", MISSION], "--per"),
         (["--mec", "nohostport", "--mission", MISSION], "--mec"),
