@@ -319,8 +319,9 @@ def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dic
     sent = sum(r["sent"] for r in res)
     got = sum(r["got"] for r in res)
     echoed = sum(r["echoed"] for r in res)
-    offered = sent + echoed  # datagrams handed to the emulator
-    carried = got + sum(r["back"] for r in res)
+    back = sum(r["back"] for r in res)
+    offered = sent * (args.vehicles - 1) if args.p2p else sent + echoed  # transmissions the emulator decides
+    carried = back if args.p2p else got + back
     recorded = None
     if sink:
         deadline = time.monotonic() + 5.0
@@ -333,7 +334,7 @@ def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dic
     up = [d - args.latency_ms for r in res for d in r["up_ms"]]
     down = [d - args.latency_ms * (2 if args.p2p else 1) for r in res for d in r["down_ms"]]
     return {"offered_up_per_s": rate, "offered_per_s": offered / args.seconds, "carried_per_s": carried / args.seconds,
-            "loss_up": 1 - got / max(sent, 1), "recorded_share": None if recorded is None else recorded / max(offered, 1),
+            "loss_up": 1 - (back if args.p2p else got) / max(offered if args.p2p else sent, 1), "recorded_share": None if recorded is None else recorded / max(offered, 1),
             "emulator_us_per_datagram": 1e6 * emu_cpu / max(offered, 1), "added_up_ms": up, "added_down_ms": down, "udp_drops": udp_rcvbuf_errors() - drops0, "cpu": cpu,
             "others": busy, "load": [load0, os.getloadavg()]}
 
