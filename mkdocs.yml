@@ -17,6 +17,7 @@ nav:
   - Reviewing a run (Rerun, report): review.md
   - Simulated vehicles: vehicles.md
   - Link emulator: link-emulator.md
+  - Beyond one machine: distributed.md
   - Drop-in endpoint and signing: drop-in.md
   - Faults, attacks and bad input: faults.md
   - Performance: performance.md

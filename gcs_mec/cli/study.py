@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from missions.cli import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 
 log = logging.getLogger("gcs_mec.cli.study")
 
@@ -35,13 +35,16 @@ def add_arguments(parser) -> None:
                         help=f"rule profile(s), comma-separated: {', '.join(PROFILES)} (docs/study.md, 'Profiles')")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_RUNS} runs per setting instead of {RUNS}")
-    parser.add_argument("--runs", type=int, default=None, help="runs per setting (overrides --quick)")
-    parser.add_argument("--seed", type=int, default=1, help="master seed (default 1)")
-    parser.add_argument("--sensitivity-cap", type=int, default=SENS_CAP,
+    parser.add_argument("--runs", type=number(int, min_value=1), default=None, help="runs per setting (overrides --quick)")
+    parser.add_argument("--seed", type=number(int, min_value=0), default=1, help="master seed (default 1)")
+    parser.add_argument("--sensitivity-cap", type=number(int, min_value=1), default=SENS_CAP,
                         help=f"max_iterations of the rw sensitivity run at n={SENS_SIZE} (default {SENS_CAP}; 0 = none)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
-    parser.add_argument("--chunk", type=int, default=RUNS, help=f"runs per task (default {RUNS})")
+    parser.add_argument("--workers", type=number(int, min_value=1), default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
+    parser.add_argument("--chunk", type=number(int, min_value=1), default=RUNS, help=f"runs per task (default {RUNS})")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from gcs_mec.cli.sweep import add_cluster_argument
+
+    add_cluster_argument(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -76,13 +79,13 @@ def run_profile(mission, profile: str, out: Path, args, runs: int) -> dict:
     empty = not (out / "runs.csv").is_file() and not (out / "sensitivity" / "runs.csv").is_file()
     progress = not args.no_progress
     for name, grid in grids(runs, args.seed, args.chunk):
-        res = run_grid(mission, grid, out, profile, workers=args.workers, progress=progress)
+        res = run_grid(mission, grid, out, profile, workers=args.workers, progress=progress, cluster=args.cluster)
         parts[name] = {"runs_done": res["finished"], "already": res["already"], "wall_s": round(res["wall_s"], 1)}
     if args.sensitivity_cap:
         grid = {"modes": SENS_MODES, "sizes": [SENS_SIZE], "runs": runs, "taus": [0], "seed": args.seed,
                 "chunk": args.chunk}
         res = run_grid(mission, grid, out / "sensitivity", profile, {"convergence.max_iterations": args.sensitivity_cap},
-                       workers=args.workers, progress=progress)
+                       workers=args.workers, progress=progress, cluster=args.cluster)
         parts["sensitivity"] = {"runs_done": res["finished"], "already": res["already"], "wall_s": round(res["wall_s"], 1),
                                 "max_iterations": args.sensitivity_cap}
     wall = time.perf_counter() - t0

@@ -41,9 +41,15 @@ def add_arguments(parser) -> None:
     parser.add_argument("--workers", type=number(int, min_value=1), default=os.cpu_count() or 1, help="worker processes (default: all CPUs)")
     parser.add_argument("--chunk", type=number(int, min_value=1), default=100, help="runs per task (default 100; results do not depend on it; larger is faster, smaller resumes finer)")
     add_profile_argument(parser)
+    add_cluster_argument(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_small_fleet_arguments(parser, default="off")  # the paper's study: off unless asked
     parser.add_argument("-v", "--verbose", action="store_true")
+
+
+def add_cluster_argument(parser) -> None:
+    parser.add_argument("--cluster", metavar="ADDRESS", help="run on this Dask scheduler (tcp://host:8786) instead of "
+                        "local --workers; see docs/distributed.md")
 
 
 def add_profile_argument(parser) -> None:
@@ -151,14 +157,14 @@ def package_versions() -> dict:
 
 def run_grid(mission, grid: dict, out: Path, profile: str | None = None, overrides: dict | None = None,
              workers: int = 1, progress: bool = True, meta_extra: dict | None = None, settings: dict | None = None,
-             run_options: dict | None = None) -> dict:
+             run_options: dict | None = None, cluster: str | None = None) -> dict:
     """Run the configurations of ``grid`` (modes, sizes, taus, runs, seed, chunk) missing from
     ``out``/runs.csv, appending rows as chunks finish. ``mission`` is the file's mission (the
     workers apply ``profile`` and ``overrides`` themselves); ``settings`` are the other row
     settings (recorded; a folder never mixes two values), ``run_options`` their ``run_batch``
     options. Returns counts and wall time."""
     from gcs_mec.batch.engine import ROW_FIELDS
-    from gcs_mec.batch.parallel import run_parallel
+    from gcs_mec.batch.parallel import ClusterError, run_parallel
 
     overrides = dict(overrides or {})
     try:
@@ -169,7 +175,7 @@ def run_grid(mission, grid: dict, out: Path, profile: str | None = None, overrid
     settings = {"profile": profile, "overrides": overrides, **(settings or {})}
     _check_same_settings(out / "sweep.json", settings)
     done = _done_keys(csv_path, ROW_FIELDS)
-    meta = {"mission": str(mission.path), **grid, **settings, "workers": workers,
+    meta = {"mission": str(mission.path), **grid, **settings, "workers": workers, "cluster": cluster,
             "argv": sys.argv[1:], "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "packages": package_versions(), **(meta_extra or {})}
     (out / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -186,11 +192,14 @@ def run_grid(mission, grid: dict, out: Path, profile: str | None = None, overrid
         bar = _bar(total, not progress)
         try:
             for rows in run_parallel(str(mission.path), tasks, grid["seed"], workers, profile,
-                                     tuple(sorted(overrides.items())), **(run_options or {})):
+                                     tuple(sorted(overrides.items())), cluster=cluster,
+                                     **(run_options or {})):
                 writer.writerows(rows)
                 fh.flush()
                 finished += len(rows)
                 bar.update(len(rows))
+        except ClusterError as exc:
+            raise UsageError(str(exc)) from None
         finally:
             fh.flush()
             bar.close()
@@ -209,7 +218,7 @@ def run(args) -> int:
     grid = {"modes": args.modes, "sizes": args.sizes, "runs": args.runs, "taus": args.taus, "seed": args.seed,
             "chunk": args.chunk}
     res = run_grid(mission, grid, Path(args.out), args.profile, workers=args.workers, progress=not args.no_progress,
-                   settings=_row_settings(args),
+                   settings=_row_settings(args), cluster=args.cluster,
                    run_options={"per": args.per, "small_fleet": small_fleet_from(args, mission)})
     wall, finished = res["wall_s"], res["finished"]
     sys.stderr.write(f"sweep: {finished} runs in {wall:.1f} s ({finished / max(wall, 1e-9):.1f} runs/s), "

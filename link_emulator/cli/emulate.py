@@ -27,6 +27,13 @@ _positive_float = number(float, min_value=0.0, min_inclusive=False)
 _port = number(int, min_value=1, max_value=65535)
 
 
+def _shard(text: str) -> tuple[int, int]:
+    index, sep, count = text.partition("/")
+    if not sep or not index.isdigit() or not count.isdigit() or not 1 <= int(index) <= int(count):
+        raise argparse.ArgumentTypeError(f"expected I/K with 1 <= I <= K, got {text!r}")
+    return int(index) - 1, int(count)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from link_emulator.emulator.config import DEFAULT_ZENOH_ENDPOINT, Role, UnknownTruth
 
@@ -35,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--run-id", default="default", help="run id in the Zenoh keys swarm/<run>/... (default: default)")
     a("--vehicles", type=number(int, min_value=1, max_value=200), default=1, metavar="N", help="number of vehicles (default 1)")
     a("--sysid-base", type=number(int, min_value=1, max_value=255), default=1, metavar="K", help="sysid of vehicle 0 (default 1)")
+    a("--shard", type=_shard, default=(0, 1), metavar="I/K",
+      help="serve only the I-th of K contiguous slices of the --vehicles (one process per slice, same run and "
+           "Zenoh keys; p2p copies cross slices); default 1/1")
     a("--vehicle-port-base", type=number(int, min_value=0, max_value=65535), default=14600, metavar="P",
       help="vehicle i talks to UDP P+i (default 14600; 0: ports from the OS, with --ports-json)")
     a("--vehicle-host", default="127.0.0.1", help="address the vehicle ports bind to (default 127.0.0.1)")
@@ -78,7 +88,7 @@ def build_config(args: argparse.Namespace):
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,
-            spin_s=args.release_spin_ms / 1000.0,
+            spin_s=args.release_spin_ms / 1000.0, shard=args.shard,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -100,6 +110,9 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.verbose)
     cfg = build_config(args)
+    # A thread that wants the GIL gets it within 0.5 ms (default 5 ms): the release threads
+    # must fire on time while the decider works through a batch.
+    sys.setswitchinterval(0.0005)
     if args.vehicle_port_base == 0 and not args.ports_json:
         raise UsageError("--vehicle-port-base 0 (ports from the OS) needs --ports-json to tell the vehicles")
     if args.stats_json and not Path(args.stats_json).resolve().parent.is_dir():
@@ -127,9 +140,10 @@ def run(args: argparse.Namespace) -> int:
         ports = emulator.vehicle_ports
         if args.ports_json:
             _write_stats(args.ports_json, {str(k): int(v) for k, v in sorted(ports.items())})
-        parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"]
+        parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"
+                 + (f" shard={cfg.shard[0] + 1}/{cfg.shard[1]}" if cfg.shard[1] > 1 else "")]
         if ports:
-            parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysid_base}..{cfg.sysids[-1]})")
+            parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysids[0]}..{cfg.sysids[-1]})")
         if emulator.bs_edge is not None:
             parts.append(f"MEC {cfg.mec_host}:{cfg.mec_port}")
         listen = cfg.endpoints("bs" if cfg.role is not Role.VEHICLE_EDGE else "vehicle")[0]

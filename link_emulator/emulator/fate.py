@@ -112,16 +112,25 @@ class FateModel:
         self._per_cache[(sysid, direction)] = (cell, per)
         return per
 
-    def draw(self, sysid: int, stream: str, per: float, payload: bytes | None = None, msg: str | None = None,
-             peer: int | None = None) -> bool:
+    def keyed(self, msg: str | None) -> bool:
+        """Whether datagrams named ``msg`` take the keyed draw (one call per datagram, with
+        its payload); the others may be drawn many at once per stream (see ``draw``)."""
+        return self._key is not None and msg in _KEYED_MSGS
+
+    def draw(self, sysid: int, stream: str, per, payload: bytes | None = None, msg: str | None = None,
+             peer: int | None = None):
         """One transmission attempt: keyed for the swarm's exchanges (module docstring), else
-        on ``sysid``'s ``stream`` generator. ``peer``: the other end of a peer leg."""
-        if self._key is not None and payload is not None and msg in _KEYED_MSGS:
+        on ``sysid``'s ``stream`` generator. ``peer``: the other end of a peer leg.
+
+        Unkeyed, ``per`` may be an array: that stream's datagrams in arrival order, one
+        vectorised ``transmit`` with the same draws as one call per datagram; a bool array
+        is returned then."""
+        if payload is not None and self.keyed(msg):
             rnd = self._round_of(payload)
             if rnd is not None:
                 return self._keyed(sysid, stream, per, rnd, peer)
-        ok, _ = transmit(np.float64(per), self.rngs[sysid][stream], attempts=1)
-        return bool(ok)
+        ok, _ = transmit(np.asarray(per, dtype=np.float64), self.rngs[sysid][stream], attempts=1)
+        return bool(ok) if np.ndim(ok) == 0 else ok
 
     def _round_of(self, payload: bytes) -> int | None:
         if self._parser is None:
