@@ -21,6 +21,7 @@ from gcs_mec.external.gcs_forward import add_gcs_arguments
 from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
+from gcs_mec.mec.flood import add_rate_limit_arguments
 
 
 def add_arguments(parser) -> None:
@@ -41,6 +42,7 @@ def add_arguments(parser) -> None:
                         metavar="M", help="flight altitude above home in m, > 0 (default: the mission's motion.altitude_m)")
     parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=64, metavar="N",
                         help="admit at most N vehicles (by HEARTBEAT); one more is refused and counted (default 64)")
+    add_rate_limit_arguments(parser)
     add_small_fleet_arguments(parser, default="auto")
     add_gcs_arguments(parser)  # --gcs-out URL (repeatable), --gcs-commands
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
@@ -71,7 +73,8 @@ def run(args) -> int:
     opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
                         log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance,
                         gcs_out=tuple(args.gcs_out), gcs_commands=args.gcs_commands,
-                        rerun=not args.no_rerun, viewer=viewer, max_vehicles=args.max_vehicles)
+                        rerun=not args.no_rerun, viewer=viewer, max_vehicles=args.max_vehicles,
+                        rate_limit_hz=args.rate_limit_hz, rate_burst=args.rate_burst)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stderr.isatty()

@@ -19,6 +19,7 @@ from pathlib import Path
 from uav_firmware_sim.brain.modes import MODES
 from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 from gcs_mec.mec.endpoint import parse_udp_url
+from gcs_mec.swarm.faults import add_fault_arguments, fault_options
 from missions import builtin_mission
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
@@ -53,6 +54,7 @@ def add_arguments(parser) -> None:
                         help="vehicles per vehicle-host process (default 25)")
     parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=None, metavar="N",
                         help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
+    add_fault_arguments(parser)
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -183,7 +185,7 @@ def run(args) -> int:
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
-                          max_vehicles=args.max_vehicles)
+                          max_vehicles=args.max_vehicles, faults=fault_options(args))
     summary = None
     code = 0
     try:

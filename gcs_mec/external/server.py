@@ -24,6 +24,7 @@ from typing import Callable
 
 from gcs_mec.mec import messages as mm
 from gcs_mec.mec.endpoint import MavEndpoint, parse_udp_url
+from gcs_mec.mec.flood import flood_summary, mec_flood_guard
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.recording.tlog import TlogWriter
 from uav_firmware_sim.signing import FrameGate, SigningConfig
@@ -53,6 +54,8 @@ class ServeOptions:
     rerun: bool = True  # write run.rrd (gcs_mec.recording.fleet_recording)
     viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer
     max_vehicles: int = 64  # admission cap (docs/drop-in.md, "Admission"); also the shared twin's slots
+    rate_limit_hz: float | None = None  # flood limit per source and sysid (gcs_mec.mec.flood; None: default, 0: off)
+    rate_burst: float | None = None
 
 
 def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
@@ -91,7 +94,8 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     registry = Registry((), timeout_s=opts.heartbeat_timeout_s, max_vehicles=opts.max_vehicles)
     recorder = None
     try:
-        endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, gate=gate)  # every frame, BAD_DATA too
+        endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, gate=gate,  # every frame, BAD_DATA too
+                               flood=mec_flood_guard(1.0, opts.rate_limit_hz, opts.rate_burst, external=True))
         summary["listen_address"] = f"{endpoint.address[0]}:{endpoint.address[1]}"
         log.info("MEC serving %s on %s (%s, %s)", mission.name, summary["listen_address"], opts.mode, opts.signing.describe())
         planner = _LazyPlanner(mission) if guidance.obstacle_twin else None
@@ -222,7 +226,8 @@ def _final(fleet, registry, gate, endpoint, tlog) -> dict:
                                "rejected_frames": st.rejected_frames,
                                "rejected_by_reason": dict(sorted(st.rejected_by_reason.items())),
                                "rx_by_type": dict(sorted(st.rx_by_type.items())),
-                               "tx_by_type": dict(sorted(st.tx_by_type.items()))}
+                               "tx_by_type": dict(sorted(st.tx_by_type.items())),
+                               "rate_limit": flood_summary(endpoint.flood)}
     return out
 
 

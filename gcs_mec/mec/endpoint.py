@@ -8,7 +8,9 @@ every parser and to the packer, so outgoing frames are signed; every decoded fra
 BAD_DATA included, goes through ``gate.accept``; rejections counted by reason, logged at
 the 1st, 2nd, 4th, 8th ... of a reason) and/or an extra policy (``accept(msg, addr) ->
 bool``); a traffic tap (``tap(direction, sysid, raw, t_wall_s)``, e.g. the .tlog
-writer) are pluggable.
+writer) are pluggable. Flood protection: a ``flood`` guard (``link_emulator.ratelimit.FloodGuard``)
+is asked per datagram by source address before parsing and per frame by sysid after the gate;
+refusals count as ``rate_limited_address`` / ``rate_limited_sysid``.
 """
 
 from __future__ import annotations
@@ -64,7 +66,8 @@ class MavEndpoint:
     """UDP MAVLink 2 endpoint of the MEC (system MEC_SYSID 254, component MEC_COMPID 191)."""
 
     def __init__(self, address: Addr = ("127.0.0.1", 14550), *, sysid: int = MEC_SYSID, compid: int = MEC_COMPID,
-                 accept: Callable | None = None, tap: Callable | None = None, clock=time.time, gate=None):
+                 accept: Callable | None = None, tap: Callable | None = None, clock=time.time, gate=None,
+                 flood=None):
         self.address = address
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -83,6 +86,7 @@ class MavEndpoint:
         self.accept = accept
         self.tap = tap
         self.clock = clock
+        self.flood = flood
         self.stats = EndpointStats()
         self._log_counts: dict[str, int] = {}
 
@@ -105,6 +109,9 @@ class MavEndpoint:
                 log.debug("recvfrom: %s", exc)
                 continue
             self.stats.rx_datagrams += 1
+            if self.flood is not None and not self.flood.admit_address(addr):
+                self.stats.rejected_by_reason["rate_limited_address"] += 1
+                continue
             out.extend(self._parse(data, addr))
         return out
 
@@ -140,6 +147,10 @@ class MavEndpoint:
                 self.stats.bad_datagrams += 1
                 self.stats.rejected_by_reason["malformed"] += 1
                 self._rate_log("bad", "bad MAVLink data from %s:%d: %s", addr[0], addr[1], getattr(msg, "reason", ""))
+                continue
+            if self.flood is not None and not self.flood.admit_sysid(msg.get_srcSystem()):
+                self.stats.rejected_frames += 1
+                self.stats.rejected_by_reason["rate_limited_sysid"] += 1
                 continue
             if self.accept is not None and not self.accept(msg, addr):
                 self.stats.rejected_frames += 1

@@ -74,6 +74,7 @@ class StackConfig:
     mec_host: str = "127.0.0.1"  # where the emulator reaches the MEC (its --listen host unless a wildcard)
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
+    emulator_args: tuple[str, ...] = ()  # extra link emulator flags (faults.FaultOptions: rate limits, blackouts)
 
     @property
     def ports_file(self) -> Path:
@@ -129,6 +130,7 @@ class Orchestrator:
             em += ["--per", repr(c.per)]
         if c.no_latency:
             em.append("--no-latency")
+        em += list(c.emulator_args)
         self._spawn("link_emulator", em)
         if wait:
             self.wait_emulator(ready_timeout_s)

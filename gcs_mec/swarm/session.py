@@ -26,6 +26,8 @@ from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port
+from gcs_mec.swarm.faults import FaultOptions
+from gcs_mec.mec.flood import flood_summary
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 
@@ -58,6 +60,7 @@ class SessionOptions:
     signing: object = None  # uav_firmware_sim.signing.SigningConfig (None: signing off)
     external_slots: int = 16  # twin slots for external vehicles (with listen)
     viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer (--spawn / --connect)
+    faults: object = None  # gcs_mec.swarm.faults.FaultOptions: flood limits and blackouts (None: defaults)
     max_vehicles: int | None = None  # admission cap (default n_agents, + external_slots with listen)
 
 
@@ -102,7 +105,9 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     summary["signing"] = signing.describe()
     try:
         address = parse_udp_url(opts.listen) if opts.listen else ("127.0.0.1", opts.mec_port)
-        endpoint = MavEndpoint(address, tap=tlog.tap, gate=gate)
+        faults = opts.faults or FaultOptions()
+        endpoint = MavEndpoint(address, tap=tlog.tap, gate=gate,
+                               flood=faults.mec_guard(opts.speedup, external=bool(opts.listen)))
         log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
@@ -112,6 +117,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
+                            emulator_args=faults.emulator_args(),
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
@@ -311,7 +317,8 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
                          "rejected_frames": coord.endpoint.stats.rejected_frames,
                          "rejected_by_reason": dict(sorted(coord.endpoint.stats.rejected_by_reason.items())),
                          "rx_by_type": dict(sorted(coord.endpoint.stats.rx_by_type.items())),
-                         "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items()))},
+                         "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items())),
+                         "rate_limit": flood_summary(coord.endpoint.flood)},
         "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                      for r in coord.registry.records.values()},
         "admission": coord.registry.admission_summary(),

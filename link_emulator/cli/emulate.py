@@ -34,6 +34,15 @@ def _shard(text: str) -> tuple[int, int]:
     return int(index) - 1, int(count)
 
 
+def blackout_arg(text: str) -> tuple[float, float]:
+    from link_emulator.emulator.faults import parse_blackout
+
+    try:
+        return parse_blackout(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from link_emulator.emulator.config import DEFAULT_ZENOH_ENDPOINT, Role, UnknownTruth
 
@@ -65,6 +74,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--no-packet-log", action="store_true", help="do not publish the per-datagram records on swarm/<run>/link/packets")
     a("--packet-batch-ms", type=_positive_float, default=50.0, metavar="MS", help="publish the per-datagram records as one columnar batch every MS ms (default 50)")
     a("--release-spin-ms", type=number(float, min_value=0.0, max_value=1000.0), default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
+    a("--rate-limit-hz", type=number(float, min_value=0.0, max_value=1e6), default=None, metavar="HZ",
+      help="flood limit per UDP source address and per sysid at the vehicle ports and the MEC side, datagrams/s "
+           "(default 4x a vehicle's normal rate: 4 x (1.5 x speedup + 2); 0 = off)")
+    a("--rate-burst", type=number(float, min_value=1.0, max_value=1e6), default=None, metavar="N",
+      help="datagrams a source may send at once above the rate (default max(50, one second at the rate))")
+    a("--blackout", type=blackout_arg, action="append", default=[], metavar="START_S:DURATION_S",
+      help="link outage (PER 1 for every vehicle) DURATION_S sim seconds long, START_S sim seconds after start; "
+           "repeatable. Faults at run time: JSON on swarm/<run>/link/fault (docs/faults.md)")
     a("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -89,6 +106,7 @@ def build_config(args: argparse.Namespace):
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,
             spin_s=args.release_spin_ms / 1000.0, shard=args.shard,
+            rate_limit_hz=args.rate_limit_hz, rate_burst=args.rate_burst, blackouts=tuple(args.blackout),
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None

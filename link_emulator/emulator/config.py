@@ -87,6 +87,9 @@ class EmulatorConfig(BaseModel):
     shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
     spin_s: float = Field(0.0002, ge=0.0, le=0.01)  # scheduler yields in a loop for the last spin_s before a release
     shard: tuple[int, int] = (0, 1)  # (index, count): this process serves slice index of count (see shard_sysids)
+    rate_limit_hz: float | None = Field(None, ge=0.0)  # per source address and per sysid; None: ratelimit.default_limit
+    rate_burst: float | None = Field(None, ge=1.0, allow_inf_nan=False)
+    blackouts: tuple[tuple[float, float], ...] = ()  # (start, duration) in sim s from start (faults.py)
 
     def __init__(self, **data) -> None:
         try:
@@ -127,6 +130,13 @@ class EmulatorConfig(BaseModel):
         """The vehicles this process serves (its shard's contiguous slice of ``all_sysids``)."""
         return shard_sysids(self.all_sysids, *self.shard)
 
+    @property
+    def rate_limit(self):
+        """The flood limit of every ingress point (``link_emulator.ratelimit``; 0 Hz disables)."""
+        from link_emulator.ratelimit import default_limit
+
+        return default_limit(self.speedup, self.rate_limit_hz, self.rate_burst)
+
     def vehicle_port(self, sysid: int) -> int:
         return 0 if self.vehicle_port_base == 0 else self.vehicle_port_base + sysid - self.sysid_base
 
@@ -159,6 +169,7 @@ class Keys:
         self.truth_prefix = f"{base}/truth/"
         self.stats = f"{base}/link/stats"
         self.packets = f"{base}/link/packets"
+        self.fault = f"{base}/link/fault"  # JSON fault requests (faults.parse_fault_request)
 
     def up(self, sysid: int) -> str:
         return f"{self.up_prefix}{sysid}"

@@ -34,8 +34,9 @@ _ONE_LEG = {"up": ("up", "ul", "lat_up"), "down": ("down", "dl", "lat_down")}
 class BatchDecider:
     """Fates, delays and order-keeping release times of transmission batches."""
 
-    def __init__(self, fate: FateModel, latency: Latency, *, speedup: float = 1.0, latency_enabled: bool = True) -> None:
-        self.fate, self.latency = fate, latency
+    def __init__(self, fate: FateModel, latency: Latency, *, speedup: float = 1.0, latency_enabled: bool = True,
+                 faults=None) -> None:
+        self.fate, self.latency, self.faults = fate, latency, faults  # faults: faults.FaultSchedule
         self.speedup, self.latency_enabled = speedup, latency_enabled
         self._prev_release: dict[tuple, float] = {}
         up, down = latency.uplink, latency.downlink  # rows: up, down, peer (UL leg + DL leg)
@@ -90,6 +91,8 @@ class BatchDecider:
             ok[i] = k_ok
         legs[0].extend(keyed_legs[0])
         legs[1].extend(keyed_legs[1])
+        if self.faults is not None:  # after every draw: an outage shifts no other datagram's draws
+            self.faults.apply(txs, ok)
         delay = self._delays(n, codes, lat_groups).tolist()
         t_rel = [0.0] * n
         reorder, prev_release = self.latency.reorder, self._prev_release

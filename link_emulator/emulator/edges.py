@@ -12,9 +12,12 @@ from collections.abc import Callable
 
 from missions.schema import Latency
 
+from link_emulator.ratelimit import FloodGuard
+
 from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
 from .fate import FateModel, TruthTable
 from .decide import BatchDecider
+from .faults import FaultSchedule, Outage, parse_fault_request
 from .frames import FrameInfo, FrameInspector
 from .latency import ReleaseScheduler
 from .packets import PacketBuffer, encode_batch
@@ -66,6 +69,7 @@ class VehicleEdge:
         self.sockets: dict[int, socket.socket] = {}
         self.addresses: dict[int, tuple] = {}
         self._warn = _RateLimitedWarning(log)
+        self.flood = FloodGuard(config.rate_limit, clock, log, "vehicle-edge")
         try:
             for sysid in config.sysids:
                 self.sockets[sysid] = bind_udp(config.vehicle_host, config.vehicle_port(sysid))
@@ -93,6 +97,9 @@ class VehicleEdge:
             sock.close()
 
     def _on_vehicle(self, sysid: int, data: bytes, addr: tuple) -> None:
+        if not (self.flood.admit_address(addr) and self.flood.admit_sysid(sysid)):
+            self.stats.count("rate_limited")  # a flooder never becomes the vehicle's address
+            return
         if self.addresses.get(sysid) != addr:
             if sysid in self.addresses:
                 self.stats.count("vehicle_address_changed")
@@ -163,7 +170,9 @@ class BaseStationEdge:
         bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
         self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
         self.reactor = UdpReactor(name="bs-edge-udp")
-        self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled)
+        self.faults = FaultSchedule(seed=config.seed)
+        self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled,
+                                    faults=self.faults)
         self._inbox: deque = deque()
         self._wake = threading.Event()
         self._decide_lock = threading.Lock()  # whoever holds it decides (decider thread or an idle arrival)
@@ -171,6 +180,7 @@ class BaseStationEdge:
         self._decide_thread = threading.Thread(target=self._decide_loop, name="bs-edge-decide", daemon=True)
         self.batches = 0
         self._warn = _RateLimitedWarning(log)
+        self.flood = FloodGuard(config.rate_limit, clock, log, "bs-edge (MEC side)")
         self.sockets: dict[int, socket.socket] = {}
         try:
             for sysid in config.sysids:
@@ -190,6 +200,11 @@ class BaseStationEdge:
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_mec(s, data, addr))
         if self.truth is not None:
             self.bus.subscribe(self.keys.truth_prefix + "*", self._on_truth)
+        t0 = self.clock()
+        for start_s, duration_s in self.cfg.blackouts:  # sim seconds from now
+            start = t0 + start_s / self.cfg.speedup
+            self.faults.add(Outage(start, start + duration_s / self.cfg.speedup))
+        self.bus.subscribe(self.keys.fault, self._on_fault)
         for key in _subscription_keys(self.keys.up_prefix, self.cfg):
             self.bus.subscribe(key, self._on_up)
         self._decide_thread.start()
@@ -250,6 +265,9 @@ class BaseStationEdge:
 
     def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
         ingress_t_s = self.clock()
+        if not (self.flood.admit_address(addr, ingress_t_s) and self.flood.admit_sysid(sysid, ingress_t_s)):
+            self.stats.count("rate_limited")
+            return
         if addr[:2] != self.mec_addr[:2]:
             self.stats.count("foreign_source")
         self._arrive(("down", sysid, data, ingress_t_s))
@@ -358,6 +376,21 @@ class BaseStationEdge:
             return
         self.truth.update(sysid, x_m, y_m)
         self.stats.count("truth_reports")
+
+    def _on_fault(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        try:
+            outage = parse_fault_request(payload, self.clock(), self.cfg.speedup, self.swarm)
+        except ValueError as exc:
+            self.stats.count("fault_rejected")
+            self._warn("bs-edge: fault request on %s rejected: %s", key, exc)
+            return
+        if not self.faults.add(outage):
+            self.stats.count("fault_rejected")
+            self._warn("bs-edge: fault request on %s rejected: too many outages", key)
+            return
+        self.stats.count("fault_requests")
+        log.warning("bs-edge: link fault PER %.2f for %s, %.3f s wall from now", outage.per,
+                    "all" if outage.sysids is None else sorted(outage.sysids), outage.end_t_s - self.clock())
 
     def _inspect(self, data: bytes) -> FrameInfo:
         info = self.inspector.inspect(data)

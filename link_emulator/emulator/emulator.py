@@ -196,6 +196,10 @@ class LinkEmulator:
                 extra["truth_cells"] = {str(k): v for k, v in self.bs_edge.truth.known().items()}
         if self.vehicle_edge is not None:
             extra["vehicle_ports"] = {str(k): v for k, v in self.vehicle_edge.ports.items()}
+        extra["rate_limit"] = {name: e.flood.snapshot() for name, e in
+                               (("vehicle_edge", self.vehicle_edge), ("mec_side", self.bs_edge)) if e is not None}
+        if self.bs_edge is not None:
+            extra["faults"] = self.bs_edge.faults.snapshot(self.clock())
         lateness = [e.scheduler.max_lateness_s for e in (self.vehicle_edge, self.bs_edge) if e is not None]
         extra["scheduler_max_lateness_s"] = max(lateness) if lateness else 0.0
         return self.stats_obj.snapshot(**extra)
@@ -207,6 +211,7 @@ class LinkEmulator:
             "shard": f"{c.shard[0] + 1}/{c.shard[1]}", "served_sysids": [c.sysids[0], c.sysids[-1]],
             "per_override": c.per_override, "latency_enabled": c.latency_enabled,
             "unknown_truth": c.unknown_truth.value, "mec": f"{c.mec_host}:{c.mec_port}",
+            "rate_limit": c.rate_limit.as_dict(), "blackouts": [list(b) for b in c.blackouts],
         }
 
     # -- stats publishing -----------------------------------------------------------------

@@ -1,0 +1,43 @@
+"""Fault and flood settings of a ``--swarm`` run: the MEC's flood guard and the emulator's flags.
+
+``--rate-limit-hz``/``--rate-burst`` set the per-source and per-sysid limits of the MEC
+endpoint and of the link emulator (both default to a multiple of a vehicle's normal rate,
+``link_emulator.ratelimit``); ``--blackout START_S:DURATION_S`` is passed to the emulator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gcs_mec.mec.flood import add_rate_limit_arguments, mec_flood_guard
+from link_emulator.cli.emulate import blackout_arg
+
+
+@dataclass(frozen=True)
+class FaultOptions:
+    rate_limit_hz: float | None = None  # None: the default multiple of the normal rate; 0: off
+    rate_burst: float | None = None
+    blackouts: tuple[tuple[float, float], ...] = ()  # (start_s, duration_s), sim seconds
+
+    def mec_guard(self, speedup: float, external: bool = False):
+        return mec_flood_guard(speedup, self.rate_limit_hz, self.rate_burst, external=external)
+
+    def emulator_args(self) -> tuple[str, ...]:
+        out: list[str] = []
+        if self.rate_limit_hz is not None:
+            out += ["--rate-limit-hz", repr(self.rate_limit_hz)]
+        if self.rate_burst is not None:
+            out += ["--rate-burst", repr(self.rate_burst)]
+        for start_s, duration_s in self.blackouts:
+            out += ["--blackout", f"{start_s!r}:{duration_s!r}"]
+        return tuple(out)
+
+
+def add_fault_arguments(parser) -> None:
+    add_rate_limit_arguments(parser, "the MEC and the link emulator")
+    parser.add_argument("--blackout", type=blackout_arg, action="append", default=[], metavar="START_S:DURATION_S",
+      help="link outage for every vehicle, in sim seconds from the emulator's start; repeatable")
+
+
+def fault_options(args) -> FaultOptions:
+    return FaultOptions(args.rate_limit_hz, args.rate_burst, tuple(args.blackout))
