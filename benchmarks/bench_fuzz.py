@@ -139,7 +139,8 @@ def legit_mec_client(port: int, timeout_s: float = 15.0) -> bool:
 def run_mec(n: int, seed: int, workdir: Path) -> dict:
     port = free_port()
     cmd = [sys.executable, "-m", "gcs_mec", "serve", "--listen", f"udpin:127.0.0.1:{port}", "--mission", MISSION,
-           "--mode", "rw1", "--no-takeoff", "--max-vehicles", "254", "--log-dir", str(workdir), "--run-id", "fuzz"]
+           "--mode", "rw1", "--no-takeoff", "--max-vehicles", "254", "--log-dir", str(workdir), "--run-id", "fuzz",
+           "--rate-limit-hz", "0"]  # every fuzzed datagram reaches the parser (flood limits: bench_flood.py)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     res: dict = {"crashed": True, "legit_client_served": False}
     try:
