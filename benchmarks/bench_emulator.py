@@ -284,6 +284,8 @@ def start_emulators(args, tree: Path, mission: Path, endpoint: str, mec_ports: l
         cmd = [sys.executable, "-m", "link_emulator", "--mission", str(mission), "--per", args.per,
                "--vehicles", str(args.vehicles), "--vehicle-port-base", str(base), "--run-id", "bench",
                "--mec", f"127.0.0.1:{mec_ports[i]}", "--stats-json", str(stats[-1])]
+        if (tree / "link_emulator" / "ratelimit.py").exists():
+            cmd += ["--rate-limit-hz", "0"]  # a throughput benchmark: every source sends far above a vehicle's rate
         if args.shards > 1:
             cmd += ["--shard", f"{i + 1}/{args.shards}"]
         cmd += ["--zenoh-listen", endpoint] if i == 0 else ["--zenoh-connect", endpoint]

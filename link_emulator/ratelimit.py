@@ -23,6 +23,7 @@ NORMAL_PER_SIM_S = 1.5
 NORMAL_FIXED_HZ = 2.0
 DEFAULT_MULTIPLE = 4.0  # a source may send 4x normal; a 10x flood is cut to 4x
 MIN_BURST = 50.0  # start-up bursts (mission upload, ack series) pass untouched
+EMULATOR_FLOOR_HZ = 100.0  # the emulator CLI's default never goes below (autopilots stream telemetry)
 
 
 def normal_rate_hz(speedup: float) -> float:
@@ -150,6 +151,9 @@ class FloodGuard:
 
 
 def _addr_text(addr: Hashable) -> str:
-    if isinstance(addr, tuple) and len(addr) == 2 and isinstance(addr[1], int):
+    """``host:port``, or ``sysid/host:port`` for a per-port key ``(sysid, host, port)``."""
+    if isinstance(addr, tuple) and len(addr) == 2:
         return f"{addr[0]}:{addr[1]}"
+    if isinstance(addr, tuple) and len(addr) == 3:
+        return f"{addr[0]}/{addr[1]}:{addr[2]}"
     return str(addr)

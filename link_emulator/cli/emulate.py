@@ -76,7 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--release-spin-ms", type=number(float, min_value=0.0, max_value=1000.0), default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
     a("--rate-limit-hz", type=number(float, min_value=0.0, max_value=1e6), default=None, metavar="HZ",
       help="flood limit per UDP source address and per sysid at the vehicle ports and the MEC side, datagrams/s "
-           "(default 4x a vehicle's normal rate: 4 x (1.5 x speedup + 2); 0 = off)")
+           "(default 4x a vehicle's normal rate, 4 x (1.5 x speedup + 2), at least 100; 0 = off)")
     a("--rate-burst", type=number(float, min_value=1.0, max_value=1e6), default=None, metavar="N",
       help="datagrams a source may send at once above the rate (default max(50, one second at the rate))")
     a("--blackout", type=blackout_arg, action="append", default=[], metavar="START_S:DURATION_S",
@@ -89,6 +89,14 @@ def _endpoints(values: list[str] | None) -> tuple[str, ...] | None:
     if values is None:
         return None
     return tuple(v for v in values if v.lower() != "none")
+
+
+def _rate_limit_hz(args: argparse.Namespace) -> float:
+    from link_emulator.ratelimit import EMULATOR_FLOOR_HZ, default_limit
+
+    if args.rate_limit_hz is not None:
+        return args.rate_limit_hz
+    return default_limit(args.speedup, floor_hz=EMULATOR_FLOOR_HZ).rate_hz
 
 
 def build_config(args: argparse.Namespace):
@@ -106,7 +114,7 @@ def build_config(args: argparse.Namespace):
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,
             spin_s=args.release_spin_ms / 1000.0, shard=args.shard,
-            rate_limit_hz=args.rate_limit_hz, rate_burst=args.rate_burst, blackouts=tuple(args.blackout),
+            rate_limit_hz=_rate_limit_hz(args), rate_burst=args.rate_burst, blackouts=tuple(args.blackout),
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None

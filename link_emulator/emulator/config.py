@@ -87,7 +87,7 @@ class EmulatorConfig(BaseModel):
     shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
     spin_s: float = Field(0.0002, ge=0.0, le=0.01)  # scheduler yields in a loop for the last spin_s before a release
     shard: tuple[int, int] = (0, 1)  # (index, count): this process serves slice index of count (see shard_sysids)
-    rate_limit_hz: float | None = Field(None, ge=0.0)  # per source address and per sysid; None: ratelimit.default_limit
+    rate_limit_hz: float | None = Field(None, ge=0.0)  # per source address and per sysid; None or 0: off (CLI default: cli_default_rate_hz)
     rate_burst: float | None = Field(None, ge=1.0, allow_inf_nan=False)
     blackouts: tuple[tuple[float, float], ...] = ()  # (start, duration) in sim s from start (faults.py)
 
@@ -132,10 +132,10 @@ class EmulatorConfig(BaseModel):
 
     @property
     def rate_limit(self):
-        """The flood limit of every ingress point (``link_emulator.ratelimit``; 0 Hz disables)."""
+        """The flood limit of every ingress point (``link_emulator.ratelimit``; None or 0 Hz: off)."""
         from link_emulator.ratelimit import default_limit
 
-        return default_limit(self.speedup, self.rate_limit_hz, self.rate_burst)
+        return default_limit(self.speedup, self.rate_limit_hz or 0.0, self.rate_burst)
 
     def vehicle_port(self, sysid: int) -> int:
         return 0 if self.vehicle_port_base == 0 else self.vehicle_port_base + sysid - self.sysid_base

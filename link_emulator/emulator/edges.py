@@ -97,7 +97,7 @@ class VehicleEdge:
             sock.close()
 
     def _on_vehicle(self, sysid: int, data: bytes, addr: tuple) -> None:
-        if not (self.flood.admit_address(addr) and self.flood.admit_sysid(sysid)):
+        if not (self.flood.admit_address((sysid, *addr)) and self.flood.admit_sysid(sysid)):  # per port
             self.stats.count("rate_limited")  # a flooder never becomes the vehicle's address
             return
         if self.addresses.get(sysid) != addr:
@@ -265,7 +265,8 @@ class BaseStationEdge:
 
     def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
         ingress_t_s = self.clock()
-        if not (self.flood.admit_address(addr, ingress_t_s) and self.flood.admit_sysid(sysid, ingress_t_s)):
+        # per socket and source: the MEC sends every vehicle's downlink from one address
+        if not (self.flood.admit_address((sysid, *addr), ingress_t_s) and self.flood.admit_sysid(sysid, ingress_t_s)):
             self.stats.count("rate_limited")
             return
         if addr[:2] != self.mec_addr[:2]:
