@@ -70,21 +70,20 @@ def _flood(port: int, stop: threading.Event, sent: dict) -> None:
             s.close()
 
 
-@pytest.mark.slow
-def test_flooders_are_rate_limited_and_the_others_converge(tmp_path):
-    mission = write_easy_mission(tmp_path / "mission")
-    out = tmp_path / "s.json"
+def run_swarm_with_flood(tmp: Path, mission: Path, flood: bool = True) -> tuple[dict, dict]:
+    """One ``--swarm`` run, flooded from its first round if ``flood``; (summary, datagrams sent)."""
+    out = tmp / "s.json"
     proc = subprocess.Popen(swarm_cmd("--swarm", str(N), "--mode", "dt1", "--mission", str(mission), "--seed", "3",
                                       "--speedup", str(SPEEDUP), "--max-iterations", "150", "--no-rerun",
-                                      "--log-dir", str(tmp_path / "logs"), "--json", str(out)),
+                                      "--log-dir", str(tmp / "logs"), "--json", str(out)),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     stop, sent = threading.Event(), {"junk": 0, "frames": 0}
     flooder = None
     try:
-        port = _mec_port(proc)
-        flooder = threading.Thread(target=_flood, args=(port, stop, sent), daemon=True)
-        flooder.start()
-        stdout, stderr = proc.communicate(timeout=150)
+        if flood:
+            flooder = threading.Thread(target=_flood, args=(_mec_port(proc), stop, sent), daemon=True)
+            flooder.start()
+        _, stderr = proc.communicate(timeout=150)
     finally:
         stop.set()
         if flooder is not None:
@@ -92,7 +91,14 @@ def test_flooders_are_rate_limited_and_the_others_converge(tmp_path):
         if proc.poll() is None:
             stop_tree(proc)
     assert proc.returncode == 0, stderr[-2000:]
-    s = json.loads(out.read_text())
+    assert "Traceback" not in stderr
+    return json.loads(out.read_text()), sent
+
+
+@pytest.mark.slow
+def test_flooders_are_rate_limited_and_the_others_converge(tmp_path):
+    mission = write_easy_mission(tmp_path / "mission")
+    s, sent = run_swarm_with_flood(tmp_path, mission)
     print(f"offered {FLOOD_HZ:.0f}/s per flooder, sent {sent}; converged {s['converged']} share {s['conv_fraction']}")
     rl = s["mec_endpoint"]["rate_limit"]
     print(json.dumps(rl))
@@ -100,8 +106,7 @@ def test_flooders_are_rate_limited_and_the_others_converge(tmp_path):
     assert s["truth_vehicles"] == N and s["ul_ok"] > 0
     assert rl["rate_limited_address"] > sent["junk"] * 0.3  # ~60 % of the junk is over the limit
     assert rl["rate_limited_sysid"] > sent["frames"] * 0.3 and list(rl["by_sysid"]) == [str(FLOOD_SYSID)]
-    print("flooder's record:", s["vehicles"].get(str(FLOOD_SYSID)), s["admission"])
     assert not set(rl["by_sysid"]) & {str(i) for i in range(1, N + 1)}  # no vehicle was ever limited
     mec_log = "".join(p.read_text() for p in (tmp_path / "logs").glob("*/mec.log"))
     warnings = re.findall(r"MEC endpoint: rate limit 68/s: .* dropped \((\d+) so far\)", mec_log)
-    assert "Traceback" not in stderr and warnings and all(int(n) & (int(n) - 1) == 0 for n in warnings)
+    assert warnings and all(int(n) & (int(n) - 1) == 0 for n in warnings)
