@@ -119,8 +119,10 @@ def latency_scenario(args, flood: bool, limited: bool) -> dict:
             if time.monotonic() > t_end:
                 stop.set()
             for msg, _addr in sink.poll(0.05):
+                if msg.get_type() != "HEARTBEAT":
+                    continue
                 key = (msg.get_srcSystem(), msg.custom_mode)
-                if msg.get_type() == "HEARTBEAT" and key[0] in honest and key in sent_at:
+                if key[0] in honest and key in sent_at:
                     lat.append(time.time() - sent_at[key])
     finally:
         stop.set()
@@ -155,6 +157,9 @@ def sitl_pair(args) -> dict:
 
 
 def main() -> int:
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)  # the MEC endpoint's rejection warnings are counted, not printed
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, default=5)
     ap.add_argument("--speedup", type=float, default=10.0)

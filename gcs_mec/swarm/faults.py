@@ -41,3 +41,21 @@ def add_fault_arguments(parser) -> None:
 
 def fault_options(args) -> FaultOptions:
     return FaultOptions(args.rate_limit_hz, args.rate_burst, tuple(args.blackout))
+
+
+def link_fault_summary(link_stats_file) -> dict | None:
+    """summary.json ``link_faults``: the emulator's outages (what each dropped) and its rate-limit
+    counts, read from its final stats (None if they cannot be read)."""
+    import json
+    from pathlib import Path
+
+    try:
+        stats = json.loads(Path(link_stats_file).read_text())
+    except (OSError, ValueError):
+        return None
+    limits = stats.get("rate_limit") or {}
+    return {"outages": stats.get("faults", []),
+            "fault_requests": stats.get("events", {}).get("fault_requests", 0),
+            "fault_rejected": stats.get("events", {}).get("fault_rejected", 0),
+            "rate_limited": {side: {k: v.get(k, 0) for k in ("rate_limited_address", "rate_limited_sysid")}
+                             for side, v in limits.items()}}

@@ -26,7 +26,7 @@ from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port
-from gcs_mec.swarm.faults import FaultOptions
+from gcs_mec.swarm.faults import FaultOptions, link_fault_summary
 from gcs_mec.mec.flood import flood_summary
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log
@@ -198,6 +198,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         stats_file = run_dir / "link_stats.json"
         if stats_file.exists():
             summary["link_stats_file"] = str(stats_file)
+            summary["link_faults"] = link_fault_summary(stats_file)
         summary["tlogs"] = [str(p) for p in tlog.files()]
         summary["signing_gate"] = gate.summary()
         _write_json(run_dir / "summary.json", summary)
