@@ -1,11 +1,13 @@
 """Flood: what one source at 10x a vehicle's normal rate does to the others (issue 10, part 4).
 
-Part 1, latency (real ``python -m link_emulator`` and the MEC's own ``MavEndpoint`` with its
-flood guard as the sink). ``--vehicles`` honest vehicles send HEARTBEATs at the normal
-per-vehicle rate (``link_emulator.ratelimit.normal_rate_hz(--speedup)``); the sink timestamps
-each arrival and the latency of every honest datagram (``sendto`` -> ``poll``) is recorded.
-Scenarios: ``baseline`` (no flood), ``flood`` (the last vehicle's port gets valid frames of its
-sysid at 10x from a second socket, and raw random bytes hit the sink's port at 10x) and
+Part 1, latency (real ``python -m link_emulator --no-latency`` and the MEC's own ``MavEndpoint``
+with its flood guard as the sink, so the latency is what the stack adds). ``--vehicles`` - 1
+honest vehicles send HEARTBEATs at the normal per-vehicle rate
+(``link_emulator.ratelimit.normal_rate_hz(--speedup)``); the sink timestamps each arrival and
+the latency of every honest datagram (``sendto`` -> ``poll``) is recorded. The last vehicle
+sends at the normal rate too in ``baseline``.
+Scenarios: ``baseline`` (no flood), ``flood`` (the last vehicle sends valid frames of its
+sysid at 10x, and raw random bytes hit the sink's port at 10x) and
 ``flood_unlimited`` (the same with ``--rate-limit-hz 0`` everywhere). Prints the others' p50 /
 p99 latency per scenario and the p99 increase.
 
@@ -69,7 +71,7 @@ def _start_emulator(args, mec_port: int, tmp: Path, limited: bool) -> tuple[subp
     ports_file.unlink(missing_ok=True)
     cmd = [sys.executable, "-m", "link_emulator", "--mission", str(builtin_mission("paper_plant")), "--per", "0",
            "--vehicles", str(args.vehicles), "--vehicle-port-base", "0", "--ports-json", str(ports_file),
-           "--mec", f"127.0.0.1:{mec_port}", "--speedup", str(args.speedup), "--no-packet-log",
+           "--mec", f"127.0.0.1:{mec_port}", "--speedup", str(args.speedup), "--no-packet-log", "--no-latency",
            "--zenoh-listen", f"tcp/127.0.0.1:{_free_tcp()}"]
     if not limited:
         cmd += ["--rate-limit-hz", "0"]
@@ -94,7 +96,8 @@ def latency_scenario(args, flood: bool, limited: bool) -> dict:
         emu, ports = _start_emulator(args, sink.address[1], Path(tmpd), limited)
     stop = threading.Event()
     sent_at: dict[tuple[int, int], float] = {}
-    honest = list(ports)[:-1] if flood else list(ports)
+    honest = list(ports)[:-1]  # measured; the last vehicle floods, or (baseline) sends at the normal rate
+    fl = list(ports)[-1]
     socks = {s: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for s in ports}
     senders = []
     for s in honest:
@@ -104,11 +107,13 @@ def latency_scenario(args, flood: bool, limited: bool) -> dict:
             sent_at[(s, k)] = time.time()
             socks[s].sendto(heartbeat(packer, k), ("127.0.0.1", ports[s]))
         senders.append(Paced(normal, send, stop))
-    if flood:
-        fl = list(ports)[-1]
-        fpacker, fsock = MAV.MAVLink(None, srcSystem=fl, srcComponent=1), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fpacker = MAV.MAVLink(None, srcSystem=fl, srcComponent=1)
+    if not flood:
+        senders.append(Paced(normal, lambda k: socks[fl].sendto(heartbeat(fpacker, k), ("127.0.0.1", ports[fl])), stop))
+    else:
         junk, rng = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), np.random.default_rng(1)
-        senders.append(Paced(10 * normal, lambda k: fsock.sendto(heartbeat(fpacker, k), ("127.0.0.1", ports[fl])), stop))
+        # the last vehicle itself floods valid frames of its sysid at its own port
+        senders.append(Paced(10 * normal, lambda k: socks[fl].sendto(heartbeat(fpacker, k), ("127.0.0.1", ports[fl])), stop))
         senders.append(Paced(10 * normal, lambda k: junk.sendto(rng.bytes(64), sink.address), stop))
     lat: list[float] = []
     t_end = time.monotonic() + args.seconds
