@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import socket
 import subprocess
@@ -88,6 +89,21 @@ def _free_tcp() -> int:
         return s.getsockname()[1]
 
 
+def _last_vehicle(sysid: int, port: int, sink_addr, rate_hz: float, raw_flood: bool, seconds: float) -> None:
+    """Valid frames of ``sysid`` at ``rate_hz`` to its port and, if ``raw_flood``, random bytes at
+    the same rate to the sink, for ``seconds``."""
+    stop = threading.Event()
+    sock, junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    packer, rng = MAV.MAVLink(None, srcSystem=sysid, srcComponent=1), np.random.default_rng(1)
+    threads = [Paced(rate_hz, lambda k: sock.sendto(heartbeat(packer, k), ("127.0.0.1", port)), stop)]
+    if raw_flood:
+        threads.append(Paced(rate_hz, lambda k: junk.sendto(rng.bytes(64), sink_addr), stop))
+    for t in threads:
+        t.start()
+    time.sleep(seconds)
+    stop.set()
+
+
 def latency_scenario(args, flood: bool, limited: bool) -> dict:
     normal = normal_rate_hz(args.speedup)
     guard = mec_flood_guard(args.speedup, None if limited else 0.0)
@@ -107,16 +123,14 @@ def latency_scenario(args, flood: bool, limited: bool) -> dict:
             sent_at[(s, k)] = time.time()
             socks[s].sendto(heartbeat(packer, k), ("127.0.0.1", ports[s]))
         senders.append(Paced(normal, send, stop))
-    fpacker = MAV.MAVLink(None, srcSystem=fl, srcComponent=1)
-    if not flood:
-        senders.append(Paced(normal, lambda k: socks[fl].sendto(heartbeat(fpacker, k), ("127.0.0.1", ports[fl])), stop))
-    else:
-        junk, rng = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), np.random.default_rng(1)
-        # the last vehicle itself floods valid frames of its sysid at its own port
-        senders.append(Paced(10 * normal, lambda k: socks[fl].sendto(heartbeat(fpacker, k), ("127.0.0.1", ports[fl])), stop))
-        senders.append(Paced(10 * normal, lambda k: junk.sendto(rng.bytes(64), sink.address), stop))
+    # the last vehicle: the normal rate (baseline) or 10x, plus the raw flood; in a child process
+    # so that the flooders do not compete with the sink for this process's GIL
+    child = multiprocessing.get_context("fork").Process(
+        target=_last_vehicle, args=(fl, ports[fl], sink.address, (10 if flood else 1) * normal, flood, args.seconds),
+        daemon=True)
     lat: list[float] = []
     t_end = time.monotonic() + args.seconds
+    child.start()
     for t in senders:
         t.start()
     try:
@@ -131,6 +145,7 @@ def latency_scenario(args, flood: bool, limited: bool) -> dict:
                     lat.append(time.time() - sent_at[key])
     finally:
         stop.set()
+        child.join(timeout=5)
         emu.terminate()
         emu.wait(timeout=10)
         sink.close()
@@ -169,14 +184,25 @@ def main() -> int:
     ap.add_argument("--vehicles", type=int, default=5)
     ap.add_argument("--speedup", type=float, default=10.0)
     ap.add_argument("--seconds", type=float, default=15.0)
+    ap.add_argument("--repeats", type=int, default=3, help="each scenario this often, interleaved (median of the p99s)")
     ap.add_argument("--sitl", action="store_true", help="also the two --swarm runs (convergence)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     res = {"vehicles": args.vehicles, "speedup": args.speedup, "seconds": args.seconds}
-    for name, flood, limited in (("baseline", False, True), ("flood", True, True), ("flood_unlimited", True, False)):
-        r = res[name] = latency_scenario(args, flood, limited)
-        print(f"{name:16s} offered {r['offered']}  others' latency p50 {r['p50_ms']:.2f} ms  p99 {r['p99_ms']:.2f} ms  "
-              f"({r['received']}/{r['sent']} received)  MEC limited addr {r['mec_rate_limit']['rate_limited_address']}")
+    scenarios = (("baseline", False, True), ("flood", True, True), ("flood_unlimited", True, False))
+    runs: dict[str, list] = {name: [] for name, _, _ in scenarios}
+    for rep in range(args.repeats):  # interleaved: a load spike on the host hits every scenario alike
+        for name, flood, limited in scenarios:
+            r = latency_scenario(args, flood, limited)
+            runs[name].append(r)
+            print(f"{rep} {name:16s} offered {r['offered']}  others' latency p50 {r['p50_ms']:.2f} ms  "
+                  f"p99 {r['p99_ms']:.2f} ms  ({r['received']}/{r['sent']} received)  MEC limited "
+                  f"{r['mec_rate_limit']['rate_limited_address']} by address", flush=True)
+    for name, rs in runs.items():
+        res[name] = {"offered": rs[0]["offered"], "runs": rs,
+                     "p50_ms": round(float(np.median([r["p50_ms"] for r in rs])), 3),
+                     "p99_ms": round(float(np.median([r["p99_ms"] for r in rs])), 3)}
+        print(f"median over {len(rs)}: {name:16s} p50 {res[name]['p50_ms']:.2f} ms  p99 {res[name]['p99_ms']:.2f} ms")
     res["p99_increase_ms"] = round(res["flood"]["p99_ms"] - res["baseline"]["p99_ms"], 3)
     res["p99_increase_unlimited_ms"] = round(res["flood_unlimited"]["p99_ms"] - res["baseline"]["p99_ms"], 3)
     print(f"others' p99 increase with the flood: {res['p99_increase_ms']:+.2f} ms limited, "

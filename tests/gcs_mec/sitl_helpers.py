@@ -55,3 +55,17 @@ def run_swarm(tmp: Path, *args: str, timeout_s: float = 90.0) -> tuple[subproces
     p = run_bounded(swarm_cmd(*args, "--log-dir", str(Path(tmp) / "logs"), "--json", str(out)), timeout_s)
     summary = json.loads(out.read_text()) if out.exists() else {}
     return p, summary
+
+
+def child_cmdline(pid: int, *words: str) -> list[str]:
+    """Command line of the first descendant of ``pid`` whose argv holds all ``words`` ([] if none)."""
+    import psutil
+
+    for p in psutil.Process(pid).children(recursive=True):
+        try:
+            cmd = p.cmdline()
+        except psutil.Error:
+            continue
+        if all(w in cmd for w in words):
+            return cmd
+    return []

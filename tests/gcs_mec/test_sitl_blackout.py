@@ -18,25 +18,13 @@ import time
 from pathlib import Path
 
 import pytest
-import psutil
 import zenoh
 
-from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
+from sitl_helpers import child_cmdline, stop_tree, swarm_cmd, write_easy_mission
 from test_sitl_vehicle_loss import StatusReader, _until
 from uav_firmware_sim.dialect import dialect_name
 
 N, VICTIM = 4, 2
-
-
-def _emulator_args(mec_pid: int) -> list[str]:
-    for p in psutil.Process(mec_pid).children(recursive=True):
-        try:
-            cmd = p.cmdline()
-        except psutil.Error:
-            continue
-        if "link_emulator" in cmd and "--zenoh-listen" in cmd:
-            return cmd
-    return []
 
 
 def _rx_times(tlog: Path) -> list[float]:
@@ -74,7 +62,7 @@ def test_blackout_for_all_then_one_vehicle_nothing_crashes_and_the_run_recovers(
     os.close(slave)
     status = StatusReader(master)
     try:
-        cmd = _until(lambda: _emulator_args(proc.pid), 30, "the link emulator")
+        cmd = _until(lambda: child_cmdline(proc.pid, "link_emulator", "--zenoh-listen"), 30, "the link emulator")
         endpoint, run_id = cmd[cmd.index("--zenoh-listen") + 1], cmd[cmd.index("--run-id") + 1]
         _until(lambda: status.round >= 3, 60, "round 3")
         fault_round = status.round

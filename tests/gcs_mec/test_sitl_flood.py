@@ -18,11 +18,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import psutil
 import pytest
 
 from link_emulator.ratelimit import normal_rate_hz
-from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
+from sitl_helpers import child_cmdline, stop_tree, swarm_cmd, write_easy_mission
 
 N, SPEEDUP, FLOOD_SYSID = 4, 10.0, 60
 FLOOD_HZ = 10 * normal_rate_hz(SPEEDUP)
@@ -32,13 +31,9 @@ def _mec_port(proc: subprocess.Popen, timeout_s: float = 60.0) -> int:
     """The MEC's UDP port, from the link emulator's --mec flag."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        for p in psutil.Process(proc.pid).children(recursive=True):
-            try:
-                cmd = p.cmdline()
-            except psutil.Error:
-                continue
-            if "link_emulator" in cmd and "--mec" in cmd:
-                return int(cmd[cmd.index("--mec") + 1].rsplit(":", 1)[1])
+        cmd = child_cmdline(proc.pid, "link_emulator", "--mec")
+        if cmd:
+            return int(cmd[cmd.index("--mec") + 1].rsplit(":", 1)[1])
         assert proc.poll() is None, "the run exited early"
         time.sleep(0.1)
     raise AssertionError("no link emulator")
