@@ -37,6 +37,7 @@ mav = mavlink_module()
 
 MEC_SYSID = 250
 LOCATED_NAME = b"SW_LOCATED"
+RETRY_NAME, END_NAME, DONE_NAME = "SW_RETRY", "SW_END", b"SW_DONE"  # lockstep round control (docs/sitl.md)
 OFFBOARD = "OFFBOARD"
 
 
@@ -60,8 +61,11 @@ class SwarmAgent:
     """One vehicle's onboard swarm logic (see module docstring)."""
 
     def __init__(self, vehicle, mode: str, n_agents: int, sysid_base: int = 1, timing: AgentTiming = AgentTiming(),
-                 quiet_telemetry: bool = True):
+                 quiet_telemetry: bool = True, lockstep: bool = False):
         self.mode = get_mode(mode)
+        # lockstep: no local clock at all; rounds start on the MEC's tick, dt2/rw2 retries on its
+        # SW_RETRY, a decision without a downlink on its SW_END; every decision is reported (SW_DONE)
+        self.lockstep = bool(lockstep)
         self.n = int(n_agents)
         self.sysid_base = int(sysid_base)
         self.timing = timing
@@ -185,6 +189,10 @@ class SwarmAgent:
         before = self.state.pos.copy()
         self.state, out = onboard_transition(self.state, inputs, self.draws.at(max(self.round, 0)), self.params)
         self._count(vehicle, "moves", int(bool(out.moved)))
+        if self.lockstep:
+            c = self._centre(self.state.pos)
+            vehicle.send(mav.MAVLink_debug_vect_message(DONE_NAME, max(self.round, 0), float(c[0]), float(c[1]),
+                                                        float(bool(out.moved))))
         self.last_flags = ((mav.SWARM_STATE_FLAG_TRAPPED if bool(out.trap) else 0)
                            | (mav.SWARM_STATE_FLAG_RANDOM_WALK if bool(out.random_walk) else 0)
                            | (mav.SWARM_STATE_FLAG_ON_DETOUR if int(self.state.detour_len) > 0 else 0))
@@ -249,6 +257,10 @@ class SwarmAgent:
                 if not self.await_detour:
                     self._decide(vehicle)
             return True
+        if name == "NAMED_VALUE_INT" and src == MEC_SYSID and self.lockstep:
+            self._on_control(vehicle, msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name.decode(),
+                             int(msg.value))
+            return True
         if name == "SWARM_STATE" and not self.mode.mec:
             j = src - self.sysid_base
             if msg.target_system in (0, vehicle.sysid) and 0 <= j < self.n and msg.round >= max(self.round, 0):
@@ -259,6 +271,20 @@ class SwarmAgent:
                     self._maybe_decide_p2p(vehicle)
             return True
         return name.startswith("SWARM_")
+
+    def _on_control(self, vehicle, name: str, k: int) -> None:
+        """Lockstep: SW_RETRY (the upload of round k was dropped: resend it) / SW_END (decide)."""
+        if k != self.round or self.decided:
+            return
+        if name == RETRY_NAME and self.mode.mec and not self.got and not bool(self.state.located):
+            self.retries += 1
+            self._count(vehicle, "retries")
+            vehicle.send(self._state_msg(MEC_SYSID, True))
+        elif name == END_NAME:
+            if self.mode.mec:
+                self._decide(vehicle)
+            else:
+                self._decide_p2p(vehicle)
 
     def on_mission_uploaded(self, vehicle, items) -> None:
         cells = [self.grid.cell_of(np.array(it.local_m[:2])) for it in items if it.local_m is not None]
@@ -276,6 +302,8 @@ class SwarmAgent:
     def on_tick(self, vehicle, now_s: float) -> None:
         if not self.started:
             self._start_up(vehicle)
+            return
+        if self.lockstep:
             return
         if (not self.synced and not math.isfinite(self.epoch_s)
                 and vehicle.clock.wall_s() - self.started_wall_s >= self.timing.unsynced_start_wall_s):
@@ -330,4 +358,4 @@ def make_app(vehicle) -> SwarmAgent:
     mode = os.environ.get("SWARM_DT_MODE", "dt1")
     n = int(os.environ.get("SWARM_DT_AGENTS", "1"))
     base = int(os.environ.get("SWARM_DT_SYSID_BASE", "1"))
-    return SwarmAgent(vehicle, mode, n, base)
+    return SwarmAgent(vehicle, mode, n, base, lockstep=os.environ.get("SWARM_DT_LOCKSTEP") == "1")

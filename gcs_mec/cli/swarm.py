@@ -48,6 +48,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--per", type=float, default=None, metavar="X",
                         help="constant packet error rate instead of the mission's PER map")
     parser.add_argument("--no-latency", action="store_true", help="no latency model in the link emulator")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="a round ends when every exchange is settled (arrived or recorded dropped by the link "
+                             "emulator), as fast as the CPUs allow; with --no-latency --per P --seed S --run R the "
+                             "counts equal sweep row R (docs/sitl.md, 'Lockstep')")
     parser.add_argument("--vehicles-per-host", type=int, default=25, metavar="K",
                         help="vehicles per vehicle-host process (default 25)")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
@@ -166,7 +170,7 @@ def run(args) -> int:
                           speedup=args.speedup,
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
-                          rerun=not args.no_rerun, listen=args.listen, signing=signing)
+                          rerun=not args.no_rerun, listen=args.listen, signing=signing, lockstep=args.lockstep)
     summary = None
     code = 0
     try:

@@ -29,12 +29,13 @@ from typing import Callable
 
 import numpy as np
 
-from uav_firmware_sim.brain.modes import get_mode
+from uav_firmware_sim.brain.modes import attempts_per_exchange, get_mode
 from gcs_mec.twin import init_twin, multilaterate, select_gbest, twin_update
 from gcs_mec.twin.agent_twins import synced
 from missions import geodesy
 
 from . import messages as m
+from . import lockstep as ls
 from .evaluator import Evaluator, external_positions, leak_estimate
 from .mission_client import MissionUploader, UploadOutcome
 from .registry import EXTERNAL, SWARM, Registry
@@ -95,6 +96,9 @@ class Coordinator:
         self.drops_by: Counter = Counter()
         self.scored_round = -1
         self._next_hb = 0.0
+        self.attempts = attempts_per_exchange(self.mode, self.n, mission.config.twin.retries_dt2)
+        self.ledger: ls.RoundLedger | None = None  # lockstep: the round being settled
+        self.dones: dict[int, m.RoundDone] = {}
 
     # ------------------------------------------------------------------ plumbing
     def _pump(self, timeout_wall_s: float) -> None:
@@ -134,6 +138,12 @@ class Coordinator:
         elif isinstance(obj, m.LocatedBeacon):
             if sysid in self.index:
                 self.located.add(sysid)
+                if self.ledger is not None and obj.round == self.round:
+                    self._do(self.ledger.on_located(sysid))
+        elif isinstance(obj, m.RoundDone):
+            if self.ledger is not None and sysid in self.index and obj.round == self.round:
+                self.dones[sysid] = obj
+                self._do(self.ledger.on_done(sysid, obj.round))
         elif isinstance(obj, m.MissionRequest):
             self.uploader.on_request(obj)
         elif isinstance(obj, m.MissionAck):
@@ -162,6 +172,10 @@ class Coordinator:
             if direction == "peer" and name == "SWARM_STATE":
                 t.peer_tx += 1
                 t.peer_ok += ok
+                leg = rec.get("ul_leg")
+                t.peer_ul_ok += bool(ok if leg is None else leg)
+            if self.ledger is not None:
+                self._do(self.ledger.on_record(rec))
             if self.recorder is not None:
                 sysid = rec.get("sysid")
                 xy = None
@@ -181,7 +195,7 @@ class Coordinator:
             t.dl_ok = t.dl_tx - self.drops_by[("down", "SWARM_GBEST")]
         else:  # p2p: one UL (sender leg) and one DL (receiver leg) per peer frame
             t.ul_tx = t.dl_tx = t.peer_tx
-            t.ul_ok = t.dl_ok = t.peer_ok
+            t.ul_ok, t.dl_ok = t.peer_ul_ok, t.peer_ok
 
     # ------------------------------------------------------------------ start-up
     def ready_sysids(self) -> set[int]:
@@ -210,8 +224,32 @@ class Coordinator:
         return False
 
     # ------------------------------------------------------------------ the rounds
-    def run_round(self, k: int) -> float:
+    def heartbeat(self) -> None:
+        """GCS heartbeat to every live vehicle, at most 1 Hz wall."""
+        if time.monotonic() >= self._next_hb:
+            self._next_hb = time.monotonic() + 1.0
+            for rec in self.registry.alive():
+                self.endpoint.send(rec.sysid, m.to_heartbeat())
+
+    def _do(self, commands) -> None:
+        """Carry out the lockstep ledger's commands (gcs_mec.mec.lockstep)."""
+        for cmd, s in commands:
+            if cmd == ls.CLOSE:
+                self._close()
+            elif cmd == ls.GBEST:
+                self._send_gbest([s])
+            elif cmd in (ls.RETRY, ls.END):
+                self.endpoint.send(s, m.to_round_control(m.RETRY_NAME if cmd == ls.RETRY else m.END_NAME, self.round))
+            elif cmd == ls.PLAN:
+                req = self.assists.get(s)
+                started = req is not None and self._plan_detour(req)
+                if not started and self.ledger is not None:
+                    self._do(self.ledger.on_detour(s, False))
+
+    def run_round(self, k: int, stop=None) -> float:
         """One coordination round; returns the evaluator's converged share after it."""
+        if self.cfg.lockstep:
+            return ls.run_lockstep_round(self, k, stop or threading.Event())
         T = self.cfg.iteration_s
         if self._t_first is None:
             self._t_first = self.clock.sim_s() - k * T
@@ -241,10 +279,7 @@ class Coordinator:
             self.endpoint.send(rec.sysid, tick)
         for rep in early.values():
             self._on_state(rep)
-        if time.monotonic() >= self._next_hb:  # GCS heartbeat, 1 Hz wall
-            self._next_hb = time.monotonic() + 1.0
-            for rec in self.registry.alive():
-                self.endpoint.send(rec.sysid, m.to_heartbeat())
+        self.heartbeat()
         t_close = self.t_round0 + self.cfg.collect_frac * T
         t_end = self.t_round0 + T
         while True:
@@ -296,6 +331,9 @@ class Coordinator:
         if not self.reports:
             self.t_first_report_s = self.clock.sim_s()
         self.reports[rep.sysid] = rep
+        if self.ledger is not None:
+            self._do(self.ledger.on_upload(rep.sysid))
+            return
         if self.closed and self.mode.mec:
             self._sync({rep.sysid: rep})
             self._send_gbest([rep.sysid])
@@ -307,7 +345,9 @@ class Coordinator:
             return
         self.totals.assist_requests += 1
         self.assists[req.sysid] = req
-        if self.closed:
+        if self.ledger is not None:
+            self.ledger.on_assist(req.sysid)
+        elif self.closed:
             self._plan_detour(req)
 
     def _sync(self, reports: dict[int, m.StateReport]) -> None:
@@ -347,7 +387,7 @@ class Coordinator:
             return
         self._sync(self.reports)
         self._send_gbest(sorted(self.reports))  # DL only to agents whose upload arrived
-        for req in self.assists.values():
+        for req in ([] if self.cfg.lockstep else self.assists.values()):
             self._plan_detour(req)
 
     def external_gbest(self, rep: m.StateReport) -> tuple[np.ndarray, float, bool]:
@@ -368,18 +408,19 @@ class Coordinator:
         return np.asarray(self.gbest_cell), float(self.gbest_d), True
 
     # ------------------------------------------------------------------ detours
-    def _plan_detour(self, req: m.AssistRequest) -> None:
+    def _plan_detour(self, req: m.AssistRequest) -> bool:
+        """Plan toward gbest and start the mission upload; False when no upload was started."""
         if self.planner is None or self.gbest_cell is None or req.sysid not in self.reports:
-            return
+            return False
         if req.sysid in self.uploader.active:  # its previous detour is still being uploaded: let it finish
             self.totals.detours_busy += 1
-            return
+            return False
         start = self.grid.cell_of(np.array([req.x_m, req.y_m]))
         path = self.planner.plan(start, self.gbest_cell)
         if path is None or len(path) == 0:
             self.totals.detour_failures += 1
             self._event(f"vehicle {req.sysid}: no detour from {start.tolist()} to gbest {self.gbest_cell.tolist()}", "WARN")
-            return
+            return False
         self.totals.detours_planned += 1
         pts_m = self.grid.center_m(path)
         lat, lon, _ = geodesy.local_to_geodetic(self.origin, pts_m[:, 0], pts_m[:, 1], 0.0)
@@ -396,8 +437,11 @@ class Coordinator:
                 write_wpl(self.wpl_dir / f"{req.sysid}_{self.round}.waypoints", (o.lat_deg, o.lon_deg, o.alt_m), items)
             except OSError as exc:
                 log.warning("cannot write detour file: %s", exc)
+        return True
 
     def _upload_done(self, out: UploadOutcome) -> None:
+        if self.ledger is not None:
+            self._do(self.ledger.on_detour(out.sysid, out.ok))
         if out.ok:
             self.totals.detours += 1
             self._event(f"vehicle {out.sysid}: detour of {out.n_items} waypoints accepted (round {out.tag[0]})")
@@ -409,7 +453,10 @@ class Coordinator:
     def _evaluate(self, k: int) -> None:
         """Score the round (evaluator, ground truth), then record and report it."""
         truth = self.bus.truth_snapshot() if self.bus is not None else {}
-        sc = self.evaluator.score(k, self.reports, truth, external_positions(self.external))
+        if self.cfg.lockstep:  # every agent's decision and new cell came in its SW_DONE
+            sc = self.evaluator.score_decisions(k, self.dones, truth, external_positions(self.external))
+        else:
+            sc = self.evaluator.score(k, self.reports, truth, external_positions(self.external))
         self.share, self.scored_round = sc.share, sc.scored_round
         self.totals.moves = self.totals.moves_reported = sc.moves
         self._update_counts()
@@ -445,7 +492,7 @@ class Coordinator:
             if check is not None and n_rounds % 10 == 0:
                 check()
             n_rounds += 1
-            share = self.run_round(k)
+            share = self.run_round(k, stop)
             k = self.round + 1  # run_round may skip rounds the MEC was too late for
             if share >= self.cfg.threshold and self.scored_round >= 0:
                 converged = True

@@ -100,6 +100,24 @@ class Evaluator:
         pos_a = np.asarray(pos, float).reshape(-1, 2)
         return Score(share, k - 1 if self.use_reports else k, self.moves, sysids, pos_a, self._within(pos_a))
 
+    def score_decisions(self, k: int, dones: dict, truth: dict, external: dict[int, np.ndarray]) -> Score:
+        """Lockstep round ``k``: ``dones`` sysid -> RoundDone (the agent's decision of round k and its
+        new cell), so the share is the batch engine's share after iteration k and the moves are the
+        agents' own (no ground truth needed; a vehicle without a report is placed by its truth)."""
+        xy = []
+        for s in self.sysids:
+            d = dones.get(s)
+            if d is not None:
+                xy.append((d.x_m, d.y_m))
+                self.moves += int(d.moved)
+            elif s in truth:
+                xy.append((truth[s]["x_m"], truth[s]["y_m"]))
+        self._track_external(k, external)
+        own = np.asarray(xy, float).reshape(-1, 2)
+        sc = np.asarray(xy + [tuple(v) for v in external.values()], float).reshape(-1, 2)
+        share = float(self._within(sc).sum()) / (len(self.sysids) + len(external))
+        return Score(share, k, self.moves, [s for s in self.sysids if s in dones or s in truth], own, self._within(own))
+
     def _within(self, xy: np.ndarray) -> np.ndarray:
         """Cell centres of ``xy`` within the convergence radius of the leak."""
         if not len(xy):

@@ -125,6 +125,21 @@ class LocatedBeacon:
 
 
 LOCATED_NAME = "SW_LOCATED"
+# Lockstep round control (docs/sitl.md, "Lockstep"): MEC -> vehicle NAMED_VALUE_INT = round.
+RETRY_NAME = "SW_RETRY"  # your upload of this round was dropped: send it again (dt2/rw2)
+END_NAME = "SW_END"  # this round's exchange is settled: decide with what arrived
+DONE_NAME = "SW_DONE"  # vehicle -> MEC DEBUG_VECT: decided (time_usec = round, x, y = new cell centre, z = moved)
+
+
+@dataclass(frozen=True)
+class RoundDone:
+    """DEBUG_VECT ``SW_DONE``: the agent's transition of ``round`` is done (lockstep)."""
+
+    sysid: int
+    round: int
+    x_m: float
+    y_m: float
+    moved: bool
 
 
 @dataclass(frozen=True)
@@ -165,6 +180,8 @@ def from_mavlink(msg) -> object:
         return CommandAck(sysid, int(msg.command), int(msg.result))
     if name == "NAMED_VALUE_INT" and _text(msg.name) == LOCATED_NAME:
         return LocatedBeacon(sysid, int(msg.value))
+    if name == "DEBUG_VECT" and _text(msg.name) == DONE_NAME:
+        return RoundDone(sysid, int(msg.time_usec), float(msg.x), float(msg.y), bool(msg.z > 0.5))
     if name == "MISSION_ITEM_REACHED":
         return MissionProgress(sysid, int(msg.seq), False)
     return Other(sysid, name, msg)
@@ -184,6 +201,11 @@ def to_gbest(target: int, round_: int, x_m: float, y_m: float, distance_m: float
 def to_round_tick(sim_time_s: float, wall_time_s: float):
     """SYSTEM_TIME: the MEC's round clock (time_boot_ms = MEC sim time at round start)."""
     return mav.MAVLink_system_time_message(int(wall_time_s * 1e6), int(round(sim_time_s * 1000.0)) & 0xFFFFFFFF)
+
+
+def to_round_control(name: str, round_: int):
+    """Lockstep control (``RETRY_NAME`` / ``END_NAME``) for ``round_``."""
+    return mav.MAVLink_named_value_int_message(0, name.encode(), int(round_))
 
 
 def to_heartbeat():

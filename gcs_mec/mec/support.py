@@ -44,6 +44,7 @@ class CoordinatorConfig:
     ready_timeout_s: float = 60.0  # wall seconds for every vehicle to be airborne in GUIDED
     heartbeat_timeout_s: float = 5.0  # wall
     ready_grace_s: float = 3.0  # wall: start without the vehicles still unheard this long after the first
+    lockstep: bool = False  # rounds end when every exchange is settled (gcs_mec.mec.lockstep), not on the clock
     external_slots: int = 0  # twin slots for external (standard MAVLink) vehicles that join during the run
 
 
@@ -61,6 +62,7 @@ class RunTotals:
     assist_requests: int = 0
     peer_tx: int = 0
     peer_ok: int = 0
+    peer_ul_ok: int = 0  # p2p: peer copies whose sender leg got through (UL count)
     moves: int = 0
     moves_reported: int = 0
     rounds_skipped: int = 0  # rounds the MEC was more than half a round late for (vehicles ran them alone)

@@ -74,6 +74,7 @@ class StackConfig:
     mec_host: str = "127.0.0.1"  # where the emulator reaches the MEC (its --listen host unless a wildcard)
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
+    lockstep: bool = False  # emulator: reliable control frames, records every 2 ms; agents: no local clock
 
     @property
     def ports_file(self) -> Path:
@@ -128,6 +129,8 @@ class Orchestrator:
             em += ["--per", repr(c.per)]
         if c.no_latency:
             em.append("--no-latency")
+        if c.lockstep:
+            em += ["--reliable-control", "--packet-batch-ms", "2"]
         self._spawn("link_emulator", em)
         if wait:
             self.wait_emulator(ready_timeout_s)
@@ -147,7 +150,7 @@ class Orchestrator:
     def start_vehicles(self) -> None:
         c = self.cfg
         env = {"SWARM_DT_MODE": c.mode, "SWARM_DT_AGENTS": str(c.n_agents), "SWARM_DT_SYSID_BASE": str(c.sysid_base),
-               **c.extra_env, **c.secret_env}
+               **({"SWARM_DT_LOCKSTEP": "1"} if c.lockstep else {}), **c.extra_env, **c.secret_env}
         per_host = max(1, c.vehicles_per_host)
         if not self.vehicle_ports:
             self.wait_emulator()

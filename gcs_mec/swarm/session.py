@@ -57,6 +57,7 @@ class SessionOptions:
     listen: str | None = None  # udpin:HOST:PORT: the MEC's endpoint also admits external vehicles there
     signing: object = None  # uav_firmware_sim.signing.SigningConfig (None: signing off)
     external_slots: int = 16  # twin slots for external vehicles (with listen)
+    lockstep: bool = False  # rounds end when settled (gcs_mec.mec.lockstep), not on the clock
 
 
 def make_run_id(mode: str, n: int, seed: int) -> str:
@@ -91,7 +92,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     sysids = tuple(range(1, opts.n_agents + 1))
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
-                     "per_override": opts.per, "latency": not opts.no_latency, "status": "starting"}
+                     "per_override": opts.per, "latency": not opts.no_latency, "lockstep": opts.lockstep,
+                     "status": "starting"}
     tlog = TlogWriter(run_dir / "tlog")
     endpoint = bus = recorder = orch = coord = planner = None
     error: BaseException | None = None
@@ -109,7 +111,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             mec_host="127.0.0.1" if endpoint.address[0] in ("0.0.0.0", "") else endpoint.address[0],
                             require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
-                            no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host,
+                            no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host, lockstep=opts.lockstep,
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
@@ -135,7 +137,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                                  max_iterations=opts.max_iterations or cfg.convergence.max_iterations,
                                  threshold=cfg.convergence.threshold, radius_m=cfg.convergence.radius_m,
                                  altitude_m=cfg.motion.altitude_m, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
-                                 external_slots=opts.external_slots if opts.listen else 0)
+                                 external_slots=opts.external_slots if opts.listen else 0, lockstep=opts.lockstep)
         coord = Coordinator(mission, ccfg, endpoint, MecClock(opts.speedup), bus=bus, planner=planner,
                             recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status)
         if opts.listen:

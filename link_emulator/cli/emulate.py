@@ -68,6 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--stats-period", type=_positive_float, default=1.0, metavar="S", help="seconds between swarm/<run>/link/stats records (default 1)")
     a("--no-packet-log", action="store_true", help="do not publish the per-datagram records on swarm/<run>/link/packets")
     a("--packet-batch-ms", type=_positive_float, default=50.0, metavar="MS", help="publish the per-datagram records as one columnar batch every MS ms (default 50)")
+    a("--reliable-control", action="store_true",
+      help="lockstep: every frame but the swarm exchanges (SWARM_STATE, SWARM_GBEST) is retried in the link until "
+           "delivered; each failed try is a dropped datagram on link/packets")
     a("--release-spin-ms", type=float, default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
     a("-v", "--verbose", action="store_true", help="debug logging")
 
@@ -92,7 +95,7 @@ def build_config(args: argparse.Namespace):
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,
-            spin_s=args.release_spin_ms / 1000.0,
+            spin_s=args.release_spin_ms / 1000.0, reliable_control=args.reliable_control,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None

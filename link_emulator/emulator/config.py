@@ -56,6 +56,7 @@ class EmulatorConfig:
     publish_packets: bool = True
     packet_batch_s: float = 0.05  # link/packets: one columnar batch per this period (see packets.py)
     shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
+    reliable_control: bool = False  # lockstep: control frames retried in the link until delivered (edges.py)
     spin_s: float = 0.0002  # scheduler yields in a loop for the last spin_s before a release
 
     def __post_init__(self) -> None:

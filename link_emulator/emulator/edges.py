@@ -12,7 +12,7 @@ from collections.abc import Callable
 from missions.schema import Latency
 
 from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
-from .fate import FateModel, TruthTable
+from .fate import KEYED_MSGS, FateModel, TruthTable
 from .frames import SWARM_STATE_ID, FrameInfo, FrameInspector
 from .latency import ReleaseScheduler, draw_latency_s, release_time_s
 from .packets import PacketBuffer, encode_batch
@@ -208,6 +208,23 @@ class BaseStationEdge:
             self._prev_release[stream_key] = max(prev, t)
         return t
 
+    MAX_CONTROL_TRIES = 1000  # reliable control at PER ~1: give up (the frame is dropped)
+
+    def _draw(self, direction: str, sysid: int, per: float, data: bytes, info: FrameInfo, t_in: float) -> bool:
+        """Fate of one frame. With ``reliable_control`` (lockstep), a frame that is not one of the
+        swarm's exchanges is retried in the link until delivered: each failed try draws from the
+        vehicle's own stream (never the keyed swarm fates) and is recorded as a dropped datagram."""
+        ok = self.fate.draw(sysid, direction, per, data, info.msg)
+        if not self.cfg.reliable_control or info.msg in KEYED_MSGS:
+            return ok
+        tries = 1
+        while not ok and tries < self.MAX_CONTROL_TRIES:
+            self._account(direction, sysid, MEC_SYSID, info, False, data, t_in, t_in, per)
+            self.stats.count("control_retries")
+            ok = self.fate.draw(sysid, direction, per, data, info.msg)
+            tries += 1
+        return ok
+
     # -- uplink and peer (from the vehicle edge) ------------------------------------------
     def _on_up(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         sysid = _sysid_of_key(key, self.keys.up_prefix)
@@ -230,7 +247,7 @@ class BaseStationEdge:
         lat = self.latency.uplink
         with self._lock:
             per = self.fate.per(sysid, "ul")
-            ok = self.fate.draw(sysid, "up", per, payload, info.msg)
+            ok = self._draw("up", sysid, per, payload, info, ingress_t_s)
             t_rel = self._release(("up", sysid), ingress_t_s, self._delay_s(sysid, "lat_up", (lat,)), ok)
             if ok:
                 self.scheduler.schedule(t_rel, self._send_mec, sysid, payload)
@@ -260,7 +277,7 @@ class BaseStationEdge:
         if ok:
             self.bus.publish(self.keys.down(receiver), payload, pack_header("peer", sender, ingress_t_s, t_rel))
         per = 1.0 - (1.0 - per_ul) * (1.0 - per_dl)
-        self._account("peer", sender, receiver, info, ok, payload, ingress_t_s, t_rel, per)
+        self._account("peer", sender, receiver, info, ok, payload, ingress_t_s, t_rel, per, ul_leg=ok_ul)
 
     def _send_mec(self, sysid: int, data: bytes) -> None:
         try:
@@ -278,7 +295,7 @@ class BaseStationEdge:
         lat = self.latency.downlink
         with self._lock:
             per = self.fate.per(sysid, "dl")
-            ok = self.fate.draw(sysid, "down", per, data, info.msg)
+            ok = self._draw("down", sysid, per, data, info, ingress_t_s)
             t_rel = self._release(("down", sysid), ingress_t_s, self._delay_s(sysid, "lat_down", (lat,)), ok)
         if ok:
             self.bus.publish(self.keys.down(sysid), data, pack_header("down", MEC_SYSID, ingress_t_s, t_rel))
@@ -312,11 +329,12 @@ class BaseStationEdge:
             self.stats.count("signed")
         return info
 
-    def _account(self, direction: str, sysid: int, peer: int, info: FrameInfo, ok: bool, data: bytes, t_in: float, t_rel: float, per: float) -> None:
+    def _account(self, direction: str, sysid: int, peer: int, info: FrameInfo, ok: bool, data: bytes, t_in: float,
+                 t_rel: float, per: float, ul_leg: bool | None = None) -> None:
         latency_s = t_rel - t_in if ok else None
         self.stats.record(direction, sysid, info.msg, ok, len(data), latency_s, peer=peer)
         if self.cfg.publish_packets:  # FIELDS order of packets.py
-            self.packets.add((t_in, direction, sysid, peer, info.msg, ok, latency_s, len(data), per))
+            self.packets.add((t_in, direction, sysid, peer, info.msg, ok, latency_s, len(data), per, ul_leg))
 
 
 def _resolve(host: str, port: int) -> tuple:

@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 # Independent random streams of each vehicle (SeedSequence(seed).spawn(n)[i].spawn(len(STREAMS))).
 STREAMS = ("up", "down", "peer_ul", "peer_dl", "lat_up", "lat_down", "lat_peer")
 LINK_DIRECTIONS = ("ul", "dl")
-_KEYED_MSGS = ("SWARM_STATE", "SWARM_GBEST")
+KEYED_MSGS = ("SWARM_STATE", "SWARM_GBEST")
 
 
 def vehicle_generators(seed: int, sysids: Sequence[int]) -> dict[int, dict[str, np.random.Generator]]:
@@ -116,7 +116,7 @@ class FateModel:
              peer: int | None = None) -> bool:
         """One transmission attempt: keyed for the swarm's exchanges (module docstring), else
         on ``sysid``'s ``stream`` generator. ``peer``: the other end of a peer leg."""
-        if self._key is not None and payload is not None and msg in _KEYED_MSGS:
+        if self._key is not None and payload is not None and msg in KEYED_MSGS:
             rnd = self._round_of(payload)
             if rnd is not None:
                 return self._keyed(sysid, stream, per, rnd, peer)
@@ -135,7 +135,7 @@ class FateModel:
         except Exception:
             return None
         for m in msgs:
-            if m.get_type() in _KEYED_MSGS:
+            if m.get_type() in KEYED_MSGS:
                 return int(m.round)
         return None
 

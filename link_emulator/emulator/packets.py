@@ -24,7 +24,10 @@ from collections.abc import Iterable
 
 FORMAT = "link_packets"
 VERSION = 2
-FIELDS = ("t_s", "dir", "sysid", "peer", "msg", "delivered", "latency_s", "bytes", "per")
+FIELDS = ("t_s", "dir", "sysid", "peer", "msg", "delivered", "latency_s", "bytes", "per", "ul_leg")
+# ``ul_leg``: a peer copy's sender leg delivered (the p2p UL count), None on other rows; batches
+# without the column (older publishers) decode with None there.
+OPTIONAL_FIELDS = ("ul_leg",)
 
 
 class PacketBuffer:
@@ -74,6 +77,8 @@ def decode_columns(payload: bytes) -> dict:
         cols = {}
         for name in FIELDS:
             col = doc.get(name)
+            if col is None and name in OPTIONAL_FIELDS:
+                col = [None] * n
             if not isinstance(col, list) or len(col) != n:
                 raise BatchError(f"column {name!r} missing or not {n} long")
             cols[name] = col
