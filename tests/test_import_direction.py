@@ -83,3 +83,51 @@ def test_parser_sees_lazy_and_relative_imports(tmp_path):
 ])
 def test_rule_itself(pkg, name, upward):
     assert _violation(pkg, name) is upward
+
+
+def _module_file(name: str) -> Path | None:
+    parts = name.split(".")
+    while parts:
+        base = ROOT.joinpath(*parts)
+        for cand in (base.with_suffix(".py"), base / "__init__.py"):
+            if cand.is_file():
+                return cand
+        parts = parts[:-1]
+    return None
+
+
+def _closure(entry_points) -> set[str]:
+    """Our modules a process starting at ``entry_points`` can import (lazy imports included,
+    package ``__init__`` files of every module on the way)."""
+    seen: set[Path] = set()
+    todo = [f for f in map(_module_file, entry_points) if f is not None]
+    while todo:
+        path = todo.pop()
+        if path in seen or any(path.is_relative_to(e) for e in EXEMPT):
+            continue
+        seen.add(path)
+        rel = path.relative_to(ROOT).parts
+        for i in range(1, len(rel)):
+            init = ROOT.joinpath(*rel[:i], "__init__.py")
+            if init.is_file():
+                todo.append(init)
+        for _, name in _imported(path):
+            if name.split(".")[0] in PACKAGES:
+                f = _module_file(name)
+                if f is not None:
+                    todo.append(f)
+    return {".".join(p.relative_to(ROOT).with_suffix("").parts) for p in seen}
+
+
+SITL_ENTRY_POINTS = ("gcs_mec.cli.swarm", "gcs_mec.swarm.session", "gcs_mec.mec.coordinator",
+                     "gcs_mec.mec.lockstep", "gcs_mec.swarm.orchestrator", "gcs_mec.cli.serve",
+                     "uav_firmware_sim.cli", "uav_firmware_sim.host", "uav_firmware_sim.swarm_agent",
+                     "link_emulator.cli.emulate")
+
+
+def test_sitl_path_never_imports_the_batch_engine():
+    """The SITL's numbers come from frames and emulator records only: nothing a SITL process
+    can import reaches gcs_mec.batch (issue 8)."""
+    mods = _closure(SITL_ENTRY_POINTS)
+    assert "gcs_mec.mec.coordinator" in mods and "uav_firmware_sim.brain.step" in mods  # the walk works
+    assert not [m for m in mods if m.startswith("gcs_mec.batch")], sorted(m for m in mods if "batch" in m)

@@ -50,7 +50,7 @@ class ServeOptions:
 
 
 def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
-    from gcs_mec.batch.modes import get_mode
+    from uav_firmware_sim.brain.modes import get_mode
 
     if opts.guidance is not None:
         return opts.guidance

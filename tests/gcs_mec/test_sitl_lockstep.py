@@ -1,0 +1,82 @@
+"""Lockstep SITL runs equal batch rows (issue 8): real processes, UDP, MAVLink and the Zenoh
+link emulator against ``run_batch`` of the same (mode, n, tau 0, run, seed) at a constant PER.
+
+One test per mode runs both PER cases at once (two stacks side by side), so the five modes cost
+five start-ups of wall time. The dt1 case also checks ``ul_ok`` against the SWARM_STATE frames
+in the MEC's tlogs. dt1 at n = 20 on the paper plant: ``benchmarks/lockstep_equality.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from gcs_mec.batch.engine import run_batch
+from missions import load_mission
+from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
+from uav_firmware_sim.dialect import dialect_name
+
+KEYS = ("iterations", "moves", "ul_tx", "dl_tx", "ul_ok", "dl_ok", "detours", "conv_fraction")
+N, SEED, RUN = 5, 7, 2
+PERS = (0.0, 0.3)
+
+
+@pytest.fixture(scope="module")
+def mission_path(tmp_path_factory):
+    return write_easy_mission(tmp_path_factory.mktemp("mission"))
+
+
+def _lockstep_runs(tmp: Path, mission_path: Path, mode: str, timeout_s: float = 150.0) -> dict[float, dict]:
+    """Both PER cases of ``mode`` as concurrent ``--swarm N --lockstep`` runs; summaries by PER."""
+    procs = {}
+    for per in PERS:
+        out = tmp / f"{mode}_{per}.json"
+        cmd = swarm_cmd("--swarm", str(N), "--mode", mode, "--mission", str(mission_path), "--seed", str(SEED),
+                        "--run", str(RUN), "--per", str(per), "--no-latency", "--lockstep", "--no-rerun",
+                        "--log-dir", str(tmp / f"logs_{per}"), "--json", str(out))  # one run folder each
+        procs[per] = (subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), out)
+    res = {}
+    try:
+        for per, (p, out) in procs.items():
+            _, err = p.communicate(timeout=timeout_s)
+            assert p.returncode == 0, err[-1500:]
+            res[per] = json.loads(out.read_text())
+    finally:
+        for p, _ in procs.values():
+            if p.poll() is None:
+                stop_tree(p)
+    return res
+
+
+def _swarm_state_frames_received(summary: dict) -> int:
+    """SWARM_STATE frames the MEC received, read back from its tlogs with pymavlink."""
+    n = 0
+    for tlog in summary["tlogs"]:
+        conn = mavutil.mavlink_connection(tlog, dialect=dialect_name())
+        while (msg := conn.recv_match(type="SWARM_STATE")) is not None:
+            n += msg.get_srcSystem() != 250 and msg.target_system == 250
+        conn.close()
+    return n
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["dt1", "dt2", "p2p", "rw1", "rw2"])
+def test_lockstep_equals_batch_row(tmp_path, mission_path, mode):
+    mission = load_mission(mission_path)
+    sitl = _lockstep_runs(tmp_path, mission_path, mode)
+    for per in PERS:
+        row = run_batch(mission, mode, N, 0, [RUN], seed=SEED, per=per)[0]
+        s = sitl[per]
+        assert s["lockstep"] and s["status"] == "completed"
+        diff = {k: (row[k], s[k]) for k in KEYS if row[k] != s[k]}
+        assert not diff, f"{mode} PER {per}: (batch, SITL) {diff}"
+        if per > 0:  # the case exercises losses (and retries in dt2/rw2)
+            assert row["ul_ok"] < row["ul_tx"] and s["dropped"] > 0
+        if mode == "dt1":
+            assert _swarm_state_frames_received(s) == s["ul_ok"]
+        if mode in ("dt1", "dt2") and per == 0:
+            assert row["detours"] > 0  # the mission makes detours happen
