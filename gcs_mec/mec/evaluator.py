@@ -53,8 +53,15 @@ class Evaluator:
         return tuple(self.grid.cell_of(np.asarray(xy, float)).tolist())
 
     def _count_move(self, s: int, r_cell, t_xy) -> None:
-        """A changed cell between successive reports, plus the last move before falling silent."""
+        """A changed cell between successive reports, plus the last move before falling silent;
+        p2p (no uploads): a changed true cell between successive rounds."""
         prev = self.last_cell.get(s)
+        if not self.use_reports:
+            if t_xy is not None:
+                cell = self._cell(t_xy)
+                self.moves += prev is not None and prev != cell
+                self.last_cell[s] = cell
+            return
         if r_cell is not None:
             if prev is not None and prev != r_cell:
                 self.moves += 1
