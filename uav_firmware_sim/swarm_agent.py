@@ -94,6 +94,7 @@ class SwarmAgent:
         self.detour_cells = None
         self.pending_detour = None
         self.heard: dict[int, dict] = {}  # p2p: round -> {sysid: (cell, d)}
+        self.peers_due = self.n  # p2p: peer copies to wait for (lockstep END lowers it to those delivered)
         self.started = False
         self.last_flags = 0
         self.counters = {"rounds": 0, "uploads": 0, "retries": 0, "gbest_rx": 0, "moves": 0, "assist": 0,
@@ -145,6 +146,7 @@ class SwarmAgent:
                                self.draws.at(k))
         self.state = observe(self.state, d, self.params)
         self.decided = False
+        self.peers_due = self.n
         self.await_detour = False
         self.detour_cells = self.pending_detour
         self.pending_detour = None
@@ -210,7 +212,7 @@ class SwarmAgent:
 
     def _maybe_decide_p2p(self, vehicle) -> None:
         heard = self.heard.get(self.round, {})
-        if self.decided or len(heard) < self.n - 1:
+        if self.decided or len(heard) < min(self.n - 1, self.peers_due):
             return
         self._decide_p2p(vehicle)
 
@@ -259,7 +261,7 @@ class SwarmAgent:
             return True
         if name == "NAMED_VALUE_INT" and src == MEC_SYSID and self.lockstep:
             self._on_control(vehicle, msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name.decode(),
-                             int(msg.value))
+                             int(msg.value), int(msg.time_boot_ms))
             return True
         if name == "SWARM_STATE" and not self.mode.mec:
             j = src - self.sysid_base
@@ -272,8 +274,9 @@ class SwarmAgent:
             return True
         return name.startswith("SWARM_")
 
-    def _on_control(self, vehicle, name: str, k: int) -> None:
-        """Lockstep: SW_RETRY (the upload of round k was dropped: resend it) / SW_END (decide)."""
+    def _on_control(self, vehicle, name: str, k: int, count: int = 0) -> None:
+        """Lockstep: SW_RETRY (the upload of round k was dropped: resend it) / SW_END (decide;
+        p2p: once the ``count`` peer copies delivered to this agent are in, latency may hold some)."""
         if k != self.round or self.decided:
             return
         if name == RETRY_NAME and self.mode.mec and not self.got and not bool(self.state.located):
@@ -284,7 +287,8 @@ class SwarmAgent:
             if self.mode.mec:
                 self._decide(vehicle)
             else:
-                self._decide_p2p(vehicle)
+                self.peers_due = count
+                self._maybe_decide_p2p(vehicle)
 
     def on_mission_uploaded(self, vehicle, items) -> None:
         cells = [self.grid.cell_of(np.array(it.local_m[:2])) for it in items if it.local_m is not None]

@@ -238,8 +238,10 @@ class Coordinator:
                 self._close()
             elif cmd == ls.GBEST:
                 self._send_gbest([s])
-            elif cmd in (ls.RETRY, ls.END):
-                self.endpoint.send(s, m.to_round_control(m.RETRY_NAME if cmd == ls.RETRY else m.END_NAME, self.round))
+            elif cmd in (ls.RETRY, ls.END):  # END in p2p: with the count of peer copies on their way
+                n_peer = self.ledger.peer_delivered[s] if self.ledger is not None and not self.mode.mec else 0
+                self.endpoint.send(s, m.to_round_control(m.RETRY_NAME if cmd == ls.RETRY else m.END_NAME, self.round,
+                                                         n_peer))
             elif cmd == ls.PLAN:
                 req = self.assists.get(s)
                 started = req is not None and self._plan_detour(req)
@@ -346,7 +348,7 @@ class Coordinator:
         self.totals.assist_requests += 1
         self.assists[req.sysid] = req
         if self.ledger is not None:
-            self.ledger.on_assist(req.sysid)
+            self._do(self.ledger.on_assist(req.sysid))
         elif self.closed:
             self._plan_detour(req)
 

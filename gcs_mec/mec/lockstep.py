@@ -36,6 +36,7 @@ class _Agent:
     ul_drops: int = 0
     dl_drops: int = 0
     assist: bool = False
+    dl_delivered: bool = False
 
 
 class RoundLedger:
@@ -48,6 +49,7 @@ class RoundLedger:
         self.agents = {int(s): _Agent("ul" if mec else "wait") for s in sysids}
         self.closed = not self.mec
         self.peer_seen: Counter = Counter()  # receiver -> peer copies recorded
+        self.peer_delivered: Counter = Counter()  # receiver -> peer copies delivered (END tells it how many)
         self.peer_dropped: set[int] = set()
         self.peer_ul_ok = 0  # sender legs delivered (the p2p UL count)
         self.dl_pending = 0  # SWARM_GBEST sent this round whose record has not come yet
@@ -67,9 +69,17 @@ class RoundLedger:
         a.phase = "wait"
         return self._maybe_close()
 
-    def on_assist(self, s: int) -> None:
-        if s in self.agents:
-            self.agents[s].assist = True
+    def on_assist(self, s: int) -> list:
+        """An assistance request; one that arrives after its downlink's record (uplink latency)
+        is planned at once."""
+        a = self.agents.get(s)
+        if a is None:
+            return []
+        a.assist = True
+        if a.phase == "wait" and a.dl_delivered:
+            a.phase = "detour"
+            return [(PLAN, s)]
+        return []
 
     def on_done(self, s: int, k: int) -> list:
         a = self.agents.get(s)
@@ -97,6 +107,7 @@ class RoundLedger:
             self.dl_pending -= 1
         if direction == "down" and msg == "SWARM_GBEST" and a.phase == "dl":
             if ok:
+                a.dl_delivered = True
                 a.phase = "detour" if a.assist else "wait"
                 return [(PLAN, s)] if a.assist else []
             a.dl_drops += 1
@@ -147,6 +158,7 @@ class RoundLedger:
         if receiver not in self.agents:
             return []
         self.peer_seen[receiver] += 1
+        self.peer_delivered[receiver] += bool(ok)
         if not ok:
             self.peer_dropped.add(receiver)
         if self.peer_seen[receiver] == len(self.agents) - 1 and receiver in self.peer_dropped:

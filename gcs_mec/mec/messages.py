@@ -203,9 +203,10 @@ def to_round_tick(sim_time_s: float, wall_time_s: float):
     return mav.MAVLink_system_time_message(int(wall_time_s * 1e6), int(round(sim_time_s * 1000.0)) & 0xFFFFFFFF)
 
 
-def to_round_control(name: str, round_: int):
-    """Lockstep control (``RETRY_NAME`` / ``END_NAME``) for ``round_``."""
-    return mav.MAVLink_named_value_int_message(0, name.encode(), int(round_))
+def to_round_control(name: str, round_: int, count: int = 0):
+    """Lockstep control (``RETRY_NAME`` / ``END_NAME``) for ``round_``; p2p END: ``count`` (in
+    time_boot_ms) = the peer copies delivered to the agent, so it decides once it holds them all."""
+    return mav.MAVLink_named_value_int_message(int(count), name.encode(), int(round_))
 
 
 def to_heartbeat():

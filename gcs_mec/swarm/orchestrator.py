@@ -96,6 +96,9 @@ def spawn_key(cfg: StackConfig) -> str:
     return f"{cfg.mode_index},{cfg.n_agents},{cfg.tau},{cfg.run}"
 
 
+LOCKSTEP_LINK_SPEEDUP = 1000.0  # the emulator's delay divisor in lockstep
+
+
 class Orchestrator:
     """Starts and stops the run's children."""
 
@@ -124,7 +127,8 @@ class Orchestrator:
               "--sysid-base", str(c.sysid_base), "--vehicle-port-base", "0", "--ports-json", str(c.ports_file),
               "--mec", f"{c.mec_host}:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
               "--run", str(c.run),
-              "--speedup", repr(c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
+              # lockstep: latency only orders datagrams (rounds wait until settled), so it costs no wall time
+              "--speedup", repr(max(c.speedup, LOCKSTEP_LINK_SPEEDUP) if c.lockstep else c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
         if c.per is not None:
             em += ["--per", repr(c.per)]
         if c.no_latency:

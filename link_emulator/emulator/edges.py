@@ -208,12 +208,14 @@ class BaseStationEdge:
             self._prev_release[stream_key] = max(prev, t)
         return t
 
-    MAX_CONTROL_TRIES = 1000  # reliable control at PER ~1: give up (the frame is dropped)
+    MAX_CONTROL_TRIES = 16  # reliable control at PER ~1 (a dead zone): delivered after this many tries,
+    # as the batch engine, which has no control traffic, never loses it (counted: control_forced)
 
     def _draw(self, direction: str, sysid: int, per: float, data: bytes, info: FrameInfo, t_in: float) -> bool:
         """Fate of one frame. With ``reliable_control`` (lockstep), a frame that is not one of the
-        swarm's exchanges is retried in the link until delivered: each failed try draws from the
-        vehicle's own stream (never the keyed swarm fates) and is recorded as a dropped datagram."""
+        swarm's exchanges is retried in the link until delivered (at most ``MAX_CONTROL_TRIES``):
+        each failed try draws from the vehicle's own stream (never the keyed swarm fates) and is
+        recorded as a dropped datagram."""
         ok = self.fate.draw(sysid, direction, per, data, info.msg)
         if not self.cfg.reliable_control or info.msg in KEYED_MSGS:
             return ok
@@ -223,7 +225,9 @@ class BaseStationEdge:
             self.stats.count("control_retries")
             ok = self.fate.draw(sysid, direction, per, data, info.msg)
             tries += 1
-        return ok
+        if not ok:
+            self.stats.count("control_forced")
+        return True
 
     # -- uplink and peer (from the vehicle edge) ------------------------------------------
     def _on_up(self, key: str, payload: bytes, attachment: bytes | None) -> None:
