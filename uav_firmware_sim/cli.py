@@ -51,6 +51,8 @@ def build_parser() -> OneLineParser:
     p.add_argument("--app", default=None, metavar="MODULE:FACTORY",
                    help="onboard app factory called with each vehicle (VehicleApp)")
     p.add_argument("--brain", action="store_true", help=f"shorthand for --app {BRAIN_APP}")
+    p.add_argument("--lockstep", action="store_true",
+                   help="sim time free-runs until the MEC's first round tick, then advances only with its ticks")
     p.add_argument("--no-leak-broadcast", action="store_true",
                    help="do not broadcast NAMED_VALUE_FLOAT LEAK_D every iteration (dialect swarm vehicles carry d in SWARM_STATE)")
     p.add_argument("--spawn-key", default=None, metavar="MODE,N,TAU,RUN",
@@ -152,13 +154,15 @@ def main(argv: list[str] | None = None) -> int:
             except SigningError as exc:
                 raise UsageError(str(exc)) from None
         from .host import VehicleHost
+        from .vehicle import LockstepClock
 
         try:
             host = VehicleHost(mission, args.count, args.sysid_base, args.connect, args.connect_port_step,
                                args.gcs_port_base, args.speedup, args.seed, args.run_id, args.zenoh_connect,
                                args.zenoh_listen, args.autostart, args.tick_hz, args.truth_hz, factory, signing,
                                leak_broadcast=not args.no_leak_broadcast, spawn_key=spawn_key,
-                               spawn_index_base=args.spawn_index_base, connect_ports=args.connect_ports)
+                               spawn_index_base=args.spawn_index_base, connect_ports=args.connect_ports,
+                               clock=LockstepClock(args.speedup) if args.lockstep else None)
         except OSError as exc:
             raise UsageError(f"cannot open link: {exc.strerror or exc}") from None
         except Exception as exc:  # e.g. bad Zenoh endpoint

@@ -110,6 +110,7 @@ class VehicleHost:
                                start_m=start, sensor_rng=np.random.Generator(np.random.PCG64(sensor_ss)), gate=gate)
                 v.leak_broadcast = bool(leak_broadcast)
                 v.draw_key = (int(seed), run, first + i)  # the brain's keyed draws (agent = index in the run)
+                v.publish_truth = lambda v=v: self._publish_truth((v,))  # lockstep: truth at once
                 if app_factory is not None:
                     v.app = app_factory(v)
                 for link in links.values():
@@ -151,8 +152,8 @@ class VehicleHost:
         return {"sysid": v.sysid, "x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
                 "t_s": round(self.clock.now_s(), 6)}
 
-    def _publish_truth(self) -> None:
-        for v in self.vehicles:
+    def _publish_truth(self, vehicles=None) -> None:
+        for v in self.vehicles if vehicles is None else vehicles:
             pub = self._pubs.get(v.sysid)
             if pub is not None:
                 pub.put(json.dumps(self.truth(v)).encode())

@@ -248,6 +248,8 @@ class SwarmAgent:
             self.lost_in_row = 0
             if k > self.round or not self.synced:
                 self.synced = True
+                if self.lockstep:
+                    now = self._advance_sim_time(vehicle, k)
                 self._start_round(vehicle, k, now)
             return True
         if name == "SWARM_GBEST" and src == MEC_SYSID:
@@ -273,6 +275,19 @@ class SwarmAgent:
                     self._maybe_decide_p2p(vehicle)
             return True
         return name.startswith("SWARM_")
+
+    def _advance_sim_time(self, vehicle, k: int) -> float:
+        """Lockstep: the host's clock (``LockstepClock``) jumps to round k; the vehicle flies the
+        last decision's move in that step and publishes its truth before it senses and uploads,
+        so the link emulator's PER lookup sees the cell the brain reports."""
+        advance = getattr(vehicle.clock, "advance_to", None)
+        if advance is not None:
+            advance(k * self.iteration_s)
+            vehicle.tick()
+            publish = getattr(vehicle, "publish_truth", None)
+            if publish is not None:
+                publish()
+        return vehicle.now_s
 
     def _on_control(self, vehicle, name: str, k: int, count: int = 0) -> None:
         """Lockstep: SW_RETRY (the upload of round k was dropped: resend it) / SW_END (decide;

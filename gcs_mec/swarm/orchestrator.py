@@ -168,7 +168,8 @@ class Orchestrator:
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
                     "--zenoh-connect", c.zenoh_endpoint, *(["--zenoh-connect", c.mec_zenoh_endpoint] if c.mec_zenoh_port else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
-                    "--brain", *(["--require-signing"] if c.require_signing else [])]
+                    "--brain", *(["--require-signing"] if c.require_signing else []),
+                    *(["--lockstep"] if c.lockstep else [])]
             self._spawn(f"vehicles_{j}", argv, env)
 
     def check(self) -> None:

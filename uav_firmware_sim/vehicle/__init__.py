@@ -2,7 +2,7 @@
 parameter protocols, telemetry, and the onboard app interface."""
 
 from .app import NullApp, VehicleApp
-from .clock import ManualClock, SimClock
+from .clock import LockstepClock, ManualClock, SimClock
 from .link import LinkUrl, LinkUrlError, UdpLink
 from .vehicle import SimVehicle
 

@@ -25,6 +25,27 @@ class SimClock:
         return self.speedup * (self._wall() - self._t0)
 
 
+class LockstepClock(SimClock):
+    """Sim clock for lockstep runs: free-runs (speedup x wall) until the first round tick, then
+    moves only when :meth:`advance_to` is called (the MEC's round ticks), never backwards.
+
+    ``advance_to(round_time_s)`` takes the MEC's round time; the first call fixes the offset
+    between it and this clock, so take-off time before the rounds is kept."""
+
+    def __init__(self, speedup: float = 1.0, wall: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(speedup, wall)
+        self._held: float | None = None
+        self._offset_s = 0.0
+
+    def now_s(self) -> float:
+        return self._held if self._held is not None else super().now_s()
+
+    def advance_to(self, round_time_s: float) -> None:
+        if self._held is None:
+            self._offset_s = super().now_s() - float(round_time_s)
+        self._held = max(self.now_s(), self._offset_s + float(round_time_s))
+
+
 class ManualClock(SimClock):
     """Test clock advanced by hand: ``advance(wall_dt_s)``."""
 
