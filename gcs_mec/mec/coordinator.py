@@ -32,9 +32,10 @@ import numpy as np
 from uav_firmware_sim.brain.modes import attempts_per_exchange, get_mode
 from gcs_mec.twin import init_twin, multilaterate, select_gbest, twin_update
 from gcs_mec.twin.agent_twins import synced
-from missions import geodesy
 
 from . import messages as m
+from gcs_mec.external.guidance import detour_waypoints
+
 from . import lockstep as ls
 from .evaluator import Evaluator, external_positions, leak_estimate
 from .mission_client import MissionUploader, UploadOutcome
@@ -425,8 +426,8 @@ class Coordinator:
             return False
         self.totals.detours_planned += 1
         pts_m = self.grid.center_m(path)
-        lat, lon, _ = geodesy.local_to_geodetic(self.origin, pts_m[:, 0], pts_m[:, 1], 0.0)
-        items = [(float(a), float(b), self.cfg.altitude_m) for a, b in zip(np.atleast_1d(lat), np.atleast_1d(lon))]
+        # the one detour -> waypoints conversion (PX4 flavour: item 0 is flown), shared with external vehicles
+        items = detour_waypoints(self.origin, self.grid, path, self.cfg.altitude_m, m.mav.MAV_AUTOPILOT_PX4)
         self.uploader.start(req.sysid, items, tag=(self.round, path))
         if self.recorder is not None:
             self.recorder.log_detour(req.sysid, self.round, self.clock.sim_s(),
