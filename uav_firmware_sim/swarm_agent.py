@@ -294,7 +294,8 @@ class SwarmAgent:
         p2p: once the ``count`` peer copies delivered to this agent are in, latency may hold some)."""
         if k != self.round or self.decided:
             return
-        if name == RETRY_NAME and self.mode.mec and not self.got and not bool(self.state.located):
+        if (name == RETRY_NAME and self.mode.retries and self.retries < self.max_retries and not self.got
+                and not bool(self.state.located)):
             self.retries += 1
             self._count(vehicle, "retries")
             vehicle.send(self._state_msg(MEC_SYSID, True))
