@@ -94,7 +94,6 @@ class Coordinator:
         self._t_first: float | None = None
         self._first_ready: float | None = None
         self._early: dict[int, dict] = {}
-        self.drops_by: Counter = Counter()
         self.scored_round = -1
         self._next_hb = 0.0
         self.attempts = attempts_per_exchange(self.mode, self.n, mission.config.twin.retries_dt2)
@@ -160,21 +159,8 @@ class Coordinator:
     def _drain_packets(self) -> None:
         if self.bus is None:
             return
-        t = self.totals
         for rec in self.bus.drain_packets():
-            name = rec.get("msg", "?")
-            ok = bool(rec.get("delivered", True))
-            direction = rec.get("dir")
-            t.datagrams += 1
-            t.msgs_by_type[name] += 1
-            if not ok:
-                t.drops += 1
-                self.drops_by[(direction, name)] += 1
-            if direction == "peer" and name == "SWARM_STATE":
-                t.peer_tx += 1
-                t.peer_ok += ok
-                leg = rec.get("ul_leg")
-                t.peer_ul_ok += bool(ok if leg is None else leg)
+            ok = self.totals.count_record(rec)
             if self.ledger is not None:
                 self._do(self.ledger.on_record(rec))
             if self.recorder is not None:
@@ -186,17 +172,7 @@ class Coordinator:
         self._update_counts()
 
     def _update_counts(self) -> None:
-        """UL/DL counters (docs/sitl.md): MEC-side frames + the emulator's drop records."""
-        t = self.totals
-        st = self.endpoint.stats
-        if self.mode.mec:
-            t.ul_ok = st.rx_by_type.get("SWARM_STATE", 0)
-            t.ul_tx = t.ul_ok + self.drops_by[("up", "SWARM_STATE")]
-            t.dl_tx = st.tx_by_type.get("SWARM_GBEST", 0)
-            t.dl_ok = t.dl_tx - self.drops_by[("down", "SWARM_GBEST")]
-        else:  # p2p: one UL (sender leg) and one DL (receiver leg) per peer frame
-            t.ul_tx = t.dl_tx = t.peer_tx
-            t.ul_ok, t.dl_ok = t.peer_ul_ok, t.peer_ok
+        self.totals.update_link_counts(self.endpoint.stats, self.mode.mec)
 
     # ------------------------------------------------------------------ start-up
     def ready_sysids(self) -> set[int]:

@@ -69,6 +69,36 @@ class RunTotals:
     detours_busy: int = 0  # assistance requests not planned: that vehicle's previous upload still running
     external_reports: int = 0  # observations of external vehicles folded into the twins
     msgs_by_type: Counter = field(default_factory=Counter)
+    drops_by: Counter = field(default_factory=Counter)  # (direction, message) -> dropped datagrams
+
+    def count_record(self, rec: dict) -> bool:
+        """Account one of the link emulator's per-datagram records; returns whether it was delivered."""
+        name, direction = rec.get("msg", "?"), rec.get("dir")
+        ok = bool(rec.get("delivered", True))
+        self.datagrams += 1
+        self.msgs_by_type[name] += 1
+        if not ok:
+            self.drops += 1
+            self.drops_by[(direction, name)] += 1
+        if direction == "peer" and name == "SWARM_STATE":
+            self.peer_tx += 1
+            self.peer_ok += ok
+            leg = rec.get("ul_leg")
+            self.peer_ul_ok += bool(ok if leg is None else leg)
+        return ok
+
+    def update_link_counts(self, endpoint_stats, mec: bool) -> None:
+        """UL/DL counters (docs/sitl.md): MEC-side frames + the emulator's drop records; p2p: one UL
+        (sender leg) and one DL (both legs) per peer copy."""
+        st = endpoint_stats
+        if mec:
+            self.ul_ok = st.rx_by_type.get("SWARM_STATE", 0)
+            self.ul_tx = self.ul_ok + self.drops_by[("up", "SWARM_STATE")]
+            self.dl_tx = st.tx_by_type.get("SWARM_GBEST", 0)
+            self.dl_ok = self.dl_tx - self.drops_by[("down", "SWARM_GBEST")]
+        else:
+            self.ul_tx = self.dl_tx = self.peer_tx
+            self.ul_ok, self.dl_ok = self.peer_ul_ok, self.peer_ok
 
 
 class SwarmGuidance:

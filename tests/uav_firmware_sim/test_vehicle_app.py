@@ -55,7 +55,9 @@ def test_app_gets_swarm_messages_ticks_and_detour_end(mission):
         g.mav.send(mav.MAVLink_swarm_gbest_message(20, 1, 5, 100.0, 200.0, 3.0, 0, 0, float("nan"), float("nan")))
         st = g.recv("SWARM_STATE", 3, 20)
         assert st is not None and st.round == 5 and st.x == pytest.approx(v.position_m[0])
-        time.sleep(0.4)
+        deadline = time.monotonic() + 10.0  # until the host has ticked the app a few times (no fixed sleep)
+        while len(app.ticks) <= 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert len(app.messages) == 1 and len(app.ticks) > 5
         assert np.all(np.diff(app.ticks) > 0)  # sim time, monotonic
         leak = g.recv("NAMED_VALUE_FLOAT", 3, 20, lambda m: m.name == "LEAK_D")
