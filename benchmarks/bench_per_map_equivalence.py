@@ -2,9 +2,10 @@
 
     python benchmarks/bench_per_map_equivalence.py --mode dt1 --sitl-runs 30 --batch-runs 300
 
-With the position-dependent PER map exact equality is not guaranteed: the link emulator looks the
-PER up at the vehicle's *true* cell (ground truth from the hosts), the batch engine at the brain's
-cell (docs/sitl.md, "Lockstep"). So this is an equivalence test, not a difference test: the
+With the position-dependent PER map the link emulator looks the PER up at the vehicle's *true*
+cell (ground truth from the hosts), the batch engine at the brain's cell; lockstep makes the two
+the same (docs/sitl.md, "Lockstep"), and ``--paired`` counts the runs equal to their own batch
+row. The distribution check is an equivalence test, not a difference test: the
 medians of iterations and moves of ``--sitl-runs`` lockstep runs (seed s, run 0, s = 0, 1, ...)
 and of ``--batch-runs`` batch rows (seed 1000, runs 0..) must agree within +-``--margin`` (10 %):
 TOST at alpha = 0.05, i.e. the 90 % bootstrap interval of median(SITL) / median(batch) lies inside

@@ -149,8 +149,11 @@ class VehicleHost:
 
     def truth(self, v: SimVehicle) -> dict:
         p = v.position3_m
-        return {"sysid": v.sysid, "x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
-                "t_s": round(self.clock.now_s(), 6)}
+        rec = {"sysid": v.sysid, "x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
+               "t_s": round(self.clock.now_s(), 6)}
+        if getattr(v, "truth_round", None) is not None:  # lockstep: the round this position belongs to
+            rec["round"] = int(v.truth_round)
+        return rec
 
     def _publish_truth(self, vehicles=None) -> None:
         for v in self.vehicles if vehicles is None else vehicles:

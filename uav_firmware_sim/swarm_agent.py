@@ -203,7 +203,9 @@ class SwarmAgent:
     def _fly(self, vehicle, before) -> None:
         """GUIDED position target = the brain's new cell, unless AUTO is flying the detour."""
         following = int(self.state.detour_len) > 0 and not bool(self.state.located)
-        if following and vehicle.mode in ("MISSION", "LOITER"):
+        # lockstep: the vehicle flies the brain's cell every round, detours too (AUTO would start
+        # the mission a tick late and keep its own pace, so the true cell would lag the brain's)
+        if following and vehicle.mode in ("MISSION", "LOITER") and not self.lockstep:
             return  # AUTO flies (or has flown, and holds at the end of) the uploaded detour
         target = self._centre(self.state.pos)
         if vehicle.mode != OFFBOARD:
@@ -284,6 +286,11 @@ class SwarmAgent:
         if advance is not None:
             advance(k * self.iteration_s)
             vehicle.tick()
+            vehicle.truth_round = k  # the emulator holds this round's exchanges until it has this truth
+            if np.any(np.asarray(vehicle.cell) != self.state.pos):  # the vehicle is not on the brain's cell
+                self._count(vehicle, "truth_off_cell")
+                log.debug("sys %d round %d: vehicle at %s, brain at %s (mode %s)", vehicle.sysid, k,
+                          np.asarray(vehicle.cell).tolist(), self.state.pos.tolist(), vehicle.mode)
             publish = getattr(vehicle, "publish_truth", None)
             if publish is not None:
                 publish()

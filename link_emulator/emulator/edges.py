@@ -148,6 +148,7 @@ class BaseStationEdge:
                 sock.close()
             raise
         self.mec_side_ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
+        self._parked: list[tuple] = []  # lockstep: (round, sysids, args) waiting for their truth records
         self.packets = PacketBuffer()
         self.packet_batches = 0
         self._flush_stop = threading.Event()
@@ -244,6 +245,8 @@ class BaseStationEdge:
             return
         info = self._inspect(payload)
         targets = self._peer_targets(sysid, info)
+        if self._park(sysid, targets, payload, info, (key, payload, attachment)):
+            return
         if targets:
             for receiver in targets:
                 self._peer_copy(sysid, receiver, payload, info, ingress_t_s)
@@ -256,6 +259,30 @@ class BaseStationEdge:
             if ok:
                 self.scheduler.schedule(t_rel, self._send_mec, sysid, payload)
         self._account("up", sysid, MEC_SYSID, info, ok, payload, ingress_t_s, t_rel, per)
+
+    def _park(self, sysid: int, targets, payload: bytes, info: FrameInfo, args: tuple) -> bool:
+        """Lockstep with a PER map: a swarm exchange of round k is decided at the true cells of
+        round k, so it waits until the truth records of its sender (and peer receivers) for that
+        round are in (the truth and the frame take different paths here)."""
+        if not self.cfg.reliable_control or self.truth is None or self.fate.per_override is not None:
+            return False
+        rnd = self.fate.round_of(payload, info.msg)
+        if rnd is None:
+            return False
+        who = (sysid, *targets)
+        with self._lock:
+            if all(self.truth.round_of(s) >= rnd for s in who):
+                return False
+            self._parked.append((rnd, who, args))
+        self.stats.count("parked_for_truth")
+        return True
+
+    def _release_parked(self) -> None:
+        with self._lock:
+            ready = [p for p in self._parked if all(self.truth.round_of(s) >= p[0] for s in p[1])]
+            self._parked = [p for p in self._parked if p not in ready]
+        for _, _, args in ready:
+            self._on_up(*args)
 
     def _peer_targets(self, sysid: int, info: FrameInfo) -> list[int]:
         target = info.target_system
@@ -320,8 +347,11 @@ class BaseStationEdge:
             self.stats.count("truth_rejected")
             self._warn("bs-edge: truth record on %s rejected: %s", key, exc)
             return
-        self.truth.update(sysid, x_m, y_m)
+        rnd = rec.get("round")
+        self.truth.update(sysid, x_m, y_m, rnd if isinstance(rnd, int) else None)
         self.stats.count("truth_reports")
+        if self._parked:
+            self._release_parked()
 
     def _inspect(self, data: bytes) -> FrameInfo:
         info = self.inspector.inspect(data)

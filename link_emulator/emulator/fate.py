@@ -44,13 +44,21 @@ class TruthTable:
     def __init__(self, grid) -> None:
         self._grid = grid
         self._cells: dict[int, np.ndarray] = {}
+        self._rounds: dict[int, int] = {}  # lockstep: the round of the latest truth record
         self._lock = threading.Lock()
 
-    def update(self, sysid: int, x_m: float, y_m: float) -> np.ndarray:
+    def update(self, sysid: int, x_m: float, y_m: float, round_: int | None = None) -> np.ndarray:
         cell = self._grid.cell_of(np.array([x_m, y_m], dtype=float))
         with self._lock:
             self._cells[sysid] = cell
+            if round_ is not None:
+                self._rounds[sysid] = max(int(round_), self._rounds.get(sysid, -1))
         return cell
+
+    def round_of(self, sysid: int) -> int:
+        """Round of ``sysid``'s latest truth record (-1 when it sent none with a round)."""
+        with self._lock:
+            return self._rounds.get(sysid, -1)
 
     def cell(self, sysid: int) -> np.ndarray | None:
         with self._lock:
@@ -94,6 +102,10 @@ class FateModel:
         self._attempts: dict[tuple, int] = {}  # (direction, sysid, round) -> datagrams seen
         self._parser = None
 
+    @property
+    def per_override(self) -> float | None:
+        return self._override
+
     def per(self, sysid: int, direction: str) -> float:
         """PER of ``sysid``'s link in ``direction`` ('ul' or 'dl') at its true cell."""
         if self._override is not None:
@@ -122,6 +134,10 @@ class FateModel:
                 return self._keyed(sysid, stream, per, rnd, peer)
         ok, _ = transmit(np.float64(per), self.rngs[sysid][stream], attempts=1)
         return bool(ok)
+
+    def round_of(self, payload: bytes, msg: str | None) -> int | None:
+        """Round of a swarm-exchange frame (None for other frames)."""
+        return self._round_of(payload) if msg in KEYED_MSGS else None
 
     def _round_of(self, payload: bytes) -> int | None:
         if self._parser is None:
