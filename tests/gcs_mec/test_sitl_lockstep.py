@@ -80,3 +80,23 @@ def test_lockstep_equals_batch_row(tmp_path, mission_path, mode):
             assert _swarm_state_frames_received(s) == s["ul_ok"]
         if mode in ("dt1", "dt2") and per == 0:
             assert row["detours"] > 0  # the mission makes detours happen
+
+
+@pytest.mark.slow
+def test_lockstep_equals_batch_row_with_the_per_map(tmp_path):
+    """The mission's PER map: the emulator looks fates up at the true cells, which lockstep keeps
+    equal to the brains' cells (truth tagged with the round, detours flown cell by cell). A weak
+    transmitter makes the easy mission's PER map lossy in places (90th percentile ~0.25)."""
+    mission_path = write_easy_mission(tmp_path / "mission")
+    mission_path.write_text(mission_path.read_text() + "[link]\nbs_tx_power_dbm = -4.0\nue_tx_power_dbm = -8.0\n")
+    out = tmp_path / "map.json"
+    cmd = swarm_cmd("--swarm", str(N), "--mode", "dt2", "--mission", str(mission_path), "--seed", str(SEED),
+                    "--run", str(RUN), "--no-latency", "--lockstep", "--no-rerun", "--log-dir", str(tmp_path / "logs"),
+                    "--json", str(out))
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=150)
+    assert p.returncode == 0, p.stderr[-1500:]
+    s = json.loads(out.read_text())
+    row = run_batch(load_mission(mission_path), "dt2", N, 0, [RUN], seed=SEED)[0]
+    diff = {k: (row[k], s[k]) for k in KEYS if row[k] != s[k]}
+    assert not diff, f"dt2 PER map: (batch, SITL) {diff}"
+    assert s["per_override"] is None and row["ul_ok"] < row["ul_tx"]
