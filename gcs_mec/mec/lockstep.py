@@ -40,12 +40,14 @@ class _Agent:
 
 
 class RoundLedger:
-    """Settlement of round ``k`` for ``sysids``; ``attempts`` tries per exchange and direction."""
+    """Settlement of round ``k`` for ``sysids``: ``attempts`` upload tries per agent and round,
+    ``dl_attempts`` (default: as many) downlink tries per delivered upload."""
 
-    def __init__(self, k: int, sysids, mec: bool, attempts: int):
+    def __init__(self, k: int, sysids, mec: bool, attempts: int, dl_attempts: int | None = None):
         self.k = int(k)
         self.mec = bool(mec)
         self.attempts = int(attempts)
+        self.dl_attempts = self.attempts if dl_attempts is None else int(dl_attempts)
         self.agents = {int(s): _Agent("ul" if mec else "wait") for s in sysids}
         self.closed = not self.mec
         self.peer_seen: Counter = Counter()  # receiver -> peer copies recorded
@@ -111,7 +113,7 @@ class RoundLedger:
                 a.phase = "detour" if a.assist else "wait"
                 return [(PLAN, s)] if a.assist else []
             a.dl_drops += 1
-            if a.dl_drops < self.attempts:
+            if a.dl_drops < self.dl_attempts:
                 self.dl_pending += 1
                 return [(GBEST, s)]
             a.phase = "wait"

@@ -65,3 +65,10 @@ def test_p2p_receiver_gets_end_only_when_all_its_copies_are_recorded_and_one_was
     lg.on_record(rec("peer", 1, "SWARM_STATE", False, peer=3, ul_leg=False))
     lg.on_record(rec("peer", 2, "SWARM_STATE", True, peer=3))
     assert lg.complete and lg.peer_ul_ok == 5
+
+
+def test_downlink_attempts_can_differ_from_the_uplink_ones():
+    lg = RoundLedger(0, [1], mec=True, attempts=3, dl_attempts=1)  # e.g. only uploads retry
+    lg.on_record(rec("up", 1, "SWARM_STATE", False))
+    assert lg.on_upload(1) == [(CLOSE, None)]
+    assert lg.on_record(rec("down", 1, "SWARM_GBEST", False)) == [(END, 1)]

@@ -19,6 +19,7 @@ from gcs_mec.batch.engine import run_batch
 from missions import load_mission
 from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
 from uav_firmware_sim.dialect import dialect_name
+from uav_firmware_sim.swarm_agent import MEC_SYSID
 
 KEYS = ("iterations", "moves", "ul_tx", "dl_tx", "ul_ok", "dl_ok", "detours", "conv_fraction")
 N, SEED, RUN = 5, 7, 2
@@ -58,7 +59,7 @@ def _swarm_state_frames_received(summary: dict) -> int:
     for tlog in summary["tlogs"]:
         conn = mavutil.mavlink_connection(tlog, dialect=dialect_name())
         while (msg := conn.recv_match(type="SWARM_STATE")) is not None:
-            n += msg.get_srcSystem() != 250 and msg.target_system == 250
+            n += msg.get_srcSystem() != MEC_SYSID and msg.target_system == MEC_SYSID
         conn.close()
     return n
 

@@ -17,7 +17,7 @@ from mission_helpers import write_easy_mission
 from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
 from uav_firmware_sim.brain.sensing import measure_distance_m
 from uav_firmware_sim.dialect import mavlink_module
-from uav_firmware_sim.swarm_agent import SwarmAgent
+from uav_firmware_sim.swarm_agent import MEC_SYSID, SwarmAgent
 from uav_firmware_sim.vehicle import LockstepClock, SimVehicle
 
 mav = mavlink_module()
@@ -29,8 +29,8 @@ def mission(tmp_path_factory):
 
 
 def _from_mec(msg):
-    """``msg`` as the vehicle would decode it from the MEC (sysid 250)."""
-    packer = mav.MAVLink(None, srcSystem=250, srcComponent=191)
+    """``msg`` as the vehicle would decode it from the MEC."""
+    packer = mav.MAVLink(None, srcSystem=MEC_SYSID, srcComponent=191)
     return mav.MAVLink(None).parse_buffer(msg.pack(packer))[0]
 
 
