@@ -15,6 +15,9 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
 from missions.cli import UsageError, csv_list, load_mission_or_usage, number, setup_logging
@@ -59,32 +62,41 @@ def add_profile_argument(parser) -> None:
                         help="rule profile applied to the mission (docs/study.md, 'Profiles'; default: the file's values)")
 
 
-def _validate(args, modes_known) -> None:
-    if not args.modes:
-        raise UsageError("--modes: give at least one mode")
-    for m in args.modes:
-        if m not in modes_known:
-            raise UsageError(f"--modes: unknown mode {m!r} (choose from {', '.join(modes_known)})")
-    if not args.sizes:
-        raise UsageError("--sizes: give at least one swarm size")
-    for n in args.sizes:
-        if n < 2:
-            raise UsageError(f"--sizes: swarm size must be at least 2, got {n}")
-    if args.runs < 1:
-        raise UsageError(f"--runs: must be at least 1, got {args.runs}")
-    if not args.taus:
-        raise UsageError("--taus: give at least one delay")
-    for t in args.taus:
-        if t < 0:
-            raise UsageError(f"--taus: delay must be >= 0, got {t}")
-    if args.workers < 1:
-        raise UsageError(f"--workers: must be at least 1, got {args.workers}")
-    if args.chunk < 1:
-        raise UsageError(f"--chunk: must be at least 1, got {args.chunk}")
-    if args.seed < 0:
-        raise UsageError(f"--seed: must be >= 0, got {args.seed}")
-    if args.per is not None and not 0.0 <= args.per <= 1.0:
-        raise UsageError(f"--per: must be in [0, 1], got {args.per:g}")
+class SweepGrid(BaseModel):
+    """A sweep's configuration grid, validated once (pydantic): every field is one flag."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    modes: list[str] = Field(min_length=1)
+    sizes: list[Annotated[int, Field(ge=2)]] = Field(min_length=1)
+    runs: int = Field(ge=1)
+    taus: list[Annotated[int, Field(ge=0)]] = Field(min_length=1)
+    seed: int = Field(ge=0)
+    chunk: int = Field(ge=1)
+
+    @field_validator("modes")
+    @classmethod
+    def _known_modes(cls, modes: list[str]) -> list[str]:
+        from uav_firmware_sim.brain.modes import MODES
+
+        for m in modes:
+            if m not in MODES:
+                raise ValueError(f"unknown mode {m!r} (choose from {', '.join(MODES)})")
+        return modes
+
+
+def grid_from(args) -> dict:
+    """The validated grid of ``args`` as a plain dict; a bad value is a one-line UsageError naming its flag."""
+    try:
+        return SweepGrid(modes=args.modes, sizes=args.sizes, runs=args.runs, taus=args.taus, seed=args.seed,
+                         chunk=args.chunk).model_dump()
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        flag = "--" + str(err["loc"][0]).replace("_", "-")
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "too_short":
+            msg = "give at least one value"
+        raise UsageError(f"{flag}: {msg}") from None
 
 
 def _key(row) -> tuple:
@@ -210,13 +222,9 @@ def run_grid(mission, grid: dict, out: Path, profile: str | None = None, overrid
 
 def run(args) -> int:
     setup_logging(args.verbose)
-    from gcs_mec.batch.modes import MODES
-
-    _validate(args, list(MODES))
+    grid = grid_from(args)
     mission = load_mission_or_usage(args.mission)
     _check_sizes(mission, args.sizes, args.mission)
-    grid = {"modes": args.modes, "sizes": args.sizes, "runs": args.runs, "taus": args.taus, "seed": args.seed,
-            "chunk": args.chunk}
     res = run_grid(mission, grid, Path(args.out), args.profile, workers=args.workers, progress=not args.no_progress,
                    settings=_row_settings(args), cluster=args.cluster,
                    run_options={"per": args.per, "small_fleet": small_fleet_from(args, mission)})
