@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -20,15 +19,11 @@ import pytest
 
 from sitl_helpers import run_bounded, swarm_cmd, write_easy_mission
 from uav_firmware_sim.dialect import MEC_SYSID
+from udp_helpers import free_udp_port
 
 HERE = Path(__file__).parent
 MAVSDK_SYSID = 31
 
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_mixed_swarm_guides_the_external_mavsdk_vehicle(tmp_path):
@@ -38,7 +33,7 @@ def test_mixed_swarm_guides_the_external_mavsdk_vehicle(tmp_path):
     from uav_firmware_sim.dialect import dialect_name, mavlink_module
 
     mission = write_easy_mission(tmp_path / "mission")
-    port = _free_udp_port()
+    port = free_udp_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=os.pathsep.join([str(HERE.parent.parent), str(HERE)]))
     vehicle = subprocess.Popen([sys.executable, str(HERE / "test_external_mavsdk.py"), str(port), str(mission),
                                 "8.5", "52.5", "55"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)

@@ -23,16 +23,12 @@ import pytest
 from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
 from uav_firmware_sim import signing as sg
 from uav_firmware_sim.dialect import MEC_SYSID, dialect_name, mavlink_module
+from udp_helpers import free_udp_port
 
 mav = mavlink_module()
 PASSPHRASE = "correct horse battery staple, plant 7"
 FAKE = (5.5, 55.5)  # far from the leak (30.5, 32.5)
 
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _poison(sysid: int, key: bytes | None, ticks: int | None = None) -> bytes:
@@ -68,7 +64,7 @@ def test_signed_swarm_rejects_attacks_and_keeps_flying(tmp_path):
     key_file.write_text(PASSPHRASE + "\n")
     key_file.chmod(0o600)
     key = sg.key_from_passphrase(PASSPHRASE)
-    port = _free_udp_port()
+    port = free_udp_port()
     log_dir = tmp_path / "logs"
     out = tmp_path / "summary.json"
     proc = subprocess.Popen(swarm_cmd("--swarm", "4", "--mission", str(mission), "--seed", "1", "--speedup", "10",

@@ -6,7 +6,6 @@ import os
 import queue
 import re
 import shutil
-import socket
 import subprocess
 import threading
 import time
@@ -15,17 +14,10 @@ import pytest
 
 from missions import builtin_mission, load_mission
 from uav_firmware_sim.host import VehicleHost
+from udp_helpers import free_udp_port
 
 pytestmark = pytest.mark.timeout(40)
 MAVPROXY = shutil.which("mavproxy.py")
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class Proxy:
@@ -76,7 +68,7 @@ class Proxy:
 @pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py not installed")
 def test_mavproxy_mode_and_params(tmp_path):
     mission = load_mission(builtin_mission("paper_plant"))
-    port = _free_udp_port()
+    port = free_udp_port()
     host = VehicleHost(mission, 1, sysid_base=9, gcs_port_base=port, speedup=10.0)
     host.start_thread()
     proxy = Proxy(port, 9, tmp_path)

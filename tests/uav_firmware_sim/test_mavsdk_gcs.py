@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 
 import numpy as np
 import pytest
@@ -21,16 +20,9 @@ from mavsdk_helpers import first as _first  # noqa: E402
 from missions import builtin_mission, load_mission  # noqa: E402
 from missions.geodesy import local_to_geodetic  # noqa: E402
 from uav_firmware_sim.host import VehicleHost  # noqa: E402
+from udp_helpers import free_udp_port
 
 pytestmark = pytest.mark.timeout(40)
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 async def _scenario(mission, host: VehicleHost, port: int) -> None:
@@ -92,7 +84,7 @@ async def _scenario(mission, host: VehicleHost, port: int) -> None:
 
 def test_mavsdk_ground_station():
     mission = load_mission(builtin_mission("paper_plant"))
-    port = _free_udp_port()
+    port = free_udp_port()
     host = VehicleHost(mission, 1, sysid_base=4, gcs_port_base=port, speedup=20.0, seed=5)
     host.start_thread()
     try:
