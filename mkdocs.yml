@@ -14,9 +14,12 @@ nav:
   - Radio channel and PER map: radio.md
   - Batch engine, study and figures: study.md
   - SITL stack: sitl.md
+  - Reviewing a run (Rerun, report): review.md
   - Simulated vehicles: vehicles.md
   - Link emulator: link-emulator.md
+  - Beyond one machine: distributed.md
   - Drop-in endpoint and signing: drop-in.md
+  - Faults, attacks and bad input: faults.md
   - Performance: performance.md
   - Tests, benchmarks, environment: testing.md
   - Architecture: ARCHITECTURE.md

@@ -17,44 +17,48 @@ import time
 from pathlib import Path
 
 from uav_firmware_sim.brain.modes import MODES
-from missions.cli import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 from gcs_mec.mec.endpoint import parse_udp_url
 from missions import builtin_mission
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
+from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
 
 DEFAULT_SPEEDUP = 10.0
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--swarm", type=int, default=5, metavar="N", help="number of vehicles (default 5)")
+    parser.add_argument("--swarm", type=number(int, min_value=1, max_value=200), default=5, metavar="N", help="number of vehicles (default 5)")
     parser.add_argument("--mode", default="dt1", choices=sorted(MODES), help="coordination mode (default dt1)")
     parser.add_argument("--mission", default=str(builtin_mission("paper_plant")), metavar="FILE",
                         help="mission TOML (default missions/paper_plant.toml)")
-    parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    parser.add_argument("--run", type=int, default=0, metavar="R",
+    parser.add_argument("--seed", type=number(int, min_value=0), default=0, help="run seed (default 0)")
+    parser.add_argument("--run", type=number(int, min_value=0), default=0, metavar="R",
                         help="Monte Carlo run index: spawn and random numbers of sweep row R (default 0)")
-    parser.add_argument("--speedup", type=float, default=None,
+    parser.add_argument("--speedup", type=number(float, min_value=0, min_inclusive=False, max_value=1e4), default=None,
                         help=f"sim time / wall time (default: what the link emulator sustains, at most {DEFAULT_SPEEDUP:g}; "
                              "10 for --swarm 20, 3 for --swarm 100)")
-    parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
+    parser.add_argument("--max-iterations", type=number(int, min_value=1), default=None, metavar="N",
                         help="stop after N rounds (default: the mission's convergence.max_iterations)")
-    parser.add_argument("--tau", type=int, default=0, help="DT synchronisation delay tau in iterations (default 0)")
+    parser.add_argument("--tau", type=number(int, min_value=0, max_value=50), default=0, help="DT synchronisation delay tau in iterations (default 0)")
     parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the summary JSON here")
     parser.add_argument("--listen", default=None, metavar="URL",
                         help="udpin:HOST:PORT: the MEC's endpoint there also admits external (standard MAVLink) "
                              "vehicles, guided beside the swarm (docs/drop-in.md)")
     add_signing_arguments(parser)
-    parser.add_argument("--per", type=float, default=None, metavar="X",
+    parser.add_argument("--per", type=number(float, min_value=0.0, max_value=1.0), default=None, metavar="X",
                         help="constant packet error rate instead of the mission's PER map")
     parser.add_argument("--no-latency", action="store_true", help="no latency model in the link emulator")
     parser.add_argument("--lockstep", action="store_true",
                         help="a round ends when every exchange is settled (arrived or recorded dropped by the link "
                              "emulator), as fast as the CPUs allow; with --no-latency --per P --seed S --run R the "
                              "counts equal sweep row R (docs/sitl.md, 'Lockstep')")
-    parser.add_argument("--vehicles-per-host", type=int, default=25, metavar="K",
+    parser.add_argument("--vehicles-per-host", type=number(int, min_value=1), default=25, metavar="K",
                         help="vehicles per vehicle-host process (default 25)")
+    parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=None, metavar="N",
+                        help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -85,8 +89,16 @@ def _check(args) -> None:
         raise UsageError("--tau must be 0..50")
     if args.per is not None and not 0.0 <= args.per <= 1.0:
         raise UsageError("--per must be in [0, 1]")
+    if args.max_vehicles is not None and args.max_vehicles < args.swarm:
+        raise UsageError(f"--max-vehicles {args.max_vehicles} is less than --swarm {args.swarm}")
     if args.vehicles_per_host < 1:
         raise UsageError("--vehicles-per-host must be >= 1")
+    try:
+        args.viewer = viewer_options(args)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.no_rerun and args.viewer.live:
+        raise UsageError("--spawn/--connect need the recording: drop --no-rerun")
     if args.listen is not None:
         if not args.listen.startswith(("udpin:", "udp:")):
             raise UsageError(f"--listen: expected udpin:HOST:PORT, got {args.listen!r}")
@@ -109,7 +121,7 @@ class StatusLine:
     def __call__(self, st: dict) -> None:
         text = (f"round {st['round']:4d}  converged {100 * st['share']:5.1f}%  UL {st['ul_ok']}/{st['ul_tx']}  "
                 f"DL {st['dl_ok']}/{st['dl_tx']}  detours {st['detours']}  dropped {st['drops']}  "
-                f"vehicles {st['alive']}")
+                f"vehicles {st['alive']}" + (f"  lost {st['lost']}" if st.get("lost") else ""))
         now = time.monotonic()
         if self.tty:
             self.stream.write("\r" + text + "\x1b[K")
@@ -139,6 +151,10 @@ def _print_summary(s: dict) -> None:
         f"  leak estimate ({leak[0]:.1f}, {leak[1]:.1f}) m, error {float(s.get('leak_error_m') or float('nan')):.1f} m",
         f"  wall {s.get('wall_s')} s  recording {s.get('rrd')}",
     ]
+    loss = s.get("vehicle_loss") or {}
+    if loss.get("lost"):
+        lines.append(f"  vehicles lost {loss['lost']} (rounds {', '.join(str(e['round']) for e in loss['timed_out'])}), "
+                     f"rejoined {len(loss['rejoined'])}, convergence judged over {loss['judged_over']}")
     if s.get("error"):
         lines.append(f"  error: {s['error']}")
     sys.stdout.write("\n".join(lines) + "\n")
@@ -170,7 +186,8 @@ def run(args) -> int:
                           speedup=args.speedup,
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
-                          rerun=not args.no_rerun, listen=args.listen, signing=signing, lockstep=args.lockstep)
+                          rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
+                          max_vehicles=args.max_vehicles, lockstep=args.lockstep)
     summary = None
     code = 0
     try:
@@ -193,6 +210,9 @@ def run(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     if summary is not None:
+        from gcs_mec.report import write_report
+
+        write_report(Path(args.log_dir) / summary["run_id"])
         _print_summary(summary)
         if stop.is_set() and summary.get("status") == "interrupted":
             code = 130

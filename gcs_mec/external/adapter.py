@@ -24,6 +24,7 @@ import numpy as np
 
 from gcs_mec.mec import messages as mm
 from gcs_mec.mec.mission_client import MissionUploader, UploadOutcome
+from gcs_mec.twin.small_fleet import SmallFleetConfig
 from uav_firmware_sim.brain.sensing import measure_distance_m
 from uav_firmware_sim.brain.state import BrainParams, StepInputs, init_agents
 from uav_firmware_sim.brain.step import onboard_transition
@@ -34,7 +35,10 @@ from . import guidance as g
 log = logging.getLogger(__name__)
 
 GbestSource = Callable[[mm.StateReport], tuple[np.ndarray, float, bool]]
+SmallFleetHook = Callable[[mm.StateReport, np.ndarray, bool], object]  # -> external.small_fleet.Move | None
 PHASES = ("init", "takeoff", "engage", "guiding", "detour", "paused", "failed")
+_ACK_OK = (g.mav.MAV_RESULT_ACCEPTED, g.mav.MAV_RESULT_IN_PROGRESS)
+GUIDING_PHASES = ("takeoff", "engage", "guiding", "detour")  # the MEC flies the vehicle
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,7 @@ class GuidanceConfig:
     virtual_sensor: bool = False  # SITL only: synthesise LEAK_D from the mission's leak
     setpoint_frame: str = "global"  # "global" (GLOBAL_INT, any autopilot) or "local_ned"
     use_local_ned: bool = False  # trust LOCAL_POSITION_NED (only if its origin is the mission origin)
+    small_fleet: SmallFleetConfig | None = None  # fewer vehicles than PSO needs: fly to the estimate (None: off)
 
 
 @dataclass(frozen=True)
@@ -76,7 +81,8 @@ class ExternalAgent:
     def __init__(self, sysid: int, mission, params: BrainParams, rng: np.random.Generator,
                  send: Callable[[object], None], now: Callable[[], float], config: GuidanceConfig = GuidanceConfig(),
                  planner=None, gbest_source: GbestSource | None = None, compid: int = 1,
-                 on_detour: Callable[[int, int, list], None] | None = None) -> None:
+                 on_detour: Callable[[int, int, list], None] | None = None,
+                 small_fleet: SmallFleetHook | None = None) -> None:
         self.sysid, self.compid = int(sysid), int(compid)
         self.mission = mission
         self.origin = mission.config.geodetic_origin
@@ -89,11 +95,12 @@ class ExternalAgent:
         self.planner = planner
         self.gbest_source = gbest_source
         self.on_detour = on_detour  # (sysid, round, [(lat_deg, lon_deg, rel_alt_m)]) e.g. a WPL writer
+        self.small_fleet = small_fleet  # (report, cell, located) -> Move | None (gcs_mec.external.small_fleet)
         self.tol_m = config.arrive_tol_m if config.arrive_tol_m is not None else 0.75 * self.grid.resolution_m
         self.phase = "init"
         self.reason = ""
         self.autopilot: int | None = None
-        self.mav_type = 2
+        self.mav_type = g.mav.MAV_TYPE_QUADROTOR
         self.custom_mode = 0
         self.armed = False
         self.fix: g.Fix | None = None
@@ -146,7 +153,7 @@ class ExternalAgent:
                 self._on_upload(outcome)
         elif isinstance(dom, mm.MissionProgress) and self.phase == "detour" and dom.seq >= self._detour_last_seq >= 0:
             self._detour_finished("last detour item reached")
-        elif isinstance(dom, mm.CommandAck) and dom.result not in (0, 5):  # ACCEPTED, IN_PROGRESS
+        elif isinstance(dom, mm.CommandAck) and dom.result not in _ACK_OK:
             log.info("vehicle %d: command %d answered MAV_RESULT %d", self.sysid, dom.command, dom.result)
 
     def set_gbest(self, cell, d_m: float, has: bool = True) -> None:
@@ -207,7 +214,7 @@ class ExternalAgent:
         if self._tries > 4 * self.cfg.mode_tries:
             self._fail("takeoff did not complete")
             return
-        ap = self.autopilot == am.MAV_AUTOPILOT_ARDUPILOTMEGA
+        ap = self.autopilot == g.mav.MAV_AUTOPILOT_ARDUPILOTMEGA
         if ap and not self._in("guided"):
             self._request_role("guided", now)
         elif not self.armed:
@@ -288,6 +295,11 @@ class ExternalAgent:
         if not has:  # no twin yet: the agent's own pbest is the best it knows
             gcell, gd, has = self.state.pbest, float(self.state.pbest_d), True
         self.round += 1
+        move = self.small_fleet(report, cell, bool(self.state.located)) if self.small_fleet is not None else None
+        if move is not None:  # a small fleet: the MEC's estimate or pattern, not PSO
+            if not (move.detour and self._start_detour(cell, move.goal)):
+                self._set_target(move.step, now)
+            return report
         if self.cfg.obstacle_twin and bool(self.state.assist_pending) and self._start_detour(cell, gcell):
             self.state = replace(self.state, assist_pending=np.asarray(False))
             return report
@@ -398,4 +410,4 @@ class ExternalAgent:
         return None
 
 
-__all__ = ["AgentStatus", "ExternalAgent", "GuidanceConfig", "PHASES"]
+__all__ = ["AgentStatus", "ExternalAgent", "GUIDING_PHASES", "GuidanceConfig", "PHASES"]

@@ -31,6 +31,7 @@ from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 
 from .adapter import GuidanceConfig
 from .fleet import ExternalFleet
+from .gcs_forward import GcsOut
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +48,11 @@ class ServeOptions:
     guidance: GuidanceConfig | None = None  # default: from the mode and the mission
     heartbeat_timeout_s: float = 5.0
     status_period_s: float = 1.0
+    gcs_out: tuple[str, ...] = ()  # ground station outputs (gcs_forward.GcsOut)
+    gcs_commands: str = "guard"
+    rerun: bool = True  # write run.rrd (gcs_mec.recording.fleet_recording)
+    viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer
+    max_vehicles: int = 64  # admission cap (docs/drop-in.md, "Admission"); also the shared twin's slots
 
 
 def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
@@ -54,8 +60,11 @@ def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
 
     if opts.guidance is not None:
         return opts.guidance
+    from gcs_mec.twin.small_fleet import config_for
+
     return GuidanceConfig(obstacle_twin=get_mode(opts.mode).obstacle_twin,
-                          altitude_m=opts.mission.config.motion.altitude_m)
+                          altitude_m=opts.mission.config.motion.altitude_m,
+                          small_fleet=config_for("auto", mission=opts.mission))  # serve's default
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -78,24 +87,43 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     gate = FrameGate(opts.signing, name="mec")
     endpoint = None
     fleet = None
-    registry = Registry((), timeout_s=opts.heartbeat_timeout_s)
+    gcs = None
+    registry = Registry((), timeout_s=opts.heartbeat_timeout_s, max_vehicles=opts.max_vehicles)
+    recorder = None
     try:
         endpoint = MavEndpoint(parse_udp_url(opts.listen), tap=tlog.tap, gate=gate)  # every frame, BAD_DATA too
         summary["listen_address"] = f"{endpoint.address[0]}:{endpoint.address[1]}"
         log.info("MEC serving %s on %s (%s, %s)", mission.name, summary["listen_address"], opts.mode, opts.signing.describe())
         planner = _LazyPlanner(mission) if guidance.obstacle_twin else None
+        recorder = _recorder(opts, run_dir, run_id)
+        summary["rrd"] = str(run_dir / "run.rrd") if recorder is not None else None
+
+        def on_detour(s, k, pts):
+            _write_detour(run_dir, mission, s, k, pts)
+            if recorder is not None:
+                recorder.on_detour(s, k, pts)
+
         fleet = ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
-                              on_detour=lambda s, k, pts: _write_detour(run_dir, mission, s, k, pts))
+                              max_agents=opts.max_vehicles, on_detour=on_detour)
+        if opts.gcs_out:
+            gcs = GcsOut(opts.gcs_out, endpoint, fleet.guides, opts.gcs_commands)
         summary["status"] = "serving"
         next_hb = next_status = 0.0
         while not stop.is_set():
             for msg, addr in endpoint.poll(0.02):
                 try:
                     registry.seen(msg.get_srcSystem(), addr, time.monotonic(), msg)
-                    fleet.on_message(msg)
+                    if msg.get_srcSystem() in registry:  # admitted by a HEARTBEAT; the rest is dropped
+                        fleet.on_message(msg)
+                        if gcs is not None:
+                            gcs.on_vehicle_frame(msg)
                 except Exception:  # one bad frame never stops the MEC
                     log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
+            if gcs is not None:
+                gcs.poll()
             fleet.poll()
+            if recorder is not None:
+                recorder.sample(fleet)
             now = time.monotonic()
             registry.sweep(now)
             if now >= next_hb:  # GCS heartbeat, 1 Hz: autopilots see a ground station
@@ -112,8 +140,11 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         raise
     finally:
         summary.update(_final(fleet, registry, gate, endpoint, tlog))
+        if gcs is not None:
+            summary["gcs_out"] = gcs.summary()
+            gcs.close()
         summary["wall_s"] = round(time.monotonic() - t_start, 3)
-        for closer in (endpoint, tlog):
+        for closer in (endpoint, tlog, recorder):
             if closer is not None:
                 try:
                     closer.close()
@@ -124,6 +155,19 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         log.info("MEC stopped: %s", summary["status"])
         detach_run_log(fh)
     return summary
+
+
+def _recorder(opts: ServeOptions, run_dir: Path, run_id: str):
+    """serve's run.rrd (and live viewer), or None with ``rerun=False`` or when Rerun fails to start."""
+    if not opts.rerun:
+        return None
+    from gcs_mec.recording.fleet_recording import FleetRecorder
+
+    try:
+        return FleetRecorder(run_dir / "run.rrd", opts.mission, run_id, viewer=opts.viewer)
+    except Exception as exc:  # noqa: BLE001 - the MEC serves without its recording
+        log.warning("no run.rrd: %s", exc)
+        return None
 
 
 class _LazyPlanner:
@@ -168,8 +212,10 @@ def _final(fleet, registry, gate, endpoint, tlog) -> dict:
         out["ignored_systems"] = {str(s): why for s, why in fleet.ignored.items()}
         out["reports"] = len(fleet.reports)
         out["detours"] = sum(a.detours_uploaded for a in fleet.agents.values())
+        out["small_fleet"] = fleet.small.status() if fleet.small is not None else "off"
     out["vehicles"] = {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                        for r in registry.records.values()}
+    out["admission"] = registry.admission_summary()
     if endpoint is not None:
         st = endpoint.stats
         out["mec_endpoint"] = {"rx_frames": st.rx_frames, "tx_frames": st.tx_frames, "bad_datagrams": st.bad_datagrams,

@@ -73,9 +73,11 @@ class Evaluator:
                 self.moves += 1
                 self.last_cell[s] = self._cell(t_xy)
 
-    def score(self, k: int, reports: dict, truth: dict, external: dict[int, np.ndarray]) -> Score:
+    def score(self, k: int, reports: dict, truth: dict, external: dict[int, np.ndarray],
+              lost: frozenset = frozenset()) -> Score:
         """Round ``k``: ``reports`` sysid -> StateReport of this round, ``truth`` sysid -> truth record,
-        ``external`` sysid -> position (m).
+        ``external`` sysid -> position (m); ``lost``: vehicles the MEC has marked lost (heartbeat
+        time-out, not rejoined): they are not scored, so the share is over the vehicles still alive.
 
         MEC modes: round k's uploads carry p_k, the positions after transition k-1, so the
         share scored here is the batch engine's share after iteration k-1 (``scored_round``);
@@ -84,6 +86,8 @@ class Evaluator:
         """
         sysids, pos, score_xy = [], [], []
         for s in self.sysids:
+            if s in lost:
+                continue
             t_xy = np.array([truth[s]["x_m"], truth[s]["y_m"]], float) if s in truth else None
             rep = reports.get(s)
             r_cell = self._cell([rep.x_m, rep.y_m]) if rep is not None else None
@@ -103,7 +107,8 @@ class Evaluator:
                 pos.append(t_xy)
         self._track_external(k, external)
         sc = np.asarray(score_xy + list(external.values()), float).reshape(-1, 2)
-        share = float(self._within(sc).sum()) / (len(self.sysids) + len(external))
+        alive = len(self.sysids) - len(lost & set(self.sysids))
+        share = float(self._within(sc).sum()) / max(alive + len(external), 1)
         pos_a = np.asarray(pos, float).reshape(-1, 2)
         return Score(share, k - 1 if self.use_reports else k, self.moves, sysids, pos_a, self._within(pos_a))
 

@@ -191,7 +191,7 @@ def run_lockstep_round(coord, k: int, stop, stall_wall_s: float = 30.0) -> float
     coord.closed = False
     coord.t_first_report_s = math.nan
     live = [r.sysid for r in coord.registry.alive(SWARM) if r.sysid in coord.index]
-    coord.ledger = RoundLedger(k, live, coord.mode.mec, coord.attempts)
+    coord.ledger = RoundLedger(k, live, coord.mode.mec, coord.attempts, coord.dl_attempts)
     tick = m.to_round_tick(k * T, coord.clock.wall_s())
     for s in live:
         coord.endpoint.send(s, tick)

@@ -11,10 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from uav_firmware_sim.dialect import mavlink_module
-
-MEC_SYSID = 250
-MEC_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+from uav_firmware_sim.dialect import LOCATED_NAME, MEC_COMPID, MEC_SYSID, mavlink_module
 
 mav = mavlink_module()
 
@@ -124,7 +121,6 @@ class LocatedBeacon:
     round: int
 
 
-LOCATED_NAME = "SW_LOCATED"
 # Lockstep round control (docs/sitl.md, "Lockstep"): MEC -> vehicle NAMED_VALUE_INT = round.
 RETRY_NAME = "SW_RETRY"  # your upload of this round was dropped: send it again (dt2/rw2)
 END_NAME = "SW_END"  # this round's exchange is settled: decide with what arrived

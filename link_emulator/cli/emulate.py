@@ -10,7 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
-from missions.cli import UsageError, load_mission_or_usage, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
 
 log = logging.getLogger("link_emulator.cli.emulate")
 
@@ -22,24 +22,16 @@ def _host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def _unit_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
-    return v
+_unit_float = number(float, min_value=0.0, max_value=1.0)
+_positive_float = number(float, min_value=0.0, min_inclusive=False)
+_port = number(int, min_value=1, max_value=65535)
 
 
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
+def _shard(text: str) -> tuple[int, int]:
+    index, sep, count = text.partition("/")
+    if not sep or not index.isdigit() or not count.isdigit() or not 1 <= int(index) <= int(count):
+        raise argparse.ArgumentTypeError(f"expected I/K with 1 <= I <= K, got {text!r}")
+    return int(index) - 1, int(count)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,17 +40,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a = parser.add_argument
     a("--mission", metavar="FILE", help="mission TOML (PER map, latency model); required unless --role vehicle-edge")
     a("--run-id", default="default", help="run id in the Zenoh keys swarm/<run>/... (default: default)")
-    a("--vehicles", type=int, default=1, metavar="N", help="number of vehicles (default 1)")
-    a("--sysid-base", type=int, default=1, metavar="K", help="sysid of vehicle 0 (default 1)")
-    a("--vehicle-port-base", type=int, default=14600, metavar="P", help="vehicle i talks to UDP P+i (default 14600)")
+    a("--vehicles", type=number(int, min_value=1, max_value=200), default=1, metavar="N", help="number of vehicles (default 1)")
+    a("--sysid-base", type=number(int, min_value=1, max_value=255), default=1, metavar="K", help="sysid of vehicle 0 (default 1)")
+    a("--shard", type=_shard, default=(0, 1), metavar="I/K",
+      help="serve only the I-th of K contiguous slices of the --vehicles (one process per slice, same run and "
+           "Zenoh keys; p2p copies cross slices); default 1/1")
+    a("--vehicle-port-base", type=number(int, min_value=0, max_value=65535), default=14600, metavar="P",
+      help="vehicle i talks to UDP P+i (default 14600; 0: ports from the OS, with --ports-json)")
     a("--vehicle-host", default="127.0.0.1", help="address the vehicle ports bind to (default 127.0.0.1)")
     a("--mec", type=_host_port, default=("127.0.0.1", 14550), metavar="HOST:PORT", help="MEC UDP endpoint (default 127.0.0.1:14550)")
     a("--role", choices=[r.value for r in Role], default=Role.BOTH.value, help="which edge(s) to run (default both)")
     a("--zenoh-listen", action="append", metavar="EP", help=f"Zenoh listen endpoint, repeatable; 'none' for none (bs-edge default {DEFAULT_ZENOH_ENDPOINT})")
     a("--zenoh-connect", action="append", metavar="EP", help=f"Zenoh connect endpoint, repeatable (vehicle-edge default {DEFAULT_ZENOH_ENDPOINT})")
     a("--zenoh-mode", choices=["auto", "peer", "client"], default="auto", help="session mode (default auto: client if it only connects, else peer)")
-    a("--seed", type=int, default=0, help="seed of the drop and jitter draws (default 0)")
-    a("--run", type=int, default=0, metavar="R", help="Monte Carlo run index keying the swarm exchanges' fates (default 0)")
+    a("--seed", type=number(int, min_value=0), default=0, help="seed of the drop and jitter draws (default 0)")
+    a("--run", type=number(int, min_value=0), default=0, metavar="R", help="Monte Carlo run index keying the swarm exchanges' fates (default 0)")
     a("--speedup", type=_positive_float, default=1.0, metavar="X", help="divide all delays by X (sim time runs X times faster)")
     a("--per", type=_unit_float, default=None, metavar="X", help="constant PER everywhere instead of the mission's PER map")
     a("--no-latency", action="store_true", help="release datagrams without the latency model")
@@ -71,7 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--reliable-control", action="store_true",
       help="lockstep: every frame but the swarm exchanges (SWARM_STATE, SWARM_GBEST) is retried in the link until "
            "delivered; each failed try is a dropped datagram on link/packets")
-    a("--release-spin-ms", type=float, default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
+    a("--release-spin-ms", type=number(float, min_value=0.0, max_value=1000.0), default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
     a("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -95,7 +91,7 @@ def build_config(args: argparse.Namespace):
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,
-            spin_s=args.release_spin_ms / 1000.0, reliable_control=args.reliable_control,
+            spin_s=args.release_spin_ms / 1000.0, shard=args.shard, reliable_control=args.reliable_control,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -117,6 +113,9 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.verbose)
     cfg = build_config(args)
+    # A thread that wants the GIL gets it within 0.5 ms (default 5 ms): the release threads
+    # must fire on time while the decider works through a batch.
+    sys.setswitchinterval(0.0005)
     if args.vehicle_port_base == 0 and not args.ports_json:
         raise UsageError("--vehicle-port-base 0 (ports from the OS) needs --ports-json to tell the vehicles")
     if args.stats_json and not Path(args.stats_json).resolve().parent.is_dir():
@@ -144,9 +143,10 @@ def run(args: argparse.Namespace) -> int:
         ports = emulator.vehicle_ports
         if args.ports_json:
             _write_stats(args.ports_json, {str(k): int(v) for k, v in sorted(ports.items())})
-        parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"]
+        parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"
+                 + (f" shard={cfg.shard[0] + 1}/{cfg.shard[1]}" if cfg.shard[1] > 1 else "")]
         if ports:
-            parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysid_base}..{cfg.sysids[-1]})")
+            parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysids[0]}..{cfg.sysids[-1]})")
         if emulator.bs_edge is not None:
             parts.append(f"MEC {cfg.mec_host}:{cfg.mec_port}")
         listen = cfg.endpoints("bs" if cfg.role is not Role.VEHICLE_EDGE else "vehicle")[0]

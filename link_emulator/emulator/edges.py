@@ -7,20 +7,35 @@ import logging
 import math
 import socket
 import threading
+from collections import deque
 from collections.abc import Callable
 
 from missions.schema import Latency
 
 from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
 from .fate import KEYED_MSGS, FateModel, TruthTable
-from .frames import SWARM_STATE_ID, FrameInfo, FrameInspector
-from .latency import ReleaseScheduler, draw_latency_s, release_time_s
+from .decide import BatchDecider
+from .frames import FrameInfo, FrameInspector
+from .latency import ReleaseScheduler
 from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats
 from .udp_io import UdpReactor, bind_udp
 from .zenoh_io import Bus
 
 log = logging.getLogger(__name__)
+
+
+def _subscription_keys(prefix: str, config: EmulatorConfig) -> list[str]:
+    """One wildcard when this process serves the whole run, else one key per own vehicle
+    (a shard then receives nothing of the others' traffic)."""
+    if config.shard[1] == 1:
+        return [prefix + "*"]
+    return [f"{prefix}{s}" for s in config.sysids]
+
+
+def _shard_label(config: EmulatorConfig) -> str | None:
+    index, count = config.shard
+    return None if count == 1 else f"{index + 1}/{count}"
 
 
 def _sysid_of_key(key: str, prefix: str) -> int | None:
@@ -62,7 +77,8 @@ class VehicleEdge:
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_vehicle(s, data, addr))
-        self.bus.subscribe(self.keys.down_prefix + "*", self._on_down)
+        for key in _subscription_keys(self.keys.down_prefix, self.cfg):
+            self.bus.subscribe(key, self._on_down)
         self.scheduler.start()
         self.reactor.start()
 
@@ -114,7 +130,17 @@ class VehicleEdge:
 
 
 class BaseStationEdge:
-    """Decides every fate, draws latencies, talks UDP to the MEC (one socket per vehicle)."""
+    """Decides every fate, draws latencies, talks UDP to the MEC (one socket per vehicle).
+
+    Arrivals (``link/up`` samples on Zenoh's thread, MEC datagrams on the UDP thread) go
+    into an inbox. An arrival that finds nothing queued and nobody deciding is decided at
+    once on its own thread; under load the backlog goes to the decider thread, which takes
+    everything queued as one batch (``decide.BatchDecider``: vectorised draws per stream).
+    Release times are computed from the ingress stamps, so batching adds no latency as long
+    as a turn is shorter than the modelled delay.
+    """
+
+    MAX_BATCH = 512  # bounds one turn (GIL hold) so the release threads stay on time
 
     def __init__(
         self,
@@ -131,13 +157,19 @@ class BaseStationEdge:
         self.cfg, self.bus, self.stats, self.clock = config, bus, stats, clock
         self.keys = Keys(config.run_id)
         self.fate, self.truth, self.latency, self.inspector = fate, truth, latency, inspector
-        self.sysids = frozenset(config.sysids)
+        self.sysids = frozenset(config.sysids)  # served here (this shard)
+        self.swarm = frozenset(config.all_sysids)  # every vehicle of the run (p2p targets, truth)
         self.mec_addr = _resolve(config.mec_host, config.mec_port)
         bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
         self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
         self.reactor = UdpReactor(name="bs-edge-udp")
-        self._lock = threading.Lock()
-        self._prev_release: dict[tuple, float] = {}
+        self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled)
+        self._inbox: deque = deque()
+        self._wake = threading.Event()
+        self._decide_lock = threading.Lock()  # whoever holds it decides (decider thread or an idle arrival)
+        self._stopping = False
+        self._decide_thread = threading.Thread(target=self._decide_loop, name="bs-edge-decide", daemon=True)
+        self.batches = 0
         self._warn = _RateLimitedWarning(log)
         self.sockets: dict[int, socket.socket] = {}
         try:
@@ -148,7 +180,8 @@ class BaseStationEdge:
                 sock.close()
             raise
         self.mec_side_ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
-        self._parked: list[tuple] = []  # lockstep: (round, sysids, args) waiting for their truth records
+        self._parked: list[tuple] = []  # lockstep: (round, sysids, arrival) waiting for their truth records
+        self._park_lock = threading.Lock()
         self.packets = PacketBuffer()
         self.packet_batches = 0
         self._flush_stop = threading.Event()
@@ -159,15 +192,22 @@ class BaseStationEdge:
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_mec(s, data, addr))
         if self.truth is not None:
             self.bus.subscribe(self.keys.truth_prefix + "*", self._on_truth)
-        self.bus.subscribe(self.keys.up_prefix + "*", self._on_up)
+        for key in _subscription_keys(self.keys.up_prefix, self.cfg):
+            self.bus.subscribe(key, self._on_up)
+        self._decide_thread.start()
         self.scheduler.start()
         self.reactor.start()
         if self.cfg.publish_packets:
             self._flusher.start()
 
     def stop(self) -> None:
+        self._stopping = True  # the decider decides what has arrived, then exits
+        self._wake.set()
+        if self._decide_thread.is_alive():
+            self._decide_thread.join(timeout=5.0)
         discarded = self.scheduler.stop(drain=False)  # first: no send on a closed socket
         self.reactor.stop()
+        discarded += len(self._inbox)  # arrived after the decider's last turn
         if discarded:
             self.stats.count("discarded_at_stop", discarded)
         self._flush_stop.set()
@@ -187,50 +227,15 @@ class BaseStationEdge:
         if not rows:
             return 0
         try:
-            self.bus.publish(self.keys.packets, encode_batch(rows, self.packet_batches), lossless=True)
+            payload = encode_batch(rows, self.packet_batches, shard=_shard_label(self.cfg))
+            self.bus.publish(self.keys.packets, payload, lossless=True)
             self.packet_batches += 1
         except Exception as exc:  # a closed session at shutdown: count, never raise
             self.stats.count("packet_rows_unpublished", len(rows))
             self._warn("bs-edge: packet batch not published: %s", exc)
         return len(rows)
 
-    # -- latency and ordering -------------------------------------------------------------
-    def _delay_s(self, sysid: int, stream: str, legs: tuple) -> float:
-        rng = self.fate.rngs[sysid][stream]
-        total = 0.0
-        for leg in legs:  # always draw, so the stream does not depend on --no-latency
-            total += float(draw_latency_s(leg.fixed_s, leg.jitter_s, rng, speedup=self.cfg.speedup))
-        return total if self.cfg.latency_enabled else 0.0
-
-    def _release(self, stream_key: tuple, ingress_t_s: float, delay_s: float, delivered: bool) -> float:
-        prev = self._prev_release.get(stream_key, -math.inf)
-        t = float(release_time_s(ingress_t_s, delay_s, prev, self.latency.reorder))
-        if delivered:
-            self._prev_release[stream_key] = max(prev, t)
-        return t
-
-    MAX_CONTROL_TRIES = 16  # reliable control at PER ~1 (a dead zone): delivered after this many tries,
-    # as the batch engine, which has no control traffic, never loses it (counted: control_forced)
-
-    def _draw(self, direction: str, sysid: int, per: float, data: bytes, info: FrameInfo, t_in: float) -> bool:
-        """Fate of one frame. With ``reliable_control`` (lockstep), a frame that is not one of the
-        swarm's exchanges is retried in the link until delivered (at most ``MAX_CONTROL_TRIES``):
-        each failed try draws from the vehicle's own stream (never the keyed swarm fates) and is
-        recorded as a dropped datagram."""
-        ok = self.fate.draw(sysid, direction, per, data, info.msg)
-        if not self.cfg.reliable_control or info.msg in KEYED_MSGS:
-            return ok
-        tries = 1
-        while not ok and tries < self.MAX_CONTROL_TRIES:
-            self._account(direction, sysid, MEC_SYSID, info, False, data, t_in, t_in, per)
-            self.stats.count("control_retries")
-            ok = self.fate.draw(sysid, direction, per, data, info.msg)
-            tries += 1
-        if not ok:
-            self.stats.count("control_forced")
-        return True
-
-    # -- uplink and peer (from the vehicle edge) ------------------------------------------
+    # -- arrivals: into the inbox ------------------------------------------------------------
     def _on_up(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         sysid = _sysid_of_key(key, self.keys.up_prefix)
         if sysid not in self.sysids:
@@ -243,72 +248,149 @@ class BaseStationEdge:
             self.stats.count("bad_header")
             self._warn("bs-edge: %s on %s", exc, key)
             return
-        info = self._inspect(payload)
-        targets = self._peer_targets(sysid, info)
-        if self._park(sysid, targets, payload, info, (key, payload, attachment)):
+        if self._park(sysid, payload, ("up", sysid, payload, ingress_t_s)):
             return
-        if targets:
-            for receiver in targets:
-                self._peer_copy(sysid, receiver, payload, info, ingress_t_s)
-            return
-        lat = self.latency.uplink
-        with self._lock:
-            per = self.fate.per(sysid, "ul")
-            ok = self._draw("up", sysid, per, payload, info, ingress_t_s)
-            t_rel = self._release(("up", sysid), ingress_t_s, self._delay_s(sysid, "lat_up", (lat,)), ok)
-            if ok:
-                self.scheduler.schedule(t_rel, self._send_mec, sysid, payload)
-        self._account("up", sysid, MEC_SYSID, info, ok, payload, ingress_t_s, t_rel, per)
+        self._arrive(("up", sysid, payload, ingress_t_s))
 
-    def _park(self, sysid: int, targets, payload: bytes, info: FrameInfo, args: tuple) -> bool:
+    def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
+        ingress_t_s = self.clock()
+        if addr[:2] != self.mec_addr[:2]:
+            self.stats.count("foreign_source")
+        self._arrive(("down", sysid, data, ingress_t_s))
+
+    def _arrive(self, item: tuple) -> None:
+        """Queue an arrival. With nothing else queued and the decider idle, decide it right
+        here (no thread hop: the low-rate latency of the per-datagram path); otherwise wake
+        the decider, which then takes the whole backlog as one batch."""
+        inbox = self._inbox
+        inbox.append(item)
+        if len(inbox) == 1 and self._decide_lock.acquire(blocking=False):
+            try:
+                self._drain()
+            finally:
+                self._decide_lock.release()
+            if not inbox:
+                return
+        if not self._wake.is_set():
+            self._wake.set()
+
+    # -- the decider thread ------------------------------------------------------------------
+    def _decide_loop(self) -> None:
+        while True:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            with self._decide_lock:
+                self._drain()
+            if self._stopping and not self._inbox:
+                return
+
+    def _drain(self) -> None:
+        """Decide everything queued, in batches of at most MAX_BATCH (caller holds the lock)."""
+        inbox = self._inbox
+        while inbox:
+            batch = []
+            try:
+                while len(batch) < self.MAX_BATCH:
+                    batch.append(inbox.popleft())
+            except IndexError:
+                pass
+            try:
+                self._decide(batch)
+            except Exception:  # never lose the thread; the batch is counted
+                self.stats.count("decide_errors", len(batch))
+                log.exception("bs-edge: deciding a batch of %d failed", len(batch))
+
+    def _decide(self, batch: list[tuple]) -> None:
+        txs = []
+        for kind, sysid, payload, t_in in batch:
+            info = self._inspect(payload)
+            if kind == "up":
+                targets = self._peer_targets(sysid, info)
+                if targets:
+                    txs.extend(("peer", sysid, r, info, payload, t_in) for r in targets)
+                    continue
+            txs.append((kind, sysid, MEC_SYSID, info, payload, t_in))
+        ok, t_rel, per, (ul_ok, dl_ok) = self.decider.decide(txs)
+        if self.cfg.reliable_control:
+            ok, t_rel = list(ok), list(t_rel)
+            self._retry_control(txs, ok, t_rel, per)
+        keyed_peer = [tx[0] == "peer" and self.fate.keyed(tx[3].msg) for tx in txs]
+        legs = iter(list(ul_ok)[len(ul_ok) - sum(keyed_peer):])  # the decider lists the keyed legs last
+        ul_legs = [next(legs, None) if k else None for k in keyed_peer]
+        sends = []
+        for tx, delivered, t in zip(txs, ok, t_rel):
+            if not delivered:
+                continue
+            direction, sysid, peer, _, payload, t_in = tx
+            if direction == "up":
+                sends.append((t, self._send_mec, sysid, payload))
+            elif direction == "down":
+                self.bus.publish(self.keys.down(sysid), payload, pack_header("down", MEC_SYSID, t_in, t))
+            else:
+                self.bus.publish(self.keys.down(peer), payload, pack_header("peer", sysid, t_in, t))
+        self.scheduler.schedule_many(sends)
+        if ul_ok:
+            self.stats.peer_legs_many(ul_ok, dl_ok)
+        self._account(txs, ok, t_rel, per, ul_legs)
+        self.batches += 1
+
+    MAX_CONTROL_TRIES = 16  # reliable control at PER ~1 (a dead zone): delivered after this many tries,
+    # as the batch engine, which has no control traffic, never loses it (counted: control_forced)
+
+    def _retry_control(self, txs: list, ok: list, t_rel: list, per: list) -> None:
+        """Lockstep (``reliable_control``): a frame that is not one of the swarm's exchanges is
+        retried in the link until delivered (at most ``MAX_CONTROL_TRIES``): each failed try draws
+        from the vehicle's own stream (never the keyed swarm fates) and is recorded as dropped."""
+        for i, tx in enumerate(txs):
+            if ok[i] or tx[0] == "peer" or tx[3].msg in KEYED_MSGS:
+                continue
+            delivered, t = False, tx[5]
+            for _ in range(self.MAX_CONTROL_TRIES - 1):
+                self.stats.count("control_retries")
+                r_ok, r_t, r_per, _ = self.decider.decide([tx])
+                if r_ok[0]:
+                    delivered, t = True, r_t[0]
+                    break
+                self._account([tx], [False], [tx[5]], [r_per[0]], [None])
+            if not delivered:
+                self.stats.count("control_forced")
+            self._account([tx], [False], [tx[5]], [per[i]], [None])  # the first try, lost
+            ok[i], t_rel[i] = True, t  # the caller sends it and records the delivered try
+
+    def _park(self, sysid: int, payload: bytes, item: tuple) -> bool:
         """Lockstep with a PER map: a swarm exchange of round k is decided at the true cells of
         round k, so it waits until the truth records of its sender (and peer receivers) for that
         round are in (the truth and the frame take different paths here)."""
         if not self.cfg.reliable_control or self.truth is None or self.fate.per_override is not None:
             return False
+        info = self.inspector.inspect(payload)
         rnd = self.fate.round_of(payload, info.msg)
         if rnd is None:
             return False
-        who = (sysid, *targets)
-        with self._lock:
+        who = (sysid, *self._peer_targets(sysid, info))
+        with self._park_lock:
             if all(self.truth.round_of(s) >= rnd for s in who):
                 return False
-            self._parked.append((rnd, who, args))
+            self._parked.append((rnd, who, item))
         self.stats.count("parked_for_truth")
         return True
 
     def _release_parked(self) -> None:
-        with self._lock:
+        with self._park_lock:
             ready = [p for p in self._parked if all(self.truth.round_of(s) >= p[0] for s in p[1])]
             self._parked = [p for p in self._parked if p not in ready]
-        for _, _, args in ready:
-            self._on_up(*args)
+        for _, _, item in ready:
+            self._arrive(item)
 
     def _peer_targets(self, sysid: int, info: FrameInfo) -> list[int]:
         target = info.target_system
         if target is None:
             return []
-        if target in self.sysids and target != sysid:
+        if target in self.swarm and target != sysid:
             return [target]
-        if target == 0 and info.msg_id == SWARM_STATE_ID:
-            return [s for s in sorted(self.sysids) if s != sysid]
+        if target == 0 and info.msg == "SWARM_STATE":
+            return [s for s in sorted(self.swarm) if s != sysid]
         return []
-
-    def _peer_copy(self, sender: int, receiver: int, payload: bytes, info: FrameInfo, ingress_t_s: float) -> None:
-        legs = (self.latency.uplink, self.latency.downlink)
-        with self._lock:
-            per_ul = self.fate.per(sender, "ul")
-            ok_ul = self.fate.draw(sender, "peer_ul", per_ul, payload, info.msg, peer=receiver)
-            per_dl = self.fate.per(receiver, "dl")
-            ok_dl = self.fate.draw(receiver, "peer_dl", per_dl, payload, info.msg, peer=sender)
-            ok = ok_ul and ok_dl
-            t_rel = self._release(("peer", sender, receiver), ingress_t_s, self._delay_s(sender, "lat_peer", legs), ok)
-        self.stats.peer_leg("ul", ok_ul)
-        self.stats.peer_leg("dl", ok_dl)
-        if ok:
-            self.bus.publish(self.keys.down(receiver), payload, pack_header("peer", sender, ingress_t_s, t_rel))
-        per = 1.0 - (1.0 - per_ul) * (1.0 - per_dl)
-        self._account("peer", sender, receiver, info, ok, payload, ingress_t_s, t_rel, per, ul_leg=ok_ul)
 
     def _send_mec(self, sysid: int, data: bytes) -> None:
         try:
@@ -317,21 +399,6 @@ class BaseStationEdge:
             self.stats.count("send_errors")
             self._warn("bs-edge: send to MEC %s failed: %s", self.mec_addr, exc)
 
-    # -- downlink (from the MEC) ----------------------------------------------------------
-    def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
-        ingress_t_s = self.clock()
-        if addr[:2] != self.mec_addr[:2]:
-            self.stats.count("foreign_source")
-        info = self._inspect(data)
-        lat = self.latency.downlink
-        with self._lock:
-            per = self.fate.per(sysid, "dl")
-            ok = self._draw("down", sysid, per, data, info, ingress_t_s)
-            t_rel = self._release(("down", sysid), ingress_t_s, self._delay_s(sysid, "lat_down", (lat,)), ok)
-        if ok:
-            self.bus.publish(self.keys.down(sysid), data, pack_header("down", MEC_SYSID, ingress_t_s, t_rel))
-        self._account("down", sysid, MEC_SYSID, info, ok, data, ingress_t_s, t_rel, per)
-
     # -- truth, inspection, accounting -----------------------------------------------------
     def _on_truth(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         key_sysid = _sysid_of_key(key, self.keys.truth_prefix)
@@ -339,7 +406,7 @@ class BaseStationEdge:
             rec = json.loads(payload)
             sysid = rec["sysid"]
             x_m, y_m = float(rec["x_m"]), float(rec["y_m"])
-            if not isinstance(sysid, int) or sysid not in self.sysids or (key_sysid is not None and key_sysid != sysid):
+            if not isinstance(sysid, int) or sysid not in self.swarm or (key_sysid is not None and key_sysid != sysid):
                 raise ValueError(f"sysid {sysid!r} on {key} is not a vehicle of this run")
             if not (math.isfinite(x_m) and math.isfinite(y_m)):
                 raise ValueError("non-finite position")
@@ -363,12 +430,17 @@ class BaseStationEdge:
             self.stats.count("signed")
         return info
 
-    def _account(self, direction: str, sysid: int, peer: int, info: FrameInfo, ok: bool, data: bytes, t_in: float,
-                 t_rel: float, per: float, ul_leg: bool | None = None) -> None:
-        latency_s = t_rel - t_in if ok else None
-        self.stats.record(direction, sysid, info.msg, ok, len(data), latency_s, peer=peer)
+    def _account(self, txs: list[tuple], ok: list[bool], t_rel: list[float], per: list[float], ul_legs=None) -> None:
+        """``ul_legs``: per tx, a peer copy's sender leg (the p2p UL count), else None."""
+        stats_rows, packet_rows = [], []
+        legs = ul_legs if ul_legs is not None else [None] * len(txs)
+        for (direction, sysid, peer, info, payload, t_in), delivered, t, p, leg in zip(txs, ok, t_rel, per, legs):
+            latency_s = t - t_in if delivered else None
+            stats_rows.append((direction, sysid, info.msg, delivered, len(payload), latency_s, peer))
+            packet_rows.append((t_in, direction, sysid, peer, info.msg, delivered, latency_s, len(payload), p, leg))
+        self.stats.record_many(stats_rows)
         if self.cfg.publish_packets:  # FIELDS order of packets.py
-            self.packets.add((t_in, direction, sysid, peer, info.msg, ok, latency_s, len(data), per, ul_leg))
+            self.packets.extend(packet_rows)
 
 
 def _resolve(host: str, port: int) -> tuple:

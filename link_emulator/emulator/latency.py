@@ -16,14 +16,44 @@ log = logging.getLogger(__name__)
 
 def draw_latency_s(fixed_s, jitter_s, rng: np.random.Generator, size=None, speedup: float = 1.0) -> np.ndarray:
     """One-way delay ``(fixed_s + U[0, jitter_s]) / speedup`` (vectorised, one uniform per packet)."""
-    u = rng.random(size)
-    return (np.asarray(fixed_s) + u * np.asarray(jitter_s)) / speedup
+    return latency_from_u(fixed_s, jitter_s, rng.random(size), speedup)
+
+
+def latency_from_u(fixed_s, jitter_s, u, speedup: float = 1.0) -> np.ndarray:
+    """:func:`draw_latency_s` from pre-drawn uniforms ``u`` (broadcast against the legs)."""
+    return (np.asarray(fixed_s) + np.asarray(u) * np.asarray(jitter_s)) / speedup
 
 
 def release_time_s(ingress_t_s, latency_s, prev_release_t_s, reorder: bool):
     """When a packet leaves: ingress + latency, not before the previous one unless ``reorder``."""
     own = np.asarray(ingress_t_s) + np.asarray(latency_s)
     return own if reorder else np.maximum(own, prev_release_t_s)
+
+
+def release_times_s(ingress_t_s, latency_s, prev_release_t_s: float, reorder: bool, delivered):
+    """:func:`release_time_s` over one stream's packets in arrival order (vectorised).
+
+    Packet i leaves at ``max(ingress_i + latency_i, latest release of the delivered packets
+    before it, prev_release_t_s)`` (lost packets hold nobody up). Returns ``(t, prev)``:
+    the release times and the stream's new previous release. Same values as calling
+    :func:`release_time_s` packet by packet. One packet may be given as plain floats (then
+    ``t`` is a float).
+    """
+    if isinstance(ingress_t_s, float):  # one packet as plain floats (no numpy call overhead)
+        own1 = ingress_t_s + latency_s
+        t1 = own1 if reorder else max(own1, prev_release_t_s)
+        return t1, (max(prev_release_t_s, t1) if delivered else prev_release_t_s)
+    own = np.asarray(ingress_t_s, dtype=float) + np.asarray(latency_s, dtype=float)
+    ok = np.asarray(delivered, dtype=bool)
+    if reorder:
+        t = own
+    else:
+        # the running max of delivered release times equals the running max of their own times
+        held = np.maximum.accumulate(np.where(ok, own, -np.inf))
+        before = np.concatenate(([prev_release_t_s], np.maximum(held[:-1], prev_release_t_s)))
+        t = release_time_s(own, 0.0, before, reorder)
+    last = t[ok].max() if ok.any() else -np.inf
+    return t, max(prev_release_t_s, float(last))
 
 
 def _tight_timer_slack(slack_ns: int = 1000) -> None:
@@ -69,6 +99,16 @@ class ReleaseScheduler:
     def schedule(self, t_s: float, fn: Callable, *args) -> None:
         with self._cv:
             heapq.heappush(self._heap, (t_s, next(self._seq), fn, args))
+            self._cv.notify()
+
+    def schedule_many(self, entries: list[tuple]) -> None:
+        """Queue ``(t_s, fn, *args)`` entries under one lock (a batch from the bs edge)."""
+        if not entries:
+            return
+        with self._cv:
+            heap, seq = self._heap, self._seq
+            for t_s, fn, *args in entries:
+                heapq.heappush(heap, (t_s, next(seq), fn, tuple(args)))
             self._cv.notify()
 
     def pending(self) -> int:

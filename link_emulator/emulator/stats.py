@@ -40,16 +40,65 @@ class LinkStats:
     def record(self, direction: str, sysid: int, msg: str, delivered: bool, nbytes: int, latency_s: float | None = None, peer: int | None = None) -> None:
         """One transmission (attempt) on ``direction`` by/for vehicle ``sysid``."""
         with self._lock:
-            _add(self._totals[direction], delivered, nbytes)
-            _add(self._vehicles[sysid].setdefault(direction, _cell()), delivered, nbytes)
-            if peer is not None and direction == "peer":
-                _add(self._vehicles[peer].setdefault("peer_rx", _cell()), delivered, nbytes)
-            _add(self._messages[direction].setdefault(msg, _cell()), delivered, nbytes)
-            if delivered and latency_s is not None:
-                lat = self._latency[direction]
-                lat["n"] += 1
-                lat["sum_s"] += latency_s
-                lat["max_s"] = max(lat["max_s"], latency_s)
+            self._record(direction, sysid, msg, delivered, nbytes, latency_s, peer)
+
+    def _record(self, direction: str, sysid: int, msg: str, delivered: bool, nbytes: int, latency_s, peer) -> None:
+        """Caller holds the lock."""
+        _add(self._totals[direction], delivered, nbytes)
+        _add(self._vehicles[sysid].setdefault(direction, _cell()), delivered, nbytes)
+        if peer is not None and direction == "peer":
+            _add(self._vehicles[peer].setdefault("peer_rx", _cell()), delivered, nbytes)
+        _add(self._messages[direction].setdefault(msg, _cell()), delivered, nbytes)
+        if delivered and latency_s is not None:
+            lat = self._latency[direction]
+            lat["n"] += 1
+            lat["sum_s"] += latency_s
+            lat["max_s"] = max(lat["max_s"], latency_s)
+
+    def record_many(self, rows) -> None:
+        """``record`` for many ``(direction, sysid, msg, delivered, nbytes, latency_s, peer)``: rows
+        with the same cell keys are summed first (a batch has few), then applied under one lock."""
+        cells: dict[tuple, list] = {}
+        lat = {d: [0, 0.0, 0.0] for d in DIRECTIONS}
+        for direction, sysid, msg, delivered, nbytes, latency_s, peer in rows:
+            key = (direction, sysid, msg, peer if direction == "peer" else None)
+            c = cells.get(key)
+            if c is None:
+                c = cells[key] = [0, 0, 0, 0]
+            c[0] += 1
+            c[2] += nbytes
+            if delivered:
+                c[1] += 1
+                c[3] += nbytes
+                if latency_s is not None:
+                    acc = lat[direction]
+                    acc[0] += 1
+                    acc[1] += latency_s
+                    acc[2] = max(acc[2], latency_s)
+        with self._lock:
+            for (direction, sysid, msg, peer), (n, ok, b_all, b_ok) in cells.items():
+                targets = [self._totals[direction], self._vehicles[sysid].setdefault(direction, _cell()),
+                           self._messages[direction].setdefault(msg, _cell())]
+                if peer is not None:
+                    targets.append(self._vehicles[peer].setdefault("peer_rx", _cell()))
+                for t in targets:
+                    t["attempts"] += n
+                    t["delivered"] += ok
+                    t["bytes_attempted"] += b_all
+                    t["bytes_delivered"] += b_ok
+            for direction, (n, total, mx) in lat.items():
+                if n:
+                    agg = self._latency[direction]
+                    agg["n"] += n
+                    agg["sum_s"] += total
+                    agg["max_s"] = max(agg["max_s"], mx)
+
+    def peer_legs_many(self, ul_ok, dl_ok) -> None:
+        """Peer-leg outcomes of a batch (two sequences of bools)."""
+        with self._lock:
+            for leg, oks in (("ul", ul_ok), ("dl", dl_ok)):
+                self._peer_legs[leg]["attempts"] += len(oks)
+                self._peer_legs[leg]["ok"] += int(sum(oks))
 
     def peer_leg(self, leg: str, ok: bool) -> None:
         with self._lock:

@@ -16,7 +16,7 @@ import zenoh
 from link_emulator.emulator import EmulatorConfig, LinkEmulator, Role
 from missions import builtin_mission, load_mission
 from missions.schema import Latency, LatencyDirection
-from uav_firmware_sim.dialect import mavlink_module
+from uav_firmware_sim.dialect import MEC_COMPID, MEC_SYSID, mavlink_module
 
 MAV = mavlink_module()
 NO_LATENCY = Latency(uplink=LatencyDirection(fixed_s=0.0, jitter_s=0.0), downlink=LatencyDirection(fixed_s=0.0, jitter_s=0.0))
@@ -52,7 +52,7 @@ def swarm_state(sysid: int, target: int, round_: int = 1) -> bytes:
 
 
 def command_to(sysid: int, seq: int = 0) -> bytes:
-    mav = MAV.MAVLink(None, srcSystem=250, srcComponent=191)
+    mav = MAV.MAVLink(None, srcSystem=MEC_SYSID, srcComponent=MEC_COMPID)
     return mav.command_long_encode(sysid, 1, 400, 0, float(seq), 0, 0, 0, 0, 0, 0).pack(mav)
 
 
@@ -359,7 +359,7 @@ def test_signed_frame_forwarded_byte_for_byte():
     mav = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
     mav.signing.secret_key = bytes(range(32))
     mav.signing.link_id, mav.signing.sign_outgoing, mav.signing.timestamp = 3, True, 123456
-    frame = mav.swarm_state_encode(250, 191, 4, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(mav)
+    frame = mav.swarm_state_encode(MEC_SYSID, MEC_COMPID, 4, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(mav)
     assert len(frame) > 13 and frame[2] & 0x01  # really signed
     with running(per_override=0.0) as (em, mec, vehicles):
         send(em, vehicles, 1, frame)
@@ -414,15 +414,22 @@ def test_stats_and_packets_published_on_zenoh():
     assert all((r["latency_s"] is None) != r["delivered"] for r in up) and {r["per"] for r in up} == {0.3}
     assert [r["msg"] for r in up if r["sysid"] == 2] == ["UNPARSED"]
     down = [r for r in rows if r["dir"] == "down"]
-    assert len(down) == 1 and down[0]["msg"] == "COMMAND_LONG" and down[0]["sysid"] == 2 and down[0]["peer"] == 250
+    assert len(down) == 1 and down[0]["msg"] == "COMMAND_LONG" and down[0]["sysid"] == 2 and down[0]["peer"] == MEC_SYSID
     assert stats_records[-1]["run"] == "r7"
 
 
 def test_bad_config_is_a_value_error_with_all_problems():
-    with pytest.raises(ValueError, match="vehicles must be in 1..200.*speedup"):
-        EmulatorConfig(n_vehicles=0, speedup=0.0)
-    with pytest.raises(ValueError, match="249"):
-        EmulatorConfig(n_vehicles=10, sysid_base=245)
+    with pytest.raises(ValueError, match=r"^vehicles: .*greater than or equal to 1; speedup: .*greater than 0$"):
+        EmulatorConfig(n_vehicles=0, speedup=0.0)  # every problem, on one line
+    with pytest.raises(ValueError, match="run id 'a/b'.*zenoh_mode.*per: .*less than or equal to 1"):
+        EmulatorConfig(run_id="a/b", zenoh_mode="x", per_override=2.0)
+    with pytest.raises(ValueError, match="shard 3/2"):
+        EmulatorConfig(n_vehicles=4, shard=(2, 2))
+    with pytest.raises(ValueError, match="vehicles: Extra inputs are not permitted"):
+        EmulatorConfig(vehicles=3)  # a misspelt field is an error, not ignored
+    with pytest.raises(ValueError, match=r"245\.\.254 must lie in 1\.\.250"):
+        EmulatorConfig(n_vehicles=10, sysid_base=245)  # past the vehicles' ceiling, into the MEC's id
+    EmulatorConfig(n_vehicles=10, sysid_base=241)  # 241..250: the whole vehicle range is usable
 
 
 def test_header_roundtrip_and_rejection():

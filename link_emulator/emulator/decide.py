@@ -1,0 +1,142 @@
+"""The bs edge's decisions for a batch of transmissions: fate, delay and release time.
+
+The bs edge hands over every transmission that arrived since the last batch. Draws are
+made per random stream, vectorised: one ``FateModel.draw`` (one ``delivery.transmit``) per
+(vehicle, stream) and one block of latency uniforms per (vehicle, latency stream), each over
+that stream's transmissions in arrival order, so the values are exactly those of one call
+per datagram (a Generator's ``random(k)`` is ``k`` calls of ``random()``). The swarm
+exchanges' keyed datagrams (``FateModel.keyed``: counter-based draws keyed by round and
+attempt) are drawn one by one, in arrival order, with their payload. Release times keep
+the order per vehicle and direction (per sender-receiver pair for peer copies) with
+:func:`release_times_s`. Nothing here does I/O; one thread (the bs edge's decider) owns it.
+
+A transmission is a tuple ``(direction, sysid, peer, info, payload, ingress_t_s)``:
+direction ``up``/``down``/``peer``; ``sysid`` the vehicle (the sender for peer); ``peer`` 250
+(MEC) or the receiving vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from missions.schema import Latency
+
+from .fate import FateModel
+from .latency import latency_from_u, release_times_s
+
+# direction -> (fate stream, PER direction, latency stream)
+_ONE_LEG = {"up": ("up", "ul", "lat_up"), "down": ("down", "dl", "lat_down")}
+
+
+class BatchDecider:
+    """Fates, delays and order-keeping release times of transmission batches."""
+
+    def __init__(self, fate: FateModel, latency: Latency, *, speedup: float = 1.0, latency_enabled: bool = True) -> None:
+        self.fate, self.latency = fate, latency
+        self.speedup, self.latency_enabled = speedup, latency_enabled
+        self._prev_release: dict[tuple, float] = {}
+        up, down = latency.uplink, latency.downlink  # rows: up, down, peer (UL leg + DL leg)
+        self._fixed = np.array([[up.fixed_s, 0.0], [down.fixed_s, 0.0], [up.fixed_s, down.fixed_s]])
+        self._jitter = np.array([[up.jitter_s, 0.0], [down.jitter_s, 0.0], [up.jitter_s, down.jitter_s]])
+
+    def decide(self, txs: Sequence[tuple]) -> tuple[list[bool], list[float], list[float], tuple[list, list]]:
+        """``(delivered, release_t_s, per, (peer_ul_ok, peer_dl_ok))`` of ``txs``, in order.
+
+        ``per`` of a peer copy is ``1 - (1 - PER_ul)(1 - PER_dl)``; release times of lost
+        transmissions are computed but hold up nothing.
+        """
+        n = len(txs)
+        per = [0.0] * n
+        codes = [0] * n  # row of _LEG_TABLE: 0 up, 1 down, 2 peer
+        fate_groups: dict[tuple, tuple[list, list]] = {}
+        lat_groups: dict[tuple, list] = {}
+        order_groups: dict[tuple, list] = {}
+        fate = self.fate
+        keyed: dict[int, bool] = {}  # tx index -> fate of the swarm exchanges' keyed datagrams
+        keyed_legs: tuple[list, list] = ([], [])
+        for i, (direction, sysid, peer, info, payload, _t) in enumerate(txs):
+            is_keyed = fate.keyed(info.msg)  # keyed: one draw per datagram, in arrival order
+            if direction == "peer":
+                p_ul, p_dl = fate.per(sysid, "ul"), fate.per(peer, "dl")
+                if is_keyed:
+                    ok_ul = fate.draw(sysid, "peer_ul", p_ul, payload, info.msg, peer=peer)
+                    ok_dl = fate.draw(peer, "peer_dl", p_dl, payload, info.msg, peer=sysid)
+                    keyed[i] = ok_ul and ok_dl
+                    keyed_legs[0].append(ok_ul)
+                    keyed_legs[1].append(ok_dl)
+                else:
+                    _append(fate_groups, (sysid, "peer_ul"), i, p_ul)
+                    _append(fate_groups, (peer, "peer_dl"), i, p_dl)
+                per[i] = 1.0 - (1.0 - p_ul) * (1.0 - p_dl)
+                codes[i] = 2
+                lat_groups.setdefault((sysid, "lat_peer", 2), []).append(i)
+                order_groups.setdefault(("peer", sysid, peer), []).append(i)
+                continue
+            stream, per_dir, lat_stream = _ONE_LEG[direction]
+            p = fate.per(sysid, per_dir)
+            if is_keyed:
+                keyed[i] = fate.draw(sysid, stream, p, payload, info.msg)
+            else:
+                _append(fate_groups, (sysid, stream), i, p)
+            per[i] = p
+            codes[i] = 0 if direction == "up" else 1
+            lat_groups.setdefault((sysid, lat_stream, 1), []).append(i)
+            order_groups.setdefault((direction, sysid), []).append(i)
+        ok, legs = self._fates(n, fate_groups)
+        for i, k_ok in keyed.items():
+            ok[i] = k_ok
+        legs[0].extend(keyed_legs[0])
+        legs[1].extend(keyed_legs[1])
+        delay = self._delays(n, codes, lat_groups).tolist()
+        t_rel = [0.0] * n
+        reorder, prev_release = self.latency.reorder, self._prev_release
+        for key, idx in order_groups.items():
+            prev = prev_release.get(key, -math.inf)
+            if len(idx) == 1:  # plain floats: the common case at low rates
+                i = idx[0]
+                t_rel[i], prev_release[key] = release_times_s(txs[i][5], delay[i], prev, reorder, ok[i])
+                continue
+            t, prev_release[key] = release_times_s([txs[i][5] for i in idx], [delay[i] for i in idx], prev,
+                                                   reorder, [ok[i] for i in idx])
+            for i, t_i in zip(idx, t.tolist()):
+                t_rel[i] = t_i
+        return ok, t_rel, per, legs
+
+    def _fates(self, n: int, groups: dict) -> tuple[list[bool], tuple[list, list]]:
+        ok = [True] * n
+        ul_ok: list[bool] = []
+        dl_ok: list[bool] = []
+        for (vehicle, stream), (idx, pers) in groups.items():
+            got = self.fate.draw(vehicle, stream, pers[0] if len(pers) == 1 else np.array(pers))
+            got = [got] if isinstance(got, bool) else got.tolist()
+            for i, g in zip(idx, got):
+                ok[i] = ok[i] and g
+            if stream == "peer_ul":
+                ul_ok.extend(got)
+            elif stream == "peer_dl":
+                dl_ok.extend(got)
+        return ok, (ul_ok, dl_ok)
+
+    def _delays(self, n: int, codes: list[int], groups: dict) -> np.ndarray:
+        """Uniforms drawn per stream (in order), delays computed once for the batch. Always
+        drawn, so the streams do not depend on ``latency_enabled``."""
+        u = np.zeros((n, 2))
+        rngs = self.fate.rngs
+        for (vehicle, stream, n_legs), idx in groups.items():
+            u[idx, :n_legs] = rngs[vehicle][stream].random((len(idx), n_legs))
+        if not self.latency_enabled:
+            return np.zeros(n)
+        d = latency_from_u(self._fixed[codes], self._jitter[codes], u, self.speedup)
+        return d[:, 0] + d[:, 1]  # a one-leg row's second column is 0 (fixed 0, jitter 0)
+
+
+def _append(groups: dict, key: tuple, i: int, per: float) -> None:
+    entry = groups.get(key)
+    if entry is None:
+        groups[key] = ([i], [per])
+    else:
+        entry[0].append(i)
+        entry[1].append(per)
