@@ -53,6 +53,10 @@ def build_parser() -> OneLineParser:
     p.add_argument("--spawn-index-base", type=number(int, min_value=0), default=0, metavar="I",
                    help="agent index of this host's first vehicle within the spawn key's N (default 0)")
     p.add_argument("--stats-json", default=None, metavar="FILE", help="write per-vehicle counters here at exit")
+    p.add_argument("--mec-lease", default=None, metavar="FILE",
+                   help="stop when FILE (renewed by the MEC every second) is older than --orphan-timeout")
+    p.add_argument("--orphan-timeout", type=_positive(float, "orphan-timeout"), default=60.0, metavar="S",
+                   help="with --mec-lease: seconds without renewal before the vehicles stop (default 60)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     try:
         from .signing import add_signing_arguments
@@ -167,6 +171,12 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    if args.mec_lease:  # never orphaned for good: the MEC died and was not --resume-d in time
+        from pathlib import Path
+
+        from missions.lease import watch_in_thread
+
+        watch_in_thread(Path(args.mec_lease), args.orphan_timeout, host.stop)
     log.info("%d vehicle(s) sysid %d..%d running (connect %s, gcs base %s, speedup %g)", args.count,
                 args.sysid_base, args.sysid_base + args.count - 1, args.connect, args.gcs_port_base, args.speedup)
     try:

@@ -11,6 +11,10 @@ detour in AUTO (the MEC uploads it and sends MISSION_START). dt2/rw2: the upload
 retried (flag RETRY) while no SWARM_GBEST came, up to n-2 times. p2p: SWARM_STATE goes to
 every peer; the gbest is the best of what was heard (
 ``brain.modes.peer_gbest``, the batch engine's p2p rule), decided when all peers were heard.
+The MEC gone (``max_lost_ticks`` round ticks missed in a row, e.g. it crashed): rounds go on
+on the local clock; dt1/rw1 keep deciding without a downlink (local PSO with the cached
+gbest, then the random walk), dt2/rw2 hold and keep uploading with retries
+(``Mode.holds_in_outage``); the next tick of a restarted MEC resynchronises the rounds.
 
 Configuration (the host's ``--brain`` factory gets only the vehicle): environment
 ``SWARM_DT_MODE`` (dt1|dt2|p2p|rw1|rw2), ``SWARM_DT_AGENTS`` (n), ``SWARM_DT_SYSID_BASE``.
@@ -46,7 +50,7 @@ class AgentTiming:
     decide: float | None = None  # None: without a downlink, decide when the next round starts
     #   (a DL is "lost" only once the round is over); a fraction forces an earlier deadline
     lost_tick: float = 0.5  # start round k locally at (schedule + this) if its tick is that late (lost)
-    max_lost_ticks: int = 5  # then wait for the MEC (it has stopped or the link is down)
+    max_lost_ticks: int = 5  # this many in a row: the MEC is gone (outage), Mode.holds_in_outage applies
     unsynced_start_wall_s: float = 4.0  # never heard a tick this long after take-off: run rounds locally
 
 
@@ -166,6 +170,9 @@ class SwarmAgent:
     def _decide(self, vehicle) -> None:
         """``onboard_transition`` with what arrived this round, then fly the result."""
         self.decided = True
+        if self.mode.holds_in_outage and not self.got and self.lost_in_row >= self.timing.max_lost_ticks:
+            self._count(vehicle, "outage_holds")  # dt2/rw2, the MEC gone: hold here, retry next round
+            return
         if not self.got:
             self._count(vehicle, "decide_no_gbest")
         det, dlen = None, None
@@ -280,8 +287,6 @@ class SwarmAgent:
                 and vehicle.clock.wall_s() - self.started_wall_s >= self.timing.unsynced_start_wall_s):
             # never heard the MEC (e.g. spawned in a dead zone): explore on the local clock, as in batch
             self.epoch_s = now_s - (self.round + 1) * self.iteration_s
-        if self.synced and self.lost_in_row >= self.timing.max_lost_ticks:
-            return
         if not math.isfinite(self.epoch_s):
             return
         T = self.iteration_s

@@ -54,6 +54,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=None, metavar="N",
                         help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    parser.add_argument("--resume", default=None, metavar="RUN_DIR",
+                        help="continue the run in RUN_DIR from its journal after an MEC crash (the same command line "
+                             "otherwise); its link emulator and vehicle hosts are re-attached (docs/faults.md)")
+    parser.add_argument("--orphan-timeout", type=number(float, min_value=1.0, max_value=86400.0), default=60.0,
+                        metavar="S", help="the emulator and vehicle hosts stop S wall seconds after their MEC died, "
+                                          "unless --resume re-attaches them first (default 60)")
     add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
@@ -183,7 +189,19 @@ def run(args) -> int:
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
-                          max_vehicles=args.max_vehicles)
+                          max_vehicles=args.max_vehicles, orphan_timeout_s=args.orphan_timeout)
+    if args.resume is not None:  # the same run folder, checked before anything starts
+        from dataclasses import replace
+
+        from gcs_mec.swarm.resume import JournalError, check_resumable, options_of
+
+        run_dir = Path(args.resume)
+        opts = replace(opts, resume=True, run_id=run_dir.name, log_dir=run_dir.parent)
+        args.log_dir = str(run_dir.parent)
+        try:
+            check_resumable(run_dir, options_of(opts))
+        except JournalError as exc:
+            raise UsageError(f"--resume: {exc}") from None
     summary = None
     code = 0
     try:

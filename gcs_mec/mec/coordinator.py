@@ -451,10 +451,11 @@ class Coordinator:
     def external_summary(self) -> dict[str, dict]:
         return self.evaluator.external_summary(self.external)
 
-    def run(self, stop: threading.Event, check: Callable[[], None] | None = None) -> dict:
-        """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds."""
+    def run(self, stop: threading.Event, check: Callable[[], None] | None = None, first_round: int = 0) -> dict:
+        """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds.
+        ``first_round``: where a resumed MEC continues (gcs_mec.mec.journal)."""
         converged = False
-        k = 0
+        k = first_round
         n_rounds = 0
         while k < self.cfg.max_iterations and not stop.is_set():
             if check is not None and n_rounds % 10 == 0:

@@ -47,7 +47,7 @@ class VehicleRecord:
 
 @dataclass(frozen=True)
 class RegistryEvent:
-    kind: str  # "joined" | "rejoined" | "timed_out" | "refused"
+    kind: str  # "joined" | "rejoined" | "timed_out" | "refused" | "readmitted" (after an MEC --resume)
     sysid: int
     t_s: float
 
@@ -110,6 +110,9 @@ class Registry:
             return None  # a lost vehicle comes back by its HEARTBEAT
         rec.addr = addr
         rec.last_seen_s = now_s
+        if is_heartbeat and rec.alive and rec.extra.pop("resumed", False):  # restored from the journal
+            log.info("vehicle %d (%s) readmitted from %s", sysid, rec.kind, addr)
+            return RegistryEvent("readmitted", sysid, now_s)
         if not rec.alive:
             rec.alive = True
             rec.joins += 1

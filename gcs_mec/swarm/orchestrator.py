@@ -74,6 +74,14 @@ class StackConfig:
     mec_host: str = "127.0.0.1"  # where the emulator reaches the MEC (its --listen host unless a wildcard)
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
+    orphan_timeout_s: float | None = None  # children stop this long after the MEC's lease (proc/mec.lease) went stale
+
+    @property
+    def lease_args(self) -> list[str]:
+        """``--mec-lease FILE --orphan-timeout S`` for the children (docs/faults.md, "The MEC crashes")."""
+        if self.orphan_timeout_s is None:
+            return []
+        return ["--mec-lease", str(self.proc_dir / "mec.lease"), "--orphan-timeout", repr(self.orphan_timeout_s)]
 
     @property
     def ports_file(self) -> Path:
@@ -124,7 +132,7 @@ class Orchestrator:
               "--sysid-base", str(c.sysid_base), "--vehicle-port-base", "0", "--ports-json", str(c.ports_file),
               "--mec", f"{c.mec_host}:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
               "--run", str(c.run),
-              "--speedup", repr(c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
+              "--speedup", repr(c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json"), *c.lease_args]
         if c.per is not None:
             em += ["--per", repr(c.per)]
         if c.no_latency:
@@ -162,7 +170,7 @@ class Orchestrator:
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
                     "--zenoh-connect", c.zenoh_endpoint, *(["--zenoh-connect", c.mec_zenoh_endpoint] if c.mec_zenoh_port else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
-                    "--brain", *(["--require-signing"] if c.require_signing else [])]
+                    "--brain", *(["--require-signing"] if c.require_signing else []), *c.lease_args]
             self._spawn(f"vehicles_{j}", argv, env)
 
     def check(self) -> None:

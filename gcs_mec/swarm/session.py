@@ -28,6 +28,8 @@ from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log
+from gcs_mec.swarm.resume import SwarmJournal, options_of
+from missions.lease import LeaseKeeper
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +61,8 @@ class SessionOptions:
     external_slots: int = 16  # twin slots for external vehicles (with listen)
     viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer (--spawn / --connect)
     max_vehicles: int | None = None  # admission cap (default n_agents, + external_slots with listen)
+    resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
+    orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
 
 
 def make_run_id(mode: str, n: int, seed: int) -> str:
@@ -94,20 +98,28 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
                      "per_override": opts.per, "latency": not opts.no_latency, "status": "starting"}
-    tlog = TlogWriter(run_dir / "tlog")
-    endpoint = bus = recorder = orch = coord = planner = None
+    endpoint = bus = recorder = orch = coord = planner = journal = lease = tlog = None
     error: BaseException | None = None
     signing = opts.signing or SigningConfig()
     gate = FrameGate(signing, name="mec")
     summary["signing"] = signing.describe()
     try:
+        # --- crash journal (gcs_mec.swarm.resume): opened first, so a resume cuts the tlogs back
+        journal = SwarmJournal(run_dir, options_of(opts), opts.resume)
+        lease = LeaseKeeper(run_dir / "proc" / "mec.lease")
+        old_stack = journal.stack()
+        # ---
+        tlog = TlogWriter(run_dir / "tlog")
         address = parse_udp_url(opts.listen) if opts.listen else ("127.0.0.1", opts.mec_port)
-        endpoint = MavEndpoint(address, tap=tlog.tap, gate=gate)
+        if old_stack is not None:
+            address = (address[0], old_stack["mec_port"])  # the emulator sends to the MEC's old port
+        endpoint = journal.wrap_endpoint(MavEndpoint(address, tap=tlog.tap, gate=gate))
         log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
-                            zenoh_port=free_tcp_port(),
-                            mec_zenoh_port=free_tcp_port(), secret_env=signing.child_env(),
+                            zenoh_port=old_stack["zenoh_port"] if old_stack else free_tcp_port(),
+                            mec_zenoh_port=old_stack["mec_zenoh_port"] if old_stack else free_tcp_port(),
+                            secret_env=signing.child_env(), orphan_timeout_s=opts.orphan_timeout_s,
                             mec_host="127.0.0.1" if endpoint.address[0] in ("0.0.0.0", "") else endpoint.address[0],
                             require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
@@ -116,7 +128,11 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
         marks = summary.setdefault("startup_s", {})
-        orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
+        if journal.resuming:
+            journal.adopt(orch)  # the dead MEC's emulator and hosts, still running
+        else:
+            journal.save_stack(stack)
+            orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
         planner = _BackgroundPlanner(mission) if mode.obstacle_twin else None
         if opts.rerun:
             from gcs_mec.recording.rerun_log import RunRecorder
@@ -127,12 +143,15 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                 per = per_map(mission, "ul")
             except Exception as exc:  # the map layer is optional, the run is not
                 log.warning("no PER layer: %s", exc)
-            recorder = RunRecorder(run_dir / "run.rrd", mission, run_id, per, viewer=opts.viewer)
+            recorder = RunRecorder(journal.rrd_path(), mission, run_id, per, viewer=opts.viewer)
         marks["recorder"] = round(time.monotonic() - t_start, 3)
-        orch.wait_emulator()
+        if not journal.resuming:
+            orch.wait_emulator()
         marks["emulator"] = round(time.monotonic() - t_start, 3)
         bus = MecBus(run_id, connect=[stack.zenoh_endpoint], listen=[stack.mec_zenoh_endpoint])
-        orch.start_vehicles()
+        if not journal.resuming:
+            orch.start_vehicles()
+            journal.save_children(orch)
         ccfg = CoordinatorConfig(mode=opts.mode, sysids=sysids, iteration_s=cfg.motion.iteration_s,
                                  max_iterations=opts.max_iterations or cfg.convergence.max_iterations,
                                  threshold=cfg.convergence.threshold, radius_m=cfg.convergence.radius_m,
@@ -145,8 +164,11 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         if opts.listen:
             coord.external = _external_fleet(coord, mission, endpoint, planner, opts, run_dir)
             coord.guidance.setdefault(EXTERNAL, coord.external)
+        if journal.last is not None and isinstance(planner, _BackgroundPlanner):
+            planner.join(60.0)  # resumed: no ready phase hides the roadmap build, and a round must not wait for it
+        first_round = journal.attach(coord, tlog)  # commits every round; on resume restores the state
         summary["status"] = "waiting for vehicles"
-        ready = _wait_ready(coord, orch, stop)
+        ready = journal.last is not None or _wait_ready(coord, orch, stop)
         if not ready and not stop.is_set():
             missing = [s for s in sysids if s not in coord.ready_sysids()] or [sysids[0]]
             raise SessionError(f"{len(missing)} of {len(sysids)} vehicles not ready in GUIDED after "
@@ -156,7 +178,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         t_rounds = time.monotonic()
         result = {"converged": False, "iterations": 0, "conv_fraction": 0.0, "interrupted": True}
         if ready:
-            result = coord.run(stop, check=orch.check)
+            result = coord.run(stop, check=orch.check, first_round=first_round)
         summary["rounds_wall_s"] = round(time.monotonic() - t_rounds, 3)
         summary["rounds_per_s"] = round(result["iterations"] / max(summary["rounds_wall_s"], 1e-9), 2)
         summary.update(result)
@@ -180,9 +202,11 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             except Exception:
                 pass
             _fill_summary(summary, coord, mission, run_dir, recorder)
+            if journal is not None and journal.resuming:
+                summary["resumes"] = journal.summary()
         if isinstance(planner, _BackgroundPlanner):
             planner.join(30.0)  # never leave OMPL running in a thread while the interpreter exits
-        for closer in (recorder, bus, endpoint, tlog):
+        for closer in (recorder, bus, endpoint, tlog, journal, lease):
             if closer is not None:
                 try:
                     closer.close()
@@ -192,7 +216,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         stats_file = run_dir / "link_stats.json"
         if stats_file.exists():
             summary["link_stats_file"] = str(stats_file)
-        summary["tlogs"] = [str(p) for p in tlog.files()]
+        summary["tlogs"] = [str(p) for p in tlog.files()] if tlog is not None else []
         summary["signing_gate"] = gate.summary()
         _write_json(run_dir / "summary.json", summary)
         detach_run_log(fh)

@@ -55,6 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--no-packet-log", action="store_true", help="do not publish the per-datagram records on swarm/<run>/link/packets")
     a("--packet-batch-ms", type=_positive_float, default=50.0, metavar="MS", help="publish the per-datagram records as one columnar batch every MS ms (default 50)")
     a("--release-spin-ms", type=number(float, min_value=0.0, max_value=1000.0), default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
+    a("--mec-lease", metavar="FILE", help="stop when FILE (renewed by the MEC every second) is older than --orphan-timeout")
+    a("--orphan-timeout", type=_positive_float, default=60.0, metavar="S", help="with --mec-lease: seconds (default 60)")
     a("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -136,12 +138,16 @@ def run(args: argparse.Namespace) -> int:
         parts.append(f"zenoh listen {','.join(listen) or '-'} connect {','.join(cfg.endpoints('vehicle' if cfg.role is Role.VEHICLE_EDGE else 'bs')[1]) or '-'}")
         sys.stderr.write("; ".join(parts) + "; ready\n")
         sys.stderr.flush()
+        if args.mec_lease:  # never orphaned for good: the MEC died and was not --resume-d in time
+            from missions.lease import watch_in_thread
+
+            watch_in_thread(Path(args.mec_lease), args.orphan_timeout, lambda: (received.append("orphaned"), stop.set()))
         while not stop.wait(0.5):
             pass
     finally:
         stats = emulator.stop() if emulator.started else emulator.stats(final=True)
         if received:
-            stats["exit_signal"] = signal.Signals(received[0]).name
+            stats["exit_signal"] = received[0] if isinstance(received[0], str) else signal.Signals(received[0]).name
         _write_stats(args.stats_json, stats)
         for s, h in old.items():
             signal.signal(s, h)

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 from mission_helpers import write_easy_mission  # noqa: F401 (re-exported for the SITL tests)
@@ -55,3 +59,37 @@ def run_swarm(tmp: Path, *args: str, timeout_s: float = 90.0) -> tuple[subproces
     p = run_bounded(swarm_cmd(*args, "--log-dir", str(Path(tmp) / "logs"), "--json", str(out)), timeout_s)
     summary = json.loads(out.read_text()) if out.exists() else {}
     return p, summary
+
+
+class StatusReader:
+    """The MEC's live status line through a pseudo-terminal (it redraws it every round there)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.text = ""
+        self.round = -1
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                chunk = os.read(self.fd, 65536).decode("utf-8", "replace")
+            except OSError:  # EIO: the child closed the terminal
+                return
+            if not chunk:
+                return
+            self.text += chunk
+            rounds = re.findall(r"round\s+(\d+)", self.text[-4096:])
+            if rounds:
+                self.round = max(self.round, int(rounds[-1]))
+
+
+def until(pred, timeout_s: float, what: str):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        got = pred()
+        if got:
+            return got
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")

@@ -12,10 +12,8 @@ from __future__ import annotations
 import json
 import os
 import pty
-import re
 import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 
@@ -23,45 +21,11 @@ import numpy as np
 import psutil
 import pytest
 
-from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
+from sitl_helpers import StatusReader, stop_tree, swarm_cmd, until as _until, write_easy_mission
 from uav_firmware_sim.dialect import dialect_name
 
 SEED = 20240611
 N = 5
-
-
-class StatusReader:
-    """The MEC's live status line through a pseudo-terminal (it redraws it every round there)."""
-
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
-        self.text = ""
-        self.round = -1
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        while True:
-            try:
-                chunk = os.read(self.fd, 65536).decode("utf-8", "replace")
-            except OSError:  # EIO: the child closed the terminal
-                return
-            if not chunk:
-                return
-            self.text += chunk
-            rounds = re.findall(r"round\s+(\d+)", self.text[-4096:])
-            if rounds:
-                self.round = max(self.round, int(rounds[-1]))
-
-
-def _until(pred, timeout_s: float, what: str):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        got = pred()
-        if got:
-            return got
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _hosts(mec_pid: int) -> dict[int, psutil.Process]:

@@ -7,6 +7,7 @@ deterministic enough to check the protocol frame by frame.
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -103,6 +104,44 @@ def test_dt2_retries_when_the_first_upload_is_lost(mission):
         # others need none; one stray retry is allowed when a starved CPU delays a GBEST past 0.55 iteration
         assert agents[1].counters.get("retries", 0) <= 1
         assert ep.stats.rejected_frames >= 4
+    finally:
+        host.close()
+        ep.close()
+
+
+@pytest.mark.parametrize("mode", ["dt1", "dt2"])
+def test_mec_silent_dt1_goes_on_alone_dt2_holds_and_retries_then_both_resync(mission, mode):
+    """The MEC stops (crash): nothing polled, nothing sent for ~15 rounds. dt1 agents keep running
+    rounds alone and moving (local PSO with the cached gbest, then the random walk); dt2 agents hold
+    once the outage is established and keep uploading with retries. The MEC's next round tick
+    resynchronises both (docs/faults.md, "The MEC crashes")."""
+    n = 4
+    ep, host, agents, coord = _stack(mission, mode, n)
+    try:
+        for k in range(3):
+            coord.run_round(k)
+        before = {s: dict(a.counters) for s, a in agents.items()}
+        rx_before = ep.stats.rx_frames
+        time.sleep(1.5)  # the MEC is silent for 15 rounds (speed-up 10, 1 s iterations)
+        free = [s for s, a in agents.items() if not a.state.located]
+        assert free
+        for s in free:
+            c, b = agents[s].counters, before[s]
+            assert c["lost_ticks"] - b["lost_ticks"] >= 10 and c["rounds"] - b["rounds"] >= 10
+            moves = c["moves"] - b["moves"]
+            if mode == "dt1":  # one decision per round, no downlink
+                assert moves >= 5 and c.get("outage_holds", 0) == 0
+            else:  # dt2: at most the first max_lost_ticks rounds move (every other one), then hold
+                assert c["outage_holds"] >= 5 and moves <= 3
+                assert c["retries"] - b["retries"] >= (n - 2) * 5
+        assert ep.poll(0.2), "the agents keep uploading to the silent MEC"
+        assert ep.stats.rx_frames > rx_before
+        coord.run_round(coord.round + 1)  # the MEC is back: it skips to the current slot
+        k_back = coord.round
+        coord.run_round(k_back + 1)
+        for s in free:
+            a = agents[s]
+            assert a.round >= k_back and a.counters["gbest_rx"] > before[s]["gbest_rx"]
     finally:
         host.close()
         ep.close()

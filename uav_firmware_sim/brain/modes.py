@@ -32,6 +32,13 @@ class Mode:
         return self.retries
 
     @property
+    def holds_in_outage(self) -> bool:
+        """The MEC gone (no round tick for several rounds): dt2/rw2 hold and keep retrying their
+        upload every round; dt1/rw1 go on alone (local PSO with the cached gbest, then the
+        random walk), as the paper's communication-failure rule says."""
+        return self.retries and self.mec
+
+    @property
     def may_request_assist(self) -> bool:
         """DT modes: a trapped agent asks the obstacle twin for a detour."""
         return self.obstacle_twin

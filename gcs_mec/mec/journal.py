@@ -1,0 +1,265 @@
+"""The MEC's crash journal: a pure snapshot/restore of the round state as plain data, and a
+small SQLite store for it in the run folder (docs/faults.md, "The MEC crashes").
+
+- :func:`snapshot` / :func:`restore`: the coordinator's state after a round as JSON-ready
+  data (twins, best-so-far gbest, leak estimate, round counter, totals and the endpoint's
+  counters, detours in flight, registry, evaluator memory). No I/O.
+- :class:`JournalStore`: ``<run>/journal.sqlite``, SQLite in WAL mode (stdlib ``sqlite3``).
+  One transaction per round: the snapshot, the round's status row and the frames received
+  and sent since the last commit. A commit is atomic and survives ``kill -9`` of the MEC
+  (``synchronous=NORMAL``: what is in the WAL is in the OS page cache; a power cut may lose
+  the last rounds, never corrupt the file).
+- :class:`FrameLedger`: wraps the MEC endpoint and notes every SWARM_STATE it accepted and
+  every SWARM_GBEST it sent, so the journal can be checked against the tlogs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sqlite3
+import time
+from collections import Counter
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+
+from gcs_mec.twin.agent_twins import TwinState
+
+log = logging.getLogger(__name__)
+
+SCHEMA = 1
+_STATS_COUNTERS = ("rejected_by_reason", "rx_by_type", "tx_by_type")
+
+
+class JournalError(Exception):
+    """The journal cannot be opened or does not belong to this run."""
+
+
+# ------------------------------------------------------------------ plain data
+
+
+def _num(x: float):
+    """JSON has no inf/nan: keep them as strings."""
+    x = float(x)
+    return x if math.isfinite(x) else repr(x)
+
+
+def twin_to_plain(twin: TwinState) -> dict:
+    return {f.name: {"dtype": str(np.asarray(getattr(twin, f.name)).dtype),
+                     "shape": list(np.shape(getattr(twin, f.name))),
+                     "data": [_num(v) for v in np.asarray(getattr(twin, f.name), float).ravel()]}
+            for f in fields(TwinState)}
+
+
+def twin_from_plain(d: dict) -> TwinState:
+    return TwinState(**{k: np.asarray([float(v) for v in a["data"]], float).astype(a["dtype"]).reshape(a["shape"])
+                        for k, a in d.items()})
+
+
+def _cell(c):
+    return None if c is None else [int(v) for v in np.asarray(c).ravel()]
+
+
+def _plain_fields(obj) -> dict:
+    """A dataclass of numbers and Counters as a dict (``asdict`` would mangle the Counters)."""
+    return {f.name: (dict(v) if isinstance(v := getattr(obj, f.name), dict) else v) for f in fields(obj)}
+
+
+def snapshot(coord, t_wall_s: float) -> dict:
+    """The coordinator's state after its current round, as plain data (see module docstring)."""
+    clock, reg, ev = coord.clock, coord.registry, coord.evaluator
+    t_first_wall = t_wall_s - (clock.sim_s() - coord._t_first) / clock.speedup if coord._t_first is not None else None
+    return {
+        "schema": SCHEMA, "round": int(coord.round), "t_wall_s": t_wall_s, "t_first_wall_s": t_first_wall,
+        "twin": twin_to_plain(coord.twin), "gbest_cell": _cell(coord.gbest_cell), "gbest_d": _num(coord.gbest_d),
+        "estimate_m": [_num(v) for v in coord.estimate_m], "located": sorted(int(s) for s in coord.located),
+        "reported_cell": {str(s): list(c) for s, c in coord.reported_cell.items()},
+        "slots": {str(s): int(v) for s, v in coord.slots.items()},
+        "share": coord.share, "scored_round": int(coord.scored_round), "ready_s": _num(coord.ready_s),
+        "totals": _plain_fields(coord.totals),
+        "drops_by": [[d, n, int(c)] for (d, n), c in coord.drops_by.items()],
+        "endpoint": _plain_fields(coord.endpoint.stats),
+        "registry": {"records": [{"sysid": r.sysid, "kind": r.kind, "alive": r.alive, "joins": r.joins,
+                                  "timeouts": r.timeouts, "mode": r.mode} for r in reg.records.values()],
+                     "dropped": dict(reg.dropped), "refused": {str(s): w for s, w in reg.refused.items()},
+                     "first_dropped_s": dict(reg.first_dropped_s)},
+        "vehicle_events": list(coord.vehicle_events),
+        "evaluator": {"last_cell": {str(s): list(c) for s, c in ev.last_cell.items()},
+                      "silent": sorted(ev.silent), "moves": int(ev.moves)},
+        "detours_in_flight": [{"sysid": int(u.sysid), "items": [list(map(float, it)) for it in u.items],
+                               "round": int(u.tag[0]), "path": _cell(u.tag[1])}
+                              for u in coord.uploader.active.values()],
+    }
+
+
+def _float(v) -> float:
+    return float(v)  # float("inf") / float("nan") read the strings back
+
+
+def restore(coord, snap: dict, t_wall_s: float) -> dict:
+    """Put ``snap`` back into a freshly built coordinator; returns what was restored (counts).
+
+    Registry records come back as they were; a live one is confirmed by its next HEARTBEAT
+    (``readmitted``) or times out as usual. Detours in flight are not restarted here (the
+    vehicle's address is not known yet): :func:`restart_detour` does it once it is heard. The round schedule continues on the wall clock: round k starts at
+    ``t_first_wall_s + k * iteration_s / speedup`` as before the crash.
+    """
+    if snap.get("schema") != SCHEMA:
+        raise JournalError(f"journal schema {snap.get('schema')} (this MEC reads {SCHEMA})")
+    from .registry import VehicleRecord
+    from .support import RunTotals
+
+    coord.round = int(snap["round"])
+    if snap["t_first_wall_s"] is not None:
+        coord._t_first = coord.clock.sim_s() - (t_wall_s - snap["t_first_wall_s"]) * coord.clock.speedup
+    coord.twin = twin_from_plain(snap["twin"])
+    coord.gbest_cell = None if snap["gbest_cell"] is None else np.asarray(snap["gbest_cell"], np.int64)
+    coord.gbest_d = _float(snap["gbest_d"])
+    coord.estimate_m = np.asarray([_float(v) for v in snap["estimate_m"]], float)
+    coord.located = set(snap["located"])
+    coord.reported_cell = {int(s): tuple(c) for s, c in snap["reported_cell"].items()}
+    coord.slots = {int(s): int(v) for s, v in snap["slots"].items()}
+    coord.share, coord.scored_round, coord.ready_s = snap["share"], snap["scored_round"], _float(snap["ready_s"])
+    t = dict(snap["totals"])
+    coord.totals = RunTotals(**{**t, "msgs_by_type": Counter(t["msgs_by_type"])})
+    coord.drops_by = Counter({(d, n): c for d, n, c in snap["drops_by"]})
+    st = coord.endpoint.stats
+    for k, v in snap["endpoint"].items():
+        setattr(st, k, Counter(v) if k in _STATS_COUNTERS else v)
+    reg = coord.registry
+    for r in snap["registry"]["records"]:  # alive ones time out as usual unless they are heard again
+        rec = reg.records[r["sysid"]] = VehicleRecord(r["sysid"], r["kind"], alive=r["alive"], joins=r["joins"],
+                                                      timeouts=r["timeouts"], mode=r["mode"], last_seen_s=t_wall_s)
+        if r["alive"]:
+            rec.extra["resumed"] = True  # its next HEARTBEAT is a re-admission ("readmitted"), not a rejoin
+    reg.dropped.update(snap["registry"]["dropped"])
+    reg.refused.update({int(s): w for s, w in snap["registry"]["refused"].items()})
+    reg.first_dropped_s.update(snap["registry"]["first_dropped_s"])
+    coord.vehicle_events = list(snap["vehicle_events"])
+    ev = coord.evaluator
+    ev.last_cell = {int(s): tuple(c) for s, c in snap["evaluator"]["last_cell"].items()}
+    ev.silent = set(snap["evaluator"]["silent"])
+    ev.moves = int(snap["evaluator"]["moves"])
+    return {"round": coord.round, "twin_slots_synced": int(np.sum(np.asarray(coord.twin.t_sync) >= 0)),
+            "gbest_cell": snap["gbest_cell"], "gbest_d_m": snap["gbest_d"], "leak_estimate_m": snap["estimate_m"],
+            "vehicles": len(snap["registry"]["records"]), "located": len(coord.located),
+            "detours_in_flight": len(snap["detours_in_flight"]), "ul_ok": t["ul_ok"], "dl_tx": t["dl_tx"],
+            "moves": t["moves"], "detours": t["detours"]}
+
+
+def restart_detour(coord, d: dict) -> None:
+    """Upload a detour that was in flight at the crash again, from MISSION_COUNT."""
+    coord.uploader.start(d["sysid"], [tuple(it) for it in d["items"]], tag=(d["round"], np.asarray(d["path"])))
+
+
+# ------------------------------------------------------------------ the store
+
+
+class JournalStore:
+    """``journal.sqlite`` in the run folder: meta (run options), state, rounds, frames, resumes."""
+
+    def __init__(self, path: Path, *, create: bool) -> None:
+        self.path = Path(path)
+        if not create and not self.path.is_file():
+            raise JournalError(f"no journal at {self.path}")
+        try:
+            self.db = sqlite3.connect(str(self.path), isolation_level=None)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=NORMAL")
+            self.db.executescript(
+                "CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT);"
+                "CREATE TABLE IF NOT EXISTS state (id INTEGER PRIMARY KEY CHECK (id = 1), round INTEGER,"
+                " t_wall_s REAL, snapshot TEXT);"
+                "CREATE TABLE IF NOT EXISTS rounds (round INTEGER PRIMARY KEY, t_wall_s REAL, status TEXT);"
+                "CREATE TABLE IF NOT EXISTS frames (seq INTEGER PRIMARY KEY, dir TEXT, sysid INTEGER,"
+                " msg TEXT, round INTEGER, t_wall_s REAL, committed INTEGER);"
+                "CREATE TABLE IF NOT EXISTS resumes (n INTEGER PRIMARY KEY, record TEXT);")
+        except sqlite3.DatabaseError as exc:
+            raise JournalError(f"{self.path}: {exc}") from None
+
+    def put_meta(self, key: str, value) -> None:
+        self.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, json.dumps(value)))
+
+    def meta(self, key: str, default=None):
+        row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        return default if row is None else json.loads(row[0])
+
+    def commit(self, snap: dict, status: dict | None, frames: list[tuple]) -> None:
+        """One round, atomically: the state, its status row and the frames noted since the last commit."""
+        k, t = snap["round"], snap["t_wall_s"]
+        with self.db:
+            self.db.execute("BEGIN")
+            self.db.execute("INSERT OR REPLACE INTO state VALUES (1, ?, ?, ?)", (k, t, json.dumps(snap)))
+            if status is not None:
+                self.db.execute("INSERT OR REPLACE INTO rounds VALUES (?, ?, ?)", (k, t, json.dumps(status)))
+            self.db.executemany("INSERT INTO frames (dir, sysid, msg, round, t_wall_s, committed) VALUES (?, ?, ?, ?, ?, ?)",
+                                [(*f, k) for f in frames])
+
+    def last(self) -> dict | None:
+        """The last committed snapshot, or None before the first round."""
+        row = self.db.execute("SELECT snapshot FROM state WHERE id = 1").fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def history(self) -> list[dict]:
+        return [json.loads(r[0]) for r in self.db.execute("SELECT status FROM rounds ORDER BY round")]
+
+    def frames(self) -> list[tuple]:
+        """(dir, sysid, msg, round, t_wall_s, committed round) of every committed frame."""
+        return list(self.db.execute("SELECT dir, sysid, msg, round, t_wall_s, committed FROM frames ORDER BY seq"))
+
+    def add_resume(self, record: dict) -> int:
+        with self.db:
+            n = self.db.execute("SELECT COUNT(*) FROM resumes").fetchone()[0] + 1
+            self.db.execute("INSERT INTO resumes VALUES (?, ?)", (n, json.dumps(record)))
+        return n
+
+    def update_resume(self, n: int, record: dict) -> None:
+        self.db.execute("UPDATE resumes SET record = ? WHERE n = ?", (json.dumps(record), n))
+
+    def resumes(self) -> list[dict]:
+        return [json.loads(r[0]) for r in self.db.execute("SELECT record FROM resumes ORDER BY n")]
+
+    def close(self) -> None:
+        try:
+            self.db.close()
+        except sqlite3.Error:
+            pass
+
+
+class FrameLedger:
+    """The MEC endpoint, plus a note of every SWARM_STATE accepted and SWARM_GBEST sent.
+
+    Everything else is the wrapped endpoint's (``poll``, ``send``, ``stats``, ``address``...).
+    ``take()`` hands the notes to the next commit: (dir, sysid, msg, round, t_wall_s).
+    """
+
+    def __init__(self, endpoint, wall=time.time) -> None:
+        self._ep = endpoint
+        self._wall = wall
+        self._notes: list[tuple] = []
+
+    def __getattr__(self, name):
+        return getattr(self._ep, name)
+
+    def poll(self, timeout_s: float):
+        out = self._ep.poll(timeout_s)
+        for msg, _ in out:
+            if msg.get_type() == "SWARM_STATE":
+                self._notes.append(("rx", msg.get_srcSystem(), "SWARM_STATE", int(msg.round), self._wall()))
+        return out
+
+    def send(self, sysid: int, msg) -> bool:
+        ok = self._ep.send(sysid, msg)
+        if ok and msg.get_type() == "SWARM_GBEST":
+            self._notes.append(("tx", int(sysid), "SWARM_GBEST", int(msg.round), self._wall()))
+        return ok
+
+    def take(self) -> list[tuple]:
+        notes, self._notes = self._notes, []
+        return notes
+
+
+__all__ = ["FrameLedger", "JournalError", "JournalStore", "restart_detour", "restore", "snapshot", "twin_from_plain", "twin_to_plain"]

@@ -1,0 +1,140 @@
+"""The MEC's crash journal (gcs_mec.mec.journal): snapshot/restore round trip, the SQLite store,
+and that a commit survives ``kill -9`` of the writer at any moment."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from gcs_mec.mec import messages as m
+from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
+from gcs_mec.mec.endpoint import MavEndpoint
+from gcs_mec.mec.journal import FrameLedger, JournalStore, restore, snapshot
+from missions import load_mission
+from mission_helpers import write_easy_mission
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory):
+    return load_mission(write_easy_mission(tmp_path_factory.mktemp("journal_mission")))
+
+
+def _coord(mission, ep):
+    cfg = CoordinatorConfig(mode="dt1", sysids=(1, 2, 3), iteration_s=1.0, max_iterations=50, threshold=0.9,
+                            radius_m=10.0, altitude_m=10.0, tau=2)
+    return Coordinator(mission, cfg, ep, MecClock(4.0))
+
+
+def _played(mission, ep):
+    """A coordinator after a few rounds' worth of state (twins, gbest, totals, registry, detour)."""
+    c = _coord(mission, ep)
+    hb = m.mav.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3)
+    for s in (1, 2, 3):
+        c.registry.seen(s, ("127.0.0.1", 9000 + s), time.time(), hb)
+    c._t_first = c.clock.sim_s() - 7.0
+    for k in range(3):
+        c.round = k
+        c._sync({s: m.StateReport(s, k, 10.0 + 3 * s + k, 20.0 - k, 30.0 - 4 * s - k, 10.0, 20.0, 25.0, 0)
+                 for s in (1, 2, 3)})
+    c.totals.ul_ok, c.totals.moves = 9, 5
+    c.totals.msgs_by_type["late_SWARM_STATE"] += 2
+    c.drops_by[("up", "SWARM_STATE")] += 1
+    c.endpoint.stats.rx_by_type["SWARM_STATE"] += 9
+    c.located.add(3)
+    c.evaluator.last_cell[1] = (4, 5)
+    c.registry.sweep(time.time() + 10)  # all three time out...
+    c.registry.seen(2, ("127.0.0.1", 9002), time.time() + 10, hb)  # ...and vehicle 2 rejoins
+    c.uploader.start(1, [(50.0, 8.0, 10.0), (50.0001, 8.0, 10.0)], tag=(2, np.array([[1, 2], [3, 4]])))
+    return c
+
+
+def test_snapshot_restore_round_trip(mission):
+    ep = MavEndpoint(("127.0.0.1", 0))
+    try:
+        c = _played(mission, ep)
+        snap = json.loads(json.dumps(snapshot(c, 1000.0)))  # plain JSON data
+        fresh = _coord(mission, ep)
+        restored = restore(fresh, snap, 1000.0)
+        again = snapshot(fresh, 1000.0)
+        again["detours_in_flight"] = snap["detours_in_flight"]  # restarted later, once the vehicle is heard
+        # the schedule continues on the wall clock: round k at the same wall time as before the crash
+        assert abs(again.pop("t_first_wall_s") - snap.pop("t_first_wall_s")) < 0.05
+        assert again == snap
+        assert restored["round"] == 2 and restored["twin_slots_synced"] == 3 and restored["detours_in_flight"] == 1
+        assert np.array_equal(fresh.twin.ring_pos, c.twin.ring_pos) and fresh.gbest_d == c.gbest_d
+        assert fresh.totals.msgs_by_type["late_SWARM_STATE"] == 2 and fresh.drops_by[("up", "SWARM_STATE")] == 1
+        # live vehicle 2 is confirmed by its next HEARTBEAT; lost 1 and 3 rejoin as after any loss
+        hb = m.mav.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3)
+        assert fresh.registry.seen(2, ("127.0.0.1", 9002), 1001.0, hb).kind == "readmitted"
+        assert fresh.registry.seen(2, ("127.0.0.1", 9002), 1002.0, hb) is None
+        assert fresh.registry.seen(1, ("127.0.0.1", 9001), 1001.0, hb).kind == "rejoined"
+        assert fresh.lost_sysids() == {3}
+    finally:
+        ep.close()
+
+
+def test_store_commits_rounds_frames_and_resumes(tmp_path, mission):
+    ep = MavEndpoint(("127.0.0.1", 0))
+    store = JournalStore(tmp_path / "journal.sqlite", create=True)
+    try:
+        ledger = FrameLedger(ep)
+        c = _played(mission, ledger)
+        assert ledger.stats is ep.stats and ledger.address == ep.address  # the rest is the endpoint's
+        ledger.send(1, m.to_gbest(1, 2, 1.0, 2.0, 3.0, 50.0, 8.0, np.array([1.0, 2.0])))  # unroutable: not noted
+        assert ledger.take() == []
+        store.put_meta("options", {"mode": "dt1"})
+        for k in range(3):
+            c.round = k
+            store.commit(snapshot(c, 100.0 + k), {"round": k}, [("rx", 1, "SWARM_STATE", k, 100.0 + k)])
+        store.add_resume({"n": 1})
+        store.close()
+        again = JournalStore(tmp_path / "journal.sqlite", create=False)
+        assert again.last()["round"] == 2 and [h["round"] for h in again.history()] == [0, 1, 2]
+        assert [f[3] for f in again.frames()] == [0, 1, 2] and again.meta("options") == {"mode": "dt1"}
+        assert again.resumes() == [{"n": 1}]
+        assert again.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        again.close()
+    finally:
+        ep.close()
+
+
+WRITER = textwrap.dedent("""
+    import sys
+    from gcs_mec.mec.journal import JournalStore
+    store = JournalStore(sys.argv[1], create=True)
+    k = 0
+    while True:
+        snap = {"schema": 1, "round": k, "t_wall_s": float(k), "pad": "x" * 4000}
+        store.commit(snap, {"round": k}, [("rx", s, "SWARM_STATE", k, float(k)) for s in range(20)])
+        if k == 0:
+            print("go", flush=True)
+        k += 1
+""")
+
+
+def test_a_commit_survives_kill_9_of_the_writer(tmp_path):
+    path = tmp_path / "journal.sqlite"
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "go"
+        time.sleep(0.7)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    db = sqlite3.connect(str(path))
+    assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    k = json.loads(db.execute("SELECT snapshot FROM state").fetchone()[0])["round"]
+    rounds = [r[0] for r in db.execute("SELECT round FROM rounds ORDER BY round")]
+    per_round = {r: n for r, n in db.execute("SELECT committed, COUNT(*) FROM frames GROUP BY committed")}
+    db.close()
+    print(f"{k + 1} rounds committed before kill -9")
+    assert k >= 5 and rounds == list(range(k + 1))  # every round up to the last commit, nothing torn
+    assert per_round == {r: 20 for r in range(k + 1)}
