@@ -43,6 +43,8 @@ def add_arguments(parser) -> None:
                         help="admit at most N vehicles (by HEARTBEAT); one more is refused and counted (default 64)")
     add_small_fleet_arguments(parser, default="auto")
     add_gcs_arguments(parser)  # --gcs-out URL (repeatable), --gcs-commands
+    parser.add_argument("--resume", default=None, metavar="RUN_DIR",
+                        help="continue the serve run in RUN_DIR from its journal after an MEC crash (docs/faults.md)")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -68,7 +70,15 @@ def run(args) -> int:
                               altitude_m=mission.config.motion.altitude_m if args.altitude is None else args.altitude,
                               auto_takeoff=not args.no_takeoff, virtual_sensor=args.virtual_leak_sensor,
                               small_fleet=small_fleet_from(args, mission))
-    opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing,
+    if args.resume is not None:  # the same run folder (checked by ServeJournal before anything starts)
+        from gcs_mec.external.resume import JournalError, ServeJournal
+
+        args.log_dir, args.run_id = str(Path(args.resume).parent), Path(args.resume).name
+        try:
+            ServeJournal(Path(args.resume), True).close()
+        except JournalError as exc:
+            raise UsageError(f"--resume: {exc}") from None
+    opts = ServeOptions(mission=mission, listen=args.listen, mode=args.mode, signing=signing, resume=args.resume is not None,
                         log_dir=Path(args.log_dir), run_id=args.run_id, seed=args.seed, guidance=guidance,
                         gcs_out=tuple(args.gcs_out), gcs_commands=args.gcs_commands,
                         rerun=not args.no_rerun, viewer=viewer, max_vehicles=args.max_vehicles)

@@ -30,6 +30,7 @@ from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 
 from .adapter import GuidanceConfig
+from .resume import ServeJournal
 from .fleet import ExternalFleet
 from .gcs_forward import GcsOut
 
@@ -53,6 +54,7 @@ class ServeOptions:
     rerun: bool = True  # write run.rrd (gcs_mec.recording.fleet_recording)
     viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer
     max_vehicles: int = 64  # admission cap (docs/drop-in.md, "Admission"); also the shared twin's slots
+    resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
 
 
 def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
@@ -83,6 +85,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     t_start = time.monotonic()
     summary: dict = {"run_id": run_id, "kind": "serve", "mode": opts.mode, "mission": str(mission.path),
                      "listen": opts.listen, "signing": opts.signing.describe(), "status": "starting"}
+    journal = ServeJournal(run_dir, opts.resume)  # crash journal (gcs_mec.external.resume); cuts the tlogs back
     tlog = TlogWriter(run_dir / "tlog")
     gate = FrameGate(opts.signing, name="mec")
     endpoint = None
@@ -105,6 +108,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
 
         fleet = ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
                               max_agents=opts.max_vehicles, on_detour=on_detour)
+        journal.restore(fleet, registry, endpoint, time.monotonic())
         if opts.gcs_out:
             gcs = GcsOut(opts.gcs_out, endpoint, fleet.guides, opts.gcs_commands)
         summary["status"] = "serving"
@@ -121,7 +125,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
                     log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
             if gcs is not None:
                 gcs.poll()
-            fleet.poll()
+            journal.step(fleet, registry, endpoint, tlog, fleet.poll())  # a commit after each new observation
             if recorder is not None:
                 recorder.sample(fleet)
             now = time.monotonic()
@@ -151,6 +155,9 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
                 except Exception as exc:  # noqa: BLE001
                     log.warning("close failed: %s", exc)
         summary["tlogs"] = [str(p) for p in tlog.files()]
+        if opts.resume:
+            summary["resumes"] = journal.summary()
+        journal.close()
         _write_json(run_dir / "summary.json", summary)
         log.info("MEC stopped: %s", summary["status"])
         detach_run_log(fh)

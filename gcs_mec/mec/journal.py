@@ -47,16 +47,25 @@ def _num(x: float):
     return x if math.isfinite(x) else repr(x)
 
 
+def arrays_to_plain(obj) -> dict:
+    """A frozen dataclass of numpy arrays (TwinState, AgentState) as plain data."""
+    return {f.name: {"dtype": str(np.asarray(getattr(obj, f.name)).dtype),
+                     "shape": list(np.shape(getattr(obj, f.name))),
+                     "data": [_num(v) for v in np.asarray(getattr(obj, f.name), float).ravel()]}
+            for f in fields(obj)}
+
+
+def arrays_from_plain(cls, d: dict):
+    return cls(**{k: np.asarray([float(v) for v in a["data"]], float).astype(a["dtype"]).reshape(a["shape"])
+                  for k, a in d.items()})
+
+
 def twin_to_plain(twin: TwinState) -> dict:
-    return {f.name: {"dtype": str(np.asarray(getattr(twin, f.name)).dtype),
-                     "shape": list(np.shape(getattr(twin, f.name))),
-                     "data": [_num(v) for v in np.asarray(getattr(twin, f.name), float).ravel()]}
-            for f in fields(TwinState)}
+    return arrays_to_plain(twin)
 
 
 def twin_from_plain(d: dict) -> TwinState:
-    return TwinState(**{k: np.asarray([float(v) for v in a["data"]], float).astype(a["dtype"]).reshape(a["shape"])
-                        for k, a in d.items()})
+    return arrays_from_plain(TwinState, d)
 
 
 def _cell(c):
@@ -66,6 +75,28 @@ def _cell(c):
 def _plain_fields(obj) -> dict:
     """A dataclass of numbers and Counters as a dict (``asdict`` would mangle the Counters)."""
     return {f.name: (dict(v) if isinstance(v := getattr(obj, f.name), dict) else v) for f in fields(obj)}
+
+
+def registry_to_plain(reg) -> dict:
+    return {"records": [{"sysid": r.sysid, "kind": r.kind, "alive": r.alive, "joins": r.joins,
+                         "timeouts": r.timeouts, "mode": r.mode} for r in reg.records.values()],
+            "dropped": dict(reg.dropped), "refused": {str(s): w for s, w in reg.refused.items()},
+            "first_dropped_s": dict(reg.first_dropped_s)}
+
+
+def registry_restore(reg, d: dict, t_wall_s: float) -> None:
+    """Records as they were; a live one times out as usual unless heard again (``t_wall_s``: the
+    caller's registry clock now), and its next HEARTBEAT is a re-admission (``readmitted``)."""
+    from .registry import VehicleRecord
+
+    for r in d["records"]:
+        rec = reg.records[r["sysid"]] = VehicleRecord(r["sysid"], r["kind"], alive=r["alive"], joins=r["joins"],
+                                                      timeouts=r["timeouts"], mode=r["mode"], last_seen_s=t_wall_s)
+        if r["alive"]:
+            rec.extra["resumed"] = True
+    reg.dropped.update(d["dropped"])
+    reg.refused.update({int(s): w for s, w in d["refused"].items()})
+    reg.first_dropped_s.update(d["first_dropped_s"])
 
 
 def snapshot(coord, t_wall_s: float) -> dict:
@@ -82,10 +113,7 @@ def snapshot(coord, t_wall_s: float) -> dict:
         "totals": _plain_fields(coord.totals),
         "drops_by": [[d, n, int(c)] for (d, n), c in coord.drops_by.items()],
         "endpoint": _plain_fields(coord.endpoint.stats),
-        "registry": {"records": [{"sysid": r.sysid, "kind": r.kind, "alive": r.alive, "joins": r.joins,
-                                  "timeouts": r.timeouts, "mode": r.mode} for r in reg.records.values()],
-                     "dropped": dict(reg.dropped), "refused": {str(s): w for s, w in reg.refused.items()},
-                     "first_dropped_s": dict(reg.first_dropped_s)},
+        "registry": registry_to_plain(reg),
         "vehicle_events": list(coord.vehicle_events),
         "evaluator": {"last_cell": {str(s): list(c) for s, c in ev.last_cell.items()},
                       "silent": sorted(ev.silent), "moves": int(ev.moves)},
@@ -109,7 +137,6 @@ def restore(coord, snap: dict, t_wall_s: float) -> dict:
     """
     if snap.get("schema") != SCHEMA:
         raise JournalError(f"journal schema {snap.get('schema')} (this MEC reads {SCHEMA})")
-    from .registry import VehicleRecord
     from .support import RunTotals
 
     coord.round = int(snap["round"])
@@ -129,15 +156,7 @@ def restore(coord, snap: dict, t_wall_s: float) -> dict:
     st = coord.endpoint.stats
     for k, v in snap["endpoint"].items():
         setattr(st, k, Counter(v) if k in _STATS_COUNTERS else v)
-    reg = coord.registry
-    for r in snap["registry"]["records"]:  # alive ones time out as usual unless they are heard again
-        rec = reg.records[r["sysid"]] = VehicleRecord(r["sysid"], r["kind"], alive=r["alive"], joins=r["joins"],
-                                                      timeouts=r["timeouts"], mode=r["mode"], last_seen_s=t_wall_s)
-        if r["alive"]:
-            rec.extra["resumed"] = True  # its next HEARTBEAT is a re-admission ("readmitted"), not a rejoin
-    reg.dropped.update(snap["registry"]["dropped"])
-    reg.refused.update({int(s): w for s, w in snap["registry"]["refused"].items()})
-    reg.first_dropped_s.update(snap["registry"]["first_dropped_s"])
+    registry_restore(coord.registry, snap["registry"], t_wall_s)
     coord.vehicle_events = list(snap["vehicle_events"])
     ev = coord.evaluator
     ev.last_cell = {int(s): tuple(c) for s, c in snap["evaluator"]["last_cell"].items()}
@@ -148,6 +167,45 @@ def restore(coord, snap: dict, t_wall_s: float) -> dict:
             "vehicles": len(snap["registry"]["records"]), "located": len(coord.located),
             "detours_in_flight": len(snap["detours_in_flight"]), "ul_ok": t["ul_ok"], "dl_tx": t["dl_tx"],
             "moves": t["moves"], "detours": t["detours"]}
+
+
+def serve_snapshot(fleet, registry, endpoint, t_wall_s: float) -> dict:
+    """``serve``'s state after an external iteration: the shared twin, each agent's brain state
+    and generator, the observations, the registry and the endpoint's counters."""
+    tw = fleet.twin
+    return {"schema": SCHEMA, "round": len(fleet.reports), "t_wall_s": t_wall_s,
+            "twin": twin_to_plain(tw.twin), "slots": {str(s): v for s, v in tw.slots.items()}, "twin_t": tw.t,
+            "agents": {str(s): {"state": arrays_to_plain(a.state), "round": a.round, "rng": a.rng.bit_generator.state,
+                                "detours_uploaded": a.detours_uploaded, "detours_failed": a.detours_failed}
+                       for s, a in fleet.agents.items() if a.state is not None},
+            "reports": [[getattr(r, f.name) for f in fields(r)] for r in fleet.reports],
+            "registry": registry_to_plain(registry), "endpoint": _plain_fields(endpoint.stats)}
+
+
+def serve_restore(fleet, registry, endpoint, snap: dict, t_wall_s: float) -> dict:
+    """Put a :func:`serve_snapshot` back; returns {sysid: agent data} to apply with
+    :func:`serve_restore_agent` when each vehicle's agent is created again (on its HEARTBEAT)."""
+    from . import messages as mm
+
+    tw = fleet.twin
+    tw.twin, tw.t = twin_from_plain(snap["twin"]), int(snap["twin_t"])
+    tw.slots = {int(s): int(v) for s, v in snap["slots"].items()}
+    fleet.reports = [mm.StateReport(*r) for r in snap["reports"]]
+    registry_restore(registry, snap["registry"], t_wall_s)
+    for k, v in snap["endpoint"].items():
+        setattr(endpoint.stats, k, Counter(v) if k in _STATS_COUNTERS else v)
+    return {int(s): a for s, a in snap["agents"].items()}
+
+
+def serve_restore_agent(agent, d: dict) -> None:
+    """The agent's brain (PSO memory, cached gbest, detour) and generator as journaled: it
+    re-engages from where the vehicle is now (phase ``init`` -> ``engage`` -> ``guiding``)."""
+    from uav_firmware_sim.brain.state import AgentState
+
+    agent.state = arrays_from_plain(AgentState, d["state"])
+    agent.round = int(d["round"])
+    agent.rng.bit_generator.state = d["rng"]
+    agent.detours_uploaded, agent.detours_failed = int(d["detours_uploaded"]), int(d["detours_failed"])
 
 
 def restart_detour(coord, d: dict) -> None:
@@ -229,6 +287,24 @@ class JournalStore:
             pass
 
 
+def tlog_sizes(tlog) -> dict[str, int]:
+    """Committed length of each tlog (call after ``tlog.flush()``)."""
+    return {p.name: p.stat().st_size for p in tlog.files() if p.exists()}
+
+
+def cut_tlogs(folder: Path, sizes: dict, n: int) -> None:
+    """Cut each tlog back to its committed length; the tail (frames after the last commit,
+    maybe a torn one) is kept beside it as ``<sysid>.tlog.uncommitted-<n>``."""
+    for path in sorted(Path(folder).glob("*.tlog")):
+        keep, size = int(sizes.get(path.name, 0)), path.stat().st_size
+        if size <= keep:
+            continue
+        path.with_name(f"{path.name}.uncommitted-{n}").write_bytes(path.read_bytes()[keep:])
+        with open(path, "r+b") as f:
+            f.truncate(keep)
+        log.info("%s: %d bytes after the last commit moved to %s.uncommitted-%d", path.name, size - keep, path.name, n)
+
+
 class FrameLedger:
     """The MEC endpoint, plus a note of every SWARM_STATE accepted and SWARM_GBEST sent.
 
@@ -262,4 +338,5 @@ class FrameLedger:
         return notes
 
 
-__all__ = ["FrameLedger", "JournalError", "JournalStore", "restart_detour", "restore", "snapshot", "twin_from_plain", "twin_to_plain"]
+__all__ = ["FrameLedger", "cut_tlogs", "tlog_sizes", "JournalError", "JournalStore", "restart_detour", "restore", "serve_restore",
+           "serve_restore_agent", "serve_snapshot", "snapshot", "twin_from_plain", "twin_to_plain"]

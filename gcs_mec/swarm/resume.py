@@ -21,7 +21,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from gcs_mec.mec.journal import FrameLedger, JournalError, JournalStore, restart_detour, restore, snapshot
+from gcs_mec.mec.journal import (FrameLedger, JournalError, JournalStore, cut_tlogs, restart_detour, restore,
+                                 snapshot, tlog_sizes)
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +84,7 @@ class AdoptedChild:
 class SwarmJournal:
     """The journal of one ``--swarm`` run folder (see module docstring)."""
 
-    def __init__(self, run_dir: Path, options: dict, resume: bool, cut_tlogs: bool = True) -> None:
+    def __init__(self, run_dir: Path, options: dict, resume: bool, cut: bool = True) -> None:
         self.run_dir = Path(run_dir)
         self.resuming = bool(resume)
         self.store = JournalStore(self.run_dir / JOURNAL_NAME, create=not resume)
@@ -102,7 +103,7 @@ class SwarmJournal:
                 k = diff[0]
                 raise JournalError(f"--resume needs the run's own command line: {k} was {saved.get(k)!r}, "
                                    f"now {options.get(k)!r}")
-            if cut_tlogs:
+            if cut:
                 self._cut_tlogs()
         else:
             self.store.put_meta("options", options)
@@ -147,18 +148,7 @@ class SwarmJournal:
 
     # ------------------------------------------------------------------ tlogs
     def _cut_tlogs(self) -> None:
-        sizes = (self.last or {}).get("tlog_bytes", {})
-        for path in sorted((self.run_dir / "tlog").glob("*.tlog")):
-            keep = int(sizes.get(path.name, 0))
-            size = path.stat().st_size
-            if size <= keep:
-                continue
-            data = path.read_bytes()
-            path.with_name(f"{path.name}.uncommitted-{self.resume_n}").write_bytes(data[keep:])
-            with open(path, "r+b") as f:
-                f.truncate(keep)
-            log.info("%s: %d bytes after the last commit moved to %s.uncommitted-%d", path.name, size - keep,
-                     path.name, self.resume_n)
+        cut_tlogs(self.run_dir / "tlog", (self.last or {}).get("tlog_bytes", {}), self.resume_n)
 
     # ------------------------------------------------------------------ rounds
     def wrap_endpoint(self, endpoint) -> FrameLedger:
@@ -195,7 +185,7 @@ class SwarmJournal:
             restart_detour(coord, d)
         self.tlog.flush()  # every frame the journal notes is in the tlogs first
         snap = snapshot(coord, time.time())
-        snap["tlog_bytes"] = {p.name: p.stat().st_size for p in self.tlog.files() if p.exists()}
+        snap["tlog_bytes"] = tlog_sizes(self.tlog)
         self.store.commit(snap, status, self.ledger.take() if self.ledger is not None else [])
         if self._user_status is not None:
             self._user_status(status)
@@ -224,7 +214,7 @@ def check_resumable(run_dir: Path, options: dict) -> None:
         raise JournalError(f"{run_dir} has a summary.json: that run ended, there is nothing to resume")
     if not (run_dir / JOURNAL_NAME).is_file():
         raise JournalError(f"no {JOURNAL_NAME} in {run_dir}: not a run folder of this MEC")
-    j = SwarmJournal(run_dir, options, resume=True, cut_tlogs=False)
+    j = SwarmJournal(run_dir, options, resume=True, cut=False)
     try:
         kids = j.store.meta("children") or {"procs": []}
         for name, pid, created in kids["procs"]:
