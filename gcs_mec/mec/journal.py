@@ -223,6 +223,8 @@ class JournalStore:
         self.path = Path(path)
         if not create and not self.path.is_file():
             raise JournalError(f"no journal at {self.path}")
+        if create:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self.db = sqlite3.connect(str(self.path), isolation_level=None)
             self.db.execute("PRAGMA journal_mode=WAL")

@@ -138,3 +138,23 @@ def test_a_commit_survives_kill_9_of_the_writer(tmp_path):
     print(f"{k + 1} rounds committed before kill -9")
     assert k >= 5 and rounds == list(range(k + 1))  # every round up to the last commit, nothing torn
     assert per_round == {r: 20 for r in range(k + 1)}
+
+
+def test_swarm_resume_refuses_another_command_line_and_a_finished_run(tmp_path):
+    from gcs_mec.swarm.resume import SwarmJournal
+
+    run_dir = tmp_path / "logs" / "r1"
+    options = {"mode": "dt1", "n_agents": 5, "seed": 11, "run": 0, "speedup": 5.0, "tau": 0, "per": None,
+               "no_latency": False, "vehicles_per_host": 25, "max_iterations": None, "listen": None}
+    SwarmJournal(run_dir, options, resume=False).close()
+
+    def resume(*args):
+        cmd = [sys.executable, "-m", "gcs_mec", "--swarm", "5", "--speedup", "5", *args, "--resume", str(run_dir)]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+
+    p = resume("--seed", "12")
+    assert p.returncode == 2 and p.stderr.strip().endswith("seed was 11, now 12"), p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    (run_dir / "summary.json").write_text("{}")
+    p = resume("--seed", "11")
+    assert p.returncode == 2 and "that run ended, there is nothing to resume" in p.stderr, p.stderr

@@ -21,7 +21,7 @@ import pytest
 
 from missions import builtin_mission, load_mission
 from uav_firmware_sim.host import VehicleHost
-from udp_helpers import free_udp_port, serve_cmd, wait_bound
+from udp_helpers import free_udp_port, serve_cmd, stop, wait_bound
 
 
 def _committed(run_dir: Path) -> tuple[int, dict]:
@@ -69,14 +69,12 @@ def test_serve_killed_and_resumed_guides_on_from_the_journal(tmp_path):
         proc = subprocess.Popen(cmd + ["--resume", str(run_dir)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)
         _wait(lambda: _committed(run_dir)[0] >= k + 3, 60, "3 more iterations after the resume")
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
+        out, err = stop(proc, 30)  # SIGTERM: the summary is written
     finally:
         if host is not None:
             host.close()
         if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+            stop(proc, 10)
     assert proc.returncode == 0 and "Traceback" not in err, err
     s = json.loads((run_dir / "summary.json").read_text())
     r = s["resumes"][0]
