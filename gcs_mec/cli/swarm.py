@@ -157,6 +157,9 @@ def _print_summary(s: dict) -> None:
     if loss.get("lost"):
         lines.append(f"  vehicles lost {loss['lost']} (rounds {', '.join(str(e['round']) for e in loss['timed_out'])}), "
                      f"rejoined {len(loss['rejoined'])}, convergence judged over {loss['judged_over']}")
+    for r in s.get("resumes") or []:
+        lines.append(f"  resumed after round {r['last_committed_round']} at round {r['resumed_at_round']}: "
+                     f"{r['rounds_missed']} rounds missed ({r['gap_wall_s']} s), {len(r['readmitted'])} vehicles re-admitted")
     if s.get("error"):
         lines.append(f"  error: {s['error']}")
     sys.stdout.write("\n".join(lines) + "\n")
