@@ -83,8 +83,8 @@ def test_mec_killed_and_resumed_keeps_what_was_committed_and_converges(tmp_path)
     print(f"seed {SEED}: kill -9 the MEC at round {kill_round}")
     mission = write_easy_mission(tmp_path / "mission")
     log_dir = tmp_path / "logs"
-    args = ["--swarm", str(N), "--vehicles-per-host", "2", "--mode", "dt1", "--mission", str(mission), "--seed", "11",
-            "--speedup", "5", "--max-iterations", "600", "--no-rerun", "--log-dir", str(log_dir)]
+    args = ["--swarm", str(N), "--vehicles-per-host", "4", "--mode", "dt1", "--mission", str(mission), "--seed", "11",
+            "--speedup", "10", "--max-iterations", "800", "--no-rerun", "--log-dir", str(log_dir)]
     proc, status, master = _start(args)
     kids = None
     try:
@@ -96,8 +96,8 @@ def test_mec_killed_and_resumed_keeps_what_was_committed_and_converges(tmp_path)
         (k_commit, t_commit), frames_1, kids = _journal(run_dir)
         print(f"killed at round {killed_at}; last committed round {k_commit}")
         assert killed_at - 1 <= k_commit <= killed_at + 1
-        time.sleep(2.5)  # the vehicles run >= 10 rounds alone (speed-up 5)
-        assert len(_alive(kids)) == len(kids["procs"]) == 3, "the emulator and the hosts must survive the MEC"
+        time.sleep(2.0)  # the vehicles run >= 20 rounds alone (speed-up 10)
+        assert len(_alive(kids)) == len(kids["procs"]) == 2, "the emulator and the hosts must survive the MEC"
         os.close(master)
         proc, status, master = _start(args + ["--resume", str(run_dir), "--json", str(tmp_path / "s.json")])
         proc.communicate(timeout=180)
@@ -115,7 +115,7 @@ def test_mec_killed_and_resumed_keeps_what_was_committed_and_converges(tmp_path)
     print(f"resume: committed round {r['last_committed_round']}, resumed at {r['resumed_at_round']}, "
           f"{r['rounds_missed']} rounds missed, gap {r['gap_wall_s']} s; restored {r['restored']}; "
           f"readmitted {[(e['sysid'], e['after_s']) for e in r['readmitted']]}; converged in {s['iterations']}")
-    assert r["last_committed_round"] == k_commit and r["rounds_missed"] >= 10 and r["gap_wall_s"] >= 2.5
+    assert r["last_committed_round"] == k_commit and r["rounds_missed"] >= 20 and r["gap_wall_s"] >= 2.0
     assert r["restored"]["ul_ok"] > 0 and r["restored"]["gbest_cell"] is not None
     assert s["ul_ok"] >= r["restored"]["ul_ok"]  # the totals went on from the journal's
     assert sorted(e["sysid"] for e in r["readmitted"]) == list(range(1, N + 1))  # re-admitted, not restarted
