@@ -75,6 +75,14 @@ class StackConfig:
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
     lockstep: bool = False  # emulator: reliable control frames, records every 2 ms; agents: no local clock
+    orphan_timeout_s: float | None = None  # children stop this long after the MEC's lease (proc/mec.lease) went stale
+
+    @property
+    def lease_args(self) -> list[str]:
+        """``--mec-lease FILE --orphan-timeout S`` for the children (docs/faults.md, "The MEC crashes")."""
+        if self.orphan_timeout_s is None:
+            return []
+        return ["--mec-lease", str(self.proc_dir / "mec.lease"), "--orphan-timeout", repr(self.orphan_timeout_s)]
 
     @property
     def ports_file(self) -> Path:
@@ -129,7 +137,8 @@ class Orchestrator:
               "--mec", f"{c.mec_host}:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
               "--run", str(c.run),
               # lockstep: latency only orders datagrams (rounds wait until settled), so it costs no wall time
-              "--speedup", repr(max(c.speedup, LOCKSTEP_LINK_SPEEDUP) if c.lockstep else c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
+              "--speedup", repr(max(c.speedup, LOCKSTEP_LINK_SPEEDUP) if c.lockstep else c.speedup), "--stats-json",
+              str(c.proc_dir.parent / "link_stats.json"), *c.lease_args]
         if c.per is not None:
             em += ["--per", repr(c.per)]
         if c.no_latency:
@@ -169,7 +178,7 @@ class Orchestrator:
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
                     "--zenoh-connect", c.zenoh_endpoint, *(["--zenoh-connect", c.mec_zenoh_endpoint] if c.mec_zenoh_port else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
-                    "--brain", *(["--require-signing"] if c.require_signing else []),
+                    "--brain", *(["--require-signing"] if c.require_signing else []), *c.lease_args,
                     *(["--lockstep"] if c.lockstep else [])]
             self._spawn(f"vehicles_{j}", argv, env)
 
