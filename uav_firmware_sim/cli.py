@@ -46,6 +46,8 @@ def build_parser() -> OneLineParser:
     p.add_argument("--app", default=None, metavar="MODULE:FACTORY",
                    help="onboard app factory called with each vehicle (VehicleApp)")
     p.add_argument("--brain", action="store_true", help=f"shorthand for --app {BRAIN_APP}")
+    p.add_argument("--lockstep", action="store_true",
+                   help="sim time free-runs until the MEC's first round tick, then advances only with its ticks")
     p.add_argument("--no-leak-broadcast", action="store_true",
                    help="do not broadcast NAMED_VALUE_FLOAT LEAK_D every iteration (dialect swarm vehicles carry d in SWARM_STATE)")
     p.add_argument("--spawn-key", default=None, metavar="MODE,N,TAU,RUN",
@@ -53,6 +55,10 @@ def build_parser() -> OneLineParser:
     p.add_argument("--spawn-index-base", type=number(int, min_value=0), default=0, metavar="I",
                    help="agent index of this host's first vehicle within the spawn key's N (default 0)")
     p.add_argument("--stats-json", default=None, metavar="FILE", help="write per-vehicle counters here at exit")
+    p.add_argument("--mec-lease", default=None, metavar="FILE",
+                   help="stop when FILE (renewed by the MEC every second) is older than --orphan-timeout")
+    p.add_argument("--orphan-timeout", type=_positive(float, "orphan-timeout"), default=60.0, metavar="S",
+                   help="with --mec-lease: seconds without renewal before the vehicles stop (default 60)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     try:
         from .signing import add_signing_arguments
@@ -147,13 +153,15 @@ def main(argv: list[str] | None = None) -> int:
             except SigningError as exc:
                 raise UsageError(str(exc)) from None
         from .host import VehicleHost
+        from .vehicle import LockstepClock
 
         try:
             host = VehicleHost(mission, args.count, args.sysid_base, args.connect, args.connect_port_step,
                                args.gcs_port_base, args.speedup, args.seed, args.run_id, args.zenoh_connect,
                                args.zenoh_listen, args.autostart, args.tick_hz, args.truth_hz, factory, signing,
                                leak_broadcast=not args.no_leak_broadcast, spawn_key=spawn_key,
-                               spawn_index_base=args.spawn_index_base, connect_ports=args.connect_ports)
+                               spawn_index_base=args.spawn_index_base, connect_ports=args.connect_ports,
+                               clock=LockstepClock(args.speedup) if args.lockstep else None)
         except OSError as exc:
             raise UsageError(f"cannot open link: {exc.strerror or exc}") from None
         except Exception as exc:  # e.g. bad Zenoh endpoint
@@ -167,6 +175,12 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    if args.mec_lease:  # never orphaned for good: the MEC died and was not --resume-d in time
+        from pathlib import Path
+
+        from missions.lease import watch_in_thread
+
+        watch_in_thread(Path(args.mec_lease), args.orphan_timeout, host.stop)
     log.info("%d vehicle(s) sysid %d..%d running (connect %s, gcs base %s, speedup %g)", args.count,
                 args.sysid_base, args.sysid_base + args.count - 1, args.connect, args.gcs_port_base, args.speedup)
     try:

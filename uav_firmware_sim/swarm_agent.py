@@ -11,6 +11,10 @@ detour in AUTO (the MEC uploads it and sends MISSION_START). dt2/rw2: the upload
 retried (flag RETRY) while no SWARM_GBEST came, up to n-2 times. p2p: SWARM_STATE goes to
 every peer; the gbest is the best of what was heard (
 ``brain.modes.peer_gbest``, the batch engine's p2p rule), decided when all peers were heard.
+The MEC gone (``max_lost_ticks`` round ticks missed in a row, e.g. it crashed): rounds go on
+on the local clock; dt1/rw1 keep deciding without a downlink (local PSO with the cached
+gbest, then the random walk), dt2/rw2 hold and keep uploading with retries
+(``Mode.holds_in_outage``); the next tick of a restarted MEC resynchronises the rounds.
 
 Configuration (the host's ``--brain`` factory gets only the vehicle): environment
 ``SWARM_DT_MODE`` (dt1|dt2|p2p|rw1|rw2), ``SWARM_DT_AGENTS`` (n), ``SWARM_DT_SYSID_BASE``.
@@ -35,6 +39,7 @@ from .dialect import LOCATED_NAME, MEC_COMPID, MEC_SYSID, mavlink_module
 log = logging.getLogger(__name__)
 mav = mavlink_module()
 
+RETRY_NAME, END_NAME, DONE_NAME = "SW_RETRY", "SW_END", b"SW_DONE"  # lockstep round control (docs/sitl.md)
 OFFBOARD = "OFFBOARD"
 
 
@@ -46,7 +51,7 @@ class AgentTiming:
     decide: float | None = None  # None: without a downlink, decide when the next round starts
     #   (a DL is "lost" only once the round is over); a fraction forces an earlier deadline
     lost_tick: float = 0.5  # start round k locally at (schedule + this) if its tick is that late (lost)
-    max_lost_ticks: int = 5  # then wait for the MEC (it has stopped or the link is down)
+    max_lost_ticks: int = 5  # this many in a row: the MEC is gone (outage), Mode.holds_in_outage applies
     unsynced_start_wall_s: float = 4.0  # never heard a tick this long after take-off: run rounds locally
 
 
@@ -58,8 +63,11 @@ class SwarmAgent:
     """One vehicle's onboard swarm logic (see module docstring)."""
 
     def __init__(self, vehicle, mode: str, n_agents: int, sysid_base: int = 1, timing: AgentTiming = AgentTiming(),
-                 quiet_telemetry: bool = True):
+                 quiet_telemetry: bool = True, lockstep: bool = False):
         self.mode = get_mode(mode)
+        # lockstep: no local clock at all; rounds start on the MEC's tick, dt2/rw2 retries on its
+        # SW_RETRY, a decision without a downlink on its SW_END; every decision is reported (SW_DONE)
+        self.lockstep = bool(lockstep)
         self.n = int(n_agents)
         self.sysid_base = int(sysid_base)
         self.timing = timing
@@ -88,6 +96,7 @@ class SwarmAgent:
         self.detour_cells = None
         self.pending_detour = None
         self.heard: dict[int, dict] = {}  # p2p: round -> {sysid: (cell, d)}
+        self.peers_due = self.n  # p2p: peer copies to wait for (lockstep END lowers it to those delivered)
         self.started = False
         self.last_flags = 0
         self.counters = {"rounds": 0, "uploads": 0, "retries": 0, "gbest_rx": 0, "moves": 0, "assist": 0,
@@ -140,6 +149,7 @@ class SwarmAgent:
                                self.draws.at(k))
         self.state = observe(self.state, d, self.params)
         self.decided = False
+        self.peers_due = self.n
         self.await_detour = False
         self.detour_cells = self.pending_detour
         self.pending_detour = None
@@ -166,6 +176,9 @@ class SwarmAgent:
     def _decide(self, vehicle) -> None:
         """``onboard_transition`` with what arrived this round, then fly the result."""
         self.decided = True
+        if self.mode.holds_in_outage and not self.got and self.lost_in_row >= self.timing.max_lost_ticks:
+            self._count(vehicle, "outage_holds")  # dt2/rw2, the MEC gone: hold here, retry next round
+            return
         if not self.got:
             self._count(vehicle, "decide_no_gbest")
         det, dlen = None, None
@@ -184,6 +197,10 @@ class SwarmAgent:
         before = self.state.pos.copy()
         self.state, out = onboard_transition(self.state, inputs, self.draws.at(max(self.round, 0)), self.params)
         self._count(vehicle, "moves", int(bool(out.moved)))
+        if self.lockstep:
+            c = self._centre(self.state.pos)
+            vehicle.send(mav.MAVLink_debug_vect_message(DONE_NAME, max(self.round, 0), float(c[0]), float(c[1]),
+                                                        float(bool(out.moved))))
         self.last_flags = ((mav.SWARM_STATE_FLAG_TRAPPED if bool(out.trap) else 0)
                            | (mav.SWARM_STATE_FLAG_RANDOM_WALK if bool(out.random_walk) else 0)
                            | (mav.SWARM_STATE_FLAG_ON_DETOUR if int(self.state.detour_len) > 0 else 0))
@@ -192,7 +209,9 @@ class SwarmAgent:
     def _fly(self, vehicle, before) -> None:
         """GUIDED position target = the brain's new cell, unless AUTO is flying the detour."""
         following = int(self.state.detour_len) > 0 and not bool(self.state.located)
-        if following and vehicle.mode in ("MISSION", "LOITER"):
+        # lockstep: the vehicle flies the brain's cell every round, detours too (AUTO would start
+        # the mission a tick late and keep its own pace, so the true cell would lag the brain's)
+        if following and vehicle.mode in ("MISSION", "LOITER") and not self.lockstep:
             return  # AUTO flies (or has flown, and holds at the end of) the uploaded detour
         target = self._centre(self.state.pos)
         if vehicle.mode != OFFBOARD:
@@ -201,7 +220,7 @@ class SwarmAgent:
 
     def _maybe_decide_p2p(self, vehicle) -> None:
         heard = self.heard.get(self.round, {})
-        if self.decided or len(heard) < self.n - 1:
+        if self.decided or len(heard) < min(self.n - 1, self.peers_due):
             return
         self._decide_p2p(vehicle)
 
@@ -237,6 +256,8 @@ class SwarmAgent:
             self.lost_in_row = 0
             if k > self.round or not self.synced:
                 self.synced = True
+                if self.lockstep:
+                    now = self._advance_sim_time(vehicle, k)
                 self._start_round(vehicle, k, now)
             return True
         if name == "SWARM_GBEST" and src == MEC_SYSID:
@@ -248,6 +269,10 @@ class SwarmAgent:
                 if not self.await_detour:
                     self._decide(vehicle)
             return True
+        if name == "NAMED_VALUE_INT" and src == MEC_SYSID and self.lockstep:
+            self._on_control(vehicle, msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name.decode(),
+                             int(msg.value), int(msg.time_boot_ms))
+            return True
         if name == "SWARM_STATE" and not self.mode.mec:
             j = src - self.sysid_base
             if msg.target_system in (0, vehicle.sysid) and 0 <= j < self.n and msg.round >= max(self.round, 0):
@@ -258,6 +283,41 @@ class SwarmAgent:
                     self._maybe_decide_p2p(vehicle)
             return True
         return name.startswith("SWARM_")
+
+    def _advance_sim_time(self, vehicle, k: int) -> float:
+        """Lockstep: the host's clock (``LockstepClock``) jumps to round k; the vehicle flies the
+        last decision's move in that step and publishes its truth before it senses and uploads,
+        so the link emulator's PER lookup sees the cell the brain reports."""
+        advance = getattr(vehicle.clock, "advance_to", None)
+        if advance is not None:
+            advance(k * self.iteration_s)
+            vehicle.tick()
+            vehicle.truth_round = k  # the emulator holds this round's exchanges until it has this truth
+            if np.any(np.asarray(vehicle.cell) != self.state.pos):  # the vehicle is not on the brain's cell
+                self._count(vehicle, "truth_off_cell")
+                log.debug("sys %d round %d: vehicle at %s, brain at %s (mode %s)", vehicle.sysid, k,
+                          np.asarray(vehicle.cell).tolist(), self.state.pos.tolist(), vehicle.mode)
+            publish = getattr(vehicle, "publish_truth", None)
+            if publish is not None:
+                publish()
+        return vehicle.now_s
+
+    def _on_control(self, vehicle, name: str, k: int, count: int = 0) -> None:
+        """Lockstep: SW_RETRY (the upload of round k was dropped: resend it) / SW_END (decide;
+        p2p: once the ``count`` peer copies delivered to this agent are in, latency may hold some)."""
+        if k != self.round or self.decided:
+            return
+        if (name == RETRY_NAME and self.mode.retries and self.retries < self.max_retries and not self.got
+                and not bool(self.state.located)):
+            self.retries += 1
+            self._count(vehicle, "retries")
+            vehicle.send(self._state_msg(MEC_SYSID, True))
+        elif name == END_NAME:
+            if self.mode.mec:
+                self._decide(vehicle)
+            else:
+                self.peers_due = count
+                self._maybe_decide_p2p(vehicle)
 
     def on_mission_uploaded(self, vehicle, items) -> None:
         cells = [self.grid.cell_of(np.array(it.local_m[:2])) for it in items if it.local_m is not None]
@@ -276,12 +336,12 @@ class SwarmAgent:
         if not self.started:
             self._start_up(vehicle)
             return
+        if self.lockstep:
+            return
         if (not self.synced and not math.isfinite(self.epoch_s)
                 and vehicle.clock.wall_s() - self.started_wall_s >= self.timing.unsynced_start_wall_s):
             # never heard the MEC (e.g. spawned in a dead zone): explore on the local clock, as in batch
             self.epoch_s = now_s - (self.round + 1) * self.iteration_s
-        if self.synced and self.lost_in_row >= self.timing.max_lost_ticks:
-            return
         if not math.isfinite(self.epoch_s):
             return
         T = self.iteration_s
@@ -329,4 +389,4 @@ def make_app(vehicle) -> SwarmAgent:
     mode = os.environ.get("SWARM_DT_MODE", "dt1")
     n = int(os.environ.get("SWARM_DT_AGENTS", "1"))
     base = int(os.environ.get("SWARM_DT_SYSID_BASE", "1"))
-    return SwarmAgent(vehicle, mode, n, base)
+    return SwarmAgent(vehicle, mode, n, base, lockstep=os.environ.get("SWARM_DT_LOCKSTEP") == "1")

@@ -50,12 +50,22 @@ def add_arguments(parser) -> None:
     parser.add_argument("--per", type=number(float, min_value=0.0, max_value=1.0), default=None, metavar="X",
                         help="constant packet error rate instead of the mission's PER map")
     parser.add_argument("--no-latency", action="store_true", help="no latency model in the link emulator")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="a round ends when every exchange is settled (arrived or recorded dropped by the link "
+                             "emulator), as fast as the CPUs allow; with --no-latency --per P --seed S --run R the "
+                             "counts equal sweep row R (docs/sitl.md, 'Lockstep')")
     parser.add_argument("--vehicles-per-host", type=number(int, min_value=1), default=25, metavar="K",
                         help="vehicles per vehicle-host process (default 25)")
     parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=None, metavar="N",
                         help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
     add_fault_arguments(parser)
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    parser.add_argument("--resume", default=None, metavar="RUN_DIR",
+                        help="continue the run in RUN_DIR from its journal after an MEC crash (the same command line "
+                             "otherwise); its link emulator and vehicle hosts are re-attached (docs/faults.md)")
+    parser.add_argument("--orphan-timeout", type=number(float, min_value=1.0, max_value=86400.0), default=60.0,
+                        metavar="S", help="the emulator and vehicle hosts stop S wall seconds after their MEC died, "
+                                          "unless --resume re-attaches them first (default 60)")
     add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
@@ -153,6 +163,9 @@ def _print_summary(s: dict) -> None:
     if loss.get("lost"):
         lines.append(f"  vehicles lost {loss['lost']} (rounds {', '.join(str(e['round']) for e in loss['timed_out'])}), "
                      f"rejoined {len(loss['rejoined'])}, convergence judged over {loss['judged_over']}")
+    for r in s.get("resumes") or []:
+        lines.append(f"  resumed after round {r['last_committed_round']} at round {r['resumed_at_round']}: "
+                     f"{r['rounds_missed']} rounds missed ({r['gap_wall_s']} s), {len(r['readmitted'])} vehicles re-admitted")
     if s.get("error"):
         lines.append(f"  error: {s['error']}")
     sys.stdout.write("\n".join(lines) + "\n")
@@ -185,7 +198,20 @@ def run(args) -> int:
                           max_iterations=args.max_iterations, tau=args.tau, log_dir=Path(args.log_dir),
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
-                          max_vehicles=args.max_vehicles, faults=fault_options(args))
+                          max_vehicles=args.max_vehicles, faults=fault_options(args), orphan_timeout_s=args.orphan_timeout,
+                          lockstep=args.lockstep)
+    if args.resume is not None:  # the same run folder, checked before anything starts
+        from dataclasses import replace
+
+        from gcs_mec.swarm.resume import JournalError, check_resumable, options_of
+
+        run_dir = Path(args.resume)
+        opts = replace(opts, resume=True, run_id=run_dir.name, log_dir=run_dir.parent)
+        args.log_dir = str(run_dir.parent)
+        try:
+            check_resumable(run_dir, options_of(opts))
+        except JournalError as exc:
+            raise UsageError(f"--resume: {exc}") from None
     summary = None
     code = 0
     try:

@@ -29,13 +29,16 @@ from typing import Callable
 
 import numpy as np
 
-from uav_firmware_sim.brain.modes import get_mode
+from uav_firmware_sim.brain.modes import attempts_per_exchange, downlink_attempts, get_mode
 from gcs_mec.twin import init_twin, multilaterate, select_gbest, twin_update
 from gcs_mec.twin.agent_twins import synced
 from missions import geodesy
 from uav_firmware_sim.vehicle.modes import px4_mode_name
 
 from . import messages as m
+from gcs_mec.external.guidance import detour_waypoints
+
+from . import lockstep as ls
 from .evaluator import Evaluator, external_positions, leak_estimate
 from .mission_client import MissionUploader, UploadOutcome
 from .registry import EXTERNAL, SWARM, Registry
@@ -93,9 +96,13 @@ class Coordinator:
         self._t_first: float | None = None
         self._first_ready: float | None = None
         self._early: dict[int, dict] = {}
-        self.drops_by: Counter = Counter()
         self.scored_round = -1
         self._next_hb = 0.0
+        tw = mission.config.twin
+        self.attempts = attempts_per_exchange(self.mode, self.n, tw.retries_dt2)
+        self.dl_attempts = downlink_attempts(self.mode, self.n, tw.retries_dt2, tw.dt2_retry)
+        self.ledger: ls.RoundLedger | None = None  # lockstep: the round being settled
+        self.dones: dict[int, m.RoundDone] = {}
         self.vehicle_events: list[dict] = []  # joined / rejoined / timed_out, with the round (summary.json)
 
     # ------------------------------------------------------------------ plumbing
@@ -138,6 +145,12 @@ class Coordinator:
         elif isinstance(obj, m.LocatedBeacon):
             if sysid in self.index:
                 self.located.add(sysid)
+                if self.ledger is not None and obj.round == self.round:
+                    self._do(self.ledger.on_located(sysid))
+        elif isinstance(obj, m.RoundDone):
+            if self.ledger is not None and sysid in self.index and obj.round == self.round:
+                self.dones[sysid] = obj
+                self._do(self.ledger.on_done(sysid, obj.round))
         elif isinstance(obj, m.MissionRequest):
             self.uploader.on_request(obj)
         elif isinstance(obj, m.MissionAck):
@@ -162,19 +175,10 @@ class Coordinator:
     def _drain_packets(self) -> None:
         if self.bus is None:
             return
-        t = self.totals
         for rec in self.bus.drain_packets():
-            name = rec.get("msg", "?")
-            ok = bool(rec.get("delivered", True))
-            direction = rec.get("dir")
-            t.datagrams += 1
-            t.msgs_by_type[name] += 1
-            if not ok:
-                t.drops += 1
-                self.drops_by[(direction, name)] += 1
-            if direction == "peer" and name == "SWARM_STATE":
-                t.peer_tx += 1
-                t.peer_ok += ok
+            ok = self.totals.count_record(rec)
+            if self.ledger is not None:
+                self._do(self.ledger.on_record(rec))
             if self.recorder is not None:
                 sysid = rec.get("sysid")
                 xy = None
@@ -184,17 +188,7 @@ class Coordinator:
         self._update_counts()
 
     def _update_counts(self) -> None:
-        """UL/DL counters (docs/sitl.md): MEC-side frames + the emulator's drop records."""
-        t = self.totals
-        st = self.endpoint.stats
-        if self.mode.mec:
-            t.ul_ok = st.rx_by_type.get("SWARM_STATE", 0)
-            t.ul_tx = t.ul_ok + self.drops_by[("up", "SWARM_STATE")]
-            t.dl_tx = st.tx_by_type.get("SWARM_GBEST", 0)
-            t.dl_ok = t.dl_tx - self.drops_by[("down", "SWARM_GBEST")]
-        else:  # p2p: one UL (sender leg) and one DL (receiver leg) per peer frame
-            t.ul_tx = t.dl_tx = t.peer_tx
-            t.ul_ok = t.dl_ok = t.peer_ok
+        self.totals.update_link_counts(self.endpoint.stats, self.mode.mec)
 
     # ------------------------------------------------------------------ start-up
     def ready_sysids(self) -> set[int]:
@@ -223,8 +217,34 @@ class Coordinator:
         return False
 
     # ------------------------------------------------------------------ the rounds
-    def run_round(self, k: int) -> float:
+    def heartbeat(self) -> None:
+        """GCS heartbeat to every live vehicle, at most 1 Hz wall."""
+        if time.monotonic() >= self._next_hb:
+            self._next_hb = time.monotonic() + 1.0
+            for rec in self.registry.alive():
+                self.endpoint.send(rec.sysid, m.to_heartbeat())
+
+    def _do(self, commands) -> None:
+        """Carry out the lockstep ledger's commands (gcs_mec.mec.lockstep)."""
+        for cmd, s in commands:
+            if cmd == ls.CLOSE:
+                self._close()
+            elif cmd == ls.GBEST:
+                self._send_gbest([s])
+            elif cmd in (ls.RETRY, ls.END):  # END in p2p: with the count of peer copies on their way
+                n_peer = self.ledger.peer_delivered[s] if self.ledger is not None and not self.mode.mec else 0
+                self.endpoint.send(s, m.to_round_control(m.RETRY_NAME if cmd == ls.RETRY else m.END_NAME, self.round,
+                                                         n_peer))
+            elif cmd == ls.PLAN:
+                req = self.assists.get(s)
+                started = req is not None and self._plan_detour(req)
+                if not started and self.ledger is not None:
+                    self._do(self.ledger.on_detour(s, False))
+
+    def run_round(self, k: int, stop=None) -> float:
         """One coordination round; returns the evaluator's converged share after it."""
+        if self.cfg.lockstep:
+            return ls.run_lockstep_round(self, k, stop or threading.Event())
         T = self.cfg.iteration_s
         if self._t_first is None:
             self._t_first = self.clock.sim_s() - k * T
@@ -254,10 +274,7 @@ class Coordinator:
             self.endpoint.send(rec.sysid, tick)
         for rep in early.values():
             self._on_state(rep)
-        if time.monotonic() >= self._next_hb:  # GCS heartbeat, 1 Hz wall
-            self._next_hb = time.monotonic() + 1.0
-            for rec in self.registry.alive():
-                self.endpoint.send(rec.sysid, m.to_heartbeat())
+        self.heartbeat()
         t_close = self.t_round0 + self.cfg.collect_frac * T
         t_end = self.t_round0 + T
         while True:
@@ -309,6 +326,9 @@ class Coordinator:
         if not self.reports:
             self.t_first_report_s = self.clock.sim_s()
         self.reports[rep.sysid] = rep
+        if self.ledger is not None:
+            self._do(self.ledger.on_upload(rep.sysid))
+            return
         if self.closed and self.mode.mec:
             self._sync({rep.sysid: rep})
             self._send_gbest([rep.sysid])
@@ -320,7 +340,9 @@ class Coordinator:
             return
         self.totals.assist_requests += 1
         self.assists[req.sysid] = req
-        if self.closed:
+        if self.ledger is not None:
+            self._do(self.ledger.on_assist(req.sysid))
+        elif self.closed:
             self._plan_detour(req)
 
     def _sync(self, reports: dict[int, m.StateReport]) -> None:
@@ -360,7 +382,7 @@ class Coordinator:
             return
         self._sync(self.reports)
         self._send_gbest(sorted(self.reports))  # DL only to agents whose upload arrived
-        for req in self.assists.values():
+        for req in ([] if self.cfg.lockstep else self.assists.values()):
             self._plan_detour(req)
 
     def external_gbest(self, rep: m.StateReport) -> tuple[np.ndarray, float, bool]:
@@ -381,22 +403,23 @@ class Coordinator:
         return np.asarray(self.gbest_cell), float(self.gbest_d), True
 
     # ------------------------------------------------------------------ detours
-    def _plan_detour(self, req: m.AssistRequest) -> None:
+    def _plan_detour(self, req: m.AssistRequest) -> bool:
+        """Plan toward gbest and start the mission upload; False when no upload was started."""
         if self.planner is None or self.gbest_cell is None or req.sysid not in self.reports:
-            return
+            return False
         if req.sysid in self.uploader.active:  # its previous detour is still being uploaded: let it finish
             self.totals.detours_busy += 1
-            return
+            return False
         start = self.grid.cell_of(np.array([req.x_m, req.y_m]))
         path = self.planner.plan(start, self.gbest_cell)
         if path is None or len(path) == 0:
             self.totals.detour_failures += 1
             self._event(f"vehicle {req.sysid}: no detour from {start.tolist()} to gbest {self.gbest_cell.tolist()}", "WARN")
-            return
+            return False
         self.totals.detours_planned += 1
         pts_m = self.grid.center_m(path)
-        lat, lon, _ = geodesy.local_to_geodetic(self.origin, pts_m[:, 0], pts_m[:, 1], 0.0)
-        items = [(float(a), float(b), self.cfg.altitude_m) for a, b in zip(np.atleast_1d(lat), np.atleast_1d(lon))]
+        # the one detour -> waypoints conversion (PX4 flavour: item 0 is flown), shared with external vehicles
+        items = detour_waypoints(self.origin, self.grid, path, self.cfg.altitude_m, m.mav.MAV_AUTOPILOT_PX4)
         self.uploader.start(req.sysid, items, tag=(self.round, path))
         if self.recorder is not None:
             self.recorder.log_detour(req.sysid, self.round, self.clock.sim_s(),
@@ -409,8 +432,11 @@ class Coordinator:
                 write_wpl(self.wpl_dir / f"{req.sysid}_{self.round}.waypoints", (o.lat_deg, o.lon_deg, o.alt_m), items)
             except OSError as exc:
                 log.warning("cannot write detour file: %s", exc)
+        return True
 
     def _upload_done(self, out: UploadOutcome) -> None:
+        if self.ledger is not None:
+            self._do(self.ledger.on_detour(out.sysid, out.ok))
         if out.ok:
             self.totals.detours += 1
             self._event(f"vehicle {out.sysid}: detour of {out.n_items} waypoints accepted (round {out.tag[0]})")
@@ -423,7 +449,10 @@ class Coordinator:
         """Score the round (evaluator, ground truth), then record and report it."""
         truth = self.bus.truth_snapshot() if self.bus is not None else {}
         lost = frozenset(self.lost_sysids())  # judged over the vehicles still alive
-        sc = self.evaluator.score(k, self.reports, truth, external_positions(self.external), lost)
+        if self.cfg.lockstep:  # every agent's decision and new cell came in its SW_DONE
+            sc = self.evaluator.score_decisions(k, self.dones, truth, external_positions(self.external))
+        else:
+            sc = self.evaluator.score(k, self.reports, truth, external_positions(self.external), lost)
         self.share, self.scored_round = sc.share, sc.scored_round
         self.totals.moves = self.totals.moves_reported = sc.moves
         self._update_counts()
@@ -451,16 +480,17 @@ class Coordinator:
     def external_summary(self) -> dict[str, dict]:
         return self.evaluator.external_summary(self.external)
 
-    def run(self, stop: threading.Event, check: Callable[[], None] | None = None) -> dict:
-        """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds."""
+    def run(self, stop: threading.Event, check: Callable[[], None] | None = None, first_round: int = 0) -> dict:
+        """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds.
+        ``first_round``: where a resumed MEC continues (gcs_mec.mec.journal)."""
         converged = False
-        k = 0
+        k = first_round
         n_rounds = 0
         while k < self.cfg.max_iterations and not stop.is_set():
             if check is not None and n_rounds % 10 == 0:
                 check()
             n_rounds += 1
-            share = self.run_round(k)
+            share = self.run_round(k, stop)
             k = self.round + 1  # run_round may skip rounds the MEC was too late for
             if share >= self.cfg.threshold and self.scored_round >= 0:
                 converged = True

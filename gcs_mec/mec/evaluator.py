@@ -53,8 +53,15 @@ class Evaluator:
         return tuple(self.grid.cell_of(np.asarray(xy, float)).tolist())
 
     def _count_move(self, s: int, r_cell, t_xy) -> None:
-        """A changed cell between successive reports, plus the last move before falling silent."""
+        """A changed cell between successive reports, plus the last move before falling silent;
+        p2p (no uploads): a changed true cell between successive rounds."""
         prev = self.last_cell.get(s)
+        if not self.use_reports:
+            if t_xy is not None:
+                cell = self._cell(t_xy)
+                self.moves += prev is not None and prev != cell
+                self.last_cell[s] = cell
+            return
         if r_cell is not None:
             if prev is not None and prev != r_cell:
                 self.moves += 1
@@ -104,6 +111,24 @@ class Evaluator:
         share = float(self._within(sc).sum()) / max(alive + len(external), 1)
         pos_a = np.asarray(pos, float).reshape(-1, 2)
         return Score(share, k - 1 if self.use_reports else k, self.moves, sysids, pos_a, self._within(pos_a))
+
+    def score_decisions(self, k: int, dones: dict, truth: dict, external: dict[int, np.ndarray]) -> Score:
+        """Lockstep round ``k``: ``dones`` sysid -> RoundDone (the agent's decision of round k and its
+        new cell), so the share is the batch engine's share after iteration k and the moves are the
+        agents' own (no ground truth needed; a vehicle without a report is placed by its truth)."""
+        xy = []
+        for s in self.sysids:
+            d = dones.get(s)
+            if d is not None:
+                xy.append((d.x_m, d.y_m))
+                self.moves += int(d.moved)
+            elif s in truth:
+                xy.append((truth[s]["x_m"], truth[s]["y_m"]))
+        self._track_external(k, external)
+        own = np.asarray(xy, float).reshape(-1, 2)
+        sc = np.asarray(xy + [tuple(v) for v in external.values()], float).reshape(-1, 2)
+        share = float(self._within(sc).sum()) / (len(self.sysids) + len(external))
+        return Score(share, k, self.moves, [s for s in self.sysids if s in dones or s in truth], own, self._within(own))
 
     def _within(self, xy: np.ndarray) -> np.ndarray:
         """Cell centres of ``xy`` within the convergence radius of the leak."""

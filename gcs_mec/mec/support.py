@@ -42,6 +42,7 @@ class CoordinatorConfig:
     ready_timeout_s: float = 60.0  # wall seconds for every vehicle to be airborne in GUIDED
     heartbeat_timeout_s: float = 5.0  # wall
     ready_grace_s: float = 3.0  # wall: start without the vehicles still unheard this long after the first
+    lockstep: bool = False  # rounds end when every exchange is settled (gcs_mec.mec.lockstep), not on the clock
     external_slots: int = 0  # twin slots for external (standard MAVLink) vehicles that join during the run
 
 
@@ -59,12 +60,43 @@ class RunTotals:
     assist_requests: int = 0
     peer_tx: int = 0
     peer_ok: int = 0
+    peer_ul_ok: int = 0  # p2p: peer copies whose sender leg got through (UL count)
     moves: int = 0
     moves_reported: int = 0
     rounds_skipped: int = 0  # rounds the MEC was more than half a round late for (vehicles ran them alone)
     detours_busy: int = 0  # assistance requests not planned: that vehicle's previous upload still running
     external_reports: int = 0  # observations of external vehicles folded into the twins
     msgs_by_type: Counter = field(default_factory=Counter)
+    drops_by: Counter = field(default_factory=Counter)  # (direction, message) -> dropped datagrams
+
+    def count_record(self, rec: dict) -> bool:
+        """Account one of the link emulator's per-datagram records; returns whether it was delivered."""
+        name, direction = rec.get("msg", "?"), rec.get("dir")
+        ok = bool(rec.get("delivered", True))
+        self.datagrams += 1
+        self.msgs_by_type[name] += 1
+        if not ok:
+            self.drops += 1
+            self.drops_by[(direction, name)] += 1
+        if direction == "peer" and name == "SWARM_STATE":
+            self.peer_tx += 1
+            self.peer_ok += ok
+            leg = rec.get("ul_leg")
+            self.peer_ul_ok += bool(ok if leg is None else leg)
+        return ok
+
+    def update_link_counts(self, endpoint_stats, mec: bool) -> None:
+        """UL/DL counters (docs/sitl.md): MEC-side frames + the emulator's drop records; p2p: one UL
+        (sender leg) and one DL (both legs) per peer copy."""
+        st = endpoint_stats
+        if mec:
+            self.ul_ok = st.rx_by_type.get("SWARM_STATE", 0)
+            self.ul_tx = self.ul_ok + self.drops_by[("up", "SWARM_STATE")]
+            self.dl_tx = st.tx_by_type.get("SWARM_GBEST", 0)
+            self.dl_ok = self.dl_tx - self.drops_by[("down", "SWARM_GBEST")]
+        else:
+            self.ul_tx = self.dl_tx = self.peer_tx
+            self.ul_ok, self.dl_ok = self.peer_ul_ok, self.peer_ok
 
 
 class SwarmGuidance:

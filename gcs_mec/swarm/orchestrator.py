@@ -75,6 +75,15 @@ class StackConfig:
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
     emulator_args: tuple[str, ...] = ()  # extra link emulator flags (faults.FaultOptions: rate limits, blackouts)
+    lockstep: bool = False  # emulator: reliable control frames, records every 2 ms; agents: no local clock
+    orphan_timeout_s: float | None = None  # children stop this long after the MEC's lease (proc/mec.lease) went stale
+
+    @property
+    def lease_args(self) -> list[str]:
+        """``--mec-lease FILE --orphan-timeout S`` for the children (docs/faults.md, "The MEC crashes")."""
+        if self.orphan_timeout_s is None:
+            return []
+        return ["--mec-lease", str(self.proc_dir / "mec.lease"), "--orphan-timeout", repr(self.orphan_timeout_s)]
 
     @property
     def ports_file(self) -> Path:
@@ -94,6 +103,9 @@ def spawn_key(cfg: StackConfig) -> str:
     """``--spawn-key`` of the vehicle hosts (mode_index, n, tau, run): n and run key the spawn
     cells and the brain's draws (docs/study.md, "Determinism")."""
     return f"{cfg.mode_index},{cfg.n_agents},{cfg.tau},{cfg.run}"
+
+
+LOCKSTEP_LINK_SPEEDUP = 1000.0  # the emulator's delay divisor in lockstep
 
 
 class Orchestrator:
@@ -125,12 +137,16 @@ class Orchestrator:
               "--sysid-base", str(c.sysid_base), "--vehicle-port-base", "0", "--ports-json", str(c.ports_file),
               "--mec", f"{c.mec_host}:{c.mec_port}", "--zenoh-listen", c.zenoh_endpoint, "--seed", str(c.seed),
               "--run", str(c.run),
-              "--speedup", repr(c.speedup), "--stats-json", str(c.proc_dir.parent / "link_stats.json")]
+              # lockstep: latency only orders datagrams (rounds wait until settled), so it costs no wall time
+              "--speedup", repr(max(c.speedup, LOCKSTEP_LINK_SPEEDUP) if c.lockstep else c.speedup), "--stats-json",
+              str(c.proc_dir.parent / "link_stats.json"), *c.lease_args]
         if c.per is not None:
             em += ["--per", repr(c.per)]
         if c.no_latency:
             em.append("--no-latency")
         em += list(c.emulator_args)
+        if c.lockstep:
+            em += ["--reliable-control", "--packet-batch-ms", "2"]
         self._spawn("link_emulator", em)
         if wait:
             self.wait_emulator(ready_timeout_s)
@@ -150,7 +166,7 @@ class Orchestrator:
     def start_vehicles(self) -> None:
         c = self.cfg
         env = {"SWARM_DT_MODE": c.mode, "SWARM_DT_AGENTS": str(c.n_agents), "SWARM_DT_SYSID_BASE": str(c.sysid_base),
-               **c.extra_env, **c.secret_env}
+               **({"SWARM_DT_LOCKSTEP": "1"} if c.lockstep else {}), **c.extra_env, **c.secret_env}
         per_host = max(1, c.vehicles_per_host)
         if not self.vehicle_ports:
             self.wait_emulator()
@@ -164,7 +180,8 @@ class Orchestrator:
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
                     "--zenoh-connect", c.zenoh_endpoint, *(["--zenoh-connect", c.mec_zenoh_endpoint] if c.mec_zenoh_port else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
-                    "--brain", *(["--require-signing"] if c.require_signing else [])]
+                    "--brain", *(["--require-signing"] if c.require_signing else []), *c.lease_args,
+                    *(["--lockstep"] if c.lockstep else [])]
             self._spawn(f"vehicles_{j}", argv, env)
 
     def check(self) -> None:

@@ -73,6 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--stats-period", type=_positive_float, default=1.0, metavar="S", help="seconds between swarm/<run>/link/stats records (default 1)")
     a("--no-packet-log", action="store_true", help="do not publish the per-datagram records on swarm/<run>/link/packets")
     a("--packet-batch-ms", type=_positive_float, default=50.0, metavar="MS", help="publish the per-datagram records as one columnar batch every MS ms (default 50)")
+    a("--reliable-control", action="store_true",
+      help="lockstep: every frame but the swarm exchanges (SWARM_STATE, SWARM_GBEST) is retried in the link until "
+           "delivered; each failed try is a dropped datagram on link/packets")
     a("--release-spin-ms", type=number(float, min_value=0.0, max_value=1000.0), default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
     a("--rate-limit-hz", type=number(float, min_value=0.0, max_value=1e6), default=None, metavar="HZ",
       help="flood limit per UDP source address and per sysid at the vehicle ports and the MEC side, datagrams/s "
@@ -82,6 +85,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--blackout", type=blackout_arg, action="append", default=[], metavar="START_S:DURATION_S",
       help="link outage (PER 1 for every vehicle) DURATION_S sim seconds long, START_S sim seconds after start; "
            "repeatable. Faults at run time: JSON on swarm/<run>/link/fault (docs/faults.md)")
+    a("--mec-lease", metavar="FILE", help="stop when FILE (renewed by the MEC every second) is older than --orphan-timeout")
+    a("--orphan-timeout", type=_positive_float, default=60.0, metavar="S", help="with --mec-lease: seconds (default 60)")
     a("-v", "--verbose", action="store_true", help="debug logging")
 
 
@@ -113,7 +118,7 @@ def build_config(args: argparse.Namespace):
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,
-            spin_s=args.release_spin_ms / 1000.0, shard=args.shard,
+            spin_s=args.release_spin_ms / 1000.0, shard=args.shard, reliable_control=args.reliable_control,
             rate_limit_hz=_rate_limit_hz(args), rate_burst=args.rate_burst, blackouts=tuple(args.blackout),
         )
     except ValueError as exc:
@@ -176,12 +181,16 @@ def run(args: argparse.Namespace) -> int:
         parts.append(f"zenoh listen {','.join(listen) or '-'} connect {','.join(cfg.endpoints('vehicle' if cfg.role is Role.VEHICLE_EDGE else 'bs')[1]) or '-'}")
         sys.stderr.write("; ".join(parts) + "; ready\n")
         sys.stderr.flush()
+        if args.mec_lease:  # never orphaned for good: the MEC died and was not --resume-d in time
+            from missions.lease import watch_in_thread
+
+            watch_in_thread(Path(args.mec_lease), args.orphan_timeout, lambda: (received.append("orphaned"), stop.set()))
         while not stop.wait(0.5):
             pass
     finally:
         stats = emulator.stop() if emulator.started else emulator.stats(final=True)
         if received:
-            stats["exit_signal"] = signal.Signals(received[0]).name
+            stats["exit_signal"] = received[0] if isinstance(received[0], str) else signal.Signals(received[0]).name
         _write_stats(args.stats_json, stats)
         for s, h in old.items():
             signal.signal(s, h)

@@ -85,6 +85,7 @@ class EmulatorConfig(BaseModel):
     publish_packets: bool = True
     packet_batch_s: float = Field(0.05, ge=0.001, le=10.0)  # link/packets: one columnar batch per period (packets.py)
     shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
+    reliable_control: bool = False  # lockstep: control frames retried in the link until delivered (edges.py)
     spin_s: float = Field(0.0002, ge=0.0, le=0.01)  # scheduler yields in a loop for the last spin_s before a release
     shard: tuple[int, int] = (0, 1)  # (index, count): this process serves slice index of count (see shard_sysids)
     rate_limit_hz: float | None = Field(None, ge=0.0)  # per source address and per sysid; None or 0: off (CLI default: cli_default_rate_hz)

@@ -15,7 +15,7 @@ from missions.schema import Latency
 from link_emulator.ratelimit import FloodGuard
 
 from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
-from .fate import FateModel, TruthTable
+from .fate import KEYED_MSGS, FateModel, TruthTable
 from .decide import BatchDecider
 from .faults import FaultSchedule, Outage, parse_fault_request
 from .frames import FrameInfo, FrameInspector
@@ -190,6 +190,8 @@ class BaseStationEdge:
                 sock.close()
             raise
         self.mec_side_ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
+        self._parked: list[tuple] = []  # lockstep: (round, sysids, arrival) waiting for their truth records
+        self._park_lock = threading.Lock()
         self.packets = PacketBuffer()
         self.packet_batches = 0
         self._flush_stop = threading.Event()
@@ -261,6 +263,8 @@ class BaseStationEdge:
             self.stats.count("bad_header")
             self._warn("bs-edge: %s on %s", exc, key)
             return
+        if self._park(sysid, payload, ("up", sysid, payload, ingress_t_s)):
+            return
         self._arrive(("up", sysid, payload, ingress_t_s))
 
     def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
@@ -326,6 +330,12 @@ class BaseStationEdge:
                     continue
             txs.append((kind, sysid, MEC_SYSID, info, payload, t_in))
         ok, t_rel, per, (ul_ok, dl_ok) = self.decider.decide(txs)
+        if self.cfg.reliable_control:
+            ok, t_rel = list(ok), list(t_rel)
+            self._retry_control(txs, ok, t_rel, per)
+        keyed_peer = [tx[0] == "peer" and self.fate.keyed(tx[3].msg) for tx in txs]
+        legs = iter(list(ul_ok)[len(ul_ok) - sum(keyed_peer):])  # the decider lists the keyed legs last
+        ul_legs = [next(legs, None) if k else None for k in keyed_peer]
         sends = []
         for tx, delivered, t in zip(txs, ok, t_rel):
             if not delivered:
@@ -340,8 +350,56 @@ class BaseStationEdge:
         self.scheduler.schedule_many(sends)
         if ul_ok:
             self.stats.peer_legs_many(ul_ok, dl_ok)
-        self._account(txs, ok, t_rel, per)
+        self._account(txs, ok, t_rel, per, ul_legs)
         self.batches += 1
+
+    MAX_CONTROL_TRIES = 16  # reliable control at PER ~1 (a dead zone): delivered after this many tries,
+    # as the batch engine, which has no control traffic, never loses it (counted: control_forced)
+
+    def _retry_control(self, txs: list, ok: list, t_rel: list, per: list) -> None:
+        """Lockstep (``reliable_control``): a frame that is not one of the swarm's exchanges is
+        retried in the link until delivered (at most ``MAX_CONTROL_TRIES``): each failed try draws
+        from the vehicle's own stream (never the keyed swarm fates) and is recorded as dropped."""
+        for i, tx in enumerate(txs):
+            if ok[i] or tx[0] == "peer" or tx[3].msg in KEYED_MSGS:
+                continue
+            delivered, t = False, tx[5]
+            for _ in range(self.MAX_CONTROL_TRIES - 1):
+                self.stats.count("control_retries")
+                r_ok, r_t, r_per, _ = self.decider.decide([tx])
+                if r_ok[0]:
+                    delivered, t = True, r_t[0]
+                    break
+                self._account([tx], [False], [tx[5]], [r_per[0]], [None])
+            if not delivered:
+                self.stats.count("control_forced")
+            self._account([tx], [False], [tx[5]], [per[i]], [None])  # the first try, lost
+            ok[i], t_rel[i] = True, t  # the caller sends it and records the delivered try
+
+    def _park(self, sysid: int, payload: bytes, item: tuple) -> bool:
+        """Lockstep with a PER map: a swarm exchange of round k is decided at the true cells of
+        round k, so it waits until the truth records of its sender (and peer receivers) for that
+        round are in (the truth and the frame take different paths here)."""
+        if not self.cfg.reliable_control or self.truth is None or self.fate.per_override is not None:
+            return False
+        info = self.inspector.inspect(payload)
+        rnd = self.fate.round_of(payload, info.msg)
+        if rnd is None:
+            return False
+        who = (sysid, *self._peer_targets(sysid, info))
+        with self._park_lock:
+            if all(self.truth.round_of(s) >= rnd for s in who):
+                return False
+            self._parked.append((rnd, who, item))
+        self.stats.count("parked_for_truth")
+        return True
+
+    def _release_parked(self) -> None:
+        with self._park_lock:
+            ready = [p for p in self._parked if all(self.truth.round_of(s) >= p[0] for s in p[1])]
+            self._parked = [p for p in self._parked if p not in ready]
+        for _, _, item in ready:
+            self._arrive(item)
 
     def _peer_targets(self, sysid: int, info: FrameInfo) -> list[int]:
         target = info.target_system
@@ -375,8 +433,11 @@ class BaseStationEdge:
             self.stats.count("truth_rejected")
             self._warn("bs-edge: truth record on %s rejected: %s", key, exc)
             return
-        self.truth.update(sysid, x_m, y_m)
+        rnd = rec.get("round")
+        self.truth.update(sysid, x_m, y_m, rnd if isinstance(rnd, int) else None)
         self.stats.count("truth_reports")
+        if self._parked:
+            self._release_parked()
 
     def _on_fault(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         try:
@@ -403,12 +464,14 @@ class BaseStationEdge:
             self.stats.count("signed")
         return info
 
-    def _account(self, txs: list[tuple], ok: list[bool], t_rel: list[float], per: list[float]) -> None:
+    def _account(self, txs: list[tuple], ok: list[bool], t_rel: list[float], per: list[float], ul_legs=None) -> None:
+        """``ul_legs``: per tx, a peer copy's sender leg (the p2p UL count), else None."""
         stats_rows, packet_rows = [], []
-        for (direction, sysid, peer, info, payload, t_in), delivered, t, p in zip(txs, ok, t_rel, per):
+        legs = ul_legs if ul_legs is not None else [None] * len(txs)
+        for (direction, sysid, peer, info, payload, t_in), delivered, t, p, leg in zip(txs, ok, t_rel, per, legs):
             latency_s = t - t_in if delivered else None
             stats_rows.append((direction, sysid, info.msg, delivered, len(payload), latency_s, peer))
-            packet_rows.append((t_in, direction, sysid, peer, info.msg, delivered, latency_s, len(payload), p))
+            packet_rows.append((t_in, direction, sysid, peer, info.msg, delivered, latency_s, len(payload), p, leg))
         self.stats.record_many(stats_rows)
         if self.cfg.publish_packets:  # FIELDS order of packets.py
             self.packets.extend(packet_rows)

@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 # Independent random streams of each vehicle (SeedSequence(seed).spawn(n)[i].spawn(len(STREAMS))).
 STREAMS = ("up", "down", "peer_ul", "peer_dl", "lat_up", "lat_down", "lat_peer")
 LINK_DIRECTIONS = ("ul", "dl")
-_KEYED_MSGS = ("SWARM_STATE", "SWARM_GBEST")
+KEYED_MSGS = ("SWARM_STATE", "SWARM_GBEST")
 
 
 def vehicle_generators(seed: int, sysids: Sequence[int]) -> dict[int, dict[str, np.random.Generator]]:
@@ -44,13 +44,21 @@ class TruthTable:
     def __init__(self, grid) -> None:
         self._grid = grid
         self._cells: dict[int, np.ndarray] = {}
+        self._rounds: dict[int, int] = {}  # lockstep: the round of the latest truth record
         self._lock = threading.Lock()
 
-    def update(self, sysid: int, x_m: float, y_m: float) -> np.ndarray:
+    def update(self, sysid: int, x_m: float, y_m: float, round_: int | None = None) -> np.ndarray:
         cell = self._grid.cell_of(np.array([x_m, y_m], dtype=float))
         with self._lock:
             self._cells[sysid] = cell
+            if round_ is not None:
+                self._rounds[sysid] = max(int(round_), self._rounds.get(sysid, -1))
         return cell
+
+    def round_of(self, sysid: int) -> int:
+        """Round of ``sysid``'s latest truth record (-1 when it sent none with a round)."""
+        with self._lock:
+            return self._rounds.get(sysid, -1)
 
     def cell(self, sysid: int) -> np.ndarray | None:
         with self._lock:
@@ -94,6 +102,10 @@ class FateModel:
         self._attempts: dict[tuple, int] = {}  # (direction, sysid, round) -> datagrams seen
         self._parser = None
 
+    @property
+    def per_override(self) -> float | None:
+        return self._override
+
     def per(self, sysid: int, direction: str) -> float:
         """PER of ``sysid``'s link in ``direction`` ('ul' or 'dl') at its true cell."""
         if self._override is not None:
@@ -115,7 +127,7 @@ class FateModel:
     def keyed(self, msg: str | None) -> bool:
         """Whether datagrams named ``msg`` take the keyed draw (one call per datagram, with
         its payload); the others may be drawn many at once per stream (see ``draw``)."""
-        return self._key is not None and msg in _KEYED_MSGS
+        return self._key is not None and msg in KEYED_MSGS
 
     def draw(self, sysid: int, stream: str, per, payload: bytes | None = None, msg: str | None = None,
              peer: int | None = None):
@@ -132,6 +144,10 @@ class FateModel:
         ok, _ = transmit(np.asarray(per, dtype=np.float64), self.rngs[sysid][stream], attempts=1)
         return bool(ok) if np.ndim(ok) == 0 else ok
 
+    def round_of(self, payload: bytes, msg: str | None) -> int | None:
+        """Round of a swarm-exchange frame (None for other frames)."""
+        return self._round_of(payload) if msg in KEYED_MSGS else None
+
     def _round_of(self, payload: bytes) -> int | None:
         if self._parser is None:
             from .frames import dialect_module
@@ -144,7 +160,7 @@ class FateModel:
         except Exception:
             return None
         for m in msgs:
-            if m.get_type() in _KEYED_MSGS:
+            if m.get_type() in KEYED_MSGS:
                 return int(m.round)
         return None
 
