@@ -19,13 +19,19 @@ class FaultOptions:
     rate_burst: float | None = None
     blackouts: tuple[tuple[float, float], ...] = ()  # (start_s, duration_s), sim seconds
 
-    def mec_guard(self, speedup: float, external: bool = False):
-        return mec_flood_guard(speedup, self.rate_limit_hz, self.rate_burst, external=external)
+    def _rate_hz(self, lockstep: bool) -> float | None:
+        """Lockstep rounds run as fast as the CPUs allow, so no default limit there (it would
+        drop exchanges the round waits for); an explicit --rate-limit-hz still applies."""
+        return 0.0 if lockstep and self.rate_limit_hz is None else self.rate_limit_hz
 
-    def emulator_args(self) -> tuple[str, ...]:
+    def mec_guard(self, speedup: float, external: bool = False, lockstep: bool = False):
+        return mec_flood_guard(speedup, self._rate_hz(lockstep), self.rate_burst, external=external)
+
+    def emulator_args(self, lockstep: bool = False) -> tuple[str, ...]:
         out: list[str] = []
-        if self.rate_limit_hz is not None:
-            out += ["--rate-limit-hz", repr(self.rate_limit_hz)]
+        rate_hz = self._rate_hz(lockstep)
+        if rate_hz is not None:
+            out += ["--rate-limit-hz", repr(rate_hz)]
         if self.rate_burst is not None:
             out += ["--rate-burst", repr(self.rate_burst)]
         for start_s, duration_s in self.blackouts:

@@ -120,7 +120,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             address = (address[0], old_stack["mec_port"])  # the emulator sends to the MEC's old port
         faults = opts.faults or FaultOptions()
         endpoint = journal.wrap_endpoint(MavEndpoint(address, tap=tlog.tap, gate=gate,
-                                                     flood=faults.mec_guard(opts.speedup, external=bool(opts.listen))))
+                                                     flood=faults.mec_guard(opts.speedup, bool(opts.listen), opts.lockstep)))
         log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
@@ -131,7 +131,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host, lockstep=opts.lockstep,
-                            emulator_args=faults.emulator_args(),
+                            emulator_args=faults.emulator_args(opts.lockstep),
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
