@@ -23,6 +23,7 @@ NORMAL_PER_SIM_S = 1.5
 NORMAL_FIXED_HZ = 2.0
 DEFAULT_MULTIPLE = 4.0  # a source may send 4x normal; a 10x flood is cut to 4x
 MIN_BURST = 50.0  # start-up bursts (mission upload, ack series) pass untouched
+OTHER = "other"  # the shared key of sources beyond a table's bound
 EMULATOR_FLOOR_HZ = 100.0  # the emulator CLI's default never goes below (autopilots stream telemetry)
 
 
@@ -91,7 +92,10 @@ class TokenBuckets:
         if bucket[0] >= 1.0:
             bucket[0] -= 1.0
             return True
-        self.rejected[key] += 1
+        if key in self.rejected or len(self.rejected) < self.max_keys:
+            self.rejected[key] += 1
+        else:  # bounded: sources beyond max_keys are counted together
+            self.rejected[OTHER] += 1
         return False
 
     @property
@@ -100,13 +104,16 @@ class TokenBuckets:
 
 
 class DoublingLog:
-    """WARNING at the 1st, 2nd, 4th, 8th ... occurrence of a key, DEBUG otherwise."""
+    """WARNING at the 1st, 2nd, 4th, 8th ... occurrence of a key, DEBUG otherwise (at most
+    ``max_keys`` keys are told apart; the rest share one count)."""
 
-    def __init__(self, logger: logging.Logger) -> None:
-        self._log = logger
+    def __init__(self, logger: logging.Logger, max_keys: int = 4096) -> None:
+        self._log, self.max_keys = logger, max_keys
         self._n: Counter = Counter()
 
     def __call__(self, key: Hashable, fmt: str, *args) -> None:
+        if key not in self._n and len(self._n) >= self.max_keys:
+            key = OTHER
         n = self._n[key] = self._n[key] + 1
         self._log.log(logging.DEBUG if n & (n - 1) else logging.WARNING, fmt + " (%d so far)", *args, n)
 

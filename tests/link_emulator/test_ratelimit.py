@@ -56,6 +56,13 @@ def test_key_table_is_bounded():
     for port in range(1000):
         b.allow(("127.0.0.1", port))
     assert len(b._buckets) == 16
+    assert len(b.rejected) <= 17 and b.total_rejected == 0  # every first datagram of a new key passes
+    clock = Clock()
+    b = TokenBuckets(RateLimit(1.0, 1.0), clock, max_keys=16)
+    for port in range(1000):
+        b.allow(("127.0.0.1", port % 40))
+        b.allow(("127.0.0.1", port % 40))
+    assert len(b.rejected) <= 17 and b.total_rejected > 0 and "other" in b.rejected
 
 
 def test_doubling_log_warns_at_powers_of_two(caplog):
