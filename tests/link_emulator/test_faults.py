@@ -74,18 +74,26 @@ def test_an_outage_overrides_fates_without_shifting_any_draw():
 
     lat = Latency(uplink=LatencyDirection(fixed_s=0.005, jitter_s=0.002),
                   downlink=LatencyDirection(fixed_s=0.003, jitter_s=0.004))
-    rng, info, t = np.random.default_rng(4), FrameInfo("HEARTBEAT", 0, 1, None, 1), 1000.0
+    from test_emulator import swarm_state
+
+    rng, hb, t = np.random.default_rng(4), FrameInfo("HEARTBEAT", 0, 1, None, 1), 1000.0
     txs = []
-    for _ in range(600):
+    for k in range(600):
         t += float(rng.exponential(0.001))
         d, s = str(rng.choice(["up", "down", "peer"])), int(rng.choice([1, 2, 3]))
-        txs.append((d, s, int(rng.choice([x for x in (1, 2, 3) if x != s])) if d == "peer" else 254, info, b"x", t))
+        peer = int(rng.choice([x for x in (1, 2, 3) if x != s])) if d == "peer" else 254
+        if k % 2 and d != "down":  # the swarm exchange: keyed draws (round, attempt)
+            txs.append((d, s, peer, FrameInfo("SWARM_STATE", 64200, s, 0, 1), swarm_state(s, 0, k // 20), t))
+        else:
+            txs.append((d, s, peer, hb, b"x", t))
 
     def decide(schedule):
-        fate = FateModel((1, 2, 3), 11, truth=None, per_maps=None, base_station_cell=None, per_override=0.3)
+        fate = FateModel((1, 2, 3), 11, truth=None, per_maps=None, base_station_cell=None, per_override=0.3,
+                         draw_key=(11, 0, 1))
         dec = BatchDecider(fate, lat, faults=schedule)
         return [dec.decide(txs[i : i + 50])[:2] for i in range(0, 600, 50)]
 
+    assert sum(tx[3].msg == "SWARM_STATE" for tx in txs) > 150
     window = (txs[200][5], txs[400][5])
     schedule = FaultSchedule()
     schedule.add(Outage(*window, 1.0, frozenset({2})))
