@@ -1,7 +1,7 @@
 """Blackouts in a real ``python -m gcs_mec --swarm`` run (docs/faults.md, "Radio blackout").
 
-Four vehicles, dt1, the small easy mission at speed-up 10. ``--blackout 0:20`` cuts every link
-(PER 1) for the first 20 sim seconds (2 s wall: the vehicles boot through it). At round 3 the
+Four vehicles, dt1, the small easy mission at speed-up 10. ``--blackout 0:60`` cuts every link
+(PER 1) for the first 60 sim seconds (6 s wall: the vehicles boot through it). At round 3 the
 test asks, on the Zenoh fault interface (``swarm/<run>/link/fault``), for PER 1 for everyone
 for 30 sim seconds and, right after that, for one vehicle's link only for 10 sim seconds. Nothing may crash, the run must converge, the emulator's stats
 and the summary must list both outages with what they dropped, and every affected vehicle's
@@ -56,7 +56,7 @@ def test_blackout_for_all_then_one_vehicle_nothing_crashes_and_the_run_recovers(
     mission = write_easy_mission(tmp_path / "mission")
     master, slave = pty.openpty()
     proc = subprocess.Popen(swarm_cmd("--swarm", str(N), "--mode", "dt1", "--mission", str(mission), "--seed", "3",
-                                      "--speedup", "10", "--max-iterations", "250", "--blackout", "0:20",
+                                      "--speedup", "10", "--max-iterations", "250", "--blackout", "0:60",
                                       "--no-rerun", "--log-dir", str(tmp_path / "logs"), "--json", str(tmp_path / "s.json")),
                             stdout=subprocess.PIPE, stderr=slave, stdin=subprocess.DEVNULL, text=True)
     os.close(slave)
