@@ -13,7 +13,7 @@ import logging
 import threading
 from collections import deque
 from typing import Sequence
-from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for every process
+from link_emulator.emulator.zenoh_io import session_locators, zenoh_config  # one Zenoh config for every process
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,10 @@ class MecBus:
             self.session.declare_subscriber(f"swarm/{run_id}/link/packets", self._on_packet),
             self.session.declare_subscriber(f"swarm/{run_id}/link/stats", self._on_stats),
         ]
+
+    def locators(self) -> list[str]:
+        """The endpoints this bus listens on (a ``tcp/HOST:0`` listener resolved to its port)."""
+        return session_locators(self.session)
 
     def _decode(self, sample):
         try:

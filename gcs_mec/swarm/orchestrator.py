@@ -32,10 +32,16 @@ class ChildError(Exception):
         self.tail = tail
 
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def read_ports_file(path: Path) -> tuple[dict[int, int], list[str]]:
+    """The emulator's ``--ports-json``: {sysid: vehicle-facing UDP port} and its Zenoh listen
+    locators (both bound by the OS)."""
+    data = json.loads(Path(path).read_text())
+    ports = {int(k): int(v) for k, v in data.items() if k.isdigit()}
+    return ports, [str(x) for x in data.get("zenoh", [])]
+
+
+def _loopback_first(locators: list[str]) -> str | None:
+    return next((x for x in locators if "127.0.0.1" in x), locators[0] if locators else None)
 
 
 def wait_tcp(port: int, timeout_s: float) -> bool:
@@ -58,9 +64,9 @@ class StackConfig:
     seed: int
     speedup: float
     mec_port: int
-    zenoh_port: int
     proc_dir: Path
-    mec_zenoh_port: int = 0  # the MEC's own Zenoh listener (ground truth comes straight from the hosts)
+    zenoh_port: int = 0  # the emulator's Zenoh listener; 0: a port from the OS, read back from its ports file
+    mec_zenoh_port: int = 0  # the MEC's own Zenoh listener (ground truth comes straight from the hosts); 0: from the OS
     sysid_base: int = 1
     mode_index: int = 0
     tau: int = 0
@@ -116,6 +122,9 @@ class Orchestrator:
         self.pgid: int | None = None
         self.vehicle_ports: dict[int, int] = {}
         self.exited_hosts: dict[str, int] = {}  # vehicle hosts that died: the MEC marks their vehicles lost
+        # Zenoh endpoints the children connect to: known once the emulator / the MEC's bus listen
+        self.zenoh_endpoint: str | None = cfg.zenoh_endpoint if cfg.zenoh_port else None
+        self.mec_zenoh_endpoint: str | None = cfg.mec_zenoh_endpoint if cfg.mec_zenoh_port else None
         cfg.proc_dir.mkdir(parents=True, exist_ok=True)
 
     def _spawn(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
@@ -155,11 +164,17 @@ class Orchestrator:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.check()
-            if c.ports_file.is_file() and wait_tcp(c.zenoh_port, 0.2):
-                self.vehicle_ports = {int(k): int(v) for k, v in json.loads(c.ports_file.read_text()).items()}
+            if c.ports_file.is_file() and self.read_ports() and (not c.zenoh_port or wait_tcp(c.zenoh_port, 0.2)):
                 return
             time.sleep(0.02)
-        raise ChildError("link_emulator", None, f"Zenoh endpoint {c.zenoh_endpoint} or its UDP ports not up in {timeout_s:g} s")
+        raise ChildError("link_emulator", None, f"Zenoh endpoint or UDP ports not up in {timeout_s:g} s")
+
+    def read_ports(self) -> bool:
+        """Vehicle UDP ports and the emulator's Zenoh endpoint from its ports file (True once known)."""
+        self.vehicle_ports, locators = read_ports_file(self.cfg.ports_file)
+        if self.zenoh_endpoint is None:
+            self.zenoh_endpoint = _loopback_first(locators)
+        return self.zenoh_endpoint is not None
 
     def start_vehicles(self) -> None:
         c = self.cfg
@@ -176,7 +191,8 @@ class Orchestrator:
                     f"udpout:127.0.0.1:{ports[0]}", "--connect-ports", ",".join(map(str, ports)),
                     "--speedup", repr(c.speedup), "--seed", str(c.seed), "--spawn-key", spawn_key(c),
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
-                    "--zenoh-connect", c.zenoh_endpoint, *(["--zenoh-connect", c.mec_zenoh_endpoint] if c.mec_zenoh_port else []),
+                    "--zenoh-connect", self.zenoh_endpoint,
+                    *(["--zenoh-connect", self.mec_zenoh_endpoint] if self.mec_zenoh_endpoint else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
                     "--brain", *(["--require-signing"] if c.require_signing else []), *c.lease_args,
                     *(["--lockstep"] if c.lockstep else [])]

@@ -130,8 +130,6 @@ class SwarmJournal:
 
     def adopt(self, orch) -> None:
         """Re-attach the emulator and hosts the dead MEC left (JournalError if they have gone)."""
-        import json
-
         kids = self.store.meta("children") or {"procs": []}
         for name, pid, created in kids["procs"]:
             child = AdoptedChild(pid, created)
@@ -140,7 +138,7 @@ class SwarmJournal:
                                    "the run cannot be resumed")
             orch.children.append((name, child, open(orch.cfg.proc_dir / f"{name}.log", "ab")))
         orch.pgid = kids.get("pgid")
-        orch.vehicle_ports = {int(k): int(v) for k, v in json.loads(orch.cfg.ports_file.read_text()).items()}
+        orch.read_ports()
         log.info("re-attached %d processes of run %s", len(kids["procs"]), self.run_dir.name)
 
     def rrd_path(self) -> Path:

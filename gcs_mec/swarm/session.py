@@ -12,7 +12,7 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -25,7 +25,7 @@ from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL, Registry
-from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port
+from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log
 from gcs_mec.swarm.resume import SwarmJournal, options_of
@@ -37,6 +37,11 @@ log = logging.getLogger(__name__)
 class SessionError(Exception):
     """The run could not be carried out (a child died, vehicles never became ready, ...)."""
 
+
+
+def _port_of(endpoint: str) -> int:
+    """The port of a Zenoh endpoint ``tcp/HOST:PORT``."""
+    return int(endpoint.rsplit(":", 1)[1])
 
 @dataclass(frozen=True)
 class SessionOptions:
@@ -119,8 +124,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
-                            zenoh_port=old_stack["zenoh_port"] if old_stack else free_tcp_port(),
-                            mec_zenoh_port=old_stack["mec_zenoh_port"] if old_stack else free_tcp_port(),
+                            zenoh_port=old_stack["zenoh_port"] if old_stack else 0,  # 0: ports from the OS
+                            mec_zenoh_port=old_stack["mec_zenoh_port"] if old_stack else 0,
                             secret_env=signing.child_env(), orphan_timeout_s=opts.orphan_timeout_s,
                             mec_host="127.0.0.1" if endpoint.address[0] in ("0.0.0.0", "") else endpoint.address[0],
                             require_signing=signing.require,
@@ -150,8 +155,11 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         if not journal.resuming:
             orch.wait_emulator()
         marks["emulator"] = round(time.monotonic() - t_start, 3)
-        bus = MecBus(run_id, connect=[stack.zenoh_endpoint], listen=[stack.mec_zenoh_endpoint])
+        bus = MecBus(run_id, connect=[orch.zenoh_endpoint], listen=[stack.mec_zenoh_endpoint])
         if not journal.resuming:
+            orch.mec_zenoh_endpoint = bus.locators()[0]
+            stack = replace(stack, zenoh_port=_port_of(orch.zenoh_endpoint), mec_zenoh_port=_port_of(orch.mec_zenoh_endpoint))
+            journal.save_stack(stack)  # the ports the OS gave: a --resume rebinds them
             orch.start_vehicles()
             journal.save_children(orch)
         ccfg = CoordinatorConfig(mode=opts.mode, sysids=sysids, iteration_s=cfg.motion.iteration_s,

@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--no-latency", action="store_true", help="release datagrams without the latency model")
     a("--unknown-truth", choices=[u.value for u in UnknownTruth], default=UnknownTruth.BS_CELL.value, help="PER for a vehicle without a truth report (default bs-cell)")
     a("--stats-json", metavar="FILE", help="write the final stats JSON here on exit")
-    a("--ports-json", metavar="FILE", help="write {sysid: vehicle-facing UDP port} here once bound (with --vehicle-port-base 0: ports from the OS)")
+    a("--ports-json", metavar="FILE", help="write {sysid: vehicle-facing UDP port, \"zenoh\": [listen locators]} here once bound (ports from the OS with --vehicle-port-base 0 / a tcp/HOST:0 listener)")
     a("--stats-period", type=_positive_float, default=1.0, metavar="S", help="seconds between swarm/<run>/link/stats records (default 1)")
     a("--no-packet-log", action="store_true", help="do not publish the per-datagram records on swarm/<run>/link/packets")
     a("--packet-batch-ms", type=_positive_float, default=50.0, metavar="MS", help="publish the per-datagram records as one columnar batch every MS ms (default 50)")
@@ -144,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
         ports = emulator.vehicle_ports
         if args.ports_json:
-            _write_stats(args.ports_json, {str(k): int(v) for k, v in sorted(ports.items())})
+            _write_stats(args.ports_json, {**{str(k): int(v) for k, v in sorted(ports.items())},
+                                           "zenoh": emulator.zenoh_locators()})
         parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"
                  + (f" shard={cfg.shard[0] + 1}/{cfg.shard[1]}" if cfg.shard[1] > 1 else "")]
         if ports:

@@ -142,6 +142,15 @@ class LinkEmulator:
             if wait is not None and not wait(key, timeout_s):
                 log.warning("no subscriber matched %s after %.1f s", key, timeout_s)
 
+    def zenoh_locators(self) -> list[str]:
+        """Where this emulator's Zenoh sessions listen (ports from the OS resolved); [] if none."""
+        out: list[str] = []
+        for bus in self._buses:
+            get = getattr(bus, "locators", None)
+            if get is not None and getattr(bus, "listen", ()):
+                out += [x for x in get() if x not in out]
+        return out
+
     def stop(self) -> dict:
         """Stop everything, publish the final stats once and return them (idempotent)."""
         if self._final is not None:

@@ -51,7 +51,23 @@ def zenoh_config(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: 
     cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
     cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
     cfg.insert_json5("scouting/multicast/enabled", "false")
+    if any(e.endswith(":0") for e in listen):  # port from the OS: the admin space tells which (locators())
+        cfg.insert_json5("adminspace", json.dumps({"enabled": True, "permissions": {"read": True, "write": False}}))
     return cfg
+
+
+def session_locators(session: zenoh.Session, timeout_s: float = 5.0) -> list[str]:
+    """The endpoints ``session`` actually listens on (read from its own admin space, so a
+    ``tcp/HOST:0`` listener reports the port the OS gave it)."""
+    zid = str(session.info.zid())
+    for reply in session.get(f"@/{zid}/*", timeout=timeout_s):
+        try:
+            info = json.loads(reply.ok.payload.to_string())
+        except (AttributeError, ValueError, TypeError):
+            continue
+        if isinstance(info, dict) and info.get("locators"):
+            return [str(x) for x in info["locators"]]
+    return []
 
 
 def _short(exc: Exception) -> str:
@@ -77,6 +93,10 @@ class ZenohBus:
         self._lock = threading.Lock()
         self._closed = False
         self.callback_errors = 0
+
+    def locators(self) -> list[str]:
+        """The endpoints this session listens on, ports from the OS resolved (``session_locators``)."""
+        return session_locators(self._session)
 
     def publish(self, key: str, payload: bytes, attachment: bytes | None = None, *, lossless: bool = True) -> None:
         """Put ``payload``; ``lossless`` blocks on congestion instead of dropping (link traffic)."""
