@@ -18,7 +18,6 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
@@ -27,7 +26,7 @@ from gcs_mec.mec.endpoint import MavEndpoint, parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.recording.tlog import TlogWriter
 from uav_firmware_sim.signing import FrameGate, SigningConfig
-from gcs_mec.recording.runlog import attach_run_log, detach_run_log
+from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 
 from .adapter import GuidanceConfig
 from .resume import ServeJournal
@@ -79,8 +78,10 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     """Serve until ``stop`` is set; returns the summary (also ``<run>/summary.json``)."""
     mission = opts.mission
     guidance = _guidance_for(opts)
-    run_id = opts.run_id or f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}_serve_{opts.mode}"
-    run_dir = Path(opts.log_dir) / run_id
+    if opts.run_id:
+        run_id, run_dir = opts.run_id, Path(opts.log_dir) / opts.run_id
+    else:
+        run_id, run_dir = new_run_dir(opts.log_dir, f"serve_{opts.mode}")
     fh = attach_run_log(run_dir)
     t_start = time.monotonic()
     summary: dict = {"run_id": run_id, "kind": "serve", "mode": opts.mode, "mission": str(mission.path),

@@ -13,7 +13,6 @@ import math
 import threading
 import time
 from dataclasses import dataclass, replace
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +26,7 @@ from gcs_mec.mec.endpoint import parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig
 from uav_firmware_sim.signing import FrameGate, SigningConfig
-from gcs_mec.recording.runlog import attach_run_log, detach_run_log
+from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 from gcs_mec.swarm.resume import SwarmJournal, options_of
 from missions.lease import LeaseKeeper
 
@@ -71,10 +70,6 @@ class SessionOptions:
     orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
 
 
-def make_run_id(mode: str, n: int, seed: int) -> str:
-    return f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}_{mode}_n{n}_s{seed}"
-
-
 def _write_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
@@ -97,8 +92,10 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     mission = opts.mission
     cfg = mission.config
     mode = get_mode(opts.mode)
-    run_id = opts.run_id or make_run_id(opts.mode, opts.n_agents, opts.seed)
-    run_dir = Path(opts.log_dir) / run_id
+    if opts.run_id:
+        run_id, run_dir = opts.run_id, Path(opts.log_dir) / opts.run_id
+    else:
+        run_id, run_dir = new_run_dir(opts.log_dir, f"{opts.mode}_n{opts.n_agents}_s{opts.seed}")
     fh = attach_run_log(run_dir)
     sysids = tuple(range(1, opts.n_agents + 1))
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
