@@ -48,6 +48,32 @@ def stop(proc: subprocess.Popen, timeout_s: float = 20.0) -> tuple[str, str]:
         return proc.communicate(timeout=10)
 
 
+def until(pred, timeout_s: float, poll_s: float = 0.05) -> bool:
+    """Poll ``pred`` until it is true (True) or ``timeout_s`` passes (False): wait for an event, not a time."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(poll_s)
+    return bool(pred())
+
+
+def guided_targets(vehicle, count: int, timeout_s: float) -> list:
+    """Wait until ``vehicle`` flies OFFBOARD and has been given ``count`` distinct position
+    setpoints since (one per guided PSO iteration: the MEC repeats each at 4 Hz); returns them."""
+    assert until(lambda: vehicle.mode == "OFFBOARD" and vehicle.airborne, timeout_s), "never guided"
+    seen: list = []
+
+    def new_target() -> bool:
+        tgt = getattr(vehicle, "target3_m", None)
+        if tgt is not None and (not seen or tuple(tgt[:2]) != seen[-1]):
+            seen.append(tuple(tgt[:2]))
+        return len(seen) >= count
+
+    until(new_target, timeout_s, 0.02)
+    return seen
+
+
 class Peer:
     """A fake MAVLink system on its own UDP socket: sends frames, collects what comes back."""
 

@@ -15,6 +15,7 @@ import pytest
 from gcs_mec.__main__ import main
 from gcs_mec.recording.rerun_log import RunRecorder
 from gcs_mec.report import load_run
+from udp_helpers import guided_targets
 from missions import builtin_mission, load_mission
 
 
@@ -99,12 +100,7 @@ def test_serve_run_gets_a_recording_and_a_report(tmp_path):
         host = VehicleHost(load_mission(mission_path), 1, sysid_base=41, connect=f"udpout:127.0.0.1:{port}",
                            speedup=10.0, seed=5, start_positions_m=np.array([[300.5, 330.5]]))
         host.start_thread()
-        vehicle = host.vehicles[0]
-        deadline = time.monotonic() + 25
-        while time.monotonic() < deadline and not (vehicle.mode == "OFFBOARD" and vehicle.airborne):
-            time.sleep(0.1)
-        assert vehicle.mode == "OFFBOARD" and vehicle.airborne
-        time.sleep(2.5)  # a few samples of the guided vehicle
+        assert len(guided_targets(host.vehicles[0], 3, 25.0)) >= 3  # a few guided iterations recorded
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     finally:

@@ -21,7 +21,7 @@ from missions import builtin_mission, load_mission
 from uav_firmware_sim import signing as sg
 from uav_firmware_sim.dialect import mavlink_module
 from uav_firmware_sim.host import VehicleHost
-from udp_helpers import free_udp_port, serve_cmd, wait_bound
+from udp_helpers import free_udp_port, guided_targets, serve_cmd, wait_bound
 
 PASSPHRASE = "serve test passphrase, mission paper_plant"
 KEY = sg.key_from_passphrase(PASSPHRASE)
@@ -66,12 +66,8 @@ def test_serve_guides_signed_vehicle_rejects_the_rest_and_stops_cleanly(tmp_path
                 s.sendto(plain.heartbeat_encode(2, 12, 0, 0, 4).pack(plain), ("127.0.0.1", port))
                 time.sleep(0.01)
         vehicle = host.vehicles[0]
-        deadline = time.monotonic() + 25
-        while time.monotonic() < deadline and not (vehicle.mode == "OFFBOARD" and vehicle.airborne):
-            time.sleep(0.1)
-        assert vehicle.mode == "OFFBOARD" and vehicle.airborne
         start_cell = vehicle.cell.copy()
-        time.sleep(3.0)  # a few guided PSO iterations
+        assert len(guided_targets(vehicle, 6, 25.0)) >= 6  # a few guided PSO iterations (engage sends some too)
         moved = bool(np.any(vehicle.cell != start_cell))
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)
