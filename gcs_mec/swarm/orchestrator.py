@@ -80,6 +80,7 @@ class StackConfig:
     mec_host: str = "127.0.0.1"  # where the emulator reaches the MEC (its --listen host unless a wildcard)
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
+    emulator_args: tuple[str, ...] = ()  # extra link emulator flags (faults.FaultOptions: rate limits, blackouts)
     lockstep: bool = False  # emulator: reliable control frames, records every 2 ms; agents: no local clock
     orphan_timeout_s: float | None = None  # children stop this long after the MEC's lease (proc/mec.lease) went stale
 
@@ -152,6 +153,7 @@ class Orchestrator:
             em += ["--per", repr(c.per)]
         if c.no_latency:
             em.append("--no-latency")
+        em += list(c.emulator_args)
         if c.lockstep:
             em += ["--reliable-control", "--packet-batch-ms", "2"]
         self._spawn("link_emulator", em)

@@ -25,6 +25,8 @@ from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig
+from gcs_mec.swarm.faults import FaultOptions, link_fault_summary
+from gcs_mec.mec.flood import flood_summary
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 from gcs_mec.swarm.resume import SwarmJournal, options_of
@@ -65,6 +67,7 @@ class SessionOptions:
     external_slots: int = 16  # twin slots for external vehicles (with listen)
     lockstep: bool = False  # rounds end when settled (gcs_mec.mec.lockstep), not on the clock
     viewer: object = None  # gcs_mec.recording.rerun_sinks.ViewerOptions: live Rerun viewer (--spawn / --connect)
+    faults: object = None  # gcs_mec.swarm.faults.FaultOptions: flood limits and blackouts (None: defaults)
     max_vehicles: int | None = None  # admission cap (default n_agents, + external_slots with listen)
     resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
     orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
@@ -117,7 +120,9 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         address = parse_udp_url(opts.listen) if opts.listen else ("127.0.0.1", opts.mec_port)
         if old_stack is not None:
             address = (address[0], old_stack["mec_port"])  # the emulator sends to the MEC's old port
-        endpoint = journal.wrap_endpoint(MavEndpoint(address, tap=tlog.tap, gate=gate))
+        faults = opts.faults or FaultOptions()
+        endpoint = journal.wrap_endpoint(MavEndpoint(address, tap=tlog.tap, gate=gate,
+                                                     flood=faults.mec_guard(opts.speedup, bool(opts.listen), opts.lockstep)))
         log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
@@ -128,6 +133,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host, lockstep=opts.lockstep,
+                            emulator_args=faults.emulator_args(opts.lockstep),
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
@@ -223,6 +229,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         stats_file = run_dir / "link_stats.json"
         if stats_file.exists():
             summary["link_stats_file"] = str(stats_file)
+            summary["link_faults"] = link_fault_summary(stats_file)
         summary["tlogs"] = [str(p) for p in tlog.files()] if tlog is not None else []
         summary["signing_gate"] = gate.summary()
         _write_json(run_dir / "summary.json", summary)
@@ -342,7 +349,8 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
                          "rejected_frames": coord.endpoint.stats.rejected_frames,
                          "rejected_by_reason": dict(sorted(coord.endpoint.stats.rejected_by_reason.items())),
                          "rx_by_type": dict(sorted(coord.endpoint.stats.rx_by_type.items())),
-                         "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items()))},
+                         "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items())),
+                         "rate_limit": flood_summary(coord.endpoint.flood)},
         "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
                      for r in coord.registry.records.values()},
         "admission": coord.registry.admission_summary(),

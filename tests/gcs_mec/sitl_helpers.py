@@ -61,6 +61,18 @@ def run_swarm(tmp: Path, *args: str, timeout_s: float = 90.0) -> tuple[subproces
     return p, summary
 
 
+def child_cmdline(pid: int, *words: str) -> list[str]:
+    """Command line of the first descendant of ``pid`` whose argv holds all ``words`` ([] if none)."""
+    import psutil
+
+    for p in psutil.Process(pid).children(recursive=True):
+        try:
+            cmd = p.cmdline()
+        except psutil.Error:
+            continue
+        if all(w in cmd for w in words):
+            return cmd
+    return []
 class StatusReader:
     """The MEC's live status line through a pseudo-terminal (it redraws it every round there)."""
 
