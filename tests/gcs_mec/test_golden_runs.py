@@ -1,13 +1,14 @@
 """Golden rows: optimisations never change results.
 
-5 runs per mode at n = 10 and 40 on the paper plant, under both profiles, capped at
-``GOLDEN_CAP`` iterations (to keep the test short), must equal the checked-in
+``RUNS[profile]`` runs per mode at n = 10 and 40 on the paper plant (5 under ``ours``, 3 under
+``paper``, whose incremental planner grows a roadmap per query and is about 3x slower), capped
+at ``GOLDEN_CAP`` iterations (to keep the test short), must equal the checked-in
 ``golden/runs_<profile>.csv`` (every column but ``wall_s``). The files are regenerated only by a
 deliberate change of the random-number layout (record it in CHANGELOG.md):
 
     PYTHONPATH=$PWD python tests/gcs_mec/test_golden_runs.py --write
 
-Until they are checked in the test skips (they wait for the counter-based RNG layout).
+The test fails (it does not skip) when a file is missing.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
 GOLDEN_CAP = 120
 MODES = ("dt1", "dt2", "p2p", "rw1", "rw2")
 SIZES = (10, 40)
-RUNS = 5
+RUNS = {"ours": 5, "paper": 3}
 SEED = 1
 
 
@@ -36,7 +37,7 @@ def golden_rows(profile: str) -> list[dict]:
     rows = []
     for mode in MODES:
         for n in SIZES:
-            rows += run_batch(m, mode, n, 0, range(RUNS), SEED)
+            rows += run_batch(m, mode, n, 0, range(RUNS[profile]), SEED)
     return [{k: str(v) for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
@@ -48,8 +49,7 @@ def _path(profile: str) -> Path:
 @pytest.mark.parametrize("profile", ["paper", "ours"])
 def test_rows_equal_golden(profile):
     path = _path(profile)
-    if not path.is_file():
-        pytest.skip(f"no {path.name}: regenerate with 'python tests/gcs_mec/test_golden_runs.py --write'")
+    assert path.is_file(), f"no {path.name}: regenerate with 'python tests/gcs_mec/test_golden_runs.py --write'"
     with path.open(newline="") as fh:
         want = list(csv.DictReader(fh))
     assert golden_rows(profile) == want
