@@ -15,6 +15,8 @@ import numpy as np
 
 from missions.grid import OccupancyGrid
 
+from . import _jit
+
 _EPS = 1e-9
 
 
@@ -98,8 +100,13 @@ def _sampled(grid: OccupancyGrid, a: np.ndarray, d: np.ndarray, m: int) -> tuple
     return (c == 0).any(axis=-1), (c >= 2).all(axis=-1)
 
 
-def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _prefilter: bool = True) -> np.ndarray:
-    """True where the straight segment p_from -> p_to touches an occupied or off-map cell."""
+def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _prefilter: bool = True,
+                    _jit_ok: bool = True) -> np.ndarray:
+    """True where the straight segment p_from -> p_to touches an occupied or off-map cell.
+
+    With numba installed the exact test runs as one compiled loop per segment
+    (:func:`uav_firmware_sim.brain._jit.blocked_jit`); the numpy path below (``_jit_ok=False``)
+    is the reference and gives the same results."""
     a = np.asarray(p_from, dtype=float)
     b = np.asarray(p_to, dtype=float)
     if a.shape != b.shape:
@@ -107,6 +114,8 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _
     shape = a.shape[:-1]
     if a.size == 0:
         return np.zeros(shape, dtype=bool)
+    if _jit_ok and _prefilter and _jit.AVAILABLE:
+        return _blocked_compiled(grid, a, b).reshape(shape)
     if _prefilter and a.size >= 2 * _QUICK_MIN:
         # O(1) certificates first (endpoint in an obstacle; wide clearance around the start);
         # the remaining segments take the sampled / exact path (same results, less work)
@@ -117,6 +126,14 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _
             out[rest] = _staged(grid, a2[rest], b2[rest])
         return out.reshape(shape)
     return _staged(grid, a, b, exact_only=not _prefilter)
+
+
+def _blocked_compiled(grid: OccupancyGrid, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    flat, stride = _padded(grid)
+    a2 = np.ascontiguousarray(a.reshape(-1, 2))
+    b2 = np.ascontiguousarray(b.reshape(-1, 2))
+    out = np.empty(len(a2), dtype=bool)
+    return _jit.blocked_jit(a2, b2, flat, stride, _PAD, grid.width_cells + _PAD - 1, grid.height_cells + _PAD - 1, out)
 
 
 def _staged(grid: OccupancyGrid, a: np.ndarray, b: np.ndarray, exact_only: bool = False) -> np.ndarray:

@@ -1,0 +1,69 @@
+"""numba kernels for the hottest pure functions of the brain (same results as the numpy ones).
+
+:func:`blocked_jit` is the exact supercover test of
+:func:`uav_firmware_sim.brain.validation.segment_blocked` written as one loop per segment
+(the numpy version is the reference: same floating-point operations in the same order, and
+the equality is tested in tests/uav_firmware_sim/test_validation_jit.py). A per-segment loop
+with an early exit beats the padded numpy passes on the small arrays the engine and the
+planner ask about (tens to thousands of segments per call). ``AVAILABLE`` is False when numba
+cannot be imported; callers then use the numpy functions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:  # pragma: no cover - the import itself
+    from numba import njit
+
+    AVAILABLE = True
+except ImportError:  # pragma: no cover
+    AVAILABLE = False
+
+    def njit(*_a, **_k):
+        return lambda f: f
+
+
+_EPS = 1e-9
+
+
+@njit(cache=True, inline="always")
+def _touch(px, py, flat, stride, pad, lim_x, lim_y):
+    """Any occupied cell among the (up to 4) whose closed squares contain (px, py)."""
+    lox = min(max(math.ceil(px - 0.5 - _EPS), -pad), lim_x) + pad
+    hix = min(max(math.floor(px + 0.5 + _EPS), -pad), lim_x) + pad
+    loy = (min(max(math.ceil(py - 0.5 - _EPS), -pad), lim_y) + pad) * stride
+    hiy = (min(max(math.floor(py + 0.5 + _EPS), -pad), lim_y) + pad) * stride
+    return flat[int(loy + lox)] or flat[int(loy + hix)] or flat[int(hiy + lox)] or flat[int(hiy + hix)]
+
+
+@njit(cache=True)
+def blocked_jit(a, b, flat, stride, pad, lim_x, lim_y, out):
+    """out[i] = segment a[i] -> b[i] ((M, 2) float64) touches an occupied padded cell.
+
+    Points checked: the start (t = 0), the end (t = 1) and every crossing of an x = k + 1/2
+    or y = k + 1/2 line (t = (k + 1/2) / max(|d|, 1)), as the numpy exact test does."""
+    for i in range(a.shape[0]):
+        ax, ay = a[i, 0], a[i, 1]
+        dx, dy = b[i, 0] - ax, b[i, 1] - ay
+        adx, ady = abs(dx), abs(dy)
+        hit = _touch(ax + 0.0 * dx, ay + 0.0 * dy, flat, stride, pad, lim_x, lim_y) or \
+            _touch(ax + 1.0 * dx, ay + 1.0 * dy, flat, stride, pad, lim_x, lim_y)
+        sx, sy = max(adx, 1.0), max(ady, 1.0)
+        j = 0.5
+        while not hit and j < adx:
+            t = j / sx
+            hit = _touch(ax + t * dx, ay + t * dy, flat, stride, pad, lim_x, lim_y)
+            j += 1.0
+        j = 0.5
+        while not hit and j < ady:
+            t = j / sy
+            hit = _touch(ax + t * dx, ay + t * dy, flat, stride, pad, lim_x, lim_y)
+            j += 1.0
+        out[i] = hit
+    return out
+
+
+__all__ = ["AVAILABLE", "blocked_jit"]
