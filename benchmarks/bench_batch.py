@@ -1,10 +1,12 @@
 """Batch engine speed: agent-iterations/s, s per 300-run configuration, the plain-loop ratio,
 an extrapolation of the whole paper study and peak memory.
 
-    python benchmarks/bench_batch.py [--runs R] [--sizes 10,40,100] [--workers W] [--quick]
+    python benchmarks/bench_batch.py [--profile ours|paper] [--runs R] [--sizes 10,40,100] [--workers W] [--quick] [--no-loop]
 
-Prints its figures; asserts nothing (targets: full study <= 15 min on 2 cores, peak memory
-< 2 GB, >= 30x the loop).
+Prints its figures: per configuration and over the measured mix (agent-iterations per wall and
+per CPU second), the study extrapolation with its agent-iterations/s; asserts nothing (targets:
+>= 2 M agent-iterations/s over the study, full study <= 10 min on 2 cores, peak memory < 2 GB,
+>= 30x the loop).
 """
 
 from __future__ import annotations
@@ -96,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline-runs", type=int, default=None, help="runs of the plain loop (default 2; quick 1)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="a fast smoke run (fewer runs, sizes, reps)")
+    ap.add_argument("--profile", choices=("ours", "paper"), default="ours", help="rule profile (missions.profiles)")
+    ap.add_argument("--no-loop", action="store_true", help="skip the plain-loop comparison")
     a = ap.parse_args(argv)
     runs = a.runs or (10 if a.quick else 50)
     sizes = a.sizes or ([10, 40] if a.quick else [10, 40, 100])
@@ -103,16 +107,18 @@ def main(argv: list[str] | None = None) -> int:
     base_runs = a.baseline_runs or (1 if a.quick else 2)
 
     from gcs_mec.batch.engine import run_batch
-    from baseline_loop import _planner, run_dt1_loop
+    from missions.profiles import apply_profile
 
-    mission = load_mission(a.mission)
+    mission = apply_profile(load_mission(a.mission), a.profile)
     kw = {"workers": 1} if "workers" in inspect.signature(run_batch).parameters else {}
-    print(f"mission {mission.name}; {runs} runs per config, sizes {sizes}, {reps} reps (median); cores {os.cpu_count()}")
+    print(f"mission {mission.name} profile {a.profile}; {runs} runs per config, sizes {sizes}, {reps} reps (median); cores {os.cpu_count()}")
     run_batch(mission, "dt1", sizes[0], 0, range(1), a.seed, **kw)  # warm caches (PER map, planner roadmap)
 
     per_cfg: dict[tuple[str, int], float] = {}
     per_cpu: dict[tuple[str, int], float] = {}
-    print(f"{'mode':<5} {'n':>4} {'tau':>3} {'s/config':>9} {'cpu s':>7} {'s/300 runs':>10} {'agent-it/s':>11} {'conv':>5}")
+    per_ai: dict[tuple[str, int], float] = {}  # agent-iterations per 300-run configuration
+    mix = np.zeros(3)  # agent-iterations, wall s, CPU s over the measured configurations
+    print(f"{'mode':<5} {'n':>4} {'tau':>3} {'s/config':>9} {'cpu s':>7} {'s/300 runs':>10} {'agent-it/s':>11} {'cpu ai/s':>9} {'conv':>5}")
     for mode in MODES + ("dt1@tau3",):
         m, tau = (mode, 0) if "@" not in mode else ("dt1", 3)
         for n in sizes:
@@ -120,8 +126,24 @@ def main(argv: list[str] | None = None) -> int:
             ai = _agent_iters(rows, n)
             per_cfg[(mode, n)] = sec * PAPER_RUNS / runs
             per_cpu[(mode, n)] = _CPU["cfg"] * PAPER_RUNS / runs
+            per_ai[(mode, n)] = ai * PAPER_RUNS / runs
+            mix += (ai, sec, _CPU["cfg"])
             conv = np.mean([bool(r["converged"]) for r in rows])
-            print(f"{m:<5} {n:>4} {tau:>3} {sec:>9.2f} {_CPU['cfg']:>7.2f} {per_cfg[(mode, n)]:>10.1f} {ai / sec:>11.0f} {conv:>5.0%}")
+            print(f"{m:<5} {n:>4} {tau:>3} {sec:>9.2f} {_CPU['cfg']:>7.2f} {per_cfg[(mode, n)]:>10.1f} {ai / sec:>11.0f} {ai / max(_CPU['cfg'], 1e-9):>9.0f} {conv:>5.0%}")
+
+    print(f"measured mix: {mix[0]:.3g} agent-iterations, {mix[0] / mix[1]:.0f} agent-it/s (wall), "
+          f"{mix[0] / mix[2]:.0f} agent-it/s (CPU); load average {os.getloadavg()[0]:.1f}")
+    if not a.no_loop:
+        _loop(a, mission, sizes, runs, reps, base_runs, kw)
+    _study(per_cfg, per_cpu, per_ai, sizes, a.workers)
+    print(f"peak memory (self + children maxrss): {_peak_mb():.0f} MB (target < 2048 MB)")
+    return 0
+
+
+def _loop(a, mission, sizes, runs, reps, base_runs, kw) -> None:
+    """The plain per-agent loop of dt1 against the batch engine on the same runs."""
+    from gcs_mec.batch.engine import run_batch
+    from baseline_loop import _planner, run_dt1_loop
 
     planner = _planner(mission)
     n0 = sizes[0]
@@ -139,6 +161,10 @@ def main(argv: list[str] | None = None) -> int:
           f"median iterations {np.median([r['iterations'] for r in rows_e]):.0f}")
     print(f"speed-up vs loop: {ai_b_same / ai_loop:.1f}x (same runs), {ai_b / ai_loop:.1f}x ({runs} runs; target >= 30x)")
 
+
+def _study(per_cfg, per_cpu, per_ai, sizes, workers) -> None:
+    """Extrapolate the paper study (5 modes + dt1 at tau 1..5, n = 10..100, 300 runs)."""
+
     def study(table):
         total = 0.0
         for mode in MODES:
@@ -149,13 +175,14 @@ def main(argv: list[str] | None = None) -> int:
 
     n_cfg = len(MODES) * len(PAPER_SIZES) + len(PAPER_TAUS) * len(PAPER_SIZES)
     total, cpu = study(per_cfg), study(per_cpu)
-    w = max(a.workers, 1)
+    ai = study(per_ai)
+    w = max(workers, 1)
     print(f"\npaper study: {n_cfg} configs x {PAPER_RUNS} runs: {total / 60:.1f} min of single-process wall time, "
           f"~{total / w / 60:.1f} min on {w} worker(s) (ideal split; target <= 15 min); "
           f"from CPU time (unloaded cores): {cpu / 60:.1f} CPU-min, ~{cpu / w / 60:.1f} min on {w} worker(s); "
           f"load average {os.getloadavg()[0]:.1f}")
-    print(f"peak memory (self + children maxrss): {_peak_mb():.0f} MB (target < 2048 MB)")
-    return 0
+    print(f"paper study: {ai:.3g} agent-iterations: {ai / total * w / 1e6:.2f} M agent-it/s on {w} worker(s) from wall, "
+          f"{ai / cpu * w / 1e6:.2f} M from CPU time (target >= 2 M)")
 
 
 if __name__ == "__main__":
