@@ -60,6 +60,7 @@ class DetourPlanner:
         self._cache: OrderedDict = OrderedDict()
         self._goal_links: dict = {}
         self._goal_free_cache: dict = {}
+        self._start_links: dict = {}  # start cell -> visible milestones (indices, costs)
         self._cache_size = cache_size
         self.hits = 0
         self.misses = 0
@@ -264,28 +265,17 @@ class DetourPlanner:
                 gl.append(g)
         if not live:
             return res
-        # one visibility check: every start to its nearest milestones and to its goal
-        orders = self._link_orders(np.array([starts[q] for q in live], dtype=np.int64))
-        cnt = np.array([len(o) + 1 for o, _ in orders])
-        frm = np.repeat(np.array([starts[q] for q in live], dtype=np.int64), cnt, axis=0)
-        to = np.concatenate([np.concatenate([self.vertices[o], g[None, :]]) for (o, _), g in zip(orders, gl)])
-        vis_all = ~trap(self.grid, frm, to)
-        bounds = np.concatenate([[0], np.cumsum(cnt)])
+        st_live = np.array([starts[q] for q in live], dtype=np.int64)
+        in_sight = ~trap(self.grid, st_live, np.array(gl, dtype=np.int64))  # one check for all
+        links = self._start_links_many([st_live[j] for j in np.flatnonzero(~in_sight)])
         paths, owners = [], []
         for j, q in enumerate(live):
             st, g = starts[q], gl[j]
-            order, d = orders[j]
-            vis = vis_all[bounds[j] : bounds[j + 1]]
-            if vis[-1]:  # goal in sight
+            if in_sight[j]:  # goal in sight
                 paths.append(([st, g], [-1, -1]))
                 owners.append(q)
                 continue
-            vis = vis[:-1]
-            if not vis.any() and len(order) < len(d):
-                si_, sc = self._links_far(st, d)
-            else:
-                si_ = order[vis][: int(self.cfg.connect_k)]
-                sc = d[si_]
+            si_, sc = links[(int(st[0]), int(st[1]))]
             r = self._route(st, g, si_, sc)
             if r is not None:
                 paths.append(r)
@@ -293,6 +283,38 @@ class DetourPlanner:
         for q, r in zip(owners, self._finish_many(paths)):
             res[q] = r
         return res
+
+    def _start_links_many(self, cells: list) -> dict:
+        """``_links`` of many start cells: {(x, y): (milestone indices, costs)}. A pure function
+        of the cell, cached (``_start_links``); the misses share one visibility check."""
+        out, todo = {}, []
+        for c in cells:
+            key = (int(c[0]), int(c[1]))
+            hit = self._start_links.get(key)
+            if hit is not None:
+                out[key] = hit
+            elif key not in out:
+                out[key] = None
+                todo.append(c)
+        if not todo:
+            return out
+        orders = self._link_orders(np.array(todo, dtype=np.int64))
+        cnt = np.array([len(o) for o, _ in orders])
+        frm = np.repeat(np.array(todo, dtype=np.int64), cnt, axis=0)
+        vis_all = ~trap(self.grid, frm, self.vertices[np.concatenate([o for o, _ in orders])])
+        bounds = np.concatenate([[0], np.cumsum(cnt)])
+        if len(self._start_links) > _HOPS_CACHE:
+            self._start_links.clear()
+        for j, c in enumerate(todo):
+            order, d = orders[j]
+            vis = vis_all[bounds[j] : bounds[j + 1]]
+            if not vis.any() and len(order) < len(d):
+                link = self._links_far(c, d)
+            else:
+                si_ = order[vis][: int(self.cfg.connect_k)]
+                link = (si_, d[si_])
+            out[(int(c[0]), int(c[1]))] = self._start_links[(int(c[0]), int(c[1]))] = link
+        return out
 
     def _route(self, start, goal, si_, sc):
         """Roadmap route start -> goal (or the reachable milestone closest to it) as points."""
