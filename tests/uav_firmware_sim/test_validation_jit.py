@@ -44,3 +44,17 @@ def test_kernel_blocks_corner_cut():
     g = OccupancyGrid(occ, 1.0, (0.0, 0.0))
     got = segment_blocked(g, np.array([[1, 1], [0, 0], [4, 4]]), np.array([[3, 1], [0, 4], [5, 4]]))
     np.testing.assert_array_equal(got, [True, False, True])
+
+
+def test_small_calls_do_not_load_numba():
+    """A vehicle's few segments per step stay on numpy: its process never loads numba (~0.4 s)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np; from missions.grid import OccupancyGrid; "
+            "from uav_firmware_sim.brain.validation import trap, repair; "
+            "g = OccupancyGrid(np.zeros((20, 20), bool), 1.0, (0.0, 0.0)); "
+            "trap(g, np.zeros((8, 2), int), np.ones((8, 2), int)); repair(g, np.zeros(2, int), np.full(2, 25)); "
+            "assert 'numba' not in sys.modules; trap(g, np.zeros((40, 2), int), np.ones((40, 2), int)); "
+            "assert 'numba' in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -1,35 +1,29 @@
 """numba kernels for the hottest pure functions of the brain (same results as the numpy ones).
 
-:func:`blocked_jit` is the exact supercover test of
+:func:`blocked` is the exact supercover test of
 :func:`uav_firmware_sim.brain.validation.segment_blocked` written as one loop per segment
 (the numpy version is the reference: same floating-point operations in the same order, and
 the equality is tested in tests/uav_firmware_sim/test_validation_jit.py). A per-segment loop
-with an early exit beats the padded numpy passes on the small arrays the engine and the
-planner ask about (tens to thousands of segments per call). ``AVAILABLE`` is False when numba
-cannot be imported; callers then use the numpy functions.
+with an early exit beats the padded numpy passes on the arrays the batch engine and the
+planner ask about (tens to thousands of segments per call).
+
+numba is imported and the kernel loaded (from numba's on-disk cache, or compiled) on the
+first call only, about 0.4 s: the segment test sends only calls of at least ``MIN_SEGMENTS``
+segments here, so a vehicle process (a handful of segments per step) never pays it.
+``AVAILABLE`` is False when numba is not installed; callers then use the numpy functions.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import math
 
-import numpy as np
-
-try:  # pragma: no cover - the import itself
-    from numba import njit
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover
-    AVAILABLE = False
-
-    def njit(*_a, **_k):
-        return lambda f: f
-
-
+AVAILABLE = importlib.util.find_spec("numba") is not None
+MIN_SEGMENTS = 16  # smaller calls stay on numpy (no numba start-up cost in vehicle processes)
 _EPS = 1e-9
+_kernel = None
 
 
-@njit(cache=True, inline="always")
 def _touch(px, py, flat, stride, pad, lim_x, lim_y):
     """Any occupied cell among the (up to 4) whose closed squares contain (px, py)."""
     lox = min(max(math.ceil(px - 0.5 - _EPS), -pad), lim_x) + pad
@@ -39,8 +33,7 @@ def _touch(px, py, flat, stride, pad, lim_x, lim_y):
     return flat[int(loy + lox)] or flat[int(loy + hix)] or flat[int(hiy + lox)] or flat[int(hiy + hix)]
 
 
-@njit(cache=True)
-def blocked_jit(a, b, flat, stride, pad, lim_x, lim_y, out):
+def _blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
     """out[i] = segment a[i] -> b[i] ((M, 2) float64) touches an occupied padded cell.
 
     Points checked: the start (t = 0), the end (t = 1) and every crossing of an x = k + 1/2
@@ -66,4 +59,15 @@ def blocked_jit(a, b, flat, stride, pad, lim_x, lim_y, out):
     return out
 
 
-__all__ = ["AVAILABLE", "blocked_jit"]
+def blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
+    """The compiled :func:`_blocked` (loaded on the first call)."""
+    global _kernel, _touch
+    if _kernel is None:
+        from numba import njit
+
+        _touch = njit(cache=True, inline="always")(_touch)
+        _kernel = njit(cache=True)(_blocked)
+    return _kernel(a, b, flat, stride, pad, lim_x, lim_y, out)
+
+
+__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked"]

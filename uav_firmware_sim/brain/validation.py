@@ -104,9 +104,9 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _
                     _jit_ok: bool = True) -> np.ndarray:
     """True where the straight segment p_from -> p_to touches an occupied or off-map cell.
 
-    With numba installed the exact test runs as one compiled loop per segment
-    (:func:`uav_firmware_sim.brain._jit.blocked_jit`); the numpy path below (``_jit_ok=False``)
-    is the reference and gives the same results."""
+    With numba installed, calls of at least ``_jit.MIN_SEGMENTS`` segments run the exact test
+    as one compiled loop per segment (:func:`uav_firmware_sim.brain._jit.blocked`); the numpy
+    path below (``_jit_ok=False``) is the reference and gives the same results."""
     a = np.asarray(p_from, dtype=float)
     b = np.asarray(p_to, dtype=float)
     if a.shape != b.shape:
@@ -114,7 +114,7 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _
     shape = a.shape[:-1]
     if a.size == 0:
         return np.zeros(shape, dtype=bool)
-    if _jit_ok and _prefilter and _jit.AVAILABLE:
+    if _jit_ok and _prefilter and _jit.AVAILABLE and a.size >= 2 * _jit.MIN_SEGMENTS:
         return _blocked_compiled(grid, a, b).reshape(shape)
     if _prefilter and a.size >= 2 * _QUICK_MIN:
         # O(1) certificates first (endpoint in an obstacle; wide clearance around the start);
@@ -133,7 +133,7 @@ def _blocked_compiled(grid: OccupancyGrid, a: np.ndarray, b: np.ndarray) -> np.n
     a2 = np.ascontiguousarray(a.reshape(-1, 2))
     b2 = np.ascontiguousarray(b.reshape(-1, 2))
     out = np.empty(len(a2), dtype=bool)
-    return _jit.blocked_jit(a2, b2, flat, stride, _PAD, grid.width_cells + _PAD - 1, grid.height_cells + _PAD - 1, out)
+    return _jit.blocked(a2, b2, flat, stride, _PAD, grid.width_cells + _PAD - 1, grid.height_cells + _PAD - 1, out)
 
 
 def _staged(grid: OccupancyGrid, a: np.ndarray, b: np.ndarray, exact_only: bool = False) -> np.ndarray:
