@@ -26,6 +26,18 @@ from uav_firmware_sim.brain.validation import free, trap
 _DRAW_FACTOR = 4  # uniform cells drawn per wanted free sample (rejection of obstacle cells)
 
 
+def _new_pairs(m: int, m0: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (i < j) of ``np.triu_indices(m, 1)`` with j >= m0 (a new node), in the same
+    order (by i, then j), without building all m(m-1)/2 pairs."""
+    i = np.arange(m - 1) if m > 1 else np.zeros(0, np.int64)
+    lo = np.maximum(i + 1, m0)
+    cnt = np.maximum(m - lo, 0)
+    ii = np.repeat(i, cnt)
+    start = np.cumsum(cnt) - cnt
+    jj = np.arange(int(cnt.sum())) - np.repeat(start, cnt) + np.repeat(lo, cnt)
+    return ii, jj
+
+
 class IncrementalPlanner(DetourPlanner):
     """``plan(start, goal)`` / ``plan_many`` like :class:`DetourPlanner`, no global roadmap."""
 
@@ -69,8 +81,8 @@ class IncrementalPlanner(DetourPlanner):
         hi = np.minimum(np.maximum(start, goal) + margin, [g.width_cells - 1, g.height_cells - 1])
         want = int(self.cfg.incremental_batch)
         u = rng.random((_DRAW_FACTOR * want, 2))
-        cells = np.rint(lo + u * (hi - lo)).astype(np.int64)
-        return cells[free(g, cells)][:want]
+        cells = np.rint(lo + u * (hi - lo)).astype(np.int64)  # inside the map: lo >= 0, hi <= size - 1
+        return cells[~g.occupied[cells[:, 1], cells[:, 0]]][:want]
 
     def _grow_many(self, pairs: list) -> list:
         """Node paths start -> goal (or toward it) for many queries grown in lockstep, or None each.
@@ -95,9 +107,7 @@ class IncrementalPlanner(DetourPlanner):
                 new = self._samples(rngs[i], pairs[i][0], pairs[i][1], k)
                 m0 = len(nodes[i])
                 nodes[i] = np.concatenate([nodes[i], new])
-                ii, jj = np.triu_indices(len(nodes[i]), 1)  # jj > ii; keep pairs with a new node
-                keep = jj >= m0
-                ii, jj = ii[keep], jj[keep]
+                ii, jj = _new_pairs(len(nodes[i]), m0)
                 d = np.hypot(*(nodes[i][ii] - nodes[i][jj]).astype(float).T)
                 near = (d <= self._radius) & (d > 0)
                 frm.append(np.stack([ii[near], jj[near]], axis=1))
