@@ -21,6 +21,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from gcs_mec.planner import DetourPlanner
+from uav_firmware_sim.brain import _jit
 from uav_firmware_sim.brain.validation import free, trap
 
 _DRAW_FACTOR = 4  # uniform cells drawn per wanted free sample (rejection of obstacle cells)
@@ -36,6 +37,43 @@ def _new_pairs(m: int, m0: int) -> tuple[np.ndarray, np.ndarray]:
     start = np.cumsum(cnt) - cnt
     jj = np.arange(int(cnt.sum())) - np.repeat(start, cnt) + np.repeat(lo, cnt)
     return ii, jj
+
+
+def _union_find(n, e0, e1, out):
+    """Connected-component labels of an undirected graph (n nodes, edges e0[k] - e1[k]) in
+    ``out``: equal labels, same component (the partition ``connected_components`` gives)."""
+    for i in range(n):
+        out[i] = i
+    for k in range(len(e0)):
+        a, b = e0[k], e1[k]
+        while out[a] != a:
+            out[a] = out[out[a]]
+            a = out[a]
+        while out[b] != b:
+            out[b] = out[out[b]]
+            b = out[b]
+        if a != b:
+            out[max(a, b)] = min(a, b)
+    for i in range(n):
+        r = i
+        while out[r] != r:
+            r = out[r]
+        out[i] = r
+    return out
+
+
+_union_find_jit = _jit.compiled(_union_find)
+
+
+def _components(n: int, e: np.ndarray) -> np.ndarray:
+    """Component labels of n nodes joined by edges e (E, 2): compiled union-find with numba,
+    else scipy's ``connected_components`` (the reference; the same partition)."""
+    if not _jit.AVAILABLE:
+        g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        return connected_components(g, directed=False)[1]
+    e = np.asarray(e, dtype=np.int64).reshape(-1, 2)
+    return _union_find_jit(int(n), np.ascontiguousarray(e[:, 0]), np.ascontiguousarray(e[:, 1]),
+                           np.empty(int(n), dtype=np.int64))
 
 
 class IncrementalPlanner(DetourPlanner):
@@ -135,8 +173,7 @@ class IncrementalPlanner(DetourPlanner):
         off = np.cumsum([0] + [len(nodes[i]) for i in active])
         e = [np.concatenate(edges[i]) + off[j] for j, i in enumerate(active)]
         e = np.concatenate(e) if e else np.zeros((0, 2), np.int64)
-        g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(off[-1], off[-1]))
-        _, comp = connected_components(g, directed=False)
+        comp = _components(int(off[-1]), e)
         return {i: bool(comp[off[j]] == comp[off[j] + 1]) for j, i in enumerate(active)}
 
     @staticmethod
@@ -154,7 +191,7 @@ class IncrementalPlanner(DetourPlanner):
     def _toward(self, nodes: np.ndarray, e: np.ndarray, goal: np.ndarray):
         if len(e) == 0:
             return None
-        _, comp = connected_components(self._graph(nodes, e), directed=False)
+        comp = _components(len(nodes), e)
         reach = np.flatnonzero(comp == comp[0])
         if len(reach) <= 1:
             return None

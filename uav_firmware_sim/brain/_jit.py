@@ -70,4 +70,19 @@ def blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
     return _kernel(a, b, flat, stride, pad, lim_x, lim_y, out)
 
 
-__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked"]
+def compiled(fn):
+    """``fn`` compiled by ``numba.njit(cache=True)`` on its first call (numba loaded then)."""
+    box = []
+
+    def call(*args):
+        if not box:
+            from numba import njit
+
+            box.append(njit(cache=True)(fn))
+        return box[0](*args)
+
+    call.__doc__ = fn.__doc__
+    return call
+
+
+__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked", "compiled"]
