@@ -3,7 +3,8 @@
 :func:`blocked` is the exact supercover test of
 :func:`uav_firmware_sim.brain.validation.segment_blocked` written as one loop per segment
 (the numpy version is the reference: same floating-point operations in the same order, and
-the equality is tested in tests/uav_firmware_sim/test_validation_jit.py). A per-segment loop
+the equality on cell (integer) endpoints, the only ones the callers pass, is tested in
+tests/uav_firmware_sim/test_validation_jit.py; the kernel always tests the end point). A per-segment loop
 with an early exit beats the padded numpy passes on the arrays the batch engine and the
 planner ask about (tens to thousands of segments per call).
 
