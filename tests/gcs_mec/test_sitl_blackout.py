@@ -22,6 +22,7 @@ import zenoh
 
 from sitl_helpers import child_cmdline, stop_tree, swarm_cmd, write_easy_mission
 from test_sitl_vehicle_loss import StatusReader, _until
+from gcs_mec.swarm.orchestrator import read_ports_file
 from uav_firmware_sim.dialect import dialect_name
 
 N, VICTIM = 4, 2
@@ -63,7 +64,9 @@ def test_blackout_for_all_then_one_vehicle_nothing_crashes_and_the_run_recovers(
     status = StatusReader(master)
     try:
         cmd = _until(lambda: child_cmdline(proc.pid, "link_emulator", "--zenoh-listen"), 30, "the link emulator")
-        endpoint, run_id = cmd[cmd.index("--zenoh-listen") + 1], cmd[cmd.index("--run-id") + 1]
+        run_id = cmd[cmd.index("--run-id") + 1]
+        ports = tmp_path / "logs" / run_id / "proc" / "emulator_ports.json"  # its Zenoh port is the OS's
+        endpoint = _until(lambda: ports.is_file() and read_ports_file(ports)[1][:1], 30, "the emulator's ports")[0]
         _until(lambda: status.round >= 3, 60, "round 3")
         fault_round = status.round
         _publish_fault(endpoint, run_id, [{"per": 1.0, "duration_s": 30, "sysids": "all"},

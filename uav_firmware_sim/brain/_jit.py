@@ -1,0 +1,89 @@
+"""numba kernels for the hottest pure functions of the brain (same results as the numpy ones).
+
+:func:`blocked` is the exact supercover test of
+:func:`uav_firmware_sim.brain.validation.segment_blocked` written as one loop per segment
+(the numpy version is the reference: same floating-point operations in the same order, and
+the equality on cell (integer) endpoints, the only ones the callers pass, is tested in
+tests/uav_firmware_sim/test_validation_jit.py; the kernel always tests the end point). A per-segment loop
+with an early exit beats the padded numpy passes on the arrays the batch engine and the
+planner ask about (tens to thousands of segments per call).
+
+numba is imported and the kernel loaded (from numba's on-disk cache, or compiled) on the
+first call only, about 0.4 s: the segment test sends only calls of at least ``MIN_SEGMENTS``
+segments here, so a vehicle process (a handful of segments per step) never pays it.
+``AVAILABLE`` is False when numba is not installed; callers then use the numpy functions.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+
+AVAILABLE = importlib.util.find_spec("numba") is not None
+MIN_SEGMENTS = 16  # smaller calls stay on numpy (no numba start-up cost in vehicle processes)
+_EPS = 1e-9
+_kernel = None
+
+
+def _touch(px, py, flat, stride, pad, lim_x, lim_y):
+    """Any occupied cell among the (up to 4) whose closed squares contain (px, py)."""
+    lox = min(max(math.ceil(px - 0.5 - _EPS), -pad), lim_x) + pad
+    hix = min(max(math.floor(px + 0.5 + _EPS), -pad), lim_x) + pad
+    loy = (min(max(math.ceil(py - 0.5 - _EPS), -pad), lim_y) + pad) * stride
+    hiy = (min(max(math.floor(py + 0.5 + _EPS), -pad), lim_y) + pad) * stride
+    return flat[int(loy + lox)] or flat[int(loy + hix)] or flat[int(hiy + lox)] or flat[int(hiy + hix)]
+
+
+def _blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
+    """out[i] = segment a[i] -> b[i] ((M, 2) float64) touches an occupied padded cell.
+
+    Points checked: the start (t = 0), the end (t = 1) and every crossing of an x = k + 1/2
+    or y = k + 1/2 line (t = (k + 1/2) / max(|d|, 1)), as the numpy exact test does."""
+    for i in range(a.shape[0]):
+        ax, ay = a[i, 0], a[i, 1]
+        dx, dy = b[i, 0] - ax, b[i, 1] - ay
+        adx, ady = abs(dx), abs(dy)
+        hit = _touch(ax + 0.0 * dx, ay + 0.0 * dy, flat, stride, pad, lim_x, lim_y) or \
+            _touch(ax + 1.0 * dx, ay + 1.0 * dy, flat, stride, pad, lim_x, lim_y)
+        sx, sy = max(adx, 1.0), max(ady, 1.0)
+        j = 0.5
+        while not hit and j < adx:
+            t = j / sx
+            hit = _touch(ax + t * dx, ay + t * dy, flat, stride, pad, lim_x, lim_y)
+            j += 1.0
+        j = 0.5
+        while not hit and j < ady:
+            t = j / sy
+            hit = _touch(ax + t * dx, ay + t * dy, flat, stride, pad, lim_x, lim_y)
+            j += 1.0
+        out[i] = hit
+    return out
+
+
+def blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
+    """The compiled :func:`_blocked` (loaded on the first call)."""
+    global _kernel, _touch
+    if _kernel is None:
+        from numba import njit
+
+        _touch = njit(cache=True, inline="always")(_touch)
+        _kernel = njit(cache=True)(_blocked)
+    return _kernel(a, b, flat, stride, pad, lim_x, lim_y, out)
+
+
+def compiled(fn):
+    """``fn`` compiled by ``numba.njit(cache=True)`` on its first call (numba loaded then)."""
+    box = []
+
+    def call(*args):
+        if not box:
+            from numba import njit
+
+            box.append(njit(cache=True)(fn))
+        return box[0](*args)
+
+    call.__doc__ = fn.__doc__
+    return call
+
+
+__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked", "compiled"]
