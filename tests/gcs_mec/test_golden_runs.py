@@ -1,8 +1,7 @@
 """Golden rows: optimisations never change results.
 
-``RUNS[profile]`` runs per mode at n = 10 and 40 on the paper plant (5 under ``ours``, 3 under
-``paper``, whose incremental planner grows a roadmap per query and is about 3x slower), capped
-at ``GOLDEN_CAP`` iterations (to keep the test short), must equal the checked-in
+5 runs per mode at n = 10 and 40 on the paper plant, under both profiles, capped at
+``GOLDEN_CAP`` iterations (to keep the test short; about 5 s per profile), must equal the checked-in
 ``golden/runs_<profile>.csv`` (every column but ``wall_s``). The files are regenerated only by a
 deliberate change of the random-number layout (record it in CHANGELOG.md):
 
@@ -23,7 +22,7 @@ GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
 GOLDEN_CAP = 120
 MODES = ("dt1", "dt2", "p2p", "rw1", "rw2")
 SIZES = (10, 40)
-RUNS = {"ours": 5, "paper": 3}
+RUNS = 5
 SEED = 1
 
 
@@ -37,7 +36,7 @@ def golden_rows(profile: str) -> list[dict]:
     rows = []
     for mode in MODES:
         for n in SIZES:
-            rows += run_batch(m, mode, n, 0, range(RUNS[profile]), SEED)
+            rows += run_batch(m, mode, n, 0, range(RUNS), SEED)
     return [{k: str(v) for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
