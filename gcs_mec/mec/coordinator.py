@@ -66,7 +66,7 @@ class Coordinator:
         self.wpl_dir = wpl_dir
         self.on_status = on_status
         self.origin = mission.config.geodetic_origin
-        self.registry = registry or Registry(cfg.sysids, timeout_s=cfg.heartbeat_timeout_s)
+        self.registry = registry if registry is not None else Registry(cfg.sysids, timeout_s=cfg.heartbeat_timeout_s)
         self.guidance = guidance or {SWARM: SwarmGuidance(endpoint, self.origin)}
         self.index = {s: i for i, s in enumerate(cfg.sysids)}
         self.n = len(cfg.sysids)

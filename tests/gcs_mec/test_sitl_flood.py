@@ -102,6 +102,9 @@ def test_flooders_are_rate_limited_and_the_others_converge(tmp_path):
     assert rl["rate_limited_address"] > sent["junk"] * 0.3  # ~60 % of the junk is over the limit
     assert rl["rate_limited_sysid"] > sent["frames"] * 0.3 and list(rl["by_sysid"]) == [str(FLOOD_SYSID)]
     assert not set(rl["by_sysid"]) & {str(i) for i in range(1, N + 1)}  # no vehicle was ever limited
+    adm = s["admission"]  # without --listen the cap is the swarm: the flooder's HEARTBEATs admit nobody
+    assert adm["max_vehicles"] == N and adm["admitted"] == N and adm["dropped_frames"]["max_vehicles"] > 0
+    assert str(FLOOD_SYSID) not in s["vehicles"]
     mec_log = "".join(p.read_text() for p in (tmp_path / "logs").glob("*/mec.log"))
     warnings = re.findall(r"MEC endpoint: rate limit 68/s: .* dropped \((\d+) so far\)", mec_log)
     assert warnings and all(int(n) & (int(n) - 1) == 0 for n in warnings)

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import time
 
-from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig, free_tcp_port
+from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig
 from missions.lease import LeaseKeeper, LeaseWatch
 from mission_helpers import write_easy_mission
 from sitl_helpers import until
+from udp_helpers import free_udp_port
 
 TIMEOUT_S = 2.0
 
@@ -30,7 +31,7 @@ def test_children_outlive_a_renewed_lease_and_stop_after_it_goes_stale(tmp_path)
     mission = write_easy_mission(tmp_path / "mission")
     proc_dir = tmp_path / "run" / "proc"
     cfg = StackConfig(mission_path=mission, run_id="orphans", n_agents=1, mode="dt1", seed=0, speedup=5.0,
-                      mec_port=free_tcp_port(), zenoh_port=free_tcp_port(), proc_dir=proc_dir,
+                      mec_port=free_udp_port(), proc_dir=proc_dir,  # Zenoh port: the OS's
                       orphan_timeout_s=TIMEOUT_S)
     keeper = LeaseKeeper(proc_dir / "mec.lease", period_s=0.5)
     orch = Orchestrator(cfg)
