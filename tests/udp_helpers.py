@@ -4,6 +4,7 @@ processes over loopback UDP: free ports, waiting for a bind, a fake MAVLink peer
 from __future__ import annotations
 
 import socket
+from contextlib import contextmanager
 import subprocess
 import sys
 import time
@@ -46,6 +47,45 @@ def stop(proc: subprocess.Popen, timeout_s: float = 20.0) -> tuple[str, str]:
     except subprocess.TimeoutExpired:
         proc.kill()
         return proc.communicate(timeout=10)
+
+
+class Served:
+    """A running ``gcs_mec serve`` on a free port; ``out``/``err`` are set once it has stopped."""
+
+    def __init__(self, proc: subprocess.Popen, port: int) -> None:
+        self.proc, self.port = proc, port
+        self.out = self.err = ""
+
+
+@contextmanager
+def served(*args: str, env: dict | None = None):
+    """Start ``serve --listen udpin:127.0.0.1:<free port> *args``, wait until it listens, and
+    stop it (SIGTERM, then SIGKILL) on exit, keeping its output."""
+    port = free_udp_port()
+    proc = subprocess.Popen(serve_cmd("--listen", f"udpin:127.0.0.1:{port}", *args),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    srv = Served(proc, port)
+    try:
+        assert wait_bound(port, proc), proc.stderr.read() if proc.poll() is not None else "not listening"
+        yield srv
+    finally:
+        srv.out, srv.err = stop(proc)
+
+
+@contextmanager
+def standard_vehicle(mission, port: int, sysid: int = 41, **kwargs):
+    """One simulated PX4-like vehicle (a VehicleHost thread) sending to ``port``; closed on exit."""
+    import numpy as np
+
+    from uav_firmware_sim.host import VehicleHost
+
+    host = VehicleHost(mission, 1, sysid_base=sysid, connect=f"udpout:127.0.0.1:{port}", speedup=10.0, seed=5,
+                       start_positions_m=np.array([[300.5, 330.5]]), **kwargs)
+    host.start_thread()
+    try:
+        yield host
+    finally:
+        host.close()
 
 
 def until(pred, timeout_s: float, poll_s: float = 0.05) -> bool:

@@ -3,11 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
-import socket
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
@@ -15,7 +10,7 @@ import pytest
 from gcs_mec.__main__ import main
 from gcs_mec.recording.rerun_log import RunRecorder
 from gcs_mec.report import load_run
-from udp_helpers import guided_targets
+from udp_helpers import guided_targets, served, standard_vehicle
 from missions import builtin_mission, load_mission
 
 
@@ -79,37 +74,13 @@ def test_report_falls_back_to_rounds_jsonl_and_rejects_an_empty_folder(tmp_path,
 @pytest.mark.slow
 def test_serve_run_gets_a_recording_and_a_report(tmp_path):
     """``serve`` guiding one standard simulated vehicle: run.rrd with its track, and report.png."""
-    from uav_firmware_sim.host import VehicleHost
-
     from gcs_mec.recording.rerun_read import entity_rows
 
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     mission_path = builtin_mission("paper_plant")
-    proc = subprocess.Popen([sys.executable, "-m", "gcs_mec", "serve", "--listen", f"udpin:127.0.0.1:{port}",
-                             "--mission", str(mission_path), "--mode", "rw1", "--log-dir", str(tmp_path),
-                             "--run-id", "served"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    host = None
-    try:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not (tmp_path / "served" / "mec.log").exists():
-            time.sleep(0.05)
-        while time.monotonic() < deadline and "serving" not in (tmp_path / "served" / "mec.log").read_text():
-            time.sleep(0.05)
-        host = VehicleHost(load_mission(mission_path), 1, sysid_base=41, connect=f"udpout:127.0.0.1:{port}",
-                           speedup=10.0, seed=5, start_positions_m=np.array([[300.5, 330.5]]))
-        host.start_thread()
-        assert len(guided_targets(host.vehicles[0], 3, 25.0)) >= 3  # a few guided iterations recorded
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if host is not None:
-            host.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
-    assert proc.returncode == 0, err
+    with served("--mission", str(mission_path), "--mode", "rw1", "--log-dir", str(tmp_path), "--run-id", "served") as srv:
+        with standard_vehicle(load_mission(mission_path), srv.port) as host:
+            assert len(guided_targets(host.vehicles[0], 3, 25.0)) >= 3  # a few guided iterations recorded
+    assert srv.proc.returncode == 0, srv.err
     run = tmp_path / "served"
     rows = entity_rows(run / "run.rrd")
     labelled = [r for r in rows["/world/vehicles"] if r.get("Points2D:labels") == ["41"]]
@@ -117,4 +88,4 @@ def test_serve_run_gets_a_recording_and_a_report(tmp_path):
     assert any("external vehicle 41 joined" in r["TextLog:text"][0] for r in rows["/mec/events"])
     assert json.loads((run / "summary.json").read_text())["rrd"] == str(run / "run.rrd")
     assert _png_size(run / "report.png") == (1800, 1032) and (run / "report.pdf").exists()
-    assert "Traceback" not in err
+    assert "Traceback" not in srv.err

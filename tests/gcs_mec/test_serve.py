@@ -8,10 +8,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -20,8 +18,7 @@ import numpy as np
 from missions import builtin_mission, load_mission
 from uav_firmware_sim import signing as sg
 from uav_firmware_sim.dialect import mavlink_module
-from uav_firmware_sim.host import VehicleHost
-from udp_helpers import free_udp_port, guided_targets, serve_cmd, wait_bound
+from udp_helpers import guided_targets, serve_cmd, served, standard_vehicle
 
 PASSPHRASE = "serve test passphrase, mission paper_plant"
 KEY = sg.key_from_passphrase(PASSPHRASE)
@@ -39,45 +36,30 @@ def test_serve_guides_signed_vehicle_rejects_the_rest_and_stops_cleanly(tmp_path
     key_file = tmp_path / "swarm.key"
     key_file.write_text(PASSPHRASE + "\n")
     key_file.chmod(0o600)
-    port = free_udp_port()
     env = {k: v for k, v in os.environ.items() if k != sg.KEY_ENV}
-    proc = subprocess.Popen(serve_cmd("--listen", f"udpin:127.0.0.1:{port}", "--mission",
-                                      str(builtin_mission("paper_plant")), "--mode", "rw1", "--require-signing",
-                                      "--signing-key-file", str(key_file), "--log-dir", str(tmp_path),
-                                      "--run-id", "served"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     mission = load_mission(builtin_mission("paper_plant"))
-    host = None
-    try:
-        assert wait_bound(port, proc), proc.stderr.read() if proc.poll() is not None else "not listening"
-        host = VehicleHost(mission, 1, sysid_base=41, connect=f"udpout:127.0.0.1:{port}", speedup=10.0, seed=5,
-                           start_positions_m=np.array([[300.5, 330.5]]), signing=sg.SigningConfig(KEY, require=True))
-        host.start_thread()
-        mav = mavlink_module()
-        forger = mav.MAVLink(None, srcSystem=41, srcComponent=1)  # spoofs the real vehicle's id
-        forger.signing.secret_key = sg.key_from_passphrase("wrong")
-        forger.signing.sign_outgoing = True
-        forger.signing.link_id = 1
-        forger.signing.timestamp = sg.now_ticks() + 500 * sg.TICKS_PER_S
-        plain = mav.MAVLink(None, srcSystem=42, srcComponent=1)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            for _ in range(30):  # a small flood of forged and unsigned heartbeats
-                s.sendto(forger.heartbeat_encode(2, 12, 0, 0, 4).pack(forger), ("127.0.0.1", port))
-                s.sendto(plain.heartbeat_encode(2, 12, 0, 0, 4).pack(plain), ("127.0.0.1", port))
-                time.sleep(0.01)
-        vehicle = host.vehicles[0]
-        start_cell = vehicle.cell.copy()
-        assert len(guided_targets(vehicle, 6, 25.0)) >= 6  # a few guided PSO iterations (engage sends some too)
-        moved = bool(np.any(vehicle.cell != start_cell))
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        if host is not None:
-            host.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
-    assert proc.returncode == 0, err
+    with served("--mission", str(builtin_mission("paper_plant")), "--mode", "rw1", "--require-signing",
+                "--signing-key-file", str(key_file), "--log-dir", str(tmp_path), "--run-id", "served", env=env) as srv:
+        port = srv.port
+        with standard_vehicle(mission, port, signing=sg.SigningConfig(KEY, require=True)) as host:
+            mav = mavlink_module()
+            forger = mav.MAVLink(None, srcSystem=41, srcComponent=1)  # spoofs the real vehicle's id
+            forger.signing.secret_key = sg.key_from_passphrase("wrong")
+            forger.signing.sign_outgoing = True
+            forger.signing.link_id = 1
+            forger.signing.timestamp = sg.now_ticks() + 500 * sg.TICKS_PER_S
+            plain = mav.MAVLink(None, srcSystem=42, srcComponent=1)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for _ in range(30):  # a small flood of forged and unsigned heartbeats
+                    s.sendto(forger.heartbeat_encode(2, 12, 0, 0, 4).pack(forger), ("127.0.0.1", port))
+                    s.sendto(plain.heartbeat_encode(2, 12, 0, 0, 4).pack(plain), ("127.0.0.1", port))
+                    time.sleep(0.01)
+            vehicle = host.vehicles[0]
+            start_cell = vehicle.cell.copy()
+            assert len(guided_targets(vehicle, 6, 25.0)) >= 6  # a few guided PSO iterations (engage sends some too)
+            moved = bool(np.any(vehicle.cell != start_cell))
+    out, err = srv.out, srv.err
+    assert srv.proc.returncode == 0, err
     run_dir = Path(tmp_path) / "served"
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "stopped"
