@@ -24,7 +24,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from .dialect import MEC_SYSID, mavlink_module
+from .dialect import mavlink_module
 
 KINDS = ("random", "truncated", "bad_crc", "random_payload", "unknown_id", "mavlink1", "oversized",
          "signed_garbage", "corrupt")

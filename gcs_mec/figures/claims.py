@@ -276,7 +276,7 @@ def claim_dt2_rounds(c) -> ClaimResult:
 
 
 def _rw_line(c, m: str, n: int) -> tuple[tuple[float, float, float], Cell, Cell, str]:
-    ul, ref = cell(c, m, n, "ul_tx"), cell(c, "dt1", n, "ul_tx")
+    ref = cell(c, "dt1", n, "ul_tx")
     allruns = Cell(*[np.nan] * 3, 0, 0, np.nan, 0)
     cc = _cols(c)
     mm = (cc["mode"] == m) & (cc["n_agents"] == n) & (cc["tau"] == 0)

@@ -32,7 +32,6 @@ import numpy as np
 from uav_firmware_sim.brain.modes import attempts_per_exchange, downlink_attempts, get_mode
 from gcs_mec.twin import init_twin, multilaterate, select_gbest, twin_update
 from gcs_mec.twin.agent_twins import synced
-from missions import geodesy
 from uav_firmware_sim.vehicle.modes import px4_mode_name
 
 from . import messages as m

@@ -164,7 +164,7 @@ def test_mavsdk_ground_station_watches_a_vehicle_serve_guides(tmp_path):
     from missions import builtin_mission, load_mission
     from uav_firmware_sim.host import VehicleHost
 
-    from test_serve import free_udp_port, serve_cmd, wait_bound
+    from udp_helpers import free_udp_port, serve_cmd, wait_bound
 
     mission = load_mission(builtin_mission("paper_plant"))
     port, gcs_port = free_udp_port(), free_udp_port()

@@ -1,7 +1,6 @@
 """The dt2 retry switch and profile-keyed determinism (the roadmap switch: test_planner.py)."""
 
 import numpy as np
-import pytest
 
 from gcs_mec.batch.engine import run_batch
 from gcs_mec.batch.modes import MODES, attempts_per_exchange, mec_round

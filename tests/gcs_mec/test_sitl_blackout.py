@@ -21,7 +21,7 @@ import pytest
 import zenoh
 
 from sitl_helpers import child_cmdline, stop_tree, swarm_cmd, write_easy_mission
-from test_sitl_vehicle_loss import StatusReader, _until
+from sitl_helpers import StatusReader, until as _until
 from gcs_mec.swarm.orchestrator import read_ports_file
 from uav_firmware_sim.dialect import dialect_name
 

@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import psutil
-import pytest
 
 from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
 from uav_firmware_sim import signing as sg

@@ -23,7 +23,7 @@ import pytest
 import test_external_mavsdk as vehicle
 from missions import builtin_mission, load_mission
 from sitl_helpers import stop_tree
-from test_serve import free_udp_port, serve_cmd, wait_bound
+from udp_helpers import free_udp_port, serve_cmd, wait_bound
 
 START_CELL = (258, 242)  # 85.1 m from the leak, bearing 200 degrees; the straight line crosses a wall
 
