@@ -58,17 +58,17 @@ class RoundLedger:
 
     # ------------------------------------------------------------------ events
     def on_upload(self, s: int) -> list:
-        a = self.agents.get(s)
-        if a is None or a.phase != "ul":
-            return []
-        a.phase = "dl"
-        return self._maybe_close()
+        return self._settle_upload(s, "dl")
 
     def on_located(self, s: int) -> list:
+        return self._settle_upload(s, "wait")
+
+    def _settle_upload(self, s: int, phase: str) -> list:
+        """Agent ``s``'s upload slot is settled (an upload, or the located beacon): on to ``phase``."""
         a = self.agents.get(s)
         if a is None or a.phase != "ul":
             return []
-        a.phase = "wait"
+        a.phase = phase
         return self._maybe_close()
 
     def on_assist(self, s: int) -> list:
