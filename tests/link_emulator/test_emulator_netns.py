@@ -164,7 +164,10 @@ def test_swarm_converges_across_two_network_namespaces(namespaces, tmp_path):
     for d in ("up", "down"):  # MAVLink both ways, every datagram through the bs edge across the veth
         assert bs["totals"][d]["delivered"] > 20, bs["totals"]
     # every datagram the vehicle edge took in reached the bs edge (but those in flight at the common SIGTERM)
-    assert 0 <= ve["events"]["vehicle_rx"] - bs["totals"]["up"]["attempts"] <= 0.02 * ve["events"]["vehicle_rx"]
+    # (what is in flight at the stop depends on the shutdown's timing, not on the run's length: a
+    # second's worth of the vehicles' traffic, or 2 %, whichever is larger)
+    in_flight = ve["events"]["vehicle_rx"] - bs["totals"]["up"]["attempts"]
+    assert 0 <= in_flight <= max(0.02 * ve["events"]["vehicle_rx"], 40), in_flight
     assert ve["events"]["vehicle_tx"] > 20 and bs["events"].get("truth_reports", 0) > 10
     assert crossed["tx"] > 10_000 and crossed["rx"] > 2_000  # the traffic really went over the veth
     summary = json.loads((tmp_path / "logs" / "served" / "summary.json").read_text())
