@@ -97,5 +97,8 @@ def test_blackout_for_all_then_one_vehicle_nothing_crashes_and_the_run_recovers(
             during = [t - outage["start_t_s"] for t in rx if outage["start_t_s"] + 0.3 < t < outage["end_t_s"]]
             after = [t for t in rx if t >= outage["end_t_s"]]
             assert not during, (v, during, outage)  # nothing got through the outage
-            assert after, (v, outage)  # and the vehicle's link came back
-            print(f"{outage['source']}: vehicle {v} heard again {after[0] - outage['end_t_s']:.3f} s after the end")
+            ran_on = any(t >= outage["end_t_s"] + 0.5 for u in range(1, N + 1) if u != v
+                         for t in _rx_times(run_dir / "tlog" / f"{u}.tlog"))
+            assert after or not ran_on, (v, outage)  # the link came back (when the run outlived the outage)
+            if after:
+                print(f"{outage['source']}: vehicle {v} heard again {after[0] - outage['end_t_s']:.3f} s after the end")
