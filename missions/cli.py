@@ -29,11 +29,24 @@ class OneLineParser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-def load_mission_or_usage(path: str | Path) -> Mission:
+def load_mission_or_usage(path: str | Path, profile: str | None = None) -> Mission:
+    """The mission at ``path`` with rule ``profile`` applied (None: the file's values); a bad
+    file or profile is a one-line :class:`UsageError`."""
+    from .profiles import apply_profile
+
     try:
-        return load_mission(path)
+        return apply_profile(load_mission(path), profile)
     except MissionError as exc:
         raise UsageError(str(exc)) from None
+
+
+def add_profile_argument(parser) -> None:
+    """``--profile paper|ours``: the rule profile every CLI applies to the mission the same way
+    (docs/study.md, 'Profiles'); without it the mission file's values apply."""
+    from .profiles import PROFILES
+
+    parser.add_argument("--profile", choices=list(PROFILES), default=None,
+                        help="rule profile applied to the mission (docs/study.md, 'Profiles'; default: the file's values)")
 
 
 def csv_list(kind, name: str):

@@ -7,7 +7,7 @@ import logging
 import signal
 import sys
 
-from missions.cli import EXIT_USAGE, OneLineParser, UsageError, load_mission_or_usage, number, setup_logging
+from missions.cli import EXIT_USAGE, OneLineParser, UsageError, add_profile_argument, load_mission_or_usage, number, setup_logging
 
 log = logging.getLogger("uav_firmware_sim.cli")
 
@@ -25,6 +25,7 @@ _PORT = number(int, min_value=1, max_value=65535)
 def build_parser() -> OneLineParser:
     p = OneLineParser(prog="uav_firmware_sim", description="Simulated PX4-flavoured MAVLink 2 quadrotors (SITL).")
     p.add_argument("--mission", required=True, help="mission TOML (e.g. missions/paper_plant.toml)")
+    add_profile_argument(p)
     p.add_argument("--count", type=_SYSID, default=1, help="number of vehicles (default 1)")
     p.add_argument("--sysid-base", type=_SYSID, default=1, help="system id of vehicle 0 (default 1)")
     p.add_argument("--connect", default=None,
@@ -141,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     log.setLevel(logging.DEBUG if args.verbose else logging.INFO)  # start/stop lines always shown
     try:
         _check(args)
-        mission = load_mission_or_usage(args.mission)
+        mission = load_mission_or_usage(args.mission, args.profile)
         factory = _app_factory(BRAIN_APP if args.brain and args.app is None else args.app)
         spawn_key = _spawn_key(args)
         signing = None

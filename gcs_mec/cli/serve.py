@@ -18,7 +18,7 @@ from pathlib import Path
 from uav_firmware_sim.brain.modes import MODES
 from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
 from gcs_mec.external.gcs_forward import add_gcs_arguments
-from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
+from missions.cli import UsageError, add_profile_argument, load_mission_or_usage, number, setup_logging
 from uav_firmware_sim.signing import SigningError, add_signing_arguments, config_from
 from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
 from gcs_mec.mec.flood import add_rate_limit_arguments
@@ -30,6 +30,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mission", required=True, metavar="FILE", help="mission TOML (map, leak model, origin)")
     parser.add_argument("--mode", default="dt1", choices=sorted(m for m in MODES if m != "p2p"),
                         help="dt1/dt2: detour missions for trapped vehicles; rw1/rw2: random walk (default dt1)")
+    add_profile_argument(parser)
     add_signing_arguments(parser)
     parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
     parser.add_argument("--run-id", default=None, help="run folder name (default <UTC time>_serve_<mode>)")
@@ -54,7 +55,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     setup_logging(args.verbose)
-    mission = load_mission_or_usage(args.mission)
+    mission = load_mission_or_usage(args.mission, args.profile)
     if not args.listen.startswith(("udpin:", "udp:")):
         raise UsageError(f"--listen: expected udpin:HOST:PORT, got {args.listen!r}")
     try:

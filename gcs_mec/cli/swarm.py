@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from uav_firmware_sim.brain.modes import MODES
-from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
+from missions.cli import UsageError, add_profile_argument, load_mission_or_usage, number, setup_logging
 from gcs_mec.mec.endpoint import parse_udp_url
 from gcs_mec.swarm.faults import add_fault_arguments, fault_options
 from missions import builtin_mission
@@ -46,6 +46,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--listen", default=None, metavar="URL",
                         help="udpin:HOST:PORT: the MEC's endpoint there also admits external (standard MAVLink) "
                              "vehicles, guided beside the swarm (docs/drop-in.md)")
+    add_profile_argument(parser)
     add_signing_arguments(parser)
     parser.add_argument("--per", type=number(float, min_value=0.0, max_value=1.0), default=None, metavar="X",
                         help="constant packet error rate instead of the mission's PER map")
@@ -175,7 +176,7 @@ def _print_summary(s: dict) -> None:
 def run(args) -> int:
     setup_logging(args.verbose)
     _check(args)
-    mission = load_mission_or_usage(args.mission)
+    mission = load_mission_or_usage(args.mission, args.profile)
     try:
         signing = config_from(mission.name, args.signing_key_file, args.require_signing, link_id=1)
     except SigningError as exc:
@@ -199,7 +200,7 @@ def run(args) -> int:
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
                           max_vehicles=args.max_vehicles, faults=fault_options(args), orphan_timeout_s=args.orphan_timeout,
-                          lockstep=args.lockstep)
+                          lockstep=args.lockstep, profile=args.profile)
     if args.resume is not None:  # the same run folder, checked before anything starts
         from dataclasses import replace
 

@@ -20,7 +20,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
-from missions.cli import UsageError, csv_list, load_mission_or_usage, number, setup_logging
+from missions.cli import UsageError, add_profile_argument, csv_list, load_mission_or_usage, number, setup_logging
 
 log = logging.getLogger("gcs_mec.cli.sweep")
 
@@ -53,13 +53,6 @@ def add_arguments(parser) -> None:
 def add_cluster_argument(parser) -> None:
     parser.add_argument("--cluster", metavar="ADDRESS", help="run on this Dask scheduler (tcp://host:8786) instead of "
                         "local --workers; see docs/distributed.md")
-
-
-def add_profile_argument(parser) -> None:
-    from missions.profiles import PROFILES
-
-    parser.add_argument("--profile", choices=list(PROFILES), default=None,
-                        help="rule profile applied to the mission (docs/study.md, 'Profiles'; default: the file's values)")
 
 
 class SweepGrid(BaseModel):

@@ -26,6 +26,7 @@ from gcs_mec.mec.endpoint import MavEndpoint, parse_udp_url
 from gcs_mec.mec.flood import flood_summary, mec_flood_guard
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.recording.tlog import TlogWriter
+from missions.profiles import profile_of
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 
@@ -88,6 +89,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     fh = attach_run_log(run_dir)
     t_start = time.monotonic()
     summary: dict = {"run_id": run_id, "kind": "serve", "mode": opts.mode, "mission": str(mission.path),
+                     "profile": profile_of(mission),
                      "listen": opts.listen, "signing": opts.signing.describe(), "status": "starting"}
     journal = ServeJournal(run_dir, opts.resume)  # crash journal (gcs_mec.external.resume); cuts the tlogs back
     tlog = TlogWriter(run_dir / "tlog")
@@ -191,10 +193,10 @@ class _LazyPlanner:
 
     def plan(self, start_cell, goal_cell):
         if self._planner is None:
-            from gcs_mec.planner import DetourPlanner
+            from gcs_mec.planner import make_planner
 
             m = self.mission
-            self._planner = DetourPlanner(m.grid, m.config.planner, v_max_cells=m.v_max_cells)
+            self._planner = make_planner(m.grid, m.config.planner, v_max_cells=m.v_max_cells)
         return self._planner.plan(start_cell, goal_cell)
 
 

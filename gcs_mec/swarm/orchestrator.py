@@ -78,6 +78,7 @@ class StackConfig:
     truth_hz: float = 40.0
     extra_env: dict = field(default_factory=dict)
     mec_host: str = "127.0.0.1"  # where the emulator reaches the MEC (its --listen host unless a wildcard)
+    profile: str | None = None  # rule profile the vehicle hosts apply to the mission (missions.profiles)
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
     emulator_args: tuple[str, ...] = ()  # extra link emulator flags (faults.FaultOptions: rate limits, blackouts)
@@ -197,7 +198,7 @@ class Orchestrator:
                     *(["--zenoh-connect", self.mec_zenoh_endpoint] if self.mec_zenoh_endpoint else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
                     "--brain", *(["--require-signing"] if c.require_signing else []), *c.lease_args,
-                    *(["--lockstep"] if c.lockstep else [])]
+                    *(["--lockstep"] if c.lockstep else []), *(["--profile", c.profile] if c.profile else [])]
             self._spawn(f"vehicles_{j}", argv, env)
 
     def check(self) -> None:

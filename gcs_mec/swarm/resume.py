@@ -227,7 +227,8 @@ def options_of(opts) -> dict:
     """The journaled form of SessionOptions (plain values, no mission object, no key)."""
     return {"mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run, "speedup": opts.speedup,
             "tau": opts.tau, "per": opts.per, "no_latency": opts.no_latency, "vehicles_per_host": opts.vehicles_per_host,
-            "max_iterations": opts.max_iterations, "listen": opts.listen, "mission": str(opts.mission.path)}
+            "max_iterations": opts.max_iterations, "listen": opts.listen, "mission": str(opts.mission.path),
+            "profile": opts.profile}
 
 
 __all__ = ["AdoptedChild", "JournalError", "SwarmJournal", "check_resumable", "options_of"]

@@ -31,6 +31,7 @@ from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 from gcs_mec.swarm.resume import SwarmJournal, options_of
 from missions.lease import LeaseKeeper
+from missions.profiles import profile_of
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +72,7 @@ class SessionOptions:
     max_vehicles: int | None = None  # admission cap (default n_agents, + external_slots with listen)
     resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
     orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
+    profile: str | None = None  # rule profile applied to the mission (already applied to ``mission``)
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -103,7 +105,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     sysids = tuple(range(1, opts.n_agents + 1))
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
-                     "per_override": opts.per, "latency": not opts.no_latency, "lockstep": opts.lockstep,
+                     "per_override": opts.per, "latency": not opts.no_latency, "lockstep": opts.lockstep, "profile": profile_of(mission),
                      "status": "starting"}
     endpoint = bus = recorder = orch = coord = planner = journal = lease = tlog = None
     error: BaseException | None = None
@@ -133,6 +135,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host, lockstep=opts.lockstep,
+                            profile=opts.profile,
                             emulator_args=faults.emulator_args(opts.lockstep),
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
@@ -266,9 +269,9 @@ class _BackgroundPlanner:
 
     def _build(self, mission) -> None:
         try:
-            from gcs_mec.planner import DetourPlanner
+            from gcs_mec.planner import make_planner
 
-            self._planner = DetourPlanner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
+            self._planner = make_planner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
         except Exception as exc:  # reported at the first query
             self._error = exc
 

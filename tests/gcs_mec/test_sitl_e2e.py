@@ -129,7 +129,8 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
 
 
 @pytest.mark.parametrize("args", [["--listen", "tcp:127.0.0.1:5760"], ["--listen", "udpin:127.0.0.1:notaport"],
-                                  ["--require-signing"], ["--signing-key-file", "/nonexistent/key"]])
+                                  ["--require-signing"], ["--signing-key-file", "/nonexistent/key"],
+                                  ["--profile", "literal"]])
 def test_bad_listen_and_signing_flags_are_one_line_exit_2(tmp_path, monkeypatch, args):
     monkeypatch.delenv("SWARM_SIGNING_KEY", raising=False)
     p, _ = run_swarm(tmp_path, "--swarm", "2", *args)

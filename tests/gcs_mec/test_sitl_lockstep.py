@@ -1,8 +1,10 @@
-"""Lockstep SITL runs equal batch rows (issue 8): real processes, UDP, MAVLink and the Zenoh
-link emulator against ``run_batch`` of the same (mode, n, tau 0, run, seed) at a constant PER.
+"""Lockstep SITL runs equal batch rows (issues 8 and 9): real processes, UDP, MAVLink and the
+Zenoh link emulator against ``run_batch`` of the same (profile, mode, n, tau 0, run, seed) at a
+constant PER.
 
-One test per mode runs both PER cases at once (two stacks side by side), so the five modes cost
-five start-ups of wall time. The dt1 case also checks ``ul_ok`` against the SWARM_STATE frames
+One test per mode runs its three cases at once (three stacks side by side: profile ``ours`` at
+PER 0 and 0.3, profile ``paper`` at PER 0.3 with a 60-round cap), so the five modes cost five
+start-ups of wall time. The dt1 case also checks ``ul_ok`` against the SWARM_STATE frames
 in the MEC's tlogs. dt1 at n = 20 on the paper plant: ``benchmarks/lockstep_equality.py``.
 """
 
@@ -17,13 +19,15 @@ from pymavlink import mavutil
 
 from gcs_mec.batch.engine import run_batch
 from missions import load_mission
+from missions.profiles import apply_profile, with_overrides
 from sitl_helpers import stop_tree, swarm_cmd, write_easy_mission
 from uav_firmware_sim.dialect import dialect_name
 from uav_firmware_sim.swarm_agent import MEC_SYSID
 
 KEYS = ("iterations", "moves", "ul_tx", "dl_tx", "ul_ok", "dl_ok", "detours", "conv_fraction")
 N, SEED, RUN = 5, 7, 2
-PERS = (0.0, 0.3)
+CASES = (("ours", 0.0), ("ours", 0.3), ("paper", 0.3))  # (profile, PER)
+PAPER_CAP = 60  # rounds: under ``paper`` rw1, rw2 and p2p run to the cap on this mission
 
 
 @pytest.fixture(scope="module")
@@ -31,21 +35,29 @@ def mission_path(tmp_path_factory):
     return write_easy_mission(tmp_path_factory.mktemp("mission"))
 
 
-def _lockstep_runs(tmp: Path, mission_path: Path, mode: str, timeout_s: float = 150.0) -> dict[float, dict]:
-    """Both PER cases of ``mode`` as concurrent ``--swarm N --lockstep`` runs; summaries by PER."""
+def _mission_of(mission_path: Path, profile: str):
+    """The mission a case runs: the file with ``profile`` applied (``paper`` also capped)."""
+    m = apply_profile(load_mission(mission_path), profile)
+    return with_overrides(m, {"convergence.max_iterations": PAPER_CAP}) if profile == "paper" else m
+
+
+def _lockstep_runs(tmp: Path, mission_path: Path, mode: str, timeout_s: float = 180.0) -> dict[tuple, dict]:
+    """The CASES of ``mode`` as concurrent ``--swarm N --lockstep`` runs; summaries by case."""
     procs = {}
-    for per in PERS:
-        out = tmp / f"{mode}_{per}.json"
+    for profile, per in CASES:
+        out = tmp / f"{mode}_{profile}_{per}.json"
+        cap = ["--max-iterations", str(PAPER_CAP)] if profile == "paper" else []
         cmd = swarm_cmd("--swarm", str(N), "--mode", mode, "--mission", str(mission_path), "--seed", str(SEED),
                         "--run", str(RUN), "--per", str(per), "--no-latency", "--lockstep", "--no-rerun",
-                        "--log-dir", str(tmp / f"logs_{per}"), "--json", str(out))  # one run folder each
-        procs[per] = (subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), out)
+                        "--profile", profile, *cap,
+                        "--log-dir", str(tmp / f"logs_{profile}_{per}"), "--json", str(out))  # one run folder each
+        procs[profile, per] = (subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), out)
     res = {}
     try:
-        for per, (p, out) in procs.items():
+        for case, (p, out) in procs.items():
             _, err = p.communicate(timeout=timeout_s)
             assert p.returncode == 0, err[-1500:]
-            res[per] = json.loads(out.read_text())
+            res[case] = json.loads(out.read_text())
     finally:
         for p, _ in procs.values():
             if p.poll() is None:
@@ -67,20 +79,18 @@ def _swarm_state_frames_received(summary: dict) -> int:
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["dt1", "dt2", "p2p", "rw1", "rw2"])
 def test_lockstep_equals_batch_row(tmp_path, mission_path, mode):
-    mission = load_mission(mission_path)
     sitl = _lockstep_runs(tmp_path, mission_path, mode)
-    for per in PERS:
-        row = run_batch(mission, mode, N, 0, [RUN], seed=SEED, per=per)[0]
-        s = sitl[per]
-        assert s["lockstep"] and s["status"] == "completed"
+    for (profile, per), s in sitl.items():
+        row = run_batch(_mission_of(mission_path, profile), mode, N, 0, [RUN], seed=SEED, per=per)[0]
+        assert s["lockstep"] and s["status"] == "completed" and s["profile"] == profile
         diff = {k: (row[k], s[k]) for k in KEYS if row[k] != s[k]}
-        assert not diff, f"{mode} PER {per}: (batch, SITL) {diff}"
+        assert not diff, f"{mode} {profile} PER {per}: (batch, SITL) {diff}"
         if per > 0:  # the case exercises losses (and retries in dt2/rw2)
             assert row["ul_ok"] < row["ul_tx"] and s["dropped"] > 0
-        if mode == "dt1":
+        if mode == "dt1" and profile == "ours":
             assert _swarm_state_frames_received(s) == s["ul_ok"]
-        if mode in ("dt1", "dt2") and per == 0:
-            assert row["detours"] > 0  # the mission makes detours happen
+        if mode in ("dt1", "dt2") and (profile == "paper" or per == 0):
+            assert row["detours"] > 0  # the mission makes detours happen (paper: the incremental roadmap's)
 
 
 @pytest.mark.slow
