@@ -191,6 +191,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                                f"{opts.ready_timeout_s:g} s (first missing sysid {missing[0]})")
         marks["ready"] = round(time.monotonic() - t_start, 3)
         summary["status"] = "running"
+        cpu_at_rounds = orch.resource_usage()  # CPU of each process over the rounds alone (no start-up)
         t_rounds = time.monotonic()
         result = {"converged": False, "iterations": 0, "conv_fraction": 0.0, "interrupted": True}
         if ready:
@@ -199,7 +200,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         summary["rounds_per_s"] = round(result["iterations"] / max(summary["rounds_wall_s"], 1e-9), 2)
         summary.update(result)
         summary["status"] = "interrupted" if result.get("interrupted") else "completed"
-        summary["processes"] = orch.resource_usage()
+        summary["processes"] = _with_rounds_cpu(orch.resource_usage(), cpu_at_rounds, summary["rounds_wall_s"])
     except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
         error = exc
         summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
@@ -309,7 +310,17 @@ def _quantiles(xs) -> dict:
     if not xs:
         return {}
     a = np.asarray(xs, float)
-    return {"p50": round(float(np.median(a)), 4), "p90": round(float(np.quantile(a, 0.9)), 4), "max": round(float(a.max()), 4)}
+    return {"p50": round(float(np.median(a)), 4), "p90": round(float(np.quantile(a, 0.9)), 4),
+            "p99": round(float(np.quantile(a, 0.99)), 4), "max": round(float(a.max()), 4)}
+
+
+def _with_rounds_cpu(end: dict, start: dict, rounds_wall_s: float) -> dict:
+    """``end`` (Orchestrator.resource_usage) with each process's ``rounds_cpu_percent``: its CPU
+    over the rounds alone (the start-up, roadmap build and take-off left out), in % of one core."""
+    for name, rec in end.items():
+        if "cpu_s" in rec and "cpu_s" in start.get(name, {}):
+            rec["rounds_cpu_percent"] = round(100.0 * (rec["cpu_s"] - start[name]["cpu_s"]) / max(rounds_wall_s, 1e-9), 1)
+    return end
 
 
 def _loss_summary(coord) -> dict:

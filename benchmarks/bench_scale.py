@@ -1,0 +1,86 @@
+"""Swarm size against CPU per process and round lag, in real time (issue 11, part 1).
+
+    python benchmarks/bench_scale.py --sizes 50,100,200 [--iterations 30] [--mode dt1] [--speedup 1]
+
+Runs ``python -m gcs_mec --swarm N --speedup 1`` on the paper plant for each size (packet log
+and run.rrd on, as a user runs it) and prints, per size: the CPU of each process over the rounds
+alone (``summary.json["processes"][*]["rounds_cpu_percent"]``, % of one core; vehicle hosts
+summed and per vehicle), the round lag p50/p99/max (how late a round started against its
+schedule, in wall s), the rounds skipped, the datagrams per wall second through the emulator,
+and whether the size held real time (lag p99 below one iteration and no round skipped). The
+machine's load average is printed beside: other jobs on the cores inflate every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def run_size(n: int, a, tmp: Path) -> dict:
+    out = tmp / f"n{n}.json"
+    cmd = [sys.executable, "-m", "gcs_mec", "--swarm", str(n), "--mode", a.mode, "--speedup", str(a.speedup),
+           "--max-iterations", str(a.iterations), "--seed", str(a.seed), "--log-dir", str(tmp / "logs"),
+           "--json", str(out), *(["--no-rerun"] if a.no_rerun else [])]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, cwd=ROOT, env=env)
+    if p.returncode != 0 or not out.exists():
+        return {"n": n, "error": (p.stderr.strip().splitlines() or ["no output"])[-1]}
+    return json.loads(out.read_text())
+
+
+def row(n: int, s: dict, iteration_s: float) -> dict:
+    procs = s.get("processes", {})
+    cpu = {k: v.get("rounds_cpu_percent", v.get("cpu_percent", 0.0)) for k, v in procs.items() if "cpu_s" in v}
+    hosts = sum(v for k, v in cpu.items() if k.startswith("vehicles"))
+    lag = s.get("round_lag_s", {})
+    wall = max(s.get("rounds_wall_s", 0.0), 1e-9)
+    held = lag.get("p99", 1e9) < iteration_s and not s.get("rounds_skipped")
+    return {"n": n, "iterations": s.get("iterations"), "mec_%": cpu.get("mec", 0.0),
+            "emulator_%": cpu.get("link_emulator", 0.0), "hosts_%": round(hosts, 1),
+            "per_vehicle_%": round(hosts / n, 3), "total_%": round(sum(cpu.values()), 1),
+            "lag_p50_s": lag.get("p50"), "lag_p99_s": lag.get("p99"), "lag_max_s": lag.get("max"),
+            "skipped": s.get("rounds_skipped", 0), "dg_per_s": round(s.get("datagrams", 0) / wall),
+            "real_time": held}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="50,100,200", help="comma-separated swarm sizes (default 50,100,200)")
+    ap.add_argument("--iterations", type=int, default=30, help="rounds per run (default 30)")
+    ap.add_argument("--mode", default="dt1")
+    ap.add_argument("--speedup", type=float, default=1.0, help="sim / wall time (default 1: real time)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-rerun", action="store_true", help="without run.rrd (the issue's figure keeps it on)")
+    ap.add_argument("--timeout", type=float, default=900.0, help="wall s per run")
+    ap.add_argument("--json", default=None, help="also write the rows here")
+    a = ap.parse_args()
+    from missions import builtin_mission, load_mission
+
+    iteration_s = load_mission(builtin_mission("paper_plant")).config.motion.iteration_s / a.speedup
+    rows = []
+    with tempfile.TemporaryDirectory() as td:
+        for n in (int(x) for x in a.sizes.split(",")):
+            load = os.getloadavg()[0]
+            s = run_size(n, a, Path(td))
+            r = {"error": s["error"], "n": n} if "error" in s else row(n, s, iteration_s)
+            r["load_avg"] = round(load, 1)
+            rows.append(r)
+            print(json.dumps(r), flush=True)
+    if a.json:
+        Path(a.json).write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    held = [r["n"] for r in rows if r.get("real_time")]
+    print(f"largest size that held real time: {max(held) if held else 'none'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
