@@ -22,7 +22,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from gcs_mec.planner import DetourPlanner
 from uav_firmware_sim.brain import _jit
-from uav_firmware_sim.brain.validation import free, trap
+from uav_firmware_sim.brain.validation import _PAD, _padded, free, trap
 
 _DRAW_FACTOR = 4  # uniform cells drawn per wanted free sample (rejection of obstacle cells)
 
@@ -122,22 +122,67 @@ class IncrementalPlanner(DetourPlanner):
         cells = np.rint(lo + u * (hi - lo)).astype(np.int64)  # inside the map: lo >= 0, hi <= size - 1
         return cells[~g.occupied[cells[:, 1], cells[:, 0]]][:want]
 
+    def _seed(self, start, goal) -> np.random.SeedSequence:
+        """The seed of one query's samples: (planner.seed, start, goal), nothing else."""
+        return np.random.SeedSequence([int(self.cfg.seed) & 0xFFFFFFFF, *map(int, start), *map(int, goal)])
+
+    def _steps(self) -> int:
+        return -(-int(self.cfg.incremental_max_samples) // int(self.cfg.incremental_batch))
+
     def _grow_many(self, pairs: list) -> list:
-        """Node paths start -> goal (or toward it) for many queries grown in lockstep, or None each.
+        """Node paths start -> goal (or toward it) for many queries, or None each: the compiled
+        kernel (:mod:`gcs_mec._incremental_jit`) for all queries at once with numba, the
+        reference :meth:`_grow_reference` without it and for the queries the kernel cannot
+        settle alone (an exact shortest-path tie between different cells)."""
+        if not _jit.AVAILABLE:
+            return self._grow_reference(pairs)
+        from gcs_mec import _incremental_jit as kj
+
+        g = self.grid
+        cells, ok = self._draw_cells(pairs)
+        flat, stride = _padded(g)
+        pts, lens, status = kj.grow(np.array([s for s, _ in pairs], dtype=np.int64),
+                                    np.array([t for _, t in pairs], dtype=np.int64), cells, ok,
+                                    int(self.cfg.incremental_batch), self._radius, flat, stride, _PAD,
+                                    g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
+        out = [list(pts[i, : lens[i]]) if status[i] == kj.PATH else None for i in range(len(pairs))]
+        redo = np.flatnonzero(status == kj.TIE)
+        if len(redo):
+            for i, r in zip(redo, self._grow_reference([pairs[i] for i in redo])):
+                out[i] = r
+        return out
+
+    def _draw_cells(self, pairs: list) -> tuple[np.ndarray, np.ndarray]:
+        """Every growth step's drawn cells (Q, S, D, 2) and their free flags (Q, S, D), for all
+        queries at once: the same numbers and arithmetic as :meth:`_samples` step by step
+        (``Generator.random`` is ``(random_raw >> 11) * 2**-53`` for PCG64)."""
+        g = self.grid
+        steps, draws = self._steps(), _DRAW_FACTOR * int(self.cfg.incremental_batch)
+        raw = np.stack([np.random.PCG64(self._seed(s, t)).random_raw(steps * draws * 2) for s, t in pairs])
+        u = ((raw >> np.uint64(11)).astype(float) * (1.0 / 9007199254740992.0)).reshape(len(pairs), steps, draws, 2)
+        st = np.array([s for s, _ in pairs], dtype=np.int64)
+        gl = np.array([t for _, t in pairs], dtype=np.int64)
+        span = np.hypot(*(gl - st).astype(float).T)
+        margin = np.maximum(2.0 * self.v_max_cells, 0.5 * span)[:, None] * (1.0 + 0.5 * np.arange(steps))[None, :]
+        lo = np.maximum(np.minimum(st, gl)[:, None, :] - margin[..., None], 0)
+        hi = np.minimum(np.maximum(st, gl)[:, None, :] + margin[..., None], [g.width_cells - 1, g.height_cells - 1])
+        cells = np.rint(lo[:, :, None, :] + u * (hi - lo)[:, :, None, :]).astype(np.int64)
+        return cells, ~g.occupied[cells[..., 1], cells[..., 0]]
+
+    def _grow_reference(self, pairs: list) -> list:
+        """The reference of :meth:`_grow_many` (numpy and scipy): queries grown in lockstep.
 
         Every query keeps its own nodes, generator and edges (a block of one graph), so its
         answer is the same as when asked alone; the visibility checks and the connectivity of
         all queries share one call per growth step."""
         q_n = len(pairs)
-        rngs = [np.random.Generator(np.random.PCG64(np.random.SeedSequence(
-            [int(self.cfg.seed) & 0xFFFFFFFF, *map(int, s), *map(int, g)]))) for s, g in pairs]
+        rngs = [np.random.Generator(np.random.PCG64(self._seed(s, g))) for s, g in pairs]
         nodes = [np.stack([s, g]) for s, g in pairs]
         direct = ~trap(self.grid, np.array([s for s, _ in pairs]), np.array([g for _, g in pairs]))
         out: list = [[s, g] if direct[i] else None for i, (s, g) in enumerate(pairs)]
         active = [i for i in range(q_n) if not direct[i]]
         edges: list = [[] for _ in range(q_n)]  # per query: (E, 2) local index pairs
-        steps = -(-int(self.cfg.incremental_max_samples) // int(self.cfg.incremental_batch))
-        for k in range(steps):
+        for k in range(self._steps()):
             if not active:
                 break
             frm, to, owner = [], [], []

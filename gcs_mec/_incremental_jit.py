@@ -1,0 +1,194 @@
+"""numba kernel of the incremental roadmap's growth loop: all queries of a round in one call.
+
+The reference is :meth:`gcs_mec.incremental_planner.IncrementalPlanner._grow_reference` (numpy
+and scipy); this kernel gives the same node paths bit for bit
+(tests/gcs_mec/test_incremental_jit.py). Per query it keeps the roadmap as a dense weight
+matrix (at most 2 + ``incremental_max_samples`` nodes), tests the visibility of each growth
+step's new candidate edges with the brain's compiled supercover test
+(:func:`uav_firmware_sim.brain._jit.blocked`, the same segments in the same direction as
+``validation.trap``), joins components with a union-find as the edges arrive, and searches the
+shortest node path with an O(m^2) Dijkstra that stops at the target.
+
+Why the paths are those of scipy's ``dijkstra``: the distances are the same floating-point
+sums whatever the pop order (every weight is >= 1 cell), and a predecessor can differ only
+where two nodes at different cells offer a node exactly the same distance (scipy keeps the one
+its heap pops first). The kernel flags such a tie on the returned chain (status ``TIE``) and the
+caller answers that query with the reference. Ties between nodes at the same cell (a sample
+drawn twice) give the same cells either way and are not flagged.
+
+The samples (cells and their free flags) are drawn by the caller, vectorised, from each
+query's seeded generator; numba is loaded on the first call (the MEC only, never a vehicle).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from uav_firmware_sim.brain import _jit
+
+NONE, PATH, TIE = 0, 1, 2  # per-query status: no path, path in the output rows, ask the reference
+_W_EPS = 1e-9  # added to every edge weight, as the reference's graph does
+_kernel = None
+_blocked = None  # the brain's compiled segment test (a numba dispatcher), bound on load
+
+
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+def _add_step(nodes, m0, m, radius, w, parent, a, b, ci, cj, out, flat, stride, pad, lim_x, lim_y):
+    """Edges from the new nodes m0..m-1 to every earlier node within ``radius`` they see
+    (pairs i < j, segment nodes[i] -> nodes[j]) into ``w`` and the union-find ``parent``."""
+    c = 0
+    for i in range(m - 1):
+        for j in range(max(i + 1, m0), m):
+            d = math.hypot(float(nodes[i, 0] - nodes[j, 0]), float(nodes[i, 1] - nodes[j, 1]))
+            if d <= radius and d > 0.0:
+                a[c, 0], a[c, 1] = float(nodes[i, 0]), float(nodes[i, 1])
+                b[c, 0], b[c, 1] = float(nodes[j, 0]), float(nodes[j, 1])
+                ci[c], cj[c] = i, j
+                c += 1
+    if c == 0:
+        return 0
+    _blocked(a[:c], b[:c], flat, stride, pad, lim_x, lim_y, out[:c])
+    n_new = 0
+    for k in range(c):
+        if not out[k]:
+            i, j = ci[k], cj[k]
+            d = math.hypot(float(nodes[i, 0] - nodes[j, 0]), float(nodes[i, 1] - nodes[j, 1])) + _W_EPS
+            w[i, j] = d
+            w[j, i] = d
+            ri, rj = _find(parent, i), _find(parent, j)
+            if ri != rj:
+                parent[max(ri, rj)] = min(ri, rj)
+            n_new += 1
+    return n_new
+
+
+def _toward_target(nodes, m, goal, parent):
+    """The node of start's component closest to the goal (smallest index on ties), or -1
+    when that component is the start alone."""
+    r0 = _find(parent, 0)
+    best, best_d, size = -1, np.inf, 0
+    for i in range(m):
+        if _find(parent, i) == r0:
+            size += 1
+            d = math.hypot(float(nodes[i, 0] - goal[0]), float(nodes[i, 1] - goal[1]))
+            if d < best_d:
+                best, best_d = i, d
+    return best if size > 1 else -1
+
+
+def _chain(nodes, m, w, target, dist, pred, tie, done, chain):
+    """Dijkstra from node 0 until ``target`` is settled; the chain 0 .. target into ``chain``.
+    Returns its length, or -1 when a node of the chain had a tie between different cells."""
+    for i in range(m):
+        dist[i], pred[i], tie[i], done[i] = np.inf, -1, False, False
+    dist[0] = 0.0
+    while True:
+        v, best = -1, np.inf
+        for i in range(m):
+            if not done[i] and dist[i] < best:
+                v, best = i, dist[i]
+        if v < 0 or v == target:
+            break
+        done[v] = True
+        for t in range(m):
+            if w[v, t] > 0.0 and not done[t]:
+                nv = dist[v] + w[v, t]
+                if nv < dist[t]:
+                    dist[t], pred[t], tie[t] = nv, v, False
+                elif nv == dist[t] and (nodes[v, 0] != nodes[pred[t], 0] or nodes[v, 1] != nodes[pred[t], 1]):
+                    tie[t] = True
+    n = 0
+    i = target
+    while i != 0:
+        if tie[i]:
+            return -1
+        chain[n] = i
+        n += 1
+        i = pred[i]
+    chain[n] = 0
+    return n + 1
+
+
+def _grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_y, out_pts, out_len, status):
+    """Node paths of Q queries: ``out_pts[q, :out_len[q]]`` start .. goal (or toward it) when
+    ``status[q] == PATH``; ``cells`` (Q, S, D, 2) the drawn cells of every growth step, ``ok``
+    their free flags (the first ``want`` free ones of a step join the roadmap)."""
+    q_n, steps, draws = ok.shape
+    n_max = 2 + steps * want
+    nodes = np.empty((n_max, 2), np.int64)
+    w = np.zeros((n_max, n_max))
+    parent = np.empty(n_max, np.int64)
+    pairs = n_max * n_max // 2
+    a, b = np.empty((pairs, 2)), np.empty((pairs, 2))
+    ci, cj = np.empty(pairs, np.int64), np.empty(pairs, np.int64)
+    blk = np.empty(pairs, np.bool_)
+    dist, pred = np.empty(n_max), np.empty(n_max, np.int64)
+    tie, done = np.empty(n_max, np.bool_), np.empty(n_max, np.bool_)
+    chain = np.empty(n_max, np.int64)
+    for q in range(q_n):
+        nodes[0], nodes[1] = starts[q], goals[q]
+        a[0, 0], a[0, 1] = float(starts[q, 0]), float(starts[q, 1])
+        b[0, 0], b[0, 1] = float(goals[q, 0]), float(goals[q, 1])
+        _blocked(a[:1], b[:1], flat, stride, pad, lim_x, lim_y, blk[:1])
+        if not blk[0]:  # goal in sight
+            out_pts[q, 0], out_pts[q, 1] = starts[q], goals[q]
+            out_len[q], status[q] = 2, PATH
+            continue
+        w[:, :] = 0.0
+        m, n_edges, target = 2, 0, -1
+        parent[0], parent[1] = 0, 1
+        for k in range(steps):
+            m0 = m
+            for d in range(draws):
+                if ok[q, k, d] and m - m0 < want:
+                    nodes[m] = cells[q, k, d]
+                    parent[m] = m
+                    m += 1
+            n_edges += _add_step(nodes, m0, m, radius, w, parent, a, b, ci, cj, blk, flat, stride, pad, lim_x, lim_y)
+            if _find(parent, 0) == _find(parent, 1):
+                target = 1
+                break
+        if target < 0 and n_edges > 0:
+            target = _toward_target(nodes, m, goals[q], parent)
+        status[q] = NONE
+        if target < 0:
+            continue
+        n = _chain(nodes, m, w, target, dist, pred, tie, done, chain)
+        if n < 0:
+            status[q] = TIE
+            continue
+        for i in range(n):
+            out_pts[q, i] = nodes[chain[n - 1 - i]]
+        out_len[q], status[q] = n, PATH
+    return status
+
+
+def grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_y):
+    """The compiled :func:`_grow` (numba loaded on the first call): (points, lengths, status)."""
+    global _kernel, _blocked
+    if _kernel is None:
+        from numba import njit
+
+        z = np.zeros((0, 2))
+        _jit.blocked(z, z, np.zeros(1, np.bool_), 1, 0, 0, 0, np.zeros(0, np.bool_))  # loads it
+        _blocked = _jit._kernel
+        globals().update({f.__name__: njit(cache=True)(f) for f in (_find, _add_step, _toward_target, _chain)})
+        _kernel = njit(cache=True)(_grow)
+    q_n, steps = ok.shape[:2]
+    out_pts = np.zeros((q_n, 2 + steps * int(want), 2), np.int64)
+    out_len = np.zeros(q_n, np.int64)
+    status = np.zeros(q_n, np.int8)
+    _kernel(starts, goals, cells, ok, int(want), float(radius), flat, int(stride), int(pad), int(lim_x), int(lim_y),
+            out_pts, out_len, status)
+    return out_pts, out_len, status
+
+
+__all__ = ["NONE", "PATH", "TIE", "grow"]
