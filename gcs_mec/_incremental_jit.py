@@ -30,6 +30,7 @@ from uav_firmware_sim.brain import _jit
 
 NONE, PATH, TIE = 0, 1, 2  # per-query status: no path, path in the output rows, ask the reference
 _W_EPS = 1e-9  # added to every edge weight, as the reference's graph does
+_MARGIN = 1e-9  # |hypot - sqrt(dx^2 + dy^2)| is ~1e-16 relative: outside r (1 -+ margin) d2 decides
 _kernel = None
 _blocked = None  # the brain's compiled segment test (a numba dispatcher), bound on load
 
@@ -45,10 +46,12 @@ def _add_step(nodes, m0, m, radius, w, parent, a, b, ci, cj, out, flat, stride, 
     """Edges from the new nodes m0..m-1 to every earlier node within ``radius`` they see
     (pairs i < j, segment nodes[i] -> nodes[j]) into ``w`` and the union-find ``parent``."""
     c = 0
+    sure_in, sure_out = (radius * (1.0 - _MARGIN)) ** 2, (radius * (1.0 + _MARGIN)) ** 2
     for i in range(m - 1):
         for j in range(max(i + 1, m0), m):
-            d = math.hypot(float(nodes[i, 0] - nodes[j, 0]), float(nodes[i, 1] - nodes[j, 1]))
-            if d <= radius and d > 0.0:
+            dx, dy = float(nodes[i, 0] - nodes[j, 0]), float(nodes[i, 1] - nodes[j, 1])
+            d2 = dx * dx + dy * dy  # exact (integers); hypot only near the radius, where it decides
+            if d2 > 0.0 and d2 < sure_out and (d2 <= sure_in or math.hypot(dx, dy) <= radius):
                 a[c, 0], a[c, 1] = float(nodes[i, 0]), float(nodes[i, 1])
                 b[c, 0], b[c, 1] = float(nodes[j, 0]), float(nodes[j, 1])
                 ci[c], cj[c] = i, j
@@ -124,7 +127,7 @@ def _grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_
     q_n, steps, draws = ok.shape
     n_max = 2 + steps * want
     nodes = np.empty((n_max, 2), np.int64)
-    w = np.zeros((n_max, n_max))
+    w = np.zeros((n_max, n_max))  # edge weights, 0 = no edge
     parent = np.empty(n_max, np.int64)
     pairs = n_max * n_max // 2
     a, b = np.empty((pairs, 2)), np.empty((pairs, 2))
@@ -142,7 +145,6 @@ def _grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_
             out_pts[q, 0], out_pts[q, 1] = starts[q], goals[q]
             out_len[q], status[q] = 2, PATH
             continue
-        w[:, :] = 0.0
         m, n_edges, target = 2, 0, -1
         parent[0], parent[1] = 0, 1
         for k in range(steps):
@@ -159,15 +161,13 @@ def _grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_
         if target < 0 and n_edges > 0:
             target = _toward_target(nodes, m, goals[q], parent)
         status[q] = NONE
-        if target < 0:
-            continue
-        n = _chain(nodes, m, w, target, dist, pred, tie, done, chain)
-        if n < 0:
-            status[q] = TIE
-            continue
-        for i in range(n):
-            out_pts[q, i] = nodes[chain[n - 1 - i]]
-        out_len[q], status[q] = n, PATH
+        if target >= 0:
+            n = _chain(nodes, m, w, target, dist, pred, tie, done, chain)
+            status[q] = TIE if n < 0 else PATH
+            for i in range(max(n, 0)):
+                out_pts[q, i] = nodes[chain[n - 1 - i]]
+            out_len[q] = max(n, 0)
+        w[:m, :m] = 0.0  # the next query starts from an empty graph
     return status
 
 

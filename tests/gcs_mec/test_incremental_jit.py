@@ -1,0 +1,114 @@
+"""The compiled growth loop (gcs_mec/_incremental_jit.py) gives the reference's node paths bit
+for bit: the same samples, edges, components, shortest paths and fallbacks toward the goal."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs_mec import _incremental_jit as kj
+from gcs_mec.incremental_planner import IncrementalPlanner
+from missions import builtin_mission, load_mission
+from missions.grid import OccupancyGrid
+from missions.profiles import apply_profile
+from missions.schema import Planner
+
+pytest.importorskip("numba")
+
+
+@pytest.fixture(scope="module")
+def plant():
+    m = apply_profile(load_mission(builtin_mission("paper_plant")), "paper")
+    return IncrementalPlanner(m.grid, m.config.planner, v_max_cells=m.v_max_cells)
+
+
+@pytest.fixture(scope="module")
+def walled():
+    occ = np.zeros((60, 60), dtype=bool)
+    occ[0:50, 30] = True
+    occ[40, 5:30] = True
+    occ[10:20, 10:20] = True
+    occ[50:55, 45:50] = True
+    occ[51:54, 46:49] = False  # a closed 3 x 3 pocket: its queries find no edge (or one)
+    cfg = Planner(roadmap="incremental", incremental_batch=8, incremental_max_samples=60, incremental_radius_m=12.0)
+    return IncrementalPlanner(OccupancyGrid(occ, 1.0, (0.0, 0.0)), cfg, v_max_cells=3.0)
+
+
+def _queries(planner, n: int, seed: int) -> list:
+    """Random free starts, half toward random goals, half toward one goal (a round's detours)."""
+    rng = np.random.default_rng(seed)
+    cells = planner._free_cells
+    one = cells[rng.integers(len(cells))]
+    pairs = [(cells[rng.integers(len(cells))], cells[rng.integers(len(cells))] if q % 2 else one) for q in range(n)]
+    pocket = np.array([47, 52])
+    if planner.grid.is_free(pocket) and not planner.grid.is_free(pocket + [0, 2]):
+        pairs[::20] = [(pocket, g) for _, g in pairs[::20]]
+    return pairs
+
+
+def _same(a, b) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return np.array_equal(np.array(a, dtype=np.int64).reshape(-1, 2), np.array(b, dtype=np.int64).reshape(-1, 2))
+
+
+@pytest.mark.parametrize("which,n", [("plant", 120), ("walled", 300)])
+def test_kernel_paths_equal_reference(which, n, request):
+    planner = request.getfixturevalue(which)
+    pairs = _queries(planner, n, seed=7)
+    got, want = planner._grow_many(pairs), planner._grow_reference(pairs)
+    assert all(_same(a, b) for a, b in zip(got, want))
+    kinds = {"none": 0, "direct": 0, "joined": 0, "toward": 0}
+    for (s, g), p in zip(pairs, want):
+        k = "none" if p is None else "direct" if len(p) == 2 and _same(p, [s, g]) else \
+            "joined" if _same(p[-1], g) else "toward"
+        kinds[k] += 1
+    if which == "plant":  # far random pairs on the plant: rarely in sight (the walled map has those)
+        kinds.pop("direct")
+    assert min(kinds.values()) > 0, kinds  # every branch of the growth loop was compared
+
+
+def test_queries_alone_equal_queries_batched(walled):
+    pairs = _queries(walled, 40, seed=3)
+    batched = walled._grow_many(pairs)
+    assert all(_same(walled._grow_many([pq])[0], b) for pq, b in zip(pairs, batched))
+
+
+def test_drawn_cells_equal_stepwise_samples(walled):
+    want = int(walled.cfg.incremental_batch)
+    pairs = _queries(walled, 30, seed=5)
+    cells, ok = walled._draw_cells(pairs)
+    for q, (s, g) in enumerate(pairs):
+        rng = np.random.Generator(np.random.PCG64(walled._seed(s, g)))
+        for k in range(walled._steps()):
+            np.testing.assert_array_equal(cells[q, k][ok[q, k]][:want], walled._samples(rng, s, g, k))
+
+
+def test_shortest_path_tie_between_cells_is_flagged_not_between_copies(walled):
+    walled._grow_many(_queries(walled, 1, seed=1))  # loads the compiled kernels
+
+    def chain(nodes):  # 0 -> (1, 0) or (0, 1) -> 3, all unit edges but 0 - 3
+        nodes = np.array(nodes, dtype=np.int64)
+        w = np.zeros((4, 4))
+        for i, j in ((0, 1), (0, 2), (1, 3), (2, 3)):
+            w[i, j] = w[j, i] = np.hypot(*(nodes[i] - nodes[j]).astype(float)) + 1e-9
+        bufs = [np.empty(4), np.empty(4, np.int64), np.empty(4, np.bool_), np.empty(4, np.bool_), np.empty(4, np.int64)]
+        n = kj._chain(nodes, 4, w, 3, *bufs)
+        return n, [tuple(nodes[i]) for i in bufs[-1][: max(n, 0)][::-1]]
+
+    assert chain([(0, 0), (1, 0), (0, 1), (1, 1)])[0] == -1  # two cells, one distance: ask scipy
+    n, path = chain([(0, 0), (1, 0), (1, 0), (2, 0)])  # the same cell drawn twice: same cells either way
+    assert n == 3 and path == [(0, 0), (1, 0), (2, 0)]
+
+
+def test_tie_queries_are_answered_by_the_reference(walled, monkeypatch):
+    pairs = _queries(walled, 60, seed=11)
+    want = walled._grow_reference(pairs)
+    real = kj.grow
+
+    def all_ties(*args):
+        pts, lens, status = real(*args)
+        return pts * 0, lens, np.full_like(status, kj.TIE)  # garbage paths: must not be used
+
+    monkeypatch.setattr(kj, "grow", all_ties)
+    assert all(_same(a, b) for a, b in zip(walled._grow_many(pairs), want))
