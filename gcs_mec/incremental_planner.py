@@ -145,7 +145,8 @@ class IncrementalPlanner(DetourPlanner):
                                     np.array([t for _, t in pairs], dtype=np.int64), cells, ok,
                                     int(self.cfg.incremental_batch), self._radius, flat, stride, _PAD,
                                     g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
-        out = [list(pts[i, : lens[i]]) if status[i] == kj.PATH else None for i in range(len(pairs))]
+        ok_ = (status == kj.PATH).tolist()
+        out = [pts[i, :n] if ok_[i] else None for i, n in enumerate(lens.tolist())]  # (K, 2) node cells
         redo = np.flatnonzero(status == kj.TIE)
         if len(redo):
             for i, r in zip(redo, self._grow_reference([pairs[i] for i in redo])):
