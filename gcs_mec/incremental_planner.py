@@ -12,6 +12,10 @@ is the target). The shortest node path is shortcut and densified like the global
 
 Determinism: the samples come from a generator seeded by (``planner.seed``, start, goal), so a
 query's answer is a pure function of (start, goal), whatever was asked before or elsewhere.
+
+Speed: with numba, the growth loop of all queries of a call runs as one compiled kernel
+(:mod:`gcs_mec._incremental_jit`); :meth:`IncrementalPlanner._grow_reference` (numpy and scipy)
+is the reference and gives the same node paths (tests/gcs_mec/test_incremental_jit.py).
 """
 
 from __future__ import annotations
