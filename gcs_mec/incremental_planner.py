@@ -143,15 +143,20 @@ class IncrementalPlanner(DetourPlanner):
         from gcs_mec import _incremental_jit as kj
 
         g = self.grid
-        cells, ok = self._draw_cells(pairs)
+        st = np.array([s for s, _ in pairs], dtype=np.int64)
+        gl = np.array([t for _, t in pairs], dtype=np.int64)
+        direct = ~trap(g, st, gl)  # goal in sight: no samples drawn (as in the reference)
+        out: list = [[s, t] if direct[i] else None for i, (s, t) in enumerate(pairs)]
+        todo = np.flatnonzero(~direct)
+        if not len(todo):
+            return out
+        cells, ok = self._draw_cells([pairs[i] for i in todo])
         flat, stride = _padded(g)
-        pts, lens, status = kj.grow(np.array([s for s, _ in pairs], dtype=np.int64),
-                                    np.array([t for _, t in pairs], dtype=np.int64), cells, ok,
-                                    int(self.cfg.incremental_batch), self._radius, flat, stride, _PAD,
-                                    g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
-        ok_ = (status == kj.PATH).tolist()
-        out = [pts[i, :n] if ok_[i] else None for i, n in enumerate(lens.tolist())]  # (K, 2) node cells
-        redo = np.flatnonzero(status == kj.TIE)
+        pts, lens, status = kj.grow(st[todo], gl[todo], cells, ok, int(self.cfg.incremental_batch), self._radius,
+                                    flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
+        for j, (i, n, s) in enumerate(zip(todo.tolist(), lens.tolist(), status.tolist())):
+            out[i] = pts[j, :n] if s == kj.PATH else None  # (K, 2) node cells
+        redo = todo[status == kj.TIE]
         if len(redo):
             for i, r in zip(redo, self._grow_reference([pairs[i] for i in redo])):
                 out[i] = r
