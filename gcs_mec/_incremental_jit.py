@@ -16,8 +16,9 @@ its heap pops first). The kernel flags such a tie on the returned chain (status 
 caller answers that query with the reference. Ties between nodes at the same cell (a sample
 drawn twice) give the same cells either way and are not flagged.
 
-The samples (cells and their free flags) are drawn by the caller, vectorised, from each
-query's seeded generator; numba is loaded on the first call (the MEC only, never a vehicle).
+The caller draws each query's raw numbers from its seeded PCG64 and computes the sampling boxes,
+vectorised; the kernel turns them into cells as ``_samples`` does, only as far as a step needs.
+numba is loaded on the first call (the MEC only, never a vehicle).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from uav_firmware_sim.brain import _jit
 
 NONE, PATH, TIE = 0, 1, 2  # per-query status: no path, path in the output rows, ask the reference
 _W_EPS = 1e-9  # added to every edge weight, as the reference's graph does
+_INV_2_53 = 1.0 / 9007199254740992.0  # numpy's PCG64 double: (next64 >> 11) * 2**-53
 _MARGIN = 1e-9  # |hypot - sqrt(dx^2 + dy^2)| is ~1e-16 relative: outside r (1 -+ margin) d2 decides
 _kernel = None
 _blocked = None  # the brain's compiled segment test (a numba dispatcher), bound on load
@@ -120,11 +122,32 @@ def _chain(nodes, m, w, target, dist, pred, tie, done, chain):
     return n + 1
 
 
-def _grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_y, out_pts, out_len, status):
+def _sample(raw, q, k, lo, size, occ, want, nodes, parent, m):
+    """Step k's samples of query q appended at node m: the first ``want`` free cells of the
+    step's D draws rint(lo + u * size), u = (raw >> 11) * 2**-53 (``Generator.random``)."""
+    m0 = m
+    draws = raw.shape[1] // (2 * lo.shape[1])
+    for d in range(draws):
+        if m - m0 >= want:
+            break
+        i = 2 * (k * draws + d)
+        ux = float(raw[q, i] >> np.uint64(11)) * _INV_2_53
+        uy = float(raw[q, i + 1] >> np.uint64(11)) * _INV_2_53
+        x = np.int64(np.rint(lo[q, k, 0] + ux * size[q, k, 0]))
+        y = np.int64(np.rint(lo[q, k, 1] + uy * size[q, k, 1]))
+        if not occ[y, x]:
+            nodes[m, 0], nodes[m, 1] = x, y
+            parent[m] = m
+            m += 1
+    return m
+
+
+def _grow(starts, goals, raw, lo, size, occ, want, radius, flat, stride, pad, lim_x, lim_y, out_pts, out_len,
+          status):
     """Node paths of Q queries: ``out_pts[q, :out_len[q]]`` start .. goal (or toward it) when
-    ``status[q] == PATH``; ``cells`` (Q, S, D, 2) the drawn cells of every growth step, ``ok``
-    their free flags (the first ``want`` free ones of a step join the roadmap)."""
-    q_n, steps, draws = ok.shape
+    ``status[q] == PATH``; ``raw`` (Q, S * D * 2) each query's PCG64 draws, ``lo``, ``size``
+    (Q, S, 2) the sampling box of each growth step, ``occ`` the occupancy grid."""
+    q_n, steps = lo.shape[0], lo.shape[1]
     n_max = 2 + steps * want
     nodes = np.empty((n_max, 2), np.int64)
     w = np.zeros((n_max, n_max))  # edge weights, 0 = no edge
@@ -149,11 +172,7 @@ def _grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_
         parent[0], parent[1] = 0, 1
         for k in range(steps):
             m0 = m
-            for d in range(draws):
-                if ok[q, k, d] and m - m0 < want:
-                    nodes[m] = cells[q, k, d]
-                    parent[m] = m
-                    m += 1
+            m = _sample(raw, q, k, lo, size, occ, want, nodes, parent, m)
             n_edges += _add_step(nodes, m0, m, radius, w, parent, a, b, ci, cj, blk, flat, stride, pad, lim_x, lim_y)
             if _find(parent, 0) == _find(parent, 1):
                 target = 1
@@ -171,7 +190,7 @@ def _grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_
     return status
 
 
-def grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_y):
+def grow(starts, goals, raw, lo, size, occ, want, radius, flat, stride, pad, lim_x, lim_y):
     """The compiled :func:`_grow` (numba loaded on the first call): (points, lengths, status)."""
     global _kernel, _blocked
     if _kernel is None:
@@ -180,13 +199,13 @@ def grow(starts, goals, cells, ok, want, radius, flat, stride, pad, lim_x, lim_y
         z = np.zeros((0, 2))
         _jit.blocked(z, z, np.zeros(1, np.bool_), 1, 0, 0, 0, np.zeros(0, np.bool_))  # loads it
         _blocked = _jit._kernel
-        globals().update({f.__name__: njit(cache=True)(f) for f in (_find, _add_step, _toward_target, _chain)})
+        globals().update({f.__name__: njit(cache=True)(f) for f in (_find, _add_step, _toward_target, _chain, _sample)})
         _kernel = njit(cache=True)(_grow)
-    q_n, steps = ok.shape[:2]
+    q_n, steps = lo.shape[:2]
     out_pts = np.zeros((q_n, 2 + steps * int(want), 2), np.int64)
     out_len = np.zeros(q_n, np.int64)
     status = np.zeros(q_n, np.int8)
-    _kernel(starts, goals, cells, ok, int(want), float(radius), flat, int(stride), int(pad), int(lim_x), int(lim_y),
+    _kernel(starts, goals, raw, lo, size, occ, int(want), float(radius), flat, int(stride), int(pad), int(lim_x), int(lim_y),
             out_pts, out_len, status)
     return out_pts, out_len, status
 

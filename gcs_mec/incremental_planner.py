@@ -150,10 +150,10 @@ class IncrementalPlanner(DetourPlanner):
         todo = np.flatnonzero(~direct)
         if not len(todo):
             return out
-        cells, ok = self._draw_cells([pairs[i] for i in todo])
+        raw, lo, size = self._draw_boxes([pairs[i] for i in todo])
         flat, stride = _padded(g)
-        pts, lens, status = kj.grow(st[todo], gl[todo], cells, ok, int(self.cfg.incremental_batch), self._radius,
-                                    flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
+        pts, lens, status = kj.grow(st[todo], gl[todo], raw, lo, size, g.occupied, int(self.cfg.incremental_batch),
+                                    self._radius, flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
         for j, (i, n, s) in enumerate(zip(todo.tolist(), lens.tolist(), status.tolist())):
             out[i] = pts[j, :n] if s == kj.PATH else None  # (K, 2) node cells
         redo = todo[status == kj.TIE]
@@ -162,22 +162,20 @@ class IncrementalPlanner(DetourPlanner):
                 out[i] = r
         return out
 
-    def _draw_cells(self, pairs: list) -> tuple[np.ndarray, np.ndarray]:
-        """Every growth step's drawn cells (Q, S, D, 2) and their free flags (Q, S, D), for all
-        queries at once: the same numbers and arithmetic as :meth:`_samples` step by step
-        (``Generator.random`` is ``(random_raw >> 11) * 2**-53`` for PCG64)."""
+    def _draw_boxes(self, pairs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every query's raw PCG64 draws (Q, S * D * 2) and every growth step's sampling box,
+        corner ``lo`` and size ``hi - lo`` (Q, S, 2), for all queries at once, with the
+        arithmetic of :meth:`_samples` (whose ``Generator.random`` is ``(raw >> 11) * 2**-53``)."""
         g = self.grid
         steps, draws = self._steps(), _DRAW_FACTOR * int(self.cfg.incremental_batch)
         raw = np.stack([np.random.PCG64(self._seed(s, t)).random_raw(steps * draws * 2) for s, t in pairs])
-        u = ((raw >> np.uint64(11)).astype(float) * (1.0 / 9007199254740992.0)).reshape(len(pairs), steps, draws, 2)
         st = np.array([s for s, _ in pairs], dtype=np.int64)
         gl = np.array([t for _, t in pairs], dtype=np.int64)
         span = np.hypot(*(gl - st).astype(float).T)
         margin = np.maximum(2.0 * self.v_max_cells, 0.5 * span)[:, None] * (1.0 + 0.5 * np.arange(steps))[None, :]
         lo = np.maximum(np.minimum(st, gl)[:, None, :] - margin[..., None], 0)
         hi = np.minimum(np.maximum(st, gl)[:, None, :] + margin[..., None], [g.width_cells - 1, g.height_cells - 1])
-        cells = np.rint(lo[:, :, None, :] + u * (hi - lo)[:, :, None, :]).astype(np.int64)
-        return cells, ~g.occupied[cells[..., 1], cells[..., 0]]
+        return raw, lo, hi - lo
 
     def _grow_reference(self, pairs: list) -> list:
         """The reference of :meth:`_grow_many` (numpy and scipy): queries grown in lockstep.

@@ -74,14 +74,17 @@ def test_queries_alone_equal_queries_batched(walled):
     assert all(_same(walled._grow_many([pq])[0], b) for pq, b in zip(pairs, batched))
 
 
-def test_drawn_cells_equal_stepwise_samples(walled):
-    want = int(walled.cfg.incremental_batch)
+def test_drawn_boxes_give_the_stepwise_samples(walled):
+    want, steps = int(walled.cfg.incremental_batch), walled._steps()
     pairs = _queries(walled, 30, seed=5)
-    cells, ok = walled._draw_cells(pairs)
+    raw, lo, size = walled._draw_boxes(pairs)
+    u = ((raw >> np.uint64(11)).astype(float) * 2.0**-53).reshape(len(pairs), steps, -1, 2)
+    cells = np.rint(lo[:, :, None, :] + u * size[:, :, None, :]).astype(np.int64)
     for q, (s, g) in enumerate(pairs):
         rng = np.random.Generator(np.random.PCG64(walled._seed(s, g)))
-        for k in range(walled._steps()):
-            np.testing.assert_array_equal(cells[q, k][ok[q, k]][:want], walled._samples(rng, s, g, k))
+        for k in range(steps):
+            c = cells[q, k]
+            np.testing.assert_array_equal(c[~walled.grid.occupied[c[:, 1], c[:, 0]]][:want], walled._samples(rng, s, g, k))
 
 
 def test_shortest_path_tie_between_cells_is_flagged_not_between_copies(walled):
