@@ -18,7 +18,9 @@ drawn twice) give the same cells either way and are not flagged.
 
 The caller draws each query's raw numbers from its seeded PCG64 and computes the sampling boxes,
 vectorised; the kernel turns them into cells as ``_samples`` does, only as far as a step needs.
-numba is loaded on the first call (the MEC only, never a vehicle).
+numba is loaded on the first call (the MEC only, never a vehicle). numba's on-disk cache of this
+kernel is keyed on this file only: after changing ``_jit._blocked``, delete this module's
+``__pycache__/_incremental_jit*.nb[ci]`` files (the equality tests fail on a stale cache).
 """
 
 from __future__ import annotations
