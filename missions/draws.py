@@ -22,6 +22,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from missions import _draws_jit
+
 PURPOSES: dict[str, int] = {
     "spawn": 1, "sensor": 2, "pso": 3, "walk": 4, "ul": 5, "dl": 6, "peer_ul": 7, "peer_dl": 8,
 }
@@ -33,19 +35,46 @@ _S32 = np.uint64(32)
 _ROUNDS = 10
 
 
+def _round_keys(k0: int, k1: int) -> tuple[list[int], list[int]]:
+    """The key of each of the 10 rounds: (k0 + r W0, k1 + r W1) mod 2^32 (the Weyl sequence)."""
+    return ([(int(k0) + r * _W0) & 0xFFFFFFFF for r in range(_ROUNDS)],
+            [(int(k1) + r * _W1) & 0xFFFFFFFF for r in range(_ROUNDS)])
+
+
 def philox4x32(c0, c1, c2, c3, k0: int, k1: int) -> tuple[np.ndarray, ...]:
     """Philox4x32-10 of counters (broadcast uint32 values held in uint64) under key (k0, k1)."""
     c0, c1, c2, c3 = np.broadcast_arrays(*(np.asarray(c, dtype=np.uint64) for c in (c0, c1, c2, c3)))
-    for r in range(_ROUNDS):
-        key0 = np.uint64((k0 + r * _W0) & 0xFFFFFFFF)
-        key1 = np.uint64((k1 + r * _W1) & 0xFFFFFFFF)
+    for key0, key1 in zip(*_round_keys(k0, k1)):
         p0 = _M0 * c0
         p1 = _M1 * c2
-        c0 = (p1 >> _S32) ^ c1 ^ key0
+        c0 = (p1 >> _S32) ^ c1 ^ np.uint64(key0)
         c1 = p1 & _MASK
-        c2 = (p0 >> _S32) ^ c3 ^ key1
+        c2 = (p0 >> _S32) ^ c3 ^ np.uint64(key1)
         c3 = p0 & _MASK
     return c0, c1, c2, c3
+
+
+def _unit_blocks(c0_key, c0_block, c1, c2, c3, seed: int, count: int) -> np.ndarray:
+    """Uniforms ``(w + 0.5) / 2^32`` of the blocks ``c0 = c0_key | c0_block[b]`` of every key
+    (c0_key, c1, c2, c3 broadcast, uint32 values in uint64), words of block b at ``4 b ..
+    4 b + 3``: shape ``broadcast + (count,)``, ``count <= 4 len(c0_block)``.
+
+    Large draws (the batch engine's, at least ``_draws_jit.MIN_BLOCKS`` blocks) go to the
+    compiled kernel of ``missions._draws_jit`` (numba, loaded then); the numpy rounds below
+    are the reference and serve all small draws (same bits, tests/missions/test_draws_jit.py).
+    """
+    c0_block = np.asarray(c0_block, dtype=np.uint64)
+    shape = np.broadcast_shapes(*(np.shape(c) for c in (c0_key, c1, c2, c3)))
+    size = int(np.prod(shape, dtype=np.int64))
+    k0, k1 = seed & 0xFFFFFFFF, seed >> 32
+    if _draws_jit.AVAILABLE and size * len(c0_block) >= _draws_jit.MIN_BLOCKS:
+        flat = [np.broadcast_to(np.asarray(c, dtype=np.uint64), shape).reshape(-1) for c in (c0_key, c1, c2, c3)]
+        keys = [np.asarray(k, dtype=np.uint64) for k in _round_keys(k0, k1)]
+        out = np.empty((size, count), dtype=np.float64)
+        return _draws_jit.unit_blocks(*flat[:1], c0_block, *flat[1:], *keys, count, out).reshape(shape + (count,))
+    c0 = np.asarray(c0_key, dtype=np.uint64)[..., None] | c0_block
+    words = philox4x32(c0, *(np.asarray(c, dtype=np.uint64)[..., None] for c in (c1, c2, c3)), k0, k1)
+    return _to_unit(np.stack(words, axis=-1).reshape(shape + (4 * len(c0_block),))[..., :count])
 
 
 def purpose_id(purpose: str) -> int:
@@ -66,13 +95,8 @@ def uniforms(seed: int, run, agent, iteration, purpose: str, attempt=0, count: i
     blocks = -(-int(count) // 4)
     if blocks > 256:
         raise ValueError("at most 1024 uniforms per draw")
-    shape = np.broadcast_shapes(np.shape(run), np.shape(agent), np.shape(iteration), att.shape)
-    c0 = (np.uint64(purpose_id(purpose) << 24) | (att.astype(np.uint64) << np.uint64(8)))[..., None] \
-        | np.arange(blocks, dtype=np.uint64)
-    exp = lambda a: np.asarray(a, dtype=np.int64).astype(np.uint64)[..., None] & _MASK  # noqa: E731
-    words = philox4x32(c0, exp(iteration), exp(agent), exp(run), seed & 0xFFFFFFFF, seed >> 32)
-    w = np.stack(words, axis=-1).reshape(shape + (4 * blocks,))[..., :count]
-    return _to_unit(w)
+    c0_key = np.uint64(purpose_id(purpose) << 24) | (att.astype(np.uint64) << np.uint64(8))
+    return _unit_blocks(c0_key, np.arange(blocks), _counter(iteration), _counter(agent), _counter(run), seed, int(count))
 
 
 def uniforms_many(seed: int, run, agent, iteration, counts: dict[str, int]) -> dict[str, np.ndarray]:
@@ -87,11 +111,14 @@ def uniforms_many(seed: int, run, agent, iteration, counts: dict[str, int]) -> d
         spans[purpose] = (len(c0), nb, int(count))
         c0 += [(purpose_id(purpose) << 24) | b for b in range(nb)]
     shape = np.broadcast_shapes(np.shape(run), np.shape(agent), np.shape(iteration))
-    exp = lambda a: np.asarray(a, dtype=np.int64).astype(np.uint64)[..., None] & _MASK  # noqa: E731
-    words = philox4x32(np.asarray(c0, dtype=np.uint64), exp(iteration), exp(agent), exp(run),
-                       seed & 0xFFFFFFFF, seed >> 32)
-    u = _to_unit(np.stack(words, axis=-1)).reshape(shape + (len(c0), 4))
+    u = _unit_blocks(np.uint64(0), c0, _counter(iteration), _counter(agent), _counter(run), seed, 4 * len(c0))
+    u = u.reshape(shape + (len(c0), 4))
     return {p: u[..., a:a + nb, :].reshape(shape + (4 * nb,))[..., :c] for p, (a, nb, c) in spans.items()}
+
+
+def _counter(a) -> np.ndarray:
+    """A counter word: integers as uint32 (two's complement) held in uint64."""
+    return np.asarray(a, dtype=np.int64).astype(np.uint64) & _MASK
 
 
 def _to_unit(w: np.ndarray) -> np.ndarray:
@@ -190,6 +217,11 @@ def spawn_agents(cells: np.ndarray, n_agents: int, seed: int, runs) -> np.ndarra
     A partial Fisher-Yates shuffle: agent i takes the cell at ``floor(u_i (K - i))`` among the
     ones not yet taken, u_i = uniforms(seed, run, i, 0, "spawn"). Agents of one run depend on
     ``n`` only through which of them exist (agent i's cell is the same in every swarm size).
+
+    Only the swapped entries of the permutation are kept (O(R n^2) work, O(R n) memory, not
+    the (R, K) permutation of a spawn box of K ~ 300,000 cells): the first n positions as a
+    dense (R, n) head, and every swap into a position >= n as a (position, value) record;
+    a tail position's value is its latest record, else the position itself.
     """
     cells = np.asarray(cells, dtype=np.int64)
     k = len(cells)
@@ -197,13 +229,22 @@ def spawn_agents(cells: np.ndarray, n_agents: int, seed: int, runs) -> np.ndarra
         raise ValueError(f"spawn box has {k} free cells, fewer than {n_agents} agents")
     runs = np.asarray(runs, dtype=np.int64).reshape(-1)
     u = uniforms(seed, runs[:, None], np.arange(n_agents), 0, "spawn")[..., 0]  # (R, n)
-    order = np.broadcast_to(np.arange(k), (len(runs), k)).copy()
     rows = np.arange(len(runs))
+    head = np.broadcast_to(np.arange(n_agents), (len(runs), n_agents)).copy()  # positions 0..n-1
+    tail_pos = np.full((len(runs), n_agents), -1, dtype=np.int64)  # record i: swap i into pos >= n
+    tail_val = np.zeros((len(runs), n_agents), dtype=np.int64)
     for i in range(n_agents):
         j = i + np.minimum((u[:, i] * (k - i)).astype(np.int64), k - i - 1)
-        a, b = order[rows, i].copy(), order[rows, j].copy()
-        order[rows, i], order[rows, j] = b, a
-    return cells[order[:, :n_agents]]
+        in_head = j < n_agents
+        hit = tail_pos[:, :i] == j[:, None]
+        last = i - 1 - np.argmax(hit[:, ::-1], axis=1) if i else 0 * rows  # the latest record of position j
+        at_j = np.where(in_head, head[rows, np.minimum(j, n_agents - 1)],
+                        np.where(hit.any(axis=1), tail_val[rows, np.maximum(last, 0)], j))
+        at_i = head[:, i].copy()
+        head[in_head, j[in_head]] = at_i[in_head]
+        head[:, i] = at_j
+        tail_pos[~in_head, i], tail_val[~in_head, i] = j[~in_head], at_i[~in_head]
+    return cells[head]
 
 
 __all__ = ["KeyedDraws", "PURPOSES", "for_purpose", "philox4x32", "spawn_agents", "uniform_at", "uniforms", "uniforms_many"]

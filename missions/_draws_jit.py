@@ -1,0 +1,63 @@
+"""Compiled Philox4x32-10 uniforms: the numba twin of :func:`missions.draws.philox4x32` + ``_to_unit``.
+
+:func:`unit_blocks` writes, for every key m (one broadcast element: counters c1, c2, c3 and the
+per-key part of c0) and every block b (``c0 = c0_key[m] | c0_block[b]``), the four words of
+the block mapped to ``(w + 0.5) / 2^32``: the same integer rounds and the same two float
+operations as the numpy path in :mod:`missions.draws` (the reference;
+tests/missions/test_draws_jit.py checks bit equality), in one pass without the uint64
+temporaries of the vectorised rounds, the ``stack`` of the four words or a second array for
+the conversion.
+
+numba is imported and the kernel loaded (from numba's on-disk cache, or compiled) on the
+first call only: :mod:`missions.draws` sends only calls of at least ``MIN_BLOCKS`` blocks here,
+so a vehicle process (a few uniforms per step) never loads numba. ``AVAILABLE`` is False when
+numba is not installed; the caller then stays on numpy.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+
+AVAILABLE = importlib.util.find_spec("numba") is not None
+MIN_BLOCKS = 512  # smaller draws stay on numpy (no numba start-up cost for a vehicle's few numbers)
+_kernel = None
+
+
+def _unit_blocks(c0_key, c0_block, c1, c2, c3, keys0, keys1, count, out):
+    """``out[m, 4 b + w]`` = word w of Philox4x32-10((c0_key[m] | c0_block[b], c1[m], c2[m],
+    c3[m]), key schedule (keys0[r], keys1[r])) as ``(w + 0.5) / 2^32``, for ``4 b + w < count``."""
+    m0, m1 = np.uint64(0xD2511F53), np.uint64(0xCD9E8D57)
+    mask, s32 = np.uint64(0xFFFFFFFF), np.uint64(32)
+    scale = 1.0 / 4294967296.0
+    words = np.empty(4, dtype=np.uint64)
+    for m in range(out.shape[0]):
+        for b in range(c0_block.shape[0]):
+            x0 = np.uint64(c0_key[m] | c0_block[b])
+            x1, x2, x3 = np.uint64(c1[m]), np.uint64(c2[m]), np.uint64(c3[m])
+            for r in range(keys0.shape[0]):
+                p0 = m0 * x0
+                p1 = m1 * x2
+                x0 = (p1 >> s32) ^ x1 ^ keys0[r]
+                x1 = p1 & mask
+                x2 = (p0 >> s32) ^ x3 ^ keys1[r]
+                x3 = p0 & mask
+            words[0], words[1], words[2], words[3] = x0, x1, x2, x3
+            for w in range(4):
+                col = 4 * b + w
+                if col < count:
+                    out[m, col] = (np.float64(words[w]) + 0.5) * scale
+    return out
+
+
+def unit_blocks(c0_key, c0_block, c1, c2, c3, keys0, keys1, count: int, out):
+    """The compiled :func:`_unit_blocks` (numba loaded on the first call). Arrays are uint64
+    holding uint32 values: ``c0_key``, ``c1``, ``c2``, ``c3`` of shape (M,), ``c0_block`` (B,),
+    the round keys ``keys0``, ``keys1`` (10,); ``out`` float64 (M, count), ``count <= 4 B``."""
+    global _kernel
+    if _kernel is None:
+        from numba import njit
+
+        _kernel = njit(cache=True)(_unit_blocks)
+    return _kernel(c0_key, c0_block, c1, c2, c3, keys0, keys1, count, out)
