@@ -31,23 +31,32 @@ def _unit_blocks(c0_key, c0_block, c1, c2, c3, keys0, keys1, count, out):
     m0, m1 = np.uint64(0xD2511F53), np.uint64(0xCD9E8D57)
     mask, s32 = np.uint64(0xFFFFFFFF), np.uint64(32)
     scale = 1.0 / 4294967296.0
-    words = np.empty(4, dtype=np.uint64)
+    full = count // 4  # blocks whose four words are all kept
     for m in range(out.shape[0]):
+        key, y1, y2, y3 = c0_key[m], c1[m], c2[m], c3[m]
+        row = out[m]
         for b in range(c0_block.shape[0]):
-            x0 = np.uint64(c0_key[m] | c0_block[b])
-            x1, x2, x3 = np.uint64(c1[m]), np.uint64(c2[m]), np.uint64(c3[m])
-            for r in range(keys0.shape[0]):
+            x0, x1, x2, x3 = key | c0_block[b], y1, y2, y3
+            for r in range(10):  # a literal trip count: unrolled
                 p0 = m0 * x0
                 p1 = m1 * x2
                 x0 = (p1 >> s32) ^ x1 ^ keys0[r]
                 x1 = p1 & mask
                 x2 = (p0 >> s32) ^ x3 ^ keys1[r]
                 x3 = p0 & mask
-            words[0], words[1], words[2], words[3] = x0, x1, x2, x3
-            for w in range(4):
-                col = 4 * b + w
+            col = 4 * b
+            if b < full:
+                row[col] = (np.float64(x0) + 0.5) * scale
+                row[col + 1] = (np.float64(x1) + 0.5) * scale
+                row[col + 2] = (np.float64(x2) + 0.5) * scale
+                row[col + 3] = (np.float64(x3) + 0.5) * scale
+            else:  # the last, partly kept block
                 if col < count:
-                    out[m, col] = (np.float64(words[w]) + 0.5) * scale
+                    row[col] = (np.float64(x0) + 0.5) * scale
+                if col + 1 < count:
+                    row[col + 1] = (np.float64(x1) + 0.5) * scale
+                if col + 2 < count:
+                    row[col + 2] = (np.float64(x2) + 0.5) * scale
     return out
 
 
