@@ -14,6 +14,9 @@ maps word w to ``(w + 0.5) / 2^32`` in (0, 1) (never 0, so ``log u`` is finite).
 ``attempt`` (0..65535) numbers the tries of one exchange (the batch draws attempt 0 and
 takes the geometric number of tries from it, see ``link_emulator.delivery``); a peer leg is
 uniform number ``j`` (the other agent's index) of its agent's key. ``iteration`` is the PSO iteration (round) t; spawn uses iteration 0.
+
+The numpy rounds (:func:`philox4x32`) are the reference; large draws (the batch engine's)
+run the same rounds compiled (``missions._draws_jit``, numba loaded on the first such call).
 """
 
 from __future__ import annotations
