@@ -35,12 +35,12 @@ def main() -> None:
     cfg = CoordinatorConfig(mode="dt1", sysids=tuple(range(1, a.agents + 1)), iteration_s=1.0, max_iterations=a.rounds,
                             threshold=0.9, radius_m=10.0, altitude_m=10.0)
     coord = Coordinator(mission, cfg, ep, MecClock(5.0))
-    coord._t_first = 0.0
+    coord.core.progress.t_first_s = 0.0
     with tempfile.TemporaryDirectory() as d:
         store = JournalStore(Path(d) / "journal.sqlite", create=True)
         times = []
         for k in range(a.rounds):
-            coord.round = k
+            coord.core.rnd.k = k
             t0 = time.perf_counter()
             snap = snapshot(coord, time.time())
             store.commit(snap, {"round": k}, [("rx", s, "SWARM_STATE", k, 0.0) for s in cfg.sysids])

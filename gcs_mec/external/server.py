@@ -2,7 +2,8 @@
 
 Built from the MEC's own parts: ``gcs_mec.mec.endpoint.MavEndpoint`` (UDP, dialect
 parsing, per-sysid addresses), ``gcs_mec.mec.registry.Registry`` (join / timeout /
-rejoin), ``gcs_mec.recording.tlog`` and ``.wpl``; signing decisions by
+rejoin), ``gcs_mec.recording.tlog``, and the runtime pieces it shares with ``--swarm``
+(``gcs_mec.mec.runtime``: heartbeat, summary writer, planner, WPL detour files); signing decisions by
 ``uav_firmware_sim.signing.FrameGate``; standard vehicles guided by :class:`ExternalFleet`.
 Run folder layout as a ``--swarm`` run: ``<log_dir>/<run_id>/{mec.log, summary.json,
 tlog/<sysid>.tlog, detours/<sysid>_<round>.waypoints}``.
@@ -13,7 +14,6 @@ tlog/<sysid>.tlog, detours/<sysid>_<round>.waypoints}``.
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from gcs_mec.mec import messages as mm
 from gcs_mec.mec.endpoint import MavEndpoint, parse_udp_url
-from gcs_mec.mec.flood import flood_summary, mec_flood_guard
+from gcs_mec.mec.flood import mec_flood_guard
 from gcs_mec.mec.registry import EXTERNAL, Registry
+from gcs_mec.mec.runtime import Heartbeat, Planner, endpoint_summary, vehicles_summary, write_detour_file, write_json
 from gcs_mec.recording.tlog import TlogWriter
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
@@ -71,12 +71,6 @@ def _guidance_for(opts: ServeOptions) -> GuidanceConfig:
                           small_fleet=config_for("auto", mission=opts.mission))  # serve's default
 
 
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    tmp.replace(path)
-
-
 def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict], None] | None = None) -> dict:
     """Serve until ``stop`` is set; returns the summary (also ``<run>/summary.json``)."""
     mission = opts.mission
@@ -102,12 +96,12 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
                                flood=mec_flood_guard(1.0, opts.rate_limit_hz, opts.rate_burst, external=True))
         summary["listen_address"] = f"{endpoint.address[0]}:{endpoint.address[1]}"
         log.info("MEC serving %s on %s (%s, %s)", mission.name, summary["listen_address"], opts.mode, opts.signing.describe())
-        planner = _LazyPlanner(mission) if guidance.obstacle_twin else None
+        planner = Planner(mission, background=False) if guidance.obstacle_twin else None  # built at the first detour
         recorder = _recorder(opts, run_dir, run_id)
         summary["rrd"] = str(run_dir / "run.rrd") if recorder is not None else None
 
         def on_detour(s, k, pts):
-            _write_detour(run_dir, mission, s, k, pts)
+            write_detour_file(run_dir / "detours", mission, s, k, pts)
             if recorder is not None:
                 recorder.on_detour(s, k, pts)
 
@@ -117,7 +111,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         if opts.gcs_out:
             gcs = GcsOut(opts.gcs_out, endpoint, fleet.guides, opts.gcs_commands)
         summary["status"] = "serving"
-        next_hb = next_status = 0.0
+        beat, next_status = Heartbeat(1.0), 0.0
         while not stop.is_set():
             for msg, addr in endpoint.poll(0.02):
                 try:
@@ -135,10 +129,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
                 recorder.sample(fleet)
             now = time.monotonic()
             registry.sweep(now)
-            if now >= next_hb:  # GCS heartbeat, 1 Hz: autopilots see a ground station
-                next_hb = now + 1.0
-                for rec in registry.alive(EXTERNAL):
-                    endpoint.send(rec.sysid, mm.to_heartbeat())
+            beat.beat(now, endpoint.send, [r.sysid for r in registry.alive(EXTERNAL)])  # autopilots see a GCS
             if on_status is not None and now >= next_status:
                 next_status = now + opts.status_period_s
                 on_status(_status(fleet, registry, gate))
@@ -163,7 +154,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         if opts.resume:
             summary["resumes"] = journal.summary()
         journal.close()
-        _write_json(run_dir / "summary.json", summary)
+        write_json(run_dir / "summary.json", summary)
         log.info("MEC stopped: %s", summary["status"])
         detach_run_log(fh)
     return summary
@@ -180,32 +171,6 @@ def _recorder(opts: ServeOptions, run_dir: Path, run_id: str):
     except Exception as exc:  # noqa: BLE001 - the MEC serves without its recording
         log.warning("no run.rrd: %s", exc)
         return None
-
-
-class _LazyPlanner:
-    """The OMPL roadmap is built at the first detour request, not at start-up."""
-
-    def __init__(self, mission) -> None:
-        self.mission = mission
-        self._planner = None
-
-    def plan(self, start_cell, goal_cell):
-        if self._planner is None:
-            from gcs_mec.planner import DetourPlanner
-
-            m = self.mission
-            self._planner = DetourPlanner(m.grid, m.config.planner, v_max_cells=m.v_max_cells)
-        return self._planner.plan(start_cell, goal_cell)
-
-
-def _write_detour(run_dir: Path, mission, sysid: int, round_: int, pts) -> None:
-    from gcs_mec.recording.wpl import write_wpl
-
-    o = mission.config.geodetic_origin
-    try:
-        write_wpl(run_dir / "detours" / f"{sysid}_{round_}.waypoints", (o.lat_deg, o.lon_deg, o.alt_m), list(pts))
-    except OSError as exc:
-        log.warning("cannot write detour file: %s", exc)
 
 
 def _status(fleet: ExternalFleet, registry: Registry, gate: FrameGate) -> dict:
@@ -225,17 +190,10 @@ def _final(fleet, registry, gate, endpoint, tlog) -> dict:
         out["reports"] = len(fleet.reports)
         out["detours"] = sum(a.detours_uploaded for a in fleet.agents.values())
         out["small_fleet"] = fleet.small.status() if fleet.small is not None else "off"
-    out["vehicles"] = {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
-                       for r in registry.records.values()}
+    out["vehicles"] = vehicles_summary(registry)
     out["admission"] = registry.admission_summary()
     if endpoint is not None:
-        st = endpoint.stats
-        out["mec_endpoint"] = {"rx_frames": st.rx_frames, "tx_frames": st.tx_frames, "bad_datagrams": st.bad_datagrams,
-                               "rejected_frames": st.rejected_frames,
-                               "rejected_by_reason": dict(sorted(st.rejected_by_reason.items())),
-                               "rx_by_type": dict(sorted(st.rx_by_type.items())),
-                               "tx_by_type": dict(sorted(st.tx_by_type.items())),
-                               "rate_limit": flood_summary(endpoint.flood)}
+        out["mec_endpoint"] = endpoint_summary(endpoint)
     return out
 
 

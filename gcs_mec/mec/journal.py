@@ -101,25 +101,26 @@ def registry_restore(reg, d: dict, t_wall_s: float) -> None:
 
 def snapshot(coord, t_wall_s: float) -> dict:
     """The coordinator's state after its current round, as plain data (see module docstring)."""
-    clock, reg, ev = coord.clock, coord.registry, coord.evaluator
-    t_first_wall = t_wall_s - (clock.sim_s() - coord._t_first) / clock.speedup if coord._t_first is not None else None
+    c = coord.core
+    clock, reg, ev, f, t_first = c.clock, c.registry, c.evaluator, c.fusion, c.progress.t_first_s
+    t_first_wall = t_wall_s - (clock.sim_s() - t_first) / clock.speedup if t_first is not None else None
     return {
-        "schema": SCHEMA, "round": int(coord.round), "t_wall_s": t_wall_s, "t_first_wall_s": t_first_wall,
-        "twin": twin_to_plain(coord.twin), "gbest_cell": _cell(coord.gbest_cell), "gbest_d": _num(coord.gbest_d),
-        "estimate_m": [_num(v) for v in coord.estimate_m], "located": sorted(int(s) for s in coord.located),
-        "reported_cell": {str(s): list(c) for s, c in coord.reported_cell.items()},
-        "slots": {str(s): int(v) for s, v in coord.slots.items()},
-        "share": coord.share, "scored_round": int(coord.scored_round), "ready_s": _num(coord.ready_s),
-        "totals": {k: v for k, v in _plain_fields(coord.totals).items() if k != "drops_by"},
-        "drops_by": [[d, n, int(c)] for (d, n), c in coord.totals.drops_by.items()],
-        "endpoint": _plain_fields(coord.endpoint.stats),
+        "schema": SCHEMA, "round": int(c.rnd.k), "t_wall_s": t_wall_s, "t_first_wall_s": t_first_wall,
+        "twin": twin_to_plain(f.twin), "gbest_cell": _cell(f.gbest_cell), "gbest_d": _num(f.gbest_d),
+        "estimate_m": [_num(v) for v in f.estimate_m], "located": sorted(int(s) for s in c.roster.located),
+        "reported_cell": {str(s): list(cell) for s, cell in c.roster.reported_cell.items()},
+        "slots": {str(s): int(v) for s, v in f.slots.items()},
+        "share": c.progress.share, "scored_round": int(c.progress.scored_round), "ready_s": _num(coord.ready_s),
+        "totals": {k: v for k, v in _plain_fields(c.totals).items() if k != "drops_by"},
+        "drops_by": [[d, n, int(cnt)] for (d, n), cnt in c.totals.drops_by.items()],
+        "endpoint": _plain_fields(c.link_stats),
         "registry": registry_to_plain(reg),
-        "vehicle_events": list(coord.vehicle_events),
-        "evaluator": {"last_cell": {str(s): list(c) for s, c in ev.last_cell.items()},
+        "vehicle_events": list(c.roster.events),
+        "evaluator": {"last_cell": {str(s): list(cell) for s, cell in ev.last_cell.items()},
                       "silent": sorted(ev.silent), "moves": int(ev.moves)},
         "detours_in_flight": [{"sysid": int(u.sysid), "items": [list(map(float, it)) for it in u.items],
                                "round": int(u.tag[0]), "path": _cell(u.tag[1])}
-                              for u in coord.uploader.active.values()],
+                              for u in c.uploader.active.values()],
     }
 
 
@@ -139,32 +140,34 @@ def restore(coord, snap: dict, t_wall_s: float) -> dict:
         raise JournalError(f"journal schema {snap.get('schema')} (this MEC reads {SCHEMA})")
     from .support import RunTotals
 
-    coord.round = int(snap["round"])
+    c = coord.core
+    c.rnd.k = int(snap["round"])
     if snap["t_first_wall_s"] is not None:
-        coord._t_first = coord.clock.sim_s() - (t_wall_s - snap["t_first_wall_s"]) * coord.clock.speedup
-    coord.twin = twin_from_plain(snap["twin"])
-    coord.gbest_cell = None if snap["gbest_cell"] is None else np.asarray(snap["gbest_cell"], np.int64)
-    coord.gbest_d = _float(snap["gbest_d"])
-    coord.estimate_m = np.asarray([_float(v) for v in snap["estimate_m"]], float)
-    coord.located = set(snap["located"])
-    coord.reported_cell = {int(s): tuple(c) for s, c in snap["reported_cell"].items()}
-    coord.slots = {int(s): int(v) for s, v in snap["slots"].items()}
-    coord.share, coord.scored_round, coord.ready_s = snap["share"], snap["scored_round"], _float(snap["ready_s"])
+        c.progress.t_first_s = c.clock.sim_s() - (t_wall_s - snap["t_first_wall_s"]) * c.clock.speedup
+    f = c.fusion
+    f.twin = twin_from_plain(snap["twin"])
+    f.gbest_cell = None if snap["gbest_cell"] is None else np.asarray(snap["gbest_cell"], np.int64)
+    f.gbest_d = _float(snap["gbest_d"])
+    f.estimate_m = np.asarray([_float(v) for v in snap["estimate_m"]], float)
+    f.slots = {int(s): int(v) for s, v in snap["slots"].items()}
+    c.roster.located = set(snap["located"])
+    c.roster.reported_cell = {int(s): tuple(cell) for s, cell in snap["reported_cell"].items()}
+    c.roster.events = list(snap["vehicle_events"])
+    c.progress.share, c.progress.scored_round = snap["share"], snap["scored_round"]
+    coord.ready_s = _float(snap["ready_s"])
     t = dict(snap["totals"])
-    coord.totals = RunTotals(**{**t, "msgs_by_type": Counter(t["msgs_by_type"]),
-                                "drops_by": Counter({(d, n): c for d, n, c in snap["drops_by"]})})
-    st = coord.endpoint.stats
+    c.totals = RunTotals(**{**t, "msgs_by_type": Counter(t["msgs_by_type"]),
+                            "drops_by": Counter({(d, n): cnt for d, n, cnt in snap["drops_by"]})})
     for k, v in snap["endpoint"].items():
-        setattr(st, k, Counter(v) if k in _STATS_COUNTERS else v)
-    registry_restore(coord.registry, snap["registry"], t_wall_s)
-    coord.vehicle_events = list(snap["vehicle_events"])
-    ev = coord.evaluator
-    ev.last_cell = {int(s): tuple(c) for s, c in snap["evaluator"]["last_cell"].items()}
+        setattr(c.link_stats, k, Counter(v) if k in _STATS_COUNTERS else v)
+    registry_restore(c.registry, snap["registry"], t_wall_s)
+    ev = c.evaluator
+    ev.last_cell = {int(s): tuple(cell) for s, cell in snap["evaluator"]["last_cell"].items()}
     ev.silent = set(snap["evaluator"]["silent"])
     ev.moves = int(snap["evaluator"]["moves"])
-    return {"round": coord.round, "twin_slots_synced": int(np.sum(np.asarray(coord.twin.t_sync) >= 0)),
+    return {"round": c.rnd.k, "twin_slots_synced": int(np.sum(np.asarray(f.twin.t_sync) >= 0)),
             "gbest_cell": snap["gbest_cell"], "gbest_d_m": snap["gbest_d"], "leak_estimate_m": snap["estimate_m"],
-            "vehicles": len(snap["registry"]["records"]), "located": len(coord.located),
+            "vehicles": len(snap["registry"]["records"]), "located": len(c.roster.located),
             "detours_in_flight": len(snap["detours_in_flight"]), "ul_ok": t["ul_ok"], "dl_tx": t["dl_tx"],
             "moves": t["moves"], "detours": t["detours"]}
 
@@ -210,7 +213,7 @@ def serve_restore_agent(agent, d: dict) -> None:
 
 def restart_detour(coord, d: dict) -> None:
     """Upload a detour that was in flight at the crash again, from MISSION_COUNT."""
-    coord.uploader.start(d["sysid"], [tuple(it) for it in d["items"]], tag=(d["round"], np.asarray(d["path"])))
+    coord.core.uploader.start(d["sysid"], [tuple(it) for it in d["items"]], tag=(d["round"], np.asarray(d["path"])))
 
 
 # ------------------------------------------------------------------ the store

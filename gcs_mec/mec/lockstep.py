@@ -169,44 +169,5 @@ class RoundLedger:
 
 
 class LockstepStall(RuntimeError):
-    """A lockstep round made no progress for too long (a vehicle or the emulator is gone)."""
-
-
-def run_lockstep_round(coord, k: int, stop, stall_wall_s: float = 30.0) -> float:
-    """Drive round ``k`` of ``coord`` (a Coordinator) until its ledger is complete; returns the share.
-
-    The I/O shell around :class:`RoundLedger`: tick, pump the endpoint and the bus (the
-    coordinator feeds the ledger and carries out its commands), then score the decisions."""
-    import math
-    import time
-
-    from . import messages as m
-    from .registry import SWARM
-
-    T = coord.cfg.iteration_s
-    coord.round = k
-    coord.lag_s = 0.0
-    coord.t_round0 = k * T  # lockstep sim time: the round clock itself
-    coord.reports, coord.assists, coord.dones = {}, {}, {}
-    coord.closed = False
-    coord.t_first_report_s = math.nan
-    live = [r.sysid for r in coord.registry.alive(SWARM) if r.sysid in coord.index]
-    coord.ledger = RoundLedger(k, live, coord.mode.mec, coord.attempts, coord.dl_attempts)
-    tick = m.to_round_tick(k * T, coord.clock.wall_s())
-    for s in live:
-        coord.endpoint.send(s, tick)
-    coord.heartbeat()
-    deadline = time.monotonic() + stall_wall_s
-    progress = None
-    while not coord.ledger.complete and not stop.is_set():
-        coord._pump(0.005)
-        now_open = (coord.ledger.open_agents(), coord.ledger.dl_pending, sum(coord.ledger.peer_seen.values()))
-        if now_open != progress:
-            progress, deadline = now_open, time.monotonic() + stall_wall_s
-        elif time.monotonic() > deadline:
-            raise LockstepStall(f"lockstep round {k}: no progress for {stall_wall_s:g} s wall, waiting for "
-                                f"{progress[0] or 'link records'}")
-    coord.t_close_s = coord.t_round0
-    coord.ledger = None
-    coord._evaluate(k)
-    return coord.share
+    """A lockstep round made no progress for too long (a vehicle or the emulator is gone); raised
+    by the I/O shell (gcs_mec.mec.coordinator), which watches the ledger's progress on the wall clock."""

@@ -102,11 +102,11 @@ class RunTotals:
 class SwarmGuidance:
     """Guidance of dialect vehicles: SWARM_GBEST (the external-vehicle plug-in is separate)."""
 
-    def __init__(self, endpoint, origin):
-        self.endpoint = endpoint
+    def __init__(self, send: Callable, origin):
+        self.send = send  # send(sysid, msg) -> bool
         self.origin = origin
 
     def send_gbest(self, sysid: int, round_: int, gbest_m, gbest_d: float, estimate_m) -> bool:
         lat, lon, _ = geodesy.local_to_geodetic(self.origin, gbest_m[0], gbest_m[1], 0.0)
-        return self.endpoint.send(sysid, m.to_gbest(sysid, round_, gbest_m[0], gbest_m[1], gbest_d,
-                                                    float(lat), float(lon), estimate_m))
+        return self.send(sysid, m.to_gbest(sysid, round_, gbest_m[0], gbest_m[1], gbest_d,
+                                           float(lat), float(lon), estimate_m))

@@ -19,14 +19,15 @@ import numpy as np
 
 from uav_firmware_sim.brain.modes import get_mode
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
+from gcs_mec.mec.runtime import (Planner, PlannerUnavailable, endpoint_summary, vehicles_summary, write_detour_file,
+                                 write_json)
 from gcs_mec.mec.endpoint import MavEndpoint
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
-from gcs_mec.mec.registry import EXTERNAL, Registry
+from gcs_mec.mec.registry import Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig
 from gcs_mec.swarm.faults import FaultOptions, link_fault_summary
-from gcs_mec.mec.flood import flood_summary
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 from gcs_mec.swarm.resume import SwarmJournal, options_of
@@ -71,22 +72,6 @@ class SessionOptions:
     max_vehicles: int | None = None  # admission cap (default n_agents, + external_slots with listen)
     resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
     orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
-
-
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
-    tmp.replace(path)
-
-
-def _jsonable(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> dict:
@@ -143,7 +128,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         else:
             journal.save_stack(stack)
             orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
-        planner = _BackgroundPlanner(mission) if mode.obstacle_twin else None
+        planner = Planner(mission, background=True) if mode.obstacle_twin else None  # roadmap built meanwhile
         if opts.rerun:
             from gcs_mec.recording.rerun_log import RunRecorder
             from link_emulator.per_map import per_map
@@ -175,9 +160,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         coord = Coordinator(mission, ccfg, endpoint, MecClock(opts.speedup), bus=bus, planner=planner,
                             recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status, registry=registry)
         if opts.listen:
-            coord.external = _external_fleet(coord, mission, endpoint, planner, opts, run_dir)
-            coord.guidance.setdefault(EXTERNAL, coord.external)
-        if journal.last is not None and isinstance(planner, _BackgroundPlanner):
+            coord.core.attach_external(_external_fleet(coord, mission, endpoint, planner, opts, run_dir))
+        if journal.last is not None and planner is not None:
             planner.join(60.0)  # resumed: no ready phase hides the roadmap build, and a round must not wait for it
         first_round = journal.attach(coord, tlog)  # commits every round; on resume restores the state
         summary["status"] = "waiting for vehicles"
@@ -198,7 +182,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         summary["status"] = "interrupted" if result.get("interrupted") else "completed"
         summary["processes"] = orch.resource_usage()
     except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
-        error = exc
+        error = SessionError(str(exc)) if isinstance(exc, PlannerUnavailable) else exc
         summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
         summary["error"] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     finally:
@@ -211,13 +195,13 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             orch.stop()
         if coord is not None:
             try:
-                coord._pump(0.0)
+                coord.pump(0.0)
             except Exception:
                 pass
             _fill_summary(summary, coord, mission, run_dir, recorder)
             if journal is not None and journal.resuming:
                 summary["resumes"] = journal.summary()
-        if isinstance(planner, _BackgroundPlanner):
+        if planner is not None:
             planner.join(30.0)  # never leave OMPL running in a thread while the interpreter exits
         for closer in (recorder, bus, endpoint, tlog, journal, lease):
             if closer is not None:
@@ -232,7 +216,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             summary["link_faults"] = link_fault_summary(stats_file)
         summary["tlogs"] = [str(p) for p in tlog.files()] if tlog is not None else []
         summary["signing_gate"] = gate.summary()
-        _write_json(run_dir / "summary.json", summary)
+        write_json(run_dir / "summary.json", summary)
         detach_run_log(fh)
     if error is not None:
         try:
@@ -247,39 +231,11 @@ def _external_fleet(coord, mission, endpoint, planner, opts: SessionOptions, run
     """External (standard MAVLink) vehicles beside the swarm: guided by gcs_mec.external, their
     observations folded into the coordinator's twins (``Coordinator.external_gbest``)."""
     from gcs_mec.external import ExternalFleet, GuidanceConfig
-    from gcs_mec.external.server import _write_detour
 
     guidance = GuidanceConfig(obstacle_twin=get_mode(opts.mode).obstacle_twin, altitude_m=mission.config.motion.altitude_m)
     return ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
                          gbest_source=coord.external_gbest,
-                         on_detour=lambda s, k, pts: _write_detour(run_dir, mission, s, k, pts))
-
-
-class _BackgroundPlanner:
-    """The DetourPlanner, its roadmap built in a thread while the children start."""
-
-    def __init__(self, mission):
-        self._planner = None
-        self._error = None
-        self._thread = threading.Thread(target=self._build, args=(mission,), name="roadmap", daemon=True)
-        self._thread.start()
-
-    def _build(self, mission) -> None:
-        try:
-            from gcs_mec.planner import DetourPlanner
-
-            self._planner = DetourPlanner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
-        except Exception as exc:  # reported at the first query
-            self._error = exc
-
-    def join(self, timeout_s: float) -> None:
-        self._thread.join(timeout_s)
-
-    def plan(self, start_cell, goal_cell):
-        self._thread.join()
-        if self._planner is None:
-            raise SessionError(f"detour planner unavailable: {self._error}")
-        return self._planner.plan(start_cell, goal_cell)
+                         on_detour=lambda s, k, pts: write_detour_file(run_dir / "detours", mission, s, k, pts))
 
 
 def _wait_ready(coord, orch, stop) -> bool:
@@ -344,15 +300,8 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "msgs_by_type": dict(sorted(t.msgs_by_type.items())),
         "detours_busy": t.detours_busy, "rounds_skipped": t.rounds_skipped, "external_reports": t.external_reports,
         "external_vehicles": coord.external_summary(),
-        "mec_endpoint": {"rx_frames": coord.endpoint.stats.rx_frames, "tx_frames": coord.endpoint.stats.tx_frames,
-                         "bad_datagrams": coord.endpoint.stats.bad_datagrams,
-                         "rejected_frames": coord.endpoint.stats.rejected_frames,
-                         "rejected_by_reason": dict(sorted(coord.endpoint.stats.rejected_by_reason.items())),
-                         "rx_by_type": dict(sorted(coord.endpoint.stats.rx_by_type.items())),
-                         "tx_by_type": dict(sorted(coord.endpoint.stats.tx_by_type.items())),
-                         "rate_limit": flood_summary(coord.endpoint.flood)},
-        "vehicles": {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
-                     for r in coord.registry.records.values()},
+        "mec_endpoint": endpoint_summary(coord.endpoint),
+        "vehicles": vehicles_summary(coord.registry),
         "admission": coord.registry.admission_summary(),
         "vehicle_loss": _loss_summary(coord),
         "ready_sim_s": coord.ready_s,

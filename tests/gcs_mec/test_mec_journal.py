@@ -36,23 +36,24 @@ def _coord(mission, ep):
 def _played(mission, ep):
     """A coordinator after a few rounds' worth of state (twins, gbest, totals, registry, detour)."""
     c = _coord(mission, ep)
+    core = c.core
     hb = m.mav.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3)
     for s in (1, 2, 3):
-        c.registry.seen(s, ("127.0.0.1", 9000 + s), time.time(), hb)
-    c._t_first = c.clock.sim_s() - 7.0
+        core.registry.seen(s, ("127.0.0.1", 9000 + s), time.time(), hb)
+    core.progress.t_first_s = core.clock.sim_s() - 7.0
     for k in range(3):
-        c.round = k
-        c._sync({s: m.StateReport(s, k, 10.0 + 3 * s + k, 20.0 - k, 30.0 - 4 * s - k, 10.0, 20.0, 25.0, 0)
-                 for s in (1, 2, 3)})
-    c.totals.ul_ok, c.totals.moves = 9, 5
-    c.totals.msgs_by_type["late_SWARM_STATE"] += 2
-    c.totals.drops_by[("up", "SWARM_STATE")] += 1
+        core.rnd.k = k
+        core.fusion.fold({s: m.StateReport(s, k, 10.0 + 3 * s + k, 20.0 - k, 30.0 - 4 * s - k, 10.0, 20.0, 25.0, 0)
+                          for s in (1, 2, 3)}, k)
+    core.totals.ul_ok, core.totals.moves = 9, 5
+    core.totals.msgs_by_type["late_SWARM_STATE"] += 2
+    core.totals.drops_by[("up", "SWARM_STATE")] += 1
     c.endpoint.stats.rx_by_type["SWARM_STATE"] += 9
-    c.located.add(3)
-    c.evaluator.last_cell[1] = (4, 5)
-    c.registry.sweep(time.time() + 10)  # all three time out...
-    c.registry.seen(2, ("127.0.0.1", 9002), time.time() + 10, hb)  # ...and vehicle 2 rejoins
-    c.uploader.start(1, [(50.0, 8.0, 10.0), (50.0001, 8.0, 10.0)], tag=(2, np.array([[1, 2], [3, 4]])))
+    core.roster.located.add(3)
+    core.evaluator.last_cell[1] = (4, 5)
+    core.registry.sweep(time.time() + 10)  # all three time out...
+    core.registry.seen(2, ("127.0.0.1", 9002), time.time() + 10, hb)  # ...and vehicle 2 rejoins
+    core.uploader.start(1, [(50.0, 8.0, 10.0), (50.0001, 8.0, 10.0)], tag=(2, np.array([[1, 2], [3, 4]])))
     return c
 
 
@@ -69,7 +70,8 @@ def test_snapshot_restore_round_trip(mission):
         assert abs(again.pop("t_first_wall_s") - snap.pop("t_first_wall_s")) < 0.05
         assert again == snap
         assert restored["round"] == 2 and restored["twin_slots_synced"] == 3 and restored["detours_in_flight"] == 1
-        assert np.array_equal(fresh.twin.ring_pos, c.twin.ring_pos) and fresh.gbest_d == c.gbest_d
+        assert np.array_equal(fresh.core.fusion.twin.ring_pos, c.core.fusion.twin.ring_pos)
+        assert fresh.core.fusion.gbest_d == c.core.fusion.gbest_d
         assert fresh.totals.msgs_by_type["late_SWARM_STATE"] == 2 and fresh.totals.drops_by[("up", "SWARM_STATE")] == 1
         # live vehicle 2 is confirmed by its next HEARTBEAT; lost 1 and 3 rejoin as after any loss
         hb = m.mav.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3)
@@ -92,7 +94,7 @@ def test_store_commits_rounds_frames_and_resumes(tmp_path, mission):
         assert ledger.take() == []
         store.put_meta("options", {"mode": "dt1"})
         for k in range(3):
-            c.round = k
+            c.core.rnd.k = k
             store.commit(snapshot(c, 100.0 + k), {"round": k}, [("rx", 1, "SWARM_STATE", k, 100.0 + k)])
         store.add_resume({"n": 1})
         store.close()

@@ -1,0 +1,133 @@
+"""Pieces of the MEC runtime that ``--swarm`` (gcs_mec.swarm.session) and ``serve``
+(gcs_mec.external.server) share: the GCS heartbeat, the run folder's JSON writer and the
+summary's endpoint and vehicle sections, the detour planner wrapper and the detour (WPL) files.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import messages as m
+from .flood import flood_summary
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "endpoint_summary", "vehicles_summary", "write_detour_file",
+           "write_json"]
+
+
+class Heartbeat:
+    """The GCS HEARTBEAT (MAVLink's ground-station presence), at most once per ``period_s`` of
+    the caller's clock: sans-IO, ``beat(now_s, send, sysids)`` sends when it is due."""
+
+    def __init__(self, period_s: float = 1.0):
+        self.period_s = float(period_s)
+        self.next_s = -float("inf")
+
+    def due(self, now_s: float) -> bool:
+        """True (and the next beat scheduled) when a heartbeat is due at ``now_s``."""
+        if now_s < self.next_s:
+            return False
+        self.next_s = now_s + self.period_s
+        return True
+
+    def beat(self, now_s: float, send: Callable, sysids) -> bool:
+        """Send a HEARTBEAT to every one of ``sysids`` when due; returns whether it was."""
+        if not self.due(now_s):
+            return False
+        for s in sysids:
+            send(s, m.to_heartbeat())
+        return True
+
+
+def _jsonable(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Write ``data`` (numpy scalars and arrays allowed) as indented JSON, atomically (tmp + rename)."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_jsonable) + "\n")
+    tmp.replace(path)
+
+
+def endpoint_summary(endpoint) -> dict:
+    """summary.json's ``mec_endpoint``: the MEC endpoint's frame counters and rate limiting."""
+    st = endpoint.stats
+    return {"rx_frames": st.rx_frames, "tx_frames": st.tx_frames, "bad_datagrams": st.bad_datagrams,
+            "rejected_frames": st.rejected_frames, "rejected_by_reason": dict(sorted(st.rejected_by_reason.items())),
+            "rx_by_type": dict(sorted(st.rx_by_type.items())), "tx_by_type": dict(sorted(st.tx_by_type.items())),
+            "rate_limit": flood_summary(endpoint.flood)}
+
+
+def vehicles_summary(registry) -> dict:
+    """summary.json's ``vehicles``: every admitted system's kind, joins, time-outs and liveness."""
+    return {str(r.sysid): {"kind": r.kind, "joins": r.joins, "timeouts": r.timeouts, "alive": r.alive}
+            for r in registry.records.values()}
+
+
+def write_detour_file(detour_dir: Path, mission, sysid: int, round_: int, items) -> None:
+    """``<detour_dir>/<sysid>_<round>.waypoints`` (QGC WPL 110 through pymavlink's mavwp);
+    ``items`` are (lat_deg, lon_deg, rel_alt_m). A write failure is logged, never raised."""
+    from gcs_mec.recording.wpl import write_wpl
+
+    o = mission.config.geodetic_origin
+    try:
+        write_wpl(Path(detour_dir) / f"{sysid}_{round_}.waypoints", (o.lat_deg, o.lon_deg, o.alt_m), list(items))
+    except OSError as exc:
+        log.warning("cannot write detour file: %s", exc)
+
+
+class PlannerUnavailable(RuntimeError):
+    """The detour planner could not be built (the error is reported at the first query)."""
+
+
+class Planner:
+    """The mission's ``DetourPlanner``, built once: in a background thread started now
+    (``background=True``: ``--swarm`` builds the roadmap while its children start) or at the
+    first query (``serve``: only if a vehicle ever asks for a detour)."""
+
+    def __init__(self, mission, *, background: bool):
+        self.mission = mission
+        self._planner = None
+        self._error: BaseException | None = None
+        self._thread = None
+        if background:
+            self._thread = threading.Thread(target=self._build, name="roadmap", daemon=True)
+            self._thread.start()
+
+    def _build(self) -> None:
+        try:
+            from gcs_mec.planner import DetourPlanner
+
+            ms = self.mission
+            self._planner = DetourPlanner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
+        except Exception as exc:  # reported at the first query
+            self._error = exc
+
+    def join(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for a background build (never leave OMPL running at exit)."""
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def plan(self, start_cell, goal_cell):
+        if self._thread is not None:
+            self._thread.join()
+        elif self._planner is None and self._error is None:
+            self._build()
+        if self._planner is None:
+            raise PlannerUnavailable(f"detour planner unavailable: {self._error}")
+        return self._planner.plan(start_cell, goal_cell)
