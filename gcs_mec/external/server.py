@@ -24,10 +24,9 @@ from typing import Callable
 from gcs_mec.mec.endpoint import MavEndpoint, parse_udp_url
 from gcs_mec.mec.flood import mec_flood_guard
 from gcs_mec.mec.registry import EXTERNAL, Registry
-from gcs_mec.mec.runtime import Heartbeat, Planner, endpoint_summary, vehicles_summary, write_detour_file, write_json
+from gcs_mec.mec.runtime import Heartbeat, Planner, RunFolder, endpoint_summary, vehicles_summary, write_detour_file
 from gcs_mec.recording.tlog import TlogWriter
 from uav_firmware_sim.signing import FrameGate, SigningConfig
-from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 
 from .adapter import GuidanceConfig
 from .resume import ServeJournal
@@ -75,11 +74,8 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     """Serve until ``stop`` is set; returns the summary (also ``<run>/summary.json``)."""
     mission = opts.mission
     guidance = _guidance_for(opts)
-    if opts.run_id:
-        run_id, run_dir = opts.run_id, Path(opts.log_dir) / opts.run_id
-    else:
-        run_id, run_dir = new_run_dir(opts.log_dir, f"serve_{opts.mode}")
-    fh = attach_run_log(run_dir)
+    folder = RunFolder(opts.log_dir, opts.run_id, f"serve_{opts.mode}")
+    run_id, run_dir = folder.run_id, folder.path
     t_start = time.monotonic()
     summary: dict = {"run_id": run_id, "kind": "serve", "mode": opts.mode, "mission": str(mission.path),
                      "listen": opts.listen, "signing": opts.signing.describe(), "status": "starting"}
@@ -154,9 +150,8 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
         if opts.resume:
             summary["resumes"] = journal.summary()
         journal.close()
-        write_json(run_dir / "summary.json", summary)
         log.info("MEC stopped: %s", summary["status"])
-        detach_run_log(fh)
+        folder.finish(summary)
     return summary
 
 

@@ -1,6 +1,7 @@
 """Pieces of the MEC runtime that ``--swarm`` (gcs_mec.swarm.session) and ``serve``
-(gcs_mec.external.server) share: the GCS heartbeat, the run folder's JSON writer and the
-summary's endpoint and vehicle sections, the detour planner wrapper and the detour (WPL) files.
+(gcs_mec.external.server) share: the run folder (run id, ``mec.log``, ``summary.json``), the
+GCS heartbeat, the summary's endpoint and vehicle sections, the detour planner wrapper and the
+detour (WPL) files.
 """
 
 from __future__ import annotations
@@ -13,13 +14,35 @@ from typing import Callable
 
 import numpy as np
 
+from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
+
 from . import messages as m
 from .flood import flood_summary
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "endpoint_summary", "vehicles_summary", "write_detour_file",
+__all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "RunFolder", "endpoint_summary", "vehicles_summary", "write_detour_file",
            "write_json"]
+
+
+class RunFolder:
+    """A run's folder ``<log_dir>/<run_id>``: a new run id (``<label>_<UTC time>``, see
+    ``gcs_mec.recording.runlog.new_run_dir``) unless ``run_id`` is given, the ``mec.log``
+    handler from now on, and ``summary.json`` written at :meth:`finish`."""
+
+    def __init__(self, log_dir: str | Path, run_id: str | None, label: str):
+        if run_id:
+            self.run_id, self.path = run_id, Path(log_dir) / run_id
+        else:
+            self.run_id, self.path = new_run_dir(log_dir, label)
+        self._log = attach_run_log(self.path)
+
+    def finish(self, summary: dict) -> None:
+        """Write ``summary.json`` and stop logging into the folder."""
+        try:
+            write_json(self.path / "summary.json", summary)
+        finally:
+            detach_run_log(self._log)
 
 
 class Heartbeat:

@@ -19,8 +19,8 @@ import numpy as np
 
 from uav_firmware_sim.brain.modes import get_mode
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
-from gcs_mec.mec.runtime import (Planner, PlannerUnavailable, endpoint_summary, vehicles_summary, write_detour_file,
-                                 write_json)
+from gcs_mec.mec.runtime import (Planner, PlannerUnavailable, RunFolder, endpoint_summary, vehicles_summary,
+                                 write_detour_file)
 from gcs_mec.mec.endpoint import MavEndpoint
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
@@ -29,7 +29,6 @@ from gcs_mec.mec.registry import Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig
 from gcs_mec.swarm.faults import FaultOptions, link_fault_summary
 from uav_firmware_sim.signing import FrameGate, SigningConfig
-from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 from gcs_mec.swarm.resume import SwarmJournal, options_of
 from missions.lease import LeaseKeeper
 
@@ -80,11 +79,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     mission = opts.mission
     cfg = mission.config
     mode = get_mode(opts.mode)
-    if opts.run_id:
-        run_id, run_dir = opts.run_id, Path(opts.log_dir) / opts.run_id
-    else:
-        run_id, run_dir = new_run_dir(opts.log_dir, f"{opts.mode}_n{opts.n_agents}_s{opts.seed}")
-    fh = attach_run_log(run_dir)
+    folder = RunFolder(opts.log_dir, opts.run_id, f"{opts.mode}_n{opts.n_agents}_s{opts.seed}")
+    run_id, run_dir = folder.run_id, folder.path
     sysids = tuple(range(1, opts.n_agents + 1))
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
@@ -216,8 +212,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             summary["link_faults"] = link_fault_summary(stats_file)
         summary["tlogs"] = [str(p) for p in tlog.files()] if tlog is not None else []
         summary["signing_gate"] = gate.summary()
-        write_json(run_dir / "summary.json", summary)
-        detach_run_log(fh)
+        folder.finish(summary)
     if error is not None:
         try:
             error.summary = summary  # the CLI still writes --json
