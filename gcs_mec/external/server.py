@@ -26,6 +26,7 @@ from gcs_mec.mec.flood import mec_flood_guard
 from gcs_mec.mec.registry import EXTERNAL, Registry
 from gcs_mec.mec.runtime import Heartbeat, Planner, RunFolder, endpoint_summary, vehicles_summary, write_detour_file
 from gcs_mec.recording.tlog import TlogWriter
+from missions.profiles import profile_of
 from uav_firmware_sim.signing import FrameGate, SigningConfig
 
 from .adapter import GuidanceConfig
@@ -78,6 +79,7 @@ def serve(opts: ServeOptions, stop: threading.Event, on_status: Callable[[dict],
     run_id, run_dir = folder.run_id, folder.path
     t_start = time.monotonic()
     summary: dict = {"run_id": run_id, "kind": "serve", "mode": opts.mode, "mission": str(mission.path),
+                     "profile": profile_of(mission),
                      "listen": opts.listen, "signing": opts.signing.describe(), "status": "starting"}
     journal = ServeJournal(run_dir, opts.resume)  # crash journal (gcs_mec.external.resume); cuts the tlogs back
     tlog = TlogWriter(run_dir / "tlog")

@@ -10,7 +10,7 @@ injected :class:`RoundOutput`. Time is read from the injected ``clock``: ``sim_s
 round schedule, ``wall_s()`` for liveness and upload resends.
 
 The algorithm is the batch engine's: ``twin_update`` / ``select_gbest`` / ``multilaterate``
-(gcs_mec.twin), ``DetourPlanner.plan``, the one detour -> waypoints conversion
+(gcs_mec.twin), the mission planner's ``plan`` (gcs_mec.planner.make_planner), the one detour -> waypoints conversion
 (gcs_mec.external.guidance), the brain's retry counts (uav_firmware_sim.brain.modes) and,
 in lockstep, :class:`~gcs_mec.mec.lockstep.RoundLedger`. The thin I/O shell that pumps the
 endpoint and the Zenoh bus into it is :class:`gcs_mec.mec.coordinator.Coordinator`.

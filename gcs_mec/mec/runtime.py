@@ -119,9 +119,10 @@ class PlannerUnavailable(RuntimeError):
 
 
 class Planner:
-    """The mission's ``DetourPlanner``, built once: in a background thread started now
-    (``background=True``: ``--swarm`` builds the roadmap while its children start) or at the
-    first query (``serve``: only if a vehicle ever asks for a detour)."""
+    """The planner the mission's ``planner.roadmap`` selects (``gcs_mec.planner.make_planner``),
+    built once: in a background thread started now (``background=True``: ``--swarm`` builds the
+    roadmap while its children start) or at the first query (``serve``: only if a vehicle ever
+    asks for a detour)."""
 
     def __init__(self, mission, *, background: bool):
         self.mission = mission
@@ -134,10 +135,10 @@ class Planner:
 
     def _build(self) -> None:
         try:
-            from gcs_mec.planner import DetourPlanner
+            from gcs_mec.planner import make_planner
 
             ms = self.mission
-            self._planner = DetourPlanner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
+            self._planner = make_planner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
         except Exception as exc:  # reported at the first query
             self._error = exc
 
