@@ -15,23 +15,20 @@ The algorithm is the batch engine's: ``twin_update`` / ``select_gbest`` / ``mult
 in lockstep, :class:`~gcs_mec.mec.lockstep.RoundLedger`. The thin I/O shell that pumps the
 endpoint and the Zenoh bus into it is :class:`gcs_mec.mec.coordinator.Coordinator`.
 
-State is kept in small objects: :class:`RoundState` (the round being run), :class:`Fusion`
-(twins, gbest, leak estimate, external slots), :class:`Roster` (what is known of the swarm's
-vehicles across rounds), :class:`RunProgress` (schedule origin and the last score), plus the
-existing ``RunTotals``, ``Evaluator``, ``MissionUploader`` and ``Registry``.
+State is kept in small objects (gcs_mec.mec.round_state): ``RoundState`` (the round being
+run), ``Fusion`` (twins, gbest, leak estimate, external slots), ``Roster`` (what is known of the
+swarm's vehicles across rounds), ``RunProgress`` (schedule origin and the last score), plus
+``RunTotals``, ``Evaluator``, ``MissionUploader`` and ``Registry``.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from gcs_mec.external.guidance import detour_waypoints
-from gcs_mec.twin import init_twin, multilaterate, select_gbest, twin_update
-from gcs_mec.twin.agent_twins import synced
 from uav_firmware_sim.brain.modes import attempts_per_exchange, downlink_attempts, get_mode
 from uav_firmware_sim.vehicle.modes import px4_mode_name
 
@@ -40,6 +37,7 @@ from . import messages as m
 from .evaluator import Evaluator, Score, external_positions, leak_estimate
 from .mission_client import MissionUploader, UploadOutcome
 from .registry import EXTERNAL, SWARM, Registry
+from .round_state import Fusion, RoundState, Roster, RunProgress
 from .support import CoordinatorConfig, RunTotals, SwarmGuidance
 
 __all__ = ["Fusion", "MecRounds", "Roster", "RoundOutput", "RoundState", "RunProgress"]
@@ -55,91 +53,6 @@ class RoundOutput:
 
     def detour(self, sysid: int, round_: int, t_sim_s: float, track_m: np.ndarray, items: list) -> None:
         """A detour whose upload started: its track (m, from the start cell) and mission items."""
-
-
-@dataclass
-class RoundState:
-    """The round being run: its number and schedule, and what arrived in it."""
-
-    k: int = -1
-    t0_s: float = 0.0  # sim time the round started (lockstep: k * iteration_s)
-    lag_s: float = 0.0  # > 0: the round started late
-    open: bool = False  # between start_round and finish_round
-    closed: bool = False  # the collection is closed (twins updated, gbest sent)
-    reports: dict = field(default_factory=dict)  # sysid -> StateReport of this round
-    assists: dict = field(default_factory=dict)  # sysid -> AssistRequest of this round
-    dones: dict = field(default_factory=dict)  # sysid -> RoundDone (lockstep)
-    t_first_report_s: float = math.nan
-    t_close_s: float = math.nan
-    ledger: ls.RoundLedger | None = None  # lockstep: the settlement of this round
-
-
-@dataclass
-class Roster:
-    """What the MEC knows of its swarm vehicles across rounds (liveness is the registry's)."""
-
-    located: set = field(default_factory=set)  # sysids that reported the leak located
-    reported_cell: dict = field(default_factory=dict)  # sysid -> cell of its last upload
-    modes: dict = field(default_factory=dict)  # sysid -> PX4 mode name of its last HEARTBEAT
-    early: dict = field(default_factory=dict)  # round -> sysid -> StateReport that came before the round
-    events: list = field(default_factory=list)  # joined / rejoined / timed_out, with the round (summary.json)
-
-
-@dataclass
-class RunProgress:
-    """The round schedule's origin and the evaluator's last score."""
-
-    t_first_s: float | None = None  # sim time of round 0 (absolute schedule, real time)
-    share: float = 0.0
-    scored_round: int = -1
-
-
-class Fusion:
-    """The MEC's twins of the agents and what it makes of them: the gbest and the leak estimate.
-
-    Swarm vehicle ``sysids`` have slots 0..n-1; external vehicles take the next free slot at their
-    first report (``slots``: sysid -> slot, -1 when none was left)."""
-
-    def __init__(self, grid, sysids, n_slots: int, tau: int):
-        self.grid = grid
-        self.tau = int(tau)
-        self.index = {s: i for i, s in enumerate(sysids)}
-        self.twin = init_twin((), n_slots, self.tau)
-        self.gbest_cell: np.ndarray | None = None
-        self.gbest_d = math.inf
-        self.estimate_m = np.array([math.nan, math.nan])
-        self.slots: dict[int, int] = {}
-
-    def fold(self, reports: dict[int, m.StateReport], round_: int) -> None:
-        """Fold ``reports`` into the twins (``twin_update``), then gbest and multilateration."""
-        n_slots = self.twin.pos.shape[-2]
-        ul_ok = np.zeros(n_slots, dtype=bool)
-        pos = self.twin.pos.copy()
-        d = np.full(n_slots, np.inf)
-        for sysid, rep in reports.items():
-            i = self.index[sysid] if sysid in self.index else self.slots[sysid]
-            ul_ok[i] = True
-            pos[i] = self.grid.cell_of(np.array([rep.x_m, rep.y_m]))
-            d[i] = rep.distance_m
-        self.twin = twin_update(self.twin, ul_ok, pos, d, max(round_, 0), self.tau)
-        cell, gd, has = select_gbest(self.twin)
-        if bool(has):
-            self.gbest_cell = np.asarray(cell)
-            self.gbest_d = float(gd)
-        p, dd, valid = synced(self.twin)
-        est, _ = multilaterate(self.grid.center_m(p), np.where(valid, dd, np.nan))
-        self.estimate_m = np.asarray(est, dtype=float)
-
-    def external_slot(self, sysid: int) -> tuple[int, bool]:
-        """The twin slot of external vehicle ``sysid`` (-1: none left) and whether it is new."""
-        if sysid in self.slots:
-            return self.slots[sysid], False
-        n_swarm = len(self.index)
-        if len(self.slots) >= self.twin.pos.shape[-2] - n_swarm:
-            self.slots[sysid] = -1
-        else:
-            self.slots[sysid] = n_swarm + len([v for v in self.slots.values() if v >= 0])
-        return self.slots[sysid], True
 
 
 class MecRounds:
