@@ -8,6 +8,7 @@ import pytest
 from gcs_mec.mec import messages as m
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
 from gcs_mec.mec.endpoint import EndpointStats
+from gcs_mec.mec.lockstep import LockstepStall
 from missions import load_mission
 from sitl_helpers import write_easy_mission
 
@@ -40,10 +41,10 @@ def mission(tmp_path_factory):
     return load_mission(write_easy_mission(tmp_path_factory.mktemp("coord")))
 
 
-def _coord(mission, external_slots=0):
+def _coord(mission, external_slots=0, lockstep=False):
     t = _Time()
     cfg = CoordinatorConfig(mode="dt1", sysids=(1, 2, 3), iteration_s=1.0, max_iterations=50, threshold=0.9,
-                            radius_m=10.0, altitude_m=10.0, external_slots=external_slots)
+                            radius_m=10.0, altitude_m=10.0, external_slots=external_slots, lockstep=lockstep)
     return Coordinator(mission, cfg, _Endpoint(t), MecClock(10.0, mono=t)), t
 
 
@@ -75,3 +76,11 @@ def test_external_reports_take_twin_slots_and_share_the_gbest(mission):
     assert c.slots == {40: 3, 41: 4}
     cell, d, has = c.external_gbest(rep(42, (50.5, 50.5), 0.1))  # no slot left: flies the gbest, not folded in
     assert c.slots[42] == -1 and d == 2.5 and c.totals.external_reports == 2
+
+
+def test_a_lockstep_round_that_makes_no_progress_stalls_with_what_it_waits_for(mission):
+    c, _ = _coord(mission, lockstep=True)
+    c.stall_wall_s = 0.05
+    c.registry.seen(2, ("127.0.0.1", 9002), c.clock.wall_s(), m.mav.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3))
+    with pytest.raises(LockstepStall, match=r"lockstep round 4: .* waiting for \{2: 'ul'\}"):
+        c.run_round(4)
