@@ -164,7 +164,7 @@ def test_mavsdk_ground_station_watches_a_vehicle_serve_guides(tmp_path):
     from missions import builtin_mission, load_mission
     from uav_firmware_sim.host import VehicleHost
 
-    from udp_helpers import free_udp_port, serve_cmd, wait_bound
+    from udp_helpers import free_udp_port, serve_cmd, until, wait_bound
 
     mission = load_mission(builtin_mission("paper_plant"))
     port, gcs_port = free_udp_port(), free_udp_port()
@@ -182,7 +182,9 @@ def test_mavsdk_ground_station_watches_a_vehicle_serve_guides(tmp_path):
         station = _ground_station(gcs_port, watched.sysid, lambda: watched.position_m.tolist(),
                                   mission.config.geodetic_origin)
         seen = asyncio.run(asyncio.wait_for(station, 60))
-        time.sleep(2.0)  # a HEARTBEAT or two (1 Hz) for the MEC to see the operator's mode and pause
+        mec_log = Path(tmp_path) / "watched" / "mec.log"  # the MEC logs the pause when it sees the operator's mode
+        assert until(lambda: mec_log.is_file() and "vehicle 41: mode changed" in mec_log.read_text(), 20.0), \
+            "the MEC never saw the operator's HOLD"
         watched_mode, other_mode = watched.mode, other.mode
         _, err = stop_tree(proc)  # SIGTERM: the MEC writes its summary
     finally:

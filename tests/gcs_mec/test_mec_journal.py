@@ -114,7 +114,7 @@ WRITER = textwrap.dedent("""
     while True:
         snap = {"schema": 1, "round": k, "t_wall_s": float(k), "pad": "x" * 4000}
         store.commit(snap, {"round": k}, [("rx", s, "SWARM_STATE", k, float(k)) for s in range(20)])
-        if k == 0:
+        if k == 5:  # the parent kills mid-commit once a few rounds are in
             print("go", flush=True)
         k += 1
 """)
@@ -124,8 +124,7 @@ def test_a_commit_survives_kill_9_of_the_writer(tmp_path):
     path = tmp_path / "journal.sqlite"
     proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True)
     try:
-        assert proc.stdout.readline().strip() == "go"
-        time.sleep(0.7)
+        assert proc.stdout.readline().strip() == "go"  # 6 rounds committed; the writer is in the 7th
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)

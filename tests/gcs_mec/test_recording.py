@@ -129,6 +129,7 @@ def test_emulator_packet_batches_reach_the_rrd_row_for_row(tmp_path):
     import time
 
     from rerun.chunk import RrdReader
+    from udp_helpers import until
 
     from gcs_mec.mec.zenoh_bus import MecBus
     from link_emulator.emulator import EmulatorConfig, LinkEmulator
@@ -143,25 +144,31 @@ def test_emulator_packet_batches_reach_the_rrd_row_for_row(tmp_path):
     veh.bind(("127.0.0.1", 0))
     zero = LatencyDirection(fixed_s=0.0, jitter_s=0.0)
     cfg = EmulatorConfig(run_id="rec", n_vehicles=2, vehicle_port_base=0, mec_port=mec.getsockname()[1], per_override=0.5,
-                         latency=Latency(uplink=zero, downlink=zero), zenoh_listen=(ep,), packet_batch_s=0.02)
+                         latency=Latency(uplink=zero, downlink=zero), zenoh_listen=(ep,), packet_batch_s=0.02,
+                         stats_period_s=0.05)
     mission = load_mission(builtin_mission("paper_plant"))
     em = LinkEmulator(cfg).start()
     bus = MecBus("rec", connect=[ep])
     rec = RunRecorder(tmp_path / "run.rrd", mission, "rec_run")
     try:
-        time.sleep(0.5)  # subscription visible to the emulator's session
+        # the emulator publishes link/stats and link/packets from one session: once its stats reach
+        # the bus, the bus's subscriptions (declared together) are visible to it (an event, not a time)
+        assert until(lambda: bus.stats, 10.0), "no link/stats from the emulator"
         packer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         n = 400
         for k in range(n):
             veh.sendto(packer.heartbeat_encode(2, 3, 0, k, 0).pack(packer), ("127.0.0.1", em.vehicle_ports[1]))
             if k % 50 == 49:
-                time.sleep(0.005)
-        rows, deadline = [], time.monotonic() + 5.0
-        while len(rows) < n and time.monotonic() < deadline:
-            rows += bus.drain_packets()
-            time.sleep(0.02)
-        final = em.stop()
-        time.sleep(0.2)
+                time.sleep(0.005)  # pacing, not a wait: bursts of 50 fit the emulator's socket buffer
+        rows: list = []
+
+        def all_in() -> bool:
+            rows.extend(bus.drain_packets())
+            return len(rows) >= n
+
+        until(all_in, 5.0, 0.02)
+        final = em.stop()  # flushes the last batch, then publishes the final stats on the same session
+        until(lambda: bus.stats.get("final"), 5.0)  # so every batch is in (an excess row would be too)
         rows += bus.drain_packets()
     finally:
         em.stop()

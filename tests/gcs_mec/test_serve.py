@@ -53,7 +53,7 @@ def test_serve_guides_signed_vehicle_rejects_the_rest_and_stops_cleanly(tmp_path
                 for _ in range(30):  # a small flood of forged and unsigned heartbeats
                     s.sendto(forger.heartbeat_encode(2, 12, 0, 0, 4).pack(forger), ("127.0.0.1", port))
                     s.sendto(plain.heartbeat_encode(2, 12, 0, 0, 4).pack(plain), ("127.0.0.1", port))
-                    time.sleep(0.01)
+                    time.sleep(0.01)  # pacing the flood over ~0.3 s, not a wait before an assertion
             vehicle = host.vehicles[0]
             start_cell = vehicle.cell.copy()
             assert len(guided_targets(vehicle, 6, 25.0)) >= 6  # a few guided PSO iterations (engage sends some too)

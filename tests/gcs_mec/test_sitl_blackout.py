@@ -49,7 +49,7 @@ def _publish_fault(endpoint: str, run_id: str, requests: list[dict]) -> None:
     with zenoh.open(cfg) as session:
         for request in requests:
             session.put(f"swarm/{run_id}/link/fault", json.dumps(request).encode())
-        time.sleep(0.3)  # let the put leave before the session closes
+        time.sleep(0.3)  # kept: let the puts leave before the session closes (no flush call to wait on)
 
 
 @pytest.mark.slow

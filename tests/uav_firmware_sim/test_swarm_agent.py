@@ -7,7 +7,6 @@ deterministic enough to check the protocol frame by frame.
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -18,6 +17,7 @@ from missions import load_mission
 from uav_firmware_sim.host import VehicleHost
 from uav_firmware_sim.swarm_agent import SwarmAgent
 from mission_helpers import write_easy_mission
+from udp_helpers import until
 
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory):
@@ -122,7 +122,19 @@ def test_mec_silent_dt1_goes_on_alone_dt2_holds_and_retries_then_both_resync(mis
             coord.run_round(k)
         before = {s: dict(a.counters) for s, a in agents.items()}
         rx_before = ep.stats.rx_frames
-        time.sleep(1.5)  # the MEC is silent for 15 rounds (speed-up 10, 1 s iterations)
+
+        def gained(s: int, key: str) -> int:
+            return agents[s].counters.get(key, 0) - before[s].get(key, 0)
+
+        def alone_long_enough() -> bool:  # >= 10 silent rounds for every free agent (an event, not 1.5 s)
+            free = [s for s, a in agents.items() if not a.state.located]
+            return bool(free) and all(
+                gained(s, "lost_ticks") >= 10 and gained(s, "rounds") >= 10
+                and (gained(s, "moves") >= 5 if mode == "dt1"
+                     else agents[s].counters.get("outage_holds", 0) >= 5 and gained(s, "retries") >= (n - 2) * 5)
+                for s in free)
+
+        until(alone_long_enough, 10.0, 0.02)  # the MEC stays silent meanwhile (speed-up 10: ~1 s)
         free = [s for s, a in agents.items() if not a.state.located]
         assert free
         for s in free:

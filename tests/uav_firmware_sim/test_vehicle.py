@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from udp_helpers import until
 from vehicle_ground_helpers import Ground, mav, upload, waypoint
 
 from missions import builtin_mission, load_mission
@@ -104,9 +105,9 @@ def test_mission_upload_fly_download(sim, mission):
         if m is not None and (not reached or m.seq != reached[-1]):
             reached.append(m.seq)
     assert reached == [0, 1, 2]
-    time.sleep(0.2)
-    pos = _local(g, 7)
-    assert np.allclose(pos[:2], pts[-1], atol=0.3) and abs(pos[2] - 15.0) < 0.3
+    at_end = g.recv("LOCAL_POSITION_NED", 3, 7, lambda m: np.allclose([m.y, m.x], pts[-1], atol=0.3)
+                    and abs(-m.z - 15.0) < 0.3)  # the next position reports (no fixed settle time)
+    assert at_end is not None, "never reported at the last waypoint"
     cur = g.recv("MISSION_CURRENT", 3, 7)
     assert cur.total == 3 and cur.mission_state == 5  # MISSION_STATE_COMPLETE
 
@@ -131,7 +132,7 @@ def test_message_interval_changes_rate(sim):
     assert g.recv("MESSAGE_INTERVAL", 2, 7).interval_us == 50_000
     assert g.command(7, mav.MAV_CMD_SET_MESSAGE_INTERVAL, aid, -1).result == 0
     g.drain()
-    time.sleep(0.1)
+    time.sleep(0.1)  # kept: a grace for frames already in flight; the silent window after it is the thing tested
     g.drain()
     assert g.count("ATTITUDE", 0.6, 7) == 0
     # the other vehicle is unaffected: still its default 4 Hz interval, and still streaming
@@ -210,8 +211,9 @@ def test_malformed_frames_and_flood_counted(sim):
     v1 = g.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(g.mav, force_mavlink1=True)
     for payload in (b"\x00garbage\xff", bytes(bad_crc), bytes(good[:9]), bytes(unknown), v1):
         dest.sendto(payload, link.sock.getsockname())
-    time.sleep(0.3)
     c = link.counters
+    assert until(lambda: c["rx_malformed"] + c["rx_unknown_id"] >= 3 and c["rx_truncated"] >= 1
+                 and c["rx_mavlink1"] >= 1, 5.0), dict(c)  # the five datagrams are parsed (an event)
     assert c["rx_malformed"] >= 2 and c["rx_truncated"] >= 1
     assert c["rx_malformed"] + c["rx_unknown_id"] >= 3
     assert c["rx_mavlink1"] == 1  # MAVLink 2 only
@@ -220,9 +222,8 @@ def test_malformed_frames_and_flood_counted(sim):
     for _ in range(60):  # ~10000 datagrams/s for 0.6 s, limit 2000/s
         for _ in range(100):
             dest.sendto(hb, link.sock.getsockname())
-        time.sleep(0.01)
-    time.sleep(0.2)
-    assert c["rx_flood_dropped"] > 0
+        time.sleep(0.01)  # pacing the flood, not a wait
+    assert until(lambda: c["rx_flood_dropped"] > 0, 5.0), dict(c)
     g.drain()
     assert g.command(7, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
 
@@ -250,7 +251,7 @@ def test_global_target_legacy_download_and_set_current(sim, mission):
     g.mav.set_position_target_global_int_send(0, 8, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
                                               int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), 6.0,
                                               0, 0, 0, 0, 0, 0, 0, 0)
-    time.sleep(0.3)
+    assert until(lambda: v.counters["position_target_ignored"] >= 1, 5.0)
     assert v.counters["position_target_ignored"] == 1  # not in OFFBOARD yet
     v.set_mode("GUIDED")
     assert v.mode == "OFFBOARD"
