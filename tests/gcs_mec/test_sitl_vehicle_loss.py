@@ -4,7 +4,9 @@ Five vehicles, one per host process. At a round drawn from the test's seed (prin
 are ``kill -9``-ed. The MEC must mark exactly those two lost after its heartbeat time-out, log it,
 and keep running. One of them is then restarted with the same sysid (same command line and
 environment) and must rejoin and be guided again (SWARM_GBEST to it in the MEC's tlog after the
-rejoin). summary.json says how many were lost and when; the share is judged over the live ones.
+rejoin). The test then stops the run (SIGTERM): it ends as soon as all that has happened instead
+of flying on to --max-iterations. summary.json says how many were lost and when; the share is
+judged over the live ones.
 """
 
 from __future__ import annotations
@@ -88,7 +90,13 @@ def test_killed_vehicles_marked_lost_run_goes_on_restarted_one_rejoins(tmp_path)
         _until(lambda: f"vehicle {victims[0]} rejoined" in mec_log.read_text(), 40, "the restarted vehicle's rejoin")
         rejoin_round = status.round
         print(f"lost at round {lost_round}, vehicle {victims[0]} rejoined at round {rejoin_round}")
-        out, err = proc.communicate(timeout=150)
+        # guided again: a SWARM_GBEST to it in the MEC's (live) tlog after the rejoin; then the run has shown
+        # everything and is stopped (SIGTERM) instead of flying on to --max-iterations
+        _until(lambda: [r for r in _gbest_rounds(run_dir / "tlog" / f"{victims[0]}.tlog") if r > max(before, rejoin_round)],
+               40, "a SWARM_GBEST to the rejoined vehicle")
+        stop_round = status.round
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             stop_tree(proc)
@@ -97,10 +105,11 @@ def test_killed_vehicles_marked_lost_run_goes_on_restarted_one_rejoins(tmp_path)
             restarted.wait(timeout=10)
         status.thread.join(timeout=5)
         os.close(master)
-    assert proc.returncode == 0, status.text[-2000:]
+    assert proc.returncode in (0, 130), status.text[-2000:]  # 130: stopped by the test (0: it finished first)
     s = json.loads((tmp_path / "s.json").read_text())
     loss = s["vehicle_loss"]
-    assert s["status"] == "completed" and "Traceback" not in status.text
+    assert s["status"] == ("interrupted" if proc.returncode else "completed") and "Traceback" not in status.text
+    assert s["iterations"] >= stop_round - 1  # the MEC kept running rounds with two vehicles lost
     assert loss["lost"] == 2 and sorted(e["sysid"] for e in loss["timed_out"]) == victims  # never a live one
     assert all(killed_at <= e["round"] <= lost_round + 1 for e in loss["timed_out"])
     assert [e["sysid"] for e in loss["rejoined"]] == [victims[0]]
@@ -109,6 +118,6 @@ def test_killed_vehicles_marked_lost_run_goes_on_restarted_one_rejoins(tmp_path)
     after = [r for r in _gbest_rounds(Path(s["tlogs"][0]).parent / f"{victims[0]}.tlog") if r > max(before, lost_round)]
     assert after, "the rejoined vehicle was never guided again"
     rounds = [json.loads(line) for line in (Path(s["tlogs"][0]).parents[1] / "rounds.jsonl").read_text().splitlines()]
-    assert rounds[-1]["lost"] == 1 and s["iterations"] > rejoin_round - 5
+    assert rounds[-1]["lost"] == 1 and s["iterations"] > rejoin_round
     print(f"lost {loss['lost']}, rejoined {len(loss['rejoined'])}, converged {s['converged']} in {s['iterations']} "
           f"iterations, share {s['conv_fraction']:.2f} over {loss['judged_over']}")

@@ -388,9 +388,11 @@ def test_stats_and_packets_published_on_zenoh():
     n_up = 300
     with running(n=2, per_override=0.3, stats_period_s=0.1, run_id="r7", packet_batch_s=0.02) as (em, mec, vehicles):
         sub_session = zenoh_client(em.config.zenoh_listen[0])
-        subs = [sub_session.declare_subscriber("swarm/r7/link/stats", on_stats),
-                sub_session.declare_subscriber("swarm/r7/link/packets", on_packet)]
-        time.sleep(0.3)
+        subs = [sub_session.declare_subscriber("swarm/r7/link/packets", on_packet),
+                sub_session.declare_subscriber("swarm/r7/link/stats", on_stats)]
+        # declared in order on one session: once a stats record arrives, the emulator knows both
+        # subscriptions (an event instead of a fixed 0.3 s)
+        assert wait_for(lambda: stats_records, 5.0), "no link/stats record"
         _send_paced(em, vehicles, 1, n_up)
         send(em, vehicles, 2, b"not mavlink")
         got = drain(mec, expect=1)

@@ -84,9 +84,14 @@ def test_mavproxy_mode_and_params(tmp_path):
         while host.vehicles[0].params["PSO_C2"] != pytest.approx(1.25) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert host.vehicles[0].params["PSO_C2"] == pytest.approx(1.25)
-        time.sleep(0.3)  # let MAVProxy receive the PARAM_VALUE echo
-        proxy.send("param show PSO_C2")
-        proxy.expect(r"PSO_C2\s+1\.25")
+        for attempt in range(20):  # until MAVProxy has the PARAM_VALUE echo (asked again, no fixed wait)
+            proxy.send("param show PSO_C2")
+            try:
+                proxy.expect(r"PSO_C2\s+1\.25", 0.5)
+                break
+            except AssertionError:
+                if attempt == 19:
+                    raise
         # mode changes: MAVProxy 1.8.75 'mode NAME' is broken for PX4 (passes a tuple),
         # so use its arm/takeoff commands and a raw DO_SET_MODE
         proxy.send("arm throttle")
