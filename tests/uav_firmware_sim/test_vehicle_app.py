@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 import socket
 import threading
-import time
 
 import numpy as np
 import pytest
+from udp_helpers import until
 from vehicle_ground_helpers import Ground, mav
 
 from missions import builtin_mission, load_mission
@@ -55,10 +55,8 @@ def test_app_gets_swarm_messages_ticks_and_detour_end(mission):
         g.mav.send(mav.MAVLink_swarm_gbest_message(20, 1, 5, 100.0, 200.0, 3.0, 0, 0, float("nan"), float("nan")))
         st = g.recv("SWARM_STATE", 3, 20)
         assert st is not None and st.round == 5 and st.x == pytest.approx(v.position_m[0])
-        deadline = time.monotonic() + 10.0  # until the host has ticked the app a few times (no fixed sleep)
-        while len(app.ticks) <= 5 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert len(app.messages) == 1 and len(app.ticks) > 5
+        assert until(lambda: len(app.ticks) > 5, 10.0, 0.01)  # the host has ticked the app a few times
+        assert len(app.messages) == 1
         assert np.all(np.diff(app.ticks) > 0)  # sim time, monotonic
         leak = g.recv("NAMED_VALUE_FLOAT", 3, 20, lambda m: m.name == "LEAK_D")
         true_d = np.hypot(*(v.cell - mission.leak_cell)) * mission.grid.resolution_m
@@ -98,9 +96,7 @@ def test_truth_on_zenoh(mission):
     sub = sess.declare_subscriber("swarm/tz/truth/*", lambda smp: got.setdefault(str(smp.key_expr), []).append(
         json.loads(smp.payload.to_bytes())))
     try:
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and not all(len(got.get(f"swarm/tz/truth/{i}", [])) >= 3 for i in (30, 31)):
-            time.sleep(0.05)
+        until(lambda: all(len(got.get(f"swarm/tz/truth/{i}", [])) >= 3 for i in (30, 31)), 5.0)
         for i, v in zip((30, 31), host.vehicles):
             recs = got[f"swarm/tz/truth/{i}"]
             assert set(recs[-1]) == {"sysid", "x_m", "y_m", "z_m", "t_s"} and recs[-1]["sysid"] == i
