@@ -59,10 +59,10 @@ def test_heartbeat_admits_cap_refuses_unsigned_admits_nobody(tmp_path):
         for _ in range(3):  # the cap is full: these are refused, however often they knock
             extra.heartbeat()
             unsigned.heartbeat()
-            time.sleep(0.4)
+            time.sleep(0.4)  # knocks spread over a heartbeat period (pacing)
         for p in admitted:
             p.heartbeat()
-        time.sleep(1.2)  # > one MEC heartbeat period: a refused system would have been sent one by now
+        time.sleep(1.2)  # kept, a negative window: > one MEC heartbeat period, a refused system would have had one
         assert not extra.poll() and not unsigned.poll() and not any(p.poll() for p in silent)
         out, err = stop(proc)
     finally:

@@ -96,7 +96,7 @@ def test_mec_killed_and_resumed_keeps_what_was_committed_and_converges(tmp_path)
         (k_commit, t_commit), frames_1, kids = _journal(run_dir)
         print(f"killed at round {killed_at}; last committed round {k_commit}")
         assert killed_at - 1 <= k_commit <= killed_at + 1
-        time.sleep(2.0)  # the vehicles run >= 20 rounds alone (speed-up 10)
+        time.sleep(2.0)  # kept, the outage under test: the vehicles run >= 20 rounds alone (speed-up 10)
         assert len(_alive(kids)) == len(kids["procs"]) == 2, "the emulator and the hosts must survive the MEC"
         os.close(master)
         proc, status, master = _start(args + ["--resume", str(run_dir), "--json", str(tmp_path / "s.json")])

@@ -39,7 +39,7 @@ def test_children_outlive_a_renewed_lease_and_stop_after_it_goes_stale(tmp_path)
         orch.start(wait=True)
         orch.start_vehicles()
         until(lambda: "running" in orch.tail("vehicles_0"), 60, "the vehicle host")
-        time.sleep(2 * TIMEOUT_S)  # the MEC is alive: its children are too
+        time.sleep(2 * TIMEOUT_S)  # kept, the window under test: the MEC is alive, so its children are too
         assert all(p.poll() is None for _, p, _ in orch.children), [orch.tail(n) for n, _, _ in orch.children]
         keeper.stop()  # the MEC dies (kill -9 stops its lease thread with it)
         t_dead = time.monotonic()
