@@ -16,7 +16,7 @@ from sitl_helpers import StatusReader, swarm_cmd, until, write_easy_mission
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_stops_every_child_and_writes_summary(tmp_path, sig):
-    mission = write_easy_mission(tmp_path / "mission")
+    mission = write_easy_mission(tmp_path / "mission", roadmap_vertices=400)  # no detours needed: a quick roadmap
     log_dir = tmp_path / "logs"
     master, slave = pty.openpty()  # the MEC redraws its status line (the round) on a terminal
     p = subprocess.Popen(swarm_cmd("--swarm", "5", "--mission", str(mission), "--speedup", "5", "--log-dir", str(log_dir),
