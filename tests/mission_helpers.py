@@ -113,13 +113,18 @@ max_iterations = 150
 """
 
 
-def write_easy_mission(folder: Path, roadmap_vertices: int | None = None) -> Path:
+def write_easy_mission(folder: Path, roadmap_vertices: int | None = None, max_iterations: int | None = None) -> Path:
     """A 60 x 60 cell map (1 m) with a 30 m wall south of the leak: traps and detours happen.
 
     ``roadmap_vertices`` (e.g. 400) shrinks the MEC's PRM roadmap from the default 1500: each
-    MEC start (and ``run_batch``) then builds it in ~0.4 s of CPU instead of ~2.3 s. It changes the
-    detours flown, so tests whose seeds were picked for a run's course keep the default."""
+    MEC start (and ``run_batch``) then builds it in ~0.4 s of CPU instead of ~2.3 s.
+    ``max_iterations`` replaces the mission's 150-round cap. Both change a run's course, so
+    tests whose seeds were picked for it keep the defaults."""
     occ = np.zeros((60, 60), bool)
     occ[22:25, 15:45] = True
-    toml = EASY_TOML if roadmap_vertices is None else EASY_TOML + f"[planner]\nroadmap_vertices = {roadmap_vertices}\n"
+    toml = EASY_TOML
+    if max_iterations is not None:
+        toml = toml.replace("max_iterations = 150", f"max_iterations = {int(max_iterations)}")
+    if roadmap_vertices is not None:
+        toml += f"[planner]\nroadmap_vertices = {int(roadmap_vertices)}\n"
     return write_mission(folder, "easy", toml, occ)

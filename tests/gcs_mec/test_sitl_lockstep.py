@@ -26,14 +26,16 @@ N, SEED, RUN = 5, 7, 2
 PERS = (0.0, 0.3)
 
 
-# Both worlds read the roadmap size from the mission, so equality does not depend on it; 400 PRM
-# milestones still give dt1/dt2 their detours on this map, at a fraction of the CPU of 1500.
-ROADMAP_VERTICES = 400
+# Both worlds read the roadmap size and the round cap from the mission, so equality does not
+# depend on them: 400 PRM milestones still give dt1/dt2 their detours on this map at a fraction of
+# the CPU of 1500, and 80 rounds (not 150) still hold the PER 0 convergences of dt1/dt2/p2p
+# (rounds 49-60) and 80 rounds of losses and retries at PER 0.3, in about half the rounds' time.
+ROADMAP_VERTICES, MAX_ITERATIONS = 400, 80
 
 
 @pytest.fixture(scope="module")
 def mission_path(tmp_path_factory):
-    return write_easy_mission(tmp_path_factory.mktemp("mission"), ROADMAP_VERTICES)
+    return write_easy_mission(tmp_path_factory.mktemp("mission"), ROADMAP_VERTICES, MAX_ITERATIONS)
 
 
 def _lockstep_runs(tmp: Path, mission_path: Path, mode: str, timeout_s: float = 150.0) -> dict[float, dict]:
@@ -93,7 +95,7 @@ def test_lockstep_equals_batch_row_with_the_per_map(tmp_path):
     """The mission's PER map: the emulator looks fates up at the true cells, which lockstep keeps
     equal to the brains' cells (truth tagged with the round, detours flown cell by cell). A weak
     transmitter makes the easy mission's PER map lossy in places (90th percentile ~0.25)."""
-    mission_path = write_easy_mission(tmp_path / "mission", ROADMAP_VERTICES)
+    mission_path = write_easy_mission(tmp_path / "mission", ROADMAP_VERTICES, MAX_ITERATIONS)
     mission_path.write_text(mission_path.read_text() + "[link]\nbs_tx_power_dbm = -4.0\nue_tx_power_dbm = -8.0\n")
     out = tmp_path / "map.json"
     cmd = swarm_cmd("--swarm", str(N), "--mode", "dt2", "--mission", str(mission_path), "--seed", str(SEED),
