@@ -12,6 +12,10 @@ is the target). The shortest node path is shortcut and densified like the global
 
 Determinism: the samples come from a generator seeded by (``planner.seed``, start, goal), so a
 query's answer is a pure function of (start, goal), whatever was asked before or elsewhere.
+
+Speed: with numba, the growth loop of all queries of a call runs as one compiled kernel
+(:mod:`gcs_mec._incremental_jit`); :meth:`IncrementalPlanner._grow_reference` (numpy and scipy)
+is the reference and gives the same node paths (tests/gcs_mec/test_incremental_jit.py).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from gcs_mec.planner import DetourPlanner
 from uav_firmware_sim.brain import _jit
-from uav_firmware_sim.brain.validation import free, trap
+from uav_firmware_sim.brain.validation import _PAD, _padded, free, trap
 
 _DRAW_FACTOR = 4  # uniform cells drawn per wanted free sample (rejection of obstacle cells)
 
@@ -122,22 +126,71 @@ class IncrementalPlanner(DetourPlanner):
         cells = np.rint(lo + u * (hi - lo)).astype(np.int64)  # inside the map: lo >= 0, hi <= size - 1
         return cells[~g.occupied[cells[:, 1], cells[:, 0]]][:want]
 
+    def _seed(self, start, goal) -> np.random.SeedSequence:
+        """The seed of one query's samples: (planner.seed, start, goal), nothing else."""
+        return np.random.SeedSequence([int(self.cfg.seed) & 0xFFFFFFFF, *map(int, start), *map(int, goal)])
+
+    def _steps(self) -> int:
+        return -(-int(self.cfg.incremental_max_samples) // int(self.cfg.incremental_batch))
+
     def _grow_many(self, pairs: list) -> list:
-        """Node paths start -> goal (or toward it) for many queries grown in lockstep, or None each.
+        """Node paths start -> goal (or toward it) for many queries, or None each: the compiled
+        kernel (:mod:`gcs_mec._incremental_jit`) for all queries at once with numba, the
+        reference :meth:`_grow_reference` without it and for the queries the kernel cannot
+        settle alone (an exact shortest-path tie between different cells)."""
+        if not _jit.AVAILABLE:
+            return self._grow_reference(pairs)
+        from gcs_mec import _incremental_jit as kj
+
+        g = self.grid
+        st = np.array([s for s, _ in pairs], dtype=np.int64)
+        gl = np.array([t for _, t in pairs], dtype=np.int64)
+        direct = ~trap(g, st, gl)  # goal in sight: no samples drawn (as in the reference)
+        out: list = [[s, t] if direct[i] else None for i, (s, t) in enumerate(pairs)]
+        todo = np.flatnonzero(~direct)
+        if not len(todo):
+            return out
+        raw, lo, size = self._draw_boxes([pairs[i] for i in todo])
+        flat, stride = _padded(g)
+        pts, lens, status = kj.grow(st[todo], gl[todo], raw, lo, size, g.occupied, int(self.cfg.incremental_batch),
+                                    self._radius, flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
+        for j, (i, n, s) in enumerate(zip(todo.tolist(), lens.tolist(), status.tolist())):
+            out[i] = pts[j, :n] if s == kj.PATH else None  # (K, 2) node cells
+        redo = todo[status == kj.TIE]
+        if len(redo):
+            for i, r in zip(redo, self._grow_reference([pairs[i] for i in redo])):
+                out[i] = r
+        return out
+
+    def _draw_boxes(self, pairs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every query's raw PCG64 draws (Q, S * D * 2) and every growth step's sampling box,
+        corner ``lo`` and size ``hi - lo`` (Q, S, 2), for all queries at once, with the
+        arithmetic of :meth:`_samples` (whose ``Generator.random`` is ``(raw >> 11) * 2**-53``)."""
+        g = self.grid
+        steps, draws = self._steps(), _DRAW_FACTOR * int(self.cfg.incremental_batch)
+        raw = np.stack([np.random.PCG64(self._seed(s, t)).random_raw(steps * draws * 2) for s, t in pairs])
+        st = np.array([s for s, _ in pairs], dtype=np.int64)
+        gl = np.array([t for _, t in pairs], dtype=np.int64)
+        span = np.hypot(*(gl - st).astype(float).T)
+        margin = np.maximum(2.0 * self.v_max_cells, 0.5 * span)[:, None] * (1.0 + 0.5 * np.arange(steps))[None, :]
+        lo = np.maximum(np.minimum(st, gl)[:, None, :] - margin[..., None], 0)
+        hi = np.minimum(np.maximum(st, gl)[:, None, :] + margin[..., None], [g.width_cells - 1, g.height_cells - 1])
+        return raw, lo, hi - lo
+
+    def _grow_reference(self, pairs: list) -> list:
+        """The reference of :meth:`_grow_many` (numpy and scipy): queries grown in lockstep.
 
         Every query keeps its own nodes, generator and edges (a block of one graph), so its
         answer is the same as when asked alone; the visibility checks and the connectivity of
         all queries share one call per growth step."""
         q_n = len(pairs)
-        rngs = [np.random.Generator(np.random.PCG64(np.random.SeedSequence(
-            [int(self.cfg.seed) & 0xFFFFFFFF, *map(int, s), *map(int, g)]))) for s, g in pairs]
+        rngs = [np.random.Generator(np.random.PCG64(self._seed(s, g))) for s, g in pairs]
         nodes = [np.stack([s, g]) for s, g in pairs]
         direct = ~trap(self.grid, np.array([s for s, _ in pairs]), np.array([g for _, g in pairs]))
         out: list = [[s, g] if direct[i] else None for i, (s, g) in enumerate(pairs)]
         active = [i for i in range(q_n) if not direct[i]]
         edges: list = [[] for _ in range(q_n)]  # per query: (E, 2) local index pairs
-        steps = -(-int(self.cfg.incremental_max_samples) // int(self.cfg.incremental_batch))
-        for k in range(steps):
+        for k in range(self._steps()):
             if not active:
                 break
             frm, to, owner = [], [], []

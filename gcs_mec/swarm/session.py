@@ -31,6 +31,7 @@ from uav_firmware_sim.signing import FrameGate, SigningConfig
 from gcs_mec.recording.runlog import attach_run_log, detach_run_log, new_run_dir
 from gcs_mec.swarm.resume import SwarmJournal, options_of
 from missions.lease import LeaseKeeper
+from missions.profiles import profile_of
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +72,7 @@ class SessionOptions:
     max_vehicles: int | None = None  # admission cap (default n_agents, + external_slots with listen)
     resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
     orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
+    profile: str | None = None  # rule profile applied to the mission (already applied to ``mission``)
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -103,7 +105,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     sysids = tuple(range(1, opts.n_agents + 1))
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
-                     "per_override": opts.per, "latency": not opts.no_latency, "lockstep": opts.lockstep,
+                     "per_override": opts.per, "latency": not opts.no_latency, "lockstep": opts.lockstep, "profile": profile_of(mission),
                      "status": "starting"}
     endpoint = bus = recorder = orch = coord = planner = journal = lease = tlog = None
     error: BaseException | None = None
@@ -133,6 +135,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             require_signing=signing.require,
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host, lockstep=opts.lockstep,
+                            profile=opts.profile,
                             emulator_args=faults.emulator_args(opts.lockstep),
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
@@ -188,6 +191,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                                f"{opts.ready_timeout_s:g} s (first missing sysid {missing[0]})")
         marks["ready"] = round(time.monotonic() - t_start, 3)
         summary["status"] = "running"
+        cpu_at_rounds = orch.resource_usage()  # CPU of each process over the rounds alone (no start-up)
         t_rounds = time.monotonic()
         result = {"converged": False, "iterations": 0, "conv_fraction": 0.0, "interrupted": True}
         if ready:
@@ -196,7 +200,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         summary["rounds_per_s"] = round(result["iterations"] / max(summary["rounds_wall_s"], 1e-9), 2)
         summary.update(result)
         summary["status"] = "interrupted" if result.get("interrupted") else "completed"
-        summary["processes"] = orch.resource_usage()
+        summary["processes"] = _with_rounds_cpu(orch.resource_usage(), cpu_at_rounds, summary["rounds_wall_s"])
     except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
         error = exc
         summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
@@ -266,9 +270,9 @@ class _BackgroundPlanner:
 
     def _build(self, mission) -> None:
         try:
-            from gcs_mec.planner import DetourPlanner
+            from gcs_mec.planner import make_planner
 
-            self._planner = DetourPlanner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
+            self._planner = make_planner(mission.grid, mission.config.planner, v_max_cells=mission.v_max_cells)
         except Exception as exc:  # reported at the first query
             self._error = exc
 
@@ -306,7 +310,17 @@ def _quantiles(xs) -> dict:
     if not xs:
         return {}
     a = np.asarray(xs, float)
-    return {"p50": round(float(np.median(a)), 4), "p90": round(float(np.quantile(a, 0.9)), 4), "max": round(float(a.max()), 4)}
+    return {"p50": round(float(np.median(a)), 4), "p90": round(float(np.quantile(a, 0.9)), 4),
+            "p99": round(float(np.quantile(a, 0.99)), 4), "max": round(float(a.max()), 4)}
+
+
+def _with_rounds_cpu(end: dict, start: dict, rounds_wall_s: float) -> dict:
+    """``end`` (Orchestrator.resource_usage) with each process's ``rounds_cpu_percent``: its CPU
+    over the rounds alone (the start-up, roadmap build and take-off left out), in % of one core."""
+    for name, rec in end.items():
+        if "cpu_s" in rec and "cpu_s" in start.get(name, {}):
+            rec["rounds_cpu_percent"] = round(100.0 * (rec["cpu_s"] - start[name]["cpu_s"]) / max(rounds_wall_s, 1e-9), 1)
+    return end
 
 
 def _loss_summary(coord) -> dict:
