@@ -31,9 +31,10 @@ PAPER_CAP = 60  # rounds: under ``paper`` rw1, rw2 and p2p run to the cap on thi
 
 
 # Both worlds read the roadmap size and the round cap from the mission, so equality does not
-# depend on them: 400 PRM milestones still give dt1/dt2 their detours on this map at a fraction of
-# the CPU of 1500, and 80 rounds (not 150) still hold the PER 0 convergences of dt1/dt2/p2p
-# (rounds 49-60) and 80 rounds of losses and retries at PER 0.3, in about half the rounds' time.
+# depend on them: 400 PRM milestones still give dt1/dt2 their detour on this map at a fraction of
+# the CPU of 1500 (each MEC start and run_batch), and 80 rounds (not 150) still hold the ``ours``
+# convergences (dt1/dt2/rw1/rw2 at PER 0, rounds 25-26; dt1/dt2/rw2 at PER 0.3, rounds 24-38) and
+# 80 rounds of losses and retries; p2p (150 rounds at PER 0, 124 at 0.3) and rw1 at 0.3 stop at 80.
 ROADMAP_VERTICES, MAX_ITERATIONS = 400, 80
 
 
