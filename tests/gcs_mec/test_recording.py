@@ -218,8 +218,9 @@ def rerun_server(tmp_path):
     try:
         yield f"rerun+http://127.0.0.1:{port}/proxy", out
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        from sitl_helpers import stop_tree
+
+        stop_tree(proc)  # ``python -m rerun_cli`` runs the ``rerun`` binary as a child: terminate() alone orphaned it
         log.close()
 
 
