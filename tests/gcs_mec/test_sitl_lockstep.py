@@ -30,9 +30,17 @@ CASES = (("ours", 0.0), ("ours", 0.3), ("paper", 0.3))  # (profile, PER)
 PAPER_CAP = 60  # rounds: under ``paper`` rw1, rw2 and p2p run to the cap on this mission
 
 
+# Both worlds read the roadmap size and the round cap from the mission, so equality does not
+# depend on them: 400 PRM milestones still give dt1/dt2 their detour on this map at a fraction of
+# the CPU of 1500 (each MEC start and run_batch), and 80 rounds (not 150) still hold the ``ours``
+# convergences (dt1/dt2/rw1/rw2 at PER 0, rounds 25-26; dt1/dt2/rw2 at PER 0.3, rounds 24-38) and
+# 80 rounds of losses and retries; p2p (150 rounds at PER 0, 124 at 0.3) and rw1 at 0.3 stop at 80.
+ROADMAP_VERTICES, MAX_ITERATIONS = 400, 80
+
+
 @pytest.fixture(scope="module")
 def mission_path(tmp_path_factory):
-    return write_easy_mission(tmp_path_factory.mktemp("mission"))
+    return write_easy_mission(tmp_path_factory.mktemp("mission"), ROADMAP_VERTICES, MAX_ITERATIONS)
 
 
 def _mission_of(mission_path: Path, profile: str):
@@ -98,7 +106,7 @@ def test_lockstep_equals_batch_row_with_the_per_map(tmp_path):
     """The mission's PER map: the emulator looks fates up at the true cells, which lockstep keeps
     equal to the brains' cells (truth tagged with the round, detours flown cell by cell). A weak
     transmitter makes the easy mission's PER map lossy in places (90th percentile ~0.25)."""
-    mission_path = write_easy_mission(tmp_path / "mission")
+    mission_path = write_easy_mission(tmp_path / "mission", ROADMAP_VERTICES, MAX_ITERATIONS)
     mission_path.write_text(mission_path.read_text() + "[link]\nbs_tx_power_dbm = -4.0\nue_tx_power_dbm = -8.0\n")
     out = tmp_path / "map.json"
     cmd = swarm_cmd("--swarm", str(N), "--mode", "dt2", "--mission", str(mission_path), "--seed", str(SEED),
