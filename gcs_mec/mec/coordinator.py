@@ -112,15 +112,18 @@ class Coordinator(RoundOutput):
             write_detour_file(self.wpl_dir, self.core.mission, sysid, round_, items)
 
     # ------------------------------------------------------------------ plumbing
-    def pump(self, timeout_wall_s: float) -> None:
-        """Feed the core: frames from the endpoint, a timer tick, the emulator's records from the bus."""
+    def pump(self, timeout_wall_s: float, timers: bool = True) -> None:
+        """Feed the core: frames from the endpoint, a timer tick, the emulator's records from the bus.
+        ``timers=False`` (the drain after the children stopped) only takes what arrived: stopping
+        them can outlast the heartbeat time-out, and live vehicles must not be swept as lost."""
         core = self.core
         for msg, addr in self.endpoint.poll(timeout_wall_s):
             try:
                 core.on_frame(msg, addr)
             except Exception:  # one bad frame never stops the MEC
                 log.exception("error handling %s from sysid %d", msg.get_type(), msg.get_srcSystem())
-        core.poll_timers()
+        if timers:
+            core.poll_timers()
         if self.bus is None:
             return
         for rec in self.bus.drain_packets():

@@ -195,7 +195,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             orch.stop()
         if coord is not None:
             try:
-                coord.pump(0.0)
+                coord.pump(0.0, timers=False)  # the children are gone: no registry sweep now
             except Exception:
                 pass
             _fill_summary(summary, coord, mission, run_dir, recorder)
