@@ -142,8 +142,9 @@ class Planner:
         except Exception as exc:  # reported at the first query
             self._error = exc
 
-    def join(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for a background build (never leave OMPL running at exit)."""
+    def join(self, timeout_s: float | None) -> None:
+        """Wait up to ``timeout_s`` (None: until done) for a background build (never leave OMPL
+        running at exit)."""
         if self._thread is not None:
             self._thread.join(timeout_s)
 

@@ -202,7 +202,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             if journal is not None and journal.resuming:
                 summary["resumes"] = journal.summary()
         if planner is not None:
-            planner.join(30.0)  # never leave OMPL running in a thread while the interpreter exits
+            planner.join(None)  # never leave OMPL running while the interpreter exits (it aborts); the
+            #   build is a fixed vertex count, so it ends (30 s was too short on a loaded machine)
         for closer in (recorder, bus, endpoint, tlog, journal, lease):
             if closer is not None:
                 try:
