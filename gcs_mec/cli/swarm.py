@@ -61,6 +61,8 @@ def add_arguments(parser) -> None:
                         help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
     add_fault_arguments(parser)
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
+    parser.add_argument("--no-report", action="store_true",
+                        help="do not draw report.png / report.pdf at the end (`python -m gcs_mec report RUN_DIR` does later)")
     parser.add_argument("--resume", default=None, metavar="RUN_DIR",
                         help="continue the run in RUN_DIR from its journal after an MEC crash (the same command line "
                              "otherwise); its link emulator and vehicle hosts are re-attached (docs/faults.md)")
@@ -235,9 +237,10 @@ def run(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     if summary is not None:
-        from gcs_mec.report import write_report
+        if not args.no_report:
+            from gcs_mec.report import write_report
 
-        write_report(Path(args.log_dir) / summary["run_id"])
+            write_report(Path(args.log_dir) / summary["run_id"])
         _print_summary(summary)
         if stop.is_set() and summary.get("status") == "interrupted":
             code = 130

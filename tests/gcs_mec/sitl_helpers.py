@@ -14,8 +14,11 @@ from pathlib import Path
 
 from mission_helpers import write_easy_mission  # noqa: F401 (re-exported for the SITL tests)
 
-def swarm_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "gcs_mec", *args]
+def swarm_cmd(*args: str, report: bool = False) -> list[str]:
+    """``python -m gcs_mec ARGS``; a ``--swarm`` run skips the end-of-run report (about 1.7 s CPU)
+    unless ``report``."""
+    skip = ["--no-report"] if "--swarm" in args and not report else []
+    return [sys.executable, "-m", "gcs_mec", *args, *skip]
 
 
 def stop_tree(proc: subprocess.Popen, grace_s: float = 15.0) -> tuple[str, str]:
@@ -53,10 +56,10 @@ def run_bounded(cmd: list[str], timeout_s: float) -> subprocess.CompletedProcess
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-def run_swarm(tmp: Path, *args: str, timeout_s: float = 90.0) -> tuple[subprocess.CompletedProcess, dict]:
+def run_swarm(tmp: Path, *args: str, timeout_s: float = 90.0, report: bool = False) -> tuple[subprocess.CompletedProcess, dict]:
     """Run ``python -m gcs_mec --swarm ...`` with --json; returns (process, summary)."""
     out = Path(tmp) / "summary_cli.json"
-    p = run_bounded(swarm_cmd(*args, "--log-dir", str(Path(tmp) / "logs"), "--json", str(out)), timeout_s)
+    p = run_bounded(swarm_cmd(*args, "--log-dir", str(Path(tmp) / "logs"), "--json", str(out), report=report), timeout_s)
     summary = json.loads(out.read_text()) if out.exists() else {}
     return p, summary
 

@@ -241,7 +241,7 @@ def test_real_swarm_run_streams_to_a_rerun_server_and_records_every_entity(tmp_p
     url, server_rrd = rerun_server
     mission = write_easy_mission(tmp_path / "mission", roadmap_vertices=400)  # a quick roadmap: detours are optional here
     p, s = run_swarm(tmp_path, "--swarm", "5", "--mission", str(mission), "--seed", "3", "--speedup", "20",
-                     "--max-iterations", "30", "--per", "0.2", "--connect", url, timeout_s=120)
+                     "--max-iterations", "30", "--per", "0.2", "--connect", url, timeout_s=120, report=True)
     assert p.returncode == 0, p.stderr[-2000:]
     run_dir = Path(s["rrd"]).parent
     rows = entity_rows(run_dir / "run.rrd")
