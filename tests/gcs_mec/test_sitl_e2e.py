@@ -26,7 +26,7 @@ def dt1_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sitl_e2e")
     mission = write_easy_mission(tmp / "mission")
     p, summary = run_swarm(tmp, "--swarm", "10", "--mode", "dt1", "--mission", str(mission), "--seed", "3",
-                           "--speedup", "20", "--max-iterations", "150")
+                           "--speedup", "10", "--max-iterations", "150")
     assert p.returncode == 0, p.stderr[-2000:]
     run_dir = Path(summary["rrd"]).parent
     return p, summary, run_dir
