@@ -34,40 +34,51 @@ def _touch(px, py, flat, stride, pad, lim_x, lim_y):
     return flat[int(loy + lox)] or flat[int(loy + hix)] or flat[int(hiy + lox)] or flat[int(hiy + hix)]
 
 
-def _blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
-    """out[i] = segment a[i] -> b[i] ((M, 2) float64) touches an occupied padded cell.
+def _segment(ax, ay, bx, by, flat, stride, pad, lim_x, lim_y):
+    """The segment (ax, ay) -> (bx, by) (floats) touches an occupied padded cell.
 
     Points checked: the start (t = 0), the end (t = 1) and every crossing of an x = k + 1/2
     or y = k + 1/2 line (t = (k + 1/2) / max(|d|, 1)), as the numpy exact test does."""
+    dx, dy = bx - ax, by - ay
+    adx, ady = abs(dx), abs(dy)
+    hit = _touch(ax + 0.0 * dx, ay + 0.0 * dy, flat, stride, pad, lim_x, lim_y) or \
+        _touch(ax + 1.0 * dx, ay + 1.0 * dy, flat, stride, pad, lim_x, lim_y)
+    sx, sy = max(adx, 1.0), max(ady, 1.0)
+    j = 0.5
+    while not hit and j < adx:
+        t = j / sx
+        hit = _touch(ax + t * dx, ay + t * dy, flat, stride, pad, lim_x, lim_y)
+        j += 1.0
+    j = 0.5
+    while not hit and j < ady:
+        t = j / sy
+        hit = _touch(ax + t * dx, ay + t * dy, flat, stride, pad, lim_x, lim_y)
+        j += 1.0
+    return hit
+
+
+def _blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
+    """out[i] = segment a[i] -> b[i] ((M, 2) float64) touches an occupied padded cell."""
     for i in range(a.shape[0]):
-        ax, ay = a[i, 0], a[i, 1]
-        dx, dy = b[i, 0] - ax, b[i, 1] - ay
-        adx, ady = abs(dx), abs(dy)
-        hit = _touch(ax + 0.0 * dx, ay + 0.0 * dy, flat, stride, pad, lim_x, lim_y) or \
-            _touch(ax + 1.0 * dx, ay + 1.0 * dy, flat, stride, pad, lim_x, lim_y)
-        sx, sy = max(adx, 1.0), max(ady, 1.0)
-        j = 0.5
-        while not hit and j < adx:
-            t = j / sx
-            hit = _touch(ax + t * dx, ay + t * dy, flat, stride, pad, lim_x, lim_y)
-            j += 1.0
-        j = 0.5
-        while not hit and j < ady:
-            t = j / sy
-            hit = _touch(ax + t * dx, ay + t * dy, flat, stride, pad, lim_x, lim_y)
-            j += 1.0
-        out[i] = hit
+        out[i] = _segment(a[i, 0], a[i, 1], b[i, 0], b[i, 1], flat, stride, pad, lim_x, lim_y)
     return out
 
 
-def blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
-    """The compiled :func:`_blocked` (loaded on the first call)."""
-    global _kernel, _touch
+def load():
+    """Import numba and compile (or load from numba's cache) the scalar helpers, once; the
+    module's ``_touch`` and ``_segment`` are then compiled functions other kernels may call."""
+    global _kernel, _touch, _segment
     if _kernel is None:
         from numba import njit
 
         _touch = njit(cache=True, inline="always")(_touch)
+        _segment = njit(cache=True)(_segment)
         _kernel = njit(cache=True)(_blocked)
+
+
+def blocked(a, b, flat, stride, pad, lim_x, lim_y, out):
+    """The compiled :func:`_blocked` (loaded on the first call)."""
+    load()
     return _kernel(a, b, flat, stride, pad, lim_x, lim_y, out)
 
 
@@ -86,4 +97,4 @@ def compiled(fn):
     return call
 
 
-__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked", "compiled"]
+__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked", "compiled", "load"]

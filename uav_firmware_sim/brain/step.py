@@ -23,6 +23,7 @@ import numpy as np
 
 from missions.draws import for_purpose
 
+from . import _jit, _jit_step
 from .pso import candidate, pso_velocity
 from .random_walk import correlated_walk, independent_walk
 from .state import AgentState, BrainParams, StepInputs, StepOutputs
@@ -52,29 +53,43 @@ def _sub(fn, mask, *arrays):
     return idx, fn(*[a.reshape((-1,) + a.shape[mask.ndim:])[idx] for a in arrays])
 
 
-def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Generator, params: BrainParams):
-    """Decide and perform this iteration's move. Returns ``(state, StepOutputs)``."""
-    g = params.grid
-    pos = state.pos
-    bshape = pos.shape[:-1]
-    vmax = params.v_max_cells
-
-    got = _b(inputs.got_gbest, bshape)
-    in_g = np.asarray(inputs.gbest, dtype=np.int64)
-    gbest_moved = got & state.has_gbest & np.any(in_g != state.gbest, axis=-1)
-    gbest = np.where(got[..., None], in_g, state.gbest)
-    gbest_d = np.where(got, np.asarray(inputs.gbest_d, dtype=float), state.gbest_d)
-    has = state.has_gbest | got
-
+def _merge_detour(state: AgentState, inputs: StepInputs, bshape):
+    """A new detour (``inputs.detour_len`` > 0) replaces the agent's and restarts at waypoint 0."""
     detour, dlen, didx = state.detour, state.detour_len, state.detour_idx
     if inputs.detour is not None and inputs.detour_len is not None:
         new = _b(inputs.detour_len, bshape, np.int64) > 0
         detour = np.where(new[..., None, None], inputs.detour, detour)
         dlen = np.where(new, inputs.detour_len, dlen)
         didx = np.where(new, 0, didx)
+    return detour, dlen, didx
+
+
+def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Generator, params: BrainParams,
+                       _jit_ok: bool = True):
+    """Decide and perform this iteration's move. Returns ``(state, StepOutputs)``.
+
+    Batches of at least ``_jit_step.MIN_AGENTS`` agents run the same rules as one compiled
+    loop (:mod:`uav_firmware_sim.brain._jit_step`, same results); the numpy code below
+    (``_jit_ok=False``, and every vehicle's B = () call) is the reference."""
+    g = params.grid
+    pos = state.pos
+    bshape = pos.shape[:-1]
+    vmax = params.v_max_cells
+    got = _b(inputs.got_gbest, bshape)
+    detour, dlen, didx = _merge_detour(state, inputs, bshape)
 
     # All random draws have a fixed shape per iteration (determinism independent of branches).
     # keyed draws (missions.draws): purpose "pso" (r1, r2, xi) and "walk" (the walk's candidates)
+    if _jit_ok and _jit.AVAILABLE and len(bshape) and int(np.prod(bshape)) >= _jit_step.MIN_AGENTS:
+        u_pso = for_purpose(rng, "pso").random(size=bshape + (6,))  # pso_velocity's draw
+        rw_u = for_purpose(rng, "walk").random(size=bshape + (params.rw_candidates, 2))
+        return _jit_step.transition(state, got, inputs.gbest, inputs.gbest_d, detour, dlen, didx, u_pso, rw_u,
+                                    inputs.may_request_assist, inputs.stationary_on_failure, params)
+    in_g = np.asarray(inputs.gbest, dtype=np.int64)
+    gbest_moved = got & state.has_gbest & np.any(in_g != state.gbest, axis=-1)
+    gbest = np.where(got[..., None], in_g, state.gbest)
+    gbest_d = np.where(got, np.asarray(inputs.gbest_d, dtype=float), state.gbest_d)
+    has = state.has_gbest | got
     vel_pso = pso_velocity(pos, state.vel, state.pbest, gbest, params, for_purpose(rng, "pso"))
     rw_u = for_purpose(rng, "walk").random(size=bshape + (params.rw_candidates, 2))
 

@@ -1,0 +1,240 @@
+"""numba kernel of :func:`uav_firmware_sim.brain.step.onboard_transition` for batches of agents.
+
+The numpy function in ``step.py`` is the reference: this kernel walks the agents one by one
+and makes, per agent, the same decisions with the same floating-point operations in the
+same order (PSO velocity and speed clip, candidate rounding, Trap test through the compiled
+supercover test of ``_jit``, repair along the line, correlated or independent random walk,
+detour following), so results are equal bit for bit
+(tests/uav_firmware_sim/test_brain_step_jit.py). The random numbers are drawn by the caller
+with the reference's fixed shapes and passed in. One pass over the agents replaces about
+150 numpy calls per iteration, the wall at the batch engine's small sizes.
+
+numba is imported and the kernel compiled (or loaded from numba's cache) on the first call
+only; ``step.py`` sends only batches of at least ``MIN_AGENTS`` agents here, so a vehicle
+(B = () shapes) never loads numba.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from . import _jit
+from .state import StepOutputs
+
+MIN_AGENTS = 16  # smaller batches (and single vehicles) stay on numpy
+_TOL = 1e-9  # the reference's "<= v_max + 1e-9" length tolerance
+_kernel = None
+
+
+def _grid_args(params):
+    from .validation import _PAD, _padded
+
+    g = params.grid
+    flat, stride = _padded(g)
+    return flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1
+
+
+def _seg(ax, ay, bx, by, grid):
+    """Trap of the move between int cells (``validation.trap`` for one segment)."""
+    flat, stride, pad, lim_x, lim_y = grid
+    return _jit._segment(float(ax), float(ay), float(bx), float(by), flat, stride, pad, lim_x, lim_y)
+
+
+def _round_step(vx, vy, vmax):
+    """``pso.candidate``'s step: rint, truncated toward zero where rint exceeds v_max."""
+    sx, sy = np.rint(vx), np.rint(vy)
+    if math.hypot(sx, sy) > vmax + _TOL:
+        sx, sy = np.trunc(vx), np.trunc(vy)
+    return int(sx), int(sy)
+
+
+def _pso(i, px, py, gx, gy, vel, pbest, u, pp):
+    """``pso.pso_velocity`` for agent ``i`` (clipped velocity)."""
+    w, c1, c2, r_low, r_span, pert, vmax = pp
+    fx, fy = float(px), float(py)
+    vx = (w * vel[i, 0] + c1 * (r_low + r_span * u[i, 0]) * (float(pbest[i, 0]) - fx)
+          + c2 * (r_low + r_span * u[i, 2]) * (float(gx) - fx) + pert * (2.0 * u[i, 4] - 1.0))
+    vy = (w * vel[i, 1] + c1 * (r_low + r_span * u[i, 1]) * (float(pbest[i, 1]) - fy)
+          + c2 * (r_low + r_span * u[i, 3]) * (float(gy) - fy) + pert * (2.0 * u[i, 5] - 1.0))
+    n = math.hypot(vx, vy)
+    if n > vmax:
+        s = vmax / max(n, 1e-12)
+        vx, vy = vx * s, vy * s
+    return vx, vy
+
+
+def _repair(px, py, cx, cy, steps, grid):
+    """``validation.repair`` for one move: farthest valid shrunk cell, or (p, False)."""
+    for s in range(steps, 0, -1):
+        fr = s / steps
+        qx = int(np.rint(float(px) + fr * float(cx - px)))
+        qy = int(np.rint(float(py) + fr * float(cy - py)))
+        if not (qx == px and qy == py) and not _seg(px, py, qx, qy, grid):
+            return qx, qy, True
+    return px, py, False
+
+
+def _walk(i, px, py, u, vmax, grid):
+    """``random_walk.independent_walk`` for agent ``i``: first valid of the K disc samples."""
+    for k in range(u.shape[1]):
+        r = vmax * math.sqrt(u[i, k, 0])
+        phi = 2.0 * math.pi * u[i, k, 1]
+        qx = int(np.rint(float(px) + r * np.cos(phi)))
+        qy = int(np.rint(float(py) + r * np.sin(phi)))
+        sx, sy = qx - px, qy - py
+        if math.hypot(float(sx), float(sy)) <= vmax + _TOL and (sx != 0 or sy != 0) \
+                and not _seg(px, py, qx, qy, grid):
+            return qx, qy
+    return px, py
+
+
+def _corr_walk(i, px, py, hx, hy, u, vmax, grid):
+    """``random_walk.correlated_walk`` for agent ``i``: (x, y, heading x, heading y)."""
+    sx, sy = _round_step(hx * vmax, hy * vmax, vmax)
+    if (sx != 0 or sy != 0) and not _seg(px, py, px + sx, py + sy, grid):
+        qx, qy = px + sx, py + sy
+    else:
+        qx, qy = _walk(i, px, py, u, vmax, grid)
+    dx, dy = float(qx - px), float(qy - py)
+    n = math.hypot(dx, dy)
+    if n > 0:
+        return qx, qy, dx / max(n, 1e-12), dy / max(n, 1e-12)
+    return qx, qy, 0.0, 0.0
+
+
+def _follow(i, px, py, detour, di, vmax, grid):
+    """Next detour waypoint if it is a valid move within v_max: (x, y, bad)."""
+    k = min(di, detour.shape[1] - 1)
+    wx, wy = detour[i, k, 0], detour[i, k, 1]
+    if _seg(px, py, wx, wy, grid) or math.hypot(float(wx - px), float(wy - py)) > vmax + _TOL:
+        return px, py, True
+    return wx, wy, False
+
+
+def _mode_of(i, st, ins, ip):
+    """The priority rules' masks for agent ``i``: (gbest x, y, has, following, stationary,
+    wander, pso, explore_left, exploring or starting)."""
+    _, _, _, gbest, _, has, dlen, didx, located, _, explore_left, _, hovered = st
+    got, in_g, _, may_assist, stationary_on = ins
+    region, explore_its, hover_every = ip[0], ip[1], ip[2]
+    px, py = st[0][i, 0], st[0][i, 1]
+    gx, gy = (in_g[i, 0], in_g[i, 1]) if got[i] else (gbest[i, 0], gbest[i, 1])
+    moved = got[i] and has[i] and (in_g[i, 0] != gbest[i, 0] or in_g[i, 1] != gbest[i, 1])
+    has_i = has[i] or got[i]
+    loc = located[i]
+    following = not loc and didx[i] < dlen[i]
+    stat = stationary_on[i] and not got[i] and not following and (hover_every or not hovered[i])
+    free = not loc and not following and not stat
+    el = 0 if (moved or loc or following) else explore_left[i]
+    exploring = free and el > 0
+    in_region = has_i and math.hypot(float(gx - px), float(gy - py)) <= region
+    start = free and not exploring and in_region and explore_its > 0
+    if start:
+        el = explore_its
+    wander = free and (exploring or start or not has_i)
+    return gx, gy, has_i, following, stat, wander, free and not wander, el, exploring or start
+
+
+def _transition(st, ins, detour, u_pso, u_walk, pp, ip, grid, out):
+    """One onboard transition of every agent (flat (M, ...) arrays); fills ``out``."""
+    pos, vel, pbest, _, _, _, dlen, didx, located, trap_count, _, heading, _ = st
+    got, _, in_gd, may_assist, _ = ins
+    (n_pos, n_vel, n_gbest, n_gd, n_has, n_dlen, n_didx, n_assist, n_tc, n_el, n_head, n_hov,
+     moved, is_trap, rw_out, cand, repaired) = out
+    vmax, assist_after, steps, independent = pp[6], ip[3], ip[4], ip[5]
+    for i in range(pos.shape[0]):
+        px, py = pos[i, 0], pos[i, 1]
+        gx, gy, has_i, following, stat, wander, pso, el, counting = _mode_of(i, st, ins, ip)
+        qx, qy, vx, vy, cx, cy, trap_i = px, py, 0.0, 0.0, px, py, False
+        if pso:
+            vx, vy = _pso(i, px, py, gx, gy, vel, pbest, u_pso, pp)
+            sx, sy = _round_step(vx, vy, vmax)
+            cx, cy = px + sx, py + sy
+            trap_i = _seg(px, py, cx, cy, grid)
+            if not trap_i:
+                qx, qy = cx, cy
+        tc = trap_count[i] + 1 if trap_i else (0 if pso else trap_count[i])
+        dt_trap = trap_i and may_assist[i] and got[i]
+        ok_rep = False
+        if dt_trap:
+            qx, qy, ok_rep = _repair(px, py, cx, cy, steps, grid)
+        assist = dt_trap and (tc >= assist_after or not ok_rep)
+        rw = wander or (trap_i and not dt_trap)
+        hx, hy = (0.0, 0.0) if ((pso and not rw) or following) else (heading[i, 0], heading[i, 1])
+        if rw and independent:
+            qx, qy = _walk(i, px, py, u_walk, vmax, grid)
+        elif rw:
+            qx, qy, hx, hy = _corr_walk(i, px, py, hx, hy, u_walk, vmax, grid)
+        dl, di = dlen[i], didx[i]
+        if following:
+            qx, qy, bad = _follow(i, px, py, detour, di, vmax, grid)
+            di += 1
+            dl = 0 if bad else dl
+        if not (pso and not trap_i):
+            vx, vy = float(qx - px), float(qy - py)
+        n_pos[i, 0], n_pos[i, 1], n_vel[i, 0], n_vel[i, 1] = qx, qy, vx, vy
+        n_gbest[i, 0], n_gbest[i, 1] = gx, gy
+        n_gd[i] = in_gd[i] if got[i] else st[4][i]
+        n_has[i] = has_i
+        n_dlen[i], n_didx[i] = (0, 0) if di >= dl else (dl, di)
+        n_assist[i], n_tc[i] = assist, 0 if assist else tc
+        n_el[i] = max(el - 1, 0) if counting else el
+        n_head[i, 0], n_head[i, 1] = hx, hy
+        n_hov[i] = stat and not located[i]
+        moved[i], is_trap[i], rw_out[i], repaired[i] = qx != px or qy != py, trap_i, rw, ok_rep
+        cand[i, 0], cand[i, 1] = cx, cy
+
+
+def _load():
+    global _kernel, _seg, _round_step, _pso, _repair, _walk, _corr_walk, _follow, _mode_of
+    if _kernel is None:
+        from numba import njit
+
+        _jit.load()
+        jit = njit(cache=True)
+        _seg, _round_step, _pso, _repair = jit(_seg), jit(_round_step), jit(_pso), jit(_repair)
+        _walk, _corr_walk, _follow, _mode_of = jit(_walk), jit(_corr_walk), jit(_follow), jit(_mode_of)
+        _kernel = jit(_transition)
+    return _kernel
+
+
+def _flat(x, bshape, tail=(), dtype=float):
+    """``x`` broadcast to ``bshape + tail`` as a C-contiguous (M,) + tail array of ``dtype``."""
+    a = np.broadcast_to(np.asarray(x, dtype=dtype), tuple(bshape) + tuple(tail))
+    return np.ascontiguousarray(a.reshape((-1,) + tuple(tail)))
+
+
+def transition(state, got, gbest, gbest_d, detour, dlen, didx, u_pso, u_walk, may_assist, stationary, params):
+    """The compiled onboard transition: the reference's ``(state, StepOutputs)`` for agents of
+    batch shape B (``got``.. ``didx`` after the reference's gbest / detour merge; ``u_pso``
+    (B, 6) and ``u_walk`` (B, K, 2) its draws)."""
+    b = state.pos.shape[:-1]
+    m = int(np.prod(b))
+    i8, f8, bl = np.int64, float, bool
+    st = (_flat(state.pos, b, (2,), i8), _flat(state.vel, b, (2,), f8), _flat(state.pbest, b, (2,), i8),
+          _flat(state.gbest, b, (2,), i8), _flat(state.gbest_d, b), _flat(state.has_gbest, b, (), bl),
+          _flat(dlen, b, (), i8), _flat(didx, b, (), i8), _flat(state.located, b, (), bl),
+          _flat(state.trap_count, b, (), i8), _flat(state.explore_left, b, (), i8),
+          _flat(state.heading, b, (2,), f8), _flat(state.hovered, b, (), bl))
+    ins = (_flat(got, b, (), bl), _flat(gbest, b, (2,), i8), _flat(gbest_d, b), _flat(may_assist, b, (), bl),
+           _flat(stationary, b, (), bl))
+    k = detour.shape[-2]
+    p = params
+    pp = (float(p.w), float(p.c1), float(p.c2), float(p.r_low), float(p.r_high - p.r_low),
+          float(p.perturbation_cells), float(p.v_max_cells))
+    ip = (float(p.gbest_region_cells), int(p.explore_iterations), bool(p.hover_every_failure),
+          int(p.assist_after_traps), int(p.repair_steps), p.random_walk == "independent")
+    kinds = ((2, i8), (2, f8), (2, i8), ((), f8), ((), bl), ((), i8), ((), i8), ((), bl), ((), i8), ((), i8),
+             (2, f8), ((), bl), ((), bl), ((), bl), ((), bl), (2, i8), ((), bl))
+    out = tuple(np.empty((m,) + ((t,) if t != () else ()), dtype=d) for t, d in kinds)
+    _load()(st, ins, _flat(detour, b, (k, 2), i8), _flat(u_pso, b, (6,)),
+            _flat(u_walk, b, (p.rw_candidates, 2)), pp, ip, _grid_args(p), out)
+    o = [a.reshape(b + a.shape[1:]) for a in out]
+    new = replace(state, pos=o[0], vel=o[1], gbest=o[2], gbest_d=o[3], has_gbest=o[4], detour=detour,
+                  detour_len=o[5], detour_idx=o[6], assist_pending=o[7], trap_count=o[8], explore_left=o[9],
+                  heading=o[10], hovered=o[11])
+    return new, StepOutputs(moved=o[12], trap=o[13], assist_request=o[7], random_walk=o[14], candidate=o[15],
+                            repaired=o[16])
