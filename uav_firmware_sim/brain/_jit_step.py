@@ -30,16 +30,23 @@ _kernel = None
 
 
 def _grid_args(params):
-    from .validation import _PAD, _padded
+    from .validation import _PAD, _clearance, _padded
 
     g = params.grid
     flat, stride = _padded(g)
-    return flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1
+    return flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1, _clearance(g)
 
 
 def _seg(ax, ay, bx, by, grid):
-    """Trap of the move between int cells (``validation.trap`` for one segment)."""
-    flat, stride, pad, lim_x, lim_y = grid
+    """Trap of the move between int cells (``validation.trap`` for one segment).
+
+    First the O(1) certificate of ``validation._quick`` (start cell's chessboard clearance
+    D >= |d|_inf + 1: no point of the segment comes within 1 of an occupied cell centre, so
+    it is free), then the exact supercover test."""
+    flat, stride, pad, lim_x, lim_y, clr = grid
+    ia = (min(max(ay, -pad), lim_y) + pad) * stride + min(max(ax, -pad), lim_x) + pad
+    if float(clr[ia]) - max(abs(float(bx - ax)), abs(float(by - ay))) >= 1.0:
+        return False
     return _jit._segment(float(ax), float(ay), float(bx), float(by), flat, stride, pad, lim_x, lim_y)
 
 
@@ -194,15 +201,17 @@ def _load():
         from numba import njit
 
         _jit.load()
-        jit = njit(cache=True)
-        _seg, _round_step, _pso, _repair = jit(_seg), jit(_round_step), jit(_pso), jit(_repair)
-        _walk, _corr_walk, _follow, _mode_of = jit(_walk), jit(_corr_walk), jit(_follow), jit(_mode_of)
-        _kernel = jit(_transition)
+        inl = njit(cache=True, inline="always")  # no per-agent calls passing (and refcounting) arrays
+        _seg, _round_step, _pso, _repair = inl(_seg), inl(_round_step), inl(_pso), inl(_repair)
+        _walk, _corr_walk, _follow, _mode_of = inl(_walk), inl(_corr_walk), inl(_follow), inl(_mode_of)
+        _kernel = njit(cache=True)(_transition)
     return _kernel
 
 
 def _flat(x, bshape, tail=(), dtype=float):
     """``x`` broadcast to ``bshape + tail`` as a C-contiguous (M,) + tail array of ``dtype``."""
+    if type(x) is np.ndarray and x.dtype == dtype and x.shape == bshape + tail and x.flags.c_contiguous:
+        return x.reshape((-1,) + tail)  # the common case (the engine's own arrays): a view
     a = np.broadcast_to(np.asarray(x, dtype=dtype), tuple(bshape) + tuple(tail))
     return np.ascontiguousarray(a.reshape((-1,) + tuple(tail)))
 
@@ -211,7 +220,7 @@ def transition(state, got, gbest, gbest_d, detour, dlen, didx, u_pso, u_walk, ma
     """The compiled onboard transition: the reference's ``(state, StepOutputs)`` for agents of
     batch shape B (``got``.. ``didx`` after the reference's gbest / detour merge; ``u_pso``
     (B, 6) and ``u_walk`` (B, K, 2) its draws)."""
-    b = state.pos.shape[:-1]
+    b = tuple(state.pos.shape[:-1])
     m = int(np.prod(b))
     i8, f8, bl = np.int64, float, bool
     st = (_flat(state.pos, b, (2,), i8), _flat(state.vel, b, (2,), f8), _flat(state.pbest, b, (2,), i8),
