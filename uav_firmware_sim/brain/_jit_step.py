@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -29,25 +30,46 @@ _TOL = 1e-9  # the reference's "<= v_max + 1e-9" length tolerance
 _kernel = None
 
 
+@lru_cache(maxsize=4)
+def _memo(grid, reach: int) -> np.ndarray:
+    """Per (start cell, offset within +-``reach``) Trap memo of a map: 0 unknown, 1 free,
+    2 blocked. Zero pages are mapped lazily, so memory grows only with the cells agents visit
+    (a 600 x 600 map at v_max 5 holds 43.6 M entries, typically a few MB touched)."""
+    return np.zeros(grid.width_cells * grid.height_cells * (2 * reach + 1) ** 2, dtype=np.uint8)
+
+
 def _grid_args(params):
     from .validation import _PAD, _clearance, _padded
 
     g = params.grid
     flat, stride = _padded(g)
-    return flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1, _clearance(g)
+    reach = int(math.floor(params.v_max_cells + _TOL))
+    ints = (stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1, reach, g.width_cells, g.height_cells)
+    return flat, _clearance(g), _memo(g, reach), ints
 
 
-def _seg(ax, ay, bx, by, grid):
+def _seg(ax, ay, bx, by, flat, clr, memo, gi):
     """Trap of the move between int cells (``validation.trap`` for one segment).
 
-    First the O(1) certificate of ``validation._quick`` (start cell's chessboard clearance
+    Moves from a map cell within +-reach per axis (every move an agent makes within v_max)
+    are answered from the map's memo, filled on first use by the exact test; others take
+    the O(1) certificate of ``validation._quick`` (start cell's chessboard clearance
     D >= |d|_inf + 1: no point of the segment comes within 1 of an occupied cell centre, so
     it is free), then the exact supercover test."""
-    flat, stride, pad, lim_x, lim_y, clr = grid
+    stride, pad, lim_x, lim_y, reach, w, h = gi
+    dx, dy = bx - ax, by - ay
+    j = -1
+    if 0 <= ax < w and 0 <= ay < h and abs(dx) <= reach and abs(dy) <= reach:
+        side = 2 * reach + 1
+        j = ((ay * w + ax) * side + dy + reach) * side + dx + reach
+        if memo[j]:
+            return memo[j] == 2
     ia = (min(max(ay, -pad), lim_y) + pad) * stride + min(max(ax, -pad), lim_x) + pad
-    if float(clr[ia]) - max(abs(float(bx - ax)), abs(float(by - ay))) >= 1.0:
-        return False
-    return _jit._segment(float(ax), float(ay), float(bx), float(by), flat, stride, pad, lim_x, lim_y)
+    hit = float(clr[ia]) - max(abs(float(dx)), abs(float(dy))) < 1.0 and \
+        _jit._segment(float(ax), float(ay), float(bx), float(by), flat, stride, pad, lim_x, lim_y)
+    if j >= 0:
+        memo[j] = 2 if hit else 1
+    return hit
 
 
 def _round_step(vx, vy, vmax):
@@ -73,18 +95,18 @@ def _pso(i, px, py, gx, gy, vel, pbest, u, pp):
     return vx, vy
 
 
-def _repair(px, py, cx, cy, steps, grid):
+def _repair(px, py, cx, cy, steps, flat, clr, memo, gi):
     """``validation.repair`` for one move: farthest valid shrunk cell, or (p, False)."""
     for s in range(steps, 0, -1):
         fr = s / steps
         qx = int(np.rint(float(px) + fr * float(cx - px)))
         qy = int(np.rint(float(py) + fr * float(cy - py)))
-        if not (qx == px and qy == py) and not _seg(px, py, qx, qy, grid):
+        if not (qx == px and qy == py) and not _seg(px, py, qx, qy, flat, clr, memo, gi):
             return qx, qy, True
     return px, py, False
 
 
-def _walk(i, px, py, u, vmax, grid):
+def _walk(i, px, py, u, vmax, flat, clr, memo, gi):
     """``random_walk.independent_walk`` for agent ``i``: first valid of the K disc samples."""
     for k in range(u.shape[1]):
         r = vmax * math.sqrt(u[i, k, 0])
@@ -93,18 +115,18 @@ def _walk(i, px, py, u, vmax, grid):
         qy = int(np.rint(float(py) + r * np.sin(phi)))
         sx, sy = qx - px, qy - py
         if math.hypot(float(sx), float(sy)) <= vmax + _TOL and (sx != 0 or sy != 0) \
-                and not _seg(px, py, qx, qy, grid):
+                and not _seg(px, py, qx, qy, flat, clr, memo, gi):
             return qx, qy
     return px, py
 
 
-def _corr_walk(i, px, py, hx, hy, u, vmax, grid):
+def _corr_walk(i, px, py, hx, hy, u, vmax, flat, clr, memo, gi):
     """``random_walk.correlated_walk`` for agent ``i``: (x, y, heading x, heading y)."""
     sx, sy = _round_step(hx * vmax, hy * vmax, vmax)
-    if (sx != 0 or sy != 0) and not _seg(px, py, px + sx, py + sy, grid):
+    if (sx != 0 or sy != 0) and not _seg(px, py, px + sx, py + sy, flat, clr, memo, gi):
         qx, qy = px + sx, py + sy
     else:
-        qx, qy = _walk(i, px, py, u, vmax, grid)
+        qx, qy = _walk(i, px, py, u, vmax, flat, clr, memo, gi)
     dx, dy = float(qx - px), float(qy - py)
     n = math.hypot(dx, dy)
     if n > 0:
@@ -112,85 +134,83 @@ def _corr_walk(i, px, py, hx, hy, u, vmax, grid):
     return qx, qy, 0.0, 0.0
 
 
-def _follow(i, px, py, detour, di, vmax, grid):
+def _follow(i, px, py, detour, di, vmax, flat, clr, memo, gi):
     """Next detour waypoint if it is a valid move within v_max: (x, y, bad)."""
     k = min(di, detour.shape[1] - 1)
     wx, wy = detour[i, k, 0], detour[i, k, 1]
-    if _seg(px, py, wx, wy, grid) or math.hypot(float(wx - px), float(wy - py)) > vmax + _TOL:
+    if _seg(px, py, wx, wy, flat, clr, memo, gi) or math.hypot(float(wx - px), float(wy - py)) > vmax + _TOL:
         return px, py, True
     return wx, wy, False
 
 
-def _mode_of(i, st, ins, ip):
-    """The priority rules' masks for agent ``i``: (gbest x, y, has, following, stationary,
-    wander, pso, explore_left, exploring or starting)."""
-    _, _, _, gbest, _, has, dlen, didx, located, _, explore_left, _, hovered = st
-    got, in_g, _, may_assist, stationary_on = ins
-    region, explore_its, hover_every = ip[0], ip[1], ip[2]
-    px, py = st[0][i, 0], st[0][i, 1]
-    gx, gy = (in_g[i, 0], in_g[i, 1]) if got[i] else (gbest[i, 0], gbest[i, 1])
-    moved = got[i] and has[i] and (in_g[i, 0] != gbest[i, 0] or in_g[i, 1] != gbest[i, 1])
-    has_i = has[i] or got[i]
-    loc = located[i]
-    following = not loc and didx[i] < dlen[i]
-    stat = stationary_on[i] and not got[i] and not following and (hover_every or not hovered[i])
+def _mode_of(px, py, got, igx, igy, sgx, sgy, has, following, loc, el, stat, region, explore_its):
+    """The priority rules for one agent: (gbest x, y, has gbest, wander, pso, explore_left,
+    exploring or starting) from its state and what arrived (scalars)."""
+    gx, gy = (igx, igy) if got else (sgx, sgy)
+    moved = got and has and (igx != sgx or igy != sgy)
+    has_i = has or got
     free = not loc and not following and not stat
-    el = 0 if (moved or loc or following) else explore_left[i]
+    el = 0 if (moved or loc or following) else el
     exploring = free and el > 0
     in_region = has_i and math.hypot(float(gx - px), float(gy - py)) <= region
     start = free and not exploring and in_region and explore_its > 0
     if start:
         el = explore_its
     wander = free and (exploring or start or not has_i)
-    return gx, gy, has_i, following, stat, wander, free and not wander, el, exploring or start
+    return gx, gy, has_i, wander, free and not wander, el, exploring or start
 
 
 def _transition(st, ins, detour, u_pso, u_walk, pp, ip, grid, out):
     """One onboard transition of every agent (flat (M, ...) arrays); fills ``out``."""
-    pos, vel, pbest, _, _, _, dlen, didx, located, trap_count, _, heading, _ = st
-    got, _, in_gd, may_assist, _ = ins
+    pos, vel, pbest, gbest, gbest_d, has, dlen, didx, located, trap_count, explore_left, heading, hovered = st
+    got, in_g, in_gd, may_assist, stationary_on = ins
     (n_pos, n_vel, n_gbest, n_gd, n_has, n_dlen, n_didx, n_assist, n_tc, n_el, n_head, n_hov,
      moved, is_trap, rw_out, cand, repaired) = out
+    flat, clr, memo, gi = grid
     vmax, assist_after, steps, independent = pp[6], ip[3], ip[4], ip[5]
+    region, explore_its, hover_every = ip[0], ip[1], ip[2]
     for i in range(pos.shape[0]):
-        px, py = pos[i, 0], pos[i, 1]
-        gx, gy, has_i, following, stat, wander, pso, el, counting = _mode_of(i, st, ins, ip)
+        px, py, loc, dl, di = pos[i, 0], pos[i, 1], located[i], dlen[i], didx[i]
+        following = not loc and di < dl
+        stat = stationary_on[i] and not got[i] and not following and (hover_every or not hovered[i])
+        gx, gy, has_i, wander, pso, el, counting = _mode_of(
+            px, py, got[i], in_g[i, 0], in_g[i, 1], gbest[i, 0], gbest[i, 1], has[i], following, loc,
+            explore_left[i], stat, region, explore_its)
         qx, qy, vx, vy, cx, cy, trap_i = px, py, 0.0, 0.0, px, py, False
         if pso:
             vx, vy = _pso(i, px, py, gx, gy, vel, pbest, u_pso, pp)
             sx, sy = _round_step(vx, vy, vmax)
             cx, cy = px + sx, py + sy
-            trap_i = _seg(px, py, cx, cy, grid)
+            trap_i = _seg(px, py, cx, cy, flat, clr, memo, gi)
             if not trap_i:
                 qx, qy = cx, cy
         tc = trap_count[i] + 1 if trap_i else (0 if pso else trap_count[i])
         dt_trap = trap_i and may_assist[i] and got[i]
         ok_rep = False
         if dt_trap:
-            qx, qy, ok_rep = _repair(px, py, cx, cy, steps, grid)
+            qx, qy, ok_rep = _repair(px, py, cx, cy, steps, flat, clr, memo, gi)
         assist = dt_trap and (tc >= assist_after or not ok_rep)
         rw = wander or (trap_i and not dt_trap)
         hx, hy = (0.0, 0.0) if ((pso and not rw) or following) else (heading[i, 0], heading[i, 1])
         if rw and independent:
-            qx, qy = _walk(i, px, py, u_walk, vmax, grid)
+            qx, qy = _walk(i, px, py, u_walk, vmax, flat, clr, memo, gi)
         elif rw:
-            qx, qy, hx, hy = _corr_walk(i, px, py, hx, hy, u_walk, vmax, grid)
-        dl, di = dlen[i], didx[i]
+            qx, qy, hx, hy = _corr_walk(i, px, py, hx, hy, u_walk, vmax, flat, clr, memo, gi)
         if following:
-            qx, qy, bad = _follow(i, px, py, detour, di, vmax, grid)
+            qx, qy, bad = _follow(i, px, py, detour, di, vmax, flat, clr, memo, gi)
             di += 1
             dl = 0 if bad else dl
         if not (pso and not trap_i):
             vx, vy = float(qx - px), float(qy - py)
         n_pos[i, 0], n_pos[i, 1], n_vel[i, 0], n_vel[i, 1] = qx, qy, vx, vy
         n_gbest[i, 0], n_gbest[i, 1] = gx, gy
-        n_gd[i] = in_gd[i] if got[i] else st[4][i]
+        n_gd[i] = in_gd[i] if got[i] else gbest_d[i]
         n_has[i] = has_i
         n_dlen[i], n_didx[i] = (0, 0) if di >= dl else (dl, di)
         n_assist[i], n_tc[i] = assist, 0 if assist else tc
         n_el[i] = max(el - 1, 0) if counting else el
         n_head[i, 0], n_head[i, 1] = hx, hy
-        n_hov[i] = stat and not located[i]
+        n_hov[i] = stat and not loc
         moved[i], is_trap[i], rw_out[i], repaired[i] = qx != px or qy != py, trap_i, rw, ok_rep
         cand[i, 0], cand[i, 1] = cx, cy
 
