@@ -72,7 +72,7 @@ def load():
         from numba import njit
 
         _touch = njit(cache=True, inline="always")(_touch)
-        _segment = njit(cache=True, inline="always")(_segment)
+        _segment = njit(cache=True)(_segment)
         _kernel = njit(cache=True)(_blocked)
 
 

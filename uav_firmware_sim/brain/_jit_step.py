@@ -221,16 +221,17 @@ def _load():
         from numba import njit
 
         _jit.load()
-        inl = njit(cache=True, inline="always")  # no per-agent calls passing (and refcounting) arrays
-        _seg, _round_step, _pso, _repair = inl(_seg), inl(_round_step), inl(_pso), inl(_repair)
-        _walk, _corr_walk, _follow, _mode_of = inl(_walk), inl(_corr_walk), inl(_follow), inl(_mode_of)
-        _kernel = njit(cache=True)(_transition)
+        jit = njit(cache=True)  # helpers take scalars and single arrays (LLVM inlines them)
+        _seg, _round_step, _pso, _repair = jit(_seg), jit(_round_step), jit(_pso), jit(_repair)
+        _walk, _corr_walk, _follow, _mode_of = jit(_walk), jit(_corr_walk), jit(_follow), jit(_mode_of)
+        _kernel = jit(_transition)
     return _kernel
 
 
 def _flat(x, bshape, tail=(), dtype=float):
     """``x`` broadcast to ``bshape + tail`` as a C-contiguous (M,) + tail array of ``dtype``."""
-    if type(x) is np.ndarray and x.dtype == dtype and x.shape == bshape + tail and x.flags.c_contiguous:
+    if type(x) is np.ndarray and x.dtype == dtype and x.shape == bshape + tail and x.flags.c_contiguous \
+            and x.flags.writeable:  # one compiled signature: C-contiguous, writeable arrays only
         return x.reshape((-1,) + tail)  # the common case (the engine's own arrays): a view
     a = np.broadcast_to(np.asarray(x, dtype=dtype), tuple(bshape) + tuple(tail))
     return np.ascontiguousarray(a.reshape((-1,) + tuple(tail)))
