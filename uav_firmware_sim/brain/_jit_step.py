@@ -6,8 +6,13 @@ same order (PSO velocity and speed clip, candidate rounding, Trap test through t
 supercover test of ``_jit``, repair along the line, correlated or independent random walk,
 detour following), so results are equal bit for bit
 (tests/uav_firmware_sim/test_brain_step_jit.py). The random numbers are drawn by the caller
-with the reference's fixed shapes and passed in. One pass over the agents replaces about
-150 numpy calls per iteration, the wall at the batch engine's small sizes.
+with the reference's fixed shapes and passed in. One pass over the agents replaces the
+reference's per-mask numpy passes and temporaries (its per-call overhead is the wall at the
+batch engine's small sizes) and tests a segment only for the agents that need it.
+
+Trap tests of moves within v_max are memoised per map (``_memo``: start cell and offset ->
+free / blocked, filled by the exact test on first use), a cache of a pure function: the
+kernel does no I/O and its results do not depend on what the memo holds.
 
 numba is imported and the kernel compiled (or loaded from numba's cache) on the first call
 only; ``step.py`` sends only batches of at least ``MIN_AGENTS`` agents here, so a vehicle
@@ -239,8 +244,9 @@ def _flat(x, bshape, tail=(), dtype=float):
 
 def transition(state, got, gbest, gbest_d, detour, dlen, didx, u_pso, u_walk, may_assist, stationary, params):
     """The compiled onboard transition: the reference's ``(state, StepOutputs)`` for agents of
-    batch shape B (``got``.. ``didx`` after the reference's gbest / detour merge; ``u_pso``
-    (B, 6) and ``u_walk`` (B, K, 2) its draws)."""
+    batch shape B. ``got``, ``gbest``, ``gbest_d``, ``may_assist`` and ``stationary`` are the
+    inputs as received (broadcastable), ``detour``, ``dlen``, ``didx`` after the reference's
+    detour merge, ``u_pso`` (B, 6) and ``u_walk`` (B, K, 2) its two draws."""
     b = tuple(state.pos.shape[:-1])
     m = int(np.prod(b))
     i8, f8, bl = np.int64, float, bool
