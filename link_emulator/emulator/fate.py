@@ -101,6 +101,7 @@ class FateModel:
         self._key = draw_key
         self._attempts: dict[tuple, int] = {}  # (direction, sysid, round) -> datagrams seen
         self._parser = None
+        self._header = None  # frames.HeaderReader, with the dialect (lazily)
 
     @property
     def per_override(self) -> float | None:
@@ -150,9 +151,13 @@ class FateModel:
 
     def _round_of(self, payload: bytes) -> int | None:
         if self._parser is None:
-            from .frames import dialect_module
+            from .frames import HeaderReader, dialect_module
 
             self._parser = dialect_module()
+            self._header = HeaderReader(self._parser)
+        hit = self._header.field(payload, KEYED_MSGS, "round")  # one clean frame: no message object
+        if hit is not None:
+            return int(hit[1])
         parser = self._parser.MAVLink(None)
         parser.robust_parsing = True
         try:

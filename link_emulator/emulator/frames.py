@@ -1,13 +1,20 @@
 """MAVLink inspection for accounting and routing only (never for the drop decision).
 
-Every datagram is parsed by pymavlink (a fresh robust parser of the swarm_dt dialect), so
-odd input (MAVLink 1, a bad CRC, an unknown message id, a short frame, trailing bytes) is
-classified exactly as pymavlink classifies it; framing and CRC are never re-implemented here.
+Every datagram is classified exactly as a fresh robust pymavlink parser of the swarm_dt
+dialect classifies it (MAVLink 1, a bad CRC, an unknown message id, a short frame,
+trailing bytes). The common case, a datagram that is one whole unsigned MAVLink 2 frame of
+a known message, takes a header fast path (:class:`HeaderReader`): the fields the emulator
+needs are read at their offsets in pymavlink's own message layout and the checksum is
+pymavlink's ``x25crc`` with the message's ``crc_extra``, with no message object built.
+Anything else (several frames, signed, MAVLink 1, unknown id, any length or CRC mismatch)
+goes through pymavlink's parser.
 """
 
 from __future__ import annotations
 
 import logging
+import re
+import struct
 import threading
 from types import ModuleType
 from typing import NamedTuple
@@ -49,6 +56,81 @@ class FrameInfo(NamedTuple):
         return self.n_frames > 0
 
 
+_V2_MARKER = 0xFD
+_V2_HEADER_LEN = 10  # MAVLink 2: STX, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
+_V2_OVERHEAD = _V2_HEADER_LEN + 2  # + CRC
+
+
+def _field_offsets(cls) -> dict[str, tuple[int, str]] | None:
+    """Field name -> (byte offset in the payload, struct code) from a pymavlink message class's
+    own wire layout (``unpacker.format`` in ``ordered_fieldnames`` order); None if they disagree."""
+    tokens = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format[1:])
+    if len(tokens) != len(cls.ordered_fieldnames):
+        return None
+    out, prefix = {}, "<"
+    for name, (count, code) in zip(cls.ordered_fieldnames, tokens):
+        out[name] = (struct.calcsize(prefix), count + code)
+        prefix += count + code
+    return out
+
+
+class HeaderReader:
+    """The fast path of :class:`FrameInspector` for a datagram that is exactly one unsigned
+    MAVLink 2 frame of a known message: name, ids and target from the header and the
+    payload offsets, the checksum by pymavlink's ``x25crc``. ``read`` returns None for
+    anything else (the caller then parses with pymavlink). Thread-safe (no state)."""
+
+    def __init__(self, module: ModuleType) -> None:
+        self._crc = module.x25crc
+        self.enabled = not getattr(module, "MAVLINK_IGNORE_CRC", 0)
+        self._table: dict[int, tuple] = {}
+        self._fields: dict[int, dict[str, tuple[int, str]]] = {}
+        for msg_id, cls in module.mavlink_map.items():
+            offsets = _field_offsets(cls)
+            if offsets is None:
+                continue
+            target = offsets.get("target_system")
+            target_off = target[0] if target is not None and target[1] == "B" else None
+            if target is not None and target_off is None:
+                continue  # not a uint8 target: leave it to pymavlink
+            self._table[msg_id] = (cls.msgname, bytes((cls.crc_extra,)), target_off, cls.unpacker.size)
+            self._fields[msg_id] = offsets
+
+    def _frame(self, data: bytes):
+        """(msg_id, table entry) of a clean single unsigned v2 frame with a good CRC, else None."""
+        n = len(data)
+        if n < _V2_OVERHEAD or data[0] != _V2_MARKER or data[2] != 0 or n != data[1] + _V2_OVERHEAD or not self.enabled:
+            return None
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        entry = self._table.get(msg_id)
+        if entry is None or self._crc(data[1:-2] + entry[1]).crc != data[-2] | (data[-1] << 8):
+            return None
+        return msg_id, entry
+
+    def read(self, data: bytes) -> "FrameInfo | None":
+        hit = self._frame(data)
+        if hit is None:
+            return None
+        msg_id, (name, _, target_off, _) = hit
+        target = None
+        if target_off is not None:  # MAVLink 2 truncates trailing zero bytes of the payload
+            target = data[_V2_HEADER_LEN + target_off] if target_off < data[1] else 0
+        return FrameInfo(name, msg_id, data[5], target, 1)
+
+    def field(self, data: bytes, names: tuple[str, ...], field: str):
+        """``(message name, value of field)`` when ``data`` is one clean frame of a message in
+        ``names`` with that scalar field, else None (ask pymavlink)."""
+        hit = self._frame(data)
+        if hit is None or hit[1][0] not in names:
+            return None
+        msg_id, (name, _, _, size) = hit
+        where = self._fields[msg_id].get(field)
+        if where is None or not where[1].isalpha():
+            return None
+        payload = data[_V2_HEADER_LEN:-2][:size].ljust(size, b"\0")
+        return name, struct.unpack_from("<" + where[1], payload, where[0])[0]
+
+
 class FrameInspector:
     """Classifies one datagram as a fresh robust pymavlink parser would (thread-safe).
 
@@ -61,6 +143,7 @@ class FrameInspector:
     def __init__(self, module: ModuleType | None = None) -> None:
         self._mod = module if module is not None else dialect_module()
         self._local = threading.local()
+        self.header = HeaderReader(self._mod)
 
     def _parser(self):
         parser = getattr(self._local, "parser", None)
@@ -70,8 +153,10 @@ class FrameInspector:
         return parser
 
     def inspect(self, data: bytes) -> FrameInfo:
-        """Name, source, target and frame count of a datagram (pymavlink parse)."""
-        return self.parse(data)
+        """Name, source, target and frame count of a datagram: the header fast path for one
+        clean MAVLink 2 frame, else pymavlink's parse (same answer, tested)."""
+        info = self.header.read(data)
+        return info if info is not None else self.parse(data)
 
     def parse(self, data: bytes) -> FrameInfo:
         """pymavlink's robust parse of ``data`` alone (``parse_buffer`` semantics)."""

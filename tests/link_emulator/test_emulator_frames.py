@@ -87,3 +87,47 @@ def test_inspector_reads_target_name_sysid_and_signing():
     two = fi.inspect(frames[0] + frames[1])
     assert two.n_frames == 2 and two.msg == "HEARTBEAT" and not two.bad_bytes
     assert fi.inspect(b"junk").msg == UNPARSED and fi.inspect(frames[1] + b"x").bad_bytes
+
+
+def _every_message() -> list[bytes]:
+    """One frame of every message of the dialect (target_system 5 where there is one)."""
+    out = []
+    for cls in MAV.mavlink_map.values():
+        for order in (cls.fieldnames, cls.ordered_fieldnames):  # the array lengths' order differs by version
+            lengths = dict(zip(order, cls.array_lengths))
+            args = [b"ab" if typ == "char" else [1] * lengths[name] if lengths[name] else 5 if name == "target_system" else 1
+                    for name, typ in zip(cls.fieldnames, cls.fieldtypes)]
+            try:
+                out.append(cls(*args).pack(MAV.MAVLink(None, srcSystem=7, srcComponent=1)))
+                break
+            except Exception:
+                continue
+    return out
+
+
+def test_header_fast_path_equals_the_pymavlink_parse():
+    """The fast path (one clean MAVLink 2 frame) gives the very FrameInfo of pymavlink's parse,
+    and declines (None) everything else, which then goes through pymavlink."""
+    fi = FrameInspector()
+    every = _every_message()
+    assert len(every) == len(MAV.mavlink_map)
+    fast = 0
+    for data in every + _variants(_frames(), np.random.default_rng(2)):
+        quick, full = fi.header.read(data), fi.parse(data)
+        if quick is not None:
+            fast += 1
+            assert quick == full, data.hex()
+        assert fi.inspect(data) == full, data.hex()
+    assert fast >= len(every)  # every message of the dialect takes the fast path when clean
+    assert sum(fi.inspect(f).target_system == 5 for f in every) >= 60
+
+
+def test_header_field_reads_the_round_of_a_swarm_exchange():
+    fi = FrameInspector()
+    v = MAV.MAVLink(None, srcSystem=7, srcComponent=1)
+    state = v.swarm_state_encode(250, 191, 123456, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(v)
+    zero = v.swarm_state_encode(0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0).pack(v)  # payload truncated to 1 byte
+    assert fi.header.field(state, ("SWARM_STATE", "SWARM_GBEST"), "round") == ("SWARM_STATE", 123456)
+    assert fi.header.field(zero, ("SWARM_STATE",), "round") == ("SWARM_STATE", 0)
+    assert fi.header.field(state, ("SWARM_GBEST",), "round") is None
+    assert fi.header.field(state + state, ("SWARM_STATE",), "round") is None  # two frames: pymavlink's job
