@@ -16,14 +16,15 @@ Processes (all on this machine, all counted in the CPU columns):
   the end and its ``/link/packets`` rows counted.
 
 Per offered rate it prints: datagrams/s offered to the emulator (up + echoed down) and
-carried, the loss (should equal the PER), the share recorded by the sink, the added latency
+carried, the loss (should equal the PER), the share recorded by the sink, the emulator's CPU
+per datagram it decided (the sink's count; kernel drops before the emulator excluded), the added latency
 (measured one-way delay minus the model's) p50 / p99 / max per direction, kernel UDP
 receive-buffer drops on the host, CPU in % of one core per process (utime+stime from /proc),
 and what else used the cores meanwhile (load average, the busiest other processes).
 
     python benchmarks/bench_emulator.py [--vehicles 10] [--shards 1] [--rates 4000,8000,16000]
         [--seconds 5] [--echo] [--per 0.1] [--latency-ms 5] [--no-sink] [--no-packet-log]
-        [--tree DIR] [--json FILE]
+        [--tree DIR] [--json FILE] [--threads] [--batch-window-ms MS]
 
 ``--tree DIR`` runs the emulator and the sink from another checkout (before/after comparisons).
 """
@@ -53,6 +54,20 @@ SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
 def cpu_s(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds per thread name of a process (Python threads and Zenoh's native ones)."""
+    out: dict[str, float] = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = re.sub(r"[-_]?\d+$", "", name) or name  # tokio/zenoh workers numbered: one line per kind
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return out
 
 
 def udp_rcvbuf_errors() -> int:
@@ -291,6 +306,7 @@ def start_emulators(args, tree: Path, mission: Path, endpoint: str, mec_ports: l
         cmd += ["--zenoh-listen", endpoint] if i == 0 else ["--zenoh-connect", endpoint]
         cmd += ["--no-packet-log"] if args.no_packet_log else []
         cmd += ["--release-spin-ms", args.release_spin_ms] if args.release_spin_ms is not None else []
+        cmd += ["--batch-window-ms", args.batch_window_ms] if args.batch_window_ms is not None else []
         p = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
         line = p.stderr.readline()
         if "ready" not in line:
@@ -310,12 +326,18 @@ def percentiles(values: list[float]) -> str:
 def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dict, ours: set[int]) -> dict:
     rows0 = sink.read() if sink and not sink.send("count") else None
     c0, host0, drops0, load0 = {k: cpu_s(p) for k, p in pids.items()}, process_cpu(), udp_rcvbuf_errors(), os.getloadavg()
+    emus = [p for k, p in pids.items() if k.startswith("emulator")]
+    thr0 = [thread_cpu_s(p) for p in emus]
     t0 = time.time() + 0.5
     for g in gens:
         g.send({"rate": rate / len(gens), "seconds": args.seconds, "t0": t0})
     res = [g.read() for g in gens]
     wall = time.time() - t0
     cpu = {k: 100 * (cpu_s(p) - c0[k]) / wall for k, p in pids.items()}
+    threads: dict[str, float] = {}
+    for before, p in zip(thr0, emus):
+        for name, t in thread_cpu_s(p).items():
+            threads[name] = threads.get(name, 0.0) + t - before.get(name, 0.0)
     emu_cpu = sum(v for k, v in cpu.items() if k.startswith("emulator")) * wall / 100
     busy = others(host0, process_cpu(), ours, wall)
     sent = sum(r["sent"] for r in res)
@@ -335,9 +357,10 @@ def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dic
             time.sleep(0.1)
     up = [d - args.latency_ms for r in res for d in r["up_ms"]]
     down = [d - args.latency_ms * (2 if args.p2p else 1) for r in res for d in r["down_ms"]]
+    decided = offered if recorded is None else recorded  # the sink counts what the emulator decided (kernel drops excluded)
     return {"offered_up_per_s": rate, "offered_per_s": offered / args.seconds, "carried_per_s": carried / args.seconds,
             "loss_up": 1 - (back if args.p2p else got) / max(offered if args.p2p else sent, 1), "recorded_share": None if recorded is None else recorded / max(offered, 1),
-            "emulator_us_per_datagram": 1e6 * emu_cpu / max(offered, 1), "added_up_ms": up, "added_down_ms": down, "udp_drops": udp_rcvbuf_errors() - drops0, "cpu": cpu,
+            "emulator_us_per_datagram": 1e6 * emu_cpu / max(decided, 1), "emulator_threads_cpu_s": threads, "added_up_ms": up, "added_down_ms": down, "udp_drops": udp_rcvbuf_errors() - drops0, "cpu": cpu,
             "others": busy, "load": [load0, os.getloadavg()]}
 
 
@@ -356,6 +379,8 @@ def main() -> int:
     ap.add_argument("--no-sink", action="store_true", help="no packet subscriber / Rerun recording")
     ap.add_argument("--tree", type=Path, default=ROOT, help="checkout to run the emulator and the sink from")
     ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--threads", action="store_true", help="print the emulator's CPU per thread (Python and Zenoh) per rate")
+    ap.add_argument("--batch-window-ms", default=None, help="passed to the emulator (trees that have it)")
     for hidden in ("--gen", "--sink"):
         ap.add_argument(hidden, action="store_true", help=argparse.SUPPRESS)
     for hidden in ("--connect", "--rrd", "--sysids", "--ports"):
@@ -397,7 +422,8 @@ def orchestrate(args) -> int:
         print(f"tree {tree}; {args.vehicles} vehicles on {args.shards} emulator process(es), per {args.per}, latency "
               f"{args.latency_ms} ms fixed, packet log {'off' if args.no_packet_log else 'on'}, sink "
               f"{'off' if sink is None else 'MecBus+RunRecorder -> .rrd'}, echo {'on' if args.echo else 'off'}, "
-              f"{'p2p broadcasts' if args.p2p else 'HEARTBEAT'}; {os.cpu_count()} cores")
+              f"{'p2p broadcasts' if args.p2p else 'HEARTBEAT'}; {os.cpu_count()} cores; pids "
+              + " ".join(f"{k} {v}" for k, v in pids.items()))
         print(f"{'up/s':>6} {'offered/s':>9} {'carried/s':>9} {'loss':>6} {'recorded':>8} {'emu us/dg':>9} | added ms up p50 p99 max"
               f" | down p50 p99 max | udp drops | CPU % " + " ".join(pids))
         for rate in [float(r) for r in args.rates.split(",")]:
@@ -410,6 +436,9 @@ def orchestrate(args) -> int:
                   f"{percentiles(r['added_up_ms'])} | {percentiles(r['added_down_ms'])} | {r['udp_drops']:>9} | "
                   + " ".join(f"{r['cpu'][k]:.0f}" for k in pids), flush=True)
             print(f"{'':>6} host: load {r['load'][0][0]:.1f} -> {r['load'][1][0]:.1f}; {r['others']}", flush=True)
+            if args.threads:
+                top = sorted(r["emulator_threads_cpu_s"].items(), key=lambda kv: -kv[1])
+                print(f"{'':>6} emulator threads, CPU s: " + ", ".join(f"{k} {v:.2f}" for k, v in top if v >= 0.01), flush=True)
     finally:
         for g in gens:
             g.send({"stop": True})

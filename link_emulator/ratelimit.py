@@ -129,6 +129,7 @@ class FloodGuard:
         self.by_address = TokenBuckets(limit, clock)
         self.by_sysid = TokenBuckets(limit, clock)
         self.limit, self.where = limit, where
+        self.enabled = limit.enabled  # off: callers may skip the checks (every datagram passes)
         self._warn = DoublingLog(logger)
 
     def admit_address(self, addr: Hashable, now_s: float | None = None) -> bool:

@@ -87,6 +87,7 @@ class EmulatorConfig(BaseModel):
     shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
     reliable_control: bool = False  # lockstep: control frames retried in the link until delivered (edges.py)
     spin_s: float = Field(0.0002, ge=0.0, le=0.01)  # scheduler yields in a loop for the last spin_s before a release
+    batch_window_s: float = Field(0.001, ge=0.0, le=0.1)  # bs edge under load: gather arrivals this long per batch (edges.py)
     shard: tuple[int, int] = (0, 1)  # (index, count): this process serves slice index of count (see shard_sysids)
     rate_limit_hz: float | None = Field(None, ge=0.0)  # per source address and per sysid; None or 0: off (CLI default: cli_default_rate_hz)
     rate_burst: float | None = Field(None, ge=1.0, allow_inf_nan=False)
@@ -155,6 +156,16 @@ class EmulatorConfig(BaseModel):
         return (), tuple(connect) if connect else tuple(_connectable(ep) for ep in bs_listen)
 
 
+def gather_window_s(config: EmulatorConfig, latency: Latency) -> float:
+    """How long the decider lets a batch fill under load: ``config.batch_window_s``, at most
+    half the smallest modelled one-way delay (``fixed_s / speedup``), 0 without latency, so a
+    datagram is still decided well before its release time."""
+    if not config.latency_enabled:
+        return 0.0
+    smallest_s = min(latency.uplink.fixed_s, latency.downlink.fixed_s) / config.speedup
+    return min(config.batch_window_s, 0.5 * smallest_s)
+
+
 def _connectable(endpoint: str) -> str:
     """A listen endpoint as something to connect to (0.0.0.0 -> 127.0.0.1)."""
     return endpoint.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:")
@@ -172,11 +183,20 @@ class Keys:
         self.packets = f"{base}/link/packets"
         self.fault = f"{base}/link/fault"  # JSON fault requests (faults.parse_fault_request)
 
+        self._up: dict[int, str] = {}  # per-datagram lookups: each key string built once
+        self._down: dict[int, str] = {}
+
     def up(self, sysid: int) -> str:
-        return f"{self.up_prefix}{sysid}"
+        key = self._up.get(sysid)
+        if key is None:
+            key = self._up[sysid] = f"{self.up_prefix}{sysid}"
+        return key
 
     def down(self, sysid: int) -> str:
-        return f"{self.down_prefix}{sysid}"
+        key = self._down.get(sysid)
+        if key is None:
+            key = self._down[sysid] = f"{self.down_prefix}{sysid}"
+        return key
 
 
 # Zenoh attachment of link/up and link/down samples:

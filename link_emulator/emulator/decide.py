@@ -22,6 +22,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from link_emulator.delivery import transmit_u
 from missions.schema import Latency
 
 from .fate import FateModel
@@ -33,6 +34,8 @@ _ONE_LEG = {"up": ("up", "ul", "lat_up"), "down": ("down", "dl", "lat_down")}
 
 class BatchDecider:
     """Fates, delays and order-keeping release times of transmission batches."""
+
+    SCALAR_RELEASES = 24  # an ordering stream with at most this many in a batch: float path per packet
 
     def __init__(self, fate: FateModel, latency: Latency, *, speedup: float = 1.0, latency_enabled: bool = True,
                  faults=None) -> None:
@@ -98,9 +101,10 @@ class BatchDecider:
         reorder, prev_release = self.latency.reorder, self._prev_release
         for key, idx in order_groups.items():
             prev = prev_release.get(key, -math.inf)
-            if len(idx) == 1:  # plain floats: the common case at low rates
-                i = idx[0]
-                t_rel[i], prev_release[key] = release_times_s(txs[i][5], delay[i], prev, reorder, ok[i])
+            if len(idx) <= self.SCALAR_RELEASES:  # plain floats, one by one: cheaper than numpy for a few
+                for i in idx:
+                    t_rel[i], prev = release_times_s(txs[i][5], delay[i], prev, reorder, ok[i])
+                prev_release[key] = prev
                 continue
             t, prev_release[key] = release_times_s([txs[i][5] for i in idx], [delay[i] for i in idx], prev,
                                                    reorder, [ok[i] for i in idx])
@@ -109,18 +113,31 @@ class BatchDecider:
         return ok, t_rel, per, legs
 
     def _fates(self, n: int, groups: dict) -> tuple[list[bool], tuple[list, list]]:
+        """The unkeyed fates: each stream's uniforms drawn in arrival order (``random(k)`` is
+        ``k`` calls of ``random()``, as ``FateModel.draw`` makes them), then one
+        ``delivery.transmit_u`` over the whole batch."""
         ok = [True] * n
         ul_ok: list[bool] = []
         dl_ok: list[bool] = []
-        for (vehicle, stream), (idx, pers) in groups.items():
-            got = self.fate.draw(vehicle, stream, pers[0] if len(pers) == 1 else np.array(pers))
-            got = [got] if isinstance(got, bool) else got.tolist()
-            for i, g in zip(idx, got):
-                ok[i] = ok[i] and g
+        if not groups:
+            return ok, (ul_ok, dl_ok)
+        rngs = self.fate.rngs
+        pers: list[float] = []
+        for (vehicle, stream), (idx, p) in groups.items():
+            pers.extend(p)
+        u = np.concatenate([rngs[vehicle][stream].random(len(idx)) for (vehicle, stream), (idx, _) in groups.items()])
+        got = transmit_u(np.array(pers), u, 1)[0].tolist()
+        pos = 0
+        for (_vehicle, stream), (idx, _) in groups.items():
+            seg = got[pos:pos + len(idx)]
+            pos += len(idx)
+            for i, g in zip(idx, seg):
+                if not g:
+                    ok[i] = False
             if stream == "peer_ul":
-                ul_ok.extend(got)
+                ul_ok.extend(seg)
             elif stream == "peer_dl":
-                dl_ok.extend(got)
+                dl_ok.extend(seg)
         return ok, (ul_ok, dl_ok)
 
     def _delays(self, n: int, codes: list[int], groups: dict) -> np.ndarray:

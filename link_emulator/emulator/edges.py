@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
 import socket
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 
@@ -14,18 +16,19 @@ from missions.schema import Latency
 
 from link_emulator.ratelimit import FloodGuard
 
-from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
+from .config import MEC_SYSID, EmulatorConfig, Keys, gather_window_s, pack_header, unpack_header
 from .fate import KEYED_MSGS, FateModel, TruthTable
 from .decide import BatchDecider
 from .faults import FaultSchedule, Outage, parse_fault_request
 from .frames import FrameInfo, FrameInspector
-from .latency import ReleaseScheduler
+from .latency import ReleaseScheduler, name_os_thread
 from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats
 from .udp_io import UdpReactor, bind_udp
 from .zenoh_io import Bus
 
 log = logging.getLogger(__name__)
+_monotonic = time.monotonic
 
 
 def _subscription_keys(prefix: str, config: EmulatorConfig) -> list[str]:
@@ -41,6 +44,7 @@ def _shard_label(config: EmulatorConfig) -> str | None:
     return None if count == 1 else f"{index + 1}/{count}"
 
 
+@functools.lru_cache(maxsize=4096)  # one call per sample; a run has few keys
 def _sysid_of_key(key: str, prefix: str) -> int | None:
     tail = key[len(prefix):] if key.startswith(prefix) else ""
     return int(tail) if tail.isdigit() else None
@@ -97,7 +101,7 @@ class VehicleEdge:
             sock.close()
 
     def _on_vehicle(self, sysid: int, data: bytes, addr: tuple) -> None:
-        if not (self.flood.admit_address((sysid, *addr)) and self.flood.admit_sysid(sysid)):  # per port
+        if self.flood.enabled and not (self.flood.admit_address((sysid, *addr)) and self.flood.admit_sysid(sysid)):  # per port
             self.stats.count("rate_limited")  # a flooder never becomes the vehicle's address
             return
         if self.addresses.get(sysid) != addr:
@@ -144,7 +148,11 @@ class BaseStationEdge:
     once on its own thread; under load the backlog goes to the decider thread, which takes
     everything queued as one batch (``decide.BatchDecider``: vectorised draws per stream).
     Release times are computed from the ingress stamps, so batching adds no latency as long
-    as a turn is shorter than the modelled delay.
+    as a turn is shorter than the modelled delay. Under load (an arrival within the gather
+    window of the previous one) the decider waits one window (:func:`gather_window_s`, at
+    most half the smallest modelled delay) before it takes the backlog: a few large batches
+    instead of one small batch per datagram, with the same draws (batch boundaries never
+    change a value) and no added latency.
     """
 
     MAX_BATCH = 512  # bounds one turn (GIL hold) so the release threads stay on time
@@ -174,6 +182,8 @@ class BaseStationEdge:
         self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled,
                                     faults=self.faults)
         self._inbox: deque = deque()
+        self._window_s = gather_window_s(config, latency)
+        self._last_arrival_s = -math.inf  # time.monotonic() of the previous arrival
         self._wake = threading.Event()
         self._decide_lock = threading.Lock()  # whoever holds it decides (decider thread or an idle arrival)
         self._stopping = False
@@ -233,6 +243,7 @@ class BaseStationEdge:
 
     # -- link/packets batches ---------------------------------------------------------------
     def _flush_loop(self) -> None:
+        name_os_thread()
         while not self._flush_stop.wait(self.cfg.packet_batch_s):
             self.flush_packets()
 
@@ -270,7 +281,8 @@ class BaseStationEdge:
     def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
         ingress_t_s = self.clock()
         # per socket and source: the MEC sends every vehicle's downlink from one address
-        if not (self.flood.admit_address((sysid, *addr), ingress_t_s) and self.flood.admit_sysid(sysid, ingress_t_s)):
+        if self.flood.enabled and not (self.flood.admit_address((sysid, *addr), ingress_t_s)
+                                       and self.flood.admit_sysid(sysid, ingress_t_s)):
             self.stats.count("rate_limited")
             return
         if addr[:2] != self.mec_addr[:2]:
@@ -283,7 +295,10 @@ class BaseStationEdge:
         the decider, which then takes the whole backlog as one batch."""
         inbox = self._inbox
         inbox.append(item)
-        if len(inbox) == 1 and self._decide_lock.acquire(blocking=False):
+        now = _monotonic()
+        quiet = now - self._last_arrival_s >= self._window_s  # low rate: no batch to wait for
+        self._last_arrival_s = now
+        if quiet and len(inbox) == 1 and self._decide_lock.acquire(blocking=False):
             try:
                 self._drain()
             finally:
@@ -295,8 +310,11 @@ class BaseStationEdge:
 
     # -- the decider thread ------------------------------------------------------------------
     def _decide_loop(self) -> None:
+        name_os_thread()
         while True:
             self._wake.wait(0.5)
+            if self._window_s > 0.0 and not self._stopping:
+                time.sleep(self._window_s)  # let the batch fill (see the class docstring)
             self._wake.clear()
             with self._decide_lock:
                 self._drain()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -56,6 +57,18 @@ def release_times_s(ingress_t_s, latency_s, prev_release_t_s: float, reorder: bo
     return t, max(prev_release_t_s, float(last))
 
 
+def name_os_thread() -> None:
+    """Linux: give the calling thread's OS name its Python name (first 15 bytes), so per-thread
+    CPU in /proc and top tells the emulator's threads apart (profiling only)."""
+    try:
+        import ctypes
+
+        name = threading.current_thread().name.encode()[:15]
+        ctypes.CDLL(None, use_errno=True).prctl(15, ctypes.c_char_p(name), 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
 def _tight_timer_slack(slack_ns: int = 1000) -> None:
     """Linux: shrink this thread's timer slack (default 50 us) so timed waits wake on time."""
     try:
@@ -78,7 +91,7 @@ class ReleaseScheduler:
     """
 
     def __init__(self, clock: Callable[[], float] = time.time, spin_s: float = 0.0002, name: str = "release",
-                 spin_budget: float = 0.1) -> None:
+                 spin_budget: float = 0.02) -> None:
         self._clock = clock
         self._spin_s = spin_s
         self._heap: list = []
@@ -98,8 +111,11 @@ class ReleaseScheduler:
 
     def schedule(self, t_s: float, fn: Callable, *args) -> None:
         with self._cv:
-            heapq.heappush(self._heap, (t_s, next(self._seq), fn, args))
-            self._cv.notify()
+            heap = self._heap
+            head = heap[0][0] if heap else math.inf
+            heapq.heappush(heap, (t_s, next(self._seq), fn, args))
+            if not t_s >= head:  # the thread waits for the head: only an earlier one (or NaN) needs a wake-up
+                self._cv.notify()
 
     def schedule_many(self, entries: list[tuple]) -> None:
         """Queue ``(t_s, fn, *args)`` entries under one lock (a batch from the bs edge)."""
@@ -107,9 +123,11 @@ class ReleaseScheduler:
             return
         with self._cv:
             heap, seq = self._heap, self._seq
+            head = heap[0][0] if heap else math.inf
             for t_s, fn, *args in entries:
                 heapq.heappush(heap, (t_s, next(seq), fn, tuple(args)))
-            self._cv.notify()
+            if not heap[0][0] >= head:
+                self._cv.notify()
 
     def pending(self) -> int:
         with self._cv:
@@ -143,6 +161,7 @@ class ReleaseScheduler:
         return 0.0
 
     def _run(self) -> None:
+        name_os_thread()
         _tight_timer_slack()
         heap, cv, clock = self._heap, self._cv, self._clock
         while True:

@@ -69,6 +69,9 @@ class UdpReactor:
         self._wake_w.close()
 
     def _run(self) -> None:
+        from .latency import name_os_thread
+
+        name_os_thread()
         while not self._stop.is_set():
             for key, _ in self._sel.select(timeout=0.5):
                 if key.data is None:
