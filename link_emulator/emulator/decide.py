@@ -22,7 +22,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from link_emulator.delivery import transmit_u
+from link_emulator.delivery import single_attempt_ok
 from missions.schema import Latency
 
 from .fate import FateModel
@@ -115,7 +115,7 @@ class BatchDecider:
     def _fates(self, n: int, groups: dict) -> tuple[list[bool], tuple[list, list]]:
         """The unkeyed fates: each stream's uniforms drawn in arrival order (``random(k)`` is
         ``k`` calls of ``random()``, as ``FateModel.draw`` makes them), then one
-        ``delivery.transmit_u`` over the whole batch."""
+        ``delivery.single_attempt_ok`` (what ``transmit`` decides for one try) over the whole batch."""
         ok = [True] * n
         ul_ok: list[bool] = []
         dl_ok: list[bool] = []
@@ -126,7 +126,7 @@ class BatchDecider:
         for (vehicle, stream), (idx, p) in groups.items():
             pers.extend(p)
         u = np.concatenate([rngs[vehicle][stream].random(len(idx)) for (vehicle, stream), (idx, _) in groups.items()])
-        got = transmit_u(np.array(pers), u, 1)[0].tolist()
+        got = single_attempt_ok(np.array(pers), u).tolist()  # = transmit_u(per, u, attempts=1)[0]; PERs come from per_at / a validated --per
         pos = 0
         for (_vehicle, stream), (idx, _) in groups.items():
             seg = got[pos:pos + len(idx)]

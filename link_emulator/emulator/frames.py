@@ -77,11 +77,13 @@ def _field_offsets(cls) -> dict[str, tuple[int, str]] | None:
 class HeaderReader:
     """The fast path of :class:`FrameInspector` for a datagram that is exactly one unsigned
     MAVLink 2 frame of a known message: name, ids and target from the header and the
-    payload offsets, the checksum by pymavlink's ``x25crc``. ``read`` returns None for
+    payload offsets, the checksum by pymavlink's ``x25crc`` (its C ``mcrf4xx`` when there is one).
+    ``read`` returns None for
     anything else (the caller then parses with pymavlink). Thread-safe (no state)."""
 
     def __init__(self, module: ModuleType) -> None:
-        self._crc = module.x25crc
+        fast = getattr(module, "mcrf4xx", None)  # the C CRC pymavlink's x25crc wraps, when it has one
+        self._crc = (lambda buf: fast(buf, 0xFFFF)) if fast is not None else (lambda buf: module.x25crc(buf).crc)
         self.enabled = not getattr(module, "MAVLINK_IGNORE_CRC", 0)
         self._table: dict[int, tuple] = {}
         self._fields: dict[int, dict[str, tuple[int, str]]] = {}
@@ -103,7 +105,7 @@ class HeaderReader:
             return None
         msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
         entry = self._table.get(msg_id)
-        if entry is None or self._crc(data[1:-2] + entry[1]).crc != data[-2] | (data[-1] << 8):
+        if entry is None or self._crc(data[1:-2] + entry[1]) != data[-2] | (data[-1] << 8):
             return None
         return msg_id, entry
 

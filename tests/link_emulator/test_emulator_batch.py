@@ -152,3 +152,39 @@ def test_stats_of_a_batch_equal_row_by_row_stats():
     for d in ("up", "down", "peer"):
         assert a["latency"][d]["n"] == b["latency"][d]["n"] and a["latency"][d]["max_s"] == b["latency"][d]["max_s"]
         assert a["latency"][d]["mean_s"] == pytest.approx(b["latency"][d]["mean_s"], rel=1e-12)
+
+
+def test_gather_window_is_at_most_half_the_smallest_modelled_delay():
+    from link_emulator.emulator.config import gather_window_s
+
+    lat = Latency(uplink=LatencyDirection(fixed_s=0.005, jitter_s=0.002), downlink=LatencyDirection(fixed_s=0.008))
+    assert gather_window_s(EmulatorConfig(), lat) == 0.001  # the default, well inside the 5 ms
+    assert gather_window_s(EmulatorConfig(speedup=10.0), lat) == pytest.approx(0.00025)  # 0.5 ms modelled
+    assert gather_window_s(EmulatorConfig(latency_enabled=False), lat) == 0.0
+    assert gather_window_s(EmulatorConfig(batch_window_s=0.0), lat) == 0.0
+    assert gather_window_s(EmulatorConfig(), NO_LATENCY) == 0.0
+
+
+def test_a_burst_is_gathered_into_few_batches_and_released_on_time():
+    """600 datagrams in a burst: the decider takes them in a few gathered batches (not one
+    each), every one is carried, none leaves before its modelled 10 ms."""
+    fixed = LatencyDirection(fixed_s=0.010, jitter_s=0.0)
+    mec = udp_socket()
+    cfg = EmulatorConfig(n_vehicles=2, vehicle_port_base=0, mec_port=mec.getsockname()[1], per_override=0.0,
+                         zenoh_listen=(zenoh_endpoint(),), latency=Latency(uplink=fixed, downlink=fixed))
+    em = LinkEmulator(cfg).start()
+    vehicle = udp_socket()
+    try:
+        sent = {}
+        for i in range(600):
+            data = heartbeat(1 + i % 2, i)
+            sent[data] = time.time()
+            vehicle.sendto(data, ("127.0.0.1", em.vehicle_ports[1 + i % 2]))
+        got = drain(mec, quiet_s=0.3, expect=600)
+        batches = em.bs_edge.batches
+    finally:
+        em.stop()
+        mec.close(), vehicle.close()
+    assert len(got) == 600
+    assert batches < 200, batches  # one per datagram before the gather window
+    assert all(t_rx - sent[data] >= 0.010 - 2e-4 for data, _, t_rx in got)  # never early
