@@ -25,6 +25,7 @@ and what else used the cores meanwhile (load average, the busiest other processe
     python benchmarks/bench_emulator.py [--vehicles 10] [--shards 1] [--rates 4000,8000,16000]
         [--seconds 5] [--echo] [--per 0.1] [--latency-ms 5] [--no-sink] [--no-packet-log]
         [--tree DIR] [--json FILE] [--threads] [--batch-window-ms MS]
+    python benchmarks/bench_emulator.py --decider-only [--tree DIR] [--compare DIR]   # the decision path alone
 
 ``--tree DIR`` runs the emulator and the sink from another checkout (before/after comparisons).
 """
@@ -251,6 +252,62 @@ def sink_main(args) -> int:
     return 0
 
 
+# -- the decision path alone (no sockets, no Zenoh): CPU per datagram by batch size ----------------
+def decider_main(args) -> int:
+    """``BaseStationEdge._decide`` on batches of HEARTBEATs (10 vehicles, up and down, PER 0.1,
+    fixed 5 ms), the releases not scheduled and the bus a no-op: inspection, draws, release
+    times, accounting and the packet rows with their encoding. CPU (``process_time``) per
+    datagram, so it hardly depends on what else runs on the cores (cache contention aside)."""
+    sys.path.insert(0, str(Path.cwd()))
+    from link_emulator.emulator.config import EmulatorConfig
+    from link_emulator.emulator.edges import BaseStationEdge
+    from link_emulator.emulator.fate import FateModel
+    from link_emulator.emulator.frames import FrameInspector
+    from link_emulator.emulator.packets import encode_batch
+    from link_emulator.emulator.stats import LinkStats
+    from missions.schema import Latency, LatencyDirection
+    from uav_firmware_sim.dialect import mavlink_module
+
+    class NoBus:
+        def publish(self, *a, **k): ...
+        def subscribe(self, *a): ...
+
+    mod, fixed = mavlink_module(), LatencyDirection(fixed_s=0.005, jitter_s=0.0)
+    cfg = EmulatorConfig(n_vehicles=10, vehicle_port_base=0, per_override=0.1)
+    fate = FateModel(cfg.all_sysids, 0, truth=None, per_maps=None, base_station_cell=None, per_override=0.1, draw_key=(0, 0, 1))
+    edge = BaseStationEdge(cfg, NoBus(), LinkStats("bench", "bs-edge"), time.time, fate=fate, truth=None,
+                           latency=Latency(uplink=fixed, downlink=fixed), inspector=FrameInspector())
+    edge.scheduler.schedule_many = lambda entries: None
+    mavs = [mod.MAVLink(None, srcSystem=s, srcComponent=1) for s in cfg.sysids]
+    frames = [mavs[i % 10].heartbeat_encode(2, 3, 0, i, 0).pack(mavs[i % 10]) for i in range(1000)]
+    out = {}
+    for size in (1, 5, 25, 100, 500):
+        t = time.time()
+        batches = [[("up" if i % 2 else "down", 1 + i % 10, frames[i % 1000], t) for i in range(k, k + size)]
+                   for k in range(0, args.decider_n, size)]
+        t0 = time.process_time()
+        for b in batches:
+            edge._decide(b)
+        rows = edge.packets.take()
+        for k in range(0, len(rows), 1000):
+            encode_batch(rows[k:k + 1000], 0)
+        out[size] = 1e6 * (time.process_time() - t0) / (len(batches) * size)
+    print(json.dumps(out), flush=True)
+    return 0
+
+
+def run_decider(args) -> None:
+    me = [sys.executable, str(Path(__file__).resolve()), "--decider", "--decider-n", str(args.decider_n)]
+    for tree in [t.resolve() for t in (args.tree, *args.compare)]:
+        res = subprocess.run(me, cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True)
+        if res.returncode:
+            print(f"{tree}: failed: {res.stderr.strip().splitlines()[-1:]}")
+            continue
+        us = json.loads(res.stdout.strip().splitlines()[-1])
+        print(f"decision path CPU us per datagram by batch size, {tree}: "
+              + ", ".join(f"{k}: {v:.1f}" for k, v in us.items()) + f"; load {os.getloadavg()[0]:.1f}")
+
+
 # -- the host: what else runs on the cores -----------------------------------------------------
 def process_cpu() -> dict[int, tuple[str, float]]:
     import psutil
@@ -381,7 +438,11 @@ def main() -> int:
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--threads", action="store_true", help="print the emulator's CPU per thread (Python and Zenoh) per rate")
     ap.add_argument("--batch-window-ms", default=None, help="passed to the emulator (trees that have it)")
-    for hidden in ("--gen", "--sink"):
+    ap.add_argument("--decider-only", action="store_true",
+                    help="only time the bs edge's decision path in-process (CPU per datagram by batch size), for --tree and each --compare tree")
+    ap.add_argument("--compare", type=Path, action="append", default=[], metavar="DIR", help="with --decider-only: another checkout")
+    ap.add_argument("--decider-n", type=int, default=20000, help=argparse.SUPPRESS)
+    for hidden in ("--gen", "--sink", "--decider"):
         ap.add_argument(hidden, action="store_true", help=argparse.SUPPRESS)
     for hidden in ("--connect", "--rrd", "--sysids", "--ports"):
         ap.add_argument(hidden, help=argparse.SUPPRESS)
@@ -390,6 +451,11 @@ def main() -> int:
         return sink_main(args)
     if args.gen:
         return gen_main(args)
+    if args.decider:
+        return decider_main(args)
+    if args.decider_only:
+        run_decider(args)
+        return 0
     return orchestrate(args)
 
 
