@@ -437,7 +437,7 @@ def main() -> int:
     ap.add_argument("--tree", type=Path, default=ROOT, help="checkout to run the emulator and the sink from")
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--threads", action="store_true", help="print the emulator's CPU per thread (Python and Zenoh) per rate")
-    ap.add_argument("--batch-window-ms", default=None, help="passed to the emulator (trees that have it)")
+    ap.add_argument("--batch-window-ms", default=None, help="passed to the emulator (an older --tree without the flag refuses it)")
     ap.add_argument("--decider-only", action="store_true",
                     help="only time the bs edge's decision path in-process (CPU per datagram by batch size), for --tree and each --compare tree")
     ap.add_argument("--compare", type=Path, action="append", default=[], metavar="DIR", help="with --decider-only: another checkout")

@@ -81,6 +81,9 @@ class VehicleEdge:
             self._close_sockets()
             raise
         self.ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
+        # Both edges on one session (LinkEmulator): link/up goes to the bs edge by a direct call
+        # (``BaseStationEdge.arrive_up``) and to other sessions only, saving a thread hop.
+        self.local_up: Callable[[int, bytes, float], None] | None = None
 
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
@@ -109,7 +112,13 @@ class VehicleEdge:
                 self.stats.count("vehicle_address_changed")
             self.addresses[sysid] = addr
         self.stats.count("vehicle_rx")
-        self.bus.publish(self.keys.up(sysid), data, pack_header("up", sysid, self.clock()))
+        ingress_t_s = self.clock()
+        header = pack_header("up", sysid, ingress_t_s)
+        if self.local_up is None:
+            self.bus.publish(self.keys.up(sysid), data, header)
+            return
+        self.bus.publish(self.keys.up(sysid), data, header, remote_only=True)  # observers still see the key
+        self.local_up(sysid, data, ingress_t_s)
 
     def _on_down(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         sysid = _sysid_of_key(key, self.keys.down_prefix)
@@ -123,6 +132,10 @@ class VehicleEdge:
             self.stats.count("bad_header")
             self._warn("vehicle-edge: %s on %s", exc, key)
             return
+        self.deliver_down(sysid, payload, release_t_s)
+
+    def deliver_down(self, sysid: int, payload: bytes, release_t_s: float) -> None:
+        """Send ``payload`` to vehicle ``sysid`` (one of this edge's) at ``release_t_s`` (NaN: now)."""
         if math.isnan(release_t_s):
             release_t_s = self.clock()
         self.scheduler.schedule(release_t_s, self._send, sysid, payload)
@@ -206,6 +219,13 @@ class BaseStationEdge:
         self.packet_batches = 0
         self._flush_stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="bs-edge-packets", daemon=True)
+        self._local_down: Callable[[int, bytes, float], None] | None = None  # VehicleEdge.deliver_down on one session
+        self._local_vehicles: frozenset[int] = frozenset()
+
+    def connect_local(self, deliver_down: Callable[[int, bytes, float], None], sysids) -> None:
+        """Both edges on one session: link/down for ``sysids`` goes to the vehicle edge by a
+        direct call (and to other sessions only); other targets (other shards) over Zenoh."""
+        self._local_down, self._local_vehicles = deliver_down, frozenset(sysids)
 
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
@@ -274,9 +294,13 @@ class BaseStationEdge:
             self.stats.count("bad_header")
             self._warn("bs-edge: %s on %s", exc, key)
             return
-        if self._park(sysid, payload, ("up", sysid, payload, ingress_t_s)):
-            return
-        self._arrive(("up", sysid, payload, ingress_t_s))
+        self.arrive_up(sysid, payload, ingress_t_s)
+
+    def arrive_up(self, sysid: int, payload: bytes, ingress_t_s: float) -> None:
+        """An uplink datagram of vehicle ``sysid`` (one of this edge's), stamped at ingress."""
+        item = ("up", sysid, payload, ingress_t_s)
+        if not self._park(sysid, payload, item):
+            self._arrive(item)
 
     def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
         ingress_t_s = self.clock()
@@ -362,14 +386,21 @@ class BaseStationEdge:
             if direction == "up":
                 sends.append((t, self._send_mec, sysid, payload))
             elif direction == "down":
-                self.bus.publish(self.keys.down(sysid), payload, pack_header("down", MEC_SYSID, t_in, t))
+                self._down(sysid, payload, pack_header("down", MEC_SYSID, t_in, t), t)
             else:
-                self.bus.publish(self.keys.down(peer), payload, pack_header("peer", sysid, t_in, t))
+                self._down(peer, payload, pack_header("peer", sysid, t_in, t), t)
         self.scheduler.schedule_many(sends)
         if ul_ok:
             self.stats.peer_legs_many(ul_ok, dl_ok)
         self._account(txs, ok, t_rel, per, ul_legs)
         self.batches += 1
+
+    def _down(self, sysid: int, payload: bytes, header: bytes, release_t_s: float) -> None:
+        if self._local_down is None or sysid not in self._local_vehicles:
+            self.bus.publish(self.keys.down(sysid), payload, header)
+            return
+        self.bus.publish(self.keys.down(sysid), payload, header, remote_only=True)
+        self._local_down(sysid, payload, release_t_s)
 
     MAX_CONTROL_TRIES = 16  # reliable control at PER ~1 (a dead zone): delivered after this many tries,
     # as the batch engine, which has no control traffic, never loses it (counted: control_forced)

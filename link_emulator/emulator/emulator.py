@@ -119,16 +119,20 @@ class LinkEmulator:
 
     def _start_vehicle_edge(self) -> None:
         cfg = self.config
-        if cfg.role is Role.BOTH and not cfg.zenoh_connect and cfg.shared_session and self.bs_edge is not None:
-            # Both edges in one process, no router: one Zenoh session carries link/up and
-            # link/down between them (delivered in-session, no TCP hop); other programs
-            # still see every key on the listener.
+        shared = cfg.role is Role.BOTH and not cfg.zenoh_connect and cfg.shared_session and self.bs_edge is not None
+        if shared:
+            # Both edges in one process, no router: one Zenoh session. link/up and link/down
+            # pass between the edges by direct calls (no TCP hop, no Zenoh callback thread) and
+            # are still published to every other session under the same keys.
             bus = self.bs_edge.bus
         else:
             listen, connect = cfg.endpoints("vehicle")
             bus = self._bus_factory(listen, connect, "vehicle-edge", cfg.zenoh_mode)
             self._buses.append(bus)
         self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock)
+        if shared:
+            self.vehicle_edge.local_up = self.bs_edge.arrive_up
+            self.bs_edge.connect_local(self.vehicle_edge.deliver_down, self.vehicle_edge.sockets)
         self.vehicle_edge.start()
 
     def _wait_connected(self, timeout_s: float = 3.0) -> None:

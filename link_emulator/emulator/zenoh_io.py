@@ -20,7 +20,8 @@ Callback = Callable[[str, bytes, "bytes | None"], None]
 class Bus(Protocol):
     """What the edges need from a pub/sub transport."""
 
-    def publish(self, key: str, payload: bytes, attachment: bytes | None = None, *, lossless: bool = True) -> None: ...
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None, *, lossless: bool = True,
+                remote_only: bool = False) -> None: ...
 
     def subscribe(self, key_expr: str, callback: Callback) -> None: ...
 
@@ -88,7 +89,7 @@ class ZenohBus:
             self._session = zenoh.open(zenoh_config(listen, connect, self.mode))
         except zenoh.ZError as exc:
             raise BusError(_short(exc), listen, connect) from None
-        self._pubs: dict[tuple[str, bool], zenoh.Publisher] = {}
+        self._pubs: dict[tuple[str, bool, bool], zenoh.Publisher] = {}  # (key, lossless, remote_only)
         self._subs: list = []
         self._lock = threading.Lock()
         self._closed = False
@@ -98,12 +99,14 @@ class ZenohBus:
         """The endpoints this session listens on, ports from the OS resolved (``session_locators``)."""
         return session_locators(self._session)
 
-    def publish(self, key: str, payload: bytes, attachment: bytes | None = None, *, lossless: bool = True) -> None:
-        """Put ``payload``; ``lossless`` blocks on congestion instead of dropping (link traffic)."""
-        pub = self._pubs.get((key, lossless))
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None, *, lossless: bool = True,
+                remote_only: bool = False) -> None:
+        """Put ``payload``; ``lossless`` blocks on congestion instead of dropping (link traffic);
+        ``remote_only``: other sessions only (this session's subscriber got it by a direct call)."""
+        pub = self._pubs.get((key, lossless, remote_only))
         if pub is None:
-            self.publish_declare(key, lossless)
-            pub = self._pubs.get((key, lossless))
+            self.publish_declare(key, lossless, remote_only)
+            pub = self._pubs.get((key, lossless, remote_only))
             if pub is None:  # closed
                 return
         try:
@@ -115,7 +118,7 @@ class ZenohBus:
     def wait_matching(self, key: str, timeout_s: float = 3.0, lossless: bool = True) -> bool:
         """Wait until some subscriber (local or remote) matches ``key``; False on timeout."""
         self.publish_declare(key, lossless)
-        pub = self._pubs[(key, lossless)]
+        pub = self._pubs[(key, lossless, False)]
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if pub.matching_status:
@@ -123,11 +126,13 @@ class ZenohBus:
             time.sleep(0.005)
         return False
 
-    def publish_declare(self, key: str, lossless: bool = True) -> None:
+    def publish_declare(self, key: str, lossless: bool = True, remote_only: bool = False) -> None:
         with self._lock:
-            if (key, lossless) not in self._pubs and not self._closed:
+            if (key, lossless, remote_only) not in self._pubs and not self._closed:
                 cc = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
-                self._pubs[(key, lossless)] = self._session.declare_publisher(key, congestion_control=cc, express=True)
+                where = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+                self._pubs[(key, lossless, remote_only)] = self._session.declare_publisher(
+                    key, congestion_control=cc, express=True, allowed_destination=where)
 
     def subscribe(self, key_expr: str, callback: Callback) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

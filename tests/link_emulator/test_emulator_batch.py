@@ -16,7 +16,7 @@ from link_emulator.emulator.frames import FrameInfo
 from link_emulator.emulator.latency import draw_latency_s, release_time_s, release_times_s
 from missions.schema import Latency, LatencyDirection
 
-from test_emulator import NO_LATENCY, drain, heartbeat, swarm_state, udp_socket, wait_for, zenoh_endpoint
+from test_emulator import NO_LATENCY, command_to, drain, heartbeat, swarm_state, udp_socket, wait_for, zenoh_client, zenoh_endpoint
 
 LAT = Latency(uplink=LatencyDirection(fixed_s=0.005, jitter_s=0.002),
               downlink=LatencyDirection(fixed_s=0.003, jitter_s=0.004))
@@ -188,3 +188,37 @@ def test_a_burst_is_gathered_into_few_batches_and_released_on_time():
     assert len(got) == 600
     assert batches < 200, batches  # one per datagram before the gather window
     assert all(t_rx - sent[data] >= 0.010 - 2e-4 for data, _, t_rx in got)  # never early
+
+
+def test_one_session_hands_over_directly_and_other_sessions_still_see_the_keys():
+    """Role both on one session: the edges pass datagrams by direct calls, yet a client on the
+    endpoint still gets every link/up and link/down sample, each once."""
+    ep, mec = zenoh_endpoint(), udp_socket()
+    cfg = EmulatorConfig(n_vehicles=2, vehicle_port_base=0, mec_port=mec.getsockname()[1], per_override=0.0,
+                         zenoh_listen=(ep,), latency=NO_LATENCY, run_id="direct")
+    em = LinkEmulator(cfg).start()
+    seen: list[str] = []
+    client = zenoh_client(ep)
+    subs = [client.declare_subscriber(f"swarm/direct/link/{d}/*", lambda s: seen.append(str(s.key_expr))) for d in ("up", "down")]
+    vehicle = udp_socket()
+    try:
+        assert em.vehicle_edge.local_up is not None and em.vehicle_edge.bus is em.bs_edge.bus
+        deadline = time.monotonic() + 5.0
+        while not seen and time.monotonic() < deadline:  # until the client's subscription reached the session
+            vehicle.sendto(heartbeat(1), ("127.0.0.1", em.vehicle_ports[1]))
+            time.sleep(0.05)
+        got = drain(mec, quiet_s=0.2)
+        assert got, "nothing reached the MEC"
+        n_up = sum(k.endswith("link/up/1") for k in seen)
+        mec.sendto(command_to(1, 0), got[0][1])
+        assert drain(vehicle, quiet_s=0.2, expect=1)
+        assert wait_for(lambda: any(k.endswith("link/down/1") for k in seen))
+        sent_up = em.stats()["events"]["vehicle_rx"]
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        client.close()
+        em.stop()
+        mec.close(), vehicle.close()
+    assert n_up <= sent_up and len(got) == sent_up  # the bs edge got each datagram once (no Zenoh echo)
+    assert sum(k.endswith("link/down/1") for k in seen) == 1
