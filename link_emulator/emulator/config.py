@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from enum import Enum
@@ -197,6 +198,25 @@ class Keys:
         if key is None:
             key = self._down[sysid] = f"{self.down_prefix}{sysid}"
         return key
+
+
+def subscription_keys(prefix: str, config: EmulatorConfig) -> list[str]:
+    """One wildcard when this process serves the whole run, else one key per own vehicle
+    (a shard then receives nothing of the others' traffic)."""
+    if config.shard[1] == 1:
+        return [prefix + "*"]
+    return [f"{prefix}{s}" for s in config.sysids]
+
+
+def shard_label(config: EmulatorConfig) -> str | None:
+    index, count = config.shard
+    return None if count == 1 else f"{index + 1}/{count}"
+
+
+@functools.lru_cache(maxsize=4096)  # one call per sample; a run has few keys
+def sysid_of_key(key: str, prefix: str) -> int | None:
+    tail = key[len(prefix):] if key.startswith(prefix) else ""
+    return int(tail) if tail.isdigit() else None
 
 
 # Zenoh attachment of link/up and link/down samples:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 import logging
 import math
@@ -16,7 +15,8 @@ from missions.schema import Latency
 
 from link_emulator.ratelimit import FloodGuard
 
-from .config import MEC_SYSID, EmulatorConfig, Keys, gather_window_s, pack_header, unpack_header
+from .config import (MEC_SYSID, EmulatorConfig, Keys, gather_window_s, pack_header, shard_label, subscription_keys,
+                     sysid_of_key, unpack_header)
 from .fate import KEYED_MSGS, FateModel, TruthTable
 from .decide import BatchDecider
 from .faults import FaultSchedule, Outage, parse_fault_request
@@ -24,30 +24,11 @@ from .frames import FrameInfo, FrameInspector
 from .latency import ReleaseScheduler, name_os_thread
 from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats
-from .udp_io import UdpReactor, bind_udp
+from .udp_io import UdpReactor, bind_udp, resolve_udp
 from .zenoh_io import Bus
 
 log = logging.getLogger(__name__)
 _monotonic = time.monotonic
-
-
-def _subscription_keys(prefix: str, config: EmulatorConfig) -> list[str]:
-    """One wildcard when this process serves the whole run, else one key per own vehicle
-    (a shard then receives nothing of the others' traffic)."""
-    if config.shard[1] == 1:
-        return [prefix + "*"]
-    return [f"{prefix}{s}" for s in config.sysids]
-
-
-def _shard_label(config: EmulatorConfig) -> str | None:
-    index, count = config.shard
-    return None if count == 1 else f"{index + 1}/{count}"
-
-
-@functools.lru_cache(maxsize=4096)  # one call per sample; a run has few keys
-def _sysid_of_key(key: str, prefix: str) -> int | None:
-    tail = key[len(prefix):] if key.startswith(prefix) else ""
-    return int(tail) if tail.isdigit() else None
 
 
 class _RateLimitedWarning:
@@ -88,7 +69,7 @@ class VehicleEdge:
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_vehicle(s, data, addr))
-        for key in _subscription_keys(self.keys.down_prefix, self.cfg):
+        for key in subscription_keys(self.keys.down_prefix, self.cfg):
             self.bus.subscribe(key, self._on_down)
         self.scheduler.start()
         self.reactor.start()
@@ -121,7 +102,7 @@ class VehicleEdge:
         self.local_up(sysid, data, ingress_t_s)
 
     def _on_down(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        sysid = _sysid_of_key(key, self.keys.down_prefix)
+        sysid = sysid_of_key(key, self.keys.down_prefix)
         if sysid not in self.sockets:
             self.stats.count("unknown_sysid")
             self._warn("vehicle-edge: sample on %s for no local vehicle", key)
@@ -187,7 +168,7 @@ class BaseStationEdge:
         self.fate, self.truth, self.latency, self.inspector = fate, truth, latency, inspector
         self.sysids = frozenset(config.sysids)  # served here (this shard)
         self.swarm = frozenset(config.all_sysids)  # every vehicle of the run (p2p targets, truth)
-        self.mec_addr = _resolve(config.mec_host, config.mec_port)
+        self.mec_addr = resolve_udp(config.mec_host, config.mec_port)
         bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
         self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
         self.reactor = UdpReactor(name="bs-edge-udp")
@@ -237,7 +218,7 @@ class BaseStationEdge:
             start = t0 + start_s / self.cfg.speedup
             self.faults.add(Outage(start, start + duration_s / self.cfg.speedup))
         self.bus.subscribe(self.keys.fault, self._on_fault)
-        for key in _subscription_keys(self.keys.up_prefix, self.cfg):
+        for key in subscription_keys(self.keys.up_prefix, self.cfg):
             self.bus.subscribe(key, self._on_up)
         self._decide_thread.start()
         self.scheduler.start()
@@ -273,7 +254,7 @@ class BaseStationEdge:
         if not rows:
             return 0
         try:
-            payload = encode_batch(rows, self.packet_batches, shard=_shard_label(self.cfg))
+            payload = encode_batch(rows, self.packet_batches, shard=shard_label(self.cfg))
             self.bus.publish(self.keys.packets, payload, lossless=True)
             self.packet_batches += 1
         except Exception as exc:  # a closed session at shutdown: count, never raise
@@ -283,7 +264,7 @@ class BaseStationEdge:
 
     # -- arrivals: into the inbox ------------------------------------------------------------
     def _on_up(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        sysid = _sysid_of_key(key, self.keys.up_prefix)
+        sysid = sysid_of_key(key, self.keys.up_prefix)
         if sysid not in self.sysids:
             self.stats.count("unknown_sysid")
             self._warn("bs-edge: sample on %s for an unknown vehicle", key)
@@ -469,7 +450,7 @@ class BaseStationEdge:
 
     # -- truth, inspection, accounting -----------------------------------------------------
     def _on_truth(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        key_sysid = _sysid_of_key(key, self.keys.truth_prefix)
+        key_sysid = sysid_of_key(key, self.keys.truth_prefix)
         try:
             rec = json.loads(payload)
             sysid = rec["sysid"]
@@ -524,12 +505,3 @@ class BaseStationEdge:
         self.stats.record_many(stats_rows)
         if self.cfg.publish_packets:  # FIELDS order of packets.py
             self.packets.extend(packet_rows)
-
-
-def _resolve(host: str, port: int) -> tuple:
-    try:
-        return socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
-    except socket.gaierror as exc:
-        raise ValueError(f"cannot resolve MEC host {host!r}: {exc.strerror}") from None
-
-

@@ -90,3 +90,13 @@ class UdpReactor:
                     except Exception:
                         self.handler_errors += 1
                         log.exception("UDP handler failed")
+
+
+def resolve_udp(host: str, port: int) -> tuple:
+    """The first IPv4 UDP address of the MEC at ``host:port``; ValueError (one line) if it does not resolve."""
+    try:
+        return socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+    except socket.gaierror as exc:
+        raise ValueError(f"cannot resolve MEC host {host!r}: {exc.strerror}") from None
+
+
