@@ -69,6 +69,9 @@ class UdpReactor:
         self._wake_w.close()
 
     def _run(self) -> None:
+        from .latency import name_os_thread
+
+        name_os_thread()
         while not self._stop.is_set():
             for key, _ in self._sel.select(timeout=0.5):
                 if key.data is None:
@@ -87,3 +90,13 @@ class UdpReactor:
                     except Exception:
                         self.handler_errors += 1
                         log.exception("UDP handler failed")
+
+
+def resolve_udp(host: str, port: int) -> tuple:
+    """The first IPv4 UDP address of the MEC at ``host:port``; ValueError (one line) if it does not resolve."""
+    try:
+        return socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+    except socket.gaierror as exc:
+        raise ValueError(f"cannot resolve MEC host {host!r}: {exc.strerror}") from None
+
+
