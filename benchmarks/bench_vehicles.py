@@ -1,54 +1,230 @@
-"""CPU cost of N simulated vehicles in one process (default telemetry, ~4 Hz position).
+"""CPU of one vehicle host process (``python -m uav_firmware_sim``) against its vehicle count.
 
-    python benchmarks/bench_vehicles.py --count 100 --seconds 10 [--gcs]
+Default (``--swarm``): the host runs as a ``python -m gcs_mec --swarm`` run starts it (the
+swarm brain, quiet telemetry, ``--no-leak-broadcast``, the stack's tick and truth rates,
+ground truth on Zenoh) against a stand-in MEC in this process: one UDP sink that sends the
+round tick (SYSTEM_TIME) to every vehicle each iteration and answers each SWARM_STATE with a
+SWARM_GBEST, plus a Zenoh subscriber for the truth records. The host's CPU (user + system,
+psutil) is taken over ``--seconds`` after a warm-up that covers take-off and the first
+rounds, so the figure is the steady state of a real-time run::
+
+    python benchmarks/bench_vehicles.py --counts 25,50,100,200 --seconds 20
+    python benchmarks/bench_vehicles.py --counts 25 --py-spy logs/bench_vehicles   # + a profile
+
+``--telemetry``: the older figure, vehicles on the ground (or ``--airborne``) with the
+default streams (about 22 frames/s each) and no app, no Zenoh.
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
+import collections
+import os
+import signal
 import socket
+import subprocess
+import sys
 import time
+from pathlib import Path
+
+import psutil
 
 from missions import builtin_mission, load_mission
-from uav_firmware_sim.host import VehicleHost
+from uav_firmware_sim.dialect import MEC_COMPID, MEC_SYSID, mavlink_module
+
+mav = mavlink_module()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class StandInMec:
+    """Round ticks and a gbest reply per upload, to every vehicle that has been heard."""
+
+    def __init__(self, iteration_s: float, speedup: float) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.rx = mav.MAVLink(None, MEC_SYSID, MEC_COMPID)
+        self.rx.robust_parsing = True
+        self.tx = mav.MAVLink(None, MEC_SYSID, MEC_COMPID)
+        self.addr: dict[int, tuple] = {}
+        self.counts: collections.Counter[str] = collections.Counter()
+        self.period_s = iteration_s / speedup
+        self.iteration_s = iteration_s
+        self.round = 0
+        self.next_tick = time.monotonic() + self.period_s
+        self.best = (0.0, 0.0, float("inf"))
+
+    def _send(self, msg, addr) -> None:
+        try:
+            self.sock.sendto(msg.pack(self.tx), addr)
+        except OSError:
+            self.counts["tx_errors"] += 1
+
+    def serve(self, until: float) -> None:
+        while time.monotonic() < until:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except BlockingIOError:
+                now = time.monotonic()
+                if now >= self.next_tick:
+                    self._tick(now)
+                time.sleep(min(0.005, max(0.0, self.next_tick - now)))
+                continue
+            self.counts["datagrams"] += 1
+            for m in self.rx.parse_buffer(data) or []:
+                self._on(m, addr)
+
+    def _on(self, m, addr) -> None:
+        src = m.get_srcSystem()
+        self.addr[src] = addr
+        name = m.get_type()
+        self.counts[name] += 1
+        if name == "SWARM_STATE":
+            if m.distance < self.best[2]:
+                self.best = (m.x, m.y, m.distance)
+            x, y, d = self.best
+            self._send(mav.MAVLink_swarm_gbest_message(src, 1, m.round, x, y, d, 0, 0, float("nan"), float("nan")), addr)
+
+    def _tick(self, now: float) -> None:
+        self.round += 1
+        msg = mav.MAVLink_system_time_message(int(time.time() * 1e6), int(self.round * self.iteration_s * 1000))
+        for addr in self.addr.values():
+            self._send(msg, addr)
+        self.next_tick += self.period_s
+        if self.next_tick < now:
+            self.next_tick = now + self.period_s
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def stack_rates_hz(speedup: float, iteration_s: float) -> tuple[float, float]:
+    """Host tick and truth rates a ``python -m gcs_mec --swarm`` run passes its vehicle hosts
+    (gcs_mec/swarm/session.py): 50 and 5 Hz at speed-up 1."""
+    return (min(200.0, max(50.0, 20.0 * speedup / iteration_s)), min(20.0, max(5.0, 1.0 * speedup / iteration_s)))
+
+
+def _host_argv(a, count: int, port: int, zenoh_ep: str | None, iteration_s: float) -> list[str]:
+    tick_hz, truth_hz = stack_rates_hz(a.speedup, iteration_s)
+    argv = [sys.executable, "-m", "uav_firmware_sim", "--mission", str(ROOT / "missions" / "paper_plant.toml"),
+            "--count", str(count), "--connect", f"udpout:127.0.0.1:{port}", "--connect-port-step", "0",
+            "--speedup", repr(a.speedup)]
+    if a.telemetry:
+        return argv + (["--autostart"] if a.airborne else [])
+    argv += ["--brain", "--no-leak-broadcast", "--spawn-key", f"0,{count},0,0", "--run-id", "bench",
+             "--tick-hz", repr(a.tick_hz or tick_hz), "--truth-hz", repr(a.truth_hz or truth_hz)]
+    return argv + (["--zenoh-connect", zenoh_ep] if zenoh_ep else [])
+
+
+def _py_spy(pid: int, seconds: float, out: Path) -> subprocess.Popen | None:
+    try:
+        return subprocess.Popen(["py-spy", "record", "--pid", str(pid), "--duration", str(int(seconds)),
+                                 "--format", "raw", "--rate", "50", "-o", str(out)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError as exc:
+        print(f"py-spy not available ({exc}); no profile")
+        return None
+
+
+def summarize_raw(path: Path, top: int = 20) -> None:
+    """Top functions of a py-spy raw (collapsed stacks) file, by own and by total samples."""
+    own: collections.Counter[str] = collections.Counter()
+    total: collections.Counter[str] = collections.Counter()
+    n = 0
+    for line in path.read_text().splitlines():
+        stack, _, count = line.rpartition(" ")
+        if not stack:
+            continue
+        k = int(count)
+        n += k
+        frames = [f.split(" (")[0] + " (" + f.split(" (")[-1].split(":")[0].rsplit("/", 1)[-1] + ")" for f in stack.split(";")]
+        own[frames[-1]] += k
+        for f in set(frames):
+            total[f] += k
+    print(f"profile {path}: {n} samples")
+    for title, c in (("own", own), ("total", total)):
+        print(f"  by {title} samples:")
+        for f, k in c.most_common(top):
+            print(f"    {100 * k / max(n, 1):5.1f} %  {f}")
+
+
+def run_one(a, count: int, mission) -> dict:
+    mec = StandInMec(float(mission.config.motion.iteration_s), a.speedup)
+    zs = zep = None
+    truth = collections.Counter()
+    if not a.telemetry and not a.no_zenoh:
+        import zenoh
+
+        from link_emulator.emulator.zenoh_io import zenoh_config
+
+        zep = f"tcp/127.0.0.1:{_free_port()}"
+        zs = zenoh.open(zenoh_config(listen=[zep], mode="peer"))
+        zs.declare_subscriber("swarm/bench/truth/*", lambda s: truth.update(("n",)))
+    env = dict(os.environ, SWARM_DT_MODE="dt1", SWARM_DT_AGENTS=str(count), SWARM_DT_SYSID_BASE="1",
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen(_host_argv(a, count, mec.port, zep, mec.iteration_s), env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # killed: still stop the host (finally)
+        p = psutil.Process(proc.pid)
+        mec.serve(time.monotonic() + a.warmup)
+        c0, d0, t0, r0, z0 = p.cpu_times(), dict(mec.counts), time.monotonic(), mec.round, truth["n"]
+        spy = _py_spy(proc.pid, a.seconds, Path(a.py_spy) / f"host_{count}.txt") if a.py_spy else None
+        mec.serve(t0 + a.seconds)
+        c1, t1 = p.cpu_times(), time.monotonic()
+        rss = p.memory_info().rss
+        if spy is not None:
+            spy.wait(timeout=30)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        if zs is not None:
+            zs.close()
+        mec.sock.close()
+    wall = t1 - t0
+    cpu = (c1.user + c1.system) - (c0.user + c0.system)
+    rate = {k: (mec.counts[k] - d0.get(k, 0)) / wall for k in mec.counts}
+    return {"count": count, "cpu_pct": 100 * cpu / wall, "per_vehicle_pct": 100 * cpu / wall / count,
+            "frames_s": rate.get("datagrams", 0.0), "uploads_s": rate.get("SWARM_STATE", 0.0),
+            "truth_s": (truth["n"] - z0) / wall, "rounds": mec.round - r0, "rss_mb": rss / 2**20,
+            "heard": len(mec.addr)}
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--count", type=int, default=100)
-    ap.add_argument("--seconds", type=float, default=10.0)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--counts", default="25,50,100,200", help="vehicle counts of the host, comma-separated")
+    ap.add_argument("--seconds", type=float, default=20.0, help="measurement window (wall s)")
+    ap.add_argument("--warmup", type=float, default=10.0, help="wall s before measuring (take-off, first rounds)")
     ap.add_argument("--speedup", type=float, default=1.0)
-    ap.add_argument("--gcs", action="store_true", help="also a GCS link per vehicle (double telemetry)")
-    ap.add_argument("--airborne", action="store_true", help="arm + take off and fly (OFFBOARD targets)")
+    ap.add_argument("--tick-hz", type=float, default=None, help="host loop rate (default: the stack's)")
+    ap.add_argument("--truth-hz", type=float, default=None, help="truth rate (default: the stack's)")
+    ap.add_argument("--no-zenoh", action="store_true", help="no ground truth on Zenoh")
+    ap.add_argument("--telemetry", action="store_true", help="no brain: default streams, no Zenoh (older figure)")
+    ap.add_argument("--airborne", action="store_true", help="with --telemetry: arm and take off (--autostart)")
+    ap.add_argument("--py-spy", default=None, metavar="DIR", help="also record a py-spy profile of each host here")
     a = ap.parse_args()
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.setblocking(False)
-    port = sink.getsockname()[1]
+    if a.py_spy:
+        Path(a.py_spy).mkdir(parents=True, exist_ok=True)
     mission = load_mission(builtin_mission("paper_plant"))
-    host = VehicleHost(mission, a.count, connect=f"udpout:127.0.0.1:{port}", connect_port_step=0,
-                       gcs_port_base=port + 1 if a.gcs else None, speedup=a.speedup, autostart=a.airborne)
-    if a.airborne:
-        for v in host.vehicles:
-            v.set_mode("OFFBOARD")
-            v.set_position_target_m(300.0, 300.0)
-    host.start_thread()
-    time.sleep(1.0)
-    r0, t0, n = resource.getrusage(resource.RUSAGE_SELF), time.monotonic(), 0
-    end = t0 + a.seconds
-    while time.monotonic() < end:
-        try:
-            while True:
-                sink.recv(4096)
-                n += 1
-        except BlockingIOError:
-            time.sleep(0.01)
-    r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
-    host.close()
-    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    print(f"{a.count} vehicles: {100 * cpu / (t1 - t0):.1f}% of one core, "
-          f"{n / (t1 - t0):.0f} MAVLink frames/s received at the sink, RSS {r1.ru_maxrss / 1024:.0f} MiB")
+    tick_hz, truth_hz = stack_rates_hz(a.speedup, float(mission.config.motion.iteration_s))
+    print(f"load average {os.getloadavg()[0]:.1f}; speedup {a.speedup}; " + ("telemetry only" if a.telemetry else
+          f"swarm brain, stand-in MEC, tick {a.tick_hz or tick_hz:g} Hz, truth {a.truth_hz or truth_hz:g} Hz"))
+    print(f"{'vehicles':>8} {'host CPU %':>10} {'% / vehicle':>11} {'frames/s':>9} {'uploads/s':>9} "
+          f"{'truth/s':>8} {'rounds':>6} {'heard':>5} {'RSS MiB':>7}")
+    for count in (int(x) for x in a.counts.split(",")):
+        r = run_one(a, count, mission)
+        print(f"{r['count']:>8} {r['cpu_pct']:>10.1f} {r['per_vehicle_pct']:>11.3f} {r['frames_s']:>9.0f} "
+              f"{r['uploads_s']:>9.1f} {r['truth_s']:>8.0f} {r['rounds']:>6} {r['heard']:>5} {r['rss_mb']:>7.0f}",
+              flush=True)
+        if a.py_spy:
+            raw = Path(a.py_spy) / f"host_{count}.txt"
+            if raw.exists():
+                summarize_raw(raw)
+    print(f"load average {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

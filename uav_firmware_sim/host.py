@@ -25,6 +25,7 @@ import numpy as np
 
 from missions.draws import spawn_agents
 
+from .agent_batch import AgentBatch
 from .dialect import mavlink_module
 from .vehicle import LinkUrl, SimClock, SimVehicle, UdpLink
 from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for every process
@@ -32,6 +33,7 @@ from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for
 log = logging.getLogger(__name__)
 
 AppFactory = Callable[[SimVehicle], Any]
+TRUTH_KEEPALIVE_S = 1.0  # an unchanged truth record is still repeated this often (wall s; late subscribers)
 
 
 def spawn_points_m(mission, n_agents: int, seed: int, run: int = 0) -> np.ndarray:
@@ -83,6 +85,7 @@ class VehicleHost:
         self._sel = selectors.DefaultSelector()
         self._signing = signing
         self.gates: list[Any] = []
+        self.agent_batch = AgentBatch()
         mod = mavlink_module()
         children = vehicle_seed_sequences(count, seed, seed_sequence, spawn_key, spawn_index_base)
         run = int(spawn_key[3]) if spawn_key is not None else 0
@@ -111,6 +114,7 @@ class VehicleHost:
                 v.leak_broadcast = bool(leak_broadcast)
                 v.draw_key = (int(seed), run, first + i)  # the brain's keyed draws (agent = index in the run)
                 v.publish_truth = lambda v=v: self._publish_truth((v,))  # lockstep: truth at once
+                v.agent_batch = self.agent_batch  # the apps' brain calls, run together (agent_batch.py)
                 if app_factory is not None:
                     v.app = app_factory(v)
                 for link in links.values():
@@ -124,6 +128,7 @@ class VehicleHost:
             raise
         self._zenoh = None
         self._pubs: dict[int, Any] = {}
+        self._truth_said: dict[int, tuple] = {}  # sysid -> ((position, round), wall s) of its last periodic record
         if zenoh_connect or zenoh_listen:
             try:
                 self._open_zenoh(zenoh_connect, zenoh_listen)
@@ -155,11 +160,25 @@ class VehicleHost:
             rec["round"] = int(v.truth_round)
         return rec
 
-    def _publish_truth(self, vehicles=None) -> None:
+    def _publish_truth(self, vehicles=None, wall_s: float | None = None) -> None:
+        """Put each vehicle's truth record. ``vehicles`` given (lockstep): those, always. The
+        periodic call (``wall_s`` given) skips a vehicle whose position and round are what its
+        last record said, unless that record is ``TRUTH_KEEPALIVE_S`` old: its subscribers (the
+        emulator's PER lookup, the MEC's evaluator) keep only the latest record and read no
+        time from it, so they hold the same truth from far fewer records (most vehicles hover
+        most of the time)."""
+        periodic = wall_s is not None
+        wall_s = self.clock.wall_s() if wall_s is None else wall_s
         for v in self.vehicles if vehicles is None else vehicles:
             pub = self._pubs.get(v.sysid)
-            if pub is not None:
-                pub.put(json.dumps(self.truth(v)).encode())
+            if pub is None:
+                continue
+            said = (v.position3_m.tolist(), getattr(v, "truth_round", None))
+            last = self._truth_said.get(v.sysid)
+            if periodic and last is not None and last[0] == said and wall_s - last[1] < TRUTH_KEEPALIVE_S:
+                continue
+            self._truth_said[v.sysid] = (said, wall_s)
+            pub.put(json.dumps(self.truth(v)).encode())
 
     # -- loop --------------------------------------------------------------------------
     def run(self) -> None:
@@ -170,20 +189,27 @@ class VehicleHost:
             for key, _ in self._sel.select(min(timeout, 0.2)):
                 vehicle, link = key.data
                 vehicle.on_readable(link)
+            self.agent_batch.flush()  # the brain calls this burst of datagrams asked for, at once
             now = time.monotonic()
             if now >= next_tick:
-                for v in self.vehicles:
-                    try:
-                        v.tick()
-                    except Exception:  # never let one vehicle's bug stop the others
-                        v.counters["tick_errors"] += 1
-                        log.exception("sys %d: tick failed", v.sysid)
+                self._tick_all()
+                self.agent_batch.flush()
                 next_tick += self.tick_s
                 if next_tick < now:
                     next_tick = now + self.tick_s
             if self._pubs and self.truth_s and now >= next_truth:
-                self._publish_truth()
+                self._publish_truth(wall_s=self.clock.wall_s())
                 next_truth = now + self.truth_s
+
+    def _tick_all(self) -> None:
+        """One host tick: every vehicle at the same clock reading."""
+        wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
+        for v in self.vehicles:
+            try:
+                v.tick(wall_s, now_s)
+            except Exception:  # never let one vehicle's bug stop the others
+                v.counters["tick_errors"] += 1
+                log.exception("sys %d: tick failed", v.sysid)
 
     def stop(self) -> None:
         self._stop.set()

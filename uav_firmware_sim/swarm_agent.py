@@ -6,7 +6,7 @@ sense (``brain.sensing``) -> ``brain.observe`` -> upload SWARM_STATE (one frame 
 transmission; located agents stop uploading in MEC modes and send the SW_LOCATED beacon)
 [+ SWARM_ASSIST_REQUEST when the last move was a trap with DT available] -> on SWARM_GBEST
 (and the detour mission, if one was asked for), or without a downlink when the next round starts ->
-``brain.step.onboard_transition`` (B = () shapes) -> fly the new cell in GUIDED, or the
+``brain.step.onboard_transition`` -> fly the new cell in GUIDED, or the
 detour in AUTO (the MEC uploads it and sends MISSION_START). dt2/rw2: the upload is
 retried (flag RETRY) while no SWARM_GBEST came, up to n-2 times. p2p: SWARM_STATE goes to
 every peer; the gbest is the best of what was heard (
@@ -15,6 +15,10 @@ The MEC gone (``max_lost_ticks`` round ticks missed in a row, e.g. it crashed): 
 on the local clock; dt1/rw1 keep deciding without a downlink (local PSO with the cached
 gbest, then the random walk), dt2/rw2 hold and keep uploading with retries
 (``Mode.holds_in_outage``); the next tick of a restarted MEC resynchronises the rounds.
+
+The brain calls (sense + observe, onboard_transition) go through the host's
+:class:`~uav_firmware_sim.agent_batch.AgentBatch`: the agents that need one in the same pass
+of the host loop share one vectorised call, with the same result per agent.
 
 Configuration (the host's ``--brain`` factory gets only the vehicle): environment
 ``SWARM_DT_MODE`` (dt1|dt2|p2p|rw1|rw2), ``SWARM_DT_AGENTS`` (n), ``SWARM_DT_SYSID_BASE``.
@@ -31,9 +35,9 @@ import numpy as np
 
 from missions.draws import KeyedDraws
 
-from .brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
+from .agent_batch import AgentBatch
+from .brain import StepInputs, init_agents
 from .brain.modes import attempts_per_exchange, get_mode, peer_gbest
-from .brain.sensing import measure_distance_m
 from .dialect import LOCATED_NAME, MEC_COMPID, MEC_SYSID, mavlink_module
 
 log = logging.getLogger(__name__)
@@ -74,7 +78,11 @@ class SwarmAgent:
         mission = vehicle.mission
         self.mission = mission
         self.grid = mission.grid
-        self.params = params_from_mission(mission)
+        # the host's AgentBatch runs the brain calls of its agents together (agent_batch.py);
+        # without a host, each call runs at once
+        self.batch = getattr(vehicle, "agent_batch", None) or AgentBatch(immediate=True)
+        self._busy = False  # a brain call of this agent is in the batch: settle it before anything else
+        self.params = self.batch.params_for(mission)
         self.iteration_s = float(mission.config.motion.iteration_s)
         self.noise_m = float(mission.config.sensor.distance_noise_m)
         self.max_retries = attempts_per_exchange(self.mode, self.n, mission.config.twin.retries_dt2) - 1
@@ -134,25 +142,41 @@ class SwarmAgent:
                                                         float(p[0]), float(p[1]), mav.SWARM_ASSIST_REASON_TRAP)
 
     # ------------------------------------------------------------------ rounds
+    def _settle(self) -> None:
+        """Finish this agent's brain call still in the host's batch (keeps its events in order)."""
+        if self._busy:
+            self.batch.flush()
+            self._busy = False
+
     def _start_round(self, vehicle, k: int, now_s: float) -> None:
-        if not self.decided:  # the previous round's downlink never came: decide without it now
+        begin = lambda: self._begin_round(vehicle, k, now_s)  # noqa: E731
+        if not self.decided:  # the previous round's downlink never came: decide without it now, then begin
             if self.mode.mec:
-                self._decide(vehicle)
+                self._decide(vehicle, then=begin)
             else:
-                self._decide_p2p(vehicle)
+                self._decide_p2p(vehicle, then=begin)
+            return
+        begin()
+
+    def _begin_round(self, vehicle, k: int, now_s: float) -> None:
         self.round = k
         self.round_t0 = now_s
         self._count(vehicle, "rounds")
         self.got = False
         self.retries = 0
-        d = measure_distance_m(self.state.pos, self.mission.leak_cell, self.grid.resolution_m, self.noise_m,
-                               self.draws.at(k))
-        self.state = observe(self.state, d, self.params)
         self.decided = False
         self.peers_due = self.n
         self.await_detour = False
         self.detour_cells = self.pending_detour
         self.pending_detour = None
+        self._busy = True  # sense + observe (brain), then _observed
+        self.batch.observe(self.params, self.mission, self.noise_m, self.draws, k, self.state,
+                           lambda state: self._observed(vehicle, state))
+
+    def _observed(self, vehicle, state) -> None:
+        """The round's reading is in: upload it (p2p: to every peer), or hold if located."""
+        self._busy = False
+        self.state = state
         if not self.mode.mec:
             for j in range(self.n):
                 peer = self.sysid_base + j
@@ -173,11 +197,13 @@ class SwarmAgent:
             self._count(vehicle, "assist")
             self.await_detour = True
 
-    def _decide(self, vehicle) -> None:
-        """``onboard_transition`` with what arrived this round, then fly the result."""
+    def _decide(self, vehicle, then=None) -> None:
+        """``onboard_transition`` with what arrived this round, then fly the result (then ``then()``)."""
         self.decided = True
         if self.mode.holds_in_outage and not self.got and self.lost_in_row >= self.timing.max_lost_ticks:
             self._count(vehicle, "outage_holds")  # dt2/rw2, the MEC gone: hold here, retry next round
+            if then is not None:
+                then()
             return
         if not self.got:
             self._count(vehicle, "decide_no_gbest")
@@ -195,16 +221,26 @@ class SwarmAgent:
                             detour=det, detour_len=dlen, may_request_assist=self.mode.obstacle_twin,
                             stationary_on_failure=self.mode.retries)
         before = self.state.pos.copy()
-        self.state, out = onboard_transition(self.state, inputs, self.draws.at(max(self.round, 0)), self.params)
+        rnd = max(self.round, 0)
+        self._busy = True  # onboard_transition (brain), then _decided
+        self.batch.step(self.params, self.draws, rnd, self.state, inputs,
+                        lambda state, out: self._decided(vehicle, state, out, rnd, before, then))
+
+    def _decided(self, vehicle, state, out, rnd: int, before, then=None) -> None:
+        """The move of round ``rnd`` is decided: report it (lockstep) and fly it."""
+        self._busy = False
+        self.state = state
         self._count(vehicle, "moves", int(bool(out.moved)))
         if self.lockstep:
             c = self._centre(self.state.pos)
-            vehicle.send(mav.MAVLink_debug_vect_message(DONE_NAME, max(self.round, 0), float(c[0]), float(c[1]),
+            vehicle.send(mav.MAVLink_debug_vect_message(DONE_NAME, rnd, float(c[0]), float(c[1]),
                                                         float(bool(out.moved))))
         self.last_flags = ((mav.SWARM_STATE_FLAG_TRAPPED if bool(out.trap) else 0)
                            | (mav.SWARM_STATE_FLAG_RANDOM_WALK if bool(out.random_walk) else 0)
                            | (mav.SWARM_STATE_FLAG_ON_DETOUR if int(self.state.detour_len) > 0 else 0))
         self._fly(vehicle, before)
+        if then is not None:
+            then()
 
     def _fly(self, vehicle, before) -> None:
         """GUIDED position target = the brain's new cell, unless AUTO is flying the detour."""
@@ -224,7 +260,7 @@ class SwarmAgent:
             return
         self._decide_p2p(vehicle)
 
-    def _decide_p2p(self, vehicle) -> None:
+    def _decide_p2p(self, vehicle, then=None) -> None:
         heard = self.heard.pop(self.round, {})
         for r in [r for r in self.heard if r < self.round]:
             del self.heard[r]
@@ -240,10 +276,11 @@ class SwarmAgent:
                             np.broadcast_to(s.has_gbest, self.n))
         self.got = True
         self.gbest, self.gbest_d = gb[me], float(gd[me])
-        self._decide(vehicle)
+        self._decide(vehicle, then)
 
     # ------------------------------------------------------------------ VehicleApp
     def on_message(self, vehicle, msg) -> bool:
+        self._settle()
         name = msg.get_type()
         src = msg.get_srcSystem()
         if name == "SYSTEM_TIME" and src == MEC_SYSID:
@@ -320,6 +357,7 @@ class SwarmAgent:
                 self._maybe_decide_p2p(vehicle)
 
     def on_mission_uploaded(self, vehicle, items) -> None:
+        self._settle()
         cells = [self.grid.cell_of(np.array(it.local_m[:2])) for it in items if it.local_m is not None]
         if not cells:
             return
@@ -333,6 +371,7 @@ class SwarmAgent:
             self.pending_detour = cells  # arrived after this round's decision: follow it next round
 
     def on_tick(self, vehicle, now_s: float) -> None:
+        self._settle()
         if not self.started:
             self._start_up(vehicle)
             return

@@ -162,6 +162,7 @@ class StreamScheduler:
     def __init__(self, phase_s: float = 0.0) -> None:
         self.intervals_s = dict(DEFAULT_INTERVALS_S)
         self._next_s = {mid: phase_s for mid in self.intervals_s}
+        self._earliest_s = -math.inf  # no stream is due before this (due() returns at once)
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else microseconds."""
@@ -174,6 +175,7 @@ class StreamScheduler:
         else:
             self.intervals_s[msg_id] = max(float(interval_us) * 1e-6, 1.0 / MAX_RATE_HZ)
         self._next_s[msg_id] = 0.0
+        self._earliest_s = -math.inf
         return True
 
     def interval_us(self, msg_id: int) -> int:
@@ -183,10 +185,21 @@ class StreamScheduler:
         return -1 if s <= 0 else int(round(s * 1e6))
 
     def due(self, wall_s: float) -> list[int]:
+        """Streams due at ``wall_s`` (each rescheduled one interval on); called every host tick,
+        so the earliest next due time is kept and a tick with nothing due costs one compare."""
+        if wall_s < self._earliest_s:
+            return []
         out = []
+        earliest = math.inf
         for mid, iv in self.intervals_s.items():
-            if iv > 0 and wall_s >= self._next_s.get(mid, 0.0):
-                nxt = self._next_s.get(mid, 0.0) + iv
-                self._next_s[mid] = nxt if nxt > wall_s else wall_s + iv
+            if iv <= 0:
+                continue
+            nxt = self._next_s.get(mid, 0.0)
+            if wall_s >= nxt:
+                nxt += iv
+                nxt = nxt if nxt > wall_s else wall_s + iv
+                self._next_s[mid] = nxt
                 out.append(mid)
+            earliest = min(earliest, nxt)
+        self._earliest_s = earliest
         return out

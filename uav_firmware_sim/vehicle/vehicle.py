@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 LAND_SPEED_M_S = 1.5
 ON_GROUND_M = 0.02
+_HOLD_MODES = frozenset(("LOITER", "POSCTL", "OFFBOARD"))  # fly straight to target3_m and stay there
 MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE = 1, 2, 3, 5
 
 
@@ -59,6 +60,7 @@ class SimVehicle:
         self.counters: Counter[str] = Counter()
         self.position3_m = np.array([float(start_m[0]), float(start_m[1]), 0.0])
         self.velocity3_m_s = np.zeros(3)
+        self._still = False  # velocity3_m_s was zeroed by a holding tick (see _fly)
         self.home_m = self.position3_m.copy()
         self.target3_m = self.position3_m.copy()
         self.yaw_rad = 0.0
@@ -232,9 +234,11 @@ class SimVehicle:
         if not self.app.on_message(self, msg):
             self.counters["rx_unhandled"] += 1
 
-    def tick(self) -> None:
-        """Advance flight, protocol timeouts, the app and telemetry to the clock's now."""
-        wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
+    def tick(self, wall_s: float | None = None, now_s: float | None = None) -> None:
+        """Advance flight, protocol timeouts, the app and telemetry to the clock's now (the host
+        reads its clock once per tick for all its vehicles and passes ``wall_s`` / ``now_s``)."""
+        if wall_s is None or now_s is None:
+            wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
         dt = max(0.0, now_s - self._last_now_s)
         self._last_now_s = now_s
         self.missions.tick(wall_s)
@@ -321,7 +325,21 @@ class SimVehicle:
         self.target3_m = np.array([self.position3_m[0], self.position3_m[1], z])
 
     # -- flight ---------------------------------------------------------------------
+    def _holding(self) -> bool:
+        """Nothing to integrate this tick: disarmed, or holding exactly at the target in a
+        position-hold mode (``kinematics.fly`` would return the position unchanged)."""
+        if not self.armed:
+            return True
+        return self.mode in _HOLD_MODES and self.position3_m.tolist() == self.target3_m.tolist()
+
     def _fly(self, dt: float, now_s: float) -> None:
+        if dt > 0 and self._holding():  # the same result as below without the numpy calls
+            if not self._still:
+                self.velocity3_m_s = np.zeros(3)
+                self._still = True
+            self._update_landed()
+            return
+        self._still = False
         before = self.position3_m.copy()
         if self.armed and dt > 0:
             self._mode_step(dt, now_s)

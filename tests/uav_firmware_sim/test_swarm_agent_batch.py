@@ -1,0 +1,100 @@
+"""AgentBatch: one vectorised brain call for many agents gives each agent what its own call gives."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+from missions import builtin_mission, load_mission
+from missions.draws import KeyedDraws
+from uav_firmware_sim.agent_batch import AgentBatch
+from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition
+from uav_firmware_sim.brain.sensing import measure_distance_m
+from uav_firmware_sim.host import spawn_points_m
+
+N, ROUNDS, SEED, RUN = 12, 14, 7, 3
+
+
+@pytest.fixture(scope="module")
+def mission():
+    return load_mission(builtin_mission("paper_plant"))
+
+
+def _inputs(rng, st, leak_cell, k, slots, may, stat):
+    """What reached one agent in round k: a gbest most rounds, now and then a detour."""
+    got = bool(rng.random() < 0.7)
+    gbest = np.asarray(leak_cell, np.int64) + rng.integers(-30, 31, 2) if got else st.gbest
+    det = dlen = None
+    if rng.random() < 0.2:
+        n = int(rng.integers(1, 5))
+        det = np.zeros((slots, 2), np.int64)
+        det[:n] = np.asarray(st.pos) + np.cumsum(rng.integers(-1, 2, (n, 2)), axis=0)
+        dlen = np.int64(n)
+    return StepInputs(got_gbest=np.bool_(got), gbest=np.asarray(gbest, np.int64),
+                      gbest_d=np.float64(rng.uniform(0, 50) if got else st.gbest_d),
+                      detour=det, detour_len=dlen, may_request_assist=may, stationary_on_failure=stat)
+
+
+def _equal(a, b) -> bool:
+    return all(np.array_equal(np.asarray(getattr(a, f.name)), np.asarray(getattr(b, f.name)), equal_nan=True)
+               for f in fields(a))
+
+
+@pytest.mark.parametrize("may, stat", [(True, False), (False, True)])  # dt1-like, rw2-like
+def test_batched_rounds_equal_one_call_per_agent(mission, may, stat):
+    batch = AgentBatch()
+    params = batch.params_for(mission)
+    noise = float(mission.config.sensor.distance_noise_m)
+    cells = mission.grid.cell_of(spawn_points_m(mission, N, SEED, RUN))
+    own = [init_agents(c, params.detour_slots) for c in cells]  # one B = () call per agent (reference)
+    batched = list(own)
+    draws = [KeyedDraws(SEED, np.int64(RUN), np.int64(i)) for i in range(N)]
+    rng = np.random.default_rng(0)
+    moves = 0
+    for k in range(ROUNDS):
+        got: dict[int, object] = {}
+        for i in range(N):
+            d = measure_distance_m(own[i].pos, mission.leak_cell, mission.grid.resolution_m, noise, draws[i].at(k))
+            own[i] = observe(own[i], d, params)
+            batch.observe(params, mission, noise, draws[i], k, batched[i], lambda s, i=i: got.__setitem__(i, s))
+        assert len(got) == 0 and batch.pending()  # deferred until the flush
+        batch.flush()
+        assert all(_equal(got[i], own[i]) for i in range(N)), k
+        batched = [got[i] for i in range(N)]
+        outs: dict[int, tuple] = {}
+        for i in range(N):
+            inp = _inputs(rng, own[i], mission.leak_cell, k, params.detour_slots, may, stat)
+            own[i], out = onboard_transition(own[i], inp, draws[i].at(k), params)
+            moves += int(out.moved)
+            batch.step(params, draws[i], k, batched[i], inp, lambda s, o, i=i, out=out: outs.__setitem__(i, (s, o, out)))
+        batch.flush()
+        for i in range(N):
+            s, o, ref = outs[i]
+            assert _equal(s, own[i]) and _equal(o, ref), (k, i)
+        batched = [outs[i][0] for i in range(N)]
+    assert moves > N  # the agents really moved (PSO, walks, detours)
+    assert batch.calls == 2 * ROUNDS and batch.agent_calls == 2 * ROUNDS * N
+
+
+def test_continuations_chain_and_immediate_mode_runs_at_once(mission):
+    batch = AgentBatch()
+    params = batch.params_for(mission)
+    assert batch.params_for(mission) is params  # one object: jobs group by it
+    st = init_agents(mission.grid.cell_of(spawn_points_m(mission, 1, 0))[0], params.detour_slots)
+    order = []
+    draws = KeyedDraws(0, np.int64(0), np.int64(0))
+
+    def observed(s):  # a continuation that asks for the next call: it runs in the same flush
+        order.append("observed")
+        inp = StepInputs(got_gbest=np.bool_(False), gbest=s.gbest, gbest_d=s.gbest_d)
+        batch.step(params, draws, 0, s, inp, lambda s2, out: order.append("stepped"))
+
+    batch.observe(params, mission, 1.0, draws, 0, st, observed)
+    batch.flush()
+    assert order == ["observed", "stepped"] and not batch.pending()
+    now = AgentBatch(immediate=True)
+    seen = []
+    now.observe(now.params_for(mission), mission, 1.0, draws, 0, st, seen.append)
+    assert len(seen) == 1 and not now.pending()

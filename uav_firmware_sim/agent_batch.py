@@ -1,0 +1,169 @@
+"""AgentBatch: one vectorised brain call for the agents of a vehicle host that need it at once.
+
+The swarm brain (``uav_firmware_sim.brain``) is vectorised over any batch shape, and its draws
+are keyed by (seed, run, agent, iteration) (``missions.draws.KeyedDraws``), so running
+``observe`` or ``onboard_transition`` on a stack of m agents gives each agent exactly what its
+own call with batch shape ``()`` gives (the batch engine relies on the same property; checked
+in ``tests/uav_firmware_sim/test_swarm_agent_batch.py``). The round ticks and gbest replies of
+a round reach a host's agents in a burst, so the host defers these calls (:meth:`observe`,
+:meth:`step` register a job with its continuation) and runs them per group in :meth:`flush`,
+which the host calls after each pass of its loop (sockets drained, vehicles ticked). An agent
+with a job in flight settles it (:meth:`flush`) before it handles anything else, so every
+agent sees its own events in the order they came. Without a host (``immediate``) every job
+runs at once.
+"""
+
+from __future__ import annotations
+
+import logging
+from contextlib import contextmanager
+from dataclasses import dataclass, fields
+from typing import Any, Callable
+
+import numpy as np
+
+from missions.draws import KeyedDraws
+
+from .brain import AgentState, StepInputs, observe, onboard_transition, params_from_mission
+from .brain import _jit
+from .brain.sensing import measure_distance_m
+from .brain.state import take
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _Job:
+    kind: str  # "observe" | "step"
+    key: tuple  # jobs with equal keys share one call: (seed, run, iteration, id(params), ...)
+    agent: int  # index in the run (keys the draws)
+    state: AgentState
+    args: tuple  # observe: (); step: (got, gbest (2,), gbest_d, detour (K, 2) | None, detour_len)
+    done: Callable[..., None]  # observe: done(state); step: done(state, outputs)
+
+
+@contextmanager
+def _numpy_segments(on: bool):
+    """The brain's segment tests on numpy (its reference path, same results) during a batched
+    call: a batch of agents asks for more segments than ``_jit.MIN_SEGMENTS``, and loading numba
+    (0.4 s from its cache, seconds to compile, ~90 MB) would stall the host mid-run, for a
+    gain of tens of microseconds per agent. Another thread's call during this one may take the
+    numpy path too (same results)."""
+    if not on or not getattr(_jit, "AVAILABLE", False):
+        yield
+        return
+    _jit.AVAILABLE = False
+    try:
+        yield
+    finally:
+        _jit.AVAILABLE = True
+
+
+def stack_states(states) -> Any:
+    """One dataclass of (m, ...) arrays from m equal dataclasses of per-agent fields."""
+    first = states[0]
+    return type(first)(**{f.name: np.stack([getattr(s, f.name) for s in states]) for f in fields(first)})
+
+
+class AgentBatch:
+    """Collects the brain calls of a host's agents and runs them in groups (module docstring)."""
+
+    def __init__(self, immediate: bool = False, jit: bool = False) -> None:
+        self.immediate = bool(immediate)
+        self.jit = bool(jit)
+        self._jobs: list[_Job] = []
+        self._flushing = False
+        self._params: dict[int, tuple] = {}  # id(mission) -> (mission, BrainParams): one object per mission
+        self.calls = 0  # vectorised brain calls made
+        self.agent_calls = 0  # agents served by them
+
+    def pending(self) -> bool:
+        return bool(self._jobs)
+
+    def params_for(self, mission):
+        """The mission's BrainParams, one object for all agents (jobs group by its identity)."""
+        hit = self._params.get(id(mission))
+        if hit is None or hit[0] is not mission:
+            hit = self._params[id(mission)] = (mission, params_from_mission(mission))
+        return hit[1]
+
+    def observe(self, params, mission, noise_m: float, draws: KeyedDraws, k: int, state: AgentState,
+                done: Callable[[AgentState], None]) -> None:
+        """Sense at ``state.pos`` with round k's keyed draws, then ``observe``; ``done(state)``."""
+        key = (int(draws.seed), int(draws.run), int(k), id(params), id(mission), float(noise_m))
+        self._add(_Job("observe", key, int(draws.agent), state, (params, mission, noise_m), done))
+
+    def step(self, params, draws: KeyedDraws, k: int, state: AgentState, inputs: StepInputs,
+             done: Callable[[AgentState, Any], None]) -> None:
+        """``onboard_transition`` with round k's keyed draws; ``done(state, outputs)``."""
+        may, stat = bool(inputs.may_request_assist), bool(inputs.stationary_on_failure)
+        key = (int(draws.seed), int(draws.run), int(k), id(params), may, stat)
+        args = (params, bool(inputs.got_gbest), np.asarray(inputs.gbest, dtype=np.int64), float(inputs.gbest_d),
+                inputs.detour, 0 if inputs.detour_len is None else int(inputs.detour_len))
+        self._add(_Job("step", key, int(draws.agent), state, args, done))
+
+    def _add(self, job: _Job) -> None:
+        self._jobs.append(job)
+        if self.immediate:
+            self.flush()
+
+    def flush(self) -> None:
+        """Run every pending job (and those their continuations add), one call per group."""
+        if self._flushing:  # a continuation settling: its own jobs run in this flush's next pass
+            return
+        self._flushing = True
+        try:
+            while self._jobs:
+                jobs, self._jobs = self._jobs, []
+                groups: dict[tuple, list[_Job]] = {}
+                for j in jobs:
+                    groups.setdefault((j.kind,) + j.key, []).append(j)
+                for js in groups.values():
+                    self._run_group(js)
+        finally:
+            self._flushing = False
+
+    def _run_group(self, js: list[_Job]) -> None:
+        try:
+            with _numpy_segments(not self.jit):
+                results = self._observe_many(js) if js[0].kind == "observe" else self._step_many(js)
+        except Exception:  # never let a brain failure stop the host loop
+            log.exception("brain %s call for %d agent(s) failed", js[0].kind, len(js))
+            return
+        self.calls += 1
+        self.agent_calls += len(js)
+        for j, res in zip(js, results):
+            try:
+                j.done(*res)
+            except Exception:
+                log.exception("agent %d: %s continuation failed", j.agent, j.kind)
+
+    @staticmethod
+    def _draws(js: list[_Job]) -> KeyedDraws:
+        seed, run, k = js[0].key[:3]
+        return KeyedDraws(seed, np.int64(run), np.array([j.agent for j in js], dtype=np.int64)).at(k)
+
+    def _observe_many(self, js: list[_Job]) -> list[tuple]:
+        params, mission, noise_m = js[0].args
+        st = stack_states([j.state for j in js])
+        d = measure_distance_m(st.pos, mission.leak_cell, mission.grid.resolution_m, noise_m, self._draws(js))
+        st = observe(st, d, params)
+        return [(take(st, i),) for i in range(len(js))]
+
+    def _step_many(self, js: list[_Job]) -> list[tuple]:
+        params = js[0].args[0]
+        m, slots = len(js), params.detour_slots
+        st = stack_states([j.state for j in js])
+        det = dlen = None
+        if any(j.args[5] > 0 for j in js):
+            det = np.zeros((m, slots, 2), dtype=np.int64)
+            dlen = np.zeros(m, dtype=np.int64)
+            for i, j in enumerate(js):
+                if j.args[5] > 0:
+                    det[i], dlen[i] = j.args[4], j.args[5]
+        _, may, stat = js[0].key[3:]
+        inputs = StepInputs(got_gbest=np.array([j.args[1] for j in js]), gbest=np.stack([j.args[2] for j in js]),
+                            gbest_d=np.array([j.args[3] for j in js]), detour=det, detour_len=dlen,
+                            may_request_assist=may, stationary_on_failure=stat)
+        st, out = onboard_transition(st, inputs, self._draws(js), params)
+        return [(take(st, i), take(out, i)) for i in range(m)]
