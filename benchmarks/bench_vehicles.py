@@ -48,6 +48,7 @@ class StandInMec:
         self.rx.robust_parsing = True
         self.tx = mav.MAVLink(None, MEC_SYSID, MEC_COMPID)
         self.addr: dict[int, tuple] = {}
+        self.uploaders: set[int] = set()
         self.counts: collections.Counter[str] = collections.Counter()
         self.period_s = iteration_s / speedup
         self.iteration_s = iteration_s
@@ -61,8 +62,9 @@ class StandInMec:
         except OSError:
             self.counts["tx_errors"] += 1
 
-    def serve(self, until: float) -> None:
-        while time.monotonic() < until:
+    def serve(self, until: float, uploaders: int | None = None) -> None:
+        """Answer until ``until`` (monotonic s), or until ``uploaders`` vehicles have uploaded."""
+        while time.monotonic() < until and (uploaders is None or len(self.uploaders) < uploaders):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except BlockingIOError:
@@ -81,6 +83,7 @@ class StandInMec:
         name = m.get_type()
         self.counts[name] += 1
         if name == "SWARM_STATE":
+            self.uploaders.add(src)
             if m.distance < self.best[2]:
                 self.best = (m.x, m.y, m.distance)
             x, y, d = self.best
@@ -171,7 +174,9 @@ def run_one(a, count: int, mission) -> dict:
     try:
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # killed: still stop the host (finally)
         p = psutil.Process(proc.pid)
-        mec.serve(time.monotonic() + a.warmup)
+        # warm-up: start-up, take-off and every vehicle in the rounds (or --telemetry: a fixed time)
+        mec.serve(time.monotonic() + (a.warmup if a.telemetry else 120.0), None if a.telemetry else count)
+        mec.serve(time.monotonic() + (0.0 if a.telemetry else a.warmup))
         c0, d0, t0, r0, z0 = p.cpu_times(), dict(mec.counts), time.monotonic(), mec.round, truth["n"]
         spy = _py_spy(proc.pid, a.seconds, Path(a.py_spy) / f"host_{count}.txt") if a.py_spy else None
         mec.serve(t0 + a.seconds)
@@ -198,7 +203,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--counts", default="25,50,100,200", help="vehicle counts of the host, comma-separated")
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window (wall s)")
-    ap.add_argument("--warmup", type=float, default=10.0, help="wall s before measuring (take-off, first rounds)")
+    ap.add_argument("--warmup", type=float, default=5.0,
+                    help="wall s after every vehicle's first upload before measuring (--telemetry: after start)")
     ap.add_argument("--speedup", type=float, default=1.0)
     ap.add_argument("--tick-hz", type=float, default=None, help="host loop rate (default: the stack's)")
     ap.add_argument("--truth-hz", type=float, default=None, help="truth rate (default: the stack's)")

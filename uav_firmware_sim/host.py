@@ -28,6 +28,7 @@ from missions.draws import spawn_agents
 from .agent_batch import AgentBatch
 from .dialect import mavlink_module
 from .vehicle import LinkUrl, SimClock, SimVehicle, UdpLink
+from .vehicle.vehicle import fly_many
 from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for every process
 
 log = logging.getLogger(__name__)
@@ -202,14 +203,38 @@ class VehicleHost:
                 next_truth = now + self.truth_s
 
     def _tick_all(self) -> None:
-        """One host tick: every vehicle at the same clock reading."""
+        """One host tick: every vehicle at the same clock reading, the straight moves of all
+        cruising vehicles in one vectorised step (``fly_many``); per vehicle the order of
+        :meth:`SimVehicle.tick` (timeouts, flight, app, telemetry)."""
         wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
+        cruising, dts, ok = [], [], []
         for v in self.vehicles:
-            try:
-                v.tick(wall_s, now_s)
-            except Exception:  # never let one vehicle's bug stop the others
-                v.counters["tick_errors"] += 1
-                log.exception("sys %d: tick failed", v.sysid)
+            dt = self._guard(v, v.begin_tick, wall_s, now_s)
+            if dt is None:
+                continue
+            if v.cruising(dt):
+                cruising.append(v)
+                dts.append(dt)
+                ok.append(v)
+            elif self._guard(v, v.fly_step, dt, now_s) is not None:
+                ok.append(v)
+        if cruising and self._guard(cruising[0], fly_many, cruising, dts) is None:
+            failed = set(map(id, cruising))
+            ok = [v for v in ok if id(v) not in failed]
+        for v in ok:
+            self._guard(v, v.end_tick, wall_s, now_s)
+
+    @staticmethod
+    def _guard(v: SimVehicle, fn, *args):
+        """``fn(*args)``, or None after counting and logging its exception (never let one
+        vehicle's bug stop the others); True when it returned None."""
+        try:
+            out = fn(*args)
+        except Exception:
+            v.counters["tick_errors"] += 1
+            log.exception("sys %d: tick failed", v.sysid)
+            return None
+        return True if out is None else out
 
     def stop(self) -> None:
         self._stop.set()

@@ -87,3 +87,53 @@ def test_link_url_parsing():
     for bad in ("tcp:1.2.3.4:5", "udpout:host", "udpout:h:70000", "udpout:h:x"):
         with pytest.raises(LinkUrlError):
             LinkUrl.parse(bad)
+
+
+def test_fly_many_equals_each_vehicles_own_flight_step(mission):
+    """The host's batched straight moves (fly_many) give bit-identical positions, velocities and
+    yaws to each vehicle's own fly_step, through take-off, cruising, holding and a climb."""
+    from uav_firmware_sim.vehicle.vehicle import fly_many
+
+    free = np.argwhere(~mission.grid.occupied)[:5]
+    starts = [mission.grid.center_m(c[::-1]) for c in free]
+
+    def fleet():
+        clock = ManualClock(4.0)
+        vs = [SimVehicle(i + 1, mission, clock, np.random.default_rng(i), {}, start_m=s) for i, s in enumerate(starts)]
+        for v in vs:
+            v.arm()
+            v.takeoff()
+        return clock, vs
+
+    (ca, own), (cb, batched) = fleet(), fleet()
+    cruised = 0
+    for t in range(60):
+        if t == 30:  # targets: far, near, here (holding), a climb, and one more far
+            for vs in (own, batched):
+                for i, v in enumerate(vs):
+                    v.set_mode("GUIDED")
+                    dx, dy, alt = [(80.0, 30.0, None), (0.7, -0.2, None), (0.0, 0.0, None), (5.0, 0.0, 25.0),
+                                   (-40.0, 60.0, None)][i]
+                    v.set_position_target_m(v.position3_m[0] + dx, v.position3_m[1] + dy, alt)
+        ca.advance(0.1)
+        cb.advance(0.1)
+        for v in own:
+            v.tick()
+        wall_s, now_s = cb.wall_s(), cb.now_s()
+        group, dts = [], []
+        for v in batched:
+            dt = v.begin_tick(wall_s, now_s)
+            if v.cruising(dt):
+                group.append(v)
+                dts.append(dt)
+            else:
+                v.fly_step(dt, now_s)
+        if group:
+            fly_many(group, dts)
+            cruised += len(group)
+        for v in batched:
+            v.end_tick(wall_s, now_s)
+        for a, b in zip(own, batched):
+            assert np.array_equal(a.position3_m, b.position3_m) and np.array_equal(a.velocity3_m_s, b.velocity3_m_s)
+            assert a.yaw_rad == b.yaw_rad and a.landed_state == b.landed_state and a.mode == b.mode, t
+    assert cruised > 20 and not np.array_equal(own[0].position3_m[:2], starts[0])

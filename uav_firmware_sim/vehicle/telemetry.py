@@ -67,7 +67,14 @@ def sys_status(v: "SimVehicle"):
 
 
 def _global(v: "SimVehicle"):
-    return local_to_global(v.origin, v.position3_m)
+    """(lat, lon, alt) of the vehicle, converted again only when its position changed (a
+    hovering vehicle reports the same fix; the geodetic conversion is the costliest part of
+    a position message)."""
+    key = v.position3_m.tolist()
+    hit = v.geodetic_cache
+    if hit is None or hit[0] != key:
+        hit = v.geodetic_cache = (key, local_to_global(v.origin, v.position3_m))
+    return hit[1]
 
 
 def global_position_int(v: "SimVehicle"):

@@ -61,6 +61,7 @@ class SimVehicle:
         self.position3_m = np.array([float(start_m[0]), float(start_m[1]), 0.0])
         self.velocity3_m_s = np.zeros(3)
         self._still = False  # velocity3_m_s was zeroed by a holding tick (see _fly)
+        self.geodetic_cache: tuple | None = None  # (position as list, (lat, lon, alt)) of telemetry._global
         self.home_m = self.position3_m.copy()
         self.target3_m = self.position3_m.copy()
         self.yaw_rad = 0.0
@@ -239,10 +240,19 @@ class SimVehicle:
         reads its clock once per tick for all its vehicles and passes ``wall_s`` / ``now_s``)."""
         if wall_s is None or now_s is None:
             wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
+        dt = self.begin_tick(wall_s, now_s)
+        self.fly_step(dt, now_s)
+        self.end_tick(wall_s, now_s)
+
+    def begin_tick(self, wall_s: float, now_s: float) -> float:
+        """First part of :meth:`tick` (protocol timeouts); returns the flight step dt (sim s)."""
         dt = max(0.0, now_s - self._last_now_s)
         self._last_now_s = now_s
         self.missions.tick(wall_s)
-        self._fly(dt, now_s)
+        return dt
+
+    def end_tick(self, wall_s: float, now_s: float) -> None:
+        """Last part of :meth:`tick`, after the flight step: the app, LEAK_D, telemetry."""
         self.app.on_tick(self, now_s)
         if self.leak_broadcast and now_s >= self._next_leak_s:
             self._next_leak_s = now_s + float(self.params["ITER_S"])
@@ -332,7 +342,13 @@ class SimVehicle:
             return True
         return self.mode in _HOLD_MODES and self.position3_m.tolist() == self.target3_m.tolist()
 
-    def _fly(self, dt: float, now_s: float) -> None:
+    def cruising(self, dt: float) -> bool:
+        """This tick's flight step is a plain straight move to ``target3_m`` (armed, a
+        position-hold mode, not there yet): :func:`fly_many` can take it with others."""
+        return dt > 0 and self.armed and self.mode in _HOLD_MODES and not self._holding()
+
+    def fly_step(self, dt: float, now_s: float) -> None:
+        """This tick's flight: the mode's step over ``dt`` sim seconds, velocity, yaw, landed state."""
         if dt > 0 and self._holding():  # the same result as below without the numpy calls
             if not self._still:
                 self.velocity3_m_s = np.zeros(3)
@@ -344,10 +360,13 @@ class SimVehicle:
         if self.armed and dt > 0:
             self._mode_step(dt, now_s)
         if dt > 0:
-            self.velocity3_m_s = (self.position3_m - before) / dt
-            if np.hypot(*self.velocity3_m_s[:2]) > 1e-6:
-                self.yaw_rad = float(kinematics.heading_rad(self.velocity3_m_s[:2]))
+            self._moved_from(before, self.position3_m - before, dt)
         self._update_landed()
+
+    def _moved_from(self, before, step_m, dt: float) -> None:
+        self.velocity3_m_s = step_m / dt
+        if np.hypot(*self.velocity3_m_s[:2]) > 1e-6:
+            self.yaw_rad = float(kinematics.heading_rad(self.velocity3_m_s[:2]))
 
     def _move(self, target, dt: float, v_z: float | None = None) -> bool:
         vz = float(self.params["MPC_Z_VEL_MAX"]) if v_z is None else v_z
@@ -431,3 +450,25 @@ class SimVehicle:
             self.landed_state = mav.MAV_LANDED_STATE_LANDING
         else:
             self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+
+
+def fly_many(vehicles: list[SimVehicle], dts: list[float]) -> None:
+    """The flight step of many :meth:`SimVehicle.cruising` vehicles in one ``kinematics.fly``
+    call over (m, 3): element by element the same floating-point operations as each one's
+    :meth:`SimVehicle.fly_step`, so the same positions, velocities and yaws."""
+    pos = np.array([v.position3_m for v in vehicles], dtype=float)
+    target = np.array([v.target3_m for v in vehicles], dtype=float)
+    dt = np.array(dts, dtype=float)
+    v_h = np.array([v.speed_m_s for v in vehicles])
+    v_z = np.array([float(v.params["MPC_Z_VEL_MAX"]) for v in vehicles])
+    new = kinematics.fly(pos, target, dt, v_h, v_z)
+    vel = (new - pos) / dt[:, None]
+    turning = np.hypot(vel[:, 0], vel[:, 1]) > 1e-6
+    yaw = kinematics.heading_rad(vel[:, :2])
+    for i, v in enumerate(vehicles):
+        v._still = False
+        v.position3_m = new[i].copy()
+        v.velocity3_m_s = vel[i].copy()
+        if turning[i]:
+            v.yaw_rad = float(yaw[i])
+        v._update_landed()
