@@ -209,32 +209,32 @@ class VehicleHost:
         wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
         cruising, dts, ok = [], [], []
         for v in self.vehicles:
-            dt = self._guard(v, v.begin_tick, wall_s, now_s)
-            if dt is None:
-                continue
-            if v.cruising(dt):
-                cruising.append(v)
-                dts.append(dt)
-                ok.append(v)
-            elif self._guard(v, v.fly_step, dt, now_s) is not None:
-                ok.append(v)
-        if cruising and self._guard(cruising[0], fly_many, cruising, dts) is None:
-            failed = set(map(id, cruising))
-            ok = [v for v in ok if id(v) not in failed]
+            try:  # never let one vehicle's bug stop the others
+                dt = v.begin_tick(wall_s, now_s)
+                if v.cruising(dt):
+                    cruising.append(v)
+                    dts.append(dt)
+                else:
+                    v.fly_step(dt, now_s)
+                    ok.append(v)
+            except Exception:
+                self._tick_failed(v)
+        if cruising:
+            try:
+                fly_many(cruising, dts)
+                ok.extend(cruising)
+            except Exception:
+                self._tick_failed(cruising[0])
         for v in ok:
-            self._guard(v, v.end_tick, wall_s, now_s)
+            try:
+                v.end_tick(wall_s, now_s)
+            except Exception:
+                self._tick_failed(v)
 
     @staticmethod
-    def _guard(v: SimVehicle, fn, *args):
-        """``fn(*args)``, or None after counting and logging its exception (never let one
-        vehicle's bug stop the others); True when it returned None."""
-        try:
-            out = fn(*args)
-        except Exception:
-            v.counters["tick_errors"] += 1
-            log.exception("sys %d: tick failed", v.sysid)
-            return None
-        return True if out is None else out
+    def _tick_failed(v: SimVehicle) -> None:
+        v.counters["tick_errors"] += 1
+        log.exception("sys %d: tick failed", v.sysid)
 
     def stop(self) -> None:
         self._stop.set()

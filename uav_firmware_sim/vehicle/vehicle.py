@@ -335,21 +335,19 @@ class SimVehicle:
         self.target3_m = np.array([self.position3_m[0], self.position3_m[1], z])
 
     # -- flight ---------------------------------------------------------------------
-    def _holding(self) -> bool:
-        """Nothing to integrate this tick: disarmed, or holding exactly at the target in a
-        position-hold mode (``kinematics.fly`` would return the position unchanged)."""
-        if not self.armed:
-            return True
-        return self.mode in _HOLD_MODES and self.position3_m.tolist() == self.target3_m.tolist()
+    @property
+    def _at_target(self) -> bool:
+        return self.position3_m.tolist() == self.target3_m.tolist()
 
     def cruising(self, dt: float) -> bool:
         """This tick's flight step is a plain straight move to ``target3_m`` (armed, a
         position-hold mode, not there yet): :func:`fly_many` can take it with others."""
-        return dt > 0 and self.armed and self.mode in _HOLD_MODES and not self._holding()
+        return dt > 0 and self.armed and self.mode in _HOLD_MODES and not self._at_target
 
     def fly_step(self, dt: float, now_s: float) -> None:
         """This tick's flight: the mode's step over ``dt`` sim seconds, velocity, yaw, landed state."""
-        if dt > 0 and self._holding():  # the same result as below without the numpy calls
+        if dt > 0 and (not self.armed or (self.mode in _HOLD_MODES and self._at_target)):
+            # the same result as below without the numpy calls (kinematics.fly leaves it in place)
             if not self._still:
                 self.velocity3_m_s = np.zeros(3)
                 self._still = True
