@@ -65,17 +65,28 @@ class StandInMec:
     def serve(self, until: float, uploaders: int | None = None) -> None:
         """Answer until ``until`` (monotonic s), or until ``uploaders`` vehicles have uploaded."""
         while time.monotonic() < until and (uploaders is None or len(self.uploaders) < uploaders):
+            if not self.drain(1):
+                now = time.monotonic()
+                self.maybe_tick(now)
+                time.sleep(min(0.005, max(0.0, self.next_tick - now)))
+
+    def drain(self, most: int = 1 << 30) -> int:
+        """Handle up to ``most`` waiting datagrams; returns how many there were."""
+        n = 0
+        while n < most:
             try:
                 data, addr = self.sock.recvfrom(65535)
             except BlockingIOError:
-                now = time.monotonic()
-                if now >= self.next_tick:
-                    self._tick(now)
-                time.sleep(min(0.005, max(0.0, self.next_tick - now)))
-                continue
+                break
+            n += 1
             self.counts["datagrams"] += 1
             for m in self.rx.parse_buffer(data) or []:
                 self._on(m, addr)
+        return n
+
+    def maybe_tick(self, now: float) -> None:
+        if now >= self.next_tick:
+            self._tick(now)
 
     def _on(self, m, addr) -> None:
         src = m.get_srcSystem()
@@ -199,6 +210,86 @@ def run_one(a, count: int, mission) -> dict:
             "heard": len(mec.addr)}
 
 
+def _host_pass(host, truth_due: bool, wall_s: float) -> None:
+    """One pass of ``VehicleHost.run``: datagrams, tick, truth (the loop body of the hosts
+    before 2026-12-15 when they lack ``poll`` / ``tick``, so the same script measures both)."""
+    if hasattr(host, "tick"):
+        host.poll(0.0)
+        host.tick()
+        if truth_due:
+            host._publish_truth(wall_s=wall_s)
+        return
+    for key, _ in host._sel.select(0.0):
+        key.data[0].on_readable(key.data[1])
+    for v in host.vehicles:
+        v.tick()
+    if truth_due:
+        host._publish_truth()
+
+
+def run_virtual(a, count: int, mission) -> dict:
+    """The host in this process on a manual clock, stepped at its tick rate; its CPU is this
+    thread's time inside the host's calls (poll, tick, truth), so the figure does not depend
+    on what else the machine runs (wall-clock mode: a starved host falls behind and does less)."""
+    from uav_firmware_sim.host import VehicleHost
+    from uav_firmware_sim.swarm_agent import make_app
+    from uav_firmware_sim.vehicle import ManualClock
+
+    os.environ.update(SWARM_DT_MODE="dt1", SWARM_DT_AGENTS=str(count), SWARM_DT_SYSID_BASE="1")
+    it_s = float(mission.config.motion.iteration_s)
+    tick_hz, truth_hz = stack_rates_hz(a.speedup, it_s)
+    tick_hz, truth_hz = a.tick_hz or tick_hz, a.truth_hz or truth_hz
+    clock = ManualClock(a.speedup)
+    mec = StandInMec(it_s, a.speedup)
+    mec.next_tick = mec.period_s
+    zs, truth, listen = None, collections.Counter(), []
+    if not a.no_zenoh:
+        import zenoh
+
+        from link_emulator.emulator.zenoh_io import zenoh_config
+
+        listen = [f"tcp/127.0.0.1:{_free_port()}"]
+    host = VehicleHost(mission, count, connect=f"udpout:127.0.0.1:{mec.port}", connect_port_step=0, clock=clock,
+                       app_factory=make_app, spawn_key=(0, count, 0, 0), run_id="bench", tick_hz=tick_hz,
+                       truth_hz=truth_hz, zenoh_listen=listen, leak_broadcast=False)
+    if listen:
+        zs = zenoh.open(zenoh_config(connect=listen, mode="peer"))
+        zs.declare_subscriber("swarm/bench/truth/*", lambda s: truth.update(("n",)))
+    step_s, next_truth, cpu, t_meas, c0 = 1.0 / tick_hz, 0.0, 0.0, None, None
+    try:
+        while True:
+            clock.advance(step_s)
+            wall = clock.wall_s()
+            if t_meas is None and len(mec.uploaders) >= count:
+                t_meas = wall + a.warmup  # every vehicle in the rounds: warm up, then measure
+            if t_meas is not None and wall >= t_meas and c0 is None:
+                c0, z0, r0 = dict(mec.counts), truth["n"], mec.round
+            if t_meas is not None and wall >= t_meas + a.seconds:
+                break
+            t0 = time.thread_time()
+            _host_pass(host, wall >= next_truth, wall)
+            if wall >= next_truth:
+                next_truth = wall + 1.0 / truth_hz
+            if c0 is not None:
+                cpu += time.thread_time() - t0
+            mec.drain()
+            mec.maybe_tick(wall)
+            time.sleep(0)  # let the kernel deliver the replies before the next step
+    finally:
+        if os.environ.get("BENCH_DEBUG"):
+            print({k: v for k, v in host.counters().items() if v})
+        host.close()
+        if zs is not None:
+            zs.close()
+        mec.sock.close()
+    span = a.seconds
+    rate = {k: (mec.counts[k] - c0.get(k, 0)) / span for k in mec.counts}
+    return {"count": count, "cpu_pct": 100 * cpu / span, "per_vehicle_pct": 100 * cpu / span / count,
+            "frames_s": rate.get("datagrams", 0.0), "uploads_s": rate.get("SWARM_STATE", 0.0),
+            "truth_s": (truth["n"] - z0) / span, "rounds": mec.round - r0,
+            "rss_mb": psutil.Process().memory_info().rss / 2**20, "heard": len(mec.addr)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--counts", default="25,50,100,200", help="vehicle counts of the host, comma-separated")
@@ -211,6 +302,9 @@ def main() -> None:
     ap.add_argument("--no-zenoh", action="store_true", help="no ground truth on Zenoh")
     ap.add_argument("--telemetry", action="store_true", help="no brain: default streams, no Zenoh (older figure)")
     ap.add_argument("--airborne", action="store_true", help="with --telemetry: arm and take off (--autostart)")
+    ap.add_argument("--virtual", action="store_true",
+                    help="host in this process on a manual clock: CPU of its calls per virtual second "
+                         "(independent of the machine's load; --seconds is then virtual)")
     ap.add_argument("--py-spy", default=None, metavar="DIR", help="also record a py-spy profile of each host here")
     a = ap.parse_args()
     if a.py_spy:
@@ -222,7 +316,7 @@ def main() -> None:
     print(f"{'vehicles':>8} {'host CPU %':>10} {'% / vehicle':>11} {'frames/s':>9} {'uploads/s':>9} "
           f"{'truth/s':>8} {'rounds':>6} {'heard':>5} {'RSS MiB':>7}")
     for count in (int(x) for x in a.counts.split(",")):
-        r = run_one(a, count, mission)
+        r = run_virtual(a, count, mission) if a.virtual else run_one(a, count, mission)
         print(f"{r['count']:>8} {r['cpu_pct']:>10.1f} {r['per_vehicle_pct']:>11.3f} {r['frames_s']:>9.0f} "
               f"{r['uploads_s']:>9.1f} {r['truth_s']:>8.0f} {r['rounds']:>6} {r['heard']:>5} {r['rss_mb']:>7.0f}",
               flush=True)
@@ -230,8 +324,9 @@ def main() -> None:
             raw = Path(a.py_spy) / f"host_{count}.txt"
             if raw.exists():
                 summarize_raw(raw)
-    print(f"load average {os.getloadavg()[0]:.1f}")
+    print(f"load average {os.getloadavg()[0]:.1f}", flush=True)
 
 
 if __name__ == "__main__":
     main()
+    os._exit(0)  # a Zenoh callback thread can keep the interpreter from exiting

@@ -186,21 +186,29 @@ class VehicleHost:
         """Serve until :meth:`stop` is called (from a signal handler or another thread)."""
         next_tick = next_truth = time.monotonic()
         while not self._stop.is_set():
-            timeout = max(0.0, next_tick - time.monotonic())
-            for key, _ in self._sel.select(min(timeout, 0.2)):
-                vehicle, link = key.data
-                vehicle.on_readable(link)
-            self.agent_batch.flush()  # the brain calls this burst of datagrams asked for, at once
+            self.poll(min(max(0.0, next_tick - time.monotonic()), 0.2))
             now = time.monotonic()
             if now >= next_tick:
-                self._tick_all()
-                self.agent_batch.flush()
+                self.tick()
                 next_tick += self.tick_s
                 if next_tick < now:
                     next_tick = now + self.tick_s
             if self._pubs and self.truth_s and now >= next_truth:
                 self._publish_truth(wall_s=self.clock.wall_s())
                 next_truth = now + self.truth_s
+
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for datagrams, dispatch them, then run the brain calls this
+        burst asked for at once (one pass of :meth:`run`; benchmarks drive it with a manual clock)."""
+        for key, _ in self._sel.select(timeout_s):
+            vehicle, link = key.data
+            vehicle.on_readable(link)
+        self.agent_batch.flush()
+
+    def tick(self) -> None:
+        """One host tick of every vehicle, then the brain calls it asked for."""
+        self._tick_all()
+        self.agent_batch.flush()
 
     def _tick_all(self) -> None:
         """One host tick: every vehicle at the same clock reading, the straight moves of all
