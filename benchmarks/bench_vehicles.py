@@ -292,7 +292,7 @@ def run_virtual(a, count: int, mission) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--counts", default="25,50,100,200", help="vehicle counts of the host, comma-separated")
+    ap.add_argument("--counts", "--count", default="25,50,100,200", help="vehicle counts of the host, comma-separated")
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window (wall s)")
     ap.add_argument("--warmup", type=float, default=5.0,
                     help="wall s after every vehicle's first upload before measuring (--telemetry: after start)")

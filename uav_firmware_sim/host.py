@@ -28,7 +28,7 @@ from missions.draws import spawn_agents
 from .agent_batch import AgentBatch
 from .dialect import mavlink_module
 from .vehicle import LinkUrl, SimClock, SimVehicle, UdpLink
-from .vehicle.vehicle import fly_many
+from .vehicle.vehicle import tick_many
 from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for every process
 
 log = logging.getLogger(__name__)
@@ -211,33 +211,8 @@ class VehicleHost:
         self.agent_batch.flush()
 
     def _tick_all(self) -> None:
-        """One host tick: every vehicle at the same clock reading, the straight moves of all
-        cruising vehicles in one vectorised step (``fly_many``); per vehicle the order of
-        :meth:`SimVehicle.tick` (timeouts, flight, app, telemetry)."""
-        wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
-        cruising, dts, ok = [], [], []
-        for v in self.vehicles:
-            try:  # never let one vehicle's bug stop the others
-                dt = v.begin_tick(wall_s, now_s)
-                if v.cruising(dt):
-                    cruising.append(v)
-                    dts.append(dt)
-                else:
-                    v.fly_step(dt, now_s)
-                    ok.append(v)
-            except Exception:
-                self._tick_failed(v)
-        if cruising:
-            try:
-                fly_many(cruising, dts)
-                ok.extend(cruising)
-            except Exception:
-                self._tick_failed(cruising[0])
-        for v in ok:
-            try:
-                v.end_tick(wall_s, now_s)
-            except Exception:
-                self._tick_failed(v)
+        """One host tick: every vehicle at the same clock reading (``vehicle.tick_many``)."""
+        tick_many(self.vehicles, self.clock.wall_s(), self.clock.now_s(), self._tick_failed)
 
     @staticmethod
     def _tick_failed(v: SimVehicle) -> None:

@@ -90,9 +90,10 @@ def test_link_url_parsing():
 
 
 def test_fly_many_equals_each_vehicles_own_flight_step(mission):
-    """The host's batched straight moves (fly_many) give bit-identical positions, velocities and
-    yaws to each vehicle's own fly_step, through take-off, cruising, holding and a climb."""
-    from uav_firmware_sim.vehicle.vehicle import fly_many
+    """The host's tick (tick_many: the straight moves in one fly_many) gives bit-identical
+    positions, velocities and yaws to each vehicle's own tick, through take-off, cruising,
+    holding and a climb."""
+    from uav_firmware_sim.vehicle.vehicle import tick_many
 
     free = np.argwhere(~mission.grid.occupied)[:5]
     starts = [mission.grid.center_m(c[::-1]) for c in free]
@@ -119,20 +120,8 @@ def test_fly_many_equals_each_vehicles_own_flight_step(mission):
         cb.advance(0.1)
         for v in own:
             v.tick()
-        wall_s, now_s = cb.wall_s(), cb.now_s()
-        group, dts = [], []
-        for v in batched:
-            dt = v.begin_tick(wall_s, now_s)
-            if v.cruising(dt):
-                group.append(v)
-                dts.append(dt)
-            else:
-                v.fly_step(dt, now_s)
-        if group:
-            fly_many(group, dts)
-            cruised += len(group)
-        for v in batched:
-            v.end_tick(wall_s, now_s)
+        cruised += sum(v.cruising(cb.now_s() - v._last_now_s) for v in batched)
+        tick_many(batched, cb.wall_s(), cb.now_s(), on_error=lambda v: pytest.fail(f"tick of {v.sysid} raised"))
         for a, b in zip(own, batched):
             assert np.array_equal(a.position3_m, b.position3_m) and np.array_equal(a.velocity3_m_s, b.velocity3_m_s)
             assert a.yaw_rad == b.yaw_rad and a.landed_state == b.landed_state and a.mode == b.mode, t

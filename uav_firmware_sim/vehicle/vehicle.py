@@ -470,3 +470,33 @@ def fly_many(vehicles: list[SimVehicle], dts: list[float]) -> None:
         if turning[i]:
             v.yaw_rad = float(yaw[i])
         v._update_landed()
+
+
+def tick_many(vehicles: list[SimVehicle], wall_s: float, now_s: float, on_error) -> None:
+    """:meth:`SimVehicle.tick` of many vehicles at one clock reading, the straight moves of all
+    cruising ones in one :func:`fly_many`; per vehicle the order of ``tick`` (timeouts, flight,
+    app, telemetry). A vehicle whose step raises is passed to ``on_error(vehicle)`` (from an
+    ``except`` block) and skipped for the rest of the tick: one vehicle's bug never stops the others."""
+    cruising, dts, ok = [], [], []
+    for v in vehicles:
+        try:
+            dt = v.begin_tick(wall_s, now_s)
+            if v.cruising(dt):
+                cruising.append(v)
+                dts.append(dt)
+            else:
+                v.fly_step(dt, now_s)
+                ok.append(v)
+        except Exception:
+            on_error(v)
+    if cruising:
+        try:
+            fly_many(cruising, dts)
+            ok.extend(cruising)
+        except Exception:
+            on_error(cruising[0])
+    for v in ok:
+        try:
+            v.end_tick(wall_s, now_s)
+        except Exception:
+            on_error(v)
