@@ -28,6 +28,7 @@ from missions.draws import spawn_agents
 from .agent_batch import AgentBatch
 from .dialect import mavlink_module
 from .vehicle import LinkUrl, SimClock, SimVehicle, UdpLink
+from .vehicle.link import MAX_DATAGRAMS_PER_POLL
 from .vehicle.vehicle import tick_many
 from link_emulator.emulator.zenoh_io import zenoh_config  # one Zenoh config for every process
 
@@ -198,12 +199,17 @@ class VehicleHost:
                 next_truth = now + self.truth_s
 
     def poll(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for datagrams, dispatch them, then run the brain calls this
-        burst asked for at once (one pass of :meth:`run`; benchmarks drive it with a manual clock)."""
-        for key, _ in self._sel.select(timeout_s):
-            vehicle, link = key.data
-            vehicle.on_readable(link)
-        self.agent_batch.flush()
+        """Wait up to ``timeout_s`` for datagrams and dispatch them one per vehicle link and
+        pass, each pass followed by the brain calls it asked for at once (one pass of
+        :meth:`run`; benchmarks drive it with a manual clock). A host that fell behind thus
+        still batches: each agent's queued messages come in order, one per batch, instead of
+        each settling its agent's call alone."""
+        ready = [key.data for key, _ in self._sel.select(timeout_s)]
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            if not ready:
+                break
+            ready = [(v, link) for v, link in ready if v.on_readable(link, 1)]
+            self.agent_batch.flush()
 
     def tick(self) -> None:
         """One host tick of every vehicle, then the brain calls it asked for."""

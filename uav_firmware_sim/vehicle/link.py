@@ -79,6 +79,7 @@ class UdpLink:
         self._bucket = max_rx_per_s
         self._bucket_t: float | None = None
         self._logged: set[str] = set()
+        self.drained = True  # the last poll found the socket empty
 
     # -- transmit --------------------------------------------------------------------
     def write(self, buf: bytes) -> None:
@@ -97,18 +98,22 @@ class UdpLink:
         self.tx.send(msg)
 
     # -- receive ---------------------------------------------------------------------
-    def poll(self, wall_s: float) -> list:
-        """Read pending datagrams; return decoded, well-formed MAVLink 2 messages."""
+    def poll(self, wall_s: float, max_datagrams: int = MAX_DATAGRAMS_PER_POLL) -> list:
+        """Read up to ``max_datagrams`` pending datagrams; return decoded, well-formed MAVLink 2
+        messages. ``drained`` says whether the socket was found empty."""
         out: list = []
         self._refill(wall_s)
-        for _ in range(MAX_DATAGRAMS_PER_POLL):
+        self.drained = False
+        for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
+                self.drained = True
                 break
             except OSError as exc:  # ICMP port unreachable surfaces here on Linux
                 self.counters["rx_errors"] += 1
                 self._log_once("rx", "%s: recv failed: %s", self.name, exc)
+                self.drained = True
                 break
             self.counters["rx_datagrams"] += 1
             if self._bucket < 1.0:

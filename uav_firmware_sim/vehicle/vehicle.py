@@ -213,14 +213,17 @@ class SimVehicle:
         return float(d[np.argmax(blocked)]) if blocked.any() else rng_m
 
     # -- host-facing ----------------------------------------------------------------
-    def on_readable(self, link: UdpLink) -> None:
-        """Drain ``link`` and dispatch every accepted message."""
-        for msg in link.poll(self.clock.wall_s()):
+    def on_readable(self, link: UdpLink, max_datagrams: int | None = None) -> bool:
+        """Read ``link`` (up to ``max_datagrams``) and dispatch every accepted message; True
+        when datagrams may be left."""
+        msgs = link.poll(self.clock.wall_s()) if max_datagrams is None else link.poll(self.clock.wall_s(), max_datagrams)
+        for msg in msgs:
             try:
                 self.handle(msg, link)
             except Exception:  # a bad message must never kill the host loop
                 self.counters["handler_errors"] += 1
                 log.exception("sys %d: error handling %s", self.sysid, msg.get_type())
+        return not link.drained
 
     def handle(self, msg, link: UdpLink) -> None:
         tgt = getattr(msg, "target_system", 0)
