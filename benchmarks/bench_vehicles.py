@@ -197,7 +197,11 @@ def run_one(a, count: int, mission) -> dict:
             spy.wait(timeout=30)
     finally:
         proc.terminate()
-        proc.wait(timeout=10)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
         if zs is not None:
             zs.close()
         mec.sock.close()

@@ -95,7 +95,7 @@ def test_fly_many_equals_each_vehicles_own_flight_step(mission):
     holding and a climb."""
     from uav_firmware_sim.vehicle.vehicle import tick_many
 
-    free = np.argwhere(~mission.grid.occupied)[:5]
+    free = np.argwhere(~mission.grid.occupied)[:6]
     starts = [mission.grid.center_m(c[::-1]) for c in free]
 
     def fleet():
@@ -113,6 +113,10 @@ def test_fly_many_equals_each_vehicles_own_flight_step(mission):
             for vs in (own, batched):
                 for i, v in enumerate(vs):
                     v.set_mode("GUIDED")
+                    if i == 5:  # AUTO: three waypoints, flown straight one after the other
+                        p = v.position3_m
+                        v.upload_mission_local([(p[0] + 3, p[1], 12.0), (p[0] + 3, p[1] + 4, 12.0), (p[0], p[1] + 4, 10.0)])
+                        continue
                     dx, dy, alt = [(80.0, 30.0, None), (0.7, -0.2, None), (0.0, 0.0, None), (5.0, 0.0, 25.0),
                                    (-40.0, 60.0, None)][i]
                     v.set_position_target_m(v.position3_m[0] + dx, v.position3_m[1] + dy, alt)
@@ -126,3 +130,4 @@ def test_fly_many_equals_each_vehicles_own_flight_step(mission):
             assert np.array_equal(a.position3_m, b.position3_m) and np.array_equal(a.velocity3_m_s, b.velocity3_m_s)
             assert a.yaw_rad == b.yaw_rad and a.landed_state == b.landed_state and a.mode == b.mode, t
     assert cruised > 20 and not np.array_equal(own[0].position3_m[:2], starts[0])
+    assert own[5].mission_seq == batched[5].mission_seq == 2 and own[5].mission_state == 5  # mission flown

@@ -61,6 +61,7 @@ class SimVehicle:
         self.position3_m = np.array([float(start_m[0]), float(start_m[1]), 0.0])
         self.velocity3_m_s = np.zeros(3)
         self._still = False  # velocity3_m_s was zeroed by a holding tick (see _fly)
+        self._premoved: np.ndarray | None = None  # fly_many's new position for this tick's _move
         self.geodetic_cache: tuple | None = None  # (position as list, (lat, lon, alt)) of telemetry._global
         self.home_m = self.position3_m.copy()
         self.target3_m = self.position3_m.copy()
@@ -343,9 +344,22 @@ class SimVehicle:
         return self.position3_m.tolist() == self.target3_m.tolist()
 
     def cruising(self, dt: float) -> bool:
-        """This tick's flight step is a plain straight move to ``target3_m`` (armed, a
-        position-hold mode, not there yet): :func:`fly_many` can take it with others."""
-        return dt > 0 and self.armed and self.mode in _HOLD_MODES and not self._at_target
+        """This tick's flight step is a plain straight move to ``target3_m`` (armed; a
+        position-hold mode, not there yet, or a MISSION item flown straight to its point):
+        :func:`fly_many` can take it with others."""
+        if not (dt > 0 and self.armed):
+            return False
+        if self.mode == "MISSION":
+            return self._mission_plain_move()
+        return self.mode in _HOLD_MODES and not self._at_target
+
+    def _mission_plain_move(self) -> bool:
+        """:meth:`_mission_step` moves by ``_move(self.target3_m, dt)`` this tick."""
+        items = self.missions.items
+        if self.mission_seq >= len(items) or self.mission_state == MISSION_STATE_COMPLETE:
+            return True
+        item = items[self.mission_seq]
+        return item.is_nav and item.command not in (mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LAND)
 
     def fly_step(self, dt: float, now_s: float) -> None:
         """This tick's flight: the mode's step over ``dt`` sim seconds, velocity, yaw, landed state."""
@@ -370,8 +384,11 @@ class SimVehicle:
             self.yaw_rad = float(kinematics.heading_rad(self.velocity3_m_s[:2]))
 
     def _move(self, target, dt: float, v_z: float | None = None) -> bool:
-        vz = float(self.params["MPC_Z_VEL_MAX"]) if v_z is None else v_z
-        self.position3_m = kinematics.fly(self.position3_m, target, dt, self.speed_m_s, vz)
+        if self._premoved is not None and target is self.target3_m and v_z is None:
+            self.position3_m, self._premoved = self._premoved, None  # fly_many's step, the same numbers
+        else:
+            vz = float(self.params["MPC_Z_VEL_MAX"]) if v_z is None else v_z
+            self.position3_m = kinematics.fly(self.position3_m, target, dt, self.speed_m_s, vz)
         return bool(kinematics.reached(self.position3_m, target, 1e-3))
 
     def _descend(self, dt: float) -> None:
@@ -453,10 +470,11 @@ class SimVehicle:
             self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
 
 
-def fly_many(vehicles: list[SimVehicle], dts: list[float]) -> None:
+def fly_many(vehicles: list[SimVehicle], dts: list[float], now_s: float) -> None:
     """The flight step of many :meth:`SimVehicle.cruising` vehicles in one ``kinematics.fly``
     call over (m, 3): element by element the same floating-point operations as each one's
-    :meth:`SimVehicle.fly_step`, so the same positions, velocities and yaws."""
+    :meth:`SimVehicle.fly_step`, so the same positions, velocities and yaws. A MISSION
+    vehicle runs its own mission step, whose ``_move`` takes the precomputed position."""
     pos = np.array([v.position3_m for v in vehicles], dtype=float)
     target = np.array([v.target3_m for v in vehicles], dtype=float)
     dt = np.array(dts, dtype=float)
@@ -468,6 +486,13 @@ def fly_many(vehicles: list[SimVehicle], dts: list[float]) -> None:
     yaw = kinematics.heading_rad(vel[:, :2])
     for i, v in enumerate(vehicles):
         v._still = False
+        if v.mode == "MISSION":
+            v._premoved = new[i].copy()
+            v._mission_step(float(dt[i]), now_s)
+            v._premoved = None
+            v._moved_from(pos[i], v.position3_m - pos[i], float(dt[i]))
+            v._update_landed()
+            continue
         v.position3_m = new[i].copy()
         v.velocity3_m_s = vel[i].copy()
         if turning[i]:
@@ -494,7 +519,7 @@ def tick_many(vehicles: list[SimVehicle], wall_s: float, now_s: float, on_error)
             on_error(v)
     if cruising:
         try:
-            fly_many(cruising, dts)
+            fly_many(cruising, dts, now_s)
             ok.extend(cruising)
         except Exception:
             on_error(cruising[0])
