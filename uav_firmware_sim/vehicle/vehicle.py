@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 LAND_SPEED_M_S = 1.5
 ON_GROUND_M = 0.02
+_HOLD_MODES = frozenset(("LOITER", "POSCTL", "OFFBOARD"))  # fly straight to target3_m and stay there
 MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE = 1, 2, 3, 5
 
 
@@ -59,6 +60,9 @@ class SimVehicle:
         self.counters: Counter[str] = Counter()
         self.position3_m = np.array([float(start_m[0]), float(start_m[1]), 0.0])
         self.velocity3_m_s = np.zeros(3)
+        self._still = False  # velocity3_m_s was zeroed by a holding tick (see _fly)
+        self._premoved: np.ndarray | None = None  # fly_many's new position for this tick's _move
+        self.geodetic_cache: tuple | None = None  # (position as list, (lat, lon, alt)) of telemetry._global
         self.home_m = self.position3_m.copy()
         self.target3_m = self.position3_m.copy()
         self.yaw_rad = 0.0
@@ -210,14 +214,17 @@ class SimVehicle:
         return float(d[np.argmax(blocked)]) if blocked.any() else rng_m
 
     # -- host-facing ----------------------------------------------------------------
-    def on_readable(self, link: UdpLink) -> None:
-        """Drain ``link`` and dispatch every accepted message."""
-        for msg in link.poll(self.clock.wall_s()):
+    def on_readable(self, link: UdpLink, max_datagrams: int | None = None) -> bool:
+        """Read ``link`` (up to ``max_datagrams``) and dispatch every accepted message; True
+        when datagrams may be left."""
+        msgs = link.poll(self.clock.wall_s()) if max_datagrams is None else link.poll(self.clock.wall_s(), max_datagrams)
+        for msg in msgs:
             try:
                 self.handle(msg, link)
             except Exception:  # a bad message must never kill the host loop
                 self.counters["handler_errors"] += 1
                 log.exception("sys %d: error handling %s", self.sysid, msg.get_type())
+        return not link.drained
 
     def handle(self, msg, link: UdpLink) -> None:
         tgt = getattr(msg, "target_system", 0)
@@ -232,13 +239,24 @@ class SimVehicle:
         if not self.app.on_message(self, msg):
             self.counters["rx_unhandled"] += 1
 
-    def tick(self) -> None:
-        """Advance flight, protocol timeouts, the app and telemetry to the clock's now."""
-        wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
+    def tick(self, wall_s: float | None = None, now_s: float | None = None) -> None:
+        """Advance flight, protocol timeouts, the app and telemetry to the clock's now (the host
+        reads its clock once per tick for all its vehicles and passes ``wall_s`` / ``now_s``)."""
+        if wall_s is None or now_s is None:
+            wall_s, now_s = self.clock.wall_s(), self.clock.now_s()
+        dt = self.begin_tick(wall_s, now_s)
+        self.fly_step(dt, now_s)
+        self.end_tick(wall_s, now_s)
+
+    def begin_tick(self, wall_s: float, now_s: float) -> float:
+        """First part of :meth:`tick` (protocol timeouts); returns the flight step dt (sim s)."""
         dt = max(0.0, now_s - self._last_now_s)
         self._last_now_s = now_s
         self.missions.tick(wall_s)
-        self._fly(dt, now_s)
+        return dt
+
+    def end_tick(self, wall_s: float, now_s: float) -> None:
+        """Last part of :meth:`tick`, after the flight step: the app, LEAK_D, telemetry."""
         self.app.on_tick(self, now_s)
         if self.leak_broadcast and now_s >= self._next_leak_s:
             self._next_leak_s = now_s + float(self.params["ITER_S"])
@@ -321,19 +339,56 @@ class SimVehicle:
         self.target3_m = np.array([self.position3_m[0], self.position3_m[1], z])
 
     # -- flight ---------------------------------------------------------------------
-    def _fly(self, dt: float, now_s: float) -> None:
+    @property
+    def _at_target(self) -> bool:
+        return self.position3_m.tolist() == self.target3_m.tolist()
+
+    def cruising(self, dt: float) -> bool:
+        """This tick's flight step is a plain straight move to ``target3_m`` (armed; a
+        position-hold mode, not there yet, or a MISSION item flown straight to its point):
+        :func:`fly_many` can take it with others."""
+        if not (dt > 0 and self.armed):
+            return False
+        if self.mode == "MISSION":
+            return self._mission_plain_move()
+        return self.mode in _HOLD_MODES and not self._at_target
+
+    def _mission_plain_move(self) -> bool:
+        """:meth:`_mission_step` moves by ``_move(self.target3_m, dt)`` this tick."""
+        items = self.missions.items
+        if self.mission_seq >= len(items) or self.mission_state == MISSION_STATE_COMPLETE:
+            return True
+        item = items[self.mission_seq]
+        return item.is_nav and item.command not in (mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LAND)
+
+    def fly_step(self, dt: float, now_s: float) -> None:
+        """This tick's flight: the mode's step over ``dt`` sim seconds, velocity, yaw, landed state."""
+        if dt > 0 and (not self.armed or (self.mode in _HOLD_MODES and self._at_target)):
+            # the same result as below without the numpy calls (kinematics.fly leaves it in place)
+            if not self._still:
+                self.velocity3_m_s = np.zeros(3)
+                self._still = True
+            self._update_landed()
+            return
+        self._still = False
         before = self.position3_m.copy()
         if self.armed and dt > 0:
             self._mode_step(dt, now_s)
         if dt > 0:
-            self.velocity3_m_s = (self.position3_m - before) / dt
-            if np.hypot(*self.velocity3_m_s[:2]) > 1e-6:
-                self.yaw_rad = float(kinematics.heading_rad(self.velocity3_m_s[:2]))
+            self._moved_from(before, self.position3_m - before, dt)
         self._update_landed()
 
+    def _moved_from(self, before, step_m, dt: float) -> None:
+        self.velocity3_m_s = step_m / dt
+        if np.hypot(*self.velocity3_m_s[:2]) > 1e-6:
+            self.yaw_rad = float(kinematics.heading_rad(self.velocity3_m_s[:2]))
+
     def _move(self, target, dt: float, v_z: float | None = None) -> bool:
-        vz = float(self.params["MPC_Z_VEL_MAX"]) if v_z is None else v_z
-        self.position3_m = kinematics.fly(self.position3_m, target, dt, self.speed_m_s, vz)
+        if self._premoved is not None and target is self.target3_m and v_z is None:
+            self.position3_m, self._premoved = self._premoved, None  # fly_many's step, the same numbers
+        else:
+            vz = float(self.params["MPC_Z_VEL_MAX"]) if v_z is None else v_z
+            self.position3_m = kinematics.fly(self.position3_m, target, dt, self.speed_m_s, vz)
         return bool(kinematics.reached(self.position3_m, target, 1e-3))
 
     def _descend(self, dt: float) -> None:
@@ -413,3 +468,63 @@ class SimVehicle:
             self.landed_state = mav.MAV_LANDED_STATE_LANDING
         else:
             self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+
+
+def fly_many(vehicles: list[SimVehicle], dts: list[float], now_s: float) -> None:
+    """The flight step of many :meth:`SimVehicle.cruising` vehicles in one ``kinematics.fly``
+    call over (m, 3): element by element the same floating-point operations as each one's
+    :meth:`SimVehicle.fly_step`, so the same positions, velocities and yaws. A MISSION
+    vehicle runs its own mission step, whose ``_move`` takes the precomputed position."""
+    pos = np.array([v.position3_m for v in vehicles], dtype=float)
+    target = np.array([v.target3_m for v in vehicles], dtype=float)
+    dt = np.array(dts, dtype=float)
+    v_h = np.array([v.speed_m_s for v in vehicles])
+    v_z = np.array([float(v.params["MPC_Z_VEL_MAX"]) for v in vehicles])
+    new = kinematics.fly(pos, target, dt, v_h, v_z)
+    vel = (new - pos) / dt[:, None]
+    turning = np.hypot(vel[:, 0], vel[:, 1]) > 1e-6
+    yaw = kinematics.heading_rad(vel[:, :2])
+    for i, v in enumerate(vehicles):
+        v._still = False
+        if v.mode == "MISSION":
+            v._premoved = new[i].copy()
+            v._mission_step(float(dt[i]), now_s)
+            v._premoved = None
+            v._moved_from(pos[i], v.position3_m - pos[i], float(dt[i]))
+            v._update_landed()
+            continue
+        v.position3_m = new[i].copy()
+        v.velocity3_m_s = vel[i].copy()
+        if turning[i]:
+            v.yaw_rad = float(yaw[i])
+        v._update_landed()
+
+
+def tick_many(vehicles: list[SimVehicle], wall_s: float, now_s: float, on_error) -> None:
+    """:meth:`SimVehicle.tick` of many vehicles at one clock reading, the straight moves of all
+    cruising ones in one :func:`fly_many`; per vehicle the order of ``tick`` (timeouts, flight,
+    app, telemetry). A vehicle whose step raises is passed to ``on_error(vehicle)`` (from an
+    ``except`` block) and skipped for the rest of the tick: one vehicle's bug never stops the others."""
+    cruising, dts, ok = [], [], []
+    for v in vehicles:
+        try:
+            dt = v.begin_tick(wall_s, now_s)
+            if v.cruising(dt):
+                cruising.append(v)
+                dts.append(dt)
+            else:
+                v.fly_step(dt, now_s)
+                ok.append(v)
+        except Exception:
+            on_error(v)
+    if cruising:
+        try:
+            fly_many(cruising, dts, now_s)
+            ok.extend(cruising)
+        except Exception:
+            on_error(cruising[0])
+    for v in ok:
+        try:
+            v.end_tick(wall_s, now_s)
+        except Exception:
+            on_error(v)
