@@ -288,13 +288,57 @@ def _finish_all(flat_pts, flat_lab, off, simplify, look, budget, vmax, n_opts, v
     return out_len
 
 
+def _start_links(cells, verts, m, k, flat, stride, pad, lim_x, lim_y, out_idx, out_cost, out_n, status):
+    """``DetourPlanner._start_links_many`` for M cells: the first ``k`` visible of the m + 1
+    milestones nearest to each cell (by distance, then index) into ``out_idx[c, :out_n[c]]``.
+
+    ``status[c]``: 0 done; 1 the (m+1)-th distance is tied with a milestone left out, where
+    ``np.argpartition``'s choice decides (the caller takes the numpy path); 2 none of the m + 1
+    is visible and more milestones exist (the caller looks further, ``_links_far``)."""
+    grid = (flat, stride, pad, lim_x, lim_y)
+    sa, sb, so = np.empty((1, 2)), np.empty((1, 2)), np.empty(1, dtype=np.bool_)
+    nv, w = verts.shape[0], m + 1
+    d = np.empty(nv)
+    bd, bi = np.empty(w), np.empty(w, dtype=np.int64)
+    for c in range(cells.shape[0]):
+        cx, cy = float(cells[c, 0]), float(cells[c, 1])
+        cnt = 0
+        for v in range(nv):
+            dv = math.hypot(float(verts[v, 0]) - cx, float(verts[v, 1]) - cy)
+            d[v] = dv
+            if cnt < w or dv < bd[w - 1]:  # insertion after every equal distance (lower index first)
+                pos = min(cnt, w - 1)
+                while pos > 0 and bd[pos - 1] > dv:
+                    bd[pos], bi[pos] = bd[pos - 1], bi[pos - 1]
+                    pos -= 1
+                bd[pos], bi[pos] = dv, v
+                cnt = min(cnt + 1, w)
+        n_le = 0
+        for v in range(nv):
+            n_le += d[v] <= bd[w - 1]
+        status[c], out_n[c] = 0, 0
+        if n_le > w:
+            status[c] = 1
+            continue
+        for j in range(w):
+            v = bi[j]
+            if _seg_free(cx, cy, float(verts[v, 0]), float(verts[v, 1]), grid, sa, sb, so):
+                out_idx[c, out_n[c]], out_cost[c, out_n[c]] = v, bd[j]
+                out_n[c] += 1
+                if out_n[c] == k:
+                    break
+        if out_n[c] == 0 and w < nv:
+            status[c] = 2
+    return status
+
+
 _HELPERS = ("_seg_free", "_visible", "_route", "_closest_reachable", "_prefix_len", "_dedup", "_shortcut", "_cut_ok", "_emit",
             "_greedy", "_densify", "_finish")
 
 
 def _load() -> None:
     """Compile (or load from numba's cache) the kernels, the brain's segment kernel first."""
-    global _LOADED, plan_all, finish_all
+    global _LOADED, plan_all, finish_all, start_links
     if _LOADED:
         return
     from numba import njit
@@ -306,6 +350,7 @@ def _load() -> None:
     for name in _HELPERS:
         g[name] = njit(g[name])
     plan_all = njit(cache=True)(_plan_all)
+    start_links = njit(cache=True)(_start_links)
     finish_all = njit(cache=True)(_finish_all)
     _LOADED = True
 
@@ -321,10 +366,16 @@ def plan_all(*args):
     return plan_all(*args)
 
 
+def start_links(*args):
+    """The compiled :func:`_start_links` (loaded on the first call)."""
+    _load()
+    return start_links(*args)
+
+
 def finish_all(*args):
     """The compiled :func:`_finish_all` (loaded on the first call)."""
     _load()
     return finish_all(*args)
 
 
-__all__ = ["AVAILABLE", "MIN_REQUESTS", "finish_all", "loaded", "plan_all"]
+__all__ = ["AVAILABLE", "MIN_REQUESTS", "finish_all", "loaded", "plan_all", "start_links"]

@@ -23,7 +23,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
 from gcs_mec import _planner_jit as _pj
-from gcs_mec.planner_paths import _HOPS_CACHE, PathFinisher
+from gcs_mec.planner_paths import _HOPS_CACHE, PathFinisher, grid_args
 from missions.grid import OccupancyGrid
 from uav_firmware_sim.brain.validation import free, trap
 
@@ -316,23 +316,51 @@ class DetourPlanner(PathFinisher):
                 todo.append(c)
         if not todo:
             return out
-        orders = self._link_orders(np.array(todo, dtype=np.int64))
-        cnt = np.array([len(o) for o, _ in orders])
-        frm = np.repeat(np.array(todo, dtype=np.int64), cnt, axis=0)
-        vis_all = ~trap(self.grid, frm, self.vertices[np.concatenate([o for o, _ in orders])])
-        bounds = np.concatenate([[0], np.cumsum(cnt)])
+        cells_todo = np.array(todo, dtype=np.int64)
+        links = self._links_compiled(cells_todo) if self._use_kernels(len(todo)) else self._links_numpy(cells_todo)
         if len(self._start_links) > _HOPS_CACHE:
             self._start_links.clear()
-        for j, c in enumerate(todo):
+        for c, link in zip(todo, links):
+            out[(int(c[0]), int(c[1]))] = self._start_links[(int(c[0]), int(c[1]))] = link
+        return out
+
+    def _links_numpy(self, cells: np.ndarray) -> list:
+        """``_links`` of M cells (M, 2), reference: one distance table, one visibility check."""
+        orders = self._link_orders(cells)
+        cnt = np.array([len(o) for o, _ in orders])
+        frm = np.repeat(cells, cnt, axis=0)
+        vis_all = ~trap(self.grid, frm, self.vertices[np.concatenate([o for o, _ in orders])])
+        bounds = np.concatenate([[0], np.cumsum(cnt)])
+        links = []
+        for j, c in enumerate(cells):
             order, d = orders[j]
             vis = vis_all[bounds[j] : bounds[j + 1]]
             if not vis.any() and len(order) < len(d):
-                link = self._links_far(c, d)
+                links.append(self._links_far(c, d))
             else:
                 si_ = order[vis][: int(self.cfg.connect_k)]
-                link = (si_, d[si_])
-            out[(int(c[0]), int(c[1]))] = self._start_links[(int(c[0]), int(c[1]))] = link
-        return out
+                links.append((si_, d[si_]))
+        return links
+
+    def _links_compiled(self, cells: np.ndarray) -> list:
+        """:meth:`_links_numpy` by the kernel (same links); the cells whose nearest set
+        ``np.argpartition`` decides (a distance tie at the cut) and the sparse ones (none
+        visible: ``_links_far``) take the numpy path."""
+        k = int(self.cfg.connect_k)
+        m = min(2 * k, len(self.vertices) - 1)
+        if m <= 0:
+            return self._links_numpy(cells)
+        idx = np.zeros((len(cells), k), dtype=np.int64)
+        cost = np.zeros((len(cells), k))
+        n = np.zeros(len(cells), dtype=np.int64)
+        status = np.zeros(len(cells), dtype=np.int64)
+        _pj.start_links(cells, self.vertices, m, k, *grid_args(self.grid), idx, cost, n, status)
+        links = [(idx[j, : n[j]].copy(), cost[j, : n[j]].copy()) for j in range(len(cells))]
+        redo = np.flatnonzero(status != 0)
+        if len(redo):
+            for j, link in zip(redo, self._links_numpy(cells[redo])):
+                links[j] = link
+        return links
 
     def _route(self, start, goal, si_, sc):
         """Roadmap route start -> goal (or the reachable milestone closest to it) as points."""

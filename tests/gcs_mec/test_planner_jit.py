@@ -12,6 +12,7 @@ import pytest
 
 from gcs_mec import _planner_jit
 from gcs_mec.planner import DetourPlanner
+from gcs_mec.planner_paths import grid_args
 from missions.grid import OccupancyGrid
 from missions.schema import Planner
 
@@ -121,6 +122,21 @@ def test_finish_many_equals_reference(grid, roadmap):
     new = _fresh(p, True)._finish_many(paths)
     found = _assert_same(ref, new)
     assert 10 < found < len(paths)
+
+
+def test_start_links_equal_reference_on_every_cell(grid, roadmap):
+    """Every cell of the map (free and blocked): same milestones and costs as the numpy
+    path, with cells where np.argpartition breaks a distance tie (status 1) and sparse
+    cells (status 2, none of the nearest visible) among them."""
+    p = _configured(roadmap, 4.0)
+    cells = np.argwhere(np.ones_like(grid.occupied))[:, ::-1].astype(np.int64)
+    k = int(p.cfg.connect_k)
+    idx, cost = np.zeros((len(cells), k), dtype=np.int64), np.zeros((len(cells), k))
+    n, status = np.zeros(len(cells), dtype=np.int64), np.zeros(len(cells), dtype=np.int64)
+    _planner_jit.start_links(cells, p.vertices, min(2 * k, len(p.vertices) - 1), k, *grid_args(grid), idx, cost, n, status)
+    assert set(np.unique(status)) == {0, 1, 2}
+    for (i_new, c_new), (i_ref, c_ref) in zip(p._links_compiled(cells), p._links_numpy(cells)):
+        assert i_new.dtype == i_ref.dtype and np.array_equal(i_new, i_ref) and np.array_equal(c_new, c_ref)
 
 
 def test_small_batches_stay_on_numpy_until_loaded(grid, roadmap, monkeypatch):
