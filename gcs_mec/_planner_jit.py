@@ -298,14 +298,29 @@ def _start_links(cells, verts, m, k, flat, stride, pad, lim_x, lim_y, out_idx, o
     grid = (flat, stride, pad, lim_x, lim_y)
     sa, sb, so = np.empty((1, 2)), np.empty((1, 2)), np.empty(1, dtype=np.bool_)
     nv, w = verts.shape[0], m + 1
-    d = np.empty(nv)
+    d2 = np.empty(nv, dtype=np.int64)
+    b2 = np.empty(w, dtype=np.int64)
     bd, bi = np.empty(w), np.empty(w, dtype=np.int64)
     for c in range(cells.shape[0]):
-        cx, cy = float(cells[c, 0]), float(cells[c, 1])
+        cx, cy = cells[c, 0], cells[c, 1]
+        # the w-th smallest squared distance (exact integers): hypot is strictly increasing in
+        # it on the map's integer offsets, so the w nearest by hypot all have d2 <= b2[w - 1]
         cnt = 0
         for v in range(nv):
-            dv = math.hypot(float(verts[v, 0]) - cx, float(verts[v, 1]) - cy)
-            d[v] = dv
+            e = (verts[v, 0] - cx) ** 2 + (verts[v, 1] - cy) ** 2
+            d2[v] = e
+            if cnt < w or e < b2[w - 1]:
+                pos = min(cnt, w - 1)
+                while pos > 0 and b2[pos - 1] > e:
+                    b2[pos] = b2[pos - 1]
+                    pos -= 1
+                b2[pos] = e
+                cnt = min(cnt + 1, w)
+        cnt = 0
+        for v in range(nv):  # the candidates by the reference's distance, then index
+            if d2[v] > b2[w - 1]:
+                continue
+            dv = math.hypot(float(verts[v, 0]) - float(cx), float(verts[v, 1]) - float(cy))
             if cnt < w or dv < bd[w - 1]:  # insertion after every equal distance (lower index first)
                 pos = min(cnt, w - 1)
                 while pos > 0 and bd[pos - 1] > dv:
@@ -315,14 +330,15 @@ def _start_links(cells, verts, m, k, flat, stride, pad, lim_x, lim_y, out_idx, o
                 cnt = min(cnt + 1, w)
         n_le = 0
         for v in range(nv):
-            n_le += d[v] <= bd[w - 1]
+            if d2[v] <= b2[w - 1]:
+                n_le += math.hypot(float(verts[v, 0]) - float(cx), float(verts[v, 1]) - float(cy)) <= bd[w - 1]
         status[c], out_n[c] = 0, 0
         if n_le > w:
             status[c] = 1
             continue
         for j in range(w):
             v = bi[j]
-            if _seg_free(cx, cy, float(verts[v, 0]), float(verts[v, 1]), grid, sa, sb, so):
+            if _seg_free(float(cx), float(cy), float(verts[v, 0]), float(verts[v, 1]), grid, sa, sb, so):
                 out_idx[c, out_n[c]], out_cost[c, out_n[c]] = v, bd[j]
                 out_n[c] += 1
                 if out_n[c] == k:

@@ -10,6 +10,10 @@ once), shortcuts the path greedily (farthest visible waypoint; deterministic, un
 randomised PathSimplifier, whose RNG state would make results depend on query history), then
 densifies it so every hop is <= v_max and re-checks every hop with ``validation.trap``.
 Results are pure functions of (start, goal) and cached (LRU).
+
+Per-request work (start linking, route, prefix, shortcut, densify) runs in the numba kernels of
+:mod:`gcs_mec._planner_jit` for batches of requests; the numpy methods here and in
+:mod:`gcs_mec.planner_paths` are the reference and give the same waypoints bit for bit.
 """
 
 from __future__ import annotations
