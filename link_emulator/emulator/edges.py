@@ -7,6 +7,7 @@ import logging
 import math
 import socket
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 
@@ -14,36 +15,20 @@ from missions.schema import Latency
 
 from link_emulator.ratelimit import FloodGuard
 
-from .config import MEC_SYSID, EmulatorConfig, Keys, pack_header, unpack_header
+from .config import (MEC_SYSID, EmulatorConfig, Keys, gather_window_s, pack_header, shard_label, subscription_keys,
+                     sysid_of_key, unpack_header)
 from .fate import KEYED_MSGS, FateModel, TruthTable
 from .decide import BatchDecider
 from .faults import FaultSchedule, Outage, parse_fault_request
 from .frames import FrameInfo, FrameInspector
-from .latency import ReleaseScheduler
+from .latency import ReleaseScheduler, name_os_thread
 from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats
-from .udp_io import UdpReactor, bind_udp
+from .udp_io import UdpReactor, bind_udp, resolve_udp
 from .zenoh_io import Bus
 
 log = logging.getLogger(__name__)
-
-
-def _subscription_keys(prefix: str, config: EmulatorConfig) -> list[str]:
-    """One wildcard when this process serves the whole run, else one key per own vehicle
-    (a shard then receives nothing of the others' traffic)."""
-    if config.shard[1] == 1:
-        return [prefix + "*"]
-    return [f"{prefix}{s}" for s in config.sysids]
-
-
-def _shard_label(config: EmulatorConfig) -> str | None:
-    index, count = config.shard
-    return None if count == 1 else f"{index + 1}/{count}"
-
-
-def _sysid_of_key(key: str, prefix: str) -> int | None:
-    tail = key[len(prefix):] if key.startswith(prefix) else ""
-    return int(tail) if tail.isdigit() else None
+_monotonic = time.monotonic
 
 
 class _RateLimitedWarning:
@@ -77,11 +62,14 @@ class VehicleEdge:
             self._close_sockets()
             raise
         self.ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
+        # Both edges on one session (LinkEmulator): link/up goes to the bs edge by a direct call
+        # (``BaseStationEdge.arrive_up``) and to other sessions only, saving a thread hop.
+        self.local_up: Callable[[int, bytes, float], None] | None = None
 
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_vehicle(s, data, addr))
-        for key in _subscription_keys(self.keys.down_prefix, self.cfg):
+        for key in subscription_keys(self.keys.down_prefix, self.cfg):
             self.bus.subscribe(key, self._on_down)
         self.scheduler.start()
         self.reactor.start()
@@ -97,7 +85,7 @@ class VehicleEdge:
             sock.close()
 
     def _on_vehicle(self, sysid: int, data: bytes, addr: tuple) -> None:
-        if not (self.flood.admit_address((sysid, *addr)) and self.flood.admit_sysid(sysid)):  # per port
+        if self.flood.enabled and not (self.flood.admit_address((sysid, *addr)) and self.flood.admit_sysid(sysid)):  # per port
             self.stats.count("rate_limited")  # a flooder never becomes the vehicle's address
             return
         if self.addresses.get(sysid) != addr:
@@ -105,10 +93,16 @@ class VehicleEdge:
                 self.stats.count("vehicle_address_changed")
             self.addresses[sysid] = addr
         self.stats.count("vehicle_rx")
-        self.bus.publish(self.keys.up(sysid), data, pack_header("up", sysid, self.clock()))
+        ingress_t_s = self.clock()
+        header = pack_header("up", sysid, ingress_t_s)
+        if self.local_up is None:
+            self.bus.publish(self.keys.up(sysid), data, header)
+            return
+        self.bus.publish(self.keys.up(sysid), data, header, remote_only=True)  # observers still see the key
+        self.local_up(sysid, data, ingress_t_s)
 
     def _on_down(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        sysid = _sysid_of_key(key, self.keys.down_prefix)
+        sysid = sysid_of_key(key, self.keys.down_prefix)
         if sysid not in self.sockets:
             self.stats.count("unknown_sysid")
             self._warn("vehicle-edge: sample on %s for no local vehicle", key)
@@ -119,6 +113,10 @@ class VehicleEdge:
             self.stats.count("bad_header")
             self._warn("vehicle-edge: %s on %s", exc, key)
             return
+        self.deliver_down(sysid, payload, release_t_s)
+
+    def deliver_down(self, sysid: int, payload: bytes, release_t_s: float) -> None:
+        """Send ``payload`` to vehicle ``sysid`` (one of this edge's) at ``release_t_s`` (NaN: now)."""
         if math.isnan(release_t_s):
             release_t_s = self.clock()
         self.scheduler.schedule(release_t_s, self._send, sysid, payload)
@@ -144,7 +142,11 @@ class BaseStationEdge:
     once on its own thread; under load the backlog goes to the decider thread, which takes
     everything queued as one batch (``decide.BatchDecider``: vectorised draws per stream).
     Release times are computed from the ingress stamps, so batching adds no latency as long
-    as a turn is shorter than the modelled delay.
+    as a turn is shorter than the modelled delay. Under load (an arrival within the gather
+    window of the previous one) the decider waits one window (:func:`gather_window_s`, at
+    most half the smallest modelled delay) before it takes the backlog: a few large batches
+    instead of one small batch per datagram, with the same draws (batch boundaries never
+    change a value) and no added latency.
     """
 
     MAX_BATCH = 512  # bounds one turn (GIL hold) so the release threads stay on time
@@ -166,7 +168,7 @@ class BaseStationEdge:
         self.fate, self.truth, self.latency, self.inspector = fate, truth, latency, inspector
         self.sysids = frozenset(config.sysids)  # served here (this shard)
         self.swarm = frozenset(config.all_sysids)  # every vehicle of the run (p2p targets, truth)
-        self.mec_addr = _resolve(config.mec_host, config.mec_port)
+        self.mec_addr = resolve_udp(config.mec_host, config.mec_port)
         bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
         self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
         self.reactor = UdpReactor(name="bs-edge-udp")
@@ -174,6 +176,8 @@ class BaseStationEdge:
         self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled,
                                     faults=self.faults)
         self._inbox: deque = deque()
+        self._window_s = gather_window_s(config, latency)
+        self._last_arrival_s = -math.inf  # time.monotonic() of the previous arrival
         self._wake = threading.Event()
         self._decide_lock = threading.Lock()  # whoever holds it decides (decider thread or an idle arrival)
         self._stopping = False
@@ -196,6 +200,13 @@ class BaseStationEdge:
         self.packet_batches = 0
         self._flush_stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="bs-edge-packets", daemon=True)
+        self._local_down: Callable[[int, bytes, float], None] | None = None  # VehicleEdge.deliver_down on one session
+        self._local_vehicles: frozenset[int] = frozenset()
+
+    def connect_local(self, deliver_down: Callable[[int, bytes, float], None], sysids) -> None:
+        """Both edges on one session: link/down for ``sysids`` goes to the vehicle edge by a
+        direct call (and to other sessions only); other targets (other shards) over Zenoh."""
+        self._local_down, self._local_vehicles = deliver_down, frozenset(sysids)
 
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
@@ -207,7 +218,7 @@ class BaseStationEdge:
             start = t0 + start_s / self.cfg.speedup
             self.faults.add(Outage(start, start + duration_s / self.cfg.speedup))
         self.bus.subscribe(self.keys.fault, self._on_fault)
-        for key in _subscription_keys(self.keys.up_prefix, self.cfg):
+        for key in subscription_keys(self.keys.up_prefix, self.cfg):
             self.bus.subscribe(key, self._on_up)
         self._decide_thread.start()
         self.scheduler.start()
@@ -233,6 +244,7 @@ class BaseStationEdge:
 
     # -- link/packets batches ---------------------------------------------------------------
     def _flush_loop(self) -> None:
+        name_os_thread()
         while not self._flush_stop.wait(self.cfg.packet_batch_s):
             self.flush_packets()
 
@@ -242,7 +254,7 @@ class BaseStationEdge:
         if not rows:
             return 0
         try:
-            payload = encode_batch(rows, self.packet_batches, shard=_shard_label(self.cfg))
+            payload = encode_batch(rows, self.packet_batches, shard=shard_label(self.cfg))
             self.bus.publish(self.keys.packets, payload, lossless=True)
             self.packet_batches += 1
         except Exception as exc:  # a closed session at shutdown: count, never raise
@@ -252,7 +264,7 @@ class BaseStationEdge:
 
     # -- arrivals: into the inbox ------------------------------------------------------------
     def _on_up(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        sysid = _sysid_of_key(key, self.keys.up_prefix)
+        sysid = sysid_of_key(key, self.keys.up_prefix)
         if sysid not in self.sysids:
             self.stats.count("unknown_sysid")
             self._warn("bs-edge: sample on %s for an unknown vehicle", key)
@@ -263,14 +275,19 @@ class BaseStationEdge:
             self.stats.count("bad_header")
             self._warn("bs-edge: %s on %s", exc, key)
             return
-        if self._park(sysid, payload, ("up", sysid, payload, ingress_t_s)):
-            return
-        self._arrive(("up", sysid, payload, ingress_t_s))
+        self.arrive_up(sysid, payload, ingress_t_s)
+
+    def arrive_up(self, sysid: int, payload: bytes, ingress_t_s: float) -> None:
+        """An uplink datagram of vehicle ``sysid`` (one of this edge's), stamped at ingress."""
+        item = ("up", sysid, payload, ingress_t_s)
+        if not self._park(sysid, payload, item):
+            self._arrive(item)
 
     def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
         ingress_t_s = self.clock()
         # per socket and source: the MEC sends every vehicle's downlink from one address
-        if not (self.flood.admit_address((sysid, *addr), ingress_t_s) and self.flood.admit_sysid(sysid, ingress_t_s)):
+        if self.flood.enabled and not (self.flood.admit_address((sysid, *addr), ingress_t_s)
+                                       and self.flood.admit_sysid(sysid, ingress_t_s)):
             self.stats.count("rate_limited")
             return
         if addr[:2] != self.mec_addr[:2]:
@@ -283,7 +300,10 @@ class BaseStationEdge:
         the decider, which then takes the whole backlog as one batch."""
         inbox = self._inbox
         inbox.append(item)
-        if len(inbox) == 1 and self._decide_lock.acquire(blocking=False):
+        now = _monotonic()
+        quiet = now - self._last_arrival_s >= self._window_s  # low rate: no batch to wait for
+        self._last_arrival_s = now
+        if quiet and len(inbox) == 1 and self._decide_lock.acquire(blocking=False):
             try:
                 self._drain()
             finally:
@@ -295,8 +315,11 @@ class BaseStationEdge:
 
     # -- the decider thread ------------------------------------------------------------------
     def _decide_loop(self) -> None:
+        name_os_thread()
         while True:
             self._wake.wait(0.5)
+            if self._window_s > 0.0 and not self._stopping:
+                time.sleep(self._window_s)  # let the batch fill (see the class docstring)
             self._wake.clear()
             with self._decide_lock:
                 self._drain()
@@ -344,14 +367,21 @@ class BaseStationEdge:
             if direction == "up":
                 sends.append((t, self._send_mec, sysid, payload))
             elif direction == "down":
-                self.bus.publish(self.keys.down(sysid), payload, pack_header("down", MEC_SYSID, t_in, t))
+                self._down(sysid, payload, pack_header("down", MEC_SYSID, t_in, t), t)
             else:
-                self.bus.publish(self.keys.down(peer), payload, pack_header("peer", sysid, t_in, t))
+                self._down(peer, payload, pack_header("peer", sysid, t_in, t), t)
         self.scheduler.schedule_many(sends)
         if ul_ok:
             self.stats.peer_legs_many(ul_ok, dl_ok)
         self._account(txs, ok, t_rel, per, ul_legs)
         self.batches += 1
+
+    def _down(self, sysid: int, payload: bytes, header: bytes, release_t_s: float) -> None:
+        if self._local_down is None or sysid not in self._local_vehicles:
+            self.bus.publish(self.keys.down(sysid), payload, header)
+            return
+        self.bus.publish(self.keys.down(sysid), payload, header, remote_only=True)
+        self._local_down(sysid, payload, release_t_s)
 
     MAX_CONTROL_TRIES = 16  # reliable control at PER ~1 (a dead zone): delivered after this many tries,
     # as the batch engine, which has no control traffic, never loses it (counted: control_forced)
@@ -420,7 +450,7 @@ class BaseStationEdge:
 
     # -- truth, inspection, accounting -----------------------------------------------------
     def _on_truth(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        key_sysid = _sysid_of_key(key, self.keys.truth_prefix)
+        key_sysid = sysid_of_key(key, self.keys.truth_prefix)
         try:
             rec = json.loads(payload)
             sysid = rec["sysid"]
@@ -475,12 +505,3 @@ class BaseStationEdge:
         self.stats.record_many(stats_rows)
         if self.cfg.publish_packets:  # FIELDS order of packets.py
             self.packets.extend(packet_rows)
-
-
-def _resolve(host: str, port: int) -> tuple:
-    try:
-        return socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
-    except socket.gaierror as exc:
-        raise ValueError(f"cannot resolve MEC host {host!r}: {exc.strerror}") from None
-
-

@@ -16,7 +16,7 @@ from link_emulator.emulator.frames import FrameInfo
 from link_emulator.emulator.latency import draw_latency_s, release_time_s, release_times_s
 from missions.schema import Latency, LatencyDirection
 
-from test_emulator import NO_LATENCY, drain, heartbeat, swarm_state, udp_socket, wait_for, zenoh_endpoint
+from test_emulator import NO_LATENCY, command_to, drain, heartbeat, swarm_state, udp_socket, wait_for, zenoh_client, zenoh_endpoint
 
 LAT = Latency(uplink=LatencyDirection(fixed_s=0.005, jitter_s=0.002),
               downlink=LatencyDirection(fixed_s=0.003, jitter_s=0.004))
@@ -152,3 +152,73 @@ def test_stats_of_a_batch_equal_row_by_row_stats():
     for d in ("up", "down", "peer"):
         assert a["latency"][d]["n"] == b["latency"][d]["n"] and a["latency"][d]["max_s"] == b["latency"][d]["max_s"]
         assert a["latency"][d]["mean_s"] == pytest.approx(b["latency"][d]["mean_s"], rel=1e-12)
+
+
+def test_gather_window_is_at_most_half_the_smallest_modelled_delay():
+    from link_emulator.emulator.config import gather_window_s
+
+    lat = Latency(uplink=LatencyDirection(fixed_s=0.005, jitter_s=0.002), downlink=LatencyDirection(fixed_s=0.008))
+    assert gather_window_s(EmulatorConfig(), lat) == 0.001  # the default, well inside the 5 ms
+    assert gather_window_s(EmulatorConfig(speedup=10.0), lat) == pytest.approx(0.00025)  # 0.5 ms modelled
+    assert gather_window_s(EmulatorConfig(latency_enabled=False), lat) == 0.0
+    assert gather_window_s(EmulatorConfig(batch_window_s=0.0), lat) == 0.0
+    assert gather_window_s(EmulatorConfig(), NO_LATENCY) == 0.0
+
+
+def test_a_burst_is_gathered_into_few_batches_and_released_on_time():
+    """600 datagrams in a burst: the decider takes them in a few gathered batches (not one
+    each), every one is carried, none leaves before its modelled 10 ms."""
+    fixed = LatencyDirection(fixed_s=0.010, jitter_s=0.0)
+    mec = udp_socket()
+    cfg = EmulatorConfig(n_vehicles=2, vehicle_port_base=0, mec_port=mec.getsockname()[1], per_override=0.0,
+                         zenoh_listen=(zenoh_endpoint(),), latency=Latency(uplink=fixed, downlink=fixed))
+    em = LinkEmulator(cfg).start()
+    vehicle = udp_socket()
+    try:
+        sent = {}
+        for i in range(600):
+            data = heartbeat(1 + i % 2, i)
+            sent[data] = time.time()
+            vehicle.sendto(data, ("127.0.0.1", em.vehicle_ports[1 + i % 2]))
+        got = drain(mec, quiet_s=0.3, expect=600)
+        batches = em.bs_edge.batches
+    finally:
+        em.stop()
+        mec.close(), vehicle.close()
+    assert len(got) == 600
+    assert batches < 200, batches  # one per datagram before the gather window
+    assert all(t_rx - sent[data] >= 0.010 - 2e-4 for data, _, t_rx in got)  # never early
+
+
+def test_one_session_hands_over_directly_and_other_sessions_still_see_the_keys():
+    """Role both on one session: the edges pass datagrams by direct calls, yet a client on the
+    endpoint still gets every link/up and link/down sample, each once."""
+    ep, mec = zenoh_endpoint(), udp_socket()
+    cfg = EmulatorConfig(n_vehicles=2, vehicle_port_base=0, mec_port=mec.getsockname()[1], per_override=0.0,
+                         zenoh_listen=(ep,), latency=NO_LATENCY, run_id="direct")
+    em = LinkEmulator(cfg).start()
+    seen: list[str] = []
+    client = zenoh_client(ep)
+    subs = [client.declare_subscriber(f"swarm/direct/link/{d}/*", lambda s: seen.append(str(s.key_expr))) for d in ("up", "down")]
+    vehicle = udp_socket()
+    try:
+        assert em.vehicle_edge.local_up is not None and em.vehicle_edge.bus is em.bs_edge.bus
+        deadline = time.monotonic() + 5.0
+        while not seen and time.monotonic() < deadline:  # until the client's subscription reached the session
+            vehicle.sendto(heartbeat(1), ("127.0.0.1", em.vehicle_ports[1]))
+            time.sleep(0.05)
+        got = drain(mec, quiet_s=0.2)
+        assert got, "nothing reached the MEC"
+        n_up = sum(k.endswith("link/up/1") for k in seen)
+        mec.sendto(command_to(1, 0), got[0][1])
+        assert drain(vehicle, quiet_s=0.2, expect=1)
+        assert wait_for(lambda: any(k.endswith("link/down/1") for k in seen))
+        sent_up = em.stats()["events"]["vehicle_rx"]
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        client.close()
+        em.stop()
+        mec.close(), vehicle.close()
+    assert n_up <= sent_up and len(got) == sent_up  # the bs edge got each datagram once (no Zenoh echo)
+    assert sum(k.endswith("link/down/1") for k in seen) == 1
