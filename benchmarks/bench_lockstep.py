@@ -2,6 +2,7 @@
 
     python benchmarks/bench_lockstep.py                      # dt1, n = 20, seed 0, run 0, PER 0 and 0.3
     python benchmarks/bench_lockstep.py --modes dt1,p2p --n 20 --pers 0.3 --seeds 0,1 --realtime
+    python benchmarks/bench_lockstep.py --profile paper --modes dt1,dt2 --n 10 --pers 0.3
 
 For each (mode, PER, seed): ``python -m gcs_mec --swarm N --lockstep --no-latency --per P
 --seed S --run 0`` and the batch row (mode, N, tau 0, run 0, seed S) of ``run_batch`` at the
@@ -25,16 +26,19 @@ sys.path.insert(0, str(ROOT))
 
 from gcs_mec.batch.engine import run_batch  # noqa: E402
 from missions import builtin_mission, load_mission  # noqa: E402
+from missions.profiles import PROFILES, apply_profile  # noqa: E402
 
 KEYS = ("iterations", "moves", "ul_tx", "dl_tx", "ul_ok", "dl_ok", "detours", "conv_fraction")
 
 
-def sitl(mission: Path, mode: str, n: int, seed: int, per: float, out_dir: Path, lockstep: bool) -> dict:
+def sitl(mission: Path, mode: str, n: int, seed: int, per: float, out_dir: Path, lockstep: bool,
+         profile: str | None = None) -> dict:
     out = out_dir / f"{mode}_{per}_{seed}_{'ls' if lockstep else 'rt'}.json"
     cmd = [sys.executable, "-m", "gcs_mec", "--swarm", str(n), "--mode", mode, "--mission", str(mission),
            "--seed", str(seed), "--run", "0", "--per", str(per), "--no-latency", "--no-rerun",
            "--log-dir", str(out_dir / out.stem), "--json", str(out)]
     cmd += ["--lockstep"] if lockstep else ["--speedup", "10"]
+    cmd += ["--profile", profile] if profile else []
     subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
     return json.loads(out.read_text()) if out.exists() else {"status": "no summary"}
 
@@ -47,15 +51,16 @@ def main(argv=None) -> int:
     ap.add_argument("--pers", default="0,0.3")
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--realtime", action="store_true", help="also run real-time mode (--speedup 10) for the wall time")
+    ap.add_argument("--profile", choices=list(PROFILES), default=None, help="rule profile, in both worlds")
     args = ap.parse_args(argv)
-    mission = load_mission(args.mission)
+    mission = apply_profile(load_mission(args.mission), args.profile)
     bad = 0
     with tempfile.TemporaryDirectory(prefix="bench_lockstep_") as tmp:
         for mode in args.modes.split(","):
             for per in (float(p) for p in args.pers.split(",")):
                 for seed in (int(s) for s in args.seeds.split(",")):
                     row = run_batch(mission, mode, args.n, 0, [0], seed=seed, per=per)[0]
-                    s = sitl(Path(args.mission), mode, args.n, seed, per, Path(tmp), lockstep=True)
+                    s = sitl(Path(args.mission), mode, args.n, seed, per, Path(tmp), lockstep=True, profile=args.profile)
                     equal = all(row[k] == s.get(k) for k in KEYS)
                     bad += not equal
                     print(f"{mode} n={args.n} PER {per:g} seed {seed}: {'EQUAL' if equal else 'DIFFERENT'}")
@@ -64,7 +69,7 @@ def main(argv=None) -> int:
                     print(f"    lockstep wall {s.get('wall_s')} s (rounds {s.get('rounds_wall_s')} s, "
                           f"start-up {s.get('startup_s', {}).get('ready')} s)  status {s.get('status')}")
                     if args.realtime:
-                        r = sitl(Path(args.mission), mode, args.n, seed, per, Path(tmp), lockstep=False)
+                        r = sitl(Path(args.mission), mode, args.n, seed, per, Path(tmp), lockstep=False, profile=args.profile)
                         print(f"    real-time --speedup 10: wall {r.get('wall_s')} s (rounds {r.get('rounds_wall_s')} s), "
                               f"iterations {r.get('iterations')}, detours_busy {r.get('detours_busy')}, "
                               f"detour_failures {r.get('detour_failures')}")
