@@ -55,8 +55,8 @@ def add_arguments(parser) -> None:
                         help="a round ends when every exchange is settled (arrived or recorded dropped by the link "
                              "emulator), as fast as the CPUs allow; with --no-latency --per P --seed S --run R the "
                              "counts equal sweep row R (docs/sitl.md, 'Lockstep')")
-    parser.add_argument("--vehicles-per-host", type=number(int, min_value=1), default=25, metavar="K",
-                        help="vehicles per vehicle-host process (default 25)")
+    parser.add_argument("--vehicles-per-host", type=number(int, min_value=1), default=100, metavar="K",
+                        help="vehicles per vehicle-host process (default 100)")
     parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=None, metavar="N",
                         help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
     add_fault_arguments(parser)

@@ -73,7 +73,7 @@ class StackConfig:
     run: int = 0  # Monte Carlo run index R (spawn, brain draws and keyed fates, as batch row R)
     per: float | None = None
     no_latency: bool = False
-    vehicles_per_host: int = 25
+    vehicles_per_host: int = 100
     tick_hz: float = 100.0
     truth_hz: float = 40.0
     extra_env: dict = field(default_factory=dict)

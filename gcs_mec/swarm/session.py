@@ -59,7 +59,7 @@ class SessionOptions:
     run_id: str | None = None
     per: float | None = None
     no_latency: bool = False
-    vehicles_per_host: int = 25
+    vehicles_per_host: int = 100
     mec_port: int = 0  # 0: a free port
     rerun: bool = True
     ready_timeout_s: float = 60.0
