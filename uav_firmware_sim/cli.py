@@ -53,6 +53,9 @@ def build_parser() -> OneLineParser:
                    help="do not broadcast NAMED_VALUE_FLOAT LEAK_D every iteration (dialect swarm vehicles carry d in SWARM_STATE)")
     p.add_argument("--spawn-key", default=None, metavar="MODE,N,TAU,RUN",
                    help="vehicle i's seed = SeedSequence(seed, spawn_key=(MODE,N,TAU,RUN)).spawn(N)[base+i]")
+    p.add_argument("--vehicle-id-base", type=number(int, min_value=1, max_value=65535), default=None, metavar="V",
+                   help="run-wide id of vehicle 0 in the ground-truth keys swarm/<run>/truth/<id> (default: "
+                        "--sysid-base); several MAVLink networks: its id over all networks (docs/distributed.md)")
     p.add_argument("--spawn-index-base", type=number(int, min_value=0), default=0, metavar="I",
                    help="agent index of this host's first vehicle within the spawn key's N (default 0)")
     p.add_argument("--stats-json", default=None, metavar="FILE", help="write per-vehicle counters here at exit")
@@ -162,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
                                args.zenoh_listen, args.autostart, args.tick_hz, args.truth_hz, factory, signing,
                                leak_broadcast=not args.no_leak_broadcast, spawn_key=spawn_key,
                                spawn_index_base=args.spawn_index_base, connect_ports=args.connect_ports,
+                               vehicle_id_base=args.vehicle_id_base,
                                clock=LockstepClock(args.speedup) if args.lockstep else None)
         except OSError as exc:
             raise UsageError(f"cannot open link: {exc.strerror or exc}") from None

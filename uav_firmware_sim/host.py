@@ -1,6 +1,6 @@
 """VehicleHost: many SimVehicles in one process on one selector loop (no threads per vehicle).
 
-Also publishes each vehicle's ground truth on Zenoh ``swarm/<run>/truth/<sysid>`` as JSON
+Also publishes each vehicle's ground truth on Zenoh ``swarm/<run>/truth/<id>`` as JSON (``id``: its sysid, or its run-wide id over several MAVLink networks, ``--vehicle-id-base``)
 ``{"sysid", "x_m", "y_m", "z_m", "t_s"}`` (sim seconds) when Zenoh endpoints are given.
 Seeding: the spawn cells are ``missions.draws.spawn_agents`` (the batch engine's spawn: n
 distinct free cells of run ``run`` of the spawn key (mode_index, n, tau, run), or of run 0
@@ -72,7 +72,8 @@ class VehicleHost:
                  clock: SimClock | None = None, seed_sequence: np.random.SeedSequence | None = None,
                  start_positions_m: np.ndarray | None = None, gcs_host: str = "127.0.0.1",
                  leak_broadcast: bool = True, spawn_key: Sequence[int] | None = None,
-                 spawn_index_base: int = 0, connect_ports: Sequence[int] | None = None) -> None:
+                 spawn_index_base: int = 0, connect_ports: Sequence[int] | None = None,
+                 vehicle_id_base: int | None = None) -> None:
         if count < 1 or not 1 <= sysid_base <= 255 or sysid_base + count - 1 > 255:
             raise ValueError("sysids must fit in 1..255")
         if connect is None and gcs_port_base is None:
@@ -114,6 +115,8 @@ class VehicleHost:
                 v = SimVehicle(sysid, mission, self.clock, np.random.Generator(np.random.PCG64(children[i])), links,
                                start_m=start, sensor_rng=np.random.Generator(np.random.PCG64(sensor_ss)), gate=gate)
                 v.leak_broadcast = bool(leak_broadcast)
+                # the run-wide id in the truth keys: the sysid on one MAVLink network, else network * 250 + sysid
+                v.vehicle_id = (sysid_base if vehicle_id_base is None else int(vehicle_id_base)) + i
                 v.draw_key = (int(seed), run, first + i)  # the brain's keyed draws (agent = index in the run)
                 v.publish_truth = lambda v=v: self._publish_truth((v,))  # lockstep: truth at once
                 v.agent_batch = self.agent_batch  # the apps' brain calls, run together (agent_batch.py)
@@ -150,13 +153,13 @@ class VehicleHost:
 
         self._zenoh = zenoh.open(zenoh_config(listen=listen, connect=connect, mode="peer"))
         for v in self.vehicles:
-            self._pubs[v.sysid] = self._zenoh.declare_publisher(f"swarm/{self.run_id}/truth/{v.sysid}")
+            self._pubs[v.sysid] = self._zenoh.declare_publisher(f"swarm/{self.run_id}/truth/{v.vehicle_id}")
         log.info("publishing ground truth on swarm/%s/truth/* (connect %s, listen %s)", self.run_id,
                  list(connect), list(listen))
 
     def truth(self, v: SimVehicle) -> dict:
         p = v.position3_m
-        rec = {"sysid": v.sysid, "x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
+        rec = {"sysid": v.vehicle_id, "x_m": float(p[0]), "y_m": float(p[1]), "z_m": float(p[2]),
                "t_s": round(self.clock.now_s(), 6)}
         if getattr(v, "truth_round", None) is not None:  # lockstep: the round this position belongs to
             rec["round"] = int(v.truth_round)

@@ -25,10 +25,17 @@ from uav_firmware_sim.signing import SigningError, add_signing_arguments, config
 from gcs_mec.recording.rerun_sinks import add_viewer_arguments, viewer_options
 
 DEFAULT_SPEEDUP = 10.0
+NETWORK_SIZE = 250  # vehicles per MAVLink network (link_emulator.emulator.config.NETWORK_SIZE)
+# The largest swarm run end to end here (tests/gcs_mec/test_sitl_1000.py): the layout itself goes to
+# 16 networks (4,000 vehicles), but every vehicle holds 3 UDP sockets and ~0.3 % of a core, so
+# beyond 1,000 a run needs more cores than this stack has been measured on.
+MAX_SWARM = 1000
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--swarm", type=number(int, min_value=1, max_value=200), default=5, metavar="N", help="number of vehicles (default 5)")
+    parser.add_argument("--swarm", type=number(int, min_value=1, max_value=MAX_SWARM), default=5, metavar="N",
+                        help=f"number of vehicles, 1..{MAX_SWARM} (default 5); above {NETWORK_SIZE} they fly on "
+                             f"several MAVLink networks of at most {NETWORK_SIZE} (docs/distributed.md)")
     parser.add_argument("--mode", default="dt1", choices=sorted(MODES), help="coordination mode (default dt1)")
     parser.add_argument("--mission", default=str(builtin_mission("paper_plant")), metavar="FILE",
                         help="mission TOML (default missions/paper_plant.toml)")
@@ -57,7 +64,7 @@ def add_arguments(parser) -> None:
                              "counts equal sweep row R (docs/sitl.md, 'Lockstep')")
     parser.add_argument("--vehicles-per-host", type=number(int, min_value=1), default=100, metavar="K",
                         help="vehicles per vehicle-host process (default 100)")
-    parser.add_argument("--max-vehicles", type=number(int, min_value=1, max_value=254), default=None, metavar="N",
+    parser.add_argument("--max-vehicles", type=number(int, min_value=1), default=None, metavar="N",
                         help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
     add_fault_arguments(parser)
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
@@ -86,8 +93,14 @@ def default_speedup(n_agents: int, mode: str = "dt1", iteration_s: float = 1.0) 
 
 
 def _check(args) -> None:
-    if not 1 <= args.swarm <= 200:
-        raise UsageError(f"--swarm must be 1..200, got {args.swarm}")
+    if not 1 <= args.swarm <= MAX_SWARM:
+        raise UsageError(f"--swarm must be 1..{MAX_SWARM}, got {args.swarm}")
+    if args.swarm > NETWORK_SIZE and args.mode == "p2p":
+        raise UsageError(f"--mode p2p: peers reach each other only on one MAVLink network, at most {NETWORK_SIZE} "
+                         f"vehicles (--swarm {args.swarm})")
+    if args.swarm > NETWORK_SIZE and args.listen is not None:
+        raise UsageError(f"--listen: external vehicles join network 0, which --swarm {args.swarm} fills "
+                         f"(at most {NETWORK_SIZE} vehicles)")
     if args.speedup is None:
         args.speedup = round(default_speedup(args.swarm, args.mode), 2)
     if not (args.speedup > 0 and args.speedup < 1e4):

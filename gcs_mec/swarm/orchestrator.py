@@ -65,6 +65,7 @@ class StackConfig:
     speedup: float
     mec_port: int
     proc_dir: Path
+    mec_network_ports: tuple[int, ...] = ()  # MEC ports of MAVLink networks 1.. (above 250 vehicles; NetworkLayout)
     zenoh_port: int = 0  # the emulator's Zenoh listener; 0: a port from the OS, read back from its ports file
     mec_zenoh_port: int = 0  # the MEC's own Zenoh listener (ground truth comes straight from the hosts); 0: from the OS
     sysid_base: int = 1
@@ -112,6 +113,24 @@ def spawn_key(cfg: StackConfig) -> str:
     return f"{cfg.mode_index},{cfg.n_agents},{cfg.tau},{cfg.run}"
 
 
+def host_slices(n_agents: int, per_host: int, sysid_base: int = 1) -> list[tuple[int, int, int]]:
+    """(first agent, count, first wire sysid) of each vehicle host: ``per_host`` vehicles a host,
+    never across a MAVLink network's border (link_emulator.emulator.config.NetworkLayout)."""
+    from link_emulator.emulator.config import NetworkLayout
+
+    lay = NetworkLayout(n_agents)
+    if lay.count == 1:
+        return [(f, min(per_host, n_agents - f), sysid_base + f) for f in range(0, n_agents, per_host)]
+    out = []
+    for net in range(lay.count):  # each network in equal hosts of at most per_host
+        ids = lay.vehicles(net)
+        k = -(-len(ids) // per_host)
+        for i in range(k):
+            lo, hi = ids.start + i * len(ids) // k, ids.start + (i + 1) * len(ids) // k
+            out.append((lo - 1, hi - lo, lay.wire_sysid(lo)))
+    return out
+
+
 LOCKSTEP_LINK_SPEEDUP = 1000.0  # the emulator's delay divisor in lockstep
 
 
@@ -150,6 +169,8 @@ class Orchestrator:
               # lockstep: latency only orders datagrams (rounds wait until settled), so it costs no wall time
               "--speedup", repr(max(c.speedup, LOCKSTEP_LINK_SPEEDUP) if c.lockstep else c.speedup), "--stats-json",
               str(c.proc_dir.parent / "link_stats.json"), *c.lease_args]
+        if c.mec_network_ports:
+            em += ["--mec-networks", ",".join(map(str, c.mec_network_ports))]
         if c.per is not None:
             em += ["--per", repr(c.per)]
         if c.no_latency:
@@ -186,11 +207,10 @@ class Orchestrator:
         per_host = max(1, c.vehicles_per_host)
         if not self.vehicle_ports:
             self.wait_emulator()
-        for j, first in enumerate(range(0, c.n_agents, per_host)):
-            count = min(per_host, c.n_agents - first)
+        for j, (first, count, sysid) in enumerate(host_slices(c.n_agents, per_host, c.sysid_base)):
             ports = [self.vehicle_ports[c.sysid_base + first + i] for i in range(count)]
             argv = ["uav_firmware_sim", "--mission", str(c.mission_path), "--count", str(count),
-                    "--sysid-base", str(c.sysid_base + first), "--connect",
+                    "--sysid-base", str(sysid), "--vehicle-id-base", str(c.sysid_base + first), "--connect",
                     f"udpout:127.0.0.1:{ports[0]}", "--connect-ports", ",".join(map(str, ports)),
                     "--speedup", repr(c.speedup), "--seed", str(c.seed), "--spawn-key", spawn_key(c),
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,

@@ -22,6 +22,8 @@ from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
 from gcs_mec.mec.runtime import (Planner, PlannerUnavailable, RunFolder, endpoint_summary, vehicles_summary,
                                  write_detour_file)
 from gcs_mec.mec.endpoint import MavEndpoint
+from gcs_mec.mec.networks import NetworkEndpoints
+from link_emulator.emulator.config import NetworkLayout
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
@@ -92,6 +94,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     error: BaseException | None = None
     signing = opts.signing or SigningConfig()
     gate = FrameGate(signing, name="mec")
+    gates = [gate]  # one per MAVLink network (gcs_mec.mec.networks)
     summary["signing"] = signing.describe()
     try:
         # --- crash journal (gcs_mec.swarm.resume): opened first, so a resume cuts the tlogs back
@@ -104,11 +107,11 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         if old_stack is not None:
             address = (address[0], old_stack["mec_port"])  # the emulator sends to the MEC's old port
         faults = opts.faults or FaultOptions()
-        endpoint = journal.wrap_endpoint(MavEndpoint(address, tap=tlog.tap, gate=gate,
-                                                     flood=faults.mec_guard(opts.speedup, bool(opts.listen), opts.lockstep)))
+        endpoint = journal.wrap_endpoint(mec_endpoints(opts, address, old_stack, tlog.tap, gates, faults))
         log.info("MEC endpoint %s:%d (%s)", *endpoint.address, signing.describe())
         stack = StackConfig(mission_path=mission.path, run_id=run_id, n_agents=opts.n_agents, mode=opts.mode,
                             seed=opts.seed, speedup=opts.speedup, mec_port=endpoint.address[1],
+                            mec_network_ports=tuple(a[1] for a in getattr(endpoint, "addresses", [None])[1:]),
                             zenoh_port=old_stack["zenoh_port"] if old_stack else 0,  # 0: ports from the OS
                             mec_zenoh_port=old_stack["mec_zenoh_port"] if old_stack else 0,
                             secret_env=signing.child_env(), orphan_timeout_s=opts.orphan_timeout_s,
@@ -216,7 +219,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             summary["link_stats_file"] = str(stats_file)
             summary["link_faults"] = link_fault_summary(stats_file)
         summary["tlogs"] = [str(p) for p in tlog.files()] if tlog is not None else []
-        summary["signing_gate"] = gate.summary()
+        summary["signing_gate"] = {r: sum(g.summary()[r] for g in gates) for r in gate.summary()}
         folder.finish(summary)
     if error is not None:
         try:
@@ -225,6 +228,25 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             pass
         raise error
     return summary
+
+
+def mec_endpoints(opts: SessionOptions, address, old_stack, tap, gates: list, faults):
+    """The MEC's MAVLink endpoint: one MavEndpoint, or one per network above 250 vehicles
+    (gcs_mec.mec.networks; a resume rebinds the old ports). ``gates`` gets each network's gate."""
+    def guard():
+        return faults.mec_guard(opts.speedup, bool(opts.listen), opts.lockstep)
+
+    layout = NetworkLayout(opts.n_agents)
+    if layout.count == 1:
+        return MavEndpoint(address, tap=tap, gate=gates[0], flood=guard())
+    old_ports = list((old_stack or {}).get("mec_network_ports") or [0] * (layout.count - 1))
+    gates += [FrameGate(gates[0].config, name=f"mec{j}") for j in range(1, layout.count)]
+
+    def make(j: int, net_tap):
+        where = address if j == 0 else (address[0], old_ports[j - 1])
+        return MavEndpoint(where, tap=net_tap, gate=gates[j], flood=guard())
+
+    return NetworkEndpoints(layout, make, tap)
 
 
 def _external_fleet(coord, mission, endpoint, planner, opts: SessionOptions, run_dir: Path):

@@ -43,13 +43,24 @@ def blackout_arg(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _port_list(text: str) -> tuple[int, ...]:
+    try:
+        ports = tuple(int(p) for p in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated UDP ports, got {text!r}") from None
+    if not all(1 <= p <= 65535 for p in ports):
+        raise argparse.ArgumentTypeError(f"UDP ports must be 1..65535, got {text!r}")
+    return ports
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from link_emulator.emulator.config import DEFAULT_ZENOH_ENDPOINT, Role, UnknownTruth
 
     a = parser.add_argument
     a("--mission", metavar="FILE", help="mission TOML (PER map, latency model); required unless --role vehicle-edge")
     a("--run-id", default="default", help="run id in the Zenoh keys swarm/<run>/... (default: default)")
-    a("--vehicles", type=number(int, min_value=1, max_value=200), default=1, metavar="N", help="number of vehicles (default 1)")
+    a("--vehicles", type=number(int, min_value=1, max_value=4000), default=1, metavar="N",
+      help="number of vehicles (default 1); above 250 they need --mec-networks")
     a("--sysid-base", type=number(int, min_value=1, max_value=255), default=1, metavar="K", help="sysid of vehicle 0 (default 1)")
     a("--shard", type=_shard, default=(0, 1), metavar="I/K",
       help="serve only the I-th of K contiguous slices of the --vehicles (one process per slice, same run and "
@@ -58,6 +69,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="vehicle i talks to UDP P+i (default 14600; 0: ports from the OS, with --ports-json)")
     a("--vehicle-host", default="127.0.0.1", help="address the vehicle ports bind to (default 127.0.0.1)")
     a("--mec", type=_host_port, default=("127.0.0.1", 14550), metavar="HOST:PORT", help="MEC UDP endpoint (default 127.0.0.1:14550)")
+    a("--mec-networks", type=_port_list, default=(), metavar="P1,P2,...",
+      help="several MAVLink networks: vehicles 1..250 (network 0) go to --mec, the next --network-size to "
+           "--mec's host at P1, and so on (docs/distributed.md, 'Several MAVLink networks')")
+    a("--network-size", type=number(int, min_value=1, max_value=250), default=250, metavar="S",
+      help="vehicles per MAVLink network with --mec-networks (default 250)")
     a("--role", choices=[r.value for r in Role], default=Role.BOTH.value, help="which edge(s) to run (default both)")
     a("--zenoh-listen", action="append", metavar="EP", help=f"Zenoh listen endpoint, repeatable; 'none' for none (bs-edge default {DEFAULT_ZENOH_ENDPOINT})")
     a("--zenoh-connect", action="append", metavar="EP", help=f"Zenoh connect endpoint, repeatable (vehicle-edge default {DEFAULT_ZENOH_ENDPOINT})")
@@ -115,6 +131,7 @@ def build_config(args: argparse.Namespace):
             run_id=args.run_id, n_vehicles=args.vehicles, sysid_base=args.sysid_base,
             vehicle_host=args.vehicle_host, vehicle_port_base=args.vehicle_port_base,
             mec_host=args.mec[0], mec_port=args.mec[1], role=Role(args.role),
+            mec_network_ports=tuple(args.mec_networks), network_size=args.network_size,
             zenoh_listen=_endpoints(args.zenoh_listen), zenoh_connect=_endpoints(args.zenoh_connect),
             zenoh_mode=args.zenoh_mode,
             seed=args.seed, run_index=args.run, speedup=args.speedup, per_override=args.per,

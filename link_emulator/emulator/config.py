@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import math
 import struct
+from dataclasses import dataclass
 from enum import Enum
 from typing import Literal
 
@@ -16,7 +17,58 @@ from uav_firmware_sim.dialect import MEC_SYSID, VEHICLE_SYSID_MAX
 EMULATOR_SYSID = 251  # reserved: the emulator sends no MAVLink of its own
 DEFAULT_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
 DIRECTIONS = ("up", "down", "peer")
-MAX_VEHICLES = 200
+MAX_VEHICLES = 4000  # the run's vehicles over all networks (16 networks of 250; the link header's id is u16)
+NETWORK_SIZE = VEHICLE_SYSID_MAX  # vehicles per MAVLink network: system ids 1..250, the MEC 254 on each
+FOREIGN_ID_BASE = 1 << 16  # vehicle ids of systems outside a network's 1..size (never a swarm vehicle)
+
+
+@dataclass(frozen=True)
+class NetworkLayout:
+    """How a run's vehicles split into MAVLink networks (docs/distributed.md, "Several MAVLink networks").
+
+    Vehicle ``vid`` (1..N, agent index ``vid - 1`` of the batch engine) is on network
+    ``(vid - 1) // size`` with system id ``(vid - 1) % size + 1`` there: every network is a plain
+    MAVLink network of at most ``size`` systems with the MEC as 254, and (network, sysid) is unique.
+    One network (N <= size): the vehicle id is the system id, unchanged. The link emulator's keys
+    and records, the vehicles' ground truth and the MEC's core use the vehicle id; the wire sysid
+    exists only on the MAVLink side of each network."""
+
+    n_vehicles: int
+    size: int = NETWORK_SIZE
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.size <= VEHICLE_SYSID_MAX:
+            raise ValueError(f"network size {self.size} must be 1..{VEHICLE_SYSID_MAX}")
+
+    @property
+    def count(self) -> int:
+        """Number of networks (at least one)."""
+        return max(1, -(-self.n_vehicles // self.size))
+
+    def network_of(self, vid: int) -> int:
+        if vid >= FOREIGN_ID_BASE:
+            return (vid - FOREIGN_ID_BASE) >> 8
+        return 0 if self.count == 1 else (vid - 1) // self.size
+
+    def wire_sysid(self, vid: int) -> int:
+        """The MAVLink system id of vehicle ``vid`` on its network."""
+        if vid >= FOREIGN_ID_BASE:
+            return (vid - FOREIGN_ID_BASE) & 0xFF
+        return vid if self.count == 1 else (vid - 1) % self.size + 1
+
+    def vehicle_id(self, network: int, sysid: int) -> int:
+        """The run-wide id of system ``sysid`` heard on ``network``. One network: ``sysid`` itself
+        (external vehicles included); several: a system outside 1..size gets an id above every
+        vehicle's (``FOREIGN_ID_BASE``), so it can never stand for another network's vehicle."""
+        if self.count == 1:
+            return sysid
+        if 1 <= sysid <= self.size:
+            return network * self.size + sysid
+        return FOREIGN_ID_BASE + (network << 8) + sysid
+
+    def vehicles(self, network: int) -> range:
+        """Vehicle ids of ``network``."""
+        return range(network * self.size + 1, min(self.n_vehicles, (network + 1) * self.size) + 1)
 
 
 def shard_sysids(sysids: tuple[int, ...], index: int, count: int) -> tuple[int, ...]:
@@ -70,6 +122,8 @@ class EmulatorConfig(BaseModel):
     vehicle_port_base: int = Field(14600, ge=0, le=65535)  # 0: ephemeral ports (library/tests only)
     mec_host: str = "127.0.0.1"
     mec_port: int = Field(14550, ge=1, le=65535)
+    mec_network_ports: tuple[int, ...] = ()  # MEC UDP ports of networks 1.. (NetworkLayout); () one network
+    network_size: int = Field(NETWORK_SIZE, ge=1, le=VEHICLE_SYSID_MAX)
     mec_bind_host: str | None = None  # None: 127.0.0.1 for a loopback MEC, else 0.0.0.0
     role: Role = Role.BOTH
     zenoh_listen: tuple[str, ...] | None = None  # None: role default
@@ -111,7 +165,12 @@ class EmulatorConfig(BaseModel):
     def _ranges(self) -> "EmulatorConfig":
         problems = []
         last = self.sysid_base + self.n_vehicles - 1
-        if last > VEHICLE_SYSID_MAX:
+        networks = 1 + len(self.mec_network_ports)
+        if networks > 1 and (self.sysid_base != 1 or self.n_vehicles > networks * self.network_size
+                             or any(not 1 <= p <= 65535 for p in self.mec_network_ports)):
+            problems.append(f"{networks} networks of {self.network_size} need vehicle ids from 1, at most "
+                            f"{networks * self.network_size} vehicles and ports in 1..65535")
+        elif networks == 1 and last > VEHICLE_SYSID_MAX:
             problems.append(f"vehicle sysids {self.sysid_base}..{last} must lie in 1..{VEHICLE_SYSID_MAX} "
                             f"({MEC_SYSID} MEC, {EMULATOR_SYSID} emulator)")
         if self.vehicle_port_base and self.vehicle_port_base + self.n_vehicles - 1 > 65535:
@@ -139,6 +198,24 @@ class EmulatorConfig(BaseModel):
         from link_emulator.ratelimit import default_limit
 
         return default_limit(self.speedup, self.rate_limit_hz or 0.0, self.rate_burst)
+
+    def mec_port_of(self, sysid: int) -> int:
+        """The MEC UDP port of vehicle ``sysid``'s network (NetworkLayout)."""
+        if not self.mec_network_ports:
+            return self.mec_port
+        net = NetworkLayout(self.n_vehicles, self.network_size).network_of(sysid)
+        return self.mec_port if net == 0 else self.mec_network_ports[net - 1]
+
+    def network_peers(self, sysid: int, target: int, broadcast: bool) -> list[int]:
+        """Several networks: the vehicles a frame of ``sysid`` addressed to wire system ``target``
+        goes to as a peer copy: that system of the sender's network, or (``target`` 0 and
+        ``broadcast``) every other vehicle of that network; never the MEC (254) or another network."""
+        lay = NetworkLayout(self.n_vehicles, self.network_size)
+        ids = lay.vehicles(lay.network_of(sysid))
+        if target == 0:
+            return [s for s in ids if s != sysid] if broadcast else []
+        vid = ids.start + target - 1
+        return [vid] if 1 <= target <= lay.size and vid in ids and vid != sysid else []
 
     def vehicle_port(self, sysid: int) -> int:
         return 0 if self.vehicle_port_base == 0 else self.vehicle_port_base + sysid - self.sysid_base

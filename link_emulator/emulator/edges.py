@@ -169,6 +169,7 @@ class BaseStationEdge:
         self.sysids = frozenset(config.sysids)  # served here (this shard)
         self.swarm = frozenset(config.all_sysids)  # every vehicle of the run (p2p targets, truth)
         self.mec_addr = resolve_udp(config.mec_host, config.mec_port)
+        self.mec_addrs = {s: resolve_udp(config.mec_host, config.mec_port_of(s)) for s in config.sysids}  # by network
         bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
         self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
         self.reactor = UdpReactor(name="bs-edge-udp")
@@ -290,7 +291,7 @@ class BaseStationEdge:
                                        and self.flood.admit_sysid(sysid, ingress_t_s)):
             self.stats.count("rate_limited")
             return
-        if addr[:2] != self.mec_addr[:2]:
+        if addr[:2] != self.mec_addrs[sysid][:2]:
             self.stats.count("foreign_source")
         self._arrive(("down", sysid, data, ingress_t_s))
 
@@ -435,6 +436,8 @@ class BaseStationEdge:
         target = info.target_system
         if target is None:
             return []
+        if self.cfg.mec_network_ports:  # several MAVLink networks: a wire sysid of the sender's own network
+            return self.cfg.network_peers(sysid, target, info.msg == "SWARM_STATE")
         if target in self.swarm and target != sysid:
             return [target]
         if target == 0 and info.msg == "SWARM_STATE":
@@ -443,10 +446,10 @@ class BaseStationEdge:
 
     def _send_mec(self, sysid: int, data: bytes) -> None:
         try:
-            self.sockets[sysid].sendto(data, self.mec_addr)
+            self.sockets[sysid].sendto(data, self.mec_addrs[sysid])
         except OSError as exc:
             self.stats.count("send_errors")
-            self._warn("bs-edge: send to MEC %s failed: %s", self.mec_addr, exc)
+            self._warn("bs-edge: send to MEC %s failed: %s", self.mec_addrs[sysid], exc)
 
     # -- truth, inspection, accounting -----------------------------------------------------
     def _on_truth(self, key: str, payload: bytes, attachment: bytes | None) -> None:
