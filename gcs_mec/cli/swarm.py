@@ -30,6 +30,7 @@ NETWORK_SIZE = 250  # vehicles per MAVLink network (link_emulator.emulator.confi
 # 16 networks (4,000 vehicles), but every vehicle holds 3 UDP sockets and ~0.3 % of a core, so
 # beyond 1,000 a run needs more cores than this stack has been measured on.
 MAX_SWARM = 1000
+READY_S_PER_VEHICLE = 0.15  # start-up allowance (at least 60 s): 1,000 vehicles take off in ~20 s on a quiet machine
 
 
 def add_arguments(parser) -> None:
@@ -215,7 +216,8 @@ def run(args) -> int:
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
                           max_vehicles=args.max_vehicles, faults=fault_options(args), orphan_timeout_s=args.orphan_timeout,
-                          lockstep=args.lockstep, profile=args.profile)
+                          lockstep=args.lockstep, profile=args.profile,
+                          ready_timeout_s=max(60.0, READY_S_PER_VEHICLE * args.swarm))
     if args.resume is not None:  # the same run folder, checked before anything starts
         from dataclasses import replace
 

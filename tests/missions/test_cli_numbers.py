@@ -30,7 +30,7 @@ COMMANDS = {
 CASES = [
     ("serve", "--altitude", ["nan", "-5", "0", "inf", "10001", "high"]),
     ("serve", "--seed", ["-1", "1.5", "nan"]),
-    ("swarm", "--swarm", ["0", "201", "-3", "nan"]),
+    ("swarm", "--swarm", ["0", "1001", "-3", "nan"]),
     ("swarm", "--seed", ["-1"]),
     ("swarm", "--speedup", ["nan", "0", "-1", "inf", "1e5"]),
     ("swarm", "--max-iterations", ["0", "nan"]),
@@ -45,7 +45,7 @@ CASES = [
     ("sweep", "--chunk", ["0"]),
     ("figures", "--snapshot-agents", ["0", "nan"]),
     ("figures", "--seed", ["-1"]),
-    ("emulate", "--vehicles", ["0", "201"]),
+    ("emulate", "--vehicles", ["0", "4001"]),
     ("emulate", "--sysid-base", ["0", "256"]),
     ("emulate", "--vehicle-port-base", ["-1", "70000"]),
     ("emulate", "--seed", ["-1"]),
