@@ -65,6 +65,8 @@ class NetworkEndpoints:
         for ep in self.endpoints:
             ep.stats = self.stats
         self.addr_of = _AddrOf(self)
+        self.rx_frames = [0] * len(self.endpoints)  # per network (summary.json's "networks")
+        self.tx_frames = [0] * len(self.endpoints)
 
     def _tap_of(self, network: int, tap: Callable | None):
         if tap is None:
@@ -102,10 +104,12 @@ class NetworkEndpoints:
         for j, ep in enumerate(self.endpoints):
             if ep.sock not in ready:
                 continue
-            for msg, addr in ep.poll(0.0):
+            frames = ep.poll(0.0)
+            for msg, _ in frames:
                 header = msg._header  # pymavlink's MAVLink_header: the decoded wire header
                 header.srcSystem = vehicle_id(j, header.srcSystem)
-                out.append((msg, addr))
+            self.rx_frames[j] += len(frames)
+            out.extend(frames)
         return out
 
     def send(self, vid: int, msg) -> bool:
@@ -117,7 +121,15 @@ class NetworkEndpoints:
         wire = lay.wire_sysid(vid)
         if getattr(msg, "target_system", None) == vid:
             msg.target_system = wire
-        return self.endpoints[j].send(wire, msg)
+        ok = self.endpoints[j].send(wire, msg)
+        self.tx_frames[j] += ok
+        return ok
+
+    def networks_summary(self) -> list[dict]:
+        """Per network: its MEC port, the systems heard on it, the frames it took and sent."""
+        return [{"network": j, "port": ep.address[1], "vehicles": len(self.layout.vehicles(j)),
+                 "systems_heard": len(ep.addr_of), "rx_frames": self.rx_frames[j], "tx_frames": self.tx_frames[j]}
+                for j, ep in enumerate(self.endpoints)]
 
     def close(self) -> None:
         for ep in self.endpoints:

@@ -333,6 +333,7 @@ def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> Non
         "detours_busy": t.detours_busy, "rounds_skipped": t.rounds_skipped, "external_reports": t.external_reports,
         "external_vehicles": coord.external_summary(),
         "mec_endpoint": endpoint_summary(coord.endpoint),
+        "networks": getattr(coord.endpoint, "networks_summary", list)(),  # several MAVLink networks (> 250)
         "vehicles": vehicles_summary(coord.registry),
         "admission": coord.registry.admission_summary(),
         "vehicle_loss": _loss_summary(coord),
