@@ -1,14 +1,19 @@
 """Swarm size against CPU per process and round lag, in real time (issue 11, part 1).
 
-    python benchmarks/bench_scale.py --sizes 50,100,200 [--iterations 30] [--mode dt1] [--speedup 1]
+    python benchmarks/bench_scale.py --sizes 200,300,500,750,1000 [--iterations 30] [--mode dt1] [--speedup 1]
+        [--vehicles-per-host K] [--stop-at-first-miss]
 
 Runs ``python -m gcs_mec --swarm N --speedup 1`` on the paper plant for each size (packet log
 and run.rrd on, as a user runs it) and prints, per size: the CPU of each process over the rounds
 alone (``summary.json["processes"][*]["rounds_cpu_percent"]``, % of one core; vehicle hosts
 summed and per vehicle), the round lag p50/p99/max (how late a round started against its
 schedule, in wall s), the rounds skipped, the datagrams per wall second through the emulator,
-and whether the size held real time (lag p99 below one iteration and no round skipped). The
-machine's load average is printed beside: other jobs on the cores inflate every figure.
+and whether the size held real time (lag p99 below one iteration and no round skipped). Above 250
+vehicles the run uses several MAVLink networks (``networks``). Beside the CPU % it prints each
+process's CPU-seconds per round (``*_cpu_s_per_round``: CPU over the rounds / rounds run), the
+figure that stays comparable on a shared machine, where the % and the lag only say how much CPU
+the run got. The machine's load average is printed beside: other jobs on the cores inflate
+every figure.
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ def run_size(n: int, a, tmp: Path) -> dict:
     out = tmp / f"n{n}.json"
     cmd = [sys.executable, "-m", "gcs_mec", "--swarm", str(n), "--mode", a.mode, "--speedup", str(a.speedup),
            "--max-iterations", str(a.iterations), "--seed", str(a.seed), "--log-dir", str(tmp / "logs"),
-           "--json", str(out), *(["--no-rerun"] if a.no_rerun else [])]
+           "--json", str(out), *(["--no-rerun"] if a.no_rerun else []),
+           *(["--vehicles-per-host", str(a.vehicles_per_host)] if a.vehicles_per_host else [])]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, cwd=ROOT, env=env)
     if p.returncode != 0 or not out.exists():
@@ -44,7 +50,13 @@ def row(n: int, s: dict, iteration_s: float) -> dict:
     lag = s.get("round_lag_s", {})
     wall = max(s.get("rounds_wall_s", 0.0), 1e-9)
     held = lag.get("p99", 1e9) < iteration_s and not s.get("rounds_skipped")
-    return {"n": n, "iterations": s.get("iterations"), "mec_%": cpu.get("mec", 0.0),
+    rounds = max(int(s.get("iterations") or 0), 1)
+    per_round = {k: round(v / 100.0 * wall / rounds, 4) for k, v in cpu.items()}  # CPU-s over the rounds / rounds
+    return {"n": n, "networks": max(len(s.get("networks") or []), 1), "iterations": s.get("iterations"),
+            "mec_cpu_s_per_round": per_round.get("mec", 0.0),
+            "emulator_cpu_s_per_round": per_round.get("link_emulator", 0.0),
+            "hosts_cpu_s_per_round": round(sum(v for k, v in per_round.items() if k.startswith("vehicles")), 4),
+            "mec_%": cpu.get("mec", 0.0),
             "emulator_%": cpu.get("link_emulator", 0.0), "hosts_%": round(hosts, 1),
             "per_vehicle_%": round(hosts / n, 3), "total_%": round(sum(cpu.values()), 1),
             "lag_p50_s": lag.get("p50"), "lag_p99_s": lag.get("p99"), "lag_max_s": lag.get("max"),
@@ -54,7 +66,10 @@ def row(n: int, s: dict, iteration_s: float) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="50,100,200", help="comma-separated swarm sizes (default 50,100,200)")
+    ap.add_argument("--sizes", default="200,300,500,750,1000",
+                    help="comma-separated swarm sizes (default 200,300,500,750,1000)")
+    ap.add_argument("--vehicles-per-host", type=int, default=None, help="vehicles per host process (default: --swarm's)")
+    ap.add_argument("--stop-at-first-miss", action="store_true", help="stop after the first size that missed real time")
     ap.add_argument("--iterations", type=int, default=30, help="rounds per run (default 30)")
     ap.add_argument("--mode", default="dt1")
     ap.add_argument("--speedup", type=float, default=1.0, help="sim / wall time (default 1: real time)")
@@ -75,6 +90,8 @@ def main() -> int:
             r["load_avg"] = round(load, 1)
             rows.append(r)
             print(json.dumps(r), flush=True)
+            if a.stop_at_first_miss and not r.get("real_time"):
+                break
     if a.json:
         Path(a.json).write_text("\n".join(json.dumps(r) for r in rows) + "\n")
     held = [r["n"] for r in rows if r.get("real_time")]

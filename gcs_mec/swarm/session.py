@@ -156,7 +156,10 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                                  max_iterations=opts.max_iterations or cfg.convergence.max_iterations,
                                  threshold=cfg.convergence.threshold, radius_m=cfg.convergence.radius_m,
                                  altitude_m=cfg.motion.altitude_m, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
-                                 external_slots=opts.external_slots if opts.listen else 0, lockstep=opts.lockstep)
+                                 external_slots=opts.external_slots if opts.listen else 0, lockstep=opts.lockstep,
+                                 # big swarms: hosts start seconds apart and a loaded emulator lags (unchanged to n = 100)
+                                 ready_grace_s=max(3.0, 0.03 * opts.n_agents),
+                                 heartbeat_timeout_s=max(5.0, 0.01 * opts.n_agents))
         cap = opts.max_vehicles or opts.n_agents + (opts.external_slots if opts.listen else 0)
         registry = Registry(sysids, timeout_s=ccfg.heartbeat_timeout_s, max_vehicles=cap)
         coord = Coordinator(mission, ccfg, endpoint, MecClock(opts.speedup), bus=bus, planner=planner,

@@ -4,7 +4,8 @@ Three lockstep rounds of 1,000 real vehicle processes' worth of autopilots (4 ho
 one link emulator and the MEC with one UDP endpoint per network. Checks that every vehicle is
 admitted on its own network (each endpoint hears exactly its 250 systems), that the run is
 the batch engine's row (agent i of the batch is vehicle i + 1 over the networks, so the
-network split changes nothing), and that every datagram is accounted for: each network's
+network split changes nothing; detours: planned as in the batch, each accepted or counted
+failed), and that every datagram is accounted for: each network's
 uplink frames the emulator delivered are the frames that network's MEC endpoint took, and
 every datagram that entered the emulator is one of its counted attempts.
 About 35 CPU-seconds (MEC 7, emulator 7, hosts 4 x 4, start-up and batch row the rest).
@@ -24,7 +25,7 @@ from missions.profiles import with_overrides
 from sitl_helpers import swarm_cmd, write_easy_mission
 
 N, SEED, RUN, PER, ROUNDS = 1000, 7, 2, 0.1, 3
-KEYS = ("iterations", "moves", "ul_tx", "dl_tx", "ul_ok", "dl_ok", "detours", "conv_fraction")
+KEYS = ("iterations", "moves", "ul_tx", "dl_tx", "ul_ok", "dl_ok", "conv_fraction")
 
 
 @pytest.mark.slow
@@ -51,6 +52,10 @@ def test_swarm_1000_on_four_networks(tmp_path: Path):
     row = run_batch(mission, "dt1", N, 0, [RUN], seed=SEED, per=PER)[0]
     diff = {k: (row[k], s[k]) for k in KEYS if row[k] != s[k]}
     assert not diff, f"(batch, SITL) {diff}"
+    # the batch row's detours were all planned; on a loaded machine a vehicle may cancel an upload on
+    # its wall-clock mission time-out (MAV_MISSION_OPERATION_CANCELLED): counted, never lost
+    assert s["detours_planned"] == row["detours"] > 0
+    assert s["detours"] + s["detour_failures"] == s["detours_planned"]
     assert row["ul_ok"] < row["ul_tx"] and s["dropped"] > 0  # the run exercises losses
 
     link = json.loads(Path(s["link_stats_file"]).read_text())
