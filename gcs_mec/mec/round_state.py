@@ -37,6 +37,7 @@ class RoundState:
     reports: dict = field(default_factory=dict)  # sysid -> StateReport of this round
     assists: dict = field(default_factory=dict)  # sysid -> AssistRequest of this round
     dones: dict = field(default_factory=dict)  # sysid -> RoundDone (lockstep)
+    late: dict = field(default_factory=dict)  # sysid -> StateReport after the close, not yet folded (one fold a batch)
     t_first_report_s: float = math.nan
     t_close_s: float = math.nan
     ledger: ls.RoundLedger | None = None  # lockstep: the settlement of this round

@@ -167,8 +167,7 @@ class MecRounds:
             self._do(r.ledger.on_upload(rep.sysid))
             return
         if r.closed and self.mode.mec:
-            self.fusion.fold({rep.sysid: rep}, r.k)
-            self._send_gbest([rep.sysid])
+            r.late[rep.sysid] = rep  # folded and answered with the others of this batch (fold_late)
 
     def _on_assist(self, req: m.AssistRequest) -> None:
         r = self.rnd
@@ -242,7 +241,7 @@ class MecRounds:
         """Open the scheduled round: the round tick to every live swarm vehicle, then the uploads
         that came early (real time) or the lockstep ledger."""
         r = self.rnd
-        r.reports, r.assists, r.dones = {}, {}, {}
+        r.reports, r.assists, r.dones, r.late = {}, {}, {}, {}
         r.closed, r.open = False, True
         r.t_first_report_s = math.nan
         tick = m.to_round_tick(r.k * self.cfg.iteration_s, self.clock.wall_s())
@@ -269,6 +268,7 @@ class MecRounds:
         r = self.rnd
         if r.ledger is not None:
             return None if r.ledger.complete else math.inf
+        self.fold_late()
         T = self.cfg.iteration_s
         t_close, t_end = r.t0_s + self.cfg.collect_frac * T, r.t0_s + T
         now = self.clock.sim_s()
@@ -281,6 +281,18 @@ class MecRounds:
                 return None
         nxt = t_end if r.closed else min(t_close, t_end)
         return max(nxt - now, 0.0)
+
+    def fold_late(self) -> None:
+        """Fold the uploads that came after the close (dt2/rw2 retries, late vehicles) into the
+        twins in one ``twin_update`` and answer each with the gbest: one fold per batch of frames,
+        not one per upload (a fold costs O(n); at 1,000 vehicles per-upload folds were O(n^2) a
+        round). The twins end as they would after one fold per upload (same round, own slots)."""
+        r = self.rnd
+        if not r.late:
+            return
+        late, r.late = r.late, {}
+        self.fusion.fold(late, r.k)
+        self._send_gbest(sorted(late))
 
     def lockstep_progress(self) -> tuple:
         """What the lockstep round still waits for (changes whenever it progresses)."""
@@ -297,6 +309,7 @@ class MecRounds:
             r.ledger = None
         elif not r.closed:
             self._close()
+        self.fold_late()
         r.open = False
         lost = frozenset(self.lost_sysids())  # judged over the vehicles still alive
         ext = external_positions(self.external)

@@ -105,8 +105,12 @@ class SwarmGuidance:
     def __init__(self, send: Callable, origin):
         self.send = send  # send(sysid, msg) -> bool
         self.origin = origin
+        self._geo: tuple = (None, None)  # (gbest_m, (lat, lon)): the round's gbest goes to every vehicle
 
     def send_gbest(self, sysid: int, round_: int, gbest_m, gbest_d: float, estimate_m) -> bool:
-        lat, lon, _ = geodesy.local_to_geodetic(self.origin, gbest_m[0], gbest_m[1], 0.0)
+        key = (float(gbest_m[0]), float(gbest_m[1]))
+        if self._geo[0] != key:
+            self._geo = (key, geodesy.local_to_geodetic(self.origin, key[0], key[1], 0.0)[:2])
+        lat, lon = self._geo[1]
         return self.send(sysid, m.to_gbest(sysid, round_, gbest_m[0], gbest_m[1], gbest_d,
                                            float(lat), float(lon), estimate_m))

@@ -139,8 +139,11 @@ def test_collection_closes_at_its_deadline_and_a_late_upload_is_answered_at_once
     assert sent(log, "SWARM_GBEST") == [1]
     clock.sim = 0.7
     core.on_frame(frame(3, upload(0, (40.5, 10.5), 2.0)), ADDR)  # after the close: folded in and answered
-    assert sent(log, "SWARM_GBEST") == [1, 3]
-    assert log[-1][1].distance == 2.0 and core.fusion.gbest_d == 2.0
+    core.on_frame(frame(2, upload(0, (20.5, 12.5), 8.0)), ADDR)  # ... with the others of the same batch of frames
+    assert not sent(log, "SWARM_GBEST")[1:]
+    core.advance()  # the shell's tick after each batch of frames: one fold for the batch
+    assert sent(log, "SWARM_GBEST") == [1, 2, 3]
+    assert log[-1][1].distance == 2.0 and log[-2][1].distance == 2.0 and core.fusion.gbest_d == 2.0
 
 
 def test_early_and_late_uploads(mission):
