@@ -25,7 +25,6 @@ class TlogWriter:
         self.folder.mkdir(parents=True, exist_ok=True)
         self._files: dict[int, object] = {}
         self._pending = 0
-        self._dirty: dict[int, object] = {}  # files written since the last flush (a swarm has 1,000 files)
         self.flush_every = flush_every
         self.frames = 0
         self.closed = False
@@ -41,15 +40,13 @@ class TlogWriter:
         if f is None:
             f = self._files[sysid] = open(self.path(sysid), "ab")
         f.write(_TS.pack(int(t_wall_s * 1e6)) + bytes(raw))
-        self._dirty[sysid] = f
         self.frames += 1
         self._pending += 1
         if self._pending >= self.flush_every:
             self.flush()
 
     def flush(self) -> None:
-        dirty, self._dirty = self._dirty, {}
-        for f in dirty.values():
+        for f in self._files.values():
             try:
                 f.flush()
             except (OSError, ValueError):
