@@ -1,7 +1,7 @@
 """Swarm size against CPU per process and round lag, in real time (issue 11, part 1).
 
     python benchmarks/bench_scale.py --sizes 200,300,500,750,1000 [--iterations 30] [--mode dt1] [--speedup 1]
-        [--vehicles-per-host K] [--stop-at-first-miss]
+        [--vehicles-per-host K] [--stop-at-first-miss] [--lockstep]
 
 Runs ``python -m gcs_mec --swarm N --speedup 1`` on the paper plant for each size (packet log
 and run.rrd on, as a user runs it) and prints, per size: the CPU of each process over the rounds
@@ -12,8 +12,8 @@ and whether the size held real time (lag p99 below one iteration and no round sk
 vehicles the run uses several MAVLink networks (``networks``). Beside the CPU % it prints each
 process's CPU-seconds per round (``*_cpu_s_per_round``: CPU over the rounds / rounds run), the
 figure that stays comparable on a shared machine, where the % and the lag only say how much CPU
-the run got. The machine's load average is printed beside: other jobs on the cores inflate
-every figure.
+the run got; ``--lockstep`` gives CPU-s per round that hardly depend on the load (no verdict).
+The machine's load average is printed beside: other jobs on the cores inflate every figure.
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ def run_size(n: int, a, tmp: Path) -> dict:
     cmd = [sys.executable, "-m", "gcs_mec", "--swarm", str(n), "--mode", a.mode, "--speedup", str(a.speedup),
            "--max-iterations", str(a.iterations), "--seed", str(a.seed), "--log-dir", str(tmp / "logs"),
            "--json", str(out), *(["--no-rerun"] if a.no_rerun else []),
-           *(["--vehicles-per-host", str(a.vehicles_per_host)] if a.vehicles_per_host else [])]
+           *(["--vehicles-per-host", str(a.vehicles_per_host)] if a.vehicles_per_host else []),
+           *(["--lockstep", "--no-latency", "--per", "0.1"] if a.lockstep else [])]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, cwd=ROOT, env=env)
     if p.returncode != 0 or not out.exists():
@@ -49,8 +50,8 @@ def row(n: int, s: dict, iteration_s: float) -> dict:
     hosts = sum(v for k, v in cpu.items() if k.startswith("vehicles"))
     lag = s.get("round_lag_s", {})
     wall = max(s.get("rounds_wall_s", 0.0), 1e-9)
-    held = lag.get("p99", 1e9) < iteration_s and not s.get("rounds_skipped")
-    rounds = max(int(s.get("iterations") or 0), 1)
+    held = lag.get("p99", 1e9) < iteration_s and not s.get("rounds_skipped") if not s.get("lockstep") else None
+    rounds = max(int(s.get("iterations") or 0) - int(s.get("rounds_skipped") or 0), 1)  # rounds that ran
     per_round = {k: round(v / 100.0 * wall / rounds, 4) for k, v in cpu.items()}  # CPU-s over the rounds / rounds
     return {"n": n, "networks": max(len(s.get("networks") or []), 1), "iterations": s.get("iterations"),
             "mec_cpu_s_per_round": per_round.get("mec", 0.0),
@@ -69,6 +70,9 @@ def main() -> int:
     ap.add_argument("--sizes", default="200,300,500,750,1000",
                     help="comma-separated swarm sizes (default 200,300,500,750,1000)")
     ap.add_argument("--vehicles-per-host", type=int, default=None, help="vehicles per host process (default: --swarm's)")
+    ap.add_argument("--lockstep", action="store_true",
+                    help="lockstep rounds (PER 0.1, no latency) instead of real time: CPU-s per round that do not "
+                         "depend on how loaded the machine is (no real-time verdict)")
     ap.add_argument("--stop-at-first-miss", action="store_true", help="stop after the first size that missed real time")
     ap.add_argument("--iterations", type=int, default=30, help="rounds per run (default 30)")
     ap.add_argument("--mode", default="dt1")
@@ -90,7 +94,7 @@ def main() -> int:
             r["load_avg"] = round(load, 1)
             rows.append(r)
             print(json.dumps(r), flush=True)
-            if a.stop_at_first_miss and not r.get("real_time"):
+            if a.stop_at_first_miss and r.get("real_time") is False:
                 break
     if a.json:
         Path(a.json).write_text("\n".join(json.dumps(r) for r in rows) + "\n")
