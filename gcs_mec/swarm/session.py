@@ -198,7 +198,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                     summary["processes"] = orch.resource_usage()
                 except Exception:
                     pass
-            orch.stop()
+            orch.stop(grace_s=max(5.0, 0.01 * opts.n_agents))  # 1,000 vehicles: the emulator writes its stats
         if coord is not None:
             try:
                 coord.pump(0.0, timers=False)  # the children are gone: no registry sweep now

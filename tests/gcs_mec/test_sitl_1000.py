@@ -8,7 +8,7 @@ network split changes nothing; detours: planned as in the batch, each accepted o
 failed), and that every datagram is accounted for: each network's
 uplink frames the emulator delivered are the frames that network's MEC endpoint took, and
 every datagram that entered the emulator is one of its counted attempts.
-About 35 CPU-seconds (MEC 7, emulator 7, hosts 4 x 4, start-up and batch row the rest).
+About 30 CPU-seconds (MEC 5, emulator 5, hosts 4 x 3, start-up and the batch row the rest).
 """
 
 from __future__ import annotations
