@@ -94,3 +94,17 @@ def test_frames_cross_the_boundary_in_vehicle_ids():
         eps.close()
         for s in vehicles:
             s.close()
+
+
+@pytest.mark.parametrize("extra, problem", [
+    (["--mode", "p2p"], "--mode p2p: peers reach each other only on one MAVLink network"),
+    (["--listen", "udpin:127.0.0.1:14550"], "--listen: external vehicles join network 0"),
+    (["--swarm", "1001"], "--swarm"),
+])
+def test_what_several_networks_cannot_do_is_a_usage_error(extra, problem):
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "gcs_mec", "--swarm", "300", *extra, "--no-rerun"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and problem in p.stderr and "Traceback" not in p.stderr, p.stderr
