@@ -1,7 +1,7 @@
 """Pieces of the MEC runtime that ``--swarm`` (gcs_mec.swarm.session) and ``serve``
-(gcs_mec.external.server) share: the run folder (run id, ``mec.log``, ``summary.json``), the
-GCS heartbeat, the summary's endpoint and vehicle sections, the detour planner wrapper and the
-detour (WPL) files.
+(gcs_mec.external.server, gcs_mec.mec.standalone) share: the run folder (run id, ``mec.log``,
+``summary.json``), the GCS heartbeat, the summary's endpoint, vehicle and process sections,
+the detour planner wrapper and the detour (WPL) files.
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -21,8 +22,8 @@ from .flood import flood_summary
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "RunFolder", "endpoint_summary", "vehicles_summary", "write_detour_file",
-           "write_json"]
+__all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "RunFolder", "endpoint_summary", "process_usage", "vehicles_summary",
+           "write_detour_file", "write_json"]
 
 
 class RunFolder:
@@ -112,6 +113,17 @@ def write_detour_file(detour_dir: Path, mission, sysid: int, round_: int, items)
         write_wpl(Path(detour_dir) / f"{sysid}_{round_}.waypoints", (o.lat_deg, o.lon_deg, o.alt_m), list(items))
     except OSError as exc:
         log.warning("cannot write detour file: %s", exc)
+
+
+def process_usage(pid: int | None = None) -> dict:
+    """CPU seconds, CPU share of its lifetime and RSS of process ``pid`` (None: this one), by psutil."""
+    import psutil
+
+    p = psutil.Process(pid)
+    t = p.cpu_times()
+    cpu, age = t.user + t.system, max(time.time() - p.create_time(), 1e-9)
+    return {"pid": p.pid, "cpu_s": round(cpu, 3), "cpu_percent": round(100.0 * cpu / age, 1),
+            "rss_mb": round(p.memory_info().rss / 2**20, 1)}
 
 
 class PlannerUnavailable(RuntimeError):

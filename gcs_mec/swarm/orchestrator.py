@@ -19,6 +19,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from gcs_mec.mec.runtime import process_usage
+
 log = logging.getLogger(__name__)
 
 
@@ -235,21 +237,10 @@ class Orchestrator:
         """CPU seconds, CPU share of the process lifetime and RSS of the MEC and each live child (psutil)."""
         import psutil
 
-        out = {}
-        me = psutil.Process()
-        t = me.cpu_times()
-        age = max(time.time() - me.create_time(), 1e-9)
-        out["mec"] = {"pid": me.pid, "cpu_s": round(t.user + t.system, 3),
-                      "cpu_percent": round(100.0 * (t.user + t.system) / age, 1),
-                      "rss_mb": round(me.memory_info().rss / 2**20, 1)}
+        out = {"mec": process_usage()}
         for name, proc, _ in self.children:
             try:
-                p = psutil.Process(proc.pid)
-                t = p.cpu_times()
-                age = max(time.time() - p.create_time(), 1e-9)
-                cpu = t.user + t.system
-                out[name] = {"pid": proc.pid, "cpu_s": round(cpu, 3), "cpu_percent": round(100.0 * cpu / age, 1),
-                             "rss_mb": round(p.memory_info().rss / 2**20, 1)}
+                out[name] = process_usage(proc.pid)
             except (psutil.Error, OSError):
                 out[name] = {"pid": proc.pid, "exited": proc.poll()}
         return out

@@ -7,25 +7,20 @@
 
 from __future__ import annotations
 
-import json
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import numpy as np
-
 from uav_firmware_sim.brain.modes import get_mode
-from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
-from gcs_mec.mec.runtime import (Planner, PlannerUnavailable, RunFolder, endpoint_summary, vehicles_summary,
-                                 write_detour_file)
+from gcs_mec.mec.runtime import Planner, PlannerUnavailable, RunFolder, write_detour_file
 from gcs_mec.mec.endpoint import MavEndpoint
+from gcs_mec.mec.swarm_mec import (SessionError, SwarmMecConfig, finish_summary, run_rounds, swarm_coordinator,
+                                   swarm_recorder)
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
-from gcs_mec.mec.registry import Registry
 from gcs_mec.swarm.orchestrator import Orchestrator, StackConfig
 from gcs_mec.swarm.faults import FaultOptions, link_fault_summary
 from uav_firmware_sim.signing import FrameGate, SigningConfig
@@ -36,9 +31,7 @@ from missions.profiles import profile_of
 log = logging.getLogger(__name__)
 
 
-class SessionError(Exception):
-    """The run could not be carried out (a child died, vehicles never became ready, ...)."""
-
+__all__ = ["SessionError", "SessionOptions", "run_session"]  # SessionError: gcs_mec.mec.swarm_mec
 
 
 def _port_of(endpoint: str) -> int:
@@ -83,7 +76,6 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     mode = get_mode(opts.mode)
     folder = RunFolder(opts.log_dir, opts.run_id, f"{opts.mode}_n{opts.n_agents}_s{opts.seed}")
     run_id, run_dir = folder.run_id, folder.path
-    sysids = tuple(range(1, opts.n_agents + 1))
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
                      "per_override": opts.per, "latency": not opts.no_latency, "lockstep": opts.lockstep, "profile": profile_of(mission),
@@ -129,15 +121,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
         planner = Planner(mission, background=True) if mode.obstacle_twin else None  # roadmap built meanwhile
         if opts.rerun:
-            from gcs_mec.recording.rerun_log import RunRecorder
-            from link_emulator.per_map import per_map
-
-            per = None
-            try:
-                per = per_map(mission, "ul")
-            except Exception as exc:  # the map layer is optional, the run is not
-                log.warning("no PER layer: %s", exc)
-            recorder = RunRecorder(journal.rrd_path(), mission, run_id, per, viewer=opts.viewer)
+            recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
         marks["recorder"] = round(time.monotonic() - t_start, 3)
         if not journal.resuming:
             orch.wait_emulator()
@@ -149,38 +133,20 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             journal.save_stack(stack)  # the ports the OS gave: a --resume rebinds them
             orch.start_vehicles()
             journal.save_children(orch)
-        ccfg = CoordinatorConfig(mode=opts.mode, sysids=sysids, iteration_s=cfg.motion.iteration_s,
-                                 max_iterations=opts.max_iterations or cfg.convergence.max_iterations,
-                                 threshold=cfg.convergence.threshold, radius_m=cfg.convergence.radius_m,
-                                 altitude_m=cfg.motion.altitude_m, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
-                                 external_slots=opts.external_slots if opts.listen else 0, lockstep=opts.lockstep)
         cap = opts.max_vehicles or opts.n_agents + (opts.external_slots if opts.listen else 0)
-        registry = Registry(sysids, timeout_s=ccfg.heartbeat_timeout_s, max_vehicles=cap)
-        coord = Coordinator(mission, ccfg, endpoint, MecClock(opts.speedup), bus=bus, planner=planner,
-                            recorder=recorder, wpl_dir=run_dir / "detours", on_status=on_status, registry=registry)
+        mec_cfg = SwarmMecConfig(mode=opts.mode, n_agents=opts.n_agents, speedup=opts.speedup,
+                                 max_iterations=opts.max_iterations, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
+                                 lockstep=opts.lockstep, external_slots=opts.external_slots if opts.listen else 0,
+                                 max_vehicles=cap)
+        coord = swarm_coordinator(mission, mec_cfg, endpoint, bus=bus, planner=planner, recorder=recorder,
+                                  wpl_dir=run_dir / "detours", on_status=on_status)
         if opts.listen:
             coord.core.attach_external(_external_fleet(coord, mission, endpoint, planner, opts, run_dir))
         if journal.last is not None and planner is not None:
             planner.join(60.0)  # resumed: no ready phase hides the roadmap build, and a round must not wait for it
         first_round = journal.attach(coord, tlog)  # commits every round; on resume restores the state
-        summary["status"] = "waiting for vehicles"
-        ready = journal.last is not None or _wait_ready(coord, orch, stop)
-        if not ready and not stop.is_set():
-            missing = [s for s in sysids if s not in coord.ready_sysids()] or [sysids[0]]
-            raise SessionError(f"{len(missing)} of {len(sysids)} vehicles not ready in GUIDED after "
-                               f"{opts.ready_timeout_s:g} s (first missing sysid {missing[0]})")
-        marks["ready"] = round(time.monotonic() - t_start, 3)
-        summary["status"] = "running"
-        cpu_at_rounds = orch.resource_usage()  # CPU of each process over the rounds alone (no start-up)
-        t_rounds = time.monotonic()
-        result = {"converged": False, "iterations": 0, "conv_fraction": 0.0, "interrupted": True}
-        if ready:
-            result = coord.run(stop, check=orch.check, first_round=first_round)
-        summary["rounds_wall_s"] = round(time.monotonic() - t_rounds, 3)
-        summary["rounds_per_s"] = round(result["iterations"] / max(summary["rounds_wall_s"], 1e-9), 2)
-        summary.update(result)
-        summary["status"] = "interrupted" if result.get("interrupted") else "completed"
-        summary["processes"] = _with_rounds_cpu(orch.resource_usage(), cpu_at_rounds, summary["rounds_wall_s"])
+        run_rounds(coord, summary, stop, t_start=t_start, check=orch.check, first_round=first_round,
+                   resumed=journal.last is not None, usage=orch.resource_usage)
     except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
         error = SessionError(str(exc)) if isinstance(exc, PlannerUnavailable) else exc
         summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
@@ -194,11 +160,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                     pass
             orch.stop()
         if coord is not None:
-            try:
-                coord.pump(0.0, timers=False)  # the children are gone: no registry sweep now
-            except Exception:
-                pass
-            _fill_summary(summary, coord, mission, run_dir, recorder)
+            finish_summary(summary, coord, mission, run_dir, recorder)  # the children are gone: no sweep
             if journal is not None and journal.resuming:
                 summary["resumes"] = journal.summary()
         if planner is not None:
@@ -236,86 +198,3 @@ def _external_fleet(coord, mission, endpoint, planner, opts: SessionOptions, run
     return ExternalFleet(mission, endpoint.send, time.monotonic, guidance, planner=planner, seed=opts.seed,
                          gbest_source=coord.external_gbest,
                          on_detour=lambda s, k, pts: write_detour_file(run_dir / "detours", mission, s, k, pts))
-
-
-def _wait_ready(coord, orch, stop) -> bool:
-    deadline = time.monotonic() + coord.cfg.ready_timeout_s
-    while not stop.is_set() and time.monotonic() < deadline:
-        orch.check()
-        if coord.wait_ready(_Until(stop, min(deadline, time.monotonic() + 1.0))):
-            return True
-    return False
-
-
-class _Until:
-    """A stop flag that also trips at a deadline (lets the caller check the children)."""
-
-    def __init__(self, stop: threading.Event, deadline: float):
-        self.stop = stop
-        self.deadline = deadline
-
-    def is_set(self) -> bool:
-        return self.stop.is_set() or time.monotonic() >= self.deadline
-
-
-def _quantiles(xs) -> dict:
-    if not xs:
-        return {}
-    a = np.asarray(xs, float)
-    return {"p50": round(float(np.median(a)), 4), "p90": round(float(np.quantile(a, 0.9)), 4),
-            "p99": round(float(np.quantile(a, 0.99)), 4), "max": round(float(a.max()), 4)}
-
-
-def _with_rounds_cpu(end: dict, start: dict, rounds_wall_s: float) -> dict:
-    """``end`` (Orchestrator.resource_usage) with each process's ``rounds_cpu_percent``: its CPU
-    over the rounds alone (the start-up, roadmap build and take-off left out), in % of one core."""
-    for name, rec in end.items():
-        if "cpu_s" in rec and "cpu_s" in start.get(name, {}):
-            rec["rounds_cpu_percent"] = round(100.0 * (rec["cpu_s"] - start[name]["cpu_s"]) / max(rounds_wall_s, 1e-9), 1)
-    return end
-
-
-def _loss_summary(coord) -> dict:
-    """Vehicles the MEC marked lost (and when), those still lost at the end, and rejoins."""
-    ev = coord.vehicle_events
-    lost_ever = sorted({e["sysid"] for e in ev if e["event"] == "timed_out"})
-    lost_now = sorted(coord.lost_sysids())
-    return {"lost": len(lost_ever), "lost_at_end": lost_now, "judged_over": coord.n - len(lost_now),
-            "timed_out": [e for e in ev if e["event"] == "timed_out"],
-            "rejoined": [e for e in ev if e["event"] == "rejoined"]}
-
-
-def _fill_summary(summary: dict, coord, mission, run_dir: Path, recorder) -> None:
-    try:
-        with open(run_dir / "rounds.jsonl", "w") as f:
-            for h in coord.history:
-                f.write(json.dumps(h) + "\n")
-    except OSError as exc:
-        log.warning("cannot write rounds.jsonl: %s", exc)
-    t = getattr(coord, "final_totals", None) or coord.totals
-    est = coord.leak_estimate()
-    leak = np.asarray(mission.config.leak.position_m, float)
-    err = float(np.hypot(*(est - leak))) if np.all(np.isfinite(est)) else math.nan
-    summary.setdefault("converged", False)
-    summary.setdefault("iterations", max(coord.round + 1, 0))
-    summary.setdefault("conv_fraction", coord.share)
-    summary.update({
-        "moves": t.moves, "moves_reported": t.moves_reported, "ul_tx": t.ul_tx, "dl_tx": t.dl_tx, "ul_ok": t.ul_ok,
-        "dl_ok": t.dl_ok, "detours": t.detours, "detours_planned": t.detours_planned,
-        "detour_failures": t.detour_failures, "assist_requests": t.assist_requests, "dropped": t.drops,
-        "datagrams": t.datagrams,
-        "datagrams_per_s": round(t.datagrams / summary["rounds_wall_s"], 1) if summary.get("rounds_wall_s") else None,
-        "leak_estimate": [float(est[0]), float(est[1])], "leak_error_m": err,
-        "rrd": str(run_dir / "run.rrd") if recorder is not None else None,
-        "msgs_by_type": dict(sorted(t.msgs_by_type.items())),
-        "detours_busy": t.detours_busy, "rounds_skipped": t.rounds_skipped, "external_reports": t.external_reports,
-        "external_vehicles": coord.external_summary(),
-        "mec_endpoint": endpoint_summary(coord.endpoint),
-        "vehicles": vehicles_summary(coord.registry),
-        "admission": coord.registry.admission_summary(),
-        "vehicle_loss": _loss_summary(coord),
-        "ready_sim_s": coord.ready_s,
-        "round_lag_s": _quantiles([h.get("lag_s", 0.0) for h in coord.history]),
-        "round_close_s": _quantiles([h.get("close_s", 0.0) for h in coord.history]),
-        "truth_vehicles": len(coord.bus.truth) if coord.bus is not None else 0,
-    })
