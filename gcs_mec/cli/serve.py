@@ -4,7 +4,8 @@ Standard autopilots (ArduPilot, PX4, MAVSDK servers, real vehicles through mavli
 that send to ``--listen`` are guided with common.xml (docs/drop-in.md).
 Runs until Ctrl-C / SIGTERM, then writes ``<log-dir>/<run>/summary.json`` and exits 0
 (2 on bad input, 1 on a run error). Keys: ``--signing-key-file`` or $SWARM_SIGNING_KEY,
-never on the command line.
+never on the command line. ``--lockstep --vehicles N``: the swarm MEC's lockstep rounds for
+swarm-dialect vehicles instead (``gcs_mec.cli.serve_lockstep``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import time
 from pathlib import Path
 
 from uav_firmware_sim.brain.modes import MODES
+from gcs_mec.cli.serve_lockstep import add_lockstep_arguments, check_lockstep, run_lockstep
 from gcs_mec.cli.small_fleet_args import add_small_fleet_arguments, small_fleet_from
 from gcs_mec.external.gcs_forward import add_gcs_arguments
 from missions.cli import UsageError, add_profile_argument, load_mission_or_usage, number, setup_logging
@@ -51,10 +53,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     add_viewer_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_lockstep_arguments(parser)  # --lockstep --vehicles N ..., --no-report
 
 
 def run(args) -> int:
     setup_logging(args.verbose)
+    check_lockstep(args)
     mission = load_mission_or_usage(args.mission, args.profile)
     if not args.listen.startswith(("udpin:", "udp:")):
         raise UsageError(f"--listen: expected udpin:HOST:PORT, got {args.listen!r}")
@@ -65,6 +69,8 @@ def run(args) -> int:
         raise UsageError(str(exc)) from None
     if args.no_rerun and viewer.live:
         raise UsageError("--spawn/--connect need the recording: drop --no-rerun")
+    if args.lockstep:
+        return run_lockstep(args, mission, signing, viewer)
     from gcs_mec.external.adapter import GuidanceConfig
     from gcs_mec.external.server import ServeOptions, serve
     from uav_firmware_sim.brain.modes import get_mode
@@ -113,9 +119,10 @@ def run(args) -> int:
     if tty:
         sys.stderr.write("\n")
     run_dir = Path(args.log_dir) / summary["run_id"]
-    from gcs_mec.report import write_report
+    if not args.no_report:
+        from gcs_mec.report import write_report
 
-    write_report(run_dir)
+        write_report(run_dir)
     sys.stdout.write(f"serve {summary['run_id']}: {summary['status']}  vehicles {len(summary.get('external_vehicles', {}))}"
                      f"  iterations {summary.get('reports', 0)}  detours {summary.get('detours', 0)}"
                      f"  rejected {sum(v for k, v in summary['signing_gate'].items() if k != 'accepted')}"

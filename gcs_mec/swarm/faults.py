@@ -59,6 +59,12 @@ def link_fault_summary(link_stats_file) -> dict | None:
         stats = json.loads(Path(link_stats_file).read_text())
     except (OSError, ValueError):
         return None
+    return link_faults_of(stats)
+
+
+def link_faults_of(stats: dict) -> dict:
+    """summary.json ``link_faults`` from one of the emulator's stats records (its file, or the
+    last ``link/stats`` record on Zenoh)."""
     limits = stats.get("rate_limit") or {}
     return {"outages": stats.get("faults", []),
             "fault_requests": stats.get("events", {}).get("fault_requests", 0),
