@@ -37,8 +37,8 @@ from uav_firmware_sim.signing import FrameGate, SigningConfig
 
 from .endpoint import MavEndpoint, parse_udp_url
 from .registry import SWARM
-from .runtime import Planner, PlannerUnavailable, RunFolder, process_usage, write_json
-from .swarm_mec import SessionError, SwarmMecConfig, finish_summary, run_rounds, swarm_coordinator, swarm_recorder
+from .runtime import Planner, RunFolder, process_usage, write_json
+from .swarm_mec import SwarmMecConfig, failed, finish_summary, run_rounds, swarm_coordinator, swarm_recorder
 
 log = logging.getLogger(__name__)
 
@@ -137,9 +137,7 @@ def serve_lockstep(opts: LockstepServeOptions, stop: threading.Event,
                                   wpl_dir=run_dir / "detours", on_status=on_status, admit=admission)
         run_rounds(coord, summary, stop, t_start=t_start, usage=lambda: {"mec": process_usage()})
     except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
-        error = SessionError(str(exc)) if isinstance(exc, PlannerUnavailable) else exc
-        summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
-        summary["error"] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        error = failed(summary, exc)
     finally:
         if coord is not None:
             finish_summary(summary, coord, mission, run_dir, recorder)

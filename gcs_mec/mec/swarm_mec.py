@@ -26,16 +26,24 @@ import numpy as np
 
 from .coordinator import Coordinator, CoordinatorConfig, MecClock
 from .registry import Registry
-from .runtime import endpoint_summary, vehicles_summary
+from .runtime import PlannerUnavailable, endpoint_summary, vehicles_summary
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SessionError", "SwarmMecConfig", "finish_summary", "run_rounds", "swarm_coordinator", "swarm_recorder",
+__all__ = ["SessionError", "SwarmMecConfig", "failed", "finish_summary", "run_rounds", "swarm_coordinator", "swarm_recorder",
            "wait_ready", "with_rounds_cpu"]
 
 
 class SessionError(Exception):
     """The run could not be carried out (a child died, vehicles never became ready, ...)."""
+
+
+def failed(summary: dict, exc: BaseException) -> BaseException:
+    """Note in ``summary`` that the run ended by ``exc``; returns the error to re-raise once the
+    summary is written (a planner that could not be built is a :class:`SessionError`)."""
+    summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
+    summary["error"] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return SessionError(str(exc)) if isinstance(exc, PlannerUnavailable) else exc
 
 
 @dataclass(frozen=True)

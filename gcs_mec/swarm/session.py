@@ -14,10 +14,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from uav_firmware_sim.brain.modes import get_mode
-from gcs_mec.mec.runtime import Planner, PlannerUnavailable, RunFolder, write_detour_file
+from gcs_mec.mec.runtime import Planner, RunFolder, write_detour_file
 from gcs_mec.mec.endpoint import MavEndpoint
-from gcs_mec.mec.swarm_mec import (SessionError, SwarmMecConfig, finish_summary, run_rounds, swarm_coordinator,
-                                   swarm_recorder)
+from gcs_mec.mec.swarm_mec import (SessionError, SwarmMecConfig, failed, finish_summary, run_rounds,
+                                   swarm_coordinator, swarm_recorder)
 from gcs_mec.mec.zenoh_bus import MecBus
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.mec.endpoint import parse_udp_url
@@ -148,9 +148,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         run_rounds(coord, summary, stop, t_start=t_start, check=orch.check, first_round=first_round,
                    resumed=journal.last is not None, usage=orch.resource_usage)
     except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
-        error = SessionError(str(exc)) if isinstance(exc, PlannerUnavailable) else exc
-        summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
-        summary["error"] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        error = failed(summary, exc)
     finally:
         if orch is not None:
             if "processes" not in summary:
