@@ -69,6 +69,12 @@ def check_lockstep(args) -> None:
         return
     if args.vehicles is None:
         raise UsageError("--lockstep needs --vehicles N: the swarm vehicles the rounds wait for")
+    from gcs_mec.mec.endpoint import parse_udp_url
+
+    try:
+        parse_udp_url(args.listen)
+    except ValueError as exc:
+        raise UsageError(f"--listen: {exc}") from None
     if not args.run_id:
         raise UsageError("--lockstep needs --run-id R: the link emulator's and vehicles' --run-id (their Zenoh keys)")
     if not (args.zenoh_connect or args.zenoh_listen):

@@ -130,6 +130,7 @@ def test_swarm_only_admission():
     (["--lockstep"], "--lockstep needs --vehicles N"),
     (["--lockstep", "--vehicles", "5"], "--lockstep needs --run-id R"),
     (["--lockstep", "--vehicles", "5", "--run-id", "r"], "--lockstep needs --zenoh-connect EP or --zenoh-listen EP"),
+    (["--lockstep", "--vehicles", "5", "--listen", "udpin:nohost"], "--listen: bad UDP address"),
     (["--vehicles", "5"], "--vehicles needs --lockstep"),
     (["--max-iterations", "9"], "--max-iterations needs --lockstep"),
     (["--lockstep", "--vehicles", "5", "--run-id", "r", "--zenoh-listen", "tcp/127.0.0.1:0", "--gcs-out", "udp:127.0.0.1:14551"],
