@@ -87,7 +87,7 @@ def check_lockstep(args) -> None:
 
 def run_lockstep(args, mission, signing, viewer) -> int:
     """Run ``serve --lockstep`` (flags already checked); returns the exit status."""
-    from gcs_mec.cli.swarm import StatusLine, _print_summary
+    from gcs_mec.cli.swarm import StatusLine, end_of_run
     from gcs_mec.mec.standalone import LockstepServeOptions, serve_lockstep
     from gcs_mec.mec.swarm_mec import SessionError
     from gcs_mec.swarm.faults import FaultOptions
@@ -118,12 +118,4 @@ def run_lockstep(args, mission, signing, viewer) -> int:
         status.end()
         for s, h in old.items():
             signal.signal(s, h)
-    if summary is not None:
-        if not args.no_report:
-            from gcs_mec.report import write_report
-
-            write_report(Path(args.log_dir) / summary["run_id"])
-        _print_summary(summary)
-        if code == 0 and summary.get("status") == "interrupted":
-            code = 130
-    return code
+    return end_of_run(summary, args, code, stop.is_set())

@@ -175,6 +175,19 @@ def _print_summary(s: dict) -> None:
     sys.stdout.flush()
 
 
+def end_of_run(summary: dict | None, args, code: int, stopped: bool) -> int:
+    """The run report (unless ``--no-report``) and the printed summary; returns the exit status
+    (130 for a run a signal interrupted). Shared with ``serve --lockstep``."""
+    if summary is None:
+        return code
+    if not args.no_report:
+        from gcs_mec.report import write_report
+
+        write_report(Path(args.log_dir) / summary["run_id"])
+    _print_summary(summary)
+    return 130 if stopped and summary.get("status") == "interrupted" else code
+
+
 def run(args) -> int:
     setup_logging(args.verbose)
     _check(args)
@@ -236,14 +249,7 @@ def run(args) -> int:
         status.end()
         for s, h in old.items():
             signal.signal(s, h)
-    if summary is not None:
-        if not args.no_report:
-            from gcs_mec.report import write_report
-
-            write_report(Path(args.log_dir) / summary["run_id"])
-        _print_summary(summary)
-        if stop.is_set() and summary.get("status") == "interrupted":
-            code = 130
+    code = end_of_run(summary, args, code, stop.is_set())
     if args.json and summary is not None:
         try:
             Path(args.json).write_text(json.dumps(summary, indent=2, default=str) + "\n")
