@@ -36,7 +36,8 @@ def add_arguments(parser) -> None:
     add_signing_arguments(parser)
     parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
     parser.add_argument("--run-id", default=None, help="run folder name (default <UTC time>_serve_<mode>)")
-    parser.add_argument("--seed", type=number(int, min_value=0), default=0, help="seed of the external agents' PSO generators")
+    parser.add_argument("--seed", type=number(int, min_value=0), default=0, help="seed of the external agents' PSO generators (--lockstep: the emulator's and vehicles' "
+                             "--seed, a summary label)")
     parser.add_argument("--no-takeoff", action="store_true",
                         help="never arm or take off; guide only vehicles already airborne")
     parser.add_argument("--virtual-leak-sensor", action="store_true",
