@@ -16,7 +16,6 @@ runs at once.
 from __future__ import annotations
 
 import logging
-from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from typing import Any, Callable
 
@@ -24,8 +23,7 @@ import numpy as np
 
 from missions.draws import KeyedDraws
 
-from .brain import AgentState, StepInputs, observe, onboard_transition, params_from_mission
-from .brain import _jit
+from .brain import AgentState, StepInputs, observe, onboard_transition, params_from_mission, use_compiled
 from .brain.sensing import measure_distance_m
 from .brain.state import take
 
@@ -42,23 +40,6 @@ class _Job:
     done: Callable[..., None]  # observe: done(state); step: done(state, outputs)
 
 
-@contextmanager
-def _numpy_segments(on: bool):
-    """The brain's segment tests on numpy (its reference path, same results) during a batched
-    call: a batch of agents asks for more segments than ``_jit.MIN_SEGMENTS``, and loading numba
-    (0.4 s from its cache, seconds to compile, ~90 MB) would stall the host mid-run, for a
-    gain of tens of microseconds per agent. Another thread's call during this one may take the
-    numpy path too (same results)."""
-    if not on or not getattr(_jit, "AVAILABLE", False):
-        yield
-        return
-    _jit.AVAILABLE = False
-    try:
-        yield
-    finally:
-        _jit.AVAILABLE = True
-
-
 def stack_states(states) -> Any:
     """One dataclass of (m, ...) arrays from m equal dataclasses of per-agent fields."""
     first = states[0]
@@ -69,6 +50,10 @@ class AgentBatch:
     """Collects the brain calls of a host's agents and runs them in groups (module docstring)."""
 
     def __init__(self, immediate: bool = False, jit: bool = False) -> None:
+        """``jit``: run the batched calls with the brain's compiled kernels (``brain.use_compiled``).
+        Off by default: a batch of agents asks for more segments than ``_jit.MIN_SEGMENTS``, and
+        loading numba (0.4 s from its cache, ~90 MB) would stall a vehicle host mid-run for tens
+        of microseconds per agent; the numpy path gives the same results."""
         self.immediate = bool(immediate)
         self.jit = bool(jit)
         self._jobs: list[_Job] = []
@@ -125,7 +110,7 @@ class AgentBatch:
 
     def _run_group(self, js: list[_Job]) -> None:
         try:
-            with _numpy_segments(not self.jit):
+            with use_compiled(self.jit):
                 results = self._observe_many(js) if js[0].kind == "observe" else self._step_many(js)
         except Exception:  # never let a brain failure stop the host loop
             log.exception("brain %s call for %d agent(s) failed", js[0].kind, len(js))

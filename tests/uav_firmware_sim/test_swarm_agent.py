@@ -1,7 +1,9 @@
 """SwarmAgent on real SimVehicles (VehicleHost, real UDP) against the real MEC Coordinator.
 
 No emulator here: the vehicles talk straight to the MEC endpoint, so the rounds are
-deterministic enough to check the protocol frame by frame.
+deterministic enough to check the protocol frame by frame. The agent's rules themselves (dt2
+retries, the MEC gone, traps, detours, p2p, lockstep control) are checked without sockets on
+its sans-IO core (test_agent_core.py); the retries over real I/O in tests/gcs_mec/test_sitl_lockstep.py.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ from missions import load_mission
 from uav_firmware_sim.host import VehicleHost
 from uav_firmware_sim.swarm_agent import SwarmAgent
 from mission_helpers import write_easy_mission
-from udp_helpers import until
 
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory):
@@ -76,84 +77,6 @@ def test_dt1_rounds_upload_downlink_and_fly_the_brain(mission):
             if a.counters["gbest_rx"]:
                 assert np.array_equal(a.state.gbest, coord.gbest_cell) or a.state.located
         assert ep.stats.rx_by_type["SWARM_STATE"] >= 8
-    finally:
-        host.close()
-        ep.close()
-
-
-def test_dt2_retries_when_the_first_upload_is_lost(mission):
-    seen: dict[tuple[int, int], int] = {}
-
-    def drop_first_upload_of_sysid_2(msg, addr):
-        if msg.get_type() == "SWARM_STATE" and msg.get_srcSystem() == 2:
-            key = (2, int(msg.round))
-            seen[key] = seen.get(key, 0) + 1
-            return seen[key] > 1  # the first frame of every round "is lost"
-        return True
-
-    # speedup 2: the MEC closes at 0.5 iteration, retries start at 0.55 -> 25 ms wall for the GBEST to arrive
-    # (vehicles and MEC share one interpreter here: GIL switches alone can take 5-10 ms)
-    ep, host, agents, coord = _stack(mission, "dt2", 3, accept=drop_first_upload_of_sysid_2, speedup=2.0)
-    try:
-        for k in range(6):
-            coord.run_round(k)
-        a2 = agents[2]
-        if not a2.state.located:
-            assert a2.counters.get("retries", 0) >= 4
-            assert a2.counters.get("gbest_rx", 0) >= 3  # the retry got through and was answered
-        # others need none; one stray retry is allowed when a starved CPU delays a GBEST past 0.55 iteration
-        assert agents[1].counters.get("retries", 0) <= 1
-        assert ep.stats.rejected_frames >= 4
-    finally:
-        host.close()
-        ep.close()
-
-
-@pytest.mark.parametrize("mode", ["dt1", "dt2"])
-def test_mec_silent_dt1_goes_on_alone_dt2_holds_and_retries_then_both_resync(mission, mode):
-    """The MEC stops (crash): nothing polled, nothing sent for ~15 rounds. dt1 agents keep running
-    rounds alone and moving (local PSO with the cached gbest, then the random walk); dt2 agents hold
-    once the outage is established and keep uploading with retries. The MEC's next round tick
-    resynchronises both (docs/faults.md, "The MEC crashes")."""
-    n = 4
-    ep, host, agents, coord = _stack(mission, mode, n)
-    try:
-        for k in range(3):
-            coord.run_round(k)
-        before = {s: dict(a.counters) for s, a in agents.items()}
-        rx_before = ep.stats.rx_frames
-
-        def gained(s: int, key: str) -> int:
-            return agents[s].counters.get(key, 0) - before[s].get(key, 0)
-
-        def alone_long_enough() -> bool:  # >= 10 silent rounds for every free agent (an event, not 1.5 s)
-            free = [s for s, a in agents.items() if not a.state.located]
-            return bool(free) and all(
-                gained(s, "lost_ticks") >= 10 and gained(s, "rounds") >= 10
-                and (gained(s, "moves") >= 5 if mode == "dt1"
-                     else agents[s].counters.get("outage_holds", 0) >= 5 and gained(s, "retries") >= (n - 2) * 5)
-                for s in free)
-
-        until(alone_long_enough, 10.0, 0.02)  # the MEC stays silent meanwhile (speed-up 10: ~1 s)
-        free = [s for s, a in agents.items() if not a.state.located]
-        assert free
-        for s in free:
-            c, b = agents[s].counters, before[s]
-            assert c["lost_ticks"] - b["lost_ticks"] >= 10 and c["rounds"] - b["rounds"] >= 10
-            moves = c["moves"] - b["moves"]
-            if mode == "dt1":  # one decision per round, no downlink
-                assert moves >= 5 and c.get("outage_holds", 0) == 0
-            else:  # dt2: at most the first max_lost_ticks rounds move (every other one), then hold
-                assert c["outage_holds"] >= 5 and moves <= 3
-                assert c["retries"] - b["retries"] >= (n - 2) * 5
-        assert ep.poll(0.2), "the agents keep uploading to the silent MEC"
-        assert ep.stats.rx_frames > rx_before
-        coord.run_round(coord.round + 1)  # the MEC is back: it skips to the current slot
-        k_back = coord.round
-        coord.run_round(k_back + 1)
-        for s in free:
-            a = agents[s]
-            assert a.round >= k_back and a.counters["gbest_rx"] > before[s]["gbest_rx"]
     finally:
         host.close()
         ep.close()

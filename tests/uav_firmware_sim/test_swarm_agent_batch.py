@@ -10,7 +10,7 @@ import pytest
 from missions import builtin_mission, load_mission
 from missions.draws import KeyedDraws
 from uav_firmware_sim.agent_batch import AgentBatch
-from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition
+from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
 from uav_firmware_sim.brain.sensing import measure_distance_m
 from uav_firmware_sim.host import spawn_points_m
 
@@ -98,3 +98,61 @@ def test_continuations_chain_and_immediate_mode_runs_at_once(mission):
     seen = []
     now.observe(now.params_for(mission), mission, 1.0, draws, 0, st, seen.append)
     assert len(seen) == 1 and not now.pending()
+
+
+def test_compiled_switch_holds_in_its_block_and_thread_only():
+    """``brain.use_compiled`` is scoped: nothing leaks to other threads or past the block (a vehicle
+    host's numpy-only calls never turn a batch-engine test in the same process off its kernels)."""
+    import threading
+
+    from uav_firmware_sim.brain import _jit, use_compiled
+
+    assert _jit.enabled() == _jit.AVAILABLE
+    other = []
+    with use_compiled(False):
+        assert not _jit.enabled()
+        t = threading.Thread(target=lambda: other.append(_jit.enabled()))
+        t.start()
+        t.join()
+        with use_compiled(True):
+            assert _jit.enabled() == _jit.AVAILABLE
+        assert not _jit.enabled()
+    assert other == [_jit.AVAILABLE] and _jit.enabled() == _jit.AVAILABLE
+
+
+class _Compiled(Exception):
+    pass
+
+
+def test_host_batches_stay_on_numpy_batch_engine_calls_stay_compiled(mission, monkeypatch):
+    from uav_firmware_sim.brain import _jit, _jit_step, validation
+
+    if not _jit.AVAILABLE:
+        pytest.skip("numba not installed")
+
+    def compiled(*args, **kwargs):
+        raise _Compiled
+
+    monkeypatch.setattr(_jit_step, "transition", compiled)
+    monkeypatch.setattr(validation, "_blocked_compiled", compiled)
+    params = params_from_mission(mission)
+    n = 2 * _jit_step.MIN_AGENTS
+    cells = mission.grid.cell_of(spawn_points_m(mission, n, SEED, RUN))
+    st = observe(init_agents(cells, params.detour_slots), np.full(n, 40.0), params)
+    draws = KeyedDraws(SEED, np.int64(RUN), np.arange(n, dtype=np.int64))
+    inp = StepInputs(got_gbest=np.ones(n, bool), gbest=np.broadcast_to(mission.leak_cell, (n, 2)),
+                     gbest_d=np.full(n, 1.0), may_request_assist=True)
+    with pytest.raises(_Compiled):  # the batch engine's call shape: the compiled kernels
+        onboard_transition(st, inp, draws.at(0), params)
+    with pytest.raises(_Compiled):
+        validation.segment_blocked(mission.grid, cells, np.roll(cells, 1, axis=0))
+    for jit, expect in ((False, n), (True, 0)):  # a host's AgentBatch: numpy unless asked (jit=True)
+        batch, done = AgentBatch(jit=jit), []
+        for i in range(n):
+            s = type(st)(**{f.name: getattr(st, f.name)[i] for f in fields(st)})
+            batch.step(params, KeyedDraws(SEED, np.int64(RUN), np.int64(i)), 0, s,
+                       StepInputs(got_gbest=np.bool_(True), gbest=mission.leak_cell, gbest_d=np.float64(1.0)),
+                       lambda s2, out: done.append(out))
+        batch.flush()  # a failed group is logged, not raised (the host loop goes on)
+        assert len(done) == expect and batch.calls == (1 if expect else 0)
+    assert _jit.enabled()

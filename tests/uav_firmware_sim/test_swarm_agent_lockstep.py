@@ -1,9 +1,10 @@
 """SwarmAgent in lockstep without sockets, threads or sleeps: a real SimVehicle with no links,
 a hand-driven LockstepClock, frames in through ``on_message`` and out through ``send``.
 
-Checks the lockstep protocol (tick -> upload, SW_RETRY -> resend, SW_END / SWARM_GBEST ->
-decision reported in SW_DONE) and that the decision is the brain's own ``onboard_transition``
-with the batch engine's keyed draws.
+Checks the shell around the agent's core in lockstep: a round tick advances the host's clock
+(held between ticks), the upload and the SW_DONE decision are the brain's own
+``observe``/``onboard_transition`` with the batch engine's keyed draws. The rest of the lockstep
+protocol (SW_RETRY, SW_END, p2p END) is checked on the core (test_agent_core.py).
 """
 
 from __future__ import annotations
@@ -93,27 +94,3 @@ def test_round_is_driven_by_frames_and_matches_the_brain(mission):
     assert rig.clock.now_s() == t_held
     rig.deliver(_tick(1, T))
     assert rig.clock.now_s() == pytest.approx(t_held + T)
-
-
-def test_dt2_resends_on_sw_retry_until_the_downlink(mission):
-    rig = _Rig(mission, "dt2", 5)
-    rig.deliver(_tick(0))
-    again = rig.deliver(_control("SW_RETRY", 0))
-    assert [m.get_type() for m in again] == ["SWARM_STATE"] and again[0].flags & mav.SWARM_STATE_FLAG_RETRY
-    c = mission.grid.center_m(mission.leak_cell)
-    gb = mav.MAVLink_swarm_gbest_message(1, 1, 0, float(c[0]), float(c[1]), 0.5, 0, 0, float(c[0]), float(c[1]))
-    out = rig.deliver(gb)
-    assert [m.get_type() for m in out] == ["DEBUG_VECT"]  # GBEST arrived: decided and reported at once
-    assert rig.deliver(_control("SW_RETRY", 0)) == []  # nothing left to retry
-
-
-def test_p2p_end_waits_for_the_delivered_peer_copies(mission):
-    rig = _Rig(mission, "p2p", 3)
-    out = rig.deliver(_tick(0))
-    assert sorted(m.target_system for m in out if m.get_type() == "SWARM_STATE") == [2, 3]
-    assert rig.deliver(_control("SW_END", 0, count=1)) == []  # one copy is still on its way
-    peer = mav.MAVLink_swarm_state_message(1, 1, 0, 30.5, 30.5, 1.0, 30.5, 30.5, 1.0, 0)
-    packer = mav.MAVLink(None, srcSystem=2, srcComponent=1)
-    rig.sent.clear()
-    rig.agent.on_message(rig.v, mav.MAVLink(None).parse_buffer(peer.pack(packer))[0])
-    assert [m.get_type() for m in rig.sent if m.get_type() == "DEBUG_VECT"] == ["DEBUG_VECT"]

@@ -12,17 +12,46 @@ numba is imported and the kernel loaded (from numba's on-disk cache, or compiled
 first call only, about 0.4 s: the segment test sends only calls of at least ``MIN_SEGMENTS``
 segments here, so a vehicle process (a handful of segments per step) never pays it.
 ``AVAILABLE`` is False when numba is not installed; callers then use the numpy functions.
+
+:func:`enabled` is what the brain's callers ask (``step.py``, ``validation.py``): numba
+installed and compiled kernels wanted. :func:`use_compiled` is the switch, a context manager
+on a :class:`contextvars.ContextVar`: it holds for the code inside the ``with`` block in this
+thread (or asyncio task) only and is restored on exit, so a vehicle host's "numpy only" never
+leaks into a batch-engine call of another test in the same pytest process, nor into an MEC
+thread running beside the host. A vehicle host (``uav_firmware_sim.agent_batch.AgentBatch``)
+runs its batched brain calls inside ``use_compiled(False)``: a batch of agents asks for more
+segments than ``MIN_SEGMENTS``, and loading numba (0.4 s from its cache, seconds to compile,
+~90 MB) would stall the host mid-run for a gain of tens of microseconds per agent.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import math
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 AVAILABLE = importlib.util.find_spec("numba") is not None
 MIN_SEGMENTS = 16  # smaller calls stay on numpy (no numba start-up cost in vehicle processes)
 _EPS = 1e-9
 _kernel = None
+_WANTED: ContextVar[bool] = ContextVar("uav_firmware_sim_brain_compiled", default=True)
+
+
+def enabled() -> bool:
+    """The brain's callers may use the compiled kernels here (numba installed, not switched off)."""
+    return AVAILABLE and _WANTED.get()
+
+
+@contextmanager
+def use_compiled(on: bool):
+    """Inside the block (this thread/task only): compiled kernels on (default) or off (numpy,
+    the reference: the same results). Nests; the previous setting comes back on exit."""
+    token = _WANTED.set(bool(on))
+    try:
+        yield
+    finally:
+        _WANTED.reset(token)
 
 
 def _touch(px, py, flat, stride, pad, lim_x, lim_y):
@@ -97,4 +126,4 @@ def compiled(fn):
     return call
 
 
-__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked", "compiled", "load"]
+__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked", "compiled", "enabled", "load", "use_compiled"]

@@ -114,7 +114,7 @@ def segment_blocked(grid: OccupancyGrid, p_from: np.ndarray, p_to: np.ndarray, _
     shape = a.shape[:-1]
     if a.size == 0:
         return np.zeros(shape, dtype=bool)
-    if _jit_ok and _prefilter and _jit.AVAILABLE and a.size >= 2 * _jit.MIN_SEGMENTS:
+    if _jit_ok and _prefilter and _jit.enabled() and a.size >= 2 * _jit.MIN_SEGMENTS:
         return _blocked_compiled(grid, a, b).reshape(shape)
     if _prefilter and a.size >= 2 * _QUICK_MIN:
         # O(1) certificates first (endpoint in an obstacle; wide clearance around the start);
