@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -123,7 +123,6 @@ class _Round:
     await_detour: bool = False  # an assistance request went up: wait for its mission too
     detour: np.ndarray | None = None  # waypoint cells to follow from this round's decision
     peers_due: int = 0  # p2p: peer copies to wait for (lockstep END lowers it to those delivered)
-    heard: dict = field(default_factory=dict)  # p2p: round -> {agent: (cell, d)}
 
 
 class AgentCore:
@@ -150,6 +149,7 @@ class AgentCore:
         self.state = init_agents(np.asarray(start_cell, dtype=np.int64), self.params.detour_slots)
         self.r = _Round(peers_due=self.n)
         self.pending_detour: np.ndarray | None = None  # a detour that came after its round's decision
+        self.heard: dict[int, dict] = {}  # p2p: round -> {agent: (cell, d)} (copies may come a round early)
         self.phase = "joining"  # -> "running" once airborne in GUIDED
         self.synced = False  # False until the first MEC tick: rounds run on the local clock meanwhile
         self.epoch_s = math.nan  # local sim time of round 0 (from the MEC's ticks)
@@ -225,8 +225,7 @@ class AgentCore:
             self._decide_p2p(then)
 
     def _begin_round(self, k: int, now_s: float) -> None:
-        heard = self.r.heard
-        self.r = _Round(k=k, t0_s=now_s, decided=False, peers_due=self.n, detour=self.pending_detour, heard=heard)
+        self.r = _Round(k=k, t0_s=now_s, decided=False, peers_due=self.n, detour=self.pending_detour)
         self.pending_detour = None
         self._count("rounds")
         self._busy = True  # sense + observe (brain), then _observed
@@ -308,16 +307,16 @@ class AgentCore:
 
     def _maybe_decide_p2p(self) -> None:
         r = self.r
-        if r.decided or len(r.heard.get(r.k, {})) < min(self.n - 1, r.peers_due):
+        if r.decided or len(self.heard.get(r.k, {})) < min(self.n - 1, r.peers_due):
             return
         self._decide_p2p()
 
     def _decide_p2p(self, then=None) -> None:
         """The p2p gbest (``peer_gbest`` over what was heard this round), then decide."""
         r, s, n = self.r, self.state, self.n
-        heard = r.heard.pop(r.k, {})
-        for old in [k for k in r.heard if k < r.k]:
-            del r.heard[old]
+        heard = self.heard.pop(r.k, {})
+        for old in [k for k in self.heard if k < r.k]:
+            del self.heard[old]
         heard_m = np.zeros((n, n), dtype=bool)
         pos = np.zeros((n, 2), dtype=np.int64)
         d = np.full(n, np.inf)
@@ -380,7 +379,7 @@ class AgentCore:
         if msg.target_system in (0, self.cfg.sysid) and 0 <= j < self.n and msg.round >= max(self.r.k, 0):
             self._count("p2p_rx")
             cell = self.grid.cell_of(np.array([msg.x, msg.y]))
-            self.r.heard.setdefault(int(msg.round), {})[j] = (cell, float(msg.distance))
+            self.heard.setdefault(int(msg.round), {})[j] = (cell, float(msg.distance))
             if msg.round == self.r.k:
                 self._maybe_decide_p2p()
 

@@ -288,9 +288,17 @@ def test_p2p_takes_the_best_peer_reading(mission):
         1, 1, 0, *mission.grid.center_m(np.array(cell)), d, 0.0, 0.0, d, 0), src=src)
     peer(3, (40, 40), 0.5)  # a round-0 copy from agent 2
     assert not rig.core.decided  # agent 1 not heard yet
+    rig.frame(mav.MAVLink_swarm_state_message(1, 1, 1, *mission.grid.center_m(np.array([5, 5])), 0.2, 0, 0, 0.2, 0),
+              src=2)  # agent 1's round-1 copy, early: kept for round 1
+    assert not rig.core.decided
     peer(2, (20, 20), 3.0)
     assert rig.core.decided and rig.core.state.gbest.tolist() == [40, 40] and rig.core.state.gbest_d == 0.5
-    assert rig.core.counters["p2p_rx"] == 2
+    rig.round_tick(1)
+    assert not rig.core.decided
+    rig.frame(mav.MAVLink_swarm_state_message(1, 1, 1, *mission.grid.center_m(np.array([6, 6])), 9.0, 0, 0, 9.0, 0),
+              src=3)
+    assert rig.core.decided and rig.core.state.gbest.tolist() == [5, 5]  # the early copy counted
+    assert rig.core.counters["p2p_rx"] == 4
 
 
 def test_p2p_lockstep_end_waits_for_the_delivered_copies(mission):

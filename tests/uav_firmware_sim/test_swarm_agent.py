@@ -58,7 +58,8 @@ def _stack(mission, mode, n, accept=None, speedup=10.0):
 
 
 def test_dt1_rounds_upload_downlink_and_fly_the_brain(mission):
-    ep, host, agents, coord = _stack(mission, "dt1", 4)
+    # speed-up 5: a round tick may come 100 ms (wall) late before the agent starts the round alone
+    ep, host, agents, coord = _stack(mission, "dt1", 4, speedup=5.0)
     try:
         for k in range(8):
             coord.run_round(k)
