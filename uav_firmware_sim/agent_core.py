@@ -125,6 +125,16 @@ class _Round:
     peers_due: int = 0  # p2p: peer copies to wait for (lockstep END lowers it to those delivered)
 
 
+@dataclass
+class _Schedule:
+    """Where the rounds come from: the MEC's ticks, or the local clock when they stop."""
+
+    synced: bool = False  # False until the first MEC tick: rounds run on the local clock meanwhile
+    epoch_s: float = math.nan  # local sim time of round 0 (from the MEC's ticks)
+    lost_in_row: int = 0  # round ticks missed in a row (the MEC gone after max_lost_ticks)
+    started_wall_s: float = math.nan  # when the agent joined (wall s)
+
+
 class AgentCore:
     """One vehicle's onboard swarm logic (module docstring)."""
 
@@ -151,10 +161,7 @@ class AgentCore:
         self.pending_detour: np.ndarray | None = None  # a detour that came after its round's decision
         self.heard: dict[int, dict] = {}  # p2p: round -> {agent: (cell, d)} (copies may come a round early)
         self.phase = "joining"  # -> "running" once airborne in GUIDED
-        self.synced = False  # False until the first MEC tick: rounds run on the local clock meanwhile
-        self.epoch_s = math.nan  # local sim time of round 0 (from the MEC's ticks)
-        self.lost_in_row = 0
-        self.started_wall_s = math.nan
+        self.sched = _Schedule()
         self.last_flags = 0
         self._busy = False  # a brain call of this agent is in the runner
         self.counters: Counter[str] = Counter(dict.fromkeys(COUNTERS, 0))
@@ -274,7 +281,7 @@ class AgentCore:
         """``onboard_transition`` with what arrived this round, then fly the result (then ``then()``)."""
         r = self.r
         r.decided = True
-        if self.mode.holds_in_outage and not r.got and self.lost_in_row >= self.cfg.timing.max_lost_ticks:
+        if self.mode.holds_in_outage and not r.got and self.sched.lost_in_row >= self.cfg.timing.max_lost_ticks:
             self._count("outage_holds")  # dt2/rw2, the MEC gone: hold here, retry next round
             if then is not None:
                 then()
@@ -352,12 +359,12 @@ class AgentCore:
             return
         T = self.iteration_s
         k = int(round(time_boot_ms / (1000.0 * T)))
-        now = self.now()
+        now, sched = self.now(), self.sched
         # the local fallback schedule follows the MEC's latest tick (the MEC may run late under load)
-        self.epoch_s = now - k * T
-        self.lost_in_row = 0
-        if k > self.r.k or not self.synced:
-            self.synced = True
+        sched.epoch_s = now - k * T
+        sched.lost_in_row = 0
+        if k > self.r.k or not sched.synced:
+            sched.synced = True
             if self.cfg.lockstep:
                 self.act(AdvanceTo(k, k * T))
                 now = self.now()
@@ -426,16 +433,16 @@ class AgentCore:
             return
         if self.cfg.lockstep:
             return
-        T, timing, r = self.iteration_s, self.cfg.timing, self.r
-        if not self.synced and not math.isfinite(self.epoch_s) and \
-                self.wall() - self.started_wall_s >= timing.unsynced_start_wall_s:
+        T, timing, r, sched = self.iteration_s, self.cfg.timing, self.r, self.sched
+        if not sched.synced and not math.isfinite(sched.epoch_s) and \
+                self.wall() - sched.started_wall_s >= timing.unsynced_start_wall_s:
             # never heard the MEC (e.g. spawned in a dead zone): explore on the local clock, as in batch
-            self.epoch_s = now_s - (r.k + 1) * T
-        if not math.isfinite(self.epoch_s):
+            sched.epoch_s = now_s - (r.k + 1) * T
+        if not math.isfinite(sched.epoch_s):
             return
-        if now_s >= self.epoch_s + (r.k + 1 + timing.lost_tick) * T:
+        if now_s >= sched.epoch_s + (r.k + 1 + timing.lost_tick) * T:
             self._count("lost_ticks")
-            self.lost_in_row += 1
+            sched.lost_in_row += 1
             self._start_round(r.k + 1, now_s)
             return
         if r.decided:
@@ -455,7 +462,7 @@ class AgentCore:
             c = self._centre(self.state.pos)
             self.act(FlyTo(float(c[0]), float(c[1])))
             self.phase = "running"
-            self.started_wall_s = self.wall()
+            self.sched.started_wall_s = self.wall()
 
 
 __all__ = ["AdvanceTo", "AgentConfig", "AgentCore", "AgentTiming", "COUNTERS", "DONE_NAME", "END_NAME", "Flight",

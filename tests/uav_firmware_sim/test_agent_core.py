@@ -195,7 +195,7 @@ def test_mec_gone_dt1_goes_on_alone_dt2_holds_and_retries_then_the_next_tick_res
         k = rig.core.round + 1
         assert types(rig.round_tick(k)) == ["SWARM_STATE"]  # the MEC is back: its tick starts round k
         rig.gbest(k, mission.leak_cell)
-        assert rig.core.round == k and c["gbest_rx"] == 2 and rig.core.lost_in_row == 0
+        assert rig.core.round == k and c["gbest_rx"] == 2 and rig.core.sched.lost_in_row == 0
 
 
 def _trapped_rig(mission, mode="dt1"):
@@ -318,3 +318,13 @@ def test_frames_the_agent_does_not_own(mission):
     rig.round_tick(0)
     assert rig.core.on_frame(decoded(mav.MAVLink_swarm_gbest_message(1, 1, 0, 1, 1, 1, 0, 0, 1, 1), src=9))
     assert not rig.core.decided  # a SWARM_GBEST not from the MEC is the agent's but ignored
+
+
+def test_never_hearing_the_mec_the_agent_runs_rounds_on_its_own_clock(mission):
+    rig = Rig(mission, "dt1")  # joined at wall 0 s
+    assert rig.tick(3.9 * rig.T) == [] and rig.core.round == -1
+    rig.tick(4.0 * rig.T)  # 4 s unsynced (AgentTiming.unsynced_start_wall_s): the local schedule starts
+    up = rig.tick(4.5 * rig.T)  # half an iteration late: round 0 "lost", started locally
+    assert types(up) == ["SWARM_STATE"] and up[0].round == 0
+    up = rig.tick(5.5 * rig.T)
+    assert types(up) == ["SWARM_STATE"] and up[0].round == 1 and rig.core.counters["decide_no_gbest"] == 1

@@ -61,14 +61,17 @@ def test_dt1_rounds_upload_downlink_and_fly_the_brain(mission):
     # speed-up 5: a round tick may come 100 ms (wall) late before the agent starts the round alone
     ep, host, agents, coord = _stack(mission, "dt1", 4, speedup=5.0)
     try:
-        for k in range(8):
-            coord.run_round(k)
+        ran = 0
+        while coord.round < 7:  # a starved MEC skips to the current slot (the agents run those rounds alone)
+            coord.run_round(coord.round + 1)
+            ran += 1
         for s, a in agents.items():
             c = a.counters
-            assert c["rounds"] >= 8
-            # one upload per round until located, and a SWARM_GBEST for (nearly) every upload
-            assert c["uploads"] + (8 if a.state.located else 0) >= 7 or a.state.located
-            assert c["gbest_rx"] >= c["uploads"] - 1
+            assert c["rounds"] >= ran and a.round >= coord.round
+            # one upload per round until located, and a SWARM_GBEST for (nearly) every upload but those of
+            # rounds the agent had to start alone (their tick late: the MEC may have closed or skipped them)
+            assert c["uploads"] + (8 if a.state.located else 0) >= ran - 1 or a.state.located
+            assert c["gbest_rx"] >= c["uploads"] - 1 - c["lost_ticks"]
             v = host.vehicles[s - 1]
             assert v.mode in ("OFFBOARD", "MISSION", "LOITER")
             if v.mode == "OFFBOARD":  # GUIDED target = the brain's cell centre
