@@ -392,6 +392,9 @@ class MecRounds:
         if req.sysid in self.uploader.active:  # its previous detour is still being uploaded: let it finish
             self.totals.detours_busy += 1
             return False
+        if not self.cfg.lockstep and not self._planner_ready():
+            self._planner_unready(req.sysid)
+            return False
         start = self.grid.cell_of(np.array([req.x_m, req.y_m]))
         path = self.planner.plan(start, gbest)
         if path is None or len(path) == 0:
@@ -406,6 +409,22 @@ class MecRounds:
         track_m = np.vstack([self.grid.center_m(start)[None, :], self.grid.center_m(path)])
         self.out.detour(req.sysid, self.rnd.k, self.clock.sim_s(), track_m, items)
         return True
+
+    def _planner_ready(self) -> bool:
+        """Whether the planner answers now; one still building its roadmap (``ready()`` False,
+        gcs_mec.mec.runtime.Planner) would block the round loop for seconds under load, and the
+        vehicles would run those rounds alone (rounds skipped). Lockstep waits for it: there the
+        round clock stops anyway, and the detours must be the batch engine's."""
+        ready = getattr(self.planner, "ready", None)
+        return ready is None or bool(ready())
+
+    def _planner_unready(self, sysid: int) -> None:
+        """A request not planned because the roadmap is not built yet: counted, logged once (the
+        vehicle asks again after its next Traps)."""
+        self.totals.detours_unready += 1
+        if self.totals.detours_unready == 1:
+            self.log_event(f"vehicle {sysid}: no detour yet, the planner is still building its roadmap "
+                           "(requests are not planned until it is ready)", "WARN")
 
     def _upload_done(self, out: UploadOutcome) -> None:
         if self.rnd.ledger is not None:

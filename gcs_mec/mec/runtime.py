@@ -21,8 +21,8 @@ from .flood import flood_summary
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "RunFolder", "endpoint_summary", "vehicles_summary", "write_detour_file",
-           "write_json"]
+__all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "RunFolder", "endpoint_summary", "vehicles_summary",
+           "warm_segment_kernel", "write_detour_file", "write_json"]
 
 
 class RunFolder:
@@ -114,6 +114,19 @@ def write_detour_file(detour_dir: Path, mission, sysid: int, round_: int, items)
         log.warning("cannot write detour file: %s", exc)
 
 
+def warm_segment_kernel(grid) -> None:
+    """Load the compiled segment test (uav_firmware_sim.brain._jit) that a detour query's first
+    start-link checks run: numba's import and kernel load cost about 0.3 s of CPU from numba's
+    cache and 1.3 s without one, which the first query would otherwise pay in the MEC's round
+    loop (seconds of wall time under load: rounds skipped). Pure call, result unused."""
+    from uav_firmware_sim.brain import _jit
+    from uav_firmware_sim.brain.validation import segment_blocked
+
+    if _jit.AVAILABLE:
+        a = np.zeros((_jit.MIN_SEGMENTS, 2))
+        segment_blocked(grid, a, a + 1.0)
+
+
 class PlannerUnavailable(RuntimeError):
     """The detour planner could not be built (the error is reported at the first query)."""
 
@@ -139,8 +152,14 @@ class Planner:
 
             ms = self.mission
             self._planner = make_planner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
+            warm_segment_kernel(ms.grid)
         except Exception as exc:  # reported at the first query
             self._error = exc
+
+    def ready(self) -> bool:
+        """Whether a query answers without waiting for the background build (the real-time
+        rounds of gcs_mec.mec.rounds never wait for it; a build on demand counts as ready)."""
+        return self._thread is None or not self._thread.is_alive()
 
     def join(self, timeout_s: float | None) -> None:
         """Wait up to ``timeout_s`` (None: until done) for a background build (never leave OMPL

@@ -65,6 +65,7 @@ class RunTotals:
     moves_reported: int = 0
     rounds_skipped: int = 0  # rounds the MEC was more than half a round late for (vehicles ran them alone)
     detours_busy: int = 0  # assistance requests not planned: that vehicle's previous upload still running
+    detours_unready: int = 0  # assistance requests not planned: the planner was still building its roadmap
     external_reports: int = 0  # observations of external vehicles folded into the twins
     msgs_by_type: Counter = field(default_factory=Counter)
     drops_by: Counter = field(default_factory=Counter)  # (direction, message) -> dropped datagrams

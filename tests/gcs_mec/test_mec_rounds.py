@@ -190,6 +190,82 @@ def test_assistance_request_plans_a_detour_and_uploads_it_with_the_mission_proto
     assert "vehicle 1: detour of 4 waypoints accepted (round 0)" in [e[1] for e in out.events]
 
 
+class BuildingPlanner(Planner):
+    """A planner whose roadmap is still being built in the background (``ready()`` False)."""
+
+    def __init__(self):
+        super().__init__()
+        self.built = False
+
+    def ready(self):
+        return self.built
+
+
+def _assist(sysid, k, xy=(30.5, 20.5)):
+    return frame(sysid, mav.MAVLink_swarm_assist_request_message(m.MEC_SYSID, 0, k, *xy, 30.5, 30.5, 1))
+
+
+def test_real_time_rounds_never_wait_for_a_planner_still_building_its_roadmap(mission):
+    """A detour request while the roadmap is still being built is not planned (counted, logged
+    once) instead of blocking the round loop until the build ends (seconds under load, while the
+    vehicles ran those rounds alone); once the planner is ready the next request is planned."""
+    planner = BuildingPlanner()
+    core, log, clock, out = make(mission, planner=planner)
+    for k in (0, 1):
+        clock.sim = float(k)
+        core.schedule(k)
+        core.start_round()
+        for s in (1, 2, 3):
+            core.on_frame(frame(s, upload(k, (10.5 + 10 * s, 20.5), 9.0 - s, m.FLAG_TRAPPED if s == 1 else 0)), ADDR)
+        core.advance()
+        core.on_frame(_assist(1, k), ADDR)
+        if k == 0:
+            assert planner.calls == 0 and sent(log, "MISSION_COUNT") == [] and core.totals.detours_unready == 1
+            assert [e for e in out.events if "still building" in e[1]][0][2] == "WARN"
+            planner.built = True
+        clock.sim = k + 1.0
+        core.finish_round({})
+    assert planner.calls == 1 and sent(log, "MISSION_COUNT") == [1] and core.totals.detours_unready == 1
+
+
+def test_lockstep_rounds_wait_for_the_planner_their_detours_are_the_batch_engines(mission):
+    planner = BuildingPlanner()
+    core, log, clock, _ = make(mission, lockstep=True, planner=planner)
+    core.schedule(0)
+    core.start_round()
+    for s in (1, 2, 3):
+        core.on_frame(frame(s, upload(0, (10.5 + 10 * s, 20.5), 9.0 - s)), ADDR)
+    core.on_frame(_assist(1, 0), ADDR)
+    core.on_record({"dir": "down", "sysid": 1, "msg": "SWARM_GBEST", "delivered": True})
+    assert planner.calls == 1 and sent(log, "MISSION_COUNT") == [1] and core.totals.detours_unready == 0
+
+
+def test_the_background_planner_is_ready_once_built_with_the_first_querys_kernel_loaded(mission, monkeypatch):
+    """gcs_mec.mec.runtime.Planner: ``ready()`` is False while the build thread runs; the build
+    also loads the compiled segment test the first query needs (numba import + kernel load,
+    0.3-1.3 s of CPU the round loop would otherwise pay at the first detour)."""
+    import threading
+
+    import gcs_mec.planner
+    from gcs_mec.mec.runtime import Planner as BackgroundPlanner
+    from uav_firmware_sim.brain import _jit
+
+    release = threading.Event()
+
+    def slow_build(grid, cfg, v_max_cells):
+        release.wait(10)
+        return Planner()
+
+    monkeypatch.setattr(gcs_mec.planner, "make_planner", slow_build)
+    bp = BackgroundPlanner(mission, background=True)
+    assert not bp.ready()
+    release.set()
+    bp.join(10)
+    assert bp.ready() and bp.plan(np.array([1, 1]), np.array([5, 5])).shape == (4, 2)
+    if _jit.AVAILABLE:
+        assert _jit._kernel is not None and _jit._kernel.signatures  # compiled (or loaded from cache)
+
+
 def test_an_unanswered_upload_times_out_on_the_wall_clock(mission):
     core, log, clock, out = make(mission, planner=Planner())
     core.schedule(0)
