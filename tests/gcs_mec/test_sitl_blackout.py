@@ -1,6 +1,6 @@
 """Blackouts in a real ``python -m gcs_mec --swarm`` run (docs/faults.md, "Radio blackout").
 
-Four vehicles, dt1, at speed-up 10 on the easy mission's 60 m x 60 m without its wall (below).
+Eight vehicles, dt1, at speed-up 10 on the easy mission's 60 m x 60 m without its wall (below).
 ``--blackout 0:60`` cuts every link (PER 1) for the first 60 sim seconds (6 s wall: the vehicles
 boot through it, or, on a loaded machine, after it). At round 3 the test asks, on the Zenoh fault interface
 (``swarm/<run>/link/fault``), for PER 1 for everyone for 30 sim seconds and, from its end on (the
@@ -10,12 +10,15 @@ summary must list both outages with what they dropped, nothing of a covered vehi
 through an outage, and every affected vehicle's frames must reach the MEC again after each
 outage (the recovery time is printed).
 
-Why no wall: a real-time run's course depends on timing (local rounds while the MEC is not
-yet heard, rounds the MEC is late for), so each run is a fresh draw of the algorithm's random
-course. Behind the easy mission's wall that course has a long tail: from this spawn (seed 3),
-with the 30-round outage, 21 of 200 batch courses (other runs' draws, gcs_mec.batch) had not
-converged after 250 iterations, most at share 0.5 (two agents behind the wall), as in the CI
-failure this test once had. Without the wall, none of 900 (three start-up delays x 300 draws).
+Why eight vehicles and no wall: a real-time run's course depends on timing (local rounds while
+the MEC is not yet heard, rounds the MEC is late for), so each run is a fresh draw of the
+algorithm's random course (benchmarks/bench_blackout_tail.py, 600 batch courses from this spawn
+with the outage). Behind the easy mission's wall that course has a long tail: with four vehicles
+75 of 600 had not converged after 250 iterations, most at share 0.5 (two agents behind the
+wall), as in the CI failure this test once had; eight: 42. Without the wall none, but four
+vehicles often converge (holding where they located the leak) during the outage itself (59 by
+round 33), before the one-vehicle outage; eight: 3 (the checks of an outage the run did not live
+to see are skipped).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from sitl_helpers import StatusReader, until as _until
 from gcs_mec.swarm.orchestrator import read_ports_file
 from uav_firmware_sim.dialect import dialect_name
 
-N, VICTIM = 4, 2
+N, VICTIM = 8, 2
 
 
 MAX_CHANNEL_LOSS = 3  # frames in a row the channel itself may drop (PER); an outage swallows ~12 per wall second
@@ -121,15 +124,25 @@ def test_blackout_for_all_then_one_vehicle_nothing_crashes_and_the_run_recovers(
         os.close(master)
     assert proc.returncode == 0, status.text[-2000:]
     assert "Traceback" not in status.text
-    s = json.loads((tmp_path / "s.json").read_text())
+    check_run(json.loads((tmp_path / "s.json").read_text()))
+
+
+def check_run(s: dict) -> None:
+    """The test's checks on a finished run's summary.json (``s``), its link stats and tlogs."""
     link = json.loads(Path(s["link_stats_file"]).read_text())
     outages = s["link_faults"]["outages"]
     print(json.dumps(outages), "converged", s["converged"], "iterations", s["iterations"], s["conv_fraction"])
     assert [o["source"] for o in outages] == ["schedule", "link/fault", "link/fault"]
     assert [o["sysids"] for o in outages] == ["all", "all", [VICTIM]]
-    assert all(o["dropped"] > 0 for o in outages[1:]) and s["link_faults"]["fault_requests"] == 2
+    assert s["link_faults"]["fault_requests"] == 2
     run_dir = Path(s["link_stats_file"]).parent
     rx = {v: _rx_frames(run_dir / "tlog" / f"{v}.tlog") for v in range(1, N + 1)}
+
+    def outlived(t_s: float, but: int = 0) -> bool:  # the run went on for 0.5 s after t_s (frames of others)
+        return any(t >= t_s + 0.5 for u in range(1, N + 1) if u != but for t, _ in rx[u])
+
+    # each requested outage dropped the traffic of its vehicles (if the run was still going when it began)
+    assert all(o["dropped"] > 0 or not outlived(o["start_t_s"]) for o in outages[1:]), outages
     # the boot-time outage drops what the vehicles sent into it: their first frames heard have those
     # sequence numbers (a loaded machine may boot them only after it: nothing to drop then)
     sent_into = sum(frames[0][1] for frames in rx.values())
@@ -140,7 +153,6 @@ def test_blackout_for_all_then_one_vehicle_nothing_crashes_and_the_run_recovers(
         for v in victims:
             assert not _sent_during(rx[v], outage["start_t_s"], outage["end_t_s"]), (v, outage)  # nothing got through
             after = [t for t, _ in rx[v] if t >= outage["end_t_s"]]
-            ran_on = any(t >= outage["end_t_s"] + 0.5 for u in range(1, N + 1) if u != v for t, _ in rx[u])
-            assert after or not ran_on, (v, outage)  # the link came back (when the run outlived the outage)
+            assert after or not outlived(outage["end_t_s"], but=v), (v, outage)  # the link came back (if the run went on)
             if after:
                 print(f"{outage['source']}: vehicle {v} heard again {after[0] - outage['end_t_s']:.3f} s after the end")
