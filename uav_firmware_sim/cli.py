@@ -46,7 +46,13 @@ def build_parser() -> OneLineParser:
     p.add_argument("--truth-hz", type=_positive(float, "truth-hz"), default=5.0, help="ground-truth rate (wall Hz)")
     p.add_argument("--app", default=None, metavar="MODULE:FACTORY",
                    help="onboard app factory called with each vehicle (VehicleApp)")
-    p.add_argument("--brain", action="store_true", help=f"shorthand for --app {BRAIN_APP}")
+    p.add_argument("--brain", action="store_true", help=f"run the swarm agent on every vehicle (--app {BRAIN_APP}, configured by the flags below)")
+    p.add_argument("--brain-mode", default=None, choices=("dt1", "dt2", "p2p", "rw1", "rw2"),
+                   help="with --brain: the swarm's mode (default $SWARM_DT_MODE, else dt1)")
+    p.add_argument("--swarm-agents", type=number(int, min_value=1), default=None, metavar="N",
+                   help="with --brain: vehicles in the whole swarm, over all hosts (default $SWARM_DT_AGENTS, else --count)")
+    p.add_argument("--swarm-sysid-base", type=_SYSID, default=None, metavar="S",
+                   help="with --brain: system id of the swarm's agent 0 (default $SWARM_DT_SYSID_BASE, else 1)")
     p.add_argument("--lockstep", action="store_true",
                    help="sim time free-runs until the MEC's first round tick, then advances only with its ticks")
     p.add_argument("--no-leak-broadcast", action="store_true",
@@ -83,6 +89,30 @@ def _app_factory(spec: str | None):
         return getattr(importlib.import_module(mod_name), attr)
     except (ImportError, AttributeError) as exc:
         raise UsageError(f"--app {spec}: cannot load ({exc})") from None
+
+
+def _brain_factory(args):
+    """The ``--brain`` app factory with its swarm configuration bound: the flags, else the
+    ``SWARM_DT_*`` environment the ``--app`` form reads (uav_firmware_sim.swarm_agent)."""
+    import functools
+    import os
+
+    if not args.brain:
+        given = [f for f, v in (("--brain-mode", args.brain_mode), ("--swarm-agents", args.swarm_agents),
+                                ("--swarm-sysid-base", args.swarm_sysid_base)) if v is not None]
+        if given:
+            raise UsageError(f"{given[0]} needs --brain")
+        return _app_factory(args.app)
+    if args.app is not None:
+        raise UsageError("--brain and --app are exclusive")
+    from .swarm_agent import brain_app
+
+    env = os.environ
+    return functools.partial(
+        brain_app, mode=args.brain_mode or env.get("SWARM_DT_MODE", "dt1"),
+        n_agents=args.swarm_agents or int(env.get("SWARM_DT_AGENTS", args.count)),
+        sysid_base=args.swarm_sysid_base or int(env.get("SWARM_DT_SYSID_BASE", "1")),
+        lockstep=args.lockstep or env.get("SWARM_DT_LOCKSTEP") == "1")
 
 
 def _check(args) -> None:
@@ -146,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _check(args)
         mission = load_mission_or_usage(args.mission, args.profile)
-        factory = _app_factory(BRAIN_APP if args.brain and args.app is None else args.app)
+        factory = _brain_factory(args)
         spawn_key = _spawn_key(args)
         signing = None
         if hasattr(args, "signing_key_file"):

@@ -10,9 +10,11 @@ into the vehicle's (``swarm_<name>``, which the host sums at exit). The brain ca
 the host's :class:`~uav_firmware_sim.agent_batch.AgentBatch`: the agents that need one in the
 same pass of the host loop share one vectorised call, with the same result per agent.
 
-Configuration (the host's ``--brain`` factory gets only the vehicle): environment
+Configuration: ``python -m uav_firmware_sim --brain`` binds ``--brain-mode``, ``--swarm-agents``,
+``--swarm-sysid-base`` and ``--lockstep`` into :func:`brain_app`. The ``--app`` form
+(:func:`make_app`, which gets only the vehicle) reads the environment instead:
 ``SWARM_DT_MODE`` (dt1|dt2|p2p|rw1|rw2), ``SWARM_DT_AGENTS`` (n), ``SWARM_DT_SYSID_BASE``,
-``SWARM_DT_LOCKSTEP`` (1 = lockstep).
+``SWARM_DT_LOCKSTEP`` (1 = lockstep); the flags default to these too.
 """
 
 from __future__ import annotations
@@ -123,6 +125,11 @@ class SwarmAgent:
         return None
 
 
+def brain_app(vehicle, *, mode: str, n_agents: int, sysid_base: int, lockstep: bool) -> SwarmAgent:
+    """``--brain`` factory, its swarm configuration bound by the CLI (functools.partial)."""
+    return SwarmAgent(vehicle, mode, n_agents, sysid_base, lockstep=lockstep)
+
+
 def make_app(vehicle) -> SwarmAgent:
     """``--brain`` factory: configuration from SWARM_DT_MODE / SWARM_DT_AGENTS / SWARM_DT_SYSID_BASE."""
     mode = os.environ.get("SWARM_DT_MODE", "dt1")
@@ -131,4 +138,4 @@ def make_app(vehicle) -> SwarmAgent:
     return SwarmAgent(vehicle, mode, n, base, lockstep=os.environ.get("SWARM_DT_LOCKSTEP") == "1")
 
 
-__all__ = ["AgentTiming", "DONE_NAME", "END_NAME", "MEC_SYSID", "RETRY_NAME", "SwarmAgent", "make_app"]
+__all__ = ["AgentTiming", "DONE_NAME", "END_NAME", "MEC_SYSID", "RETRY_NAME", "SwarmAgent", "brain_app", "make_app"]

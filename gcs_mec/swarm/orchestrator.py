@@ -204,8 +204,7 @@ class Orchestrator:
 
     def start_vehicles(self) -> None:
         c = self.cfg
-        env = {"SWARM_DT_MODE": c.mode, "SWARM_DT_AGENTS": str(c.n_agents), "SWARM_DT_SYSID_BASE": str(c.sysid_base),
-               **({"SWARM_DT_LOCKSTEP": "1"} if c.lockstep else {}), **c.extra_env, **c.secret_env}
+        env = {**c.extra_env, **c.secret_env}
         per_host = max(1, c.vehicles_per_host)
         if not self.vehicle_ports:
             self.wait_emulator()
@@ -219,7 +218,8 @@ class Orchestrator:
                     "--zenoh-connect", self.zenoh_endpoint,
                     *(["--zenoh-connect", self.mec_zenoh_endpoint] if self.mec_zenoh_endpoint else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
-                    "--brain", *(["--require-signing"] if c.require_signing else []), *c.lease_args,
+                    "--brain", "--brain-mode", c.mode, "--swarm-agents", str(c.n_agents),
+                    "--swarm-sysid-base", str(c.sysid_base), *(["--require-signing"] if c.require_signing else []), *c.lease_args,
                     *(["--lockstep"] if c.lockstep else []), *(["--profile", c.profile] if c.profile else [])]
             self._spawn(f"vehicles_{j}", argv, env)
 

@@ -79,7 +79,8 @@ def _commands(tmp: Path, mission: Path, mec: dict, em: dict | None) -> list[list
                 f"udpout:127.0.0.1:{ports[0]}", "--connect-ports", ",".join(map(str, ports)), "--speedup", "10",
                 "--seed", str(SEED), "--spawn-key", f"{get_mode(MODE).index},{N},0,{RUN}", "--no-leak-broadcast",
                 "--run-id", RUN_ID, "--zenoh-connect", em_zenoh, "--zenoh-connect", mec["zenoh"][0],
-                "--tick-hz", "200", "--truth-hz", "10", "--brain", "--lockstep"]
+                "--tick-hz", "200", "--truth-hz", "10", "--brain", "--brain-mode", MODE, "--swarm-agents", str(N),
+                "--lockstep"]
     return [serve, emulator, vehicles]
 
 
@@ -94,8 +95,7 @@ def test_serve_lockstep_with_a_separate_emulator_and_vehicle_host_equals_the_bat
         em = _ports(tmp_path / "em.json", procs[1], tmp_path / "em.log")
         _knock(mec["udp"], 42)  # not one of the swarm's sysids
         _knock(mec["udp"], 3)  # a swarm sysid, but not a swarm-dialect vehicle (queued before vehicle 3 exists)
-        env = {"SWARM_DT_MODE": MODE, "SWARM_DT_AGENTS": str(N), "SWARM_DT_LOCKSTEP": "1"}
-        procs.append(_start(_commands(tmp_path, mission, mec, em)[2], tmp_path / "vehicles.log", env))
+        procs.append(_start(_commands(tmp_path, mission, mec, em)[2], tmp_path / "vehicles.log", {}))
         assert procs[0].wait(timeout=150) == 0, (tmp_path / "mec.log").read_text()[-2000:]
     finally:
         for p in procs:

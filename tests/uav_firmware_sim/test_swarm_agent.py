@@ -100,3 +100,23 @@ def test_make_app_reads_its_configuration_from_the_environment(mission, monkeypa
     finally:
         host.close()
         ep.close()
+
+
+def test_brain_flags_configure_the_agent_over_the_environment(mission, monkeypatch):
+    """``--brain --brain-mode --swarm-agents --swarm-sysid-base --lockstep`` bind the agent's
+    configuration; the flags win over ``SWARM_DT_*``, which they default to."""
+    from uav_firmware_sim import cli
+
+    monkeypatch.setenv("SWARM_DT_MODE", "rw2")
+    monkeypatch.setenv("SWARM_DT_AGENTS", "7")
+    args = cli.build_parser().parse_args(["--mission", "m", "--connect", "udpout:127.0.0.1:1", "--count", "2",
+                                          "--brain", "--brain-mode", "dt2", "--swarm-sysid-base", "3", "--lockstep"])
+    factory = cli._brain_factory(args)
+    ep = MavEndpoint(("127.0.0.1", 0))
+    host = VehicleHost(mission, 1, 3, f"udpout:127.0.0.1:{ep.address[1]}", 0, app_factory=factory)
+    try:
+        app = host.vehicles[0].app
+        assert (app.mode.name, app.n, app.sysid_base, app.core.cfg.lockstep) == ("dt2", 7, 3, True)
+    finally:
+        host.close()
+        ep.close()

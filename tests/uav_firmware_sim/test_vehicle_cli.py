@@ -26,6 +26,9 @@ MISSION = str(builtin_mission("paper_plant"))
     ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--count", "300"],
     ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--speedup", "-1"],
     ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--app", "nomodule:factory"],
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--brain-mode", "dt2"],  # needs --brain
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--brain", "--brain-mode", "pso"],
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--brain", "--app", "a:b"],
     ["--bogus-flag"],
 ])
 def test_bad_flags_one_line_exit_2(args, capsys):
