@@ -41,7 +41,8 @@ class _Upload:
 class MissionUploader:
     """Drive many concurrent uploads; ``send(sysid, msg)`` and ``now()`` are injected."""
 
-    def __init__(self, send: Callable, now: Callable[[], float], *, timeout_s: float = 0.25, max_resends: int = 5):
+    def __init__(self, send: Callable, now: Callable[[], float], *, timeout_s: float = 0.25,
+                 max_resends: int | None = 5):
         self.send = send
         self.now = now
         self.timeout_s = timeout_s
@@ -82,13 +83,15 @@ class MissionUploader:
         return UploadOutcome(ack.sysid, False, f"MAV_MISSION_RESULT {ack.result}", len(up.items), up.resends, up.tag)
 
     def poll(self) -> list[UploadOutcome]:
-        """Resend on timeout; give up after ``max_resends``. Returns finished failures."""
+        """Resend on timeout; give up after ``max_resends`` (None: never, as in lockstep, where
+        control frames are reliable and a stall of either side must not change the run).
+        Returns finished failures."""
         now = self.now()
         failed = []
         for sysid, up in list(self.active.items()):
             if now < up.deadline_s:
                 continue
-            if up.resends >= self.max_resends:
+            if self.max_resends is not None and up.resends >= self.max_resends:
                 del self.active[sysid]
                 log.warning("vehicle %d: mission upload timed out after %d resends", sysid, up.resends)
                 failed.append(UploadOutcome(sysid, False, "timeout", len(up.items), up.resends, up.tag))

@@ -74,7 +74,8 @@ class MecRounds:
         self.guidance = guidance or {SWARM: SwarmGuidance(send, mission.config.geodetic_origin)}
         self.external = None
         self.evaluator = Evaluator(mission, cfg.sysids, cfg.radius_m, use_reports=self.mode.mec)
-        self.uploader = MissionUploader(send, clock.wall_s)
+        # lockstep: no wall-clock give-up (a loaded machine would change the detours)
+        self.uploader = MissionUploader(send, clock.wall_s, max_resends=None if cfg.lockstep else 5)
         self.fusion = Fusion(mission.grid, cfg.sysids, len(cfg.sysids) + cfg.external_slots, cfg.tau)
         self.totals = RunTotals()
         self.rnd = RoundState()

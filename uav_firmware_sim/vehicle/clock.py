@@ -9,6 +9,8 @@ from typing import Callable
 class SimClock:
     """Sim clock driven by a wall-clock source; ``now_s()`` is sim seconds since start."""
 
+    lockstep = False  # LockstepClock: the vehicle never gives up a protocol exchange on wall time
+
     def __init__(self, speedup: float = 1.0, wall: Callable[[], float] = time.monotonic) -> None:
         if not speedup > 0:
             raise ValueError("speedup must be > 0")
@@ -31,6 +33,8 @@ class LockstepClock(SimClock):
 
     ``advance_to(round_time_s)`` takes the MEC's round time; the first call fixes the offset
     between it and this clock, so take-off time before the rounds is kept."""
+
+    lockstep = True
 
     def __init__(self, speedup: float = 1.0, wall: Callable[[], float] = time.monotonic) -> None:
         super().__init__(speedup, wall)

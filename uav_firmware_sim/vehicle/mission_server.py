@@ -2,8 +2,9 @@
 
 Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) ... -> MISSION_ITEM_INT / MISSION_ITEM ->
 MISSION_ACK, with re-requests after ``timeout_s`` (``retries`` times, then the upload is
-cancelled). Download: MISSION_REQUEST_LIST -> MISSION_COUNT, then MISSION_REQUEST_INT or
-legacy MISSION_REQUEST answered with MISSION_ITEM_INT / MISSION_ITEM. Fence and rally
+cancelled; ``retries=None``: never, for lockstep vehicles, whose control frames are reliable
+and whose runs must not depend on how fast the machine is). Download: MISSION_REQUEST_LIST ->
+MISSION_COUNT, then MISSION_REQUEST_INT or legacy MISSION_REQUEST answered with MISSION_ITEM_INT / MISSION_ITEM. Fence and rally
 plans are stored and echoed but not flown.
 """
 
@@ -37,7 +38,7 @@ class MissionServer:
     """Mission protocol state machine; ``on_installed(items)`` fires on a complete mission upload."""
 
     def __init__(self, sysid: int, origin, on_installed: Callable[[list[MissionItem]], None],
-                 timeout_s: float = 0.4, retries: int = 5) -> None:
+                 timeout_s: float = 0.4, retries: int | None = 5) -> None:
         self.sysid = sysid
         self.origin = origin
         self.on_installed = on_installed
@@ -169,7 +170,7 @@ class MissionServer:
         up = self._upload
         if up is None or wall_s < up.deadline_s:
             return
-        if up.tries >= self.retries:
+        if self.retries is not None and up.tries >= self.retries:
             log.info("sys %d: mission upload timed out at item %d/%d", self.sysid, len(up.items), up.count)
             self._upload = None
             self.counters["upload_failed"] += 1

@@ -56,7 +56,8 @@ class SimVehicle:
         self.app = app if app is not None else NullApp()
         self.params = ParamStore(mission_params(mission.config, self.sysid))
         self.streams = StreamScheduler(phase_s=(self.sysid % 10) * 0.01)
-        self.missions = MissionServer(self.sysid, self.origin, self._on_mission_installed)
+        self.missions = MissionServer(self.sysid, self.origin, self._on_mission_installed,
+                                      retries=None if getattr(clock, "lockstep", False) else 5)
         self.counters: Counter[str] = Counter()
         self.position3_m = np.array([float(start_m[0]), float(start_m[1]), 0.0])
         self.velocity3_m_s = np.zeros(3)
