@@ -14,8 +14,9 @@ Determinism: the samples come from a generator seeded by (``planner.seed``, star
 query's answer is a pure function of (start, goal), whatever was asked before or elsewhere.
 
 Speed: with numba, the growth loop of all queries of a call runs as one compiled kernel
-(:mod:`gcs_mec._incremental_jit`); :meth:`IncrementalPlanner._grow_reference` (numpy and scipy)
-is the reference and gives the same node paths (tests/gcs_mec/test_incremental_jit.py).
+(:mod:`gcs_mec._incremental_jit`: its own SeedSequence and PCG64, lazy visibility checks of
+start's component only); :meth:`IncrementalPlanner._grow_reference` (numpy and scipy) is the
+reference and gives the same node paths (tests/gcs_mec/test_incremental_jit.py).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
+from gcs_mec import _planner_jit as _pj
 from gcs_mec.planner import DetourPlanner
 from uav_firmware_sim.brain import _jit
 from uav_firmware_sim.brain.validation import _PAD, _padded, free, trap
@@ -96,22 +98,46 @@ class IncrementalPlanner(DetourPlanner):
     def roadmap_vertex_count(self) -> int:
         return 0
 
-    def _plan_batch(self, starts: list, goals: list) -> list:
+    def _plan_batch(self, starts, goals) -> list:
+        starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
+        goals = np.array(goals, dtype=np.int64).reshape(-1, 2)
         res: list = [None] * len(starts)
-        st_free = free(self.grid, np.array(starts, dtype=np.int64).reshape(-1, 2))
-        live, pairs = [], []
-        for q, (st, g) in enumerate(zip(starts, goals)):
-            g = self._goal_free(g)
-            if st_free[q] and (st[0] != g[0] or st[1] != g[1]):
-                live.append(q)
-                pairs.append((np.asarray(st, dtype=np.int64), np.asarray(g, dtype=np.int64)))
-        if not live:
+        for q in np.flatnonzero(~free(self.grid, goals)):  # an occupied goal: its nearest free cell
+            goals[q] = self._goal_free(goals[q])
+        live = np.flatnonzero(free(self.grid, starts) & np.any(starts != goals, axis=1))
+        if not len(live):
             return res
-        grown = self._grow_many(pairs)
+        if self._use_kernels(len(live)):
+            return self._plan_compiled(starts, goals, live, res)
+        grown = self._grow_reference([(starts[q], goals[q]) for q in live])
         paths = [(pts, [-1] * len(pts)) for pts in grown if pts is not None]
         owners = [q for q, pts in zip(live, grown) if pts is not None]
         for q, r in zip(owners, self._finish_many(paths)):
             res[q] = r
+        return res
+
+    def _use_kernels(self, n_requests: int) -> bool:
+        """Kernels for batches of >= MIN_REQUESTS, and for any batch once either planner's
+        kernels are loaded (a vehicle or a quiet MEC never imports numba for one query)."""
+        from gcs_mec import _incremental_jit as kj
+
+        return super()._use_kernels(n_requests) or (bool(self.compiled) and _jit.AVAILABLE and n_requests > 0 and kj.loaded())
+
+    def _plan_compiled(self, starts: np.ndarray, goals: np.ndarray, live: np.ndarray, res: list) -> list:
+        """Grow (:meth:`_grow_many`) and finish (``_planner_jit.finish_all``) the live requests,
+        the grown node paths passed on as ragged arrays (the same answers as the reference)."""
+        grown = self._grow_many(list(zip(starts[live], goals[live])))
+        owners = [q for q, pts in zip(live.tolist(), grown) if pts is not None]
+        if not owners:
+            return res
+        parts = [np.asarray(pts, dtype=np.int64).reshape(-1, 2) for pts in grown if pts is not None]
+        off = np.zeros(len(parts) + 1, dtype=np.int64)
+        np.cumsum([len(p) for p in parts], out=off[1:])
+        flat = np.concatenate(parts)
+        out, out_len = self._out_buffers(len(parts))
+        _pj.finish_all(flat, np.full(len(flat), -1, dtype=np.int64), off, *self._finish_args(), out, out_len)
+        for q, i, k in zip(owners, range(len(parts)), out_len.tolist()):
+            res[q] = out[i, :k].copy() if k > 0 else None
         return res
 
     def _samples(self, rng: np.random.Generator, start, goal, k: int) -> np.ndarray:
@@ -143,17 +169,21 @@ class IncrementalPlanner(DetourPlanner):
         from gcs_mec import _incremental_jit as kj
 
         g = self.grid
-        st = np.array([s for s, _ in pairs], dtype=np.int64)
-        gl = np.array([t for _, t in pairs], dtype=np.int64)
+        st = np.array([s for s, _ in pairs], dtype=np.int64).reshape(-1, 2)
+        gl = np.array([t for _, t in pairs], dtype=np.int64).reshape(-1, 2)
         direct = ~trap(g, st, gl)  # goal in sight: no samples drawn (as in the reference)
-        out: list = [[s, t] if direct[i] else None for i, (s, t) in enumerate(pairs)]
+        out: list = [None] * len(pairs)
+        for i in np.flatnonzero(direct).tolist():
+            out[i] = np.stack([st[i], gl[i]])
         todo = np.flatnonzero(~direct)
         if not len(todo):
             return out
-        raw, lo, size = self._draw_boxes([pairs[i] for i in todo])
+        lo, size = self._boxes(st[todo], gl[todo])
         flat, stride = _padded(g)
-        pts, lens, status = kj.grow(st[todo], gl[todo], raw, lo, size, g.occupied, int(self.cfg.incremental_batch),
-                                    self._radius, flat, stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
+        pts, lens, status = kj.grow(st[todo], gl[todo], self._seed_words(st[todo], gl[todo]),
+                                    _DRAW_FACTOR * int(self.cfg.incremental_batch), lo, size, g.occupied,
+                                    int(self.cfg.incremental_batch), self._radius, flat, stride, _PAD,
+                                    g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
         for j, (i, n, s) in enumerate(zip(todo.tolist(), lens.tolist(), status.tolist())):
             out[i] = pts[j, :n] if s == kj.PATH else None  # (K, 2) node cells
         redo = todo[status == kj.TIE]
@@ -162,20 +192,25 @@ class IncrementalPlanner(DetourPlanner):
                 out[i] = r
         return out
 
-    def _draw_boxes(self, pairs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every query's raw PCG64 draws (Q, S * D * 2) and every growth step's sampling box,
-        corner ``lo`` and size ``hi - lo`` (Q, S, 2), for all queries at once, with the
-        arithmetic of :meth:`_samples` (whose ``Generator.random`` is ``(raw >> 11) * 2**-53``)."""
+    def _seed_words(self, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """(Q, 5) entropy words of :meth:`_seed` (each value one uint32 word, as SeedSequence
+        takes a list of non-negative ints below 2**32) for the kernel's own SeedSequence."""
+        seed = np.full((len(starts), 1), int(self.cfg.seed) & 0xFFFFFFFF, dtype=np.int64)
+        words = np.concatenate([seed, starts, goals], axis=1)
+        if words.size and (words.min() < 0 or words.max() > 0xFFFFFFFF):
+            raise ValueError("planner query cells must be non-negative map cells")
+        return words.astype(np.uint64)
+
+    def _boxes(self, st: np.ndarray, gl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every growth step's sampling box for queries (Q, 2) st -> gl, corner ``lo`` and size
+        ``hi - lo`` (Q, S, 2), with the arithmetic of :meth:`_samples`, vectorised."""
         g = self.grid
-        steps, draws = self._steps(), _DRAW_FACTOR * int(self.cfg.incremental_batch)
-        raw = np.stack([np.random.PCG64(self._seed(s, t)).random_raw(steps * draws * 2) for s, t in pairs])
-        st = np.array([s for s, _ in pairs], dtype=np.int64)
-        gl = np.array([t for _, t in pairs], dtype=np.int64)
+        steps = self._steps()
         span = np.hypot(*(gl - st).astype(float).T)
         margin = np.maximum(2.0 * self.v_max_cells, 0.5 * span)[:, None] * (1.0 + 0.5 * np.arange(steps))[None, :]
         lo = np.maximum(np.minimum(st, gl)[:, None, :] - margin[..., None], 0)
         hi = np.minimum(np.maximum(st, gl)[:, None, :] + margin[..., None], [g.width_cells - 1, g.height_cells - 1])
-        return raw, lo, hi - lo
+        return lo, hi - lo
 
     def _grow_reference(self, pairs: list) -> list:
         """The reference of :meth:`_grow_many` (numpy and scipy): queries grown in lockstep.

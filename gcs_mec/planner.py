@@ -32,6 +32,7 @@ from missions.grid import OccupancyGrid
 from uav_firmware_sim.brain.validation import free, trap
 
 log = logging.getLogger("gcs_mec.planner")
+_MISSING = object()  # cache-miss marker (a cached answer may be None)
 
 
 def _ompl():
@@ -168,26 +169,24 @@ class DetourPlanner(PathFinisher):
         goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
         out: list = [None] * len(starts)
         miss: dict = {}
-        for q, (st, gl) in enumerate(zip(starts, goals)):
-            key = (int(st[0]), int(st[1]), int(gl[0]), int(gl[1]))
-            if key in self._cache:
-                self._cache.move_to_end(key)
-                self.hits += 1
-                r = self._cache[key]
-                out[q] = None if r is None else r.copy()
-            else:
+        cache = self._cache
+        for q, key in enumerate(map(tuple, np.concatenate([starts, goals], axis=1).tolist())):
+            r = cache.get(key, _MISSING)
+            if r is _MISSING:
                 miss.setdefault(key, []).append(q)
+                continue
+            cache.move_to_end(key)
+            self.hits += 1
+            out[q] = None if r is None else r.copy()
         if miss:
-            keys = list(miss)
-            self.misses += len(keys)
-            results = self._plan_batch([np.array(k[:2], dtype=np.int64) for k in keys],
-                                       [np.array(k[2:], dtype=np.int64) for k in keys])
-            for key, r in zip(keys, results):
-                self._cache[key] = r
-                if len(self._cache) > self._cache_size:
-                    self._cache.popitem(last=False)
+            self.misses += len(miss)
+            k = np.array(list(miss), dtype=np.int64).reshape(-1, 4)
+            for key, r in zip(miss, self._plan_batch(k[:, :2], k[:, 2:])):
+                cache[key] = r
                 for q in miss[key]:
                     out[q] = None if r is None else r.copy()
+            while len(cache) > self._cache_size:
+                cache.popitem(last=False)
         return out
 
     def _nearest_free(self, cell: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gcs_mec import _incremental_jit as kj
-from gcs_mec.incremental_planner import IncrementalPlanner
+from gcs_mec.incremental_planner import _DRAW_FACTOR, IncrementalPlanner
 from missions import builtin_mission, load_mission
 from missions.grid import OccupancyGrid
 from missions.profiles import apply_profile
@@ -74,10 +74,22 @@ def test_queries_alone_equal_queries_batched(walled):
     assert all(_same(walled._grow_many([pq])[0], b) for pq, b in zip(pairs, batched))
 
 
-def test_drawn_boxes_give_the_stepwise_samples(walled):
+def test_kernel_generator_is_numpys_seeded_pcg64():
+    rng = np.random.default_rng(2)
+    for n_words in (1, 4, 5, 6):
+        words = rng.integers(0, 2**32, (40, n_words), dtype=np.uint64)
+        words[::3] = 0
+        want = [np.random.PCG64(np.random.SeedSequence([int(v) for v in w])).random_raw(70) for w in words]
+        np.testing.assert_array_equal(kj.pcg64_raw(words, 70), np.stack(want))
+
+
+def test_boxes_and_seed_words_give_the_stepwise_samples(walled):
     want, steps = int(walled.cfg.incremental_batch), walled._steps()
+    draws = _DRAW_FACTOR * want
     pairs = _queries(walled, 30, seed=5)
-    raw, lo, size = walled._draw_boxes(pairs)
+    st, gl = np.array([s for s, _ in pairs]), np.array([g for _, g in pairs])
+    lo, size = walled._boxes(st, gl)
+    raw = kj.pcg64_raw(walled._seed_words(st, gl), steps * draws * 2)
     u = ((raw >> np.uint64(11)).astype(float) * 2.0**-53).reshape(len(pairs), steps, -1, 2)
     cells = np.rint(lo[:, :, None, :] + u * size[:, :, None, :]).astype(np.int64)
     for q, (s, g) in enumerate(pairs):
