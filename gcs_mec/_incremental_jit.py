@@ -208,21 +208,26 @@ def _toward_target(nodes, members, cnt, goal):
     return best if cnt > 1 else -1
 
 
-def _chain(nodes, m, w, target, dist, pred, tie, done, chain):
-    """Dijkstra from node 0 until ``target`` is settled; the chain 0 .. target into ``chain``.
-    Returns its length, or -1 when a node of the chain had a tie between different cells."""
-    for i in range(m):
+def _chain(nodes, members, cnt, w, target, dist, pred, tie, done, chain):
+    """Dijkstra from node 0 over start's component (``members[:cnt]``, every edge of its nodes
+    in ``w``) until ``target`` is settled; the chain 0 .. target into ``chain``. Pops the
+    smallest distance, the smallest index on ties. Returns the chain's length, or -1 when a
+    node of the chain had a tie between different cells."""
+    for k in range(cnt):
+        i = members[k]
         dist[i], pred[i], tie[i], done[i] = np.inf, -1, False, False
     dist[0] = 0.0
     while True:
         v, best = -1, np.inf
-        for i in range(m):
-            if not done[i] and dist[i] < best:
+        for k in range(cnt):
+            i = members[k]
+            if not done[i] and (dist[i] < best or (dist[i] == best and i < v)):
                 v, best = i, dist[i]
         if v < 0 or v == target:
             break
         done[v] = True
-        for t in range(m):
+        for k in range(cnt):
+            t = members[k]
             if w[v, t] > 0.0 and not done[t]:
                 nv = dist[v] + w[v, t]
                 if nv < dist[t]:
@@ -295,12 +300,16 @@ def _grow(starts, goals, words, n_words, draws, lo, size, occ, want, radius, fla
             target = _toward_target(nodes, members, cnt, goals[q])
         status[q] = NONE
         if target >= 0:
-            n = _chain(nodes, m, w, target, dist, pred, tie, done, chain)
+            n = _chain(nodes, members, cnt, w, target, dist, pred, tie, done, chain)
             status[q] = TIE if n < 0 else PATH
             for i in range(max(n, 0)):
                 out_pts[q, i] = nodes[chain[n - 1 - i]]
             out_len[q] = max(n, 0)
-        w[:m, :m] = 0.0  # the next query starts from an empty graph
+        for k in range(cnt):  # the next query starts from an empty graph: every pair set has an end in the component
+            w[members[k], :m] = 0.0
+            w[:m, members[k]] = 0.0
+        w[1, :m] = 0.0
+        w[:m, 1] = 0.0
     return status
 
 

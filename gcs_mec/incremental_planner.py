@@ -124,20 +124,19 @@ class IncrementalPlanner(DetourPlanner):
         return super()._use_kernels(n_requests) or (bool(self.compiled) and _jit.AVAILABLE and n_requests > 0 and kj.loaded())
 
     def _plan_compiled(self, starts: np.ndarray, goals: np.ndarray, live: np.ndarray, res: list) -> list:
-        """Grow (:meth:`_grow_many`) and finish (``_planner_jit.finish_all``) the live requests,
-        the grown node paths passed on as ragged arrays (the same answers as the reference)."""
-        grown = self._grow_many(list(zip(starts[live], goals[live])))
-        owners = [q for q, pts in zip(live.tolist(), grown) if pts is not None]
-        if not owners:
+        """Grow (:meth:`_grow_arrays`) and finish (``_planner_jit.finish_all``) the live requests,
+        the node paths passed on as ragged arrays (the same answers as the reference)."""
+        pts, lens = self._grow_arrays(starts[live], goals[live])
+        ok = lens > 0
+        if not ok.any():
             return res
-        parts = [np.asarray(pts, dtype=np.int64).reshape(-1, 2) for pts in grown if pts is not None]
-        off = np.zeros(len(parts) + 1, dtype=np.int64)
-        np.cumsum([len(p) for p in parts], out=off[1:])
-        flat = np.concatenate(parts)
-        out, out_len = self._out_buffers(len(parts))
+        off = np.zeros(int(ok.sum()) + 1, dtype=np.int64)
+        np.cumsum(lens[ok], out=off[1:])
+        flat = np.ascontiguousarray(pts[ok][np.arange(pts.shape[1])[None, :] < lens[ok][:, None]])
+        out, out_len = self._out_buffers(len(off) - 1)
         _pj.finish_all(flat, np.full(len(flat), -1, dtype=np.int64), off, *self._finish_args(), out, out_len)
-        for q, i, k in zip(owners, range(len(parts)), out_len.tolist()):
-            res[q] = out[i, :k].copy() if k > 0 else None
+        for q, row, k in zip(live[ok].tolist(), out, out_len.tolist()):
+            res[q] = row[:k].copy() if k > 0 else None
         return res
 
     def _samples(self, rng: np.random.Generator, start, goal, k: int) -> np.ndarray:
@@ -161,36 +160,43 @@ class IncrementalPlanner(DetourPlanner):
 
     def _grow_many(self, pairs: list) -> list:
         """Node paths start -> goal (or toward it) for many queries, or None each: the compiled
-        kernel (:mod:`gcs_mec._incremental_jit`) for all queries at once with numba, the
-        reference :meth:`_grow_reference` without it and for the queries the kernel cannot
-        settle alone (an exact shortest-path tie between different cells)."""
+        kernel (:meth:`_grow_arrays`) with numba, else the reference :meth:`_grow_reference`."""
         if not _jit.AVAILABLE:
             return self._grow_reference(pairs)
+        pts, lens = self._grow_arrays(np.array([s for s, _ in pairs], dtype=np.int64).reshape(-1, 2),
+                                      np.array([t for _, t in pairs], dtype=np.int64).reshape(-1, 2))
+        return [pts[i, :n] if n else None for i, n in enumerate(lens.tolist())]
+
+    def _grow_arrays(self, st: np.ndarray, gl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node paths (Q, K, 2) and their lengths (Q,) (0: None) of queries st -> gl (Q, 2),
+        start != goal: start and goal when in sight, else the compiled kernel
+        (:mod:`gcs_mec._incremental_jit`) for all queries at once, and the reference
+        :meth:`_grow_reference` for those it cannot settle alone (an exact shortest-path tie
+        between different cells)."""
         from gcs_mec import _incremental_jit as kj
 
         g = self.grid
-        st = np.array([s for s, _ in pairs], dtype=np.int64).reshape(-1, 2)
-        gl = np.array([t for _, t in pairs], dtype=np.int64).reshape(-1, 2)
+        steps, want = self._steps(), int(self.cfg.incremental_batch)
+        pts = np.zeros((len(st), 2 + steps * want, 2), dtype=np.int64)
+        lens = np.zeros(len(st), dtype=np.int64)
         direct = ~trap(g, st, gl)  # goal in sight: no samples drawn (as in the reference)
-        out: list = [None] * len(pairs)
-        for i in np.flatnonzero(direct).tolist():
-            out[i] = np.stack([st[i], gl[i]])
+        pts[direct, 0], pts[direct, 1], lens[direct] = st[direct], gl[direct], 2
         todo = np.flatnonzero(~direct)
         if not len(todo):
-            return out
+            return pts, lens
         lo, size = self._boxes(st[todo], gl[todo])
         flat, stride = _padded(g)
-        pts, lens, status = kj.grow(st[todo], gl[todo], self._seed_words(st[todo], gl[todo]),
-                                    _DRAW_FACTOR * int(self.cfg.incremental_batch), lo, size, g.occupied,
-                                    int(self.cfg.incremental_batch), self._radius, flat, stride, _PAD,
-                                    g.width_cells + _PAD - 1, g.height_cells + _PAD - 1)
-        for j, (i, n, s) in enumerate(zip(todo.tolist(), lens.tolist(), status.tolist())):
-            out[i] = pts[j, :n] if s == kj.PATH else None  # (K, 2) node cells
+        p, n, status = kj.grow(st[todo], gl[todo], self._seed_words(st[todo], gl[todo]), _DRAW_FACTOR * want, lo, size,
+                               g.occupied, want, self._radius, flat, stride, _PAD, g.width_cells + _PAD - 1,
+                               g.height_cells + _PAD - 1)
+        pts[todo], lens[todo] = p, np.where(status == kj.PATH, n, 0)
         redo = todo[status == kj.TIE]
         if len(redo):
-            for i, r in zip(redo, self._grow_reference([pairs[i] for i in redo])):
-                out[i] = r
-        return out
+            for i, r in zip(redo, self._grow_reference([(st[i], gl[i]) for i in redo])):
+                lens[i] = 0 if r is None else len(r)
+                if r is not None:
+                    pts[i, : len(r)] = np.asarray(r, dtype=np.int64).reshape(-1, 2)
+        return pts, lens
 
     def _seed_words(self, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """(Q, 5) entropy words of :meth:`_seed` (each value one uint32 word, as SeedSequence

@@ -108,7 +108,7 @@ def test_shortest_path_tie_between_cells_is_flagged_not_between_copies(walled):
         for i, j in ((0, 1), (0, 2), (1, 3), (2, 3)):
             w[i, j] = w[j, i] = np.hypot(*(nodes[i] - nodes[j]).astype(float)) + 1e-9
         bufs = [np.empty(4), np.empty(4, np.int64), np.empty(4, np.bool_), np.empty(4, np.bool_), np.empty(4, np.int64)]
-        n = kj._chain(nodes, 4, w, 3, *bufs)
+        n = kj._chain(nodes, np.arange(4), 4, w, 3, *bufs)  # the component: all four nodes
         return n, [tuple(nodes[i]) for i in bufs[-1][: max(n, 0)][::-1]]
 
     assert chain([(0, 0), (1, 0), (0, 1), (1, 1)])[0] == -1  # two cells, one distance: ask scipy
