@@ -61,6 +61,21 @@ _PCG_MULT_HI, _PCG_MULT_LO = _U(2549297995355413924), _U(4865540595714422341)
 _S16, _S32, _S58, _S11, _ONE, _ZERO, _63 = _U(16), _U(32), _U(58), _U(11), _U(1), _U(0), _U(63)
 
 
+def _jump_table(bits: int = 63) -> np.ndarray:
+    """(bits, 4) uint64: MULT^(2^k) and S_k = 1 + MULT + ... + MULT^(2^k - 1) (mod 2**128) as
+    (hi, lo, hi, lo): 2^k LCG steps are state -> MULT^(2^k) state + inc S_k (PCG's advance)."""
+    mod, m, acc = 1 << 128, (int(_PCG_MULT_HI) << 64) | int(_PCG_MULT_LO), 1
+    rows = []
+    for _ in range(bits):
+        rows.append([m >> 64, m & (2**64 - 1), acc >> 64, acc & (2**64 - 1)])
+        acc, m = (acc * (m + 1)) % mod, (m * m) % mod
+    return np.array(rows, dtype=np.uint64)
+
+
+_JUMP = _jump_table()
+_JUMP_MIN = 8  # skips of at least this many steps jump (O(log n)) instead of stepping
+
+
 def _hashmix(value, hc):
     """SeedSequence's hashmix on 32-bit words (held in uint64); ``hc[0]`` is updated."""
     value ^= hc[0]
@@ -90,6 +105,30 @@ def _step(g):
     lo2 = nlo + g[3]
     g[0] = nhi + g[2] + (_ONE if lo2 < nlo else _ZERO)
     g[1] = lo2
+
+
+def _mul128(ah, al, bh, bl):
+    """(a * b) mod 2**128 of (hi, lo) pairs."""
+    return _mulhi(al, bl) + al * bh + ah * bl, al * bl
+
+
+def _advance(g, delta):
+    """``delta`` LCG steps at once (PCG's pcg_advance_lcg_128 with the tabled powers)."""
+    mh, ml, ph, pl = _ONE - _ONE, _ONE, _ZERO, _ZERO  # acc_mult = 1, acc_plus = 0
+    k = 0
+    while delta > 0:
+        if delta & 1:
+            ch, cl = _JUMP[k, 0], _JUMP[k, 1]
+            sh, sl = _mul128(g[2], g[3], _JUMP[k, 2], _JUMP[k, 3])  # cur_plus = inc * S_k
+            mh, ml = _mul128(mh, ml, ch, cl)
+            ph, pl = _mul128(ph, pl, ch, cl)
+            lo = pl + sl
+            ph, pl = ph + sh + (_ONE if lo < pl else _ZERO), lo
+        delta >>= 1
+        k += 1
+    nh, nl = _mul128(mh, ml, g[0], g[1])
+    lo = nl + pl
+    g[0], g[1] = nh + ph + (_ONE if lo < nl else _ZERO), lo
 
 
 def _output(g):
@@ -132,6 +171,9 @@ def _seed_pcg(words, n_words, pool, g):
 
 def _draw(g, pos, i):
     """The i-th 64-bit output (i >= pos[0]) of the generator g, which has given pos[0]."""
+    if i - pos[0] >= _JUMP_MIN:
+        _advance(g, i - pos[0])
+        pos[0] = i
     while pos[0] < i:
         _step(g)
         pos[0] += 1
@@ -140,14 +182,14 @@ def _draw(g, pos, i):
     return _output(g)
 
 
-def _raw(words, n_words, n, out):
-    """``out[q, :n]`` = ``PCG64(SeedSequence(words[q, :n_words])).random_raw(n)``."""
+def _raw(words, n_words, at, out):
+    """``out[q, j]`` = output ``at[j]`` (increasing) of ``PCG64(SeedSequence(words[q, :n_words]))``."""
     pool, g, pos = np.empty(_POOL + 4, np.uint64), np.empty(4, np.uint64), np.zeros(1, np.int64)
     for q in range(words.shape[0]):
         _seed_pcg(words[q], n_words, pool, g)
         pos[0] = 0
-        for i in range(n):
-            out[q, i] = _draw(g, pos, i)
+        for j in range(at.shape[0]):
+            out[q, j] = _draw(g, pos, at[j])
     return out
 
 
@@ -321,7 +363,7 @@ def load():
 
         _jit.load()
         _segment = _jit._segment
-        helpers = (_hashmix, _mix, _mulhi, _step, _output, _seed_pcg, _draw, _link, _grow_component, _toward_target,
+        helpers = (_hashmix, _mix, _mulhi, _mul128, _step, _advance, _output, _seed_pcg, _draw, _link, _grow_component, _toward_target,
                    _chain, _sample)
         globals().update({f.__name__: njit(cache=True)(f) for f in helpers})
         _raw_kernel = njit(cache=True)(_raw)
@@ -333,12 +375,14 @@ def loaded() -> bool:
     return _kernel is not None
 
 
-def pcg64_raw(words, n: int) -> np.ndarray:
+def pcg64_raw(words, n: int, at=None) -> np.ndarray:
     """The kernel's generator: (Q, n) = ``PCG64(SeedSequence(words[q])).random_raw(n)`` per row
-    of ``words`` (Q, E) (uint32 entropy words; E >= 1)."""
+    of ``words`` (Q, E) (uint32 entropy words; E >= 1); with ``at`` (increasing output
+    indices) only those columns (skips jump ahead, as in the growth loop)."""
     load()
     words = np.ascontiguousarray(words, dtype=np.uint64).reshape(len(words), -1)
-    return _raw_kernel(words, words.shape[1], int(n), np.empty((len(words), int(n)), np.uint64))
+    at = np.arange(int(n), dtype=np.int64) if at is None else np.ascontiguousarray(at, dtype=np.int64)
+    return _raw_kernel(words, words.shape[1], at, np.empty((len(words), len(at)), np.uint64))
 
 
 def grow(starts, goals, words, draws, lo, size, occ, want, radius, flat, stride, pad, lim_x, lim_y):

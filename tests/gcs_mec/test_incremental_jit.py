@@ -76,11 +76,14 @@ def test_queries_alone_equal_queries_batched(walled):
 
 def test_kernel_generator_is_numpys_seeded_pcg64():
     rng = np.random.default_rng(2)
+    at = np.array([0, 1, 2, 9, 30, 31, 200, 777, 5000, 70_000])  # steps and jumps ahead (>= 8 outputs)
     for n_words in (1, 4, 5, 6):
         words = rng.integers(0, 2**32, (40, n_words), dtype=np.uint64)
         words[::3] = 0
-        want = [np.random.PCG64(np.random.SeedSequence([int(v) for v in w])).random_raw(70) for w in words]
-        np.testing.assert_array_equal(kj.pcg64_raw(words, 70), np.stack(want))
+        gens = [np.random.PCG64(np.random.SeedSequence([int(v) for v in w])) for w in words]
+        want = np.stack([g.random_raw(at[-1] + 1) for g in gens])
+        np.testing.assert_array_equal(kj.pcg64_raw(words, 70), want[:, :70])
+        np.testing.assert_array_equal(kj.pcg64_raw(words, 0, at), want[:, at])
 
 
 def test_boxes_and_seed_words_give_the_stepwise_samples(walled):
