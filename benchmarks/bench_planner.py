@@ -75,17 +75,25 @@ def _estimate(res: list, sizes: list, taus: list, runs: int, workers: int) -> No
         return cpu, len(paper_taus) * sum(g(n) for n in PAPER_SIZES)
 
     load = os.getloadavg()[0]
+    total, parts = 0.0, []
     delay = part("dt1", [t for t in taus if t > 0], PAPER_TAUS)
     if delay:
         cpu, ai = delay
+        total += cpu
+        parts.append("delay")
         print(f"estimate, delay part (dt1 x tau {PAPER_TAUS[0]}..{PAPER_TAUS[-1]} x n 10..100 x {PAPER_RUNS} runs): "
               f"{ai / 1e6:.0f} M agent-it, {cpu:.0f} CPU-s, ~{cpu / workers:.0f} s on {workers} workers (ideal split), "
               f"{ai / cpu / 1e6:.2f} M agent-it/s per core; load average {load:.1f}")
-    for mode in ("dt1", "dt2"):
+    for mode in ("dt1", "dt2", "p2p", "rw1", "rw2"):
         p = part(mode, [0], (0,))
         if p:
+            total += p[0]
+            parts.append(mode)
             print(f"estimate, modes part {mode} (tau 0, n 10..100, {PAPER_RUNS} runs): {p[1] / 1e6:.0f} M agent-it, "
                   f"{p[0]:.0f} CPU-s, ~{p[0] / workers:.0f} s on {workers} workers, {p[1] / p[0] / 1e6:.2f} M agent-it/s per core")
+    if len(parts) > 1:
+        print(f"estimate, sum of the parts measured ({', '.join(parts)}): {total:.0f} CPU-s, ~{total / workers:.0f} s "
+              f"on {workers} workers (ideal split; the study also runs the rw sensitivity at n = 40)")
 
 
 def main(argv: list[str] | None = None) -> int:
