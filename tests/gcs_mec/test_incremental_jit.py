@@ -130,3 +130,23 @@ def test_tie_queries_are_answered_by_the_reference(walled, monkeypatch):
 
     monkeypatch.setattr(kj, "grow", all_ties)
     assert all(_same(a, b) for a, b in zip(walled._grow_many(pairs), want))
+
+
+def test_small_batches_stay_on_numpy_until_loaded(walled, monkeypatch):
+    """A networked MEC answering a few requests at a time never loads the growth kernel."""
+    from gcs_mec import _planner_jit
+
+    def boom(*args):
+        raise AssertionError("kernel called for a small batch")
+
+    monkeypatch.setattr(kj, "loaded", lambda: False)
+    monkeypatch.setattr(_planner_jit, "loaded", lambda: False)
+    monkeypatch.setattr(kj, "grow", boom)
+    pairs = _queries(walled, 40, seed=13)
+    starts, goals = np.array([s for s, _ in pairs]), np.array([g for _, g in pairs])
+    walled._cache.clear()
+    small = walled.plan_many(starts[: _planner_jit.MIN_REQUESTS - 1], goals[: _planner_jit.MIN_REQUESTS - 1])
+    assert any(r is not None for r in small)
+    walled._cache.clear()
+    with pytest.raises(AssertionError, match="small batch"):
+        walled.plan_many(starts, goals)
