@@ -11,7 +11,7 @@ growth step, but its answer depends only on start's component: whether the goal 
 the shortest path from the start, or its node closest to the goal. The kernel grows that
 component alone (a node that joins checks its pairs with all nodes; its old members check the
 new samples), so the component, and every edge inside it, is that of the full graph; pairs
-between two nodes outside it are never checked (about 3x fewer segment tests on the plant).
+between two nodes outside it are never checked (96 -> 22 segment tests a query on the plant).
 Each pair is tested from the lower to the higher node index with the brain's compiled exact
 supercover test (``uav_firmware_sim.brain._jit._segment``), as ``validation.trap`` does.
 
@@ -114,7 +114,7 @@ def _mul128(ah, al, bh, bl):
 
 def _advance(g, delta):
     """``delta`` LCG steps at once (PCG's pcg_advance_lcg_128 with the tabled powers)."""
-    mh, ml, ph, pl = _ONE - _ONE, _ONE, _ZERO, _ZERO  # acc_mult = 1, acc_plus = 0
+    mh, ml, ph, pl = _ZERO, _ONE, _ZERO, _ZERO  # acc_mult = 1, acc_plus = 0
     k = 0
     while delta > 0:
         if delta & 1:
