@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gcs_mec import _incremental_jit as kj
-from gcs_mec.incremental_planner import IncrementalPlanner
+from gcs_mec.incremental_planner import _DRAW_FACTOR, IncrementalPlanner
 from missions import builtin_mission, load_mission
 from missions.grid import OccupancyGrid
 from missions.profiles import apply_profile
@@ -74,10 +74,25 @@ def test_queries_alone_equal_queries_batched(walled):
     assert all(_same(walled._grow_many([pq])[0], b) for pq, b in zip(pairs, batched))
 
 
-def test_drawn_boxes_give_the_stepwise_samples(walled):
+def test_kernel_generator_is_numpys_seeded_pcg64():
+    rng = np.random.default_rng(2)
+    at = np.array([0, 1, 2, 9, 30, 31, 200, 777, 5000, 70_000])  # steps and jumps ahead (>= 8 outputs)
+    for n_words in (1, 4, 5, 6):
+        words = rng.integers(0, 2**32, (40, n_words), dtype=np.uint64)
+        words[::3] = 0
+        gens = [np.random.PCG64(np.random.SeedSequence([int(v) for v in w])) for w in words]
+        want = np.stack([g.random_raw(at[-1] + 1) for g in gens])
+        np.testing.assert_array_equal(kj.pcg64_raw(words, 70), want[:, :70])
+        np.testing.assert_array_equal(kj.pcg64_raw(words, 0, at), want[:, at])
+
+
+def test_boxes_and_seed_words_give_the_stepwise_samples(walled):
     want, steps = int(walled.cfg.incremental_batch), walled._steps()
+    draws = _DRAW_FACTOR * want
     pairs = _queries(walled, 30, seed=5)
-    raw, lo, size = walled._draw_boxes(pairs)
+    st, gl = np.array([s for s, _ in pairs]), np.array([g for _, g in pairs])
+    lo, size = walled._boxes(st, gl)
+    raw = kj.pcg64_raw(walled._seed_words(st, gl), steps * draws * 2)
     u = ((raw >> np.uint64(11)).astype(float) * 2.0**-53).reshape(len(pairs), steps, -1, 2)
     cells = np.rint(lo[:, :, None, :] + u * size[:, :, None, :]).astype(np.int64)
     for q, (s, g) in enumerate(pairs):
@@ -96,7 +111,7 @@ def test_shortest_path_tie_between_cells_is_flagged_not_between_copies(walled):
         for i, j in ((0, 1), (0, 2), (1, 3), (2, 3)):
             w[i, j] = w[j, i] = np.hypot(*(nodes[i] - nodes[j]).astype(float)) + 1e-9
         bufs = [np.empty(4), np.empty(4, np.int64), np.empty(4, np.bool_), np.empty(4, np.bool_), np.empty(4, np.int64)]
-        n = kj._chain(nodes, 4, w, 3, *bufs)
+        n = kj._chain(nodes, np.arange(4), 4, w, 3, *bufs)  # the component: all four nodes
         return n, [tuple(nodes[i]) for i in bufs[-1][: max(n, 0)][::-1]]
 
     assert chain([(0, 0), (1, 0), (0, 1), (1, 1)])[0] == -1  # two cells, one distance: ask scipy
@@ -115,3 +130,23 @@ def test_tie_queries_are_answered_by_the_reference(walled, monkeypatch):
 
     monkeypatch.setattr(kj, "grow", all_ties)
     assert all(_same(a, b) for a, b in zip(walled._grow_many(pairs), want))
+
+
+def test_small_batches_stay_on_numpy_until_loaded(walled, monkeypatch):
+    """A networked MEC answering a few requests at a time never loads the growth kernel."""
+    from gcs_mec import _planner_jit
+
+    def boom(*args):
+        raise AssertionError("kernel called for a small batch")
+
+    monkeypatch.setattr(kj, "loaded", lambda: False)
+    monkeypatch.setattr(_planner_jit, "loaded", lambda: False)
+    monkeypatch.setattr(kj, "grow", boom)
+    pairs = _queries(walled, 40, seed=13)
+    starts, goals = np.array([s for s, _ in pairs]), np.array([g for _, g in pairs])
+    walled._cache.clear()
+    small = walled.plan_many(starts[: _planner_jit.MIN_REQUESTS - 1], goals[: _planner_jit.MIN_REQUESTS - 1])
+    assert any(r is not None for r in small)
+    walled._cache.clear()
+    with pytest.raises(AssertionError, match="small batch"):
+        walled.plan_many(starts, goals)
