@@ -67,6 +67,8 @@ class Coordinator(RoundOutput):
         self.final_totals: RunTotals | None = None
         self._first_ready_s: float | None = None  # wall time the first vehicle was ready
         self._beat = Heartbeat(1.0)
+        if bus is not None and cfg.lockstep and hasattr(endpoint, "wake"):
+            bus.on_packets = endpoint.wake  # a lockstep round waits on records too: no poll time-out per record
         self.core = MecRounds(mission, cfg, endpoint.send, clock, endpoint.stats, registry=registry,
                               guidance=guidance, planner=planner, out=self, external=external)
 

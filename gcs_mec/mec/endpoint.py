@@ -77,6 +77,10 @@ class MavEndpoint:
             raise EndpointError(address, exc.strerror or str(exc)) from None
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()
+        # wake(): another thread (the Zenoh bus, when a record the round waits for came) ends a poll early
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
         self.packer = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.gate = gate
         if gate is not None:
@@ -95,9 +99,16 @@ class MavEndpoint:
         """Wait up to ``timeout_s`` for datagrams; return every accepted frame."""
         out: list[tuple[object, Addr]] = []
         try:
-            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+            ready, _, _ = select.select([self.sock, self._wake_r], [], [], max(0.0, timeout_s))
         except (OSError, ValueError):
             return out
+        if self._wake_r in ready:
+            try:
+                self._wake_r.recv(4096)
+            except OSError:
+                pass
+            if self.sock not in ready:
+                return out
         if not ready:
             return out
         for _ in range(4096):
@@ -179,6 +190,13 @@ class MavEndpoint:
         n = self._log_counts[key] = self._log_counts.get(key, 0) + 1
         log.log(logging.DEBUG if n & (n - 1) else logging.WARNING, fmt + " (%d so far)", *args, n)
 
+    def wake(self) -> None:
+        """End a :meth:`poll` that is waiting now or the next one at once (thread-safe)."""
+        try:
+            self._wake_w.send(b"w")
+        except OSError:  # full (a wake-up is pending anyway) or closed
+            pass
+
     # --------------------------------------------------------------------- send
     def send(self, sysid: int, msg) -> bool:
         """Pack ``msg`` with the MEC's identity and send it to where ``sysid`` was heard."""
@@ -200,7 +218,8 @@ class MavEndpoint:
         return True
 
     def close(self) -> None:
-        try:
-            self.sock.close()
-        except OSError:
-            pass
+        for sock in (self.sock, self._wake_r, self._wake_w):
+            try:
+                sock.close()
+            except OSError:
+                pass

@@ -34,6 +34,7 @@ class MecBus:
         self.missed_batches = 0  # gaps in the batch sequence numbers
         self._next_seq: dict = {}  # shard (None: unsharded) -> next batch seq
         self._lock = threading.Lock()
+        self.on_packets = None  # called (on Zenoh's thread) after each link/packets batch is queued
         self.session = zenoh.open(zenoh_config(listen=listen, connect=connect, mode="peer"))
         self._subs = [
             self.session.declare_subscriber(f"swarm/{run_id}/truth/*", self._on_truth),
@@ -80,6 +81,8 @@ class MecBus:
         self.packet_rows += cols["n"]
         self.packet_batches += 1
         self.packets.append(cols)
+        if self.on_packets is not None:
+            self.on_packets()
 
     def _on_stats(self, sample) -> None:
         rec = self._decode(sample)

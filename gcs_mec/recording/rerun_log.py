@@ -59,8 +59,10 @@ class _SimClock:
         self.wall = wall
         self.walls: list[float] = []
         self.sims: list[float] = []
+        self._rate: float | None = None  # rate() until the next anchor (asked once per datagram record)
 
     def anchor(self, sim_t_s: float) -> None:
+        self._rate = None
         w = self.wall()
         if self.walls and w <= self.walls[-1]:
             self.sims[-1] = max(self.sims[-1], sim_t_s)
@@ -71,6 +73,11 @@ class _SimClock:
     def rate(self) -> float:
         """Sim seconds per wall second (the run's speed-up) over the last 20 anchors since the run
         started (anchors before the sim clock moved are left out); 1 until it has moved."""
+        if self._rate is None:
+            self._rate = self._rate_now()
+        return self._rate
+
+    def _rate_now(self) -> float:
         s = np.asarray(self.sims[-20:])
         w = np.asarray(self.walls[-20:])
         j = int(np.flatnonzero(s == s[0])[-1]) if len(s) else 0

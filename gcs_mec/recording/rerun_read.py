@@ -20,9 +20,11 @@ def _reader(path):
     return RrdReader(str(path))
 
 
-def entity_rows(path: str | Path, prefix: str = "/") -> dict[str, list[dict]]:
-    """``{entity: [row, ...]}`` for every entity under ``prefix``; a row maps column -> value
-    (``round``, ``sim_time`` in seconds, ``Archetype:component``), static rows have no index."""
+def entity_rows(path: str | Path, prefix: str | tuple[str, ...] = "/") -> dict[str, list[dict]]:
+    """``{entity: [row, ...]}`` for every entity under ``prefix`` (or under any of several); a row
+    maps column -> value (``round``, ``sim_time`` in seconds, ``Archetype:component``), static rows
+    have no index. Chunks of other entities are never decoded (``/link/packets`` holds a row per
+    datagram: a reader that does not need it saves most of the read)."""
     out: dict[str, list[dict]] = defaultdict(list)
     for chunk in _reader(path).stream():
         if not chunk.entity_path.startswith(prefix):

@@ -49,6 +49,11 @@ SERIES_ENTITIES = {
 }
 
 
+# what the report draws (the per-datagram /link/packets and /world/drops are never decoded)
+READ_ENTITIES = ("/world/map", "/world/per", "/world/leak", "/world/base_station", "/world/gbest", "/world/vehicles",
+                 "/world/detours/", "/plots/")
+
+
 def load_run(run_dir: str | Path) -> RunData:
     """Everything the report needs from ``run_dir``; :class:`ReportError` when nothing is usable."""
     run_dir = Path(run_dir)
@@ -83,7 +88,7 @@ def _from_rrd(data: RunData, rrd: Path) -> None:
     from gcs_mec.recording.rerun_read import entity_rows, scalar_series
 
     try:
-        rows = entity_rows(rrd)
+        rows = entity_rows(rrd, READ_ENTITIES)
     except Exception as exc:  # noqa: BLE001 - a truncated or foreign file
         raise ReportError(f"{rrd}: cannot read the recording ({exc})") from None
     geo = next((r for r in rows.get("/world/map", []) if "origin_m" in str(r.keys())), None)

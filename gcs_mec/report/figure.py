@@ -123,5 +123,6 @@ def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
     """``report.png`` (120 dpi) and ``report.pdf`` in ``run_dir``."""
     out = [Path(run_dir) / f"{stem}.png", Path(run_dir) / f"{stem}.pdf"]
     fig.savefig(out[0], dpi=120)
+    fig.set_layout_engine("none")  # the PDF keeps the layout the PNG computed (one constrained-layout pass)
     fig.savefig(out[1])
     return out

@@ -82,7 +82,7 @@ class StackConfig:
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
     emulator_args: tuple[str, ...] = ()  # extra link emulator flags (faults.FaultOptions: rate limits, blackouts)
-    lockstep: bool = False  # emulator: reliable control frames, records every 2 ms; agents: no local clock
+    lockstep: bool = False  # emulator --lockstep (reliable control, release when decided); agents: no local clock
     orphan_timeout_s: float | None = None  # children stop this long after the MEC's lease (proc/mec.lease) went stale
 
     @property
@@ -156,7 +156,7 @@ class Orchestrator:
             em.append("--no-latency")
         em += list(c.emulator_args)
         if c.lockstep:
-            em += ["--reliable-control", "--packet-batch-ms", "2"]
+            em += ["--lockstep", "--packet-batch-ms", "2"]  # reliable control; release and records when decided
         self._spawn("link_emulator", em)
         if wait:
             self.wait_emulator(ready_timeout_s)

@@ -76,6 +76,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--reliable-control", action="store_true",
       help="lockstep: every frame but the swarm exchanges (SWARM_STATE, SWARM_GBEST) is retried in the link until "
            "delivered; each failed try is a dropped datagram on link/packets")
+    a("--lockstep", action="store_true",
+      help="lockstep (implies --reliable-control): each datagram leaves as soon as its fate is decided (its latency "
+           "is drawn and recorded, not waited for) and the swarm exchanges' records are published at once")
     a("--release-spin-ms", type=number(float, min_value=0.0, max_value=1000.0), default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
     a("--batch-window-ms", type=number(float, min_value=0.0, max_value=100.0), default=1.0, metavar="MS",
       help="under load the bs edge gathers arrivals this long into one batch (default 1; at most half the "
@@ -121,7 +124,8 @@ def build_config(args: argparse.Namespace):
             latency_enabled=not args.no_latency, unknown_truth=UnknownTruth(args.unknown_truth),
             stats_period_s=args.stats_period, publish_packets=not args.no_packet_log,
             packet_batch_s=args.packet_batch_ms / 1000.0,
-            spin_s=args.release_spin_ms / 1000.0, batch_window_s=args.batch_window_ms / 1000.0, shard=args.shard, reliable_control=args.reliable_control,
+            spin_s=args.release_spin_ms / 1000.0, batch_window_s=args.batch_window_ms / 1000.0, shard=args.shard, reliable_control=args.reliable_control or args.lockstep,
+            lockstep=args.lockstep,
             rate_limit_hz=_rate_limit_hz(args), rate_burst=args.rate_burst, blackouts=tuple(args.blackout),
         )
     except ValueError as exc:

@@ -87,6 +87,10 @@ class EmulatorConfig(BaseModel):
     packet_batch_s: float = Field(0.05, ge=0.001, le=10.0)  # link/packets: one columnar batch per period (packets.py)
     shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
     reliable_control: bool = False  # lockstep: control frames retried in the link until delivered (edges.py)
+    # lockstep (the CLI's --lockstep also sets reliable_control): a datagram leaves as soon as its fate is decided (its modelled
+    # latency is still drawn and recorded: the rounds wait until settled, so waiting for it only costs wall
+    # time), and the records of the swarm exchanges are published at once, not at the next batch period
+    lockstep: bool = False
     spin_s: float = Field(0.0002, ge=0.0, le=0.01)  # scheduler yields in a loop for the last spin_s before a release
     batch_window_s: float = Field(0.001, ge=0.0, le=0.1)  # bs edge under load: gather arrivals this long per batch (edges.py)
     shard: tuple[int, int] = (0, 1)  # (index, count): this process serves slice index of count (see shard_sysids)

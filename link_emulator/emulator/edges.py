@@ -64,11 +64,16 @@ class VehicleEdge:
         self.ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
         # Both edges on one session (LinkEmulator): link/up goes to the bs edge by a direct call
         # (``BaseStationEdge.arrive_up``) and to other sessions only, saving a thread hop.
-        self.local_up: Callable[[int, bytes, float], None] | None = None
+        self.local_up: Callable[..., None] | None = None
+        # lockstep on one session: the datagrams one reactor pass read are decided as one batch
+        # at the pass's end (``BaseStationEdge.decide_arrivals``), not one by one
+        self.local_pass: Callable[[], None] | None = None
 
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_vehicle(s, data, addr))
+        if self.local_pass is not None:
+            self.reactor.on_pass = self.local_pass
         for key in subscription_keys(self.keys.down_prefix, self.cfg):
             self.bus.subscribe(key, self._on_down)
         self.scheduler.start()
@@ -99,7 +104,10 @@ class VehicleEdge:
             self.bus.publish(self.keys.up(sysid), data, header)
             return
         self.bus.publish(self.keys.up(sysid), data, header, remote_only=True)  # observers still see the key
-        self.local_up(sysid, data, ingress_t_s)
+        if self.local_pass is not None:
+            self.local_up(sysid, data, ingress_t_s, defer=True)  # decided at the end of the reactor's pass
+        else:
+            self.local_up(sysid, data, ingress_t_s)
 
     def _on_down(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         sysid = sysid_of_key(key, self.keys.down_prefix)
@@ -117,6 +125,9 @@ class VehicleEdge:
 
     def deliver_down(self, sysid: int, payload: bytes, release_t_s: float) -> None:
         """Send ``payload`` to vehicle ``sysid`` (one of this edge's) at ``release_t_s`` (NaN: now)."""
+        if self.cfg.lockstep:  # leaves when decided (the deciding thread, in decision order)
+            self._send(sysid, payload)
+            return
         if math.isnan(release_t_s):
             release_t_s = self.clock()
         self.scheduler.schedule(release_t_s, self._send, sysid, payload)
@@ -199,6 +210,7 @@ class BaseStationEdge:
         self.packets = PacketBuffer()
         self.packet_batches = 0
         self._flush_stop = threading.Event()
+        self._flush_lock = threading.Lock()
         self._flusher = threading.Thread(target=self._flush_loop, name="bs-edge-packets", daemon=True)
         self._local_down: Callable[[int, bytes, float], None] | None = None  # VehicleEdge.deliver_down on one session
         self._local_vehicles: frozenset[int] = frozenset()
@@ -211,6 +223,8 @@ class BaseStationEdge:
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
             self.reactor.add(sock, lambda data, addr, s=sysid: self._on_mec(s, data, addr))
+        if self.cfg.lockstep:
+            self.reactor.on_pass = self.decide_arrivals
         if self.truth is not None:
             self.bus.subscribe(self.keys.truth_prefix + "*", self._on_truth)
         t0 = self.clock()
@@ -250,17 +264,18 @@ class BaseStationEdge:
 
     def flush_packets(self) -> int:
         """Publish the buffered rows as one batch (nothing when empty); returns the row count."""
-        rows = self.packets.take()
-        if not rows:
-            return 0
-        try:
-            payload = encode_batch(rows, self.packet_batches, shard=shard_label(self.cfg))
-            self.bus.publish(self.keys.packets, payload, lossless=True)
-            self.packet_batches += 1
-        except Exception as exc:  # a closed session at shutdown: count, never raise
-            self.stats.count("packet_rows_unpublished", len(rows))
-            self._warn("bs-edge: packet batch not published: %s", exc)
-        return len(rows)
+        with self._flush_lock:  # the flusher thread and (lockstep) the deciding thread: seq stays in order
+            rows = self.packets.take()
+            if not rows:
+                return 0
+            try:
+                payload = encode_batch(rows, self.packet_batches, shard=shard_label(self.cfg))
+                self.bus.publish(self.keys.packets, payload, lossless=True)
+                self.packet_batches += 1
+            except Exception as exc:  # a closed session at shutdown: count, never raise
+                self.stats.count("packet_rows_unpublished", len(rows))
+                self._warn("bs-edge: packet batch not published: %s", exc)
+            return len(rows)
 
     # -- arrivals: into the inbox ------------------------------------------------------------
     def _on_up(self, key: str, payload: bytes, attachment: bytes | None) -> None:
@@ -277,11 +292,12 @@ class BaseStationEdge:
             return
         self.arrive_up(sysid, payload, ingress_t_s)
 
-    def arrive_up(self, sysid: int, payload: bytes, ingress_t_s: float) -> None:
-        """An uplink datagram of vehicle ``sysid`` (one of this edge's), stamped at ingress."""
+    def arrive_up(self, sysid: int, payload: bytes, ingress_t_s: float, defer: bool = False) -> None:
+        """An uplink datagram of vehicle ``sysid`` (one of this edge's), stamped at ingress;
+        ``defer``: only queued, the caller calls :meth:`decide_arrivals` at the end of its batch."""
         item = ("up", sysid, payload, ingress_t_s)
         if not self._park(sysid, payload, item):
-            self._arrive(item)
+            self._arrive(item, defer)
 
     def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
         ingress_t_s = self.clock()
@@ -292,14 +308,30 @@ class BaseStationEdge:
             return
         if addr[:2] != self.mec_addr[:2]:
             self.stats.count("foreign_source")
-        self._arrive(("down", sysid, data, ingress_t_s))
+        self._arrive(("down", sysid, data, ingress_t_s), self.cfg.lockstep)  # lockstep: decided at the pass's end
 
-    def _arrive(self, item: tuple) -> None:
+    def decide_arrivals(self) -> None:
+        """Lockstep: decide what a reactor pass queued (``defer``), here when the decider is
+        idle (no thread hop), else by the decider."""
+        if not self._inbox:
+            return
+        if self._decide_lock.acquire(blocking=False):
+            try:
+                self._drain()
+            finally:
+                self._decide_lock.release()
+        if self._inbox and not self._wake.is_set():
+            self._wake.set()
+
+    def _arrive(self, item: tuple, defer: bool = False) -> None:
         """Queue an arrival. With nothing else queued and the decider idle, decide it right
         here (no thread hop: the low-rate latency of the per-datagram path); otherwise wake
-        the decider, which then takes the whole backlog as one batch."""
+        the decider, which then takes the whole backlog as one batch. ``defer``: only queue it
+        (a reactor pass in lockstep: :meth:`decide_arrivals` follows)."""
         inbox = self._inbox
         inbox.append(item)
+        if defer:
+            return
         now = _monotonic()
         quiet = now - self._last_arrival_s >= self._window_s  # low rate: no batch to wait for
         self._last_arrival_s = now
@@ -370,7 +402,11 @@ class BaseStationEdge:
                 self._down(sysid, payload, pack_header("down", MEC_SYSID, t_in, t), t)
             else:
                 self._down(peer, payload, pack_header("peer", sysid, t_in, t), t)
-        self.scheduler.schedule_many(sends)
+        if self.cfg.lockstep:  # leave when decided, in release-time order (see EmulatorConfig.lockstep)
+            for _, fn, *args in sorted(sends, key=lambda e: e[0]):
+                fn(*args)
+        else:
+            self.scheduler.schedule_many(sends)
         if ul_ok:
             self.stats.peer_legs_many(ul_ok, dl_ok)
         self._account(txs, ok, t_rel, per, ul_legs)
@@ -505,3 +541,5 @@ class BaseStationEdge:
         self.stats.record_many(stats_rows)
         if self.cfg.publish_packets:  # FIELDS order of packets.py
             self.packets.extend(packet_rows)
+            if self.cfg.lockstep and any(r[4] in KEYED_MSGS for r in packet_rows):
+                self.flush_packets()  # a lockstep round waits for this record: no batch period

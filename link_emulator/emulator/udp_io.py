@@ -46,6 +46,7 @@ class UdpReactor:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self.handler_errors = 0
+        self.on_pass: Callable[[], None] | None = None  # after each pass that read datagrams (a batch's end)
 
     def add(self, sock: socket.socket, handler: Handler) -> None:
         self._socks.append(sock)
@@ -73,9 +74,11 @@ class UdpReactor:
 
         name_os_thread()
         while not self._stop.is_set():
+            read = False
             for key, _ in self._sel.select(timeout=0.5):
                 if key.data is None:
                     continue
+                read = True
                 sock, handler = key.fileobj, key.data
                 while True:  # drain the socket
                     try:
@@ -90,6 +93,12 @@ class UdpReactor:
                     except Exception:
                         self.handler_errors += 1
                         log.exception("UDP handler failed")
+            if read and self.on_pass is not None:
+                try:
+                    self.on_pass()
+                except Exception:
+                    self.handler_errors += 1
+                    log.exception("UDP pass handler failed")
 
 
 def resolve_udp(host: str, port: int) -> tuple:
