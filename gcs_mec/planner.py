@@ -41,6 +41,19 @@ def _ompl():
     return ob, og
 
 
+def _one_segment_test(grid: OccupancyGrid):
+    """``blocked(a, b) -> bool`` for one segment between cells, the roadmap's motion check (tens
+    of thousands of calls): the compiled exact test when numba is there (about 20x faster than
+    ``validation.trap`` on one segment; the planner loads it for its queries anyway; same
+    results on cell end points, tests/uav_firmware_sim/test_validation_jit.py), else ``trap``."""
+    from uav_firmware_sim.brain import _jit
+    from uav_firmware_sim.brain.validation import _blocked_compiled
+
+    if not _jit.AVAILABLE:
+        return lambda a, b: bool(trap(grid, a, b))
+    return lambda a, b: bool(_blocked_compiled(grid, a[None].astype(float), b[None].astype(float))[0])
+
+
 class DetourPlanner(PathFinisher):
     """Roadmap detours toward the gbest region; ``plan(start, goal) -> (K, 2) cells | None``.
 
@@ -85,9 +98,11 @@ class DetourPlanner(PathFinisher):
 
         si.setStateValidityChecker(lambda s: bool(free(g, cell(s))))
 
+        blocked_one = _one_segment_test(g)
+
         class _Motion(ob.MotionValidator):
             def checkMotion(self, s1, s2):  # noqa: N802 - OMPL API
-                return not bool(trap(g, cell(s1), cell(s2)))
+                return not blocked_one(cell(s1), cell(s2))
 
         gen = np.random.Generator(np.random.PCG64(self.cfg.seed))
         cells = self._free_cells

@@ -139,6 +139,11 @@ class Planner:
 
             ms = self.mission
             self._planner = make_planner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
+            if self._thread is not None:  # load the compiled segment test now, not at the first detour
+                from uav_firmware_sim.brain.validation import segment_blocked
+
+                z = np.zeros((64, 2))
+                segment_blocked(ms.grid, z, z)
         except Exception as exc:  # reported at the first query
             self._error = exc
 

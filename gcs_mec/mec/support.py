@@ -105,8 +105,12 @@ class SwarmGuidance:
     def __init__(self, send: Callable, origin):
         self.send = send  # send(sysid, msg) -> bool
         self.origin = origin
+        self._geo: tuple = (None, None)  # (gbest x, y) -> (lat, lon): one conversion per gbest, not per send
 
     def send_gbest(self, sysid: int, round_: int, gbest_m, gbest_d: float, estimate_m) -> bool:
-        lat, lon, _ = geodesy.local_to_geodetic(self.origin, gbest_m[0], gbest_m[1], 0.0)
-        return self.send(sysid, m.to_gbest(sysid, round_, gbest_m[0], gbest_m[1], gbest_d,
-                                           float(lat), float(lon), estimate_m))
+        key = (float(gbest_m[0]), float(gbest_m[1]))
+        if self._geo[0] != key:
+            lat, lon, _ = geodesy.local_to_geodetic(self.origin, gbest_m[0], gbest_m[1], 0.0)
+            self._geo = (key, (float(lat), float(lon)))
+        lat, lon = self._geo[1]
+        return self.send(sysid, m.to_gbest(sysid, round_, gbest_m[0], gbest_m[1], gbest_d, lat, lon, estimate_m))

@@ -75,10 +75,15 @@ def open_sinks(rec: rr.RecordingStream, path: Path, viewer: ViewerOptions | None
 
 
 def rerun_cli() -> list[str] | None:
-    """The ``rerun`` command of the installed rerun-sdk (the ``rerun_cli`` package), else PATH."""
+    """The ``rerun`` command of the installed rerun-sdk (the ``rerun_cli`` package: its bundled
+    binary itself when it is there, which saves the ~1 s of a Python start, else
+    ``python -m rerun_cli``), else PATH."""
     try:
-        import rerun_cli  # noqa: F401
+        import rerun_cli
 
+        exe = Path(rerun_cli.__file__).with_name("rerun.exe" if sys.platform.startswith("win") else "rerun")
+        if sys.platform != "darwin" and "RERUN_CLI_PATH" not in os.environ and os.access(exe, os.X_OK):
+            return [str(exe)]
         return [sys.executable, "-m", "rerun_cli"]
     except ImportError:
         exe = shutil.which("rerun")

@@ -113,6 +113,9 @@ def spawn_key(cfg: StackConfig) -> str:
 
 
 LOCKSTEP_LINK_SPEEDUP = 1000.0  # the emulator's delay divisor in lockstep
+# the vehicles' clock speed-up in lockstep: it only paces the take-off (their clock is held at the MEC's
+# round ticks from the first one on, so nothing after it depends on it)
+LOCKSTEP_TAKEOFF_SPEEDUP = 50.0
 
 
 class Orchestrator:
@@ -192,7 +195,8 @@ class Orchestrator:
             argv = ["uav_firmware_sim", "--mission", str(c.mission_path), "--count", str(count),
                     "--sysid-base", str(c.sysid_base + first), "--connect",
                     f"udpout:127.0.0.1:{ports[0]}", "--connect-ports", ",".join(map(str, ports)),
-                    "--speedup", repr(c.speedup), "--seed", str(c.seed), "--spawn-key", spawn_key(c),
+                    "--speedup", repr(max(c.speedup, LOCKSTEP_TAKEOFF_SPEEDUP) if c.lockstep else c.speedup),
+                    "--seed", str(c.seed), "--spawn-key", spawn_key(c),
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
                     "--zenoh-connect", self.zenoh_endpoint,
                     *(["--zenoh-connect", self.mec_zenoh_endpoint] if self.mec_zenoh_endpoint else []),

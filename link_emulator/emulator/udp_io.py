@@ -37,6 +37,8 @@ def bind_udp(host: str, port: int) -> socket.socket:
 class UdpReactor:
     """Reads every registered socket on one thread and hands datagrams to their handler."""
 
+    MAX_PASS_BATCH = 256  # on_pass at least every this many datagrams (a steady stream is never held)
+
     def __init__(self, name: str = "udp") -> None:
         self._sel = selectors.DefaultSelector()
         self._wake_r, self._wake_w = socket.socketpair()
@@ -46,7 +48,9 @@ class UdpReactor:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self.handler_errors = 0
-        self.on_pass: Callable[[], None] | None = None  # after each pass that read datagrams (a batch's end)
+        # on_pass: called once the sockets are found empty after reading datagrams (a burst's end):
+        # with it set, the reactor reads on (zero time-out polls) while datagrams keep coming
+        self.on_pass: Callable[[], None] | None = None
 
     def add(self, sock: socket.socket, handler: Handler) -> None:
         self._socks.append(sock)
@@ -73,32 +77,47 @@ class UdpReactor:
         from .latency import name_os_thread
 
         name_os_thread()
+        timeout_s = 0.5
+        batch = 0  # datagrams read since the last on_pass
         while not self._stop.is_set():
-            read = False
-            for key, _ in self._sel.select(timeout=0.5):
-                if key.data is None:
-                    continue
-                read = True
-                sock, handler = key.fileobj, key.data
-                while True:  # drain the socket
-                    try:
-                        data, addr = sock.recvfrom(MAX_DATAGRAM)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError as exc:  # e.g. ICMP port unreachable surfaced on Linux
-                        log.debug("recvfrom on %s: %s", sock.getsockname(), exc)
-                        break
-                    try:
-                        handler(data, addr)
-                    except Exception:
-                        self.handler_errors += 1
-                        log.exception("UDP handler failed")
-            if read and self.on_pass is not None:
+            read = self._pass(self._sel.select(timeout=timeout_s))
+            batch += read
+            if self.on_pass is None:
+                continue
+            if read and batch < self.MAX_PASS_BATCH:  # a burst (one datagram per vehicle) still coming: read on
+                timeout_s = 0.0
+                continue
+            timeout_s = 0.5
+            if batch:
+                batch = 0
                 try:
                     self.on_pass()
                 except Exception:
                     self.handler_errors += 1
                     log.exception("UDP pass handler failed")
+
+    def _pass(self, events) -> int:
+        """Drain every ready socket into its handler; returns the datagrams read."""
+        n = 0
+        for key, _ in events:
+            if key.data is None:
+                continue
+            sock, handler = key.fileobj, key.data
+            while True:  # drain the socket
+                try:
+                    data, addr = sock.recvfrom(MAX_DATAGRAM)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as exc:  # e.g. ICMP port unreachable surfaced on Linux
+                    log.debug("recvfrom on %s: %s", sock.getsockname(), exc)
+                    break
+                n += 1
+                try:
+                    handler(data, addr)
+                except Exception:
+                    self.handler_errors += 1
+                    log.exception("UDP handler failed")
+        return n
 
 
 def resolve_udp(host: str, port: int) -> tuple:
