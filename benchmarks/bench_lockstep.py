@@ -1,22 +1,34 @@
-"""Lockstep SITL on the paper plant: wall time beside real-time mode, and equality with batch.
+"""Lockstep SITL on the paper plant: the plain command's wall time, equality with batch, real time.
 
-    python benchmarks/bench_lockstep.py                      # dt1, n = 20, seed 0, run 0, PER 0 and 0.3
+    python benchmarks/bench_lockstep.py                      # plain run, then dt1 n = 20 seed 0 at PER 0 and 0.3
+    python benchmarks/bench_lockstep.py --plain-only --repeat 3   # the target: median of 3 plain runs
     python benchmarks/bench_lockstep.py --modes dt1,p2p --n 20 --pers 0.3 --seeds 0,1 --realtime
     python benchmarks/bench_lockstep.py --profile paper --modes dt1,dt2 --n 10 --pers 0.3
 
-For each (mode, PER, seed): ``python -m gcs_mec --swarm N --lockstep --no-latency --per P
+First the plain command, ``python -m gcs_mec --swarm N --lockstep`` with its defaults (paper
+plant, dt1, seed 0, PER map, latency, run.rrd and the report on): its process wall time (the
+target, measured around the process), the summary's session wall, start-up marks, rounds wall
+and shutdown marks, the report and exit time after the session, CPU seconds of each process
+(MEC, emulator, vehicle hosts; whole run and % of one core over the rounds), the CPU of the
+whole process tree and the load average before and after (the machine is shared: quote CPU).
+``--realtime`` also runs the same command without --lockstep (``--speedup 10``).
+
+Then, for each (mode, PER, seed): ``python -m gcs_mec --swarm N --lockstep --no-latency --per P
 --seed S --run 0`` and the batch row (mode, N, tau 0, run 0, seed S) of ``run_batch`` at the
 same PER; prints the eight compared metrics of both worlds, whether they are equal, and the
-lockstep wall time (total and rounds only). ``--realtime`` also runs the same case without
---lockstep (``--speedup 10``) and prints its wall time beside it. Exit status 1 when a
-lockstep run differs from its batch row.
+lockstep wall time (total and rounds only). ``--realtime`` runs each case without --lockstep
+too. Exit status 1 when a lockstep run differs from its batch row.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
+import statistics
 import subprocess
+import time
 import sys
 import tempfile
 from pathlib import Path
@@ -43,6 +55,36 @@ def sitl(mission: Path, mode: str, n: int, seed: int, per: float, out_dir: Path,
     return json.loads(out.read_text()) if out.exists() else {"status": "no summary"}
 
 
+def plain(n: int, out_dir: Path, lockstep: bool = True) -> dict:
+    """``python -m gcs_mec --swarm n [--lockstep | --speedup 10]`` with its defaults; the summary plus
+    ``process_wall_s`` (around the process), ``tree_cpu_s`` (every process of the run) and the load."""
+    out = out_dir / f"plain_{'ls' if lockstep else 'rt'}_{time.monotonic_ns()}.json"
+    cmd = [sys.executable, "-m", "gcs_mec", "--swarm", str(n), "--log-dir", str(out_dir / out.stem), "--json", str(out),
+           *(["--lockstep"] if lockstep else ["--speedup", "10"])]
+    load0, ru0 = os.getloadavg()[0], resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.monotonic()
+    subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    wall = time.monotonic() - t0
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    s = json.loads(out.read_text()) if out.exists() else {"status": "no summary"}
+    s["process_wall_s"] = round(wall, 2)
+    s["tree_cpu_s"] = round(ru1.ru_utime - ru0.ru_utime + ru1.ru_stime - ru0.ru_stime, 2)
+    s["load"] = (round(load0, 2), round(os.getloadavg()[0], 2))
+    return s
+
+
+def print_plain(s: dict, label: str) -> None:
+    cpu = ", ".join(f"{k} {v.get('cpu_s')} s ({v.get('rounds_cpu_percent')} % over the rounds)"
+                    for k, v in (s.get("processes") or {}).items())
+    after = s["process_wall_s"] - (s.get("wall_s") or 0.0)
+    print(f"{label}: process wall {s['process_wall_s']} s  (session {s.get('wall_s')} s; before the session and "
+          f"report + exit after it {after:.2f} s)  status {s.get('status')}  iterations {s.get('iterations')}  "
+          f"converged {s.get('converged')}")
+    print(f"    start-up {s.get('startup_s')}  rounds {s.get('rounds_wall_s')} s  shutdown {s.get('shutdown_s')}  "
+          f"datagrams {s.get('datagrams')}")
+    print(f"    CPU: {cpu}; whole tree {s['tree_cpu_s']} s; load average {s['load'][0]} -> {s['load'][1]}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mission", default=str(builtin_mission("paper_plant")))
@@ -52,7 +94,23 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--realtime", action="store_true", help="also run real-time mode (--speedup 10) for the wall time")
     ap.add_argument("--profile", choices=list(PROFILES), default=None, help="rule profile, in both worlds")
+    ap.add_argument("--plain-only", action="store_true", help="only the plain command (no equality cases)")
+    ap.add_argument("--no-plain", action="store_true", help="skip the plain command")
+    ap.add_argument("--repeat", type=int, default=1, help="plain runs (the median process wall is printed)")
     args = ap.parse_args(argv)
+    if not args.no_plain:
+        with tempfile.TemporaryDirectory(prefix="bench_lockstep_plain_") as tmp:
+            walls = []
+            for i in range(max(1, args.repeat)):
+                s = plain(args.n, Path(tmp))
+                walls.append(s["process_wall_s"])
+                print_plain(s, f"plain --swarm {args.n} --lockstep, run {i + 1}")
+                sys.stdout.flush()
+            print(f"plain --swarm {args.n} --lockstep: median process wall {statistics.median(walls):.2f} s of {walls}")
+            if args.realtime:
+                print_plain(plain(args.n, Path(tmp), lockstep=False), f"plain --swarm {args.n} --speedup 10 (real time)")
+        if args.plain_only:
+            return 0
     mission = apply_profile(load_mission(args.mission), args.profile)
     bad = 0
     with tempfile.TemporaryDirectory(prefix="bench_lockstep_") as tmp:

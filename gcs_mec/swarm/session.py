@@ -186,6 +186,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "error"
         summary["error"] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     finally:
+        t_end = time.monotonic()
+        ends = summary.setdefault("shutdown_s", {})  # wall s from the last round: children stopped, files closed
         if orch is not None:
             if "processes" not in summary:
                 try:
@@ -193,6 +195,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                 except Exception:
                     pass
             orch.stop()
+            ends["children"] = round(time.monotonic() - t_end, 3)
         if coord is not None:
             try:
                 coord.pump(0.0, timers=False)  # the children are gone: no registry sweep now
@@ -210,6 +213,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                     closer.close()
                 except Exception as exc:
                     log.warning("close failed: %s", exc)
+        ends["closed"] = round(time.monotonic() - t_end, 3)
         summary["wall_s"] = round(time.monotonic() - t_start, 3)
         stats_file = run_dir / "link_stats.json"
         if stats_file.exists():
