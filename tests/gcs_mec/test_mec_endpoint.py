@@ -162,3 +162,16 @@ def test_detour_upload_to_a_real_vehicle_and_a_per_vehicle_failure(tmp_path):
     finally:
         host.close()
         ep.close()
+
+
+def test_wake_ends_a_poll_at_once():
+    """``wake()`` from another thread (the Zenoh bus when a lockstep record came) ends a waiting poll."""
+    import threading
+
+    ep = MavEndpoint(("127.0.0.1", 0))
+    try:
+        threading.Timer(0.05, ep.wake).start()
+        t0 = time.monotonic()
+        assert ep.poll(10.0) == [] and time.monotonic() - t0 < 5.0
+    finally:
+        ep.close()
