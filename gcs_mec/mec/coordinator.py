@@ -67,6 +67,7 @@ class Coordinator(RoundOutput):
         self.final_totals: RunTotals | None = None
         self._first_ready_s: float | None = None  # wall time the first vehicle was ready
         self._beat = Heartbeat(1.0)
+        self._pending_recording: tuple | None = None  # lockstep: the last round's Rerun logging, written late
         if bus is not None and cfg.lockstep and hasattr(endpoint, "wake"):
             bus.on_packets = endpoint.wake  # a lockstep round waits on records too: no poll time-out per record
         self.core = MecRounds(mission, cfg, endpoint.send, clock, endpoint.stats, registry=registry,
@@ -166,6 +167,7 @@ class Coordinator(RoundOutput):
         while not lockstep and self.clock.sim_s() < core.rnd.t0_s:
             self.pump(min((core.rnd.t0_s - self.clock.sim_s()) / self.clock.speedup, 0.01))
         core.start_round()
+        self.flush_recording()  # lockstep: the last round's recording, while the vehicles answer the tick
         self.heartbeat()
         deadline, progress = time.monotonic() + self.stall_wall_s, None
         while (wait_s := core.advance()) is not None:
@@ -185,19 +187,29 @@ class Coordinator(RoundOutput):
         return self.share
 
     def _record_round(self, sc, status: dict) -> None:
-        """Keep the round's status, log it to Rerun and report it."""
+        """Keep the round's status, log it to Rerun and report it (the crash journal commits here).
+        Lockstep: the Rerun part, its values taken now, is written once the next round's ticks are
+        out (:meth:`flush_recording`), off the round's critical path."""
         self.history.append(status)
         if self.recorder is not None:
             f, t = self.core.fusion, self.totals
             g = self.core.grid.center_m(f.gbest_cell) if f.gbest_cell is not None else None
-            self.recorder.log_round(status["round"], self.clock.sim_s(), sc.sysids, sc.truth_xy, sc.converged, g,
-                                    f.estimate_m, {
-                                        "ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx, "dl_ok": t.dl_ok,
-                                        "conv_share": sc.share, "drops": t.drops, "detours": t.detours,
-                                        "datagrams": t.datagrams})
-            self.recorder.flush_packets()
+            est = None if f.estimate_m is None else np.array(f.estimate_m, dtype=float)
+            counters = {"ul_tx": t.ul_tx, "ul_ok": t.ul_ok, "dl_tx": t.dl_tx, "dl_ok": t.dl_ok, "conv_share": sc.share,
+                        "drops": t.drops, "detours": t.detours, "datagrams": t.datagrams}
+            self._pending_recording = (status["round"], self.clock.sim_s(), sc.sysids, sc.truth_xy, sc.converged, g,
+                                       est, counters, time.time())
+            if not self.cfg.lockstep:
+                self.flush_recording()
         if self.on_status is not None:
             self.on_status(status)
+
+    def flush_recording(self) -> None:
+        """Log the round kept by :meth:`_record_round` to Rerun (nothing pending: nothing)."""
+        pending, self._pending_recording = self._pending_recording, None
+        if pending is not None and self.recorder is not None:
+            self.recorder.log_round(*pending[:-1], wall_s=pending[-1])
+            self.recorder.flush_packets()
 
     def run(self, stop: threading.Event, check: Callable[[], None] | None = None, first_round: int = 0) -> dict:
         """Rounds until the threshold, max iterations or ``stop``; ``check()`` every 10 rounds.
@@ -215,6 +227,7 @@ class Coordinator(RoundOutput):
                 converged = True
                 k = self.scored_round + 1  # iterations = transitions done when the threshold was met
                 break
+        self.flush_recording()
         # counts as of the end of the last round (vehicles may start one more round on their own clock)
         self.final_totals = replace(self.totals, msgs_by_type=Counter(self.totals.msgs_by_type))
         self.pump(0.05)

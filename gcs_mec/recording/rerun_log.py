@@ -61,9 +61,9 @@ class _SimClock:
         self.sims: list[float] = []
         self._rate: float | None = None  # rate() until the next anchor (asked once per datagram record)
 
-    def anchor(self, sim_t_s: float) -> None:
+    def anchor(self, sim_t_s: float, wall_s: float | None = None) -> None:
         self._rate = None
-        w = self.wall()
+        w = self.wall() if wall_s is None else float(wall_s)
         if self.walls and w <= self.walls[-1]:
             self.sims[-1] = max(self.sims[-1], sim_t_s)
             return
@@ -172,17 +172,18 @@ class RunRecorder:
                                                     labels=[f"{self._scale_m:g} m", "", ""],
                                                     draw_order=DRAW_ORDER["points"]), static=True)
 
-    def _time(self, round_: int, sim_t_s: float) -> None:
+    def _time(self, round_: int, sim_t_s: float, wall_s: float | None = None) -> None:
         self._round = int(round_)
-        self.clock.anchor(sim_t_s)
+        self.clock.anchor(sim_t_s, wall_s)
         self.rec.set_time("round", sequence=int(round_))
         self.rec.set_time("sim_time", duration=float(sim_t_s))
 
     def log_round(self, round_: int, sim_t_s: float, sysids, positions_m, converged, gbest_m=None,
-                  estimate_m=None, counters: dict | None = None) -> None:
-        """Vehicles, trails, gbest, estimate, detour clearing and the per-round plots of one round."""
+                  estimate_m=None, counters: dict | None = None, wall_s: float | None = None) -> None:
+        """Vehicles, trails, gbest, estimate, detour clearing and the per-round plots of one round;
+        ``wall_s``: when the round ended, if it is logged later (the packets' sim-time anchor)."""
         try:
-            self._time(round_, sim_t_s)
+            self._time(round_, sim_t_s, wall_s)
             if len(sysids):
                 self._vehicles(sysids, positions_m, converged)
             self._point("world/gbest", gbest_m, COLORS["gbest"], 5.5)

@@ -198,6 +198,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             ends["children"] = round(time.monotonic() - t_end, 3)
         if coord is not None:
             try:
+                coord.flush_recording()  # a lockstep run that stopped early: its last round too
                 coord.pump(0.0, timers=False)  # the children are gone: no registry sweep now
             except Exception:
                 pass
