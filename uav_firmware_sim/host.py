@@ -208,8 +208,15 @@ class VehicleHost:
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             if not ready:
                 break
-            ready = [(v, link) for v, link in ready if v.on_readable(link, 1)]
+            seen = {id(link) for _, link in ready}
+            again = [(v, link) for v, link in ready if v.on_readable(link, 1)]
+            # a burst (one datagram per vehicle, e.g. the MEC's round ticks) still arriving: links that
+            # became readable meanwhile join this pass, so their brain calls share its batch
+            for v, link in (key.data for key, _ in self._sel.select(0)):
+                if id(link) not in seen and v.on_readable(link, 1):
+                    again.append((v, link))
             self.agent_batch.flush()
+            ready = again
 
     def tick(self) -> None:
         """One host tick of every vehicle, then the brain calls it asked for."""
