@@ -62,15 +62,35 @@ def plain(n: int, out_dir: Path, lockstep: bool = True) -> dict:
     cmd = [sys.executable, "-m", "gcs_mec", "--swarm", str(n), "--log-dir", str(out_dir / out.stem), "--json", str(out),
            *(["--lockstep"] if lockstep else ["--speedup", "10"])]
     load0, ru0 = os.getloadavg()[0], resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.monotonic()
+    t0, t0_unix = time.monotonic(), time.time()
     subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
     wall = time.monotonic() - t0
+    t1_unix = time.time()
     ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     s = json.loads(out.read_text()) if out.exists() else {"status": "no summary"}
     s["process_wall_s"] = round(wall, 2)
+    s["outside_s"] = _outside(out_dir / out.stem, s, t0_unix, t1_unix, out)
     s["tree_cpu_s"] = round(ru1.ru_utime - ru0.ru_utime + ru1.ru_stime - ru0.ru_stime, 2)
     s["load"] = (round(load0, 2), round(os.getloadavg()[0], 2))
     return s
+
+
+def _outside(log_dir: Path, s: dict, t0_unix: float, t1_unix: float, summary_json: Path) -> dict:
+    """Wall s outside the session, from the run folder's file times: ``before`` (start to the MEC
+    log's first line: imports, mission), ``report`` (summary.json to report.pdf) and ``exit``
+    (the --json file to the process's end: the interpreter's exit)."""
+    run = log_dir / str(s.get("run_id", ""))
+    out = {}
+    try:
+        first = (run / "mec.log").read_text().splitlines()[0][:23]
+        t_first = time.mktime(time.strptime(first[:19], "%Y-%m-%d %H:%M:%S")) + int(first[20:23]) / 1000  # local time
+        out["before"] = round(t_first - t0_unix, 2)
+        if (run / "report.pdf").exists():
+            out["report"] = round((run / "report.pdf").stat().st_mtime - (run / "summary.json").stat().st_mtime, 2)
+        out["exit"] = round(t1_unix - summary_json.stat().st_mtime, 2)
+    except (OSError, IndexError, ValueError):
+        pass
+    return out
 
 
 def print_plain(s: dict, label: str) -> None:
@@ -81,7 +101,7 @@ def print_plain(s: dict, label: str) -> None:
           f"report + exit after it {after:.2f} s)  status {s.get('status')}  iterations {s.get('iterations')}  "
           f"converged {s.get('converged')}")
     print(f"    start-up {s.get('startup_s')}  rounds {s.get('rounds_wall_s')} s  shutdown {s.get('shutdown_s')}  "
-          f"datagrams {s.get('datagrams')}")
+          f"outside the session {s.get('outside_s')}  datagrams {s.get('datagrams')}")
     print(f"    CPU: {cpu}; whole tree {s['tree_cpu_s']} s; load average {s['load'][0]} -> {s['load'][1]}")
 
 
