@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 
 from uav_firmware_sim.brain.modes import get_mode
-from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
 from gcs_mec.mec.runtime import (Planner, PlannerUnavailable, RunFolder, endpoint_summary, vehicles_summary,
                                  write_detour_file)
 from gcs_mec.mec.endpoint import MavEndpoint
@@ -127,6 +126,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         else:
             journal.save_stack(stack)
             orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
+        from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock  # imported while it boots
         planner = Planner(mission, background=True) if mode.obstacle_twin else None  # roadmap built meanwhile
         if opts.rerun:
             from gcs_mec.recording.rerun_log import RunRecorder
