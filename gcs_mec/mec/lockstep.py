@@ -18,7 +18,7 @@ Per agent (MEC modes) the round goes
 p2p: each receiver's n-1 peer copies are recorded by the emulator; once all are recorded and
 one was dropped the agent gets END (it decides by itself when it heard every peer).
 Round-control frames (ticks, RETRY, END, SW_DONE, missions) are made reliable by the link
-emulator (``--reliable-control``), so only the swarm exchanges can be lost, with the batch
+emulator (its ``--lockstep``, which implies ``--reliable-control``), so only the swarm exchanges can be lost, with the batch
 engine's keyed fates. The batch engine's counting follows from the frames and records alone.
 """
 
