@@ -165,6 +165,7 @@ def finish_summary(summary: dict, coord: Coordinator, mission, run_dir: Path, re
     """Take what arrived after the rounds (no timers: live vehicles must not be swept as lost
     while the run stops), write ``rounds.jsonl`` and fill the summary's counts."""
     try:
+        coord.flush_recording()  # a lockstep run that stopped early: its last round too
         coord.pump(0.0, timers=False)
     except Exception:  # noqa: BLE001 - the summary matters more than the last frames
         pass

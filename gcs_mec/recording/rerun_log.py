@@ -59,9 +59,11 @@ class _SimClock:
         self.wall = wall
         self.walls: list[float] = []
         self.sims: list[float] = []
+        self._rate: float | None = None  # rate() until the next anchor (asked once per datagram record)
 
-    def anchor(self, sim_t_s: float) -> None:
-        w = self.wall()
+    def anchor(self, sim_t_s: float, wall_s: float | None = None) -> None:
+        self._rate = None
+        w = self.wall() if wall_s is None else float(wall_s)
         if self.walls and w <= self.walls[-1]:
             self.sims[-1] = max(self.sims[-1], sim_t_s)
             return
@@ -71,6 +73,11 @@ class _SimClock:
     def rate(self) -> float:
         """Sim seconds per wall second (the run's speed-up) over the last 20 anchors since the run
         started (anchors before the sim clock moved are left out); 1 until it has moved."""
+        if self._rate is None:
+            self._rate = self._rate_now()
+        return self._rate
+
+    def _rate_now(self) -> float:
         s = np.asarray(self.sims[-20:])
         w = np.asarray(self.walls[-20:])
         j = int(np.flatnonzero(s == s[0])[-1]) if len(s) else 0
@@ -165,17 +172,18 @@ class RunRecorder:
                                                     labels=[f"{self._scale_m:g} m", "", ""],
                                                     draw_order=DRAW_ORDER["points"]), static=True)
 
-    def _time(self, round_: int, sim_t_s: float) -> None:
+    def _time(self, round_: int, sim_t_s: float, wall_s: float | None = None) -> None:
         self._round = int(round_)
-        self.clock.anchor(sim_t_s)
+        self.clock.anchor(sim_t_s, wall_s)
         self.rec.set_time("round", sequence=int(round_))
         self.rec.set_time("sim_time", duration=float(sim_t_s))
 
     def log_round(self, round_: int, sim_t_s: float, sysids, positions_m, converged, gbest_m=None,
-                  estimate_m=None, counters: dict | None = None) -> None:
-        """Vehicles, trails, gbest, estimate, detour clearing and the per-round plots of one round."""
+                  estimate_m=None, counters: dict | None = None, wall_s: float | None = None) -> None:
+        """Vehicles, trails, gbest, estimate, detour clearing and the per-round plots of one round;
+        ``wall_s``: when the round ended, if it is logged later (the packets' sim-time anchor)."""
         try:
-            self._time(round_, sim_t_s)
+            self._time(round_, sim_t_s, wall_s)
             if len(sysids):
                 self._vehicles(sysids, positions_m, converged)
             self._point("world/gbest", gbest_m, COLORS["gbest"], 5.5)

@@ -85,7 +85,7 @@ class StackConfig:
     secret_env: dict = field(default_factory=dict, repr=False)  # e.g. SWARM_SIGNING_KEY: vehicles' env only
     require_signing: bool = False
     emulator_args: tuple[str, ...] = ()  # extra link emulator flags (faults.FaultOptions: rate limits, blackouts)
-    lockstep: bool = False  # emulator: reliable control frames, records every 2 ms; agents: no local clock
+    lockstep: bool = False  # emulator --lockstep (reliable control, release when decided); agents: no local clock
     orphan_timeout_s: float | None = None  # children stop this long after the MEC's lease (proc/mec.lease) went stale
 
     @property
@@ -134,6 +134,9 @@ def host_slices(n_agents: int, per_host: int, sysid_base: int = 1) -> list[tuple
 
 
 LOCKSTEP_LINK_SPEEDUP = 1000.0  # the emulator's delay divisor in lockstep
+# the vehicles' clock speed-up in lockstep: it only paces the take-off (their clock is held at the MEC's
+# round ticks from the first one on, so nothing after it depends on it)
+LOCKSTEP_TAKEOFF_SPEEDUP = 50.0
 
 
 class Orchestrator:
@@ -179,7 +182,7 @@ class Orchestrator:
             em.append("--no-latency")
         em += list(c.emulator_args)
         if c.lockstep:
-            em += ["--reliable-control", "--packet-batch-ms", "2"]
+            em += ["--lockstep", "--packet-batch-ms", "2"]  # reliable control; release and records when decided
         self._spawn("link_emulator", em)
         if wait:
             self.wait_emulator(ready_timeout_s)
@@ -213,7 +216,8 @@ class Orchestrator:
             argv = ["uav_firmware_sim", "--mission", str(c.mission_path), "--count", str(count),
                     "--sysid-base", str(sysid), "--vehicle-id-base", str(c.sysid_base + first), "--connect",
                     f"udpout:127.0.0.1:{ports[0]}", "--connect-ports", ",".join(map(str, ports)),
-                    "--speedup", repr(c.speedup), "--seed", str(c.seed), "--spawn-key", spawn_key(c),
+                    "--speedup", repr(max(c.speedup, LOCKSTEP_TAKEOFF_SPEEDUP) if c.lockstep else c.speedup),
+                    "--seed", str(c.seed), "--spawn-key", spawn_key(c),
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
                     "--zenoh-connect", self.zenoh_endpoint,
                     *(["--zenoh-connect", self.mec_zenoh_endpoint] if self.mec_zenoh_endpoint else []),

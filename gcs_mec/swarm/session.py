@@ -156,6 +156,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     except BaseException as exc:  # noqa: BLE001 - summarised, then re-raised
         error = failed(summary, exc)
     finally:
+        t_end = time.monotonic()
+        ends = summary.setdefault("shutdown_s", {})  # wall s from the last round: children stopped, files closed
         if orch is not None:
             if "processes" not in summary:
                 try:
@@ -163,6 +165,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                 except Exception:
                     pass
             orch.stop(grace_s=max(5.0, 0.01 * opts.n_agents))  # 1,000 vehicles: the emulator writes its stats
+            ends["children"] = round(time.monotonic() - t_end, 3)
         if coord is not None:
             finish_summary(summary, coord, mission, run_dir, recorder)  # the children are gone: no sweep
             if journal is not None and journal.resuming:
@@ -176,6 +179,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                     closer.close()
                 except Exception as exc:
                     log.warning("close failed: %s", exc)
+        ends["closed"] = round(time.monotonic() - t_end, 3)
         summary["wall_s"] = round(time.monotonic() - t_start, 3)
         stats_file = run_dir / "link_stats.json"
         if stats_file.exists():
