@@ -163,20 +163,26 @@ class _Sim:
             return sdet, slen
         return np.where((slen > 0)[..., None, None], sdet, det), np.where(slen > 0, slen, dlen)
 
-    def conv_share(self):
-        return (true_distance_m(self.agents.pos, self.leak_cell, self.res) <= self.radius).mean(-1)
+    def conv_share(self, mask=None):
+        pos = self.agents.pos if mask is None else self.agents.pos[mask]
+        return (true_distance_m(pos, self.leak_cell, self.res) <= self.radius).mean(-1)
 
-    def estimate_error(self):
+    def estimate_error(self, mask=None):
+        """Leak-estimate error (m) of the active runs, or of the runs ``mask`` selects (a run's
+        estimate uses its own readings only: finishing runs need not pay for the others)."""
         g = self.mission.grid
+        sel = slice(None) if mask is None else np.flatnonzero(mask)
         if self.mode.mec:
-            pos, d, valid = self.twin.pos, self.twin.d, self.twin.t_sync >= 0
-            fallback = self.twin.best_cell
+            pos, d, valid = self.twin.pos[sel], self.twin.d[sel], self.twin.t_sync[sel] >= 0
+            fallback = self.twin.best_cell[sel]
         else:
-            pos, d, valid = self.agents.pos, self.agents.d, np.ones(self.agents.d.shape, bool)
-            fallback = self.agents.gbest[np.arange(len(self.runs)), np.argmin(self.agents.gbest_d, -1)]
+            pos, d = self.agents.pos[sel], self.agents.d[sel]
+            valid = np.ones(d.shape, bool)
+            gd = self.agents.gbest_d[sel]
+            fallback = self.agents.gbest[sel][np.arange(len(gd)), np.argmin(gd, -1)]
         est, _ = multilaterate(g.center_m(pos), np.where(valid, d, np.nan))
         if self.sf is not None:  # the small-fleet rule's estimate uses every reading, not the last ones
-            sf_est = sf.leak_estimate(self.sf_state, self.sf)[0]
+            sf_est = sf.leak_estimate(self.sf_state, self.sf)[0][sel]
             est = np.where(np.isnan(sf_est), est, sf_est)
         est = np.where(np.isnan(est), g.center_m(fallback), est)
         return np.linalg.norm(est - self.leak_m, axis=-1)
@@ -206,8 +212,8 @@ def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, plan
     iters = 0
 
     def finish(mask, converged: bool):
-        share = sim.conv_share()[mask]
-        err = sim.estimate_error()[mask]
+        share = sim.conv_share(mask)
+        err = sim.estimate_error(mask)
         for j, r in enumerate(sim.runs[mask]):
             k = np.flatnonzero(mask)[j]
             rows[int(r)] = {

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs_mec.batch import _p2p_jit
 from gcs_mec.twin import select_gbest, twin_update
 from link_emulator.delivery import per_at, single_attempt_ok, transmit
 from missions.draws import for_purpose
@@ -67,7 +68,7 @@ def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attemp
     return twin, res
 
 
-def p2p_round(agents, per_ul, per_dl, rng):
+def p2p_round(agents, per_ul, per_dl, rng, _jit_ok: bool = True):
     """Peer-to-peer round: gbest per agent = best of the peers heard, its own reading and memory.
 
     Every ordered pair (receiver j, sender i != j) makes one try per leg (one UL try at the
@@ -77,6 +78,9 @@ def p2p_round(agents, per_ul, per_dl, rng):
     Keyed draws (missions.draws): the sender leg of pair (j, i) is uniform j of sender i's
     "peer_ul" key, the receiver leg uniform i of receiver j's "peer_dl" key (a plain Generator
     draws the sender legs (n, n) then the receiver legs (n, n)).
+
+    Rounds of at least ``_p2p_jit.MIN_PAIRS`` pairs run the compiled single pass of
+    :mod:`gcs_mec.batch._p2p_jit` (same results); this code (``_jit_ok=False``) is the reference.
     """
     pos, d = agents.pos, agents.d
     n = pos.shape[-2]
@@ -87,23 +91,32 @@ def p2p_round(agents, per_ul, per_dl, rng):
     for p in (send_per, recv_per):
         if p.size and not (float(p.min()) >= 0.0 and float(p.max()) <= 1.0):
             raise ValueError("per must be in [0, 1]")
-    u_send = np.swapaxes(for_purpose(rng, "peer_ul").random(size=batch + (n, n)), -1, -2)  # [j, i] of sender i
+    u_sender = for_purpose(rng, "peer_ul").random(size=batch + (n, n))  # [i, j] of sender i
     u_recv = for_purpose(rng, "peer_dl").random(size=batch + (n, n))  # [j, i] of receiver j
+    pairs = np.full(batch, n * (n - 1), dtype=np.int64)
+    if _jit_ok and _p2p_jit.AVAILABLE and int(np.prod(batch, dtype=np.int64)) * n * n >= _p2p_jit.MIN_PAIRS:
+        best_p, best_d, ul_ok, dl_ok = _p2p_jit.p2p_exchange(send_per, recv_per, u_sender, u_recv, pos, d, agents.gbest,
+                                                             agents.gbest_d, agents.has_gbest)
+        return _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok)
+    u_send = np.swapaxes(u_sender, -1, -2)  # [j, i] of sender i
     s_ok = single_attempt_ok(send_per[..., None, :], u_send)
     s_ok &= off
     r_ok = single_attempt_ok(recv_per[..., :, None], u_recv)
     heard = r_ok
     heard &= s_ok  # (R, j, i); the diagonal is False through s_ok
     best_p, best_d = peer_gbest(heard, pos, d, agents.gbest, agents.gbest_d, agents.has_gbest)
-    pairs = np.full(batch, n * (n - 1), dtype=np.int64)
-    res = RoundResult(
-        got_gbest=np.ones(d.shape, dtype=bool),
+    return _p2p_result(best_p, best_d, pairs, np.count_nonzero(s_ok.reshape(batch + (-1,)), axis=-1).astype(np.int64),
+                       np.count_nonzero(heard.reshape(batch + (-1,)), axis=-1).astype(np.int64))
+
+
+def _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok) -> RoundResult:
+    return RoundResult(
+        got_gbest=np.ones(best_d.shape, dtype=bool),
         gbest=best_p,
         gbest_d=best_d,
-        assist_rx=np.zeros(d.shape, dtype=bool),
+        assist_rx=np.zeros(best_d.shape, dtype=bool),
         ul_tx=pairs,
         dl_tx=pairs.copy(),
-        ul_ok=np.count_nonzero(s_ok.reshape(batch + (-1,)), axis=-1).astype(np.int64),
-        dl_ok=np.count_nonzero(heard.reshape(batch + (-1,)), axis=-1).astype(np.int64),
+        ul_ok=ul_ok,
+        dl_ok=dl_ok,
     )
-    return res
