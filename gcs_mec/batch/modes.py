@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs_mec.batch import _p2p_jit
+from gcs_mec.batch import _mec_jit, _p2p_jit
 from gcs_mec.twin import select_gbest, twin_update
 from link_emulator.delivery import per_at, single_attempt_ok, transmit
 from missions.draws import for_purpose
@@ -42,11 +42,18 @@ class RoundResult:
     dl_ok: np.ndarray
 
 
-def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attempts: int, dl_attempts: int | None = None):
+def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attempts: int, dl_attempts: int | None = None,
+              _jit_ok: bool = True):
     """dt1/dt2/rw1/rw2 round over (R, N) agents. Returns ``(twin, RoundResult)``.
 
     ``dl_attempts`` (default ``attempts``): downlink attempts to each agent whose upload
-    succeeded; 1 is the paper's dt2 rule (``twin.dt2_retry = "ul"``: only uploads retry)."""
+    succeeded; 1 is the paper's dt2 rule (``twin.dt2_retry = "ul"``: only uploads retry).
+    Rounds of at least ``_mec_jit.MIN_AGENTS`` agents (scalar ``tau``) run the compiled single
+    pass of :mod:`gcs_mec.batch._mec_jit` (same results); this code (``_jit_ok=False``) is
+    the reference."""
+    if _jit_ok and _mec_jit.AVAILABLE and agents.d.ndim == 2 and agents.d.size >= _mec_jit.MIN_AGENTS \
+            and np.ndim(tau) == 0:
+        return _mec_round_compiled(mode, twin, agents, per_ul, per_dl, rng, t, tau, attempts, dl_attempts)
     uploading = ~agents.located
     a = np.where(uploading, attempts, 0)
     ul_ok, ul_tries = transmit(per_at(per_ul, agents.pos), for_purpose(rng, "ul"), a)
@@ -66,6 +73,29 @@ def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attemp
         dl_ok=dl_ok.sum(-1),
     )
     return twin, res
+
+
+def _mec_round_compiled(mode, twin, agents, per_ul, per_dl, rng, t, tau, attempts, dl_attempts):
+    h = twin.ring_t.shape[-1]
+    if int(tau) >= h:
+        raise ValueError(f"tau {int(tau)} exceeds the twin's history ({h - 1})")
+    p_ul, p_dl = per_at(per_ul, agents.pos), per_at(per_dl, agents.pos)
+    for p in (p_ul, p_dl):
+        if p.size and not (float(p.min()) >= 0.0 and float(p.max()) <= 1.0):
+            raise ValueError("per must be in [0, 1]")
+    u_ul = for_purpose(rng, "ul").random(agents.d.shape)  # the reference's draws, in its order
+    u_dl = for_purpose(rng, "dl").random(agents.d.shape)
+    dl_att = attempts if dl_attempts is None else dl_attempts
+    twin, got, assist_rx, counts = _mec_jit.mec_exchange(twin, agents, p_ul, u_ul, p_dl, u_dl, t, int(tau), int(attempts),
+                                                         int(dl_att), mode.obstacle_twin)
+    gbest, gd, _ = select_gbest(twin)
+    n = agents.d.shape[-1]
+    return twin, RoundResult(
+        got_gbest=got,
+        gbest=np.broadcast_to(gbest[..., None, :], gbest.shape[:-1] + (n, 2)),
+        gbest_d=np.broadcast_to(gd[..., None], gd.shape + (n,)),
+        assist_rx=assist_rx, ul_tx=counts[:, 0], dl_tx=counts[:, 1], ul_ok=counts[:, 2], dl_ok=counts[:, 3],
+    )
 
 
 def p2p_round(agents, per_ul, per_dl, rng, _jit_ok: bool = True):
