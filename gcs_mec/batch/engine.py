@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -123,7 +124,9 @@ class _Sim:
         else:
             rnd = p2p_round(a, self.per_ul, self.per_dl, rr)
         det, dlen = None, None
-        if rnd.assist_rx.any():
+        if rnd.assist_rx.any() and self.sf is None:
+            a = self._detours_in_place(a, rnd)
+        elif rnd.assist_rx.any():
             det = np.zeros(a.detour.shape, dtype=np.int64)
             dlen = np.zeros(a.detour_len.shape, dtype=np.int64)
             req = np.argwhere(rnd.assist_rx)  # all requests of this iteration in one batched query
@@ -148,6 +151,28 @@ class _Sim:
         self.moves += out.moved.sum(-1)
         self.t += 1
         return self.conv_share()
+
+    def _detours_in_place(self, a, rnd):
+        """Plan the detours of this iteration's assistance requests (one batched query) and
+        write them into the agents' detour arrays: what ``onboard_transition`` does with
+        ``StepInputs.detour`` (a new detour replaces the agent's and restarts at waypoint 0),
+        without the (R, N, slots, 2) input array and its full-array merge. The engine owns
+        these arrays (no other state shares them), so they are updated in place."""
+        req = np.argwhere(rnd.assist_rx)
+        paths = self.planner.plan_many(a.pos[req[:, 0], req[:, 1]], rnd.gbest[req[:, 0], req[:, 1]])
+        got = [(r, i, p) for (r, i), p in zip(req, paths) if p is not None and len(p)]
+        if not got:
+            return a
+        own = {k: v if v.flags.writeable else v.copy()
+               for k, v in (("detour", a.detour), ("detour_len", a.detour_len), ("detour_idx", a.detour_idx))}
+        det, dlen, didx = own["detour"], own["detour_len"], own["detour_idx"]
+        for r, i, path in got:
+            det[r, i] = 0
+            det[r, i, : len(path)] = path
+            dlen[r, i] = len(path)
+            didx[r, i] = 0
+        np.add.at(self.detours, [r for r, _, _ in got], 1)
+        return replace(a, **own)
 
     def _small_fleet(self, a, rnd, det, dlen):
         """Readings that reached the twin this iteration -> guidance riding on the downlink."""
