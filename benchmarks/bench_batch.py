@@ -4,7 +4,10 @@ an extrapolation of the whole paper study and peak memory.
     python benchmarks/bench_batch.py [--profile ours|paper] [--runs R] [--sizes 10,40,100] [--workers W] [--quick] [--no-loop]
 
 Prints its figures: per configuration and over the measured mix (agent-iterations per wall and
-per CPU second), the study extrapolation with its agent-iterations/s; asserts nothing (targets:
+per CPU second), where each configuration's CPU time goes (draws, sensing + observe, the
+mode's round, detour planning, onboard transition, the rest of the engine), per mode and
+size the study's share of CPU time, and the study extrapolation with its agent-iterations/s;
+asserts nothing (targets:
 >= 2 M agent-iterations/s over the study, full study <= 10 min on 2 cores, peak memory < 2 GB,
 >= 30x the loop).
 """
@@ -91,17 +94,17 @@ def _fit(sizes: list[int], secs: list[float]):
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mission", default=str(builtin_mission("paper_plant")))
-    ap.add_argument("--runs", type=int, default=None, help="runs per measured configuration (default 50 = one sweep chunk; quick 10)")
+    ap.add_argument("--runs", type=int, default=None, help="runs per measured configuration (default 300 = one study chunk; quick 10)")
     ap.add_argument("--sizes", type=_csv_ints, default=None, help="measured swarm sizes (default 10,40,100; quick 10,40)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="workers for the extrapolation")
-    ap.add_argument("--reps", type=int, default=3, help="repetitions per measurement (median)")
+    ap.add_argument("--reps", type=int, default=1, help="repetitions per measurement (median)")
     ap.add_argument("--baseline-runs", type=int, default=None, help="runs of the plain loop (default 2; quick 1)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="a fast smoke run (fewer runs, sizes, reps)")
     ap.add_argument("--profile", choices=("ours", "paper"), default="ours", help="rule profile (missions.profiles)")
     ap.add_argument("--no-loop", action="store_true", help="skip the plain-loop comparison")
     a = ap.parse_args(argv)
-    runs = a.runs or (10 if a.quick else 50)
+    runs = a.runs or (10 if a.quick else 300)
     sizes = a.sizes or ([10, 40] if a.quick else [10, 40, 100])
     reps = 1 if a.quick else a.reps
     base_runs = a.baseline_runs or (1 if a.quick else 2)
@@ -118,10 +121,13 @@ def main(argv: list[str] | None = None) -> int:
     per_cpu: dict[tuple[str, int], float] = {}
     per_ai: dict[tuple[str, int], float] = {}  # agent-iterations per 300-run configuration
     mix = np.zeros(3)  # agent-iterations, wall s, CPU s over the measured configurations
-    print(f"{'mode':<5} {'n':>4} {'tau':>3} {'s/config':>9} {'cpu s':>7} {'s/300 runs':>10} {'agent-it/s':>11} {'cpu ai/s':>9} {'conv':>5}")
+    split = _Split(mission)
+    print(f"{'mode':<5} {'n':>4} {'tau':>3} {'s/config':>9} {'cpu s':>7} {'s/300 runs':>10} {'agent-it/s':>11} {'cpu ai/s':>9} {'conv':>5}"
+          f"  CPU split % ({', '.join(_Split.PARTS)}, rest)")
     for mode in MODES + ("dt1@tau3",):
         m, tau = (mode, 0) if "@" not in mode else ("dt1", 3)
         for n in sizes:
+            split.reset()
             sec, rows = _timed(lambda: run_batch(mission, m, n, tau, range(runs), a.seed, **kw), reps, mission, "cfg")
             ai = _agent_iters(rows, n)
             per_cfg[(mode, n)] = sec * PAPER_RUNS / runs
@@ -129,15 +135,83 @@ def main(argv: list[str] | None = None) -> int:
             per_ai[(mode, n)] = ai * PAPER_RUNS / runs
             mix += (ai, sec, _CPU["cfg"])
             conv = np.mean([bool(r["converged"]) for r in rows])
-            print(f"{m:<5} {n:>4} {tau:>3} {sec:>9.2f} {_CPU['cfg']:>7.2f} {per_cfg[(mode, n)]:>10.1f} {ai / sec:>11.0f} {ai / max(_CPU['cfg'], 1e-9):>9.0f} {conv:>5.0%}")
+            print(f"{m:<5} {n:>4} {tau:>3} {sec:>9.2f} {_CPU['cfg']:>7.2f} {per_cfg[(mode, n)]:>10.1f} {ai / sec:>11.0f} "
+                  f"{ai / max(_CPU['cfg'], 1e-9):>9.0f} {conv:>5.0%}  {split.shares(_CPU['cfg'] * reps)}")
+    split.close()
 
     print(f"measured mix: {mix[0]:.3g} agent-iterations, {mix[0] / mix[1]:.0f} agent-it/s (wall), "
           f"{mix[0] / mix[2]:.0f} agent-it/s (CPU); load average {os.getloadavg()[0]:.1f}")
     if not a.no_loop:
         _loop(a, mission, sizes, runs, reps, base_runs, kw)
     _study(per_cfg, per_cpu, per_ai, sizes, a.workers)
+    _study_shares(per_cpu, per_ai, sizes)
     print(f"peak memory (self + children maxrss): {_peak_mb():.0f} MB (target < 2048 MB)")
     return 0
+
+
+class _Split:
+    """CPU time of the engine's parts, by wrapping the functions the engine calls (the
+    wrappers add a few microseconds per call; the shares are what a profile would show)."""
+
+    PARTS = ("draws", "sense", "round", "plan", "transition")
+
+    def __init__(self, mission):
+        from gcs_mec.batch import engine
+        from missions.draws import KeyedDraws
+
+        self._undo = []
+        self.cpu = dict.fromkeys(self.PARTS, 0.0)
+        for part, owner, name in (("draws", KeyedDraws, "prefetch"), ("sense", engine, "measure_distance_m"),
+                                  ("sense", engine, "observe"), ("round", engine, "mec_round"),
+                                  ("round", engine, "p2p_round"), ("transition", engine, "onboard_transition")):
+            self._wrap(part, owner, name)
+        planner = engine._planner_for(mission)
+        self._wrap("plan", planner, "plan_many")
+
+    def _wrap(self, part, owner, name):
+        fn = getattr(owner, name)
+        cpu = self.cpu
+
+        def timed(*args, **kw):
+            c0 = time.process_time()
+            try:
+                return fn(*args, **kw)
+            finally:
+                cpu[part] += time.process_time() - c0
+
+        had = name in vars(owner)
+        setattr(owner, name, timed)
+        self._undo.append((owner, name, fn, had))
+
+    def reset(self):
+        for k in self.cpu:
+            self.cpu[k] = 0.0
+
+    def shares(self, total: float) -> str:
+        rest = total - sum(self.cpu.values())
+        return " ".join(f"{100 * v / max(total, 1e-9):3.0f}" for v in [*self.cpu.values(), rest])
+
+    def close(self):
+        for owner, name, fn, had in reversed(self._undo):
+            if had:
+                setattr(owner, name, fn)
+            else:
+                delattr(owner, name)
+
+
+def _study_shares(per_cpu, per_ai, sizes) -> None:
+    """Where the study's CPU time goes: each mode's share (dt1 at tau 1..5 as "delay"), by size."""
+    rows = [(mode, (mode,), 1) for mode in MODES] + [("delay", ("dt1@tau3",), len(PAPER_TAUS))]
+    total = {k: sum(w * _fit(sizes, [per_cpu[(m, n)] for n in sizes])(s) for m in ms for s in PAPER_SIZES)
+             for k, ms, w in rows}
+    all_cpu = sum(total.values())
+    print(f"\nstudy CPU by mode (fitted over n = 10..100; {all_cpu / 60:.1f} CPU-min): "
+          + ", ".join(f"{k} {100 * v / all_cpu:.0f} %" for k, v in total.items()))
+    for k, ms, w in rows:
+        f_cpu = _fit(sizes, [per_cpu[(ms[0], n)] for n in sizes])
+        f_ai = _fit(sizes, [per_ai[(ms[0], n)] for n in sizes])
+        print(f"  {k:<6} " + " ".join(f"n{s}: {f_ai(s) / max(f_cpu(s), 1e-9) / 1e6:.2f}M" for s in PAPER_SIZES)
+              + "  (CPU agent-it/s per worker)")
 
 
 def _loop(a, mission, sizes, runs, reps, base_runs, kw) -> None:

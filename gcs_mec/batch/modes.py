@@ -79,14 +79,10 @@ def _mec_round_compiled(mode, twin, agents, per_ul, per_dl, rng, t, tau, attempt
     h = twin.ring_t.shape[-1]
     if int(tau) >= h:
         raise ValueError(f"tau {int(tau)} exceeds the twin's history ({h - 1})")
-    p_ul, p_dl = per_at(per_ul, agents.pos), per_at(per_dl, agents.pos)
-    for p in (p_ul, p_dl):
-        if p.size and not (float(p.min()) >= 0.0 and float(p.max()) <= 1.0):
-            raise ValueError("per must be in [0, 1]")
     u_ul = for_purpose(rng, "ul").random(agents.d.shape)  # the reference's draws, in its order
     u_dl = for_purpose(rng, "dl").random(agents.d.shape)
     dl_att = attempts if dl_attempts is None else dl_attempts
-    twin, got, assist_rx, counts = _mec_jit.mec_exchange(twin, agents, p_ul, u_ul, p_dl, u_dl, t, int(tau), int(attempts),
+    twin, got, assist_rx, counts = _mec_jit.mec_exchange(twin, agents, per_ul, u_ul, per_dl, u_dl, t, int(tau), int(attempts),
                                                          int(dl_att), mode.obstacle_twin)
     gbest, gd, _ = select_gbest(twin)
     n = agents.d.shape[-1]

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.skipif(not _mec_jit.AVAILABLE, reason="numba not instal
 
 
 def _agents(rng, r, n):
-    a = init_agents(rng.integers(0, 12, size=(r, n, 2)))
+    a = init_agents(rng.integers(-2, 14, size=(r, n, 2)))  # some off the 12 x 12 map: PER 1
     d = np.round(rng.uniform(1, 30, (r, n)))  # ties: the first least reading wins
     return dataclasses.replace(a, d=d, located=rng.random((r, n)) < 0.2, assist_pending=rng.random((r, n)) < 0.3)
 

@@ -242,6 +242,22 @@ def _flat(x, bshape, tail=(), dtype=float):
     return np.ascontiguousarray(a.reshape((-1,) + tuple(tail)))
 
 
+def _uniforms(u, bshape, tail):
+    """The draw ``u`` (``bshape + tail`` float64) as a non-contiguous (M,) + tail view: the
+    batch engine's prefetched uniforms are such views already (rows of one Philox pass over
+    all purposes, reshaped without a copy); any other array is copied into a padded buffer.
+    Always the same ('A' layout) compiled signature, never a copy of the engine's draws."""
+    shape = (-1,) + tuple(tail)
+    if type(u) is np.ndarray and u.dtype == np.float64 and u.shape == tuple(bshape) + tuple(tail):
+        v = u.reshape(shape)  # a view when the strides allow it, else a copy
+        if not v.flags.c_contiguous and not v.flags.f_contiguous and np.may_share_memory(v, u):
+            return v
+    a = np.broadcast_to(np.asarray(u, dtype=np.float64), tuple(bshape) + tuple(tail)).reshape(shape)
+    pad = np.empty((a.shape[0], a.shape[1] + 1) + a.shape[2:], dtype=np.float64)[:, : a.shape[1]]
+    pad[...] = a
+    return pad
+
+
 def transition(state, got, gbest, gbest_d, detour, dlen, didx, u_pso, u_walk, may_assist, stationary, params):
     """The compiled onboard transition: the reference's ``(state, StepOutputs)`` for agents of
     batch shape B. ``got``, ``gbest``, ``gbest_d``, ``may_assist`` and ``stationary`` are the
@@ -266,8 +282,8 @@ def transition(state, got, gbest, gbest_d, detour, dlen, didx, u_pso, u_walk, ma
     kinds = ((2, i8), (2, f8), (2, i8), ((), f8), ((), bl), ((), i8), ((), i8), ((), bl), ((), i8), ((), i8),
              (2, f8), ((), bl), ((), bl), ((), bl), ((), bl), (2, i8), ((), bl))
     out = tuple(np.empty((m,) + ((t,) if t != () else ()), dtype=d) for t, d in kinds)
-    _load()(st, ins, _flat(detour, b, (k, 2), i8), _flat(u_pso, b, (6,)),
-            _flat(u_walk, b, (p.rw_candidates, 2)), pp, ip, _grid_args(p), out)
+    _load()(st, ins, _flat(detour, b, (k, 2), i8), _uniforms(u_pso, b, (6,)),
+            _uniforms(u_walk, b, (p.rw_candidates, 2)), pp, ip, _grid_args(p), out)
     o = [a.reshape(b + a.shape[1:]) for a in out]
     new = replace(state, pos=o[0], vel=o[1], gbest=o[2], gbest_d=o[3], has_gbest=o[4], detour=detour,
                   detour_len=o[5], detour_idx=o[6], assist_pending=o[7], trap_count=o[8], explore_left=o[9],
