@@ -160,18 +160,19 @@ class _Sim:
         these arrays (no other state shares them), so they are updated in place."""
         req = np.argwhere(rnd.assist_rx)
         paths = self.planner.plan_many(a.pos[req[:, 0], req[:, 1]], rnd.gbest[req[:, 0], req[:, 1]])
-        got = [(r, i, p) for (r, i), p in zip(req, paths) if p is not None and len(p)]
-        if not got:
+        lens = np.array([0 if p is None else len(p) for p in paths], dtype=np.int64)
+        has = lens > 0
+        if not has.any():
             return a
         own = {k: v if v.flags.writeable else v.copy()
                for k, v in (("detour", a.detour), ("detour_len", a.detour_len), ("detour_idx", a.detour_idx))}
-        det, dlen, didx = own["detour"], own["detour_len"], own["detour_idx"]
-        for r, i, path in got:
-            det[r, i] = 0
-            det[r, i, : len(path)] = path
-            dlen[r, i] = len(path)
-            didx[r, i] = 0
-        np.add.at(self.detours, [r for r, _, _ in got], 1)
+        r, i, k = req[has, 0], req[has, 1], lens[has]
+        own["detour"][r, i] = 0
+        wp = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)  # waypoint index within its path
+        own["detour"][np.repeat(r, k), np.repeat(i, k), wp] = np.concatenate([paths[j] for j in np.flatnonzero(has)])
+        own["detour_len"][r, i] = k
+        own["detour_idx"][r, i] = 0
+        np.add.at(self.detours, r, 1)
         return replace(a, **own)
 
     def _small_fleet(self, a, rnd, det, dlen):
