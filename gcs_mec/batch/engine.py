@@ -19,6 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from gcs_mec.batch import _p2p_jit
 from gcs_mec.batch.modes import attempts_per_exchange, get_mode, mec_round, p2p_round
 from uav_firmware_sim.brain.modes import downlink_attempts
 from gcs_mec.twin import init_twin, multilaterate
@@ -100,7 +101,8 @@ class _Sim:
         self.planner = planner if planner is not None or not self.mode.obstacle_twin else _planner_for(mission)
         self.runs = np.asarray(list(runs), dtype=np.int64)
         self.rr = KeyedDraws(int(seed), self.runs[:, None], np.arange(self.n))
-        link = {"ul": 1, "dl": 1} if self.mode.mec else {"peer_ul": self.n, "peer_dl": self.n}
+        # p2p: the compiled round draws the peer legs itself (modes._draws_inside), not prefetched
+        link = {"ul": 1, "dl": 1} if self.mode.mec else {} if _p2p_jit.AVAILABLE else {"peer_ul": self.n, "peer_dl": self.n}
         self.draw_counts = {"sensor": 1, "pso": 6, "walk": 2 * self.params.rw_candidates, **link}
         pos = spawn(mission, self.n, seed, self.runs, spawn_ring_m)
         self.agents = init_agents(pos, self.params.detour_slots)

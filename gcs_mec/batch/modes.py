@@ -24,7 +24,7 @@ import numpy as np
 from gcs_mec.batch import _mec_jit, _p2p_jit
 from gcs_mec.twin import select_gbest, twin_update
 from link_emulator.delivery import per_at, single_attempt_ok, transmit
-from missions.draws import for_purpose
+from missions.draws import KeyedDraws, for_purpose
 from uav_firmware_sim.brain.modes import MODES, Mode, attempts_per_exchange, get_mode, peer_gbest
 
 __all__ = ["MODES", "Mode", "RoundResult", "attempts_per_exchange", "get_mode", "mec_round", "p2p_round"]
@@ -117,10 +117,15 @@ def p2p_round(agents, per_ul, per_dl, rng, _jit_ok: bool = True):
     for p in (send_per, recv_per):
         if p.size and not (float(p.min()) >= 0.0 and float(p.max()) <= 1.0):
             raise ValueError("per must be in [0, 1]")
+    pairs = np.full(batch, n * (n - 1), dtype=np.int64)
+    jit = _jit_ok and _p2p_jit.AVAILABLE and int(np.prod(batch, dtype=np.int64)) * n * n >= _p2p_jit.MIN_PAIRS
+    if jit and _draws_inside(rng, batch + (n,)):
+        best_p, best_d, ul_ok, dl_ok = _p2p_jit.p2p_exchange_keyed(rng, send_per, recv_per, pos, d, agents.gbest,
+                                                                   agents.gbest_d, agents.has_gbest)
+        return _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok)
     u_sender = for_purpose(rng, "peer_ul").random(size=batch + (n, n))  # [i, j] of sender i
     u_recv = for_purpose(rng, "peer_dl").random(size=batch + (n, n))  # [j, i] of receiver j
-    pairs = np.full(batch, n * (n - 1), dtype=np.int64)
-    if _jit_ok and _p2p_jit.AVAILABLE and int(np.prod(batch, dtype=np.int64)) * n * n >= _p2p_jit.MIN_PAIRS:
+    if jit:
         best_p, best_d, ul_ok, dl_ok = _p2p_jit.p2p_exchange(send_per, recv_per, u_sender, u_recv, pos, d, agents.gbest,
                                                              agents.gbest_d, agents.has_gbest)
         return _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok)
@@ -133,6 +138,13 @@ def p2p_round(agents, per_ul, per_dl, rng, _jit_ok: bool = True):
     best_p, best_d = peer_gbest(heard, pos, d, agents.gbest, agents.gbest_d, agents.has_gbest)
     return _p2p_result(best_p, best_d, pairs, np.count_nonzero(s_ok.reshape(batch + (-1,)), axis=-1).astype(np.int64),
                        np.count_nonzero(heard.reshape(batch + (-1,)), axis=-1).astype(np.int64))
+
+
+def _draws_inside(rng, batch_shape) -> bool:
+    """Keyed draws whose peer uniforms are not pre-drawn: the compiled round draws them itself
+    (the batch engine leaves "peer_ul" / "peer_dl" out of its prefetch for that)."""
+    return isinstance(rng, KeyedDraws) and rng.purpose is None and np.ndim(rng.attempt) == 0 and rng.attempt == 0 \
+        and not (rng.cache and ("peer_ul" in rng.cache or "peer_dl" in rng.cache)) and rng.batch_shape == tuple(batch_shape)
 
 
 def _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok) -> RoundResult:

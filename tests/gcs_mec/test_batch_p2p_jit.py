@@ -50,3 +50,16 @@ def test_compiled_round_equals_reference(r, n, seed):
     heard = s_ok & (u_r > rp[:, :, None])
     assert ul.tolist() == s_ok.sum((-1, -2)).tolist() and dl.tolist() == heard.sum((-1, -2)).tolist()
     assert bp.shape == (r, n, 2) and bp.dtype == np.int64 and bd.shape == (r, n)
+
+
+def test_round_drawing_inside_equals_prefetched_draws():
+    """The engine's p2p path (peer uniforms drawn inside the kernel) against the pre-drawn
+    uniforms of one prefetch pass (the path before): same round."""
+    r, n = 6, 23
+    a = _agents(r, n, 9)
+    per_ul, per_dl = _per(9), _per(10)
+    rr = KeyedDraws(2**40 + 11, np.arange(r)[:, None] * 7, np.arange(n), 41)
+    inside = p2p_round(a, per_ul, per_dl, rr)
+    pre = p2p_round(a, per_ul, per_dl, rr.prefetch({"sensor": 1, "peer_ul": n, "peer_dl": n}))
+    for f in ("gbest", "gbest_d", "ul_ok", "dl_ok"):
+        np.testing.assert_array_equal(getattr(inside, f), getattr(pre, f), err_msg=f)
