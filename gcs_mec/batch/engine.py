@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
 
+from gcs_mec.batch import _p2p_jit
 from gcs_mec.batch.modes import attempts_per_exchange, get_mode, mec_round, p2p_round
 from uav_firmware_sim.brain.modes import downlink_attempts
 from gcs_mec.twin import init_twin, multilaterate
@@ -99,7 +101,8 @@ class _Sim:
         self.planner = planner if planner is not None or not self.mode.obstacle_twin else _planner_for(mission)
         self.runs = np.asarray(list(runs), dtype=np.int64)
         self.rr = KeyedDraws(int(seed), self.runs[:, None], np.arange(self.n))
-        link = {"ul": 1, "dl": 1} if self.mode.mec else {"peer_ul": self.n, "peer_dl": self.n}
+        # p2p: the compiled round draws the peer legs itself (modes._draws_inside), not prefetched
+        link = {"ul": 1, "dl": 1} if self.mode.mec else {} if _p2p_jit.AVAILABLE else {"peer_ul": self.n, "peer_dl": self.n}
         self.draw_counts = {"sensor": 1, "pso": 6, "walk": 2 * self.params.rw_candidates, **link}
         pos = spawn(mission, self.n, seed, self.runs, spawn_ring_m)
         self.agents = init_agents(pos, self.params.detour_slots)
@@ -123,7 +126,9 @@ class _Sim:
         else:
             rnd = p2p_round(a, self.per_ul, self.per_dl, rr)
         det, dlen = None, None
-        if rnd.assist_rx.any():
+        if rnd.assist_rx.any() and self.sf is None:
+            a = self._detours_in_place(a, rnd)
+        elif rnd.assist_rx.any():
             det = np.zeros(a.detour.shape, dtype=np.int64)
             dlen = np.zeros(a.detour_len.shape, dtype=np.int64)
             req = np.argwhere(rnd.assist_rx)  # all requests of this iteration in one batched query
@@ -149,6 +154,29 @@ class _Sim:
         self.t += 1
         return self.conv_share()
 
+    def _detours_in_place(self, a, rnd):
+        """Plan the detours of this iteration's assistance requests (one batched query) and
+        write them into the agents' detour arrays: what ``onboard_transition`` does with
+        ``StepInputs.detour`` (a new detour replaces the agent's and restarts at waypoint 0),
+        without the (R, N, slots, 2) input array and its full-array merge. The engine owns
+        these arrays (no other state shares them), so they are updated in place."""
+        req = np.argwhere(rnd.assist_rx)
+        paths = self.planner.plan_many(a.pos[req[:, 0], req[:, 1]], rnd.gbest[req[:, 0], req[:, 1]])
+        lens = np.array([0 if p is None else len(p) for p in paths], dtype=np.int64)
+        has = lens > 0
+        if not has.any():
+            return a
+        own = {k: v if v.flags.writeable else v.copy()
+               for k, v in (("detour", a.detour), ("detour_len", a.detour_len), ("detour_idx", a.detour_idx))}
+        r, i, k = req[has, 0], req[has, 1], lens[has]
+        own["detour"][r, i] = 0
+        wp = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)  # waypoint index within its path
+        own["detour"][np.repeat(r, k), np.repeat(i, k), wp] = np.concatenate([paths[j] for j in np.flatnonzero(has)])
+        own["detour_len"][r, i] = k
+        own["detour_idx"][r, i] = 0
+        np.add.at(self.detours, r, 1)
+        return replace(a, **own)
+
     def _small_fleet(self, a, rnd, det, dlen):
         """Readings that reached the twin this iteration -> guidance riding on the downlink."""
         fresh = (self.twin.t_sync == self.t - self.tau) & (self.t >= self.tau)
@@ -163,20 +191,26 @@ class _Sim:
             return sdet, slen
         return np.where((slen > 0)[..., None, None], sdet, det), np.where(slen > 0, slen, dlen)
 
-    def conv_share(self):
-        return (true_distance_m(self.agents.pos, self.leak_cell, self.res) <= self.radius).mean(-1)
+    def conv_share(self, mask=None):
+        pos = self.agents.pos if mask is None else self.agents.pos[mask]
+        return (true_distance_m(pos, self.leak_cell, self.res) <= self.radius).mean(-1)
 
-    def estimate_error(self):
+    def estimate_error(self, mask=None):
+        """Leak-estimate error (m) of the active runs, or of the runs ``mask`` selects (a run's
+        estimate uses its own readings only: finishing runs need not pay for the others)."""
         g = self.mission.grid
+        sel = slice(None) if mask is None else np.flatnonzero(mask)
         if self.mode.mec:
-            pos, d, valid = self.twin.pos, self.twin.d, self.twin.t_sync >= 0
-            fallback = self.twin.best_cell
+            pos, d, valid = self.twin.pos[sel], self.twin.d[sel], self.twin.t_sync[sel] >= 0
+            fallback = self.twin.best_cell[sel]
         else:
-            pos, d, valid = self.agents.pos, self.agents.d, np.ones(self.agents.d.shape, bool)
-            fallback = self.agents.gbest[np.arange(len(self.runs)), np.argmin(self.agents.gbest_d, -1)]
+            pos, d = self.agents.pos[sel], self.agents.d[sel]
+            valid = np.ones(d.shape, bool)
+            gd = self.agents.gbest_d[sel]
+            fallback = self.agents.gbest[sel][np.arange(len(gd)), np.argmin(gd, -1)]
         est, _ = multilaterate(g.center_m(pos), np.where(valid, d, np.nan))
         if self.sf is not None:  # the small-fleet rule's estimate uses every reading, not the last ones
-            sf_est = sf.leak_estimate(self.sf_state, self.sf)[0]
+            sf_est = sf.leak_estimate(self.sf_state, self.sf)[0][sel]
             est = np.where(np.isnan(sf_est), est, sf_est)
         est = np.where(np.isnan(est), g.center_m(fallback), est)
         return np.linalg.norm(est - self.leak_m, axis=-1)
@@ -206,8 +240,8 @@ def run_batch(mission, mode: str, n_agents: int, tau: int, runs, seed: int, plan
     iters = 0
 
     def finish(mask, converged: bool):
-        share = sim.conv_share()[mask]
-        err = sim.estimate_error()[mask]
+        share = sim.conv_share(mask)
+        err = sim.estimate_error(mask)
         for j, r in enumerate(sim.runs[mask]):
             k = np.flatnonzero(mask)[j]
             rows[int(r)] = {

@@ -21,9 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs_mec.batch import _mec_jit, _p2p_jit
 from gcs_mec.twin import select_gbest, twin_update
 from link_emulator.delivery import per_at, single_attempt_ok, transmit
-from missions.draws import for_purpose
+from missions.draws import KeyedDraws, for_purpose
 from uav_firmware_sim.brain.modes import MODES, Mode, attempts_per_exchange, get_mode, peer_gbest
 
 __all__ = ["MODES", "Mode", "RoundResult", "attempts_per_exchange", "get_mode", "mec_round", "p2p_round"]
@@ -41,11 +42,18 @@ class RoundResult:
     dl_ok: np.ndarray
 
 
-def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attempts: int, dl_attempts: int | None = None):
+def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attempts: int, dl_attempts: int | None = None,
+              _jit_ok: bool = True):
     """dt1/dt2/rw1/rw2 round over (R, N) agents. Returns ``(twin, RoundResult)``.
 
     ``dl_attempts`` (default ``attempts``): downlink attempts to each agent whose upload
-    succeeded; 1 is the paper's dt2 rule (``twin.dt2_retry = "ul"``: only uploads retry)."""
+    succeeded; 1 is the paper's dt2 rule (``twin.dt2_retry = "ul"``: only uploads retry).
+    Rounds of at least ``_mec_jit.MIN_AGENTS`` agents (scalar ``tau``) run the compiled single
+    pass of :mod:`gcs_mec.batch._mec_jit` (same results); this code (``_jit_ok=False``) is
+    the reference."""
+    if _jit_ok and _mec_jit.AVAILABLE and agents.d.ndim == 2 and agents.d.size >= _mec_jit.MIN_AGENTS \
+            and np.ndim(tau) == 0:
+        return _mec_round_compiled(mode, twin, agents, per_ul, per_dl, rng, t, tau, attempts, dl_attempts)
     uploading = ~agents.located
     a = np.where(uploading, attempts, 0)
     ul_ok, ul_tries = transmit(per_at(per_ul, agents.pos), for_purpose(rng, "ul"), a)
@@ -67,7 +75,26 @@ def mec_round(mode: Mode, twin, agents, per_ul, per_dl, rng, t: int, tau, attemp
     return twin, res
 
 
-def p2p_round(agents, per_ul, per_dl, rng):
+def _mec_round_compiled(mode, twin, agents, per_ul, per_dl, rng, t, tau, attempts, dl_attempts):
+    h = twin.ring_t.shape[-1]
+    if int(tau) >= h:
+        raise ValueError(f"tau {int(tau)} exceeds the twin's history ({h - 1})")
+    u_ul = for_purpose(rng, "ul").random(agents.d.shape)  # the reference's draws, in its order
+    u_dl = for_purpose(rng, "dl").random(agents.d.shape)
+    dl_att = attempts if dl_attempts is None else dl_attempts
+    twin, got, assist_rx, counts = _mec_jit.mec_exchange(twin, agents, per_ul, u_ul, per_dl, u_dl, t, int(tau), int(attempts),
+                                                         int(dl_att), mode.obstacle_twin)
+    gbest, gd, _ = select_gbest(twin)
+    n = agents.d.shape[-1]
+    return twin, RoundResult(
+        got_gbest=got,
+        gbest=np.broadcast_to(gbest[..., None, :], gbest.shape[:-1] + (n, 2)),
+        gbest_d=np.broadcast_to(gd[..., None], gd.shape + (n,)),
+        assist_rx=assist_rx, ul_tx=counts[:, 0], dl_tx=counts[:, 1], ul_ok=counts[:, 2], dl_ok=counts[:, 3],
+    )
+
+
+def p2p_round(agents, per_ul, per_dl, rng, _jit_ok: bool = True):
     """Peer-to-peer round: gbest per agent = best of the peers heard, its own reading and memory.
 
     Every ordered pair (receiver j, sender i != j) makes one try per leg (one UL try at the
@@ -77,6 +104,9 @@ def p2p_round(agents, per_ul, per_dl, rng):
     Keyed draws (missions.draws): the sender leg of pair (j, i) is uniform j of sender i's
     "peer_ul" key, the receiver leg uniform i of receiver j's "peer_dl" key (a plain Generator
     draws the sender legs (n, n) then the receiver legs (n, n)).
+
+    Rounds of at least ``_p2p_jit.MIN_PAIRS`` pairs run the compiled single pass of
+    :mod:`gcs_mec.batch._p2p_jit` (same results); this code (``_jit_ok=False``) is the reference.
     """
     pos, d = agents.pos, agents.d
     n = pos.shape[-2]
@@ -87,23 +117,44 @@ def p2p_round(agents, per_ul, per_dl, rng):
     for p in (send_per, recv_per):
         if p.size and not (float(p.min()) >= 0.0 and float(p.max()) <= 1.0):
             raise ValueError("per must be in [0, 1]")
-    u_send = np.swapaxes(for_purpose(rng, "peer_ul").random(size=batch + (n, n)), -1, -2)  # [j, i] of sender i
+    pairs = np.full(batch, n * (n - 1), dtype=np.int64)
+    jit = _jit_ok and _p2p_jit.AVAILABLE and int(np.prod(batch, dtype=np.int64)) * n * n >= _p2p_jit.MIN_PAIRS
+    if jit and _draws_inside(rng, batch + (n,)):
+        best_p, best_d, ul_ok, dl_ok = _p2p_jit.p2p_exchange_keyed(rng, send_per, recv_per, pos, d, agents.gbest,
+                                                                   agents.gbest_d, agents.has_gbest)
+        return _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok)
+    u_sender = for_purpose(rng, "peer_ul").random(size=batch + (n, n))  # [i, j] of sender i
     u_recv = for_purpose(rng, "peer_dl").random(size=batch + (n, n))  # [j, i] of receiver j
+    if jit:
+        best_p, best_d, ul_ok, dl_ok = _p2p_jit.p2p_exchange(send_per, recv_per, u_sender, u_recv, pos, d, agents.gbest,
+                                                             agents.gbest_d, agents.has_gbest)
+        return _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok)
+    u_send = np.swapaxes(u_sender, -1, -2)  # [j, i] of sender i
     s_ok = single_attempt_ok(send_per[..., None, :], u_send)
     s_ok &= off
     r_ok = single_attempt_ok(recv_per[..., :, None], u_recv)
     heard = r_ok
     heard &= s_ok  # (R, j, i); the diagonal is False through s_ok
     best_p, best_d = peer_gbest(heard, pos, d, agents.gbest, agents.gbest_d, agents.has_gbest)
-    pairs = np.full(batch, n * (n - 1), dtype=np.int64)
-    res = RoundResult(
-        got_gbest=np.ones(d.shape, dtype=bool),
+    return _p2p_result(best_p, best_d, pairs, np.count_nonzero(s_ok.reshape(batch + (-1,)), axis=-1).astype(np.int64),
+                       np.count_nonzero(heard.reshape(batch + (-1,)), axis=-1).astype(np.int64))
+
+
+def _draws_inside(rng, batch_shape) -> bool:
+    """Keyed draws whose peer uniforms are not pre-drawn: the compiled round draws them itself
+    (the batch engine leaves "peer_ul" / "peer_dl" out of its prefetch for that)."""
+    return isinstance(rng, KeyedDraws) and rng.purpose is None and np.ndim(rng.attempt) == 0 and rng.attempt == 0 \
+        and not (rng.cache and ("peer_ul" in rng.cache or "peer_dl" in rng.cache)) and rng.batch_shape == tuple(batch_shape)
+
+
+def _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok) -> RoundResult:
+    return RoundResult(
+        got_gbest=np.ones(best_d.shape, dtype=bool),
         gbest=best_p,
         gbest_d=best_d,
-        assist_rx=np.zeros(d.shape, dtype=bool),
+        assist_rx=np.zeros(best_d.shape, dtype=bool),
         ul_tx=pairs,
         dl_tx=pairs.copy(),
-        ul_ok=np.count_nonzero(s_ok.reshape(batch + (-1,)), axis=-1).astype(np.int64),
-        dl_ok=np.count_nonzero(heard.reshape(batch + (-1,)), axis=-1).astype(np.int64),
+        ul_ok=ul_ok,
+        dl_ok=dl_ok,
     )
-    return res
