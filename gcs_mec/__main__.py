@@ -32,5 +32,25 @@ def main(argv: list[str] | None = None) -> int:
                     list(sys.argv[1:] if argv is None else argv))
 
 
+def exit_now(code: int) -> None:
+    """End the process with ``code``. After a ``--swarm`` run that closed everything it wrote
+    (``gcs_mec.cli.swarm.closed_cleanly``): flush the logs and the standard streams, then
+    ``os._exit``, skipping the interpreter's teardown of numba, Zenoh, Rerun and matplotlib
+    (0.5-0.7 s, docs/performance.md). Otherwise the ordinary ``SystemExit``."""
+    swarm = sys.modules.get("gcs_mec.cli.swarm")
+    if swarm is None or not swarm.closed_cleanly():
+        raise SystemExit(code)
+    import logging
+    import os
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())

@@ -93,6 +93,16 @@ def default_speedup(n_agents: int, mode: str = "dt1", iteration_s: float = 1.0) 
     return float(min(DEFAULT_SPEEDUP, max(1.0, EMULATOR_DATAGRAMS_PER_S * iteration_s / per_round)))
 
 
+_CLOSED = {"ok": False}  # set when run() returned with every file of the run written and closed
+
+
+def closed_cleanly() -> bool:
+    """True when the last :func:`run` wrote and closed every file of its run (summary.json, the
+    logs, run.rrd, the tlogs, the journal, the report and ``--json``), and no live viewer stream
+    is open: ``python -m gcs_mec`` may then end with ``os._exit`` (``gcs_mec.__main__.exit_now``)."""
+    return _CLOSED["ok"]
+
+
 def _check(args) -> None:
     if not 1 <= args.swarm <= MAX_SWARM:
         raise UsageError(f"--swarm must be 1..{MAX_SWARM}, got {args.swarm}")
@@ -271,4 +281,7 @@ def run(args) -> int:
         except OSError as exc:
             sys.stderr.write(f"python -m gcs_mec: error: cannot write {args.json}: {exc.strerror}\n")
             return 1
+    # run_session closed the recorder (flushed, disconnected, compacted), the bus, the endpoint,
+    # the tlogs, the journal and the lease; the report's files are saved and closed by savefig
+    _CLOSED["ok"] = summary is not None and not args.viewer.live
     return code

@@ -185,6 +185,13 @@ class StreamScheduler:
         self._earliest_s = -math.inf
         return True
 
+    def send_now(self, msg_id: int) -> None:
+        """Make ``msg_id`` due at the next :meth:`due` call (then one interval on from there):
+        a HEARTBEAT at once on a mode change, as PX4 and ArduPilot send one."""
+        if self.intervals_s.get(msg_id, 0.0) > 0:
+            self._next_s[msg_id] = -math.inf
+            self._earliest_s = -math.inf
+
     def interval_us(self, msg_id: int) -> int:
         if msg_id not in BUILDERS:
             return 0

@@ -69,6 +69,7 @@ class SimVehicle:
         self.yaw_rad = 0.0
         self.armed = False
         self.mode = "LOITER"
+        self._announced_mode = self.mode  # the mode of the last HEARTBEAT: a change sends one at once
         self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
         self.cruise_alt_m = float(self.params["MIS_TAKEOFF_ALT"])
         self.mission_seq = 0
@@ -265,6 +266,9 @@ class SimVehicle:
             if math.isfinite(d):
                 self.broadcast(mav.MAVLink_named_value_float_message(int(wall_s * 1000) & 0xFFFFFFFF,
                                                                      LEAK_NAME.encode(), d))
+        if self.mode != self._announced_mode:  # HEARTBEAT on a mode change (the MEC's ready waits for GUIDED)
+            self._announced_mode = self.mode
+            self.streams.send_now(mav.MAVLINK_MSG_ID_HEARTBEAT)
         for mid in self.streams.due(wall_s):
             self.broadcast(BUILDERS[mid](self))
 
