@@ -93,6 +93,9 @@ def default_speedup(n_agents: int, mode: str = "dt1", iteration_s: float = 1.0) 
     return float(min(DEFAULT_SPEEDUP, max(1.0, EMULATOR_DATAGRAMS_PER_S * iteration_s / per_round)))
 
 
+# what end_of_run's report imports: loaded while the children stop (gcs_mec.swarm.session.prefetch)
+REPORT_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.backends.backend_pdf",
+                  "gcs_mec.report.figure", "gcs_mec.recording.rerun_read", "rerun.chunk")
 _CLOSED = {"ok": False}  # set when run() returned with every file of the run written and closed
 
 
@@ -240,6 +243,7 @@ def run(args) -> int:
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
                           max_vehicles=args.max_vehicles, faults=fault_options(args), orphan_timeout_s=args.orphan_timeout,
                           lockstep=args.lockstep, profile=args.profile,
+                          prefetch=() if args.no_report else REPORT_MODULES,
                           ready_timeout_s=max(60.0, READY_S_PER_VEHICLE * args.swarm))
     if args.resume is not None:  # the same run folder, checked before anything starts
         from dataclasses import replace

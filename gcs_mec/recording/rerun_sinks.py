@@ -16,8 +16,10 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import rerun as rr
+if TYPE_CHECKING:  # pragma: no cover - rerun (~0.3 s) is imported where a sink opens: the CLI starts the emulator first
+    import rerun as rr
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +59,8 @@ def open_sinks(rec: rr.RecordingStream, path: Path, viewer: ViewerOptions | None
     A live sink that cannot be opened (no display for ``--spawn``) is logged and skipped:
     the run and its file go on.
     """
+    import rerun as rr
+
     sinks: list = [rr.FileSink(str(path))]
     names = [str(path)]
     viewer = viewer or ViewerOptions()

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import importlib
 import logging
 import threading
 import time
@@ -68,6 +69,7 @@ class SessionOptions:
     resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
     orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
     profile: str | None = None  # rule profile applied to the mission (already applied to ``mission``)
+    prefetch: tuple[str, ...] = ()  # modules imported in the background once the rounds end (the report's)
 
 
 def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> dict:
@@ -157,6 +159,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         error = failed(summary, exc)
     finally:
         t_end = time.monotonic()
+        prefetch(opts.prefetch)  # while the children stop and the files close
         ends = summary.setdefault("shutdown_s", {})  # wall s from the last round: children stopped, files closed
         if orch is not None:
             if "processes" not in summary:
@@ -195,6 +198,20 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             pass
         raise error
     return summary
+
+
+def prefetch(modules: tuple[str, ...]) -> None:
+    """Import ``modules`` in a daemon thread: the end-of-run report's matplotlib (~0.4 s) is
+    loaded while the MEC waits for its children to stop, not after."""
+    def work() -> None:
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except Exception as exc:  # noqa: BLE001 - the importer will meet it again and report it
+                log.debug("prefetch of %s failed: %s", name, exc)
+
+    if modules:
+        threading.Thread(target=work, name="prefetch", daemon=True).start()
 
 
 def mec_endpoints(opts: SessionOptions, address, old_stack, tap, gates: list, faults):
