@@ -125,9 +125,6 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             journal.save_stack(stack)
             orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
         planner = Planner(mission, background=True) if mode.obstacle_twin else None  # roadmap built meanwhile
-        if opts.rerun:
-            recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
-        marks["recorder"] = round(time.monotonic() - t_start, 3)
         if not journal.resuming:
             orch.wait_emulator()
         marks["emulator"] = round(time.monotonic() - t_start, 3)
@@ -138,6 +135,9 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             journal.save_stack(stack)  # the ports the OS gave: a --resume rebinds them
             orch.start_vehicles()
             journal.save_children(orch)
+        if opts.rerun:  # Rerun's import and the map layers while the vehicle hosts boot
+            recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
+        marks["recorder"] = round(time.monotonic() - t_start, 3)
         cap = opts.max_vehicles or opts.n_agents + (opts.external_slots if opts.listen else 0)
         mec_cfg = SwarmMecConfig(mode=opts.mode, n_agents=opts.n_agents, speedup=opts.speedup,
                                  max_iterations=opts.max_iterations, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
