@@ -131,3 +131,42 @@ def test_fly_many_equals_each_vehicles_own_flight_step(mission):
             assert a.yaw_rad == b.yaw_rad and a.landed_state == b.landed_state and a.mode == b.mode, t
     assert cruised > 20 and not np.array_equal(own[0].position3_m[:2], starts[0])
     assert own[5].mission_seq == batched[5].mission_seq == 2 and own[5].mission_state == 5  # mission flown
+
+
+class _Sink:
+    """A link that keeps what the vehicle sends."""
+
+    def __init__(self):
+        self.sent = []
+
+    def send(self, msg) -> None:
+        self.sent.append(msg)
+
+
+def test_a_mode_change_sends_a_heartbeat_at_once(mission):
+    """PX4 / ArduPilot behaviour: the HEARTBEAT reporting the new mode goes out on the next tick,
+    not at the next 1 Hz slot (the MEC's ready wait for GUIDED reads it)."""
+    free = np.argwhere(~mission.grid.occupied)[0]
+    clock = ManualClock(4.0)
+    sink = _Sink()
+    v = SimVehicle(1, mission, clock, np.random.default_rng(0), {"gcs": sink}, start_m=mission.grid.center_m(free[::-1]))
+    v.arm()
+    v.takeoff()
+    for _ in range(40):  # 0.05 s wall apart: the 1 Hz heartbeat slots are 20 ticks apart
+        clock.advance(0.05)
+        v.tick()
+    beats = [m for m in sink.sent if m.get_type() == "HEARTBEAT"]
+    assert v.mode == "LOITER" and beats and modes.from_custom_mode(beats[-1].custom_mode) == "LOITER"
+    sink.sent.clear()
+    clock.advance(0.05)
+    v.tick()  # no change: nothing before the next slot
+    assert not [m for m in sink.sent if m.get_type() == "HEARTBEAT"]
+    assert v.set_mode("GUIDED")
+    clock.advance(0.05)
+    v.tick()
+    beats = [m for m in sink.sent if m.get_type() == "HEARTBEAT"]
+    assert len(beats) == 1 and modes.from_custom_mode(beats[0].custom_mode) == "OFFBOARD"
+    for _ in range(5):  # then back on the 1 Hz schedule, one interval on
+        clock.advance(0.05)
+        v.tick()
+    assert len([m for m in sink.sent if m.get_type() == "HEARTBEAT"]) == 1
