@@ -93,6 +93,19 @@ def default_speedup(n_agents: int, mode: str = "dt1", iteration_s: float = 1.0) 
     return float(min(DEFAULT_SPEEDUP, max(1.0, EMULATOR_DATAGRAMS_PER_S * iteration_s / per_round)))
 
 
+# what end_of_run's report imports: loaded while the children stop (gcs_mec.swarm.session.prefetch)
+REPORT_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.backends.backend_pdf",
+                  "gcs_mec.report.figure", "gcs_mec.recording.rerun_read", "rerun.chunk")
+_CLOSED = {"ok": False}  # set when run() returned with every file of the run written and closed
+
+
+def closed_cleanly() -> bool:
+    """True when the last :func:`run` wrote and closed every file of its run (summary.json, the
+    logs, run.rrd, the tlogs, the journal, the report and ``--json``), and no live viewer stream
+    is open: ``python -m gcs_mec`` may then end with ``os._exit`` (``gcs_mec.__main__.exit_now``)."""
+    return _CLOSED["ok"]
+
+
 def _check(args) -> None:
     if not 1 <= args.swarm <= MAX_SWARM:
         raise UsageError(f"--swarm must be 1..{MAX_SWARM}, got {args.swarm}")
@@ -230,6 +243,7 @@ def run(args) -> int:
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
                           max_vehicles=args.max_vehicles, faults=fault_options(args), orphan_timeout_s=args.orphan_timeout,
                           lockstep=args.lockstep, profile=args.profile,
+                          prefetch=() if args.no_report else REPORT_MODULES,
                           ready_timeout_s=max(60.0, READY_S_PER_VEHICLE * args.swarm))
     if args.resume is not None:  # the same run folder, checked before anything starts
         from dataclasses import replace
@@ -271,4 +285,7 @@ def run(args) -> int:
         except OSError as exc:
             sys.stderr.write(f"python -m gcs_mec: error: cannot write {args.json}: {exc.strerror}\n")
             return 1
+    # run_session closed the recorder (flushed, disconnected, compacted), the bus, the endpoint,
+    # the tlogs, the journal and the lease; the report's files are saved and closed by savefig
+    _CLOSED["ok"] = summary is not None and not args.viewer.live
     return code

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import importlib
 import logging
 import threading
 import time
@@ -68,6 +69,7 @@ class SessionOptions:
     resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
     orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
     profile: str | None = None  # rule profile applied to the mission (already applied to ``mission``)
+    prefetch: tuple[str, ...] = ()  # modules imported in the background once the rounds end (the report's)
 
 
 def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> dict:
@@ -123,9 +125,6 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             journal.save_stack(stack)
             orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
         planner = Planner(mission, background=True) if mode.obstacle_twin else None  # roadmap built meanwhile
-        if opts.rerun:
-            recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
-        marks["recorder"] = round(time.monotonic() - t_start, 3)
         if not journal.resuming:
             orch.wait_emulator()
         marks["emulator"] = round(time.monotonic() - t_start, 3)
@@ -136,6 +135,9 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             journal.save_stack(stack)  # the ports the OS gave: a --resume rebinds them
             orch.start_vehicles()
             journal.save_children(orch)
+        if opts.rerun:  # Rerun's import and the map layers while the vehicle hosts boot
+            recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
+        marks["recorder"] = round(time.monotonic() - t_start, 3)
         cap = opts.max_vehicles or opts.n_agents + (opts.external_slots if opts.listen else 0)
         mec_cfg = SwarmMecConfig(mode=opts.mode, n_agents=opts.n_agents, speedup=opts.speedup,
                                  max_iterations=opts.max_iterations, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,
@@ -157,6 +159,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         error = failed(summary, exc)
     finally:
         t_end = time.monotonic()
+        prefetch(opts.prefetch)  # while the children stop and the files close
         ends = summary.setdefault("shutdown_s", {})  # wall s from the last round: children stopped, files closed
         if orch is not None:
             if "processes" not in summary:
@@ -195,6 +198,20 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             pass
         raise error
     return summary
+
+
+def prefetch(modules: tuple[str, ...]) -> None:
+    """Import ``modules`` in a daemon thread: the end-of-run report's matplotlib (~0.4 s) is
+    loaded while the MEC waits for its children to stop, not after."""
+    def work() -> None:
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except Exception as exc:  # noqa: BLE001 - the importer will meet it again and report it
+                log.debug("prefetch of %s failed: %s", name, exc)
+
+    if modules:
+        threading.Thread(target=work, name="prefetch", daemon=True).start()
 
 
 def mec_endpoints(opts: SessionOptions, address, old_stack, tap, gates: list, faults):
