@@ -109,7 +109,14 @@ def test_standard_vehicle_guided_detoured_and_paused_by_operator(sitl):
     assert run_until(endpoint, fleet, lambda: agent.phase == "guiding", 10.0)
 
     assert gate.summary()["accepted"] > 50 and gate.rejected_total() == 0
-    assert host.gates[0].summary()["accepted"] > 20 and host.gates[0].rejected_total() == 0
+    # the vehicle's gate accepts every signed frame the MEC sent it (loopback: none lost), and
+    # rejects none; a count, not a threshold, since how many setpoints go out depends on speed
+    def mec_sent():
+        return sum(endpoint.stats.tx_by_type.values())
+
+    assert run_until(endpoint, fleet, lambda: host.gates[0].summary()["accepted"] >= mec_sent(), 5.0)
+    assert mec_sent() > 10 and host.gates[0].summary()["accepted"] == mec_sent()
+    assert host.gates[0].rejected_total() == 0
 
 
 def test_shared_twin_never_wraps_a_vehicle_into_a_used_slot():
