@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import os
 import signal
 import socket
@@ -129,7 +130,7 @@ def _host_argv(a, count: int, port: int, zenoh_ep: str | None, iteration_s: floa
             "--speedup", repr(a.speedup)]
     if a.telemetry:
         return argv + (["--autostart"] if a.airborne else [])
-    argv += ["--brain", "--no-leak-broadcast", "--spawn-key", f"0,{count},0,0", "--run-id", "bench",
+    argv += ["--brain", "--brain-mode", "dt1", "--swarm-agents", str(count), "--no-leak-broadcast", "--spawn-key", f"0,{count},0,0", "--run-id", "bench",
              "--tick-hz", repr(a.tick_hz or tick_hz), "--truth-hz", repr(a.truth_hz or truth_hz)]
     return argv + (["--zenoh-connect", zenoh_ep] if zenoh_ep else [])
 
@@ -178,8 +179,7 @@ def run_one(a, count: int, mission) -> dict:
         zep = f"tcp/127.0.0.1:{_free_port()}"
         zs = zenoh.open(zenoh_config(listen=[zep], mode="peer"))
         zs.declare_subscriber("swarm/bench/truth/*", lambda s: truth.update(("n",)))
-    env = dict(os.environ, SWARM_DT_MODE="dt1", SWARM_DT_AGENTS=str(count), SWARM_DT_SYSID_BASE="1",
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen(_host_argv(a, count, mec.port, zep, mec.iteration_s), env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
@@ -236,10 +236,10 @@ def run_virtual(a, count: int, mission) -> dict:
     thread's time inside the host's calls (poll, tick, truth), so the figure does not depend
     on what else the machine runs (wall-clock mode: a starved host falls behind and does less)."""
     from uav_firmware_sim.host import VehicleHost
-    from uav_firmware_sim.swarm_agent import make_app
+    from uav_firmware_sim.swarm_agent import brain_app
     from uav_firmware_sim.vehicle import ManualClock
 
-    os.environ.update(SWARM_DT_MODE="dt1", SWARM_DT_AGENTS=str(count), SWARM_DT_SYSID_BASE="1")
+    make_app = functools.partial(brain_app, mode="dt1", n_agents=count, sysid_base=1, lockstep=False)
     it_s = float(mission.config.motion.iteration_s)
     tick_hz, truth_hz = stack_rates_hz(a.speedup, it_s)
     tick_hz, truth_hz = a.tick_hz or tick_hz, a.truth_hz or truth_hz
