@@ -253,9 +253,11 @@ def _finish(pts, lab, n, simplify, look, budget, vmax, n_opts, vis_vv, grid, sa,
     return max(0, min(cnt, out.shape[0]))
 
 
-def _plan_all(starts, goals, sight, s_idx, s_cost, s_off, g_idx, g_cost, g_off, dist, pred, verts,
+def _plan_all(starts, goals, sight, s_row, g_row, l_idx, l_cost, l_n, k, dist, pred, verts,
               simplify, look, budget, vmax, n_opts, vis_vv, flat, stride, pad, lim_x, lim_y, out, out_len):
-    """Route and finish Q requests: waypoints ``out[q, :out_len[q]]`` (0: None)."""
+    """Route and finish Q requests: waypoints ``out[q, :out_len[q]]`` (0: None). The start and
+    goal links of request q are rows ``s_row[q]`` / ``g_row[q]`` of the planner's link table
+    (row r: ``l_idx[r k : r k + l_n[r]]``, costs alike; unused where ``sight[q]``)."""
     grid = (flat, stride, pad, lim_x, lim_y)
     sa, sb, so = np.empty((1, 2)), np.empty((1, 2)), np.empty(1, dtype=np.bool_)
     nv = verts.shape[0]
@@ -267,8 +269,9 @@ def _plan_all(starts, goals, sight, s_idx, s_cost, s_off, g_idx, g_cost, g_off, 
             pts[0, 0], pts[0, 1], pts[1, 0], pts[1, 1] = starts[q, 0], starts[q, 1], goals[q, 0], goals[q, 1]
             lab[0], lab[1], n = -1, -1, 2
         else:
-            n = _route(starts[q], goals[q], s_idx, s_cost, s_off[q], s_off[q + 1], g_idx, g_cost, g_off[q],
-                       g_off[q + 1], dist, pred, verts, pts, lab)
+            s0, g0 = s_row[q] * k, g_row[q] * k
+            n = _route(starts[q], goals[q], l_idx, l_cost, s0, s0 + l_n[s_row[q]], l_idx, l_cost, g0,
+                       g0 + l_n[g_row[q]], dist, pred, verts, pts, lab)
         out_len[q] = 0 if n == 0 else _finish(pts, lab, n, simplify, look, budget, vmax, n_opts, vis_vv, grid,
                                               sa, sb, so, keep, out[q])
     return out_len

@@ -98,23 +98,24 @@ class IncrementalPlanner(DetourPlanner):
     def roadmap_vertex_count(self) -> int:
         return 0
 
-    def _plan_batch(self, starts, goals) -> list:
+    def _plan_batch(self, starts, goals) -> tuple[np.ndarray, np.ndarray]:
         starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
         goals = np.array(goals, dtype=np.int64).reshape(-1, 2)
-        res: list = [None] * len(starts)
+        way, n = self._out_buffers(len(starts))
         for q in np.flatnonzero(~free(self.grid, goals)):  # an occupied goal: its nearest free cell
             goals[q] = self._goal_free(goals[q])
         live = np.flatnonzero(free(self.grid, starts) & np.any(starts != goals, axis=1))
         if not len(live):
-            return res
+            return way, n
         if self._use_kernels(len(live)):
-            return self._plan_compiled(starts, goals, live, res)
+            return self._plan_compiled(starts, goals, live, way, n)
         grown = self._grow_reference([(starts[q], goals[q]) for q in live])
         paths = [(pts, [-1] * len(pts)) for pts in grown if pts is not None]
         owners = [q for q, pts in zip(live, grown) if pts is not None]
         for q, r in zip(owners, self._finish_many(paths)):
-            res[q] = r
-        return res
+            if r is not None and len(r):
+                way[q, : len(r)], n[q] = r, len(r)
+        return way, n
 
     def _use_kernels(self, n_requests: int) -> bool:
         """Kernels for batches of >= MIN_REQUESTS, and for any batch once either planner's
@@ -123,21 +124,22 @@ class IncrementalPlanner(DetourPlanner):
 
         return super()._use_kernels(n_requests) or (bool(self.compiled) and _jit.AVAILABLE and n_requests > 0 and kj.loaded())
 
-    def _plan_compiled(self, starts: np.ndarray, goals: np.ndarray, live: np.ndarray, res: list) -> list:
-        """Grow (:meth:`_grow_arrays`) and finish (``_planner_jit.finish_all``) the live requests,
-        the node paths passed on as ragged arrays (the same answers as the reference)."""
+    def _plan_compiled(self, starts: np.ndarray, goals: np.ndarray, live: np.ndarray, way: np.ndarray,
+                       n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Grow (:meth:`_grow_arrays`) and finish (``_planner_jit.finish_all``) the live requests
+        into ``way`` / ``n``, the node paths passed on as ragged arrays (the same answers as
+        the reference)."""
         pts, lens = self._grow_arrays(starts[live], goals[live])
         ok = lens > 0
         if not ok.any():
-            return res
+            return way, n
         off = np.zeros(int(ok.sum()) + 1, dtype=np.int64)
         np.cumsum(lens[ok], out=off[1:])
         flat = np.ascontiguousarray(pts[ok][np.arange(pts.shape[1])[None, :] < lens[ok][:, None]])
         out, out_len = self._out_buffers(len(off) - 1)
         _pj.finish_all(flat, np.full(len(flat), -1, dtype=np.int64), off, *self._finish_args(), out, out_len)
-        for q, row, k in zip(live[ok].tolist(), out, out_len.tolist()):
-            res[q] = row[:k].copy() if k > 0 else None
-        return res
+        way[live[ok]], n[live[ok]] = out, out_len
+        return way, n
 
     def _samples(self, rng: np.random.Generator, start, goal, k: int) -> np.ndarray:
         """Up to ``incremental_batch`` free cells in the k-th (wider) box around start and goal."""

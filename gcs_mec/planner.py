@@ -20,19 +20,17 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import OrderedDict
-
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
 from gcs_mec import _planner_jit as _pj
-from gcs_mec.planner_paths import _HOPS_CACHE, PathFinisher, grid_args
+from gcs_mec.planner_cache import LinkTable, ResultCache, request_keys
+from gcs_mec.planner_paths import PathFinisher, grid_args
 from missions.grid import OccupancyGrid
 from uav_firmware_sim.brain.validation import free, trap
 
 log = logging.getLogger("gcs_mec.planner")
-_MISSING = object()  # cache-miss marker (a cached answer may be None)
 
 
 def _ompl():
@@ -68,10 +66,9 @@ class DetourPlanner(PathFinisher):
         self.compiled = bool(compiled)
         self.cfg = planner_config
         self.v_max_cells = float(v_max_cells)
-        self._cache: OrderedDict = OrderedDict()
-        self._goal_links: dict = {}
+        self._cache = ResultCache(cache_size)  # (start, goal) -> answer
         self._goal_free_cache: dict = {}
-        self._start_links: dict = {}  # start cell -> visible milestones (indices, costs)
+        self._link_table = LinkTable(grid.width_cells, grid.height_cells, int(planner_config.connect_k))  # cell -> milestones
         self._cache_size = cache_size
         self.hits = 0
         self.misses = 0
@@ -180,29 +177,35 @@ class DetourPlanner(PathFinisher):
     def plan_many(self, starts, goals) -> list:
         """``plan`` for M queries at once (same results; the validity checks of all cache
         misses share a few vectorised calls). Returns a list of (K, 2) arrays or None."""
+        way, n = self.plan_arrays(starts, goals)
+        return [way[q, :k].copy() if k > 0 else None for q, k in enumerate(n.tolist())]
+
+    def plan_arrays(self, starts, goals) -> tuple[np.ndarray, np.ndarray]:
+        """``plan_many`` as arrays: waypoints (M, K, 2) (K = ``planner.max_detour_waypoints``)
+        and counts (M,), 0 where ``plan`` gives None; entries beyond a count are undefined.
+        The batch engine's entry: answers found in the cache and the new ones go in and out
+        with array operations, no Python object per request."""
         starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
         goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-        out: list = [None] * len(starts)
-        miss: dict = {}
-        cache = self._cache
-        for q, key in enumerate(map(tuple, np.concatenate([starts, goals], axis=1).tolist())):
-            r = cache.get(key, _MISSING)
-            if r is _MISSING:
-                miss.setdefault(key, []).append(q)
-                continue
-            cache.move_to_end(key)
-            self.hits += 1
-            out[q] = None if r is None else r.copy()
-        if miss:
-            self.misses += len(miss)
-            k = np.array(list(miss), dtype=np.int64).reshape(-1, 4)
-            for key, r in zip(miss, self._plan_batch(k[:, :2], k[:, 2:])):
-                cache[key] = r
-                for q in miss[key]:
-                    out[q] = None if r is None else r.copy()
-            while len(cache) > self._cache_size:
-                cache.popitem(last=False)
-        return out
+        way, n = self._out_buffers(len(starts))
+        keys = request_keys(starts, goals)
+        rows = self._cache.lookup(keys, way.shape[1])
+        hit = rows >= 0
+        self.hits += int(np.count_nonzero(hit))
+        way[hit], n[hit] = self._cache.way[rows[hit]], self._cache.n[rows[hit]]
+        miss = np.flatnonzero(~hit)
+        if len(miss):
+            first: dict = {}
+            for q in miss.tolist():  # distinct requests, first seen first
+                first.setdefault(keys[q], q)
+            uq = np.fromiter(first.values(), dtype=np.int64, count=len(first))
+            self.misses += len(uq)
+            w_u, n_u = self._plan_batch(starts[uq], goals[uq])
+            self._cache.store(list(first), w_u, n_u)
+            at = np.fromiter((first[keys[q]] for q in miss.tolist()), dtype=np.int64, count=len(miss))
+            pos = np.searchsorted(uq, at)  # uq ascends (first-seen indices of the ascending misses)
+            way[miss], n[miss] = w_u[pos], n_u[pos]
+        return way, n
 
     def _nearest_free(self, cell: np.ndarray) -> np.ndarray:
         if bool(free(self.grid, cell)):
@@ -234,12 +237,18 @@ class DetourPlanner(PathFinisher):
         return idx, d[idx]
 
     def _goal_link(self, goal: np.ndarray):
-        gkey = (int(goal[0]), int(goal[1]))
-        if gkey not in self._goal_links:
-            if len(self._goal_links) > self._cache_size:
-                self._goal_links.clear()
-            self._goal_links[gkey] = self._links(goal)
-        return self._goal_links[gkey]
+        """``_links`` of a goal cell through the link table (a pure function of the cell)."""
+        hit = self._table().get(goal)
+        if hit is None:
+            hit = self._links(goal)
+            self._table().add_lists(np.asarray(goal, dtype=np.int64).reshape(1, 2), [hit])
+        return hit
+
+    def _table(self) -> LinkTable:
+        """The link table, emptied when ``planner.connect_k`` changed (its row width)."""
+        if self._link_table.k != int(self.cfg.connect_k):
+            self._link_table = LinkTable(self.grid.width_cells, self.grid.height_cells, int(self.cfg.connect_k))
+        return self._link_table
 
     def _link_orders(self, cells: np.ndarray) -> list:
         """``_link_order`` for M cells (M, 2) at once (same results)."""
@@ -263,29 +272,25 @@ class DetourPlanner(PathFinisher):
             g = self._goal_free_cache[key] = self._nearest_free(np.asarray(goal, dtype=np.int64))
         return g
 
-    def _plan_batch(self, starts: list, goals: list) -> list:
-        res: list = [None] * len(starts)
-        live, gl = [], []
-        st_free = free(self.grid, np.array(starts, dtype=np.int64).reshape(-1, 2))
-        for q, (st, g) in enumerate(zip(starts, goals)):
-            if not st_free[q]:
-                continue
-            g = self._goal_free(g)
-            if st[0] != g[0] or st[1] != g[1]:
-                live.append(q)
-                gl.append(g)
-        if not live:
-            return res
-        st_live = np.array([starts[q] for q in live], dtype=np.int64)
-        in_sight = ~trap(self.grid, st_live, np.array(gl, dtype=np.int64))  # one check for all
-        links = self._start_links_many([st_live[j] for j in np.flatnonzero(~in_sight)])
+    def _plan_batch(self, starts: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Answers of distinct requests (M, 2) -> (M, 2) as ``plan_arrays``' (waypoints, counts)."""
+        way, n = self._out_buffers(len(starts))
+        st_free = free(self.grid, starts)
+        gl = goals.copy()
+        for q in np.flatnonzero(st_free & ~free(self.grid, goals)).tolist():  # an occupied goal: its nearest free cell
+            gl[q] = self._goal_free(gl[q])
+        live = np.flatnonzero(st_free & np.any(starts != gl, axis=1))
+        if not len(live):
+            return way, n
+        st_live, gl_live = starts[live], gl[live]
+        in_sight = ~trap(self.grid, st_live, gl_live)  # one check for all
         if self._use_kernels(len(live)):
-            for j, r in enumerate(self._plan_compiled(st_live, np.array(gl, dtype=np.int64), in_sight, links)):
-                res[live[j]] = r
-            return res
+            way[live], n[live] = self._plan_compiled(st_live, gl_live, in_sight)
+            return way, n
+        links = self._start_links_many(st_live[~in_sight])
         paths, owners = [], []
-        for j, q in enumerate(live):
-            st, g = starts[q], gl[j]
+        for j, q in enumerate(live.tolist()):
+            st, g = st_live[j], gl_live[j]
             if in_sight[j]:  # goal in sight
                 paths.append(([st, g], [-1, -1]))
                 owners.append(q)
@@ -296,51 +301,43 @@ class DetourPlanner(PathFinisher):
                 paths.append(r)
                 owners.append(q)
         for q, r in zip(owners, self._finish_many(paths)):
-            res[q] = r
-        return res
+            if r is not None and len(r):
+                way[q, : len(r)], n[q] = r, len(r)
+        return way, n
 
-    def _plan_compiled(self, starts: np.ndarray, goals: np.ndarray, in_sight: np.ndarray, links: dict) -> list:
+    def _plan_compiled(self, starts: np.ndarray, goals: np.ndarray, in_sight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Route and finish live requests (free start != free goal) in one compiled call:
-        the same answers as ``_route`` + ``_finish_many`` (:mod:`gcs_mec._planner_jit`)."""
-        none = (np.zeros(0, dtype=np.int64), np.zeros(0))
-        s_links, g_links = [], []
-        for st, g, sight in zip(starts, goals, in_sight):
-            sl = none if sight else links[(int(st[0]), int(st[1]))]
-            s_links.append(sl)
-            g_links.append(self._goal_link(g) if len(sl[0]) else none)
-
-        def ragged(parts):
-            off = np.zeros(len(parts) + 1, dtype=np.int64)
-            np.cumsum([len(i) for i, _ in parts], out=off[1:])
-            idx = np.concatenate([i for i, _ in parts]).astype(np.int64)
-            return idx, np.concatenate([c for _, c in parts]).astype(np.float64), off
-
+        the same answers as ``_route`` + ``_finish_many`` (:mod:`gcs_mec._planner_jit`); the
+        start and goal links come from the link table (rows -1: in sight, none needed)."""
+        s_row = np.full(len(starts), -1, dtype=np.int64)
+        g_row = np.full(len(starts), -1, dtype=np.int64)
+        far = np.flatnonzero(~in_sight)
+        if len(far):
+            self._fill_links(np.concatenate([starts[far], goals[far]]))
+            s_row[far], g_row[far] = self._link_table.rows_of(starts[far]), self._link_table.rows_of(goals[far])
+        t = self._link_table
         out, out_len = self._out_buffers(len(starts))
-        _pj.plan_all(starts, goals, np.ascontiguousarray(in_sight), *ragged(s_links), *ragged(g_links), self.dist,
-                     self.pred, self.vertices, *self._finish_args(), out, out_len)
-        return [out[j, :k].copy() if k > 0 else None for j, k in enumerate(out_len.tolist())]
+        _pj.plan_all(starts, goals, np.ascontiguousarray(in_sight), s_row, g_row, t.idx.reshape(-1), t.cost.reshape(-1),
+                     t.n, t.k, self.dist, self.pred, self.vertices, *self._finish_args(), out, out_len)
+        return out, out_len
 
-    def _start_links_many(self, cells: list) -> dict:
+    def _fill_links(self, cells: np.ndarray) -> None:
+        """Put the links of the cells (M, 2) the table lacks into it (the compiled kernel for
+        the start links' batches, else the numpy reference)."""
+        todo = self._table().missing(cells)
+        if not len(todo):
+            return
+        if self._use_kernels(len(todo)):
+            self._table().add(todo, *self._links_arrays(todo))
+        else:
+            self._table().add_lists(todo, self._links_numpy(todo))
+
+    def _start_links_many(self, cells: np.ndarray) -> dict:
         """``_links`` of many start cells: {(x, y): (milestone indices, costs)}. A pure function
-        of the cell, cached (``_start_links``); the misses share one visibility check."""
-        out, todo = {}, []
-        for c in cells:
-            key = (int(c[0]), int(c[1]))
-            hit = self._start_links.get(key)
-            if hit is not None:
-                out[key] = hit
-            elif key not in out:
-                out[key] = None
-                todo.append(c)
-        if not todo:
-            return out
-        cells_todo = np.array(todo, dtype=np.int64)
-        links = self._links_compiled(cells_todo) if self._use_kernels(len(todo)) else self._links_numpy(cells_todo)
-        if len(self._start_links) > _HOPS_CACHE:
-            self._start_links.clear()
-        for c, link in zip(todo, links):
-            out[(int(c[0]), int(c[1]))] = self._start_links[(int(c[0]), int(c[1]))] = link
-        return out
+        of the cell, kept in the link table; the misses share one visibility check."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        self._fill_links(cells)
+        return {(int(c[0]), int(c[1])): self._link_table.get(c) for c in cells}
 
     def _links_numpy(self, cells: np.ndarray) -> list:
         """``_links`` of M cells (M, 2), reference: one distance table, one visibility check."""
@@ -361,24 +358,27 @@ class DetourPlanner(PathFinisher):
         return links
 
     def _links_compiled(self, cells: np.ndarray) -> list:
-        """:meth:`_links_numpy` by the kernel (same links); the cells whose nearest set
-        ``np.argpartition`` decides (a distance tie at the cut) and the sparse ones (none
-        visible: ``_links_far``) take the numpy path."""
+        """:meth:`_links_numpy` by the kernel (same links), as a list of (indices, costs)."""
+        idx, cost, n = self._links_arrays(cells)
+        return [(idx[j, : n[j]].copy(), cost[j, : n[j]].copy()) for j in range(len(cells))]
+
+    def _links_arrays(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_links_numpy` of cells (M, 2) by the kernel as (M, k) indices and costs and
+        (M,) counts; the cells whose nearest set ``np.argpartition`` decides (a distance tie
+        at the cut) and the sparse ones (none visible: ``_links_far``) take the numpy path."""
         k = int(self.cfg.connect_k)
-        m = min(2 * k, len(self.vertices) - 1)
-        if m <= 0:
-            return self._links_numpy(cells)
         idx = np.zeros((len(cells), k), dtype=np.int64)
         cost = np.zeros((len(cells), k))
         n = np.zeros(len(cells), dtype=np.int64)
-        status = np.zeros(len(cells), dtype=np.int64)
-        _pj.start_links(cells, self.vertices, m, k, *grid_args(self.grid), idx, cost, n, status)
-        links = [(idx[j, : n[j]].copy(), cost[j, : n[j]].copy()) for j in range(len(cells))]
+        m = min(2 * k, len(self.vertices) - 1)
+        status = np.ones(len(cells), dtype=np.int64)
+        if m > 0:
+            _pj.start_links(cells, self.vertices, m, k, *grid_args(self.grid), idx, cost, n, status)
         redo = np.flatnonzero(status != 0)
-        if len(redo):
-            for j, link in zip(redo, self._links_numpy(cells[redo])):
-                links[j] = link
-        return links
+        for j, (i_, c_) in zip(redo.tolist(), self._links_numpy(cells[redo]) if len(redo) else []):
+            idx[j], cost[j], n[j] = 0, 0.0, len(i_)
+            idx[j, : len(i_)], cost[j, : len(c_)] = i_, c_
+        return idx, cost, n
 
     def _route(self, start, goal, si_, sc):
         """Roadmap route start -> goal (or the reachable milestone closest to it) as points."""

@@ -161,17 +161,19 @@ class _Sim:
         without the (R, N, slots, 2) input array and its full-array merge. The engine owns
         these arrays (no other state shares them), so they are updated in place."""
         req = np.argwhere(rnd.assist_rx)
-        paths = self.planner.plan_many(a.pos[req[:, 0], req[:, 1]], rnd.gbest[req[:, 0], req[:, 1]])
-        lens = np.array([0 if p is None else len(p) for p in paths], dtype=np.int64)
+        way, lens = self.planner.plan_arrays(a.pos[req[:, 0], req[:, 1]], rnd.gbest[req[:, 0], req[:, 1]])
         has = lens > 0
         if not has.any():
             return a
         own = {k: v if v.flags.writeable else v.copy()
                for k, v in (("detour", a.detour), ("detour_len", a.detour_len), ("detour_idx", a.detour_idx))}
         r, i, k = req[has, 0], req[has, 1], lens[has]
-        own["detour"][r, i] = 0
-        wp = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)  # waypoint index within its path
-        own["detour"][np.repeat(r, k), np.repeat(i, k), wp] = np.concatenate([paths[j] for j in np.flatnonzero(has)])
+        slots = own["detour"].shape[-2]
+        way = way[has]
+        if way.shape[1] != slots:  # the agents' detour slots differ from the planner's waypoint cap
+            way = np.concatenate([way, np.zeros((len(way), max(slots - way.shape[1], 0), 2), way.dtype)], 1)[:, :slots]
+            k = np.minimum(k, slots)
+        own["detour"][r, i] = np.where(np.arange(slots)[None, :, None] < k[:, None, None], way, 0)
         own["detour_len"][r, i] = k
         own["detour_idx"][r, i] = 0
         np.add.at(self.detours, r, 1)

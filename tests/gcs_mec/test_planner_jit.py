@@ -53,8 +53,7 @@ def _configured(p: DetourPlanner, v_max: float, **cfg) -> DetourPlanner:
 def _fresh(p: DetourPlanner, compiled: bool) -> DetourPlanner:
     p.compiled = compiled
     p._cache.clear()
-    p._start_links.clear()
-    p._goal_links.clear()
+    p._link_table.clear()
     p._hops_vv.clear()
     p._vis_vv[:] = 0
     return p
