@@ -214,6 +214,14 @@ def for_purpose(rng, purpose: str):
     return fp(purpose) if fp is not None else rng
 
 
+def undrawn(rng, purposes, batch_shape) -> bool:
+    """``rng`` is keyed draws of ``batch_shape`` (no purpose, attempt 0) whose ``purposes`` are
+    not pre-drawn (``prefetch``): a compiled kernel may then draw those uniforms itself, from
+    the agents' keys, where and when it uses them (the same numbers)."""
+    return isinstance(rng, KeyedDraws) and rng.purpose is None and np.ndim(rng.attempt) == 0 and rng.attempt == 0 \
+        and not (rng.cache and any(p in rng.cache for p in purposes)) and rng.batch_shape == tuple(batch_shape)
+
+
 def spawn_agents(cells: np.ndarray, n_agents: int, seed: int, runs) -> np.ndarray:
     """``n_agents`` distinct cells per run drawn uniformly from ``cells`` (K, 2): (R, n, 2).
 
@@ -250,4 +258,5 @@ def spawn_agents(cells: np.ndarray, n_agents: int, seed: int, runs) -> np.ndarra
     return cells[head]
 
 
-__all__ = ["KeyedDraws", "PURPOSES", "for_purpose", "philox4x32", "spawn_agents", "uniform_at", "uniforms", "uniforms_many"]
+__all__ = ["KeyedDraws", "PURPOSES", "for_purpose", "philox4x32", "spawn_agents", "undrawn", "uniform_at", "uniforms",
+           "uniforms_many"]

@@ -29,6 +29,7 @@ from missions.draws import KeyedDraws, spawn_agents
 from missions.loader import spawn_cells
 from uav_firmware_sim.brain import StepInputs, init_agents, observe, onboard_transition, params_from_mission
 from uav_firmware_sim.brain.sensing import measure_distance_m, true_distance_m
+from uav_firmware_sim.brain import _jit as brain_jit
 from uav_firmware_sim.brain.state import take
 
 log = logging.getLogger("gcs_mec.batch.engine")
@@ -103,7 +104,9 @@ class _Sim:
         self.rr = KeyedDraws(int(seed), self.runs[:, None], np.arange(self.n))
         # p2p: the compiled round draws the peer legs itself (modes._draws_inside), not prefetched
         link = {"ul": 1, "dl": 1} if self.mode.mec else {} if _p2p_jit.AVAILABLE else {"peer_ul": self.n, "peer_dl": self.n}
-        self.draw_counts = {"sensor": 1, "pso": 6, "walk": 2 * self.params.rw_candidates, **link}
+        # the compiled transition draws "pso" / "walk" itself where the rules use them (not prefetched)
+        move = {} if brain_jit.AVAILABLE else {"pso": 6, "walk": 2 * self.params.rw_candidates}
+        self.draw_counts = {"sensor": 1, **move, **link}
         pos = spawn(mission, self.n, seed, self.runs, spawn_ring_m)
         self.agents = init_agents(pos, self.params.detour_slots)
         self.twin = init_twin((len(self.runs),), self.n, self.tau)

@@ -24,7 +24,7 @@ import numpy as np
 from gcs_mec.batch import _mec_jit, _p2p_jit
 from gcs_mec.twin import select_gbest, twin_update
 from link_emulator.delivery import per_at, single_attempt_ok, transmit
-from missions.draws import KeyedDraws, for_purpose
+from missions.draws import for_purpose, undrawn
 from uav_firmware_sim.brain.modes import MODES, Mode, attempts_per_exchange, get_mode, peer_gbest
 
 __all__ = ["MODES", "Mode", "RoundResult", "attempts_per_exchange", "get_mode", "mec_round", "p2p_round"]
@@ -143,8 +143,7 @@ def p2p_round(agents, per_ul, per_dl, rng, _jit_ok: bool = True):
 def _draws_inside(rng, batch_shape) -> bool:
     """Keyed draws whose peer uniforms are not pre-drawn: the compiled round draws them itself
     (the batch engine leaves "peer_ul" / "peer_dl" out of its prefetch for that)."""
-    return isinstance(rng, KeyedDraws) and rng.purpose is None and np.ndim(rng.attempt) == 0 and rng.attempt == 0 \
-        and not (rng.cache and ("peer_ul" in rng.cache or "peer_dl" in rng.cache)) and rng.batch_shape == tuple(batch_shape)
+    return undrawn(rng, ("peer_ul", "peer_dl"), batch_shape)
 
 
 def _p2p_result(best_p, best_d, pairs, ul_ok, dl_ok) -> RoundResult:

@@ -7,6 +7,7 @@ from dataclasses import fields, replace
 import numpy as np
 import pytest
 
+from missions.draws import KeyedDraws, undrawn
 from missions.grid import OccupancyGrid
 from uav_firmware_sim.brain import BrainParams, StepInputs, init_agents, observe, onboard_transition
 from uav_firmware_sim.brain import _jit, _jit_step
@@ -70,8 +71,21 @@ def _assert_equal(a, b):
         np.testing.assert_array_equal(x, y, err_msg=f.name)
 
 
-@pytest.mark.parametrize("walk,hover,assist_after", [("correlated", False, 2), ("independent", True, 1)])
-def test_compiled_transition_equals_numpy(walk, hover, assist_after):
+def _draws(kind: str, seed: int, it: int, shape: tuple):
+    """A plain Generator, keyed draws the kernel draws itself, or keyed draws pre-drawn (prefetch)."""
+    if kind == "generator":
+        return np.random.default_rng(seed)
+    rr = KeyedDraws(seed, np.arange(shape[0])[:, None] + 3, np.arange(shape[1])).at(it)
+    return rr.prefetch({"pso": 6, "walk": 16}) if kind == "prefetched" else rr
+
+
+@pytest.mark.parametrize("walk,hover,assist_after,draws", [("correlated", False, 2, "generator"),
+                                                           ("independent", True, 1, "generator"),
+                                                           ("correlated", False, 2, "keyed"),
+                                                           ("independent", True, 1, "keyed"),
+                                                           ("correlated", False, 2, "prefetched")])
+def test_compiled_transition_equals_numpy(walk, hover, assist_after, draws):
+    """Keyed draws: the kernel draws the "pso" / "walk" uniforms itself, only where used."""
     p = BrainParams(grid=_grid(), v_max_cells=4.0, located_d_m=2.0, gbest_region_cells=5.0, random_walk=walk,
                     hover_every_failure=hover, assist_after_traps=assist_after, r_low=0.0, explore_iterations=3)
     rng = np.random.default_rng(11)
@@ -80,8 +94,8 @@ def test_compiled_transition_equals_numpy(walk, hover, assist_after):
     for it in range(12):  # chained steps: the compiled state feeds the next step of both paths
         inp = _inputs(p, s, shape, rng, new_detours=it % 3 == 1)
         seed = int(rng.integers(1 << 30))
-        ref_s, ref_o = onboard_transition(s, inp, np.random.default_rng(seed), p, _jit_ok=False)
-        got_s, got_o = onboard_transition(s, inp, np.random.default_rng(seed), p)
+        ref_s, ref_o = onboard_transition(s, inp, _draws(draws, seed, it, shape), p, _jit_ok=False)
+        got_s, got_o = onboard_transition(s, inp, _draws(draws, seed, it, shape), p)
         _assert_equal(got_s, ref_s)
         _assert_equal(got_o, ref_o)
         s = observe(got_s, rng.uniform(0.0, 60.0, shape), p)
@@ -102,3 +116,22 @@ def test_small_batches_and_vehicles_stay_on_numpy(monkeypatch):
             s = s.__class__(**{f.name: getattr(s, f.name)[0] for f in fields(s)})
         inp = StepInputs(got_gbest=np.ones(shape, bool), gbest=s.gbest, gbest_d=np.zeros(shape))
         onboard_transition(s, inp, np.random.default_rng(0), p)
+
+
+def test_keyed_draws_reach_the_kernel_undrawn(monkeypatch):
+    """Keyed draws without "pso" / "walk" pre-drawn go to the kernel as keys (rng, no arrays)."""
+    seen = []
+    real = _jit_step.transition
+
+    def spy(*args, rng=None, **kw):
+        seen.append((args[7] is None, rng is not None))
+        return real(*args, rng=rng, **kw)
+
+    monkeypatch.setattr(_jit_step, "transition", spy)
+    p = BrainParams(grid=_grid(), v_max_cells=4.0)
+    shape = (3, 20)
+    s = _random_state(p, shape, np.random.default_rng(2))
+    inp = _inputs(p, s, shape, np.random.default_rng(4), new_detours=False)
+    for kind in ("keyed", "prefetched"):
+        onboard_transition(s, inp, _draws(kind, 9, 1, shape), p)
+    assert undrawn(_draws("keyed", 9, 1, shape), ("pso",), shape) and seen == [(True, True), (False, False)]

@@ -27,6 +27,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from missions import _draws_jit
+
 from . import _jit
 from .state import StepOutputs
 
@@ -43,6 +45,13 @@ def _memo(grid, reach: int) -> np.ndarray:
     return np.zeros(grid.width_cells * grid.height_cells * (2 * reach + 1) ** 2, dtype=np.uint8)
 
 
+@lru_cache(maxsize=4)
+def _hypot_tab(n: int) -> np.ndarray:
+    """``math.hypot`` of the integer offsets 0..n-1, by the compiled :func:`_hypot_table`."""
+    _load()
+    return _hypot_table(n)
+
+
 def _grid_args(params):
     from .validation import _PAD, _clearance, _padded
 
@@ -50,7 +59,7 @@ def _grid_args(params):
     flat, stride = _padded(g)
     reach = int(math.floor(params.v_max_cells + _TOL))
     ints = (stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1, reach, g.width_cells, g.height_cells)
-    return flat, _clearance(g), _memo(g, reach), ints
+    return flat, _clearance(g), _memo(g, reach), ints, _hypot_tab(max(reach + 3, 16))
 
 
 def _seg(ax, ay, bx, by, flat, clr, memo, gi):
@@ -77,22 +86,72 @@ def _seg(ax, ay, bx, by, flat, clr, memo, gi):
     return hit
 
 
-def _round_step(vx, vy, vmax):
+def _ihypot(a, b, hyp):
+    """``math.hypot`` of two integers (or integer-valued floats): the value the table of
+    small offsets holds (computed by the same ``math.hypot``, :func:`_hypot_table`), else
+    the call. hypot depends on |a| and |b| only."""
+    ia, ib = abs(int(a)), abs(int(b))
+    if ia < hyp.shape[0] and ib < hyp.shape[1]:
+        return hyp[ia, ib]
+    return math.hypot(float(a), float(b))
+
+
+def _within(a, b, r, hyp):
+    """``math.hypot(a, b) <= r`` for integers a, b: False at once where max(|a|, |b|) > r + 1
+    (hypot >= max(|a|, |b|) up to its 1-ulp error, far below the margin of 1)."""
+    if abs(float(a)) > r + 1.0 or abs(float(b)) > r + 1.0:
+        return False
+    return _ihypot(a, b, hyp) <= r
+
+
+def _hypot_table(n):
+    """``math.hypot(i, j)`` of 0 <= i, j < n, compiled like the kernel's calls (same libm)."""
+    t = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            t[i, j] = math.hypot(float(i), float(j))
+    return t
+
+
+def _round_step(vx, vy, vmax, hyp):
     """``pso.candidate``'s step: rint, truncated toward zero where rint exceeds v_max."""
     sx, sy = np.rint(vx), np.rint(vy)
-    if math.hypot(sx, sy) > vmax + _TOL:
+    if not _within(sx, sy, vmax + _TOL, hyp):
         sx, sy = np.trunc(vx), np.trunc(vy)
     return int(sx), int(sy)
 
 
+def _pso_u(i, dr):
+    """Agent ``i``'s six "pso" uniforms (r1, r2, xi) in the scratch row: drawn from its key
+    (keyed) or copied from the caller's (M, 6) array."""
+    u_pso, u_walk, keyed, it, agent, run, k0, k1, c0_pso, c0_walk, sp, sw = dr
+    if keyed:
+        _draws_jit._key_uniforms(c0_pso, it, agent[i], run[i], k0, k1, 6, sp)
+    else:
+        for c in range(6):
+            sp[c] = u_pso[i, c]
+    return sp
+
+
+def _walk_u(i, k, dr):
+    """The two uniforms of agent ``i``'s walk candidate ``k`` (words 2k, 2k + 1 of its "walk"
+    key): drawn a Philox block (two candidates) at a time when keyed, else read."""
+    u_pso, u_walk, keyed, it, agent, run, k0, k1, c0_pso, c0_walk, sp, sw = dr
+    if not keyed:
+        return u_walk[i, k, 0], u_walk[i, k, 1]
+    if k % 2 == 0:
+        _draws_jit._key_uniforms(c0_walk | np.uint64(k // 2), it, agent[i], run[i], k0, k1, 4, sw[2 * k:])
+    return sw[2 * k], sw[2 * k + 1]
+
+
 def _pso(i, px, py, gx, gy, vel, pbest, u, pp):
-    """``pso.pso_velocity`` for agent ``i`` (clipped velocity)."""
+    """``pso.pso_velocity`` for agent ``i`` (clipped velocity); ``u`` its six uniforms."""
     w, c1, c2, r_low, r_span, pert, vmax = pp
     fx, fy = float(px), float(py)
-    vx = (w * vel[i, 0] + c1 * (r_low + r_span * u[i, 0]) * (float(pbest[i, 0]) - fx)
-          + c2 * (r_low + r_span * u[i, 2]) * (float(gx) - fx) + pert * (2.0 * u[i, 4] - 1.0))
-    vy = (w * vel[i, 1] + c1 * (r_low + r_span * u[i, 1]) * (float(pbest[i, 1]) - fy)
-          + c2 * (r_low + r_span * u[i, 3]) * (float(gy) - fy) + pert * (2.0 * u[i, 5] - 1.0))
+    vx = (w * vel[i, 0] + c1 * (r_low + r_span * u[0]) * (float(pbest[i, 0]) - fx)
+          + c2 * (r_low + r_span * u[2]) * (float(gx) - fx) + pert * (2.0 * u[4] - 1.0))
+    vy = (w * vel[i, 1] + c1 * (r_low + r_span * u[1]) * (float(pbest[i, 1]) - fy)
+          + c2 * (r_low + r_span * u[3]) * (float(gy) - fy) + pert * (2.0 * u[5] - 1.0))
     n = math.hypot(vx, vy)
     if n > vmax:
         s = vmax / max(n, 1e-12)
@@ -111,44 +170,45 @@ def _repair(px, py, cx, cy, steps, flat, clr, memo, gi):
     return px, py, False
 
 
-def _walk(i, px, py, u, vmax, flat, clr, memo, gi):
+def _walk(i, px, py, dr, vmax, flat, clr, memo, gi, hyp):
     """``random_walk.independent_walk`` for agent ``i``: first valid of the K disc samples."""
-    for k in range(u.shape[1]):
-        r = vmax * math.sqrt(u[i, k, 0])
-        phi = 2.0 * math.pi * u[i, k, 1]
+    for k in range(dr[1].shape[1]):
+        u0, u1 = _walk_u(i, k, dr)
+        r = vmax * math.sqrt(u0)
+        phi = 2.0 * math.pi * u1
         qx = int(np.rint(float(px) + r * np.cos(phi)))
         qy = int(np.rint(float(py) + r * np.sin(phi)))
         sx, sy = qx - px, qy - py
-        if math.hypot(float(sx), float(sy)) <= vmax + _TOL and (sx != 0 or sy != 0) \
+        if _within(sx, sy, vmax + _TOL, hyp) and (sx != 0 or sy != 0) \
                 and not _seg(px, py, qx, qy, flat, clr, memo, gi):
             return qx, qy
     return px, py
 
 
-def _corr_walk(i, px, py, hx, hy, u, vmax, flat, clr, memo, gi):
+def _corr_walk(i, px, py, hx, hy, dr, vmax, flat, clr, memo, gi, hyp):
     """``random_walk.correlated_walk`` for agent ``i``: (x, y, heading x, heading y)."""
-    sx, sy = _round_step(hx * vmax, hy * vmax, vmax)
+    sx, sy = _round_step(hx * vmax, hy * vmax, vmax, hyp)
     if (sx != 0 or sy != 0) and not _seg(px, py, px + sx, py + sy, flat, clr, memo, gi):
         qx, qy = px + sx, py + sy
     else:
-        qx, qy = _walk(i, px, py, u, vmax, flat, clr, memo, gi)
+        qx, qy = _walk(i, px, py, dr, vmax, flat, clr, memo, gi, hyp)
     dx, dy = float(qx - px), float(qy - py)
-    n = math.hypot(dx, dy)
+    n = _ihypot(qx - px, qy - py, hyp)
     if n > 0:
         return qx, qy, dx / max(n, 1e-12), dy / max(n, 1e-12)
     return qx, qy, 0.0, 0.0
 
 
-def _follow(i, px, py, detour, di, vmax, flat, clr, memo, gi):
+def _follow(i, px, py, detour, di, vmax, flat, clr, memo, gi, hyp):
     """Next detour waypoint if it is a valid move within v_max: (x, y, bad)."""
     k = min(di, detour.shape[1] - 1)
     wx, wy = detour[i, k, 0], detour[i, k, 1]
-    if _seg(px, py, wx, wy, flat, clr, memo, gi) or math.hypot(float(wx - px), float(wy - py)) > vmax + _TOL:
+    if _seg(px, py, wx, wy, flat, clr, memo, gi) or not _within(wx - px, wy - py, vmax + _TOL, hyp):
         return px, py, True
     return wx, wy, False
 
 
-def _mode_of(px, py, got, igx, igy, sgx, sgy, has, following, loc, el, stat, region, explore_its):
+def _mode_of(px, py, got, igx, igy, sgx, sgy, has, following, loc, el, stat, region, explore_its, hyp):
     """The priority rules for one agent: (gbest x, y, has gbest, wander, pso, explore_left,
     exploring or starting) from its state and what arrived (scalars)."""
     gx, gy = (igx, igy) if got else (sgx, sgy)
@@ -157,7 +217,7 @@ def _mode_of(px, py, got, igx, igy, sgx, sgy, has, following, loc, el, stat, reg
     free = not loc and not following and not stat
     el = 0 if (moved or loc or following) else el
     exploring = free and el > 0
-    in_region = has_i and math.hypot(float(gx - px), float(gy - py)) <= region
+    in_region = has_i and _within(gx - px, gy - py, region, hyp)
     start = free and not exploring and in_region and explore_its > 0
     if start:
         el = explore_its
@@ -165,13 +225,14 @@ def _mode_of(px, py, got, igx, igy, sgx, sgy, has, following, loc, el, stat, reg
     return gx, gy, has_i, wander, free and not wander, el, exploring or start
 
 
-def _transition(st, ins, detour, u_pso, u_walk, pp, ip, grid, out):
-    """One onboard transition of every agent (flat (M, ...) arrays); fills ``out``."""
+def _transition(st, ins, detour, dr, pp, ip, grid, out):
+    """One onboard transition of every agent (flat (M, ...) arrays); fills ``out``. ``dr``: the
+    draws (:func:`_pso_u`, :func:`_walk_u`)."""
     pos, vel, pbest, gbest, gbest_d, has, dlen, didx, located, trap_count, explore_left, heading, hovered = st
     got, in_g, in_gd, may_assist, stationary_on = ins
     (n_pos, n_vel, n_gbest, n_gd, n_has, n_dlen, n_didx, n_assist, n_tc, n_el, n_head, n_hov,
      moved, is_trap, rw_out, cand, repaired) = out
-    flat, clr, memo, gi = grid
+    flat, clr, memo, gi, hyp = grid
     vmax, assist_after, steps, independent = pp[6], ip[3], ip[4], ip[5]
     region, explore_its, hover_every = ip[0], ip[1], ip[2]
     for i in range(pos.shape[0]):
@@ -180,11 +241,11 @@ def _transition(st, ins, detour, u_pso, u_walk, pp, ip, grid, out):
         stat = stationary_on[i] and not got[i] and not following and (hover_every or not hovered[i])
         gx, gy, has_i, wander, pso, el, counting = _mode_of(
             px, py, got[i], in_g[i, 0], in_g[i, 1], gbest[i, 0], gbest[i, 1], has[i], following, loc,
-            explore_left[i], stat, region, explore_its)
+            explore_left[i], stat, region, explore_its, hyp)
         qx, qy, vx, vy, cx, cy, trap_i = px, py, 0.0, 0.0, px, py, False
         if pso:
-            vx, vy = _pso(i, px, py, gx, gy, vel, pbest, u_pso, pp)
-            sx, sy = _round_step(vx, vy, vmax)
+            vx, vy = _pso(i, px, py, gx, gy, vel, pbest, _pso_u(i, dr), pp)
+            sx, sy = _round_step(vx, vy, vmax, hyp)
             cx, cy = px + sx, py + sy
             trap_i = _seg(px, py, cx, cy, flat, clr, memo, gi)
             if not trap_i:
@@ -198,11 +259,11 @@ def _transition(st, ins, detour, u_pso, u_walk, pp, ip, grid, out):
         rw = wander or (trap_i and not dt_trap)
         hx, hy = (0.0, 0.0) if ((pso and not rw) or following) else (heading[i, 0], heading[i, 1])
         if rw and independent:
-            qx, qy = _walk(i, px, py, u_walk, vmax, flat, clr, memo, gi)
+            qx, qy = _walk(i, px, py, dr, vmax, flat, clr, memo, gi, hyp)
         elif rw:
-            qx, qy, hx, hy = _corr_walk(i, px, py, hx, hy, u_walk, vmax, flat, clr, memo, gi)
+            qx, qy, hx, hy = _corr_walk(i, px, py, hx, hy, dr, vmax, flat, clr, memo, gi, hyp)
         if following:
-            qx, qy, bad = _follow(i, px, py, detour, di, vmax, flat, clr, memo, gi)
+            qx, qy, bad = _follow(i, px, py, detour, di, vmax, flat, clr, memo, gi, hyp)
             di += 1
             dl = 0 if bad else dl
         if not (pso and not trap_i):
@@ -221,12 +282,16 @@ def _transition(st, ins, detour, u_pso, u_walk, pp, ip, grid, out):
 
 
 def _load():
-    global _kernel, _seg, _round_step, _pso, _repair, _walk, _corr_walk, _follow, _mode_of
+    global _kernel, _seg, _round_step, _pso, _repair, _walk, _corr_walk, _follow, _mode_of, _ihypot, _within, _hypot_table, \
+        _pso_u, _walk_u
     if _kernel is None:
         from numba import njit
 
         _jit.load()
+        _draws_jit.load()
         jit = njit(cache=True)  # helpers take scalars and single arrays (LLVM inlines them)
+        _ihypot, _within, _hypot_table = jit(_ihypot), jit(_within), jit(_hypot_table)
+        _pso_u, _walk_u = jit(_pso_u), jit(_walk_u)
         _seg, _round_step, _pso, _repair = jit(_seg), jit(_round_step), jit(_pso), jit(_repair)
         _walk, _corr_walk, _follow, _mode_of = jit(_walk), jit(_corr_walk), jit(_follow), jit(_mode_of)
         _kernel = jit(_transition)
@@ -258,11 +323,34 @@ def _uniforms(u, bshape, tail):
     return pad
 
 
-def transition(state, got, gbest, gbest_d, detour, dlen, didx, u_pso, u_walk, may_assist, stationary, params):
+def _draws(u_pso, u_walk, rng, b: tuple, k_walk: int) -> tuple:
+    """The kernel's draw source: the caller's arrays ``u_pso`` (B, 6) / ``u_walk`` (B, K, 2),
+    or (``rng``: keyed draws of batch shape B) each agent's "pso" and "walk" keys, drawn in
+    the kernel only where a rule uses them (the same uniforms: ``missions.draws``' layout)."""
+    from missions.draws import PURPOSES, _counter, _round_keys
+
+    u8 = np.uint64
+    sp, sw = np.empty(6), np.empty(2 * k_walk + 4)
+    if rng is None:
+        zero = np.zeros(1, dtype=u8)
+        return (_uniforms(u_pso, b, (6,)), _uniforms(u_walk, b, (k_walk, 2)), False, u8(0), zero, zero, zero, zero,
+                u8(0), u8(0), sp, sw)
+    seed = int(rng.seed)
+    k0, k1 = (np.asarray(k, dtype=u8) for k in _round_keys(seed & 0xFFFFFFFF, seed >> 32))
+    agent = np.ascontiguousarray(_counter(np.broadcast_to(rng.agent, b)).reshape(-1))
+    run = np.ascontiguousarray(_counter(np.broadcast_to(rng.run, b)).reshape(-1))
+    dummy_p, dummy_w = np.empty((2, 7))[:, :6], np.empty((2, k_walk + 1, 2))[:, :k_walk]  # the arrays' 'A' layout
+    return (dummy_p, dummy_w, True, u8(int(_counter(rng.iteration))), agent, run, k0, k1, u8(PURPOSES["pso"] << 24),
+            u8(PURPOSES["walk"] << 24), sp, sw)
+
+
+def transition(state, got, gbest, gbest_d, detour, dlen, didx, u_pso, u_walk, may_assist, stationary, params, rng=None):
     """The compiled onboard transition: the reference's ``(state, StepOutputs)`` for agents of
     batch shape B. ``got``, ``gbest``, ``gbest_d``, ``may_assist`` and ``stationary`` are the
     inputs as received (broadcastable), ``detour``, ``dlen``, ``didx`` after the reference's
-    detour merge, ``u_pso`` (B, 6) and ``u_walk`` (B, K, 2) its two draws."""
+    detour merge, ``u_pso`` (B, 6) and ``u_walk`` (B, K, 2) its two draws, or None with
+    ``rng`` the keyed draws (``missions.draws.KeyedDraws`` of batch shape B, "pso" and "walk"
+    not drawn yet): the kernel then draws only the uniforms the agents' rules use."""
     b = tuple(state.pos.shape[:-1])
     m = int(np.prod(b))
     i8, f8, bl = np.int64, float, bool
@@ -282,8 +370,8 @@ def transition(state, got, gbest, gbest_d, detour, dlen, didx, u_pso, u_walk, ma
     kinds = ((2, i8), (2, f8), (2, i8), ((), f8), ((), bl), ((), i8), ((), i8), ((), bl), ((), i8), ((), i8),
              (2, f8), ((), bl), ((), bl), ((), bl), ((), bl), (2, i8), ((), bl))
     out = tuple(np.empty((m,) + ((t,) if t != () else ()), dtype=d) for t, d in kinds)
-    _load()(st, ins, _flat(detour, b, (k, 2), i8), _uniforms(u_pso, b, (6,)),
-            _uniforms(u_walk, b, (p.rw_candidates, 2)), pp, ip, _grid_args(p), out)
+    _load()(st, ins, _flat(detour, b, (k, 2), i8), _draws(u_pso, u_walk, rng, b, int(p.rw_candidates)), pp, ip,
+            _grid_args(p), out)
     o = [a.reshape(b + a.shape[1:]) for a in out]
     new = replace(state, pos=o[0], vel=o[1], gbest=o[2], gbest_d=o[3], has_gbest=o[4], detour=detour,
                   detour_len=o[5], detour_idx=o[6], assist_pending=o[7], trap_count=o[8], explore_left=o[9],

@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from missions.draws import for_purpose
+from missions.draws import for_purpose, undrawn
 
 from . import _jit, _jit_step
 from .pso import candidate, pso_velocity
@@ -81,6 +81,9 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
     # All random draws have a fixed shape per iteration (determinism independent of branches).
     # keyed draws (missions.draws): purpose "pso" (r1, r2, xi) and "walk" (the walk's candidates)
     if _jit_ok and _jit.enabled() and len(bshape) and int(np.prod(bshape)) >= _jit_step.MIN_AGENTS:
+        if undrawn(rng, ("pso", "walk"), bshape):  # keyed draws: the kernel draws what the rules use
+            return _jit_step.transition(state, got, inputs.gbest, inputs.gbest_d, detour, dlen, didx, None, None,
+                                        inputs.may_request_assist, inputs.stationary_on_failure, params, rng=rng)
         u_pso = for_purpose(rng, "pso").random(size=bshape + (6,))  # pso_velocity's draw
         rw_u = for_purpose(rng, "walk").random(size=bshape + (params.rw_candidates, 2))
         return _jit_step.transition(state, got, inputs.gbest, inputs.gbest_d, detour, dlen, didx, u_pso, rw_u,
