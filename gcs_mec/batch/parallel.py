@@ -12,6 +12,7 @@ from __future__ import annotations
 import signal
 from collections.abc import Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from functools import lru_cache
 
 
@@ -70,7 +71,8 @@ def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int 
         for mode, n, tau, runs in tasks:
             yield run_task(mission_path, mode, n, tau, runs, seed, profile, overrides, **options)
         return
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    shared = _SHARED.get(workers)
+    pool = shared if shared is not None else ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
     pending: set = set()
     try:
         pending = {pool.submit(run_task, mission_path, m, n, tau, r, seed, profile, overrides, **options)
@@ -83,14 +85,43 @@ def run_parallel(mission_path: str, tasks: list[tuple], seed: int, workers: int 
         if pending:  # interrupted or closed early: drop queued chunks, stop our workers
             for f in pending:
                 f.cancel()
-            procs = list(getattr(pool, "_processes", {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in procs:
-                proc.terminate()
-            for proc in procs:
-                proc.join(timeout=5)
-        else:
+            if shared is not None:
+                _SHARED.pop(workers, None)
+            _stop(pool)
+        elif shared is None:
             pool.shutdown(wait=True)
+
+
+_SHARED: dict = {}  # workers -> the pool of an open ``shared_workers`` block
+
+
+@contextmanager
+def shared_workers(workers: int) -> Iterator[None]:
+    """Inside the block, every local ``run_parallel`` with ``workers`` processes uses one pool:
+    the workers start once (imports, compiled kernels, the mission and its roadmap) and keep
+    their caches of pure functions (planner links, Trap memo) from one grid to the next (the
+    study's three sweeps). Results do not change; the pool stops when the block ends."""
+    if workers <= 1 or workers in _SHARED:
+        yield
+        return
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    _SHARED[workers] = pool
+    try:
+        yield
+    finally:
+        if _SHARED.get(workers) is pool:
+            del _SHARED[workers]
+            pool.shutdown(wait=True)
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Drop queued chunks and terminate the pool's processes."""
+    procs = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        proc.join(timeout=5)
 
 
 def connect_cluster(address: str, timeout_s: float = 10.0):

@@ -115,14 +115,17 @@ def run(args) -> int:
     from gcs_mec.cli.sweep import _check_sizes
 
     _check_sizes(mission, SIZES, args.mission)
+    from gcs_mec.batch.parallel import shared_workers
+
     root = Path(args.out)
     done = []
-    for p in profiles:
-        out = root if len(profiles) == 1 else root / p
-        r = run_profile(mission, p, out, args, runs)
-        done.append(r)
-        sys.stderr.write(f"study {p}: {r['wall_s']:.1f} s, {r['agent_iterations'] / max(r['wall_s'], 1e-9) / 1e6:.2f} M "
-                         f"agent-iterations/s; {r['summary']}\n")
+    with shared_workers(args.workers if args.cluster is None else 1):  # one worker pool for all the sweeps
+        for p in profiles:
+            out = root if len(profiles) == 1 else root / p
+            r = run_profile(mission, p, out, args, runs)
+            done.append(r)
+            sys.stderr.write(f"study {p}: {r['wall_s']:.1f} s, {r['agent_iterations'] / max(r['wall_s'], 1e-9) / 1e6:.2f} M "
+                             f"agent-iterations/s; {r['summary']}\n")
     if len(profiles) > 1:
         from gcs_mec.figures.build import combined_summary
 
