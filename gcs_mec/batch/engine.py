@@ -116,12 +116,13 @@ class _Sim:
         z = lambda: np.zeros(len(self.runs), dtype=np.int64)  # noqa: E731
         self.ul_tx, self.dl_tx, self.ul_ok, self.dl_ok, self.moves, self.detours = z(), z(), z(), z(), z(), z()
         self.t = 0
+        self._true_m = None  # true_distance_m of the agents' cells (the last convergence test)
 
     def step(self):
         """One iteration for every active run; returns the converged share per run."""
         a = self.agents
         rr = self.rr.at(self.t).prefetch(self.draw_counts)  # one Philox pass per iteration
-        d = measure_distance_m(a.pos, self.leak_cell, self.res, self.noise, rr)
+        d = measure_distance_m(a.pos, self.leak_cell, self.res, self.noise, rr, self._true_m)
         a = observe(a, d, self.params)
         if self.mode.mec:
             self.twin, rnd = mec_round(self.mode, self.twin, a, self.per_ul, self.per_dl, rr, self.t, self.tau, self.attempts,
@@ -155,6 +156,7 @@ class _Sim:
         self.dl_ok += rnd.dl_ok
         self.moves += out.moved.sum(-1)
         self.t += 1
+        self._true_m = true_distance_m(a.pos, self.leak_cell, self.res)  # also the next reading's distance
         return self.conv_share()
 
     def _detours_in_place(self, a, rnd):
@@ -197,8 +199,9 @@ class _Sim:
         return np.where((slen > 0)[..., None, None], sdet, det), np.where(slen > 0, slen, dlen)
 
     def conv_share(self, mask=None):
-        pos = self.agents.pos if mask is None else self.agents.pos[mask]
-        return (true_distance_m(pos, self.leak_cell, self.res) <= self.radius).mean(-1)
+        """Share of each run's agents within the convergence radius of the leak (true positions)."""
+        d = self._true_m if self._true_m is not None else true_distance_m(self.agents.pos, self.leak_cell, self.res)
+        return ((d if mask is None else d[mask]) <= self.radius).mean(-1)
 
     def estimate_error(self, mask=None):
         """Leak-estimate error (m) of the active runs, or of the runs ``mask`` selects (a run's
@@ -227,6 +230,7 @@ class _Sim:
         if self.sf_state is not None:
             self.sf_state = take(self.sf_state, mask)
         self.runs = self.runs[mask]
+        self._true_m = None if self._true_m is None else self._true_m[mask]
         for k in ("ul_tx", "dl_tx", "ul_ok", "dl_ok", "moves", "detours"):
             setattr(self, k, getattr(self, k)[mask])
 

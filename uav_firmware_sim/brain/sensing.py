@@ -13,10 +13,12 @@ def true_distance_m(cells: np.ndarray, leak_cell: np.ndarray, resolution_m: floa
     return np.hypot(diff[..., 0], diff[..., 1]) * float(resolution_m)
 
 
-def measure_distance_m(cells, leak_cell, resolution_m: float, noise_m: float, rng: np.random.Generator) -> np.ndarray:
+def measure_distance_m(cells, leak_cell, resolution_m: float, noise_m: float, rng: np.random.Generator,
+                       true_m: np.ndarray | None = None) -> np.ndarray:
     """One noisy reading per agent: true distance plus uniform noise U[-noise_m, noise_m]
-    (purpose "sensor" of keyed draws)."""
-    d = true_distance_m(cells, leak_cell, resolution_m)
+    (purpose "sensor" of keyed draws). ``true_m``: ``true_distance_m`` of these cells when the
+    caller has it already (the batch engine's convergence test computed it)."""
+    d = true_distance_m(cells, leak_cell, resolution_m) if true_m is None else true_m
     if noise_m > 0:
         d = d + for_purpose(rng, "sensor").uniform(-noise_m, noise_m, size=d.shape)
     return d
