@@ -166,7 +166,7 @@ class _Split:
                                   ("round", engine, "p2p_round"), ("transition", engine, "onboard_transition")):
             self._wrap(part, owner, name)
         planner = engine._planner_for(mission)
-        self._wrap("plan", planner, "plan_many")
+        self._wrap("plan", planner, "plan_arrays" if hasattr(planner, "plan_arrays") else "plan_many")  # the engine's entry
 
     def _wrap(self, part, owner, name):
         fn = getattr(owner, name)

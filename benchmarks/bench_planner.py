@@ -27,11 +27,13 @@ from missions import builtin_mission, load_mission  # noqa: E402
 
 
 class _Meter:
-    """CPU time and request counts of one planner's ``plan_many`` (wrapped on the instance)."""
+    """CPU time and request counts of one planner's batch entry (``plan_arrays``, the engine's;
+    ``plan_many`` on trees without it), wrapped on the instance."""
 
     def __init__(self, planner):
         self.planner, self.cpu_s, self.requests = planner, 0.0, 0
-        real = planner.plan_many
+        entry = "plan_arrays" if hasattr(planner, "plan_arrays") else "plan_many"
+        real = getattr(planner, entry)
 
         def timed(starts, goals):
             c0 = time.process_time()
@@ -41,7 +43,7 @@ class _Meter:
                 self.cpu_s += time.process_time() - c0
                 self.requests += len(starts)
 
-        planner.plan_many = timed
+        setattr(planner, entry, timed)
 
     def reset(self) -> None:
         self.planner._cache.clear()
