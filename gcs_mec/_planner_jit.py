@@ -33,14 +33,22 @@ MIN_REQUESTS = 8  # smaller batches stay on numpy (no numba start-up for a singl
 _EPS = 1e-9
 _LOADED = False
 _seg_blocked = None  # the brain's compiled segment kernel, bound by _load()
+_memo_seg = None  # the brain's memoised Trap test of a move (brain._jit_step._seg), bound by _load()
 
 
 def _seg_free(ax, ay, bx, by, grid, sa, sb, so):
     """The straight move (ax, ay) -> (bx, by) touches no occupied cell (brain kernel)."""
-    flat, stride, pad, lim_x, lim_y = grid
     sa[0, 0], sa[0, 1], sb[0, 0], sb[0, 1] = ax, ay, bx, by
-    _seg_blocked(sa, sb, flat, stride, pad, lim_x, lim_y, so)
+    _seg_blocked(sa, sb, grid[0], grid[1], grid[2], grid[3], grid[4], so)
     return not so[0]
+
+
+def _hop_free(ax, ay, bx, by, grid, sa, sb, so):
+    """:func:`_seg_free` of a hop between cells (integer-valued floats) within v_max, through
+    the brain's Trap memo of the map (``grid[5:8]`` = clearance, memo, ints of
+    ``uav_firmware_sim.brain._jit_step.seg_args``): the same exact test, asked once per map
+    for the planner's hops and the agents' moves alike."""
+    return not _memo_seg(int(ax), int(ay), int(bx), int(by), grid[0], grid[5], grid[6], grid[7])
 
 
 def _visible(p, q, pts, lab, vis_vv, grid, sa, sb, so):
@@ -169,7 +177,7 @@ def _cut_ok(ax, ay, bx, by, kk, vmax, grid, sa, sb, so):
         else:
             f = piece / kk
             tx, ty = np.rint(ax + sx * f), np.rint(ay + sy * f)
-        if math.hypot(tx - px, ty - py) > vmax + _EPS or not _seg_free(px, py, tx, ty, grid, sa, sb, so):
+        if math.hypot(tx - px, ty - py) > vmax + _EPS or not _hop_free(px, py, tx, ty, grid, sa, sb, so):
             return False
         px, py = tx, ty
     return True
@@ -200,7 +208,7 @@ def _greedy(ax, ay, bx, by, vmax, grid, sa, sb, so, out, cnt):
         for kk in range(w, 0, -1):
             j = i + kk
             if j < m and math.hypot(smp[j, 0] - smp[i, 0], smp[j, 1] - smp[i, 1]) <= vmax + _EPS and \
-                    _seg_free(smp[i, 0], smp[i, 1], smp[j, 0], smp[j, 1], grid, sa, sb, so):
+                    _hop_free(smp[i, 0], smp[i, 1], smp[j, 0], smp[j, 1], grid, sa, sb, so):
                 nxt = j
                 break
         if nxt < 0:
@@ -254,11 +262,12 @@ def _finish(pts, lab, n, simplify, look, budget, vmax, n_opts, vis_vv, grid, sa,
 
 
 def _plan_all(starts, goals, sight, s_row, g_row, l_idx, l_cost, l_n, k, dist, pred, verts,
-              simplify, look, budget, vmax, n_opts, vis_vv, flat, stride, pad, lim_x, lim_y, out, out_len):
+              simplify, look, budget, vmax, n_opts, vis_vv, flat, stride, pad, lim_x, lim_y, clr, memo, gi, out,
+              out_len):
     """Route and finish Q requests: waypoints ``out[q, :out_len[q]]`` (0: None). The start and
     goal links of request q are rows ``s_row[q]`` / ``g_row[q]`` of the planner's link table
     (row r: ``l_idx[r k : r k + l_n[r]]``, costs alike; unused where ``sight[q]``)."""
-    grid = (flat, stride, pad, lim_x, lim_y)
+    grid = (flat, stride, pad, lim_x, lim_y, clr, memo, gi)
     sa, sb, so = np.empty((1, 2)), np.empty((1, 2)), np.empty(1, dtype=np.bool_)
     nv = verts.shape[0]
     pts = np.empty((nv + 2, 2), dtype=np.int64)
@@ -278,9 +287,9 @@ def _plan_all(starts, goals, sight, s_row, g_row, l_idx, l_cost, l_n, k, dist, p
 
 
 def _finish_all(flat_pts, flat_lab, off, simplify, look, budget, vmax, n_opts, vis_vv,
-                flat, stride, pad, lim_x, lim_y, out, out_len):
+                flat, stride, pad, lim_x, lim_y, clr, memo, gi, out, out_len):
     """``_finish_many`` of P paths given as ragged arrays (path p = rows off[p]:off[p+1])."""
-    grid = (flat, stride, pad, lim_x, lim_y)
+    grid = (flat, stride, pad, lim_x, lim_y, clr, memo, gi)
     sa, sb, so = np.empty((1, 2)), np.empty((1, 2)), np.empty(1, dtype=np.bool_)
     for p in range(len(off) - 1):
         n = off[p + 1] - off[p]
@@ -351,7 +360,7 @@ def _start_links(cells, verts, m, k, flat, stride, pad, lim_x, lim_y, out_idx, o
     return status
 
 
-_HELPERS = ("_seg_free", "_visible", "_route", "_closest_reachable", "_prefix_len", "_dedup", "_shortcut", "_cut_ok", "_emit",
+_HELPERS = ("_seg_free", "_hop_free", "_visible", "_route", "_closest_reachable", "_prefix_len", "_dedup", "_shortcut", "_cut_ok", "_emit",
             "_greedy", "_densify", "_finish")
 
 
@@ -366,6 +375,10 @@ def _load() -> None:
     _brain_jit.blocked(z, z, np.zeros(1, dtype=bool), 1, 0, 0, 0, np.zeros(0, dtype=bool))  # loads _kernel
     g = globals()
     g["_seg_blocked"] = _brain_jit._kernel
+    from uav_firmware_sim.brain import _jit_step
+
+    _jit_step._load()
+    g["_memo_seg"] = _jit_step._seg
     for name in _HELPERS:
         g[name] = njit(g[name])
     plan_all = njit(cache=True)(_plan_all)

@@ -50,8 +50,11 @@ class PathFinisher:
 
     def _finish_args(self) -> tuple:
         """Scalar and table arguments the kernels share (same values as the methods below)."""
+        from uav_firmware_sim.brain import _jit_step
+
         return (bool(self.cfg.simplify), _SHORTCUT_LOOKAHEAD, (int(self.cfg.max_detour_waypoints) + 2) * self.v_max_cells,
-                float(self.v_max_cells), _K_OPTS, self._vis_vv, *grid_args(self.grid))
+                float(self.v_max_cells), _K_OPTS, self._vis_vv, *grid_args(self.grid),
+                *_jit_step.seg_args(self.grid, self.v_max_cells)[1:])
 
     def _out_buffers(self, n: int) -> tuple:
         return np.zeros((n, int(self.cfg.max_detour_waypoints), 2), dtype=np.int64), np.zeros(n, dtype=np.int64)

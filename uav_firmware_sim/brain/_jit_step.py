@@ -52,14 +52,20 @@ def _hypot_tab(n: int) -> np.ndarray:
     return _hypot_table(n)
 
 
-def _grid_args(params):
+def seg_args(g, v_max_cells: float) -> tuple:
+    """(padded occupancy, clearance, Trap memo, ints) of :func:`_seg` on map ``g`` for moves
+    within ``v_max_cells`` (the planner's kernels check their hops through the same memo)."""
     from .validation import _PAD, _clearance, _padded
 
-    g = params.grid
     flat, stride = _padded(g)
-    reach = int(math.floor(params.v_max_cells + _TOL))
+    reach = int(math.floor(float(v_max_cells) + _TOL))
     ints = (stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1, reach, g.width_cells, g.height_cells)
-    return flat, _clearance(g), _memo(g, reach), ints, _hypot_tab(max(reach + 3, 16))
+    return flat, _clearance(g), _memo(g, reach), ints
+
+
+def _grid_args(params):
+    args = seg_args(params.grid, params.v_max_cells)
+    return (*args, _hypot_tab(max(args[3][4] + 3, 16)))
 
 
 def _seg(ax, ay, bx, by, flat, clr, memo, gi):
