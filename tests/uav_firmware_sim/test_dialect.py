@@ -184,3 +184,36 @@ def test_concurrent_first_generation_and_rebuild(tmp_path):
     p.join(20)
     assert q.get(timeout=5) == str(out)
     assert out.stat().st_mtime >= dialect.XML_PATH.stat().st_mtime
+
+
+def test_bytecode_is_written_beside_the_module_and_renewed(tmp_path):
+    """The generated module's bytecode is cached even with bytecode writing off, and is renewed
+    when the module is newer; the import system then loads the module from it."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_build_into, args=(str(tmp_path), q))
+    p.start()
+    p.join(20)
+    out = dialect.Path(q.get(timeout=5))
+    pyc = dialect.Path(importlib.util.cache_from_source(str(out)))
+    assert pyc.exists() and pyc.stat().st_mtime >= out.stat().st_mtime
+    os.utime(pyc, (0, 0))  # older than the module -> written again
+    p = ctx.Process(target=_build_into, args=(str(tmp_path), q))
+    p.start()
+    p.join(20)
+    q.get(timeout=5)
+    assert pyc.stat().st_mtime >= out.stat().st_mtime
+    # the import system takes the module from the cache: the source's text is never compiled (a
+    # same-size, same-mtime stand-in that is not Python still imports)
+    st = out.stat()
+    out.write_bytes(b"(" * st.st_size)
+    os.utime(out, ns=(st.st_atime_ns, st.st_mtime_ns))
+    code = ("import importlib.util, sys; s = importlib.util.spec_from_file_location('m', sys.argv[1]); "
+            "m = importlib.util.module_from_spec(s); s.loader.exec_module(m); print(m.MAVLINK_MSG_ID_SWARM_STATE)")
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    done = subprocess.run([sys.executable, "-c", code, str(out)], env=env, capture_output=True, text=True, timeout=30)
+    assert done.stdout.split() == ["64200"], done.stderr[-500:]

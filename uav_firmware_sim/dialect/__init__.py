@@ -4,7 +4,9 @@
 generated at first import into ``uav_firmware_sim/dialect/generated/`` (git-ignored) and
 rebuilt whenever ``swarm_dt.xml`` (or pymavlink's common.xml) is newer than the output.
 Concurrent first imports are safe: generation runs under an exclusive file lock and the
-result is installed by atomic rename.
+result is installed by atomic rename. Its bytecode is written beside it (``__pycache__``) even
+when Python writes none (``PYTHONDONTWRITEBYTECODE``): compiling the 1.8 MB module took ~0.2
+CPU-s in every process of a run.
 
 The module is also registered as ``pymavlink.dialects.v20.swarm_dt`` so that
 ``mavutil.mavlink_connection(url, dialect=dialect_name())`` works in this process
@@ -119,6 +121,7 @@ def ensure_generated() -> Path:
     out_dir = _output_dir()
     out = out_dir / f"{DIALECT}.py"
     if not _is_stale(out):
+        _ensure_bytecode(out)
         return out
     with open(out_dir / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -127,7 +130,26 @@ def ensure_generated() -> Path:
                 _generate(out)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+    _ensure_bytecode(out)
     return out
+
+
+def _ensure_bytecode(out: Path) -> None:
+    """Write the module's ``__pycache__`` bytecode when it is missing or older than the module.
+
+    The module is 1.8 MB of source: compiling it costs ~0.2 CPU-s in every process that loads
+    it (the MEC, the link emulator, each vehicle host), and Python does not cache it when
+    bytecode writing is off (``PYTHONDONTWRITEBYTECODE``); the import system still reads a
+    cache that is there, and checks it against the source's mtime and size. Best effort."""
+    import py_compile
+
+    try:
+        pyc = Path(importlib.util.cache_from_source(str(out)))
+        if pyc.exists() and pyc.stat().st_mtime >= out.stat().st_mtime:
+            return
+        py_compile.compile(str(out), cfile=str(pyc), doraise=True)  # written by atomic rename
+    except (OSError, NotImplementedError, py_compile.PyCompileError) as exc:
+        log.debug("no bytecode cache for %s: %s", out, exc)
 
 
 def register_with_mavutil(mod: ModuleType) -> None:
