@@ -119,10 +119,26 @@ def draw(d: RunData):
     return fig
 
 
+PNG_DPI = 120
+
+
 def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
-    """``report.png`` (120 dpi) and ``report.pdf`` in ``run_dir``."""
+    """``report.png`` (120 dpi) and ``report.pdf`` in ``run_dir``.
+
+    The constrained layout is computed once, at the PNG's dpi, and both files are drawn with it:
+    ``savefig`` with a layout engine would first draw the whole figure without output to lay
+    it out (images resampled, every tick and text measured), ~0.2 CPU-s; the files are the same
+    to the byte (the PDF's creation date aside)."""
     out = [Path(run_dir) / f"{stem}.png", Path(run_dir) / f"{stem}.pdf"]
-    fig.savefig(out[0], dpi=120)
-    fig.set_layout_engine("none")  # the PDF keeps the layout the PNG computed (one constrained-layout pass)
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        dpi = fig.dpi
+        fig.dpi = PNG_DPI  # the layout savefig(dpi=120) would compute (text extents in pixels)
+        try:
+            engine.execute(fig)
+        finally:
+            fig.dpi = dpi
+        fig.set_layout_engine("none")
+    fig.savefig(out[0], dpi=PNG_DPI)
     fig.savefig(out[1])
     return out

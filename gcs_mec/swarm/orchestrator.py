@@ -42,6 +42,10 @@ def read_ports_file(path: Path) -> tuple[dict[int, int], list[str]]:
     return ports, [str(x) for x in data.get("zenoh", [])]
 
 
+def _zenoh_args(endpoints: list[str]) -> list[str]:
+    return [a for e in endpoints for a in ("--zenoh-connect", e)]
+
+
 def _loopback_first(locators: list[str]) -> str | None:
     return next((x for x in locators if "127.0.0.1" in x), locators[0] if locators else None)
 
@@ -148,16 +152,17 @@ class Orchestrator:
         self.pgid: int | None = None
         self.vehicle_ports: dict[int, int] = {}
         self.exited_hosts: dict[str, int] = {}  # vehicle hosts that died: the MEC marks their vehicles lost
+        self._unlinked: list[tuple[subprocess.Popen, int, int]] = []  # hosts waiting for their links (proc, first, count)
         # Zenoh endpoints the children connect to: known once the emulator / the MEC's bus listen
         self.zenoh_endpoint: str | None = cfg.zenoh_endpoint if cfg.zenoh_port else None
         self.mec_zenoh_endpoint: str | None = cfg.mec_zenoh_endpoint if cfg.mec_zenoh_port else None
         cfg.proc_dir.mkdir(parents=True, exist_ok=True)
 
-    def _spawn(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
+    def _spawn(self, name: str, argv: list[str], env: dict | None = None, stdin=subprocess.DEVNULL) -> subprocess.Popen:
         logf = open(self.cfg.proc_dir / f"{name}.log", "wb")
         full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
         proc = subprocess.Popen([sys.executable, "-m", *argv], stdout=logf, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, env=full_env,
+                                stdin=stdin, env=full_env,
                                 process_group=0 if self.pgid is None else self.pgid)
         if self.pgid is None:
             self.pgid = proc.pid
@@ -205,27 +210,53 @@ class Orchestrator:
             self.zenoh_endpoint = _loopback_first(locators)
         return self.zenoh_endpoint is not None
 
-    def start_vehicles(self) -> None:
+    def start_vehicles(self, links_later: bool = False) -> None:
+        """Start the vehicle hosts. ``links_later``: at once, before the emulator's ports and the
+        MEC's Zenoh endpoint are known; each host loads its modules and mission (~1 s), then waits
+        for its links on standard input (``--links-from-stdin``), which :meth:`send_links` writes."""
         c = self.cfg
         env = {**c.extra_env, **c.secret_env}
         per_host = max(1, c.vehicles_per_host)
-        if not self.vehicle_ports:
+        if not links_later and not self.vehicle_ports:
             self.wait_emulator()
         for j, (first, count, sysid) in enumerate(host_slices(c.n_agents, per_host, c.sysid_base)):
-            ports = [self.vehicle_ports[c.sysid_base + first + i] for i in range(count)]
             argv = ["uav_firmware_sim", "--mission", str(c.mission_path), "--count", str(count),
-                    "--sysid-base", str(sysid), "--vehicle-id-base", str(c.sysid_base + first), "--connect",
-                    f"udpout:127.0.0.1:{ports[0]}", "--connect-ports", ",".join(map(str, ports)),
+                    "--sysid-base", str(sysid), "--vehicle-id-base", str(c.sysid_base + first),
                     "--speedup", repr(max(c.speedup, LOCKSTEP_TAKEOFF_SPEEDUP) if c.lockstep else c.speedup),
                     "--seed", str(c.seed), "--spawn-key", spawn_key(c),
                     "--spawn-index-base", str(first), "--no-leak-broadcast", "--run-id", c.run_id,
-                    "--zenoh-connect", self.zenoh_endpoint,
-                    *(["--zenoh-connect", self.mec_zenoh_endpoint] if self.mec_zenoh_endpoint else []),
                     "--tick-hz", repr(c.tick_hz), "--truth-hz", repr(c.truth_hz),
                     "--brain", "--brain-mode", c.mode, "--swarm-agents", str(c.n_agents),
                     "--swarm-sysid-base", str(c.sysid_base), *(["--require-signing"] if c.require_signing else []), *c.lease_args,
                     *(["--lockstep"] if c.lockstep else []), *(["--profile", c.profile] if c.profile else [])]
-            self._spawn(f"vehicles_{j}", argv, env)
+            if links_later:
+                proc = self._spawn(f"vehicles_{j}", [*argv, "--links-from-stdin"], env, stdin=subprocess.PIPE)
+                self._unlinked.append((proc, first, count))
+            else:
+                links = self._links(first, count)
+                self._spawn(f"vehicles_{j}", [*argv, "--connect", links["connect"], "--connect-ports",
+                                              links["connect_ports"], *_zenoh_args(links["zenoh_connect"])], env)
+
+    def _links(self, first: int, count: int) -> dict:
+        """A host's link flags: the emulator's UDP ports of its vehicles and the Zenoh endpoints."""
+        c = self.cfg
+        ports = [self.vehicle_ports[c.sysid_base + first + i] for i in range(count)]
+        return {"connect": f"udpout:127.0.0.1:{ports[0]}", "connect_ports": ",".join(map(str, ports)),
+                "zenoh_connect": [e for e in (self.zenoh_endpoint, self.mec_zenoh_endpoint) if e]}
+
+    def send_links(self) -> None:
+        """Write each host started with ``links_later`` its links (one JSON line) and close its
+        standard input; call once the emulator is up and ``mec_zenoh_endpoint`` is set. A host
+        that already died is left to :meth:`check`."""
+        if self._unlinked and not self.vehicle_ports:
+            self.wait_emulator()
+        for proc, first, count in self._unlinked:
+            try:
+                proc.stdin.write((json.dumps(self._links(first, count)) + "\n").encode())
+                proc.stdin.close()
+            except OSError as exc:
+                log.warning("cannot hand vehicle host pid %d its links: %s", proc.pid, exc)
+        self._unlinked = []
 
     def check(self) -> None:
         """Raise :class:`ChildError` if the emulator, or every vehicle host, has exited.
@@ -299,8 +330,10 @@ class Orchestrator:
                 os.killpg(self.pgid, signal.SIGKILL)  # stragglers forked by children, if any
             except (ProcessLookupError, PermissionError):
                 pass
-        for _, _, logf in self.children:
-            try:
-                logf.close()
-            except OSError:
-                pass
+        for _, proc, logf in self.children:
+            for f in (getattr(proc, "stdin", None), logf):  # an adopted child (--resume) has no pipe
+                try:
+                    if f is not None:
+                        f.close()
+                except OSError:
+                    pass

@@ -123,8 +123,12 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             journal.adopt(orch)  # the dead MEC's emulator and hosts, still running
         else:
             journal.save_stack(stack)
-            orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder
+            orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder,
+            orch.start_vehicles(links_later=True)  # and the vehicle hosts load theirs: links once known
         planner = Planner(mission, background=True) if mode.obstacle_twin else None  # roadmap built meanwhile
+        if opts.rerun:  # Rerun's import and the map layers while the children boot
+            recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
+        marks["recorder"] = round(time.monotonic() - t_start, 3)
         if not journal.resuming:
             orch.wait_emulator()
         marks["emulator"] = round(time.monotonic() - t_start, 3)
@@ -133,11 +137,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             orch.mec_zenoh_endpoint = bus.locators()[0]
             stack = replace(stack, zenoh_port=_port_of(orch.zenoh_endpoint), mec_zenoh_port=_port_of(orch.mec_zenoh_endpoint))
             journal.save_stack(stack)  # the ports the OS gave: a --resume rebinds them
-            orch.start_vehicles()
+            orch.send_links()
             journal.save_children(orch)
-        if opts.rerun:  # Rerun's import and the map layers while the vehicle hosts boot
-            recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
-        marks["recorder"] = round(time.monotonic() - t_start, 3)
         cap = opts.max_vehicles or opts.n_agents + (opts.external_slots if opts.listen else 0)
         mec_cfg = SwarmMecConfig(mode=opts.mode, n_agents=opts.n_agents, speedup=opts.speedup,
                                  max_iterations=opts.max_iterations, tau=opts.tau, ready_timeout_s=opts.ready_timeout_s,

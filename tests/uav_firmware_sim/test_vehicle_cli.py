@@ -76,6 +76,43 @@ def test_run_three_vehicles_autostart_then_sigterm(tmp_path):
         g.close()
 
 
+def test_links_from_stdin_then_flies(tmp_path):
+    """``--links-from-stdin``: the host loads its modules, then takes --connect and --connect-ports
+    from one JSON line on stdin (how the swarm's orchestrator starts hosts before the emulator's
+    ports are known); the vehicles then fly on those links."""
+    g = Ground()
+    proc = subprocess.Popen([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--count", "2",
+                             "--sysid-base", "50", "--speedup", "10", "--autostart", "--links-from-stdin"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert g.recv("HEARTBEAT", 1.0) is None  # nothing is sent before the links come
+        proc.stdin.write(json.dumps({"connect": g.url, "connect_ports": f"{g.port},{g.port}"}) + "\n")
+        proc.stdin.close()
+        seen = set()
+        deadline = time.monotonic() + 10
+        while seen != {50, 51} and time.monotonic() < deadline:
+            m = g.recv("HEARTBEAT", 2)
+            if m is not None:
+                seen.add(m.get_srcSystem())
+        assert seen == {50, 51}
+        proc.send_signal(signal.SIGTERM)
+        proc.stdin = None  # closed above: communicate() must not flush it
+        _, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0 and "Traceback" not in err, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        g.close()
+
+
+@pytest.mark.parametrize("line", ["", "not json\n", '{"connect": "udpout:127.0.0.1:99999"}\n', '[1, 2]\n'])
+def test_links_from_stdin_bad_or_missing_is_one_line_exit_2(line):
+    r = subprocess.run([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--links-from-stdin"],
+                       input=line, capture_output=True, text=True, timeout=20)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("uav_firmware_sim: error:"), r.stderr
+
+
 def test_spawn_key_seeds_follow_the_seed_sequence_contract():
     """Vehicle i of a host = SeedSequence(seed, spawn_key=(mode, n, tau, run)).spawn(n)[base + i]."""
     import numpy as np
