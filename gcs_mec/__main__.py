@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from missions.cli import dispatch
+from missions.cli import dispatch, hard_exit
 
 SUBCOMMANDS = {
     "check-mission": ("check_mission", "load and validate a mission file; print a JSON summary"),
@@ -40,16 +40,7 @@ def exit_now(code: int) -> None:
     swarm = sys.modules.get("gcs_mec.cli.swarm")
     if swarm is None or not swarm.closed_cleanly():
         raise SystemExit(code)
-    import logging
-    import os
-
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(code)
+    hard_exit(code)
 
 
 if __name__ == "__main__":

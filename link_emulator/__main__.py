@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from missions.cli import dispatch
+from missions.cli import dispatch, exit_now
 
 SUBCOMMANDS = {
     "per-map": ("per_map", "write a mission's PER map as per.npy and per.png"),
@@ -26,4 +26,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())  # os._exit once `run` closed its files (link_emulator.cli.emulate): no numba / Zenoh teardown

@@ -96,6 +96,38 @@ def setup_logging(verbose: bool = False) -> None:
     )
 
 
+_CLOSED = {"ok": False}  # set by mark_closed(): every file of this process is written and closed
+
+
+def mark_closed(ok: bool = True) -> None:
+    """Say that this process wrote and closed every file it opened (its logs aside, which
+    :func:`exit_now` flushes): it may then end with ``os._exit``."""
+    _CLOSED["ok"] = ok
+
+
+def hard_exit(code: int) -> NoReturn:
+    """Flush the logs and the standard streams, then ``os._exit(code)``: no interpreter teardown
+    (numba's, Zenoh's, Rerun's native teardown: 0.25-0.7 s, docs/performance.md), no atexit
+    handlers. Only for a process whose files are all written and closed."""
+    import os
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
+def exit_now(code: int) -> NoReturn:
+    """End a command-line process with ``code``: :func:`hard_exit` after :func:`mark_closed`,
+    else the ordinary ``SystemExit``. For ``if __name__ == "__main__"`` blocks only."""
+    if _CLOSED["ok"]:
+        hard_exit(code)
+    raise SystemExit(code)
+
+
 def dispatch(prog: str, package: str, subcommands: dict[str, tuple[str, str]], usage: str,
              argv: list[str], default: str = "run") -> int:
     """Run ``package.<module>`` for the subcommand in ``argv[0]`` (``default`` when absent).

@@ -1,7 +1,7 @@
 """Entry point: ``python -m uav_firmware_sim``."""
 
-import sys
+from missions.cli import exit_now
 
 from .cli import main
 
-sys.exit(main())
+exit_now(main())  # os._exit once main closed the host and its files: no numba / Zenoh teardown

@@ -7,7 +7,8 @@ import logging
 import signal
 import sys
 
-from missions.cli import EXIT_USAGE, OneLineParser, UsageError, add_profile_argument, load_mission_or_usage, number, setup_logging
+from missions.cli import (EXIT_USAGE, OneLineParser, UsageError, add_profile_argument, load_mission_or_usage, mark_closed,
+                          number, setup_logging)
 
 log = logging.getLogger("uav_firmware_sim.cli")
 
@@ -259,4 +260,5 @@ def main(argv: list[str] | None = None) -> int:
         host.close()
         log.info("stopped; counters %s", {k: v for k, v in counters.items() if v})
         logging.shutdown()
+    mark_closed()  # sockets, Zenoh session and stats file closed: python -m uav_firmware_sim may os._exit
     return 0

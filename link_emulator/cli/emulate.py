@@ -10,7 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
-from missions.cli import UsageError, load_mission_or_usage, number, setup_logging
+from missions.cli import UsageError, load_mission_or_usage, mark_closed, number, setup_logging
 
 log = logging.getLogger("link_emulator.cli.emulate")
 
@@ -219,4 +219,5 @@ def run(args: argparse.Namespace) -> int:
         _write_stats(args.stats_json, stats)
         for s, h in old.items():
             signal.signal(s, h)
+    mark_closed()  # the Zenoh sessions, sockets and files are closed: python -m link_emulator may os._exit
     return 0
