@@ -127,8 +127,10 @@ def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
 
     The constrained layout is computed once, at the PNG's dpi, and both files are drawn with it:
     ``savefig`` with a layout engine would first draw the whole figure without output to lay
-    it out (images resampled, every tick and text measured), ~0.2 CPU-s; the files are the same
-    to the byte (the PDF's creation date aside)."""
+    it out (images resampled, every tick and text measured), ~0.2 CPU-s. When a core is spare,
+    a forked child draws the PDF (~0.3 CPU-s) while this process draws the PNG (~0.5); if the
+    child fails, the PDF is drawn here. The files are the same either way, to the byte (the
+    PDF's creation date aside)."""
     out = [Path(run_dir) / f"{stem}.png", Path(run_dir) / f"{stem}.pdf"]
     engine = fig.get_layout_engine()
     if engine is not None:
@@ -139,6 +141,54 @@ def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
         finally:
             fig.dpi = dpi
         fig.set_layout_engine("none")
-    fig.savefig(out[0], dpi=PNG_DPI)
-    fig.savefig(out[1])
+    child = _fork_savefig(fig, out[1]) if spare_core() else None
+    try:
+        fig.savefig(out[0], dpi=PNG_DPI)
+    finally:
+        drawn = child is not None and _reaped_ok(child)
+    if not drawn:
+        fig.savefig(out[1])
     return out
+
+
+def spare_core() -> bool:
+    """Whether a second core is likely idle: two or more usable cores and a 1-minute load
+    average below their count (on a loaded machine the fork only adds its own cost)."""
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+        return hasattr(os, "fork") and cores >= 2 and os.getloadavg()[0] < cores
+    except (AttributeError, OSError):
+        return False
+
+
+def _fork_savefig(fig, path: Path) -> int | None:
+    """A forked child that saves ``fig`` to ``path`` and ends with ``os._exit`` (0 when saved):
+    it never returns into the parent's code, runs no exit handler and flushes no inherited
+    buffer. None when the fork fails."""
+    import os
+
+    try:
+        pid = os.fork()
+    except OSError:
+        return None
+    if pid == 0:
+        code = 1
+        try:
+            fig.savefig(path)
+            code = 0
+        finally:
+            os._exit(code)
+    return pid
+
+
+def _reaped_ok(pid: int) -> bool:
+    """Wait for the child ``pid``; True when it exited with status 0."""
+    import os
+
+    try:
+        _, status = os.waitpid(pid, 0)
+    except ChildProcessError:
+        return False
+    return os.waitstatus_to_exitcode(status) == 0

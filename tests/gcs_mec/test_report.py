@@ -89,3 +89,45 @@ def test_serve_run_gets_a_recording_and_a_report(tmp_path):
     assert json.loads((run / "summary.json").read_text())["rrd"] == str(run / "run.rrd")
     assert _png_size(run / "report.png") == (1800, 1032) and (run / "report.pdf").exists()
     assert "Traceback" not in srv.err
+
+
+def _pdf_body(data: bytes) -> bytes:
+    """A PDF without its creation date."""
+    import re
+
+    return re.sub(rb"/CreationDate \(D:[^)]*\)", b"", data)
+
+
+def test_forked_pdf_gives_the_same_files_and_a_failed_child_falls_back(tmp_path, monkeypatch):
+    """The PDF drawn by a forked child beside the PNG (a spare core) is the PDF drawn in
+    sequence, to the byte; a child that fails leaves the PDF to the parent."""
+    import os
+
+    from gcs_mec.report import build_report
+    from gcs_mec.report import figure
+
+    run = _recorded_run(tmp_path / "run")
+    monkeypatch.setattr(figure, "spare_core", lambda: False)
+    build_report(run)
+    serial = {p: (run / p).read_bytes() for p in ("report.png", "report.pdf")}
+    forks = []
+    real_fork = figure._fork_savefig
+    monkeypatch.setattr(figure, "spare_core", lambda: True)
+    monkeypatch.setattr(figure, "_fork_savefig", lambda fig, path: forks.append(path) or real_fork(fig, path))
+    for p in serial:
+        (run / p).unlink()
+    build_report(run)
+    assert forks == [run / "report.pdf"]
+    assert (run / "report.png").read_bytes() == serial["report.png"]
+    assert _pdf_body((run / "report.pdf").read_bytes()) == _pdf_body(serial["report.pdf"])
+
+    def failing_child(fig, path):
+        pid = os.fork()
+        if pid == 0:
+            os._exit(1)  # dies without drawing
+        return pid
+
+    (run / "report.pdf").unlink()
+    monkeypatch.setattr(figure, "_fork_savefig", failing_child)
+    build_report(run)
+    assert _pdf_body((run / "report.pdf").read_bytes()) == _pdf_body(serial["report.pdf"])
