@@ -131,6 +131,8 @@ def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
     a forked child draws the PDF (~0.3 CPU-s) while this process draws the PNG (~0.5); if the
     child fails, the PDF is drawn here. The files are the same either way, to the byte (the
     PDF's creation date aside)."""
+    import matplotlib
+
     out = [Path(run_dir) / f"{stem}.png", Path(run_dir) / f"{stem}.pdf"]
     engine = fig.get_layout_engine()
     if engine is not None:
@@ -140,7 +142,8 @@ def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
             engine.execute(fig)
         finally:
             fig.dpi = dpi
-        fig.set_layout_engine("none")
+        with matplotlib.rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
+            fig.set_layout_engine(None)  # no engine at all: "none" leaves a placeholder, and savefig then draws twice
     child = _fork_savefig(fig, out[1]) if spare_core() else None
     try:
         fig.savefig(out[0], dpi=PNG_DPI)
