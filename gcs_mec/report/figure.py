@@ -125,12 +125,12 @@ PNG_DPI = 120
 def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
     """``report.png`` (120 dpi) and ``report.pdf`` in ``run_dir``.
 
-    The constrained layout is computed once, at the PNG's dpi, and both files are drawn with it:
-    ``savefig`` with a layout engine would first draw the whole figure without output to lay
-    it out (images resampled, every tick and text measured), ~0.2 CPU-s. When a core is spare,
-    a forked child draws the PDF (~0.3 CPU-s) while this process draws the PNG (~0.5); if the
-    child fails, the PDF is drawn here. The files are the same either way, to the byte (the
-    PDF's creation date aside)."""
+    The constrained layout is computed once (~0.16 CPU-s), at the PNG's dpi, and both files are
+    drawn with it, the figure left without a layout engine: ``savefig`` with one (even the
+    "none" placeholder) first draws the whole figure without output (images resampled, every
+    tick and text measured), 0.25 CPU-s per file. When a core is spare, a forked child draws
+    the PDF (~0.22 CPU-s) while this process draws the PNG (~0.35); if the child fails, the PDF
+    is drawn here. The files are the same either way, to the byte (the PDF's creation date aside)."""
     import matplotlib
 
     out = [Path(run_dir) / f"{stem}.png", Path(run_dir) / f"{stem}.pdf"]
