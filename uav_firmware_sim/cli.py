@@ -41,10 +41,10 @@ def build_parser() -> OneLineParser:
     p.add_argument("--seed", type=number(int, min_value=0), default=0, help="run seed (per-vehicle generators spawned from it)")
     p.add_argument("--run-id", default="run", help="run id in Zenoh keys swarm/<run>/truth/<sysid>")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="EP", help="Zenoh endpoint to connect")
-    p.add_argument("--links-from-stdin", action="store_true",
-                   help="once the modules are loaded, wait for --connect, --connect-ports and more --zenoh-connect "
-                        "as one JSON line on standard input (the swarm's orchestrator starts the host before the "
-                        "link emulator's ports are known; docs/sitl.md)")
+    p.add_argument("--links-file", default=None, metavar="FILE",
+                   help="once the modules are loaded, wait (at most --orphan-timeout s) for FILE, a JSON object "
+                        "of --connect, --connect-ports and more --zenoh-connect (the swarm's orchestrator starts the "
+                        "host before the link emulator's ports are known and writes FILE then; docs/vehicles.md)")
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="EP", help="Zenoh endpoint to listen on")
     p.add_argument("--autostart", action="store_true", help="arm and take off at start")
     p.add_argument("--tick-hz", type=_positive(float, "tick-hz"), default=20.0, help="host loop rate (wall Hz)")
@@ -127,12 +127,12 @@ def _check(args) -> None:
         raise UsageError("--sysid-base: sysids sysid-base..sysid-base+count-1 must fit in 1..255")
     if args.gcs_port_base is not None and not 1 <= args.gcs_port_base <= 65535 - args.count:
         raise UsageError("--gcs-port-base out of range")
-    if not args.links_from_stdin:
+    if args.links_file is None:
         _check_links(args)
 
 
 def _check_links(args) -> None:
-    """The link flags: given on the command line, or read by :func:`_links_from_stdin`."""
+    """The link flags: given on the command line, or read by :func:`_links_from_file`."""
     if args.connect is None and args.gcs_port_base is None:
         raise UsageError("need --connect URL and/or --gcs-port-base P")
     if args.connect is not None:
@@ -154,23 +154,29 @@ def _check_links(args) -> None:
             raise UsageError(f"--connect-ports: needs --connect and {args.count} ports in 1..65535")
 
 
-def _links_from_stdin(args) -> None:
-    """``--links-from-stdin``: wait for one JSON line ``{"connect": URL, "connect_ports":
-    "P0,P1,...", "zenoh_connect": [EP, ...]}`` on standard input (the orchestrator writes it once
-    the emulator's ports and the MEC's Zenoh endpoint are known), then check the links. The host
-    has loaded its modules and mission by then: that boot overlaps the emulator's."""
+def _links_from_file(args) -> None:
+    """``--links-file``: wait for the file, ``{"connect": URL, "connect_ports": "P0,P1,...",
+    "zenoh_connect": [EP, ...]}`` (the orchestrator writes it, by atomic rename, once the
+    emulator's ports and the MEC's Zenoh endpoint are known), then check the links. The host has
+    loaded its modules and mission by then: that boot overlaps the emulator's. A host restarted
+    with the same command line finds the file at once."""
     import json
+    import time
+    from pathlib import Path
 
-    line = sys.stdin.readline()
-    if not line.strip():
-        raise UsageError("--links-from-stdin: standard input ended before the links came")
+    path = Path(args.links_file)
+    deadline = time.monotonic() + args.orphan_timeout
+    while not path.is_file():
+        if time.monotonic() > deadline:
+            raise UsageError(f"--links-file: {path} did not appear in {args.orphan_timeout:g} s")
+        time.sleep(0.005)
     try:
-        links = json.loads(line)
+        links = json.loads(path.read_text())
         args.connect = links.get("connect", args.connect)
         args.connect_ports = links.get("connect_ports", args.connect_ports)
         args.zenoh_connect = [*args.zenoh_connect, *links.get("zenoh_connect", [])]
-    except (ValueError, AttributeError, TypeError):
-        raise UsageError(f"--links-from-stdin: expected a JSON object of links, got {line[:80]!r}") from None
+    except (OSError, ValueError, AttributeError, TypeError) as exc:
+        raise UsageError(f"--links-file: {path}: not a JSON object of links ({exc})") from None
     _check_links(args)
 
 
@@ -220,8 +226,8 @@ def main(argv: list[str] | None = None) -> int:
         from .host import VehicleHost
         from .vehicle import LockstepClock
 
-        if args.links_from_stdin:
-            _links_from_stdin(args)
+        if args.links_file is not None:
+            _links_from_file(args)
         try:
             host = VehicleHost(mission, args.count, args.sysid_base, args.connect, args.connect_port_step,
                                args.gcs_port_base, args.speedup, args.seed, args.run_id, args.zenoh_connect,

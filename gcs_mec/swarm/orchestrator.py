@@ -152,17 +152,17 @@ class Orchestrator:
         self.pgid: int | None = None
         self.vehicle_ports: dict[int, int] = {}
         self.exited_hosts: dict[str, int] = {}  # vehicle hosts that died: the MEC marks their vehicles lost
-        self._unlinked: list[tuple[subprocess.Popen, int, int]] = []  # hosts waiting for their links (proc, first, count)
+        self._unlinked: list[tuple[Path, int, int]] = []  # links files the hosts wait for (path, first, count)
         # Zenoh endpoints the children connect to: known once the emulator / the MEC's bus listen
         self.zenoh_endpoint: str | None = cfg.zenoh_endpoint if cfg.zenoh_port else None
         self.mec_zenoh_endpoint: str | None = cfg.mec_zenoh_endpoint if cfg.mec_zenoh_port else None
         cfg.proc_dir.mkdir(parents=True, exist_ok=True)
 
-    def _spawn(self, name: str, argv: list[str], env: dict | None = None, stdin=subprocess.DEVNULL) -> subprocess.Popen:
+    def _spawn(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
         logf = open(self.cfg.proc_dir / f"{name}.log", "wb")
         full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
         proc = subprocess.Popen([sys.executable, "-m", *argv], stdout=logf, stderr=subprocess.STDOUT,
-                                stdin=stdin, env=full_env,
+                                stdin=subprocess.DEVNULL, env=full_env,
                                 process_group=0 if self.pgid is None else self.pgid)
         if self.pgid is None:
             self.pgid = proc.pid
@@ -213,7 +213,8 @@ class Orchestrator:
     def start_vehicles(self, links_later: bool = False) -> None:
         """Start the vehicle hosts. ``links_later``: at once, before the emulator's ports and the
         MEC's Zenoh endpoint are known; each host loads its modules and mission (~1 s), then waits
-        for its links on standard input (``--links-from-stdin``), which :meth:`send_links` writes."""
+        for its links file (``--links-file proc/<host>.links.json``), which :meth:`send_links`
+        writes. The file stays: a host restarted with its own command line reads it at once."""
         c = self.cfg
         env = {**c.extra_env, **c.secret_env}
         per_host = max(1, c.vehicles_per_host)
@@ -230,8 +231,10 @@ class Orchestrator:
                     "--swarm-sysid-base", str(c.sysid_base), *(["--require-signing"] if c.require_signing else []), *c.lease_args,
                     *(["--lockstep"] if c.lockstep else []), *(["--profile", c.profile] if c.profile else [])]
             if links_later:
-                proc = self._spawn(f"vehicles_{j}", [*argv, "--links-from-stdin"], env, stdin=subprocess.PIPE)
-                self._unlinked.append((proc, first, count))
+                path = c.proc_dir / f"vehicles_{j}.links.json"
+                path.unlink(missing_ok=True)
+                self._spawn(f"vehicles_{j}", [*argv, "--links-file", str(path)], env)
+                self._unlinked.append((path, first, count))
             else:
                 links = self._links(first, count)
                 self._spawn(f"vehicles_{j}", [*argv, "--connect", links["connect"], "--connect-ports",
@@ -245,17 +248,14 @@ class Orchestrator:
                 "zenoh_connect": [e for e in (self.zenoh_endpoint, self.mec_zenoh_endpoint) if e]}
 
     def send_links(self) -> None:
-        """Write each host started with ``links_later`` its links (one JSON line) and close its
-        standard input; call once the emulator is up and ``mec_zenoh_endpoint`` is set. A host
-        that already died is left to :meth:`check`."""
+        """Write the links file of each host started with ``links_later`` (atomic rename); call
+        once the emulator is up and ``mec_zenoh_endpoint`` is set."""
         if self._unlinked and not self.vehicle_ports:
             self.wait_emulator()
-        for proc, first, count in self._unlinked:
-            try:
-                proc.stdin.write((json.dumps(self._links(first, count)) + "\n").encode())
-                proc.stdin.close()
-            except OSError as exc:
-                log.warning("cannot hand vehicle host pid %d its links: %s", proc.pid, exc)
+        for path, first, count in self._unlinked:
+            staged = path.with_suffix(".tmp")
+            staged.write_text(json.dumps(self._links(first, count)) + "\n")
+            os.replace(staged, path)
         self._unlinked = []
 
     def check(self) -> None:
@@ -330,10 +330,8 @@ class Orchestrator:
                 os.killpg(self.pgid, signal.SIGKILL)  # stragglers forked by children, if any
             except (ProcessLookupError, PermissionError):
                 pass
-        for _, proc, logf in self.children:
-            for f in (getattr(proc, "stdin", None), logf):  # an adopted child (--resume) has no pipe
-                try:
-                    if f is not None:
-                        f.close()
-                except OSError:
-                    pass
+        for _, _, logf in self.children:
+            try:
+                logf.close()
+            except OSError:
+                pass

@@ -76,18 +76,20 @@ def test_run_three_vehicles_autostart_then_sigterm(tmp_path):
         g.close()
 
 
-def test_links_from_stdin_then_flies(tmp_path):
-    """``--links-from-stdin``: the host loads its modules, then takes --connect and --connect-ports
-    from one JSON line on stdin (how the swarm's orchestrator starts hosts before the emulator's
+def test_links_file_then_flies(tmp_path):
+    """``--links-file``: the host loads its modules, then waits for the file and takes --connect
+    and --connect-ports from it (how the swarm's orchestrator starts hosts before the emulator's
     ports are known); the vehicles then fly on those links."""
     g = Ground()
+    links = tmp_path / "links.json"
     proc = subprocess.Popen([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--count", "2",
-                             "--sysid-base", "50", "--speedup", "10", "--autostart", "--links-from-stdin"],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--sysid-base", "50", "--speedup", "10", "--autostart", "--links-file", str(links)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert g.recv("HEARTBEAT", 1.0) is None  # nothing is sent before the links come
-        proc.stdin.write(json.dumps({"connect": g.url, "connect_ports": f"{g.port},{g.port}"}) + "\n")
-        proc.stdin.close()
+        assert g.recv("HEARTBEAT", 1.0) is None and proc.poll() is None  # waiting: nothing sent before the file
+        staged = tmp_path / "links.tmp"
+        staged.write_text(json.dumps({"connect": g.url, "connect_ports": f"{g.port},{g.port}"}))
+        staged.replace(links)
         seen = set()
         deadline = time.monotonic() + 10
         while seen != {50, 51} and time.monotonic() < deadline:
@@ -96,7 +98,6 @@ def test_links_from_stdin_then_flies(tmp_path):
                 seen.add(m.get_srcSystem())
         assert seen == {50, 51}
         proc.send_signal(signal.SIGTERM)
-        proc.stdin = None  # closed above: communicate() must not flush it
         _, err = proc.communicate(timeout=10)
         assert proc.returncode == 0 and "Traceback" not in err, err
     finally:
@@ -105,10 +106,13 @@ def test_links_from_stdin_then_flies(tmp_path):
         g.close()
 
 
-@pytest.mark.parametrize("line", ["", "not json\n", '{"connect": "udpout:127.0.0.1:99999"}\n', '[1, 2]\n'])
-def test_links_from_stdin_bad_or_missing_is_one_line_exit_2(line):
-    r = subprocess.run([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--links-from-stdin"],
-                       input=line, capture_output=True, text=True, timeout=20)
+@pytest.mark.parametrize("text", [None, "not json", '{"connect": "udpout:127.0.0.1:99999"}', "[1, 2]"])
+def test_links_file_bad_or_missing_is_one_line_exit_2(tmp_path, text):
+    links = tmp_path / "links.json"
+    if text is not None:
+        links.write_text(text)
+    r = subprocess.run([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--links-file", str(links),
+                        "--orphan-timeout", "0.5"], capture_output=True, text=True, timeout=20)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("uav_firmware_sim: error:"), r.stderr
 
