@@ -77,7 +77,8 @@ def plain(n: int, out_dir: Path, lockstep: bool = True) -> dict:
 
 def _outside(log_dir: Path, s: dict, t0_unix: float, t1_unix: float, summary_json: Path) -> dict:
     """Wall s outside the session, from the run folder's file times: ``before`` (start to the MEC
-    log's first line: imports, mission), ``report`` (summary.json to report.pdf) and ``exit``
+    log's first line: imports, mission), ``report`` (summary.json to the later of report.png and
+    report.pdf) and ``exit``
     (the --json file to the process's end: the interpreter's exit)."""
     run = log_dir / str(s.get("run_id", ""))
     out = {}
@@ -85,8 +86,9 @@ def _outside(log_dir: Path, s: dict, t0_unix: float, t1_unix: float, summary_jso
         first = (run / "mec.log").read_text().splitlines()[0][:23]
         t_first = time.mktime(time.strptime(first[:19], "%Y-%m-%d %H:%M:%S")) + int(first[20:23]) / 1000  # local time
         out["before"] = round(t_first - t0_unix, 2)
-        if (run / "report.pdf").exists():
-            out["report"] = round((run / "report.pdf").stat().st_mtime - (run / "summary.json").stat().st_mtime, 2)
+        if (run / "report.pdf").exists():  # the later of the two files (the PDF may be drawn beside the PNG)
+            done = max((run / f).stat().st_mtime for f in ("report.png", "report.pdf") if (run / f).exists())
+            out["report"] = round(done - (run / "summary.json").stat().st_mtime, 2)
         out["exit"] = round(t1_unix - summary_json.stat().st_mtime, 2)
     except (OSError, IndexError, ValueError):
         pass
