@@ -210,6 +210,9 @@ def end_of_run(summary: dict | None, args, code: int, stopped: bool) -> int:
     if not args.no_report:
         from gcs_mec.report import write_report
 
+        session = sys.modules.get("gcs_mec.swarm.session")
+        if session is not None:
+            session.join_prefetch()  # its imports done: no thread left to hold a lock in a forked child
         write_report(Path(args.log_dir) / summary["run_id"])
     _print_summary(summary)
     return 130 if stopped and summary.get("status") == "interrupted" else code

@@ -128,7 +128,7 @@ def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
     The constrained layout is computed once (~0.16 CPU-s), at the PNG's dpi, and both files are
     drawn with it, the figure left without a layout engine: ``savefig`` with one (even the
     "none" placeholder) first draws the whole figure without output (images resampled, every
-    tick and text measured), 0.25 CPU-s per file. When a core is spare, a forked child draws
+    tick and text measured), 0.25 CPU-s per file. When a core is spare (:func:`can_fork`), a forked child draws
     the PDF (~0.22 CPU-s) while this process draws the PNG (~0.35); if the child fails, the PDF
     is drawn here. The files are the same either way, to the byte (the PDF's creation date aside)."""
     import matplotlib
@@ -144,7 +144,7 @@ def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
             fig.dpi = dpi
         with matplotlib.rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
             fig.set_layout_engine(None)  # no engine at all: "none" leaves a placeholder, and savefig then draws twice
-    child = _fork_savefig(fig, out[1]) if spare_core() else None
+    child = _fork_savefig(fig, out[1]) if can_fork() else None
     try:
         fig.savefig(out[0], dpi=PNG_DPI)
     finally:
@@ -154,14 +154,18 @@ def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
     return out
 
 
-def spare_core() -> bool:
-    """Whether a second core is likely idle: two or more usable cores and a 1-minute load
-    average below their count (on a loaded machine the fork only adds its own cost)."""
+def can_fork() -> bool:
+    """Whether to draw the PDF in a forked child: no other Python thread alive (one that holds
+    a lock at the fork, an import's above all, would hold it in the child forever) and a second
+    core likely idle: two or more usable cores and a 1-minute load average below their count (on
+    a loaded machine the fork only adds its own cost)."""
     import os
+    import threading
 
     try:
         cores = len(os.sched_getaffinity(0))
-        return hasattr(os, "fork") and cores >= 2 and os.getloadavg()[0] < cores
+        return (hasattr(os, "fork") and threading.active_count() == 1 and cores >= 2
+                and os.getloadavg()[0] < cores)
     except (AttributeError, OSError):
         return False
 

@@ -201,9 +201,12 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     return summary
 
 
+_PREFETCH: list[threading.Thread] = []
+
+
 def prefetch(modules: tuple[str, ...]) -> None:
     """Import ``modules`` in a daemon thread: the end-of-run report's matplotlib (~0.4 s) is
-    loaded while the MEC waits for its children to stop, not after."""
+    loaded while the MEC waits for its children to stop, not after (:func:`join_prefetch`)."""
     def work() -> None:
         for name in modules:
             try:
@@ -212,7 +215,16 @@ def prefetch(modules: tuple[str, ...]) -> None:
                 log.debug("prefetch of %s failed: %s", name, exc)
 
     if modules:
-        threading.Thread(target=work, name="prefetch", daemon=True).start()
+        thread = threading.Thread(target=work, name="prefetch", daemon=True)
+        thread.start()
+        _PREFETCH.append(thread)
+
+
+def join_prefetch() -> None:
+    """Wait for the imports :func:`prefetch` started: the report needs them anyway, and draws
+    its PDF in a forked child only with no other thread alive (gcs_mec.report.figure.can_fork)."""
+    while _PREFETCH:
+        _PREFETCH.pop().join()
 
 
 def mec_endpoints(opts: SessionOptions, address, old_stack, tap, gates: list, faults):

@@ -107,12 +107,12 @@ def test_forked_pdf_gives_the_same_files_and_a_failed_child_falls_back(tmp_path,
     from gcs_mec.report import figure
 
     run = _recorded_run(tmp_path / "run")
-    monkeypatch.setattr(figure, "spare_core", lambda: False)
+    monkeypatch.setattr(figure, "can_fork", lambda: False)
     build_report(run)
     serial = {p: (run / p).read_bytes() for p in ("report.png", "report.pdf")}
     forks = []
     real_fork = figure._fork_savefig
-    monkeypatch.setattr(figure, "spare_core", lambda: True)
+    monkeypatch.setattr(figure, "can_fork", lambda: True)
     monkeypatch.setattr(figure, "_fork_savefig", lambda fig, path: forks.append(path) or real_fork(fig, path))
     for p in serial:
         (run / p).unlink()
@@ -131,3 +131,30 @@ def test_forked_pdf_gives_the_same_files_and_a_failed_child_falls_back(tmp_path,
     monkeypatch.setattr(figure, "_fork_savefig", failing_child)
     build_report(run)
     assert _pdf_body((run / "report.pdf").read_bytes()) == _pdf_body(serial["report.pdf"])
+
+
+def test_no_fork_while_another_thread_runs(monkeypatch):
+    """A thread alive at the fork could hold a lock (an import's) the child then waits on for
+    ever: the PDF is forked only from a process with one thread (the CLI joins its prefetch)."""
+    import os
+    import threading
+
+    from gcs_mec.report import figure
+
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    others = [t for t in threading.enumerate() if t is not threading.current_thread()]
+    if others:
+        pytest.skip(f"the test process runs other threads: {[t.name for t in others]}")
+    assert figure.can_fork()
+    gate = threading.Event()
+    t = threading.Thread(target=gate.wait, name="busy")
+    t.start()
+    try:
+        assert not figure.can_fork()
+    finally:
+        gate.set()
+        t.join()
+    assert figure.can_fork()
+    monkeypatch.setattr(os, "getloadavg", lambda: (2.0, 0.0, 0.0))
+    assert not figure.can_fork()  # both cores busy already
