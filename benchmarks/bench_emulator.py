@@ -533,7 +533,11 @@ def report_final(stats_files: list[Path], sink: Child | None, results: list, emu
         attempts += sum(tot[d]["attempts"] for d in ("up", "down", "peer"))
         print(f"emulator {i + 1}: " + ", ".join(f"{d} {tot[d]['delivered']}/{tot[d]['attempts']}" for d in ("up", "down", "peer"))
               + f" delivered/attempts; events {st['events']}; max release lateness {1e3 * st.get('scheduler_max_lateness_s', 0.0):.1f} ms")
-        results.append({"emulator_final": {"totals": tot, "events": st["events"]}})
+        for edge, parts in st.get("timing", {}).items():  # newer emulators: where the added latency comes from
+            print(f"emulator {i + 1} {edge}: " + "; ".join(
+                f"{part} ms p50 {h['p50_ms']:.2f} p99 {h['p99_ms']:.2f} p99.9 {h['p999_ms']:.2f} max {h['max_ms']:.1f} (n {h['n']})"
+                for part, h in parts.items() if h["n"]))
+        results.append({"emulator_final": {"totals": tot, "events": st["events"], "timing": st.get("timing")}})
     if attempts:
         us = 1e6 * emu_cpu_s / attempts
         print(f"emulator CPU over its lifetime (start-up included): {emu_cpu_s:.1f} s for {attempts} datagrams "

@@ -1,4 +1,4 @@
-"""The two edges: vehicle side (UDP <-> Zenoh) and base-station side (fate, latency, MEC UDP)."""
+"""The base-station edge (fate, latency, MEC UDP); the vehicle edge is in ``vehicle_edge``."""
 
 from __future__ import annotations
 
@@ -23,126 +23,14 @@ from .faults import FaultSchedule, Outage, parse_fault_request
 from .frames import FrameInfo, FrameInspector
 from .latency import ReleaseScheduler, name_os_thread
 from .packets import PacketBuffer, encode_batch
-from .stats import LinkStats
-from .udp_io import UdpReactor, bind_udp, resolve_udp
+from .stats import LinkStats, RateLimitedWarning
+from .timing import TimingHistogram
+from .udp_io import HeldSender, UdpReactor, bind_udp, resolve_udp
+from .vehicle_edge import VehicleEdge, kernel_stamps_usable
 from .zenoh_io import Bus
 
 log = logging.getLogger(__name__)
 _monotonic = time.monotonic
-
-
-class _RateLimitedWarning:
-    """Logs the first few occurrences of a problem, then every 100th."""
-
-    def __init__(self, logger: logging.Logger, first: int = 5) -> None:
-        self._log, self._first, self._n = logger, first, 0
-
-    def __call__(self, fmt: str, *args) -> None:
-        self._n += 1
-        if self._n <= self._first or self._n % 100 == 0:
-            self._log.warning(fmt + " (occurrence %d)", *args, self._n)
-
-
-class VehicleEdge:
-    """UDP ports facing the vehicles; carries datagrams over Zenoh to/from the bs-edge."""
-
-    def __init__(self, config: EmulatorConfig, bus: Bus, stats: LinkStats, clock: Callable[[], float]) -> None:
-        self.cfg, self.bus, self.stats, self.clock = config, bus, stats, clock
-        self.keys = Keys(config.run_id)
-        self.scheduler = ReleaseScheduler(clock, config.spin_s, name="vehicle-edge-release")
-        self.reactor = UdpReactor(name="vehicle-edge-udp")
-        self.sockets: dict[int, socket.socket] = {}
-        self.addresses: dict[int, tuple] = {}
-        self._warn = _RateLimitedWarning(log)
-        self.flood = FloodGuard(config.rate_limit, clock, log, "vehicle-edge")
-        try:
-            for sysid in config.sysids:
-                self.sockets[sysid] = bind_udp(config.vehicle_host, config.vehicle_port(sysid))
-        except OSError:
-            self._close_sockets()
-            raise
-        self.ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
-        # Both edges on one session (LinkEmulator): link/up goes to the bs edge by a direct call
-        # (``BaseStationEdge.arrive_up``) and to other sessions only, saving a thread hop.
-        self.local_up: Callable[..., None] | None = None
-        # lockstep on one session: the datagrams one reactor pass read are decided as one batch
-        # at the pass's end (``BaseStationEdge.decide_arrivals``), not one by one
-        self.local_pass: Callable[[], None] | None = None
-
-    def start(self) -> None:
-        for sysid, sock in self.sockets.items():
-            self.reactor.add(sock, lambda data, addr, s=sysid: self._on_vehicle(s, data, addr))
-        if self.local_pass is not None:
-            self.reactor.on_pass = self.local_pass
-        for key in subscription_keys(self.keys.down_prefix, self.cfg):
-            self.bus.subscribe(key, self._on_down)
-        self.scheduler.start()
-        self.reactor.start()
-
-    def stop(self) -> None:
-        discarded = self.scheduler.stop(drain=False)  # first: no send on a closed socket
-        self.reactor.stop()
-        if discarded:
-            self.stats.count("discarded_at_stop", discarded)
-
-    def _close_sockets(self) -> None:
-        for sock in self.sockets.values():
-            sock.close()
-
-    def _on_vehicle(self, sysid: int, data: bytes, addr: tuple) -> None:
-        if self.flood.enabled and not (self.flood.admit_address((sysid, *addr)) and self.flood.admit_sysid(sysid)):  # per port
-            self.stats.count("rate_limited")  # a flooder never becomes the vehicle's address
-            return
-        if self.addresses.get(sysid) != addr:
-            if sysid in self.addresses:
-                self.stats.count("vehicle_address_changed")
-            self.addresses[sysid] = addr
-        self.stats.count("vehicle_rx")
-        ingress_t_s = self.clock()
-        header = pack_header("up", sysid, ingress_t_s)
-        if self.local_up is None:
-            self.bus.publish(self.keys.up(sysid), data, header)
-            return
-        self.bus.publish(self.keys.up(sysid), data, header, remote_only=True)  # observers still see the key
-        if self.local_pass is not None:
-            self.local_up(sysid, data, ingress_t_s, defer=True)  # decided at the end of the reactor's pass
-        else:
-            self.local_up(sysid, data, ingress_t_s)
-
-    def _on_down(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        sysid = sysid_of_key(key, self.keys.down_prefix)
-        if sysid not in self.sockets:
-            self.stats.count("unknown_sysid")
-            self._warn("vehicle-edge: sample on %s for no local vehicle", key)
-            return
-        try:
-            _, _, _, release_t_s = unpack_header(attachment)
-        except ValueError as exc:
-            self.stats.count("bad_header")
-            self._warn("vehicle-edge: %s on %s", exc, key)
-            return
-        self.deliver_down(sysid, payload, release_t_s)
-
-    def deliver_down(self, sysid: int, payload: bytes, release_t_s: float) -> None:
-        """Send ``payload`` to vehicle ``sysid`` (one of this edge's) at ``release_t_s`` (NaN: now)."""
-        if self.cfg.lockstep:  # leaves when decided (the deciding thread, in decision order)
-            self._send(sysid, payload)
-            return
-        if math.isnan(release_t_s):
-            release_t_s = self.clock()
-        self.scheduler.schedule(release_t_s, self._send, sysid, payload)
-
-    def _send(self, sysid: int, data: bytes) -> None:
-        addr = self.addresses.get(sysid)
-        if addr is None:
-            self.stats.count("no_vehicle_address")
-            return
-        try:
-            self.sockets[sysid].sendto(data, addr)
-            self.stats.count("vehicle_tx")
-        except OSError as exc:
-            self.stats.count("send_errors")
-            self._warn("vehicle-edge: send to %s failed: %s", addr, exc)
 
 
 class BaseStationEdge:
@@ -183,7 +71,8 @@ class BaseStationEdge:
         self.mec_addrs = {s: resolve_udp(config.mec_host, config.mec_port_of(s)) for s in config.sysids}  # by network
         bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
         self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
-        self.reactor = UdpReactor(name="bs-edge-udp")
+        self.reactor = UdpReactor(name="bs-edge-udp", stamped=kernel_stamps_usable(config, clock))
+        self.ingress_wait = TimingHistogram()  # read time - kernel receive time, per MEC datagram (stamped reactor)
         self.faults = FaultSchedule(seed=config.seed)
         self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled,
                                     faults=self.faults)
@@ -195,9 +84,10 @@ class BaseStationEdge:
         self._stopping = False
         self._decide_thread = threading.Thread(target=self._decide_loop, name="bs-edge-decide", daemon=True)
         self.batches = 0
-        self._warn = _RateLimitedWarning(log)
+        self._warn = RateLimitedWarning(log)
         self.flood = FloodGuard(config.rate_limit, clock, log, "bs-edge (MEC side)")
         self.sockets: dict[int, socket.socket] = {}
+        self._sender = HeldSender()
         try:
             for sysid in config.sysids:
                 self.sockets[sysid] = bind_udp(bind_host, 0)
@@ -223,7 +113,7 @@ class BaseStationEdge:
 
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
-            self.reactor.add(sock, lambda data, addr, s=sysid: self._on_mec(s, data, addr))
+            self.reactor.add(sock, lambda data, addr, t_rx=None, s=sysid: self._on_mec(s, data, addr, t_rx))
         if self.cfg.lockstep:
             self.reactor.on_pass = self.decide_arrivals
         if self.truth is not None:
@@ -300,8 +190,13 @@ class BaseStationEdge:
         if not self._park(sysid, payload, item):
             self._arrive(item, defer)
 
-    def _on_mec(self, sysid: int, data: bytes, addr: tuple) -> None:
-        ingress_t_s = self.clock()
+    def _on_mec(self, sysid: int, data: bytes, addr: tuple, t_rx: float | None = None) -> None:
+        """A datagram from the MEC for vehicle ``sysid``; ``t_rx``: the kernel's receive time, None: now."""
+        if t_rx is None:
+            ingress_t_s = self.clock()
+        else:
+            ingress_t_s = t_rx
+            self.ingress_wait.add(self.clock() - t_rx)
         # per socket and source: the MEC sends every vehicle's downlink from one address
         if self.flood.enabled and not (self.flood.admit_address((sysid, *addr), ingress_t_s)
                                        and self.flood.admit_sysid(sysid, ingress_t_s)):
@@ -482,7 +377,7 @@ class BaseStationEdge:
 
     def _send_mec(self, sysid: int, data: bytes) -> None:
         try:
-            self.sockets[sysid].sendto(data, self.mec_addrs[sysid])
+            self._sender.sendto(self.sockets[sysid], data, self.mec_addrs[sysid])  # the GIL held (HeldSender)
         except OSError as exc:
             self.stats.count("send_errors")
             self._warn("bs-edge: send to MEC %s failed: %s", self.mec_addrs[sysid], exc)

@@ -35,6 +35,17 @@ def mission_per_maps(mission) -> dict[str, np.ndarray]:
     return {d: per_map(mission, direction=d) for d in LINK_DIRECTIONS}
 
 
+def timing_summary(edges: list) -> dict:
+    """Where the added latency comes from, per edge: ``release_late`` (send time - modelled
+    release time) and ``ingress_wait`` (read time - kernel receive time; only with kernel
+    stamps, else n 0), each ``TimingHistogram.summary_ms``."""
+    out = {}
+    for e in edges:
+        name = "vehicle_edge" if isinstance(e, VehicleEdge) else "bs_edge"
+        out[name] = {"release_late": e.scheduler.lateness.summary_ms(), "ingress_wait": e.ingress_wait.summary_ms()}
+    return out
+
+
 class LinkEmulator:
     """The emulator in-process: ``start()``, ``stats()``, ``stop() -> final stats``.
 
@@ -215,8 +226,9 @@ class LinkEmulator:
                                (("vehicle_edge", self.vehicle_edge), ("mec_side", self.bs_edge)) if e is not None}
         if self.bs_edge is not None:
             extra["faults"] = self.bs_edge.faults.snapshot(self.clock())
-        lateness = [e.scheduler.max_lateness_s for e in (self.vehicle_edge, self.bs_edge) if e is not None]
-        extra["scheduler_max_lateness_s"] = max(lateness) if lateness else 0.0
+        edges = [e for e in (self.vehicle_edge, self.bs_edge) if e is not None]
+        extra["scheduler_max_lateness_s"] = max((e.scheduler.max_lateness_s for e in edges), default=0.0)
+        extra["timing"] = timing_summary(edges)
         return self.stats_obj.snapshot(**extra)
 
     def _config_summary(self) -> dict:

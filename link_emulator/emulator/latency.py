@@ -12,6 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .timing import TimingHistogram
+
 log = logging.getLogger(__name__)
 
 
@@ -101,6 +103,7 @@ class ReleaseScheduler:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self.errors = 0
         self.max_lateness_s = 0.0
+        self.lateness = TimingHistogram()  # send time - release time, per callback
         self.spin_budget = spin_budget  # at most this share of wall time spent spinning
         self._window_t0 = time.monotonic()
         self._window_spin = 0.0
@@ -189,8 +192,10 @@ class ReleaseScheduler:
                 due = []
                 while heap and (heap[0][0] <= now or self._stopping):
                     due.append(heapq.heappop(heap))
+            add_late = self.lateness.add
             for t_s, _, fn, args in due:
                 late = clock() - t_s
+                add_late(late)
                 if late > self.max_lateness_s:
                     self.max_lateness_s = late
                 try:

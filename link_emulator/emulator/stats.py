@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import Counter, defaultdict
@@ -137,3 +138,15 @@ class LinkStats:
                 "events": dict(sorted(self._events.items())),
                 **extra,
             }
+
+
+class RateLimitedWarning:
+    """Logs the first few occurrences of a problem, then every 100th."""
+
+    def __init__(self, logger: logging.Logger, first: int = 5) -> None:
+        self._log, self._first, self._n = logger, first, 0
+
+    def __call__(self, fmt: str, *args) -> None:
+        self._n += 1
+        if self._n <= self._first or self._n % 100 == 0:
+            self._log.warning(fmt + " (occurrence %d)", *args, self._n)

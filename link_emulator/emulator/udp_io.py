@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import logging
+import os
 import selectors
 import socket
+import struct
 import threading
+import time
 from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
-Handler = Callable[[bytes, tuple], None]
+Handler = Callable[[bytes, tuple], None]  # (data, addr); a stamped reactor adds the kernel's receive time
 MAX_DATAGRAM = 65535
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
+_ANC_SIZE = 64
 
 
 class UdpBindError(OSError):
@@ -34,12 +41,30 @@ def bind_udp(host: str, port: int) -> socket.socket:
     return sock
 
 
+def enable_kernel_stamps(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp every datagram ``sock`` receives (``SO_TIMESTAMPNS``, wall
+    clock); False where the option does not exist."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        return True
+    except OSError:
+        return False
+
+
 class UdpReactor:
-    """Reads every registered socket on one thread and hands datagrams to their handler."""
+    """Reads every registered socket on one thread and hands datagrams to their handler.
+
+    ``stamped``: handlers get a third argument, the kernel's receive time of the datagram
+    (``time.time()`` seconds; ``SO_TIMESTAMPNS``), so a datagram that waited in the socket's
+    queue while this thread was busy (or waiting for the GIL) is dated when it arrived, not
+    when it was read: the modelled latency then covers the wait instead of adding to it.
+    Where the kernel gives no stamp, the read time stands in.
+    """
 
     MAX_PASS_BATCH = 256  # on_pass at least every this many datagrams (a steady stream is never held)
 
-    def __init__(self, name: str = "udp") -> None:
+    def __init__(self, name: str = "udp", stamped: bool = False) -> None:
+        self.stamped = stamped
         self._sel = selectors.DefaultSelector()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
@@ -53,6 +78,8 @@ class UdpReactor:
         self.on_pass: Callable[[], None] | None = None
 
     def add(self, sock: socket.socket, handler: Handler) -> None:
+        if self.stamped and not enable_kernel_stamps(sock):
+            self.stamped = False  # every handler gets the same arguments: all stamped or none
         self._socks.append(sock)
         self._sel.register(sock, selectors.EVENT_READ, handler)
 
@@ -98,6 +125,8 @@ class UdpReactor:
 
     def _pass(self, events) -> int:
         """Drain every ready socket into its handler; returns the datagrams read."""
+        if self.stamped:
+            return self._pass_stamped(events)
         n = 0
         for key, _ in events:
             if key.data is None:
@@ -118,6 +147,78 @@ class UdpReactor:
                     self.handler_errors += 1
                     log.exception("UDP handler failed")
         return n
+
+
+    def _pass_stamped(self, events) -> int:
+        """:meth:`_pass` with ``recvmsg``: the handler also gets the kernel's receive time."""
+        n, unpack, now = 0, struct.unpack_from, time.time
+        for key, _ in events:
+            if key.data is None:
+                continue
+            sock, handler = key.fileobj, key.data
+            while True:
+                try:
+                    data, anc, _, addr = sock.recvmsg(MAX_DATAGRAM, _ANC_SIZE)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as exc:
+                    log.debug("recvmsg on %s: %s", sock.getsockname(), exc)
+                    break
+                n += 1
+                if anc:  # the only ancillary item asked for: (SOL_SOCKET, SO_TIMESTAMPNS, timespec)
+                    sec, nsec = unpack("qq", anc[0][2])
+                    t_rx = sec + nsec * 1e-9
+                else:
+                    t_rx = now()
+                try:
+                    handler(data, addr, t_rx)
+                except Exception:
+                    self.handler_errors += 1
+                    log.exception("UDP handler failed")
+        return n
+
+
+class HeldSender:
+    """``sock.sendto(data, addr)`` for non-blocking IPv4 UDP sockets, with the GIL held.
+
+    Python's ``socket.sendto`` releases the GIL around the system call. On a release thread
+    that sends a batch while another thread runs Python code (the decider, a reader), every
+    send then waits to get the GIL back, up to a switch interval or two each (the convoy
+    effect): 10 sends took 9-10 ms at p99 instead of 0.1 ms next to one busy thread. A send
+    on a non-blocking UDP socket never waits, so it is called here through ``ctypes.PyDLL``
+    (libc's ``sendto`` without releasing the GIL). Same errors as ``socket.sendto``
+    (``OSError`` with the errno; ``BlockingIOError`` when the socket buffer is full).
+    Falls back to ``sock.sendto`` where libc or the address form is not available.
+    """
+
+    def __init__(self) -> None:
+        self._addrs: dict[tuple, bytes] = {}
+        try:
+            # no argtypes: ints and bytes convert natively (argtypes checking cost 0.5 us a call);
+            # the default int result holds the byte count or -1
+            self._fn = ctypes.PyDLL(None, use_errno=True).sendto
+        except (OSError, AttributeError):  # no libc sendto (not a POSIX libc): the socket's own
+            self._fn = None
+
+    def _sockaddr(self, addr: tuple) -> bytes:
+        """struct sockaddr_in of ``addr`` (family in host order, port and address in network
+        order); b"" when ``addr`` is not a numeric IPv4 address (then the socket's own sendto)."""
+        try:
+            sa = struct.pack("=H", socket.AF_INET) + struct.pack("!H4s8x", addr[1], socket.inet_aton(addr[0]))
+        except (OSError, TypeError, struct.error, IndexError):
+            sa = b""
+        if len(self._addrs) < 4096:  # bounded: addresses come from the network
+            self._addrs[addr] = sa
+        return sa
+
+    def sendto(self, sock: socket.socket, data: bytes, addr: tuple) -> None:
+        """Send ``data`` to ``addr`` on ``sock`` (an IPv4 socket of :func:`bind_udp`)."""
+        sa = self._addrs.get(addr) or self._sockaddr(addr)
+        if not sa or self._fn is None:
+            sock.sendto(data, addr)
+        elif self._fn(sock.fileno(), data, len(data), 0, sa, 16) < 0:
+            err = ctypes.get_errno()
+            raise (BlockingIOError if err in (errno.EAGAIN, errno.EWOULDBLOCK) else OSError)(err, os.strerror(err))
 
 
 def resolve_udp(host: str, port: int) -> tuple:
