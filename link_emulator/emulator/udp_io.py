@@ -13,6 +13,8 @@ import threading
 import time
 from collections.abc import Callable
 
+from . import udp_batch
+
 log = logging.getLogger(__name__)
 
 Handler = Callable[[bytes, tuple], None]  # (data, addr); a stamped reactor adds the kernel's receive time
@@ -65,6 +67,7 @@ class UdpReactor:
 
     def __init__(self, name: str = "udp", stamped: bool = False) -> None:
         self.stamped = stamped
+        self._batch = udp_batch.BatchReader() if stamped and udp_batch.available() else None
         self._sel = selectors.DefaultSelector()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
@@ -150,7 +153,15 @@ class UdpReactor:
 
 
     def _pass_stamped(self, events) -> int:
-        """:meth:`_pass` with ``recvmsg``: the handler also gets the kernel's receive time."""
+        """:meth:`_pass` with the kernel's receive time: ``recvmmsg`` batches where available
+        (``udp_batch``: one call per 64 datagrams, the GIL held), else ``recvmsg`` one by one."""
+        if self._batch is not None:
+            n = 0
+            for key, _ in events:
+                if key.data is not None:
+                    n += self._batch.drain(key.fileobj, key.data)
+            self.handler_errors = self._batch.errors
+            return n
         n, unpack, now = 0, struct.unpack_from, time.time
         for key, _ in events:
             if key.data is None:
