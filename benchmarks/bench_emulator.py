@@ -364,6 +364,7 @@ def start_emulators(args, tree: Path, mission: Path, endpoint: str, mec_ports: l
         cmd += ["--no-packet-log"] if args.no_packet_log else []
         cmd += ["--release-spin-ms", args.release_spin_ms] if args.release_spin_ms is not None else []
         cmd += ["--batch-window-ms", args.batch_window_ms] if args.batch_window_ms is not None else []
+        cmd += ["--gil-switch-ms", args.gil_switch_ms] if args.gil_switch_ms is not None else []
         p = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
         line = p.stderr.readline()
         if "ready" not in line:
@@ -438,6 +439,7 @@ def main() -> int:
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--threads", action="store_true", help="print the emulator's CPU per thread (Python and Zenoh) per rate")
     ap.add_argument("--batch-window-ms", default=None, help="passed to the emulator (an older --tree without the flag refuses it)")
+    ap.add_argument("--gil-switch-ms", default=None, help="passed to the emulator (an older --tree without the flag refuses it)")
     ap.add_argument("--decider-only", action="store_true",
                     help="only time the bs edge's decision path in-process (CPU per datagram by batch size), for --tree and each --compare tree")
     ap.add_argument("--compare", type=Path, action="append", default=[], metavar="DIR", help="with --decider-only: another checkout")

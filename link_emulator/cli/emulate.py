@@ -96,6 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="lockstep (implies --reliable-control): each datagram leaves as soon as its fate is decided (its latency "
            "is drawn and recorded, not waited for) and the swarm exchanges' records are published at once")
     a("--release-spin-ms", type=number(float, min_value=0.0, max_value=1000.0), default=0.2, metavar="MS", help="yield-spin this long before each release for sub-ms precision (default 0.2; 0 saves CPU)")
+    a("--gil-switch-ms", type=number(float, min_value=0.01, max_value=100.0), default=0.5, metavar="MS",
+      help="Python's thread switch interval: a thread waiting for the GIL (a release due) gets it within "
+           "about this long (default 0.5; Python's own 5)")
     a("--batch-window-ms", type=number(float, min_value=0.0, max_value=100.0), default=1.0, metavar="MS",
       help="under load the bs edge gathers arrivals this long into one batch (default 1; at most half the "
            "smallest modelled delay; 0: decide each arrival as soon as the decider is free)")
@@ -167,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = build_config(args)
     # A thread that wants the GIL gets it within 0.5 ms (default 5 ms): the release threads
     # must fire on time while the decider works through a batch.
-    sys.setswitchinterval(0.0005)
+    sys.setswitchinterval(args.gil_switch_ms / 1000.0)
     if args.vehicle_port_base == 0 and not args.ports_json:
         raise UsageError("--vehicle-port-base 0 (ports from the OS) needs --ports-json to tell the vehicles")
     if args.stats_json and not Path(args.stats_json).resolve().parent.is_dir():

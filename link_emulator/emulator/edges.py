@@ -116,6 +116,8 @@ class BaseStationEdge:
             self.reactor.add(sock, lambda data, addr, t_rx=None, s=sysid: self._on_mec(s, data, addr, t_rx))
         if self.cfg.lockstep:
             self.reactor.on_pass = self.decide_arrivals
+        else:  # what one pass read is decided on this thread at the pass's end (no hop to the decider)
+            self.reactor.on_pass, self.reactor.pass_batch = self.decide_pass, 1
         if self.truth is not None:
             self.bus.subscribe(self.keys.truth_prefix + "*", self._on_truth)
         t0 = self.clock()
@@ -204,7 +206,7 @@ class BaseStationEdge:
             return
         if addr[:2] != self.mec_addrs[sysid][:2]:
             self.stats.count("foreign_source")
-        self._arrive(("down", sysid, data, ingress_t_s), self.cfg.lockstep)  # lockstep: decided at the pass's end
+        self._arrive(("down", sysid, data, ingress_t_s), True)  # decided at the pass's end (on_pass)
 
     def decide_arrivals(self) -> None:
         """Lockstep: decide what a reactor pass queued (``defer``), here when the decider is
@@ -218,6 +220,17 @@ class BaseStationEdge:
                 self._decide_lock.release()
         if self._inbox and not self._wake.is_set():
             self._wake.set()
+
+    def decide_pass(self) -> None:
+        """Not lockstep: decide what a reactor pass queued, on the reactor's thread (waiting
+        for the lock if the other edge's reader is deciding). A pass holds what queued in the
+        socket while the last one was decided, so batches grow with the load by themselves
+        (vectorised draws, fewer turns) and no datagram waits for a thread hop or a gather
+        window. Kernel ingress stamps make the wait for the lock part of the modelled delay."""
+        if not self._inbox:
+            return
+        with self._decide_lock:
+            self._drain()
 
     def _arrive(self, item: tuple, defer: bool = False) -> None:
         """Queue an arrival. With nothing else queued and the decider idle, decide it right

@@ -143,8 +143,8 @@ class LinkEmulator:
         self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock)
         if shared:
             self.vehicle_edge.local_up = self.bs_edge.arrive_up
-            if self.config.lockstep:
-                self.vehicle_edge.local_pass = self.bs_edge.decide_arrivals
+            self.vehicle_edge.local_pass = (self.bs_edge.decide_arrivals if self.config.lockstep
+                                            else self.bs_edge.decide_pass)
             self.bs_edge.connect_local(self.vehicle_edge.deliver_down, self.vehicle_edge.sockets)
         self.vehicle_edge.start()
 

@@ -79,6 +79,7 @@ class UdpReactor:
         # on_pass: called once the sockets are found empty after reading datagrams (a burst's end):
         # with it set, the reactor reads on (zero time-out polls) while datagrams keep coming
         self.on_pass: Callable[[], None] | None = None
+        self.pass_batch = self.MAX_PASS_BATCH  # 1: on_pass after every pass that read something
 
     def add(self, sock: socket.socket, handler: Handler) -> None:
         if self.stamped and not enable_kernel_stamps(sock):
@@ -114,7 +115,7 @@ class UdpReactor:
             batch += read
             if self.on_pass is None:
                 continue
-            if read and batch < self.MAX_PASS_BATCH:  # a burst (one datagram per vehicle) still coming: read on
+            if read and batch < self.pass_batch:  # a burst (one datagram per vehicle) still coming: read on
                 timeout_s = 0.0
                 continue
             timeout_s = 0.5

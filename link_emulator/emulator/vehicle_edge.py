@@ -60,6 +60,8 @@ class VehicleEdge:
             self.reactor.add(sock, lambda data, addr, t_rx=None, s=sysid: self._on_vehicle(s, data, addr, t_rx))
         if self.local_pass is not None:
             self.reactor.on_pass = self.local_pass
+            if not self.cfg.lockstep:
+                self.reactor.pass_batch = 1  # decided at every pass's end (BaseStationEdge.decide_pass)
         for key in subscription_keys(self.keys.down_prefix, self.cfg):
             self.bus.subscribe(key, self._on_down)
         self.scheduler.start()
