@@ -22,6 +22,7 @@ from .decide import BatchDecider
 from .faults import FaultSchedule, Outage, parse_fault_request
 from .frames import FrameInfo, FrameInspector
 from .latency import ReleaseScheduler, name_os_thread
+from .loop import LinkLoop
 from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats, RateLimitedWarning
 from .timing import TimingHistogram
@@ -61,7 +62,9 @@ class BaseStationEdge:
         truth: TruthTable | None,
         latency: Latency,
         inspector: FrameInspector,
+        loop: LinkLoop | None = None,
     ) -> None:
+        """``loop``: one thread for both edges (``loop.LinkLoop``: its reactor and release heap), else own threads."""
         self.cfg, self.bus, self.stats, self.clock = config, bus, stats, clock
         self.keys = Keys(config.run_id)
         self.fate, self.truth, self.latency, self.inspector = fate, truth, latency, inspector
@@ -70,8 +73,11 @@ class BaseStationEdge:
         self.mec_addr = resolve_udp(config.mec_host, config.mec_port)
         self.mec_addrs = {s: resolve_udp(config.mec_host, config.mec_port_of(s)) for s in config.sysids}  # by network
         bind_host = config.mec_bind_host or ("127.0.0.1" if self.mec_addr[0].startswith("127.") else "0.0.0.0")
-        self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
-        self.reactor = UdpReactor(name="bs-edge-udp", stamped=kernel_stamps_usable(config, clock))
+        if loop is not None:
+            self.scheduler, self.reactor = loop.timers, loop
+        else:
+            self.scheduler = ReleaseScheduler(clock, config.spin_s, name="bs-edge-release")
+            self.reactor = UdpReactor(name="bs-edge-udp", stamped=kernel_stamps_usable(config, clock))
         self.ingress_wait = TimingHistogram()  # read time - kernel receive time, per MEC datagram (stamped reactor)
         self.faults = FaultSchedule(seed=config.seed)
         self.decider = BatchDecider(fate, latency, speedup=config.speedup, latency_enabled=config.latency_enabled,
@@ -155,19 +161,25 @@ class BaseStationEdge:
         while not self._flush_stop.wait(self.cfg.packet_batch_s):
             self.flush_packets()
 
+    PACKET_CHUNK = 256  # rows per link/packets sample: one encode holds the GIL ~0.06 ms (3000 rows in one: 2.9 ms,
+    # during which the datagram path waited: the added-latency tail at 45 k datagrams/s)
+
     def flush_packets(self) -> int:
-        """Publish the buffered rows as one batch (nothing when empty); returns the row count."""
+        """Publish the buffered rows in batches of at most PACKET_CHUNK (nothing when empty);
+        returns the row count."""
         with self._flush_lock:  # the flusher thread and (lockstep) the deciding thread: seq stays in order
             rows = self.packets.take()
-            if not rows:
-                return 0
-            try:
-                payload = encode_batch(rows, self.packet_batches, shard=shard_label(self.cfg))
-                self.bus.publish(self.keys.packets, payload, lossless=True)
-                self.packet_batches += 1
-            except Exception as exc:  # a closed session at shutdown: count, never raise
-                self.stats.count("packet_rows_unpublished", len(rows))
-                self._warn("bs-edge: packet batch not published: %s", exc)
+            for k in range(0, len(rows), self.PACKET_CHUNK):
+                if k:
+                    time.sleep(0)  # the GIL to the datagram path between chunks
+                chunk = rows[k:k + self.PACKET_CHUNK]
+                try:
+                    payload = encode_batch(chunk, self.packet_batches, shard=shard_label(self.cfg))
+                    self.bus.publish(self.keys.packets, payload, lossless=True)
+                    self.packet_batches += 1
+                except Exception as exc:  # a closed session at shutdown: count, never raise
+                    self.stats.count("packet_rows_unpublished", len(chunk))
+                    self._warn("bs-edge: packet batch not published: %s", exc)
             return len(rows)
 
     # -- arrivals: into the inbox ------------------------------------------------------------

@@ -16,6 +16,7 @@ from .config import EmulatorConfig, Keys, Role
 from .edges import BaseStationEdge, VehicleEdge
 from .fate import LINK_DIRECTIONS, FateModel, TruthTable
 from .frames import FrameInspector
+from .loop import LinkLoop, loop_usable
 from .stats import LinkStats
 from .zenoh_io import Bus, ZenohBus
 
@@ -43,6 +44,8 @@ def timing_summary(edges: list) -> dict:
     for e in edges:
         name = "vehicle_edge" if isinstance(e, VehicleEdge) else "bs_edge"
         out[name] = {"release_late": e.scheduler.lateness.summary_ms(), "ingress_wait": e.ingress_wait.summary_ms()}
+    if len(edges) == 2 and edges[0].scheduler is edges[1].scheduler:  # one loop: one release heap for both
+        out["vehicle_edge"]["release_late"] = out["bs_edge"]["release_late"] = {"shared": True, **out["bs_edge"]["release_late"]}
     return out
 
 
@@ -79,6 +82,7 @@ class LinkEmulator:
         self._stats_thread: threading.Thread | None = None
         self._started = False
         self._final: dict | None = None
+        self._loop: LinkLoop | None = None  # both edges on one thread (_make_loop)
 
     # -- life cycle -----------------------------------------------------------------------
     def start(self) -> "LinkEmulator":
@@ -124,13 +128,26 @@ class LinkEmulator:
         self._buses.append(bus)
         self.bs_edge = BaseStationEdge(
             cfg, bus, self.stats_obj, self.clock, fate=fate, truth=truth, latency=latency,
-            inspector=self._inspector or FrameInspector(),
+            inspector=self._inspector or FrameInspector(), loop=self._make_loop(),
         )
         self.bs_edge.start()
 
+    def _shared(self) -> bool:
+        """Both edges in this process on one Zenoh session (link/up and link/down by direct calls)."""
+        cfg = self.config
+        return cfg.role is Role.BOTH and not cfg.zenoh_connect and cfg.shared_session
+
+    def _make_loop(self) -> LinkLoop | None:
+        """One thread for both edges (``loop.LinkLoop``) where it applies: one session, not
+        lockstep (there a datagram leaves when decided, by the deciding thread), the wall clock."""
+        cfg = self.config
+        if self._shared() and cfg.one_loop and not cfg.lockstep and loop_usable(self.clock):
+            self._loop = LinkLoop(self.clock)
+        return self._loop
+
     def _start_vehicle_edge(self) -> None:
         cfg = self.config
-        shared = cfg.role is Role.BOTH and not cfg.zenoh_connect and cfg.shared_session and self.bs_edge is not None
+        shared = self._shared() and self.bs_edge is not None
         if shared:
             # Both edges in one process, no router: one Zenoh session. link/up and link/down
             # pass between the edges by direct calls (no TCP hop, no Zenoh callback thread) and
@@ -140,7 +157,7 @@ class LinkEmulator:
             listen, connect = cfg.endpoints("vehicle")
             bus = self._bus_factory(listen, connect, "vehicle-edge", cfg.zenoh_mode)
             self._buses.append(bus)
-        self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock)
+        self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock, loop=self._loop if shared else None)
         if shared:
             self.vehicle_edge.local_up = self.bs_edge.arrive_up
             self.vehicle_edge.local_pass = (self.bs_edge.decide_arrivals if self.config.lockstep

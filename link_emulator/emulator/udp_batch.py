@@ -76,13 +76,14 @@ class BatchReader:
                 self._addrs[raw] = addr
         return addr
 
-    def drain(self, sock: socket.socket, handler: Callable[[bytes, tuple, float], None]) -> int:
-        """Read ``sock`` until it is empty; returns the datagrams read. Handler errors are logged."""
+    def drain(self, sock: socket.socket, handler: Callable[[bytes, tuple, float], None], limit: int = 1 << 30) -> int:
+        """Read ``sock`` until it is empty or ``limit`` datagrams are read; returns how many.
+        Handler errors are logged and counted (``errors``)."""
         fd, fn, raw, names, ctrl, bufs = sock.fileno(), self._fn, self._raw, self._names, self._ctrl, self._bufs
         unpack, pack_into, now = struct.unpack_from, struct.pack_into, time.time
         total = 0
         while True:
-            n = fn(fd, self._hdrs, BATCH, MSG_DONTWAIT, None)
+            n = fn(fd, self._hdrs, min(BATCH, limit - total), MSG_DONTWAIT, None)
             if n <= 0:
                 err = ctypes.get_errno() if n < 0 else 0
                 if n < 0 and err not in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
@@ -108,5 +109,5 @@ class BatchReader:
                     self.errors += 1
                     log.exception("UDP handler failed")
             total += n
-            if n < BATCH:
+            if n < BATCH or total >= limit:
                 return total

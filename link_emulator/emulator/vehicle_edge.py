@@ -12,6 +12,7 @@ from link_emulator.ratelimit import FloodGuard
 
 from .config import EmulatorConfig, Keys, pack_header, subscription_keys, sysid_of_key, unpack_header
 from .latency import ReleaseScheduler
+from .loop import LinkLoop
 from .stats import LinkStats, RateLimitedWarning
 from .timing import TimingHistogram
 from .udp_io import HeldSender, UdpReactor, bind_udp
@@ -30,11 +31,16 @@ def kernel_stamps_usable(config: EmulatorConfig, clock: Callable[[], float]) -> 
 class VehicleEdge:
     """UDP ports facing the vehicles; carries datagrams over Zenoh to/from the bs-edge."""
 
-    def __init__(self, config: EmulatorConfig, bus: Bus, stats: LinkStats, clock: Callable[[], float]) -> None:
+    def __init__(self, config: EmulatorConfig, bus: Bus, stats: LinkStats, clock: Callable[[], float],
+                 loop: LinkLoop | None = None) -> None:
+        """``loop``: one thread for both edges (``loop.LinkLoop``: its reactor and release heap), else own threads."""
         self.cfg, self.bus, self.stats, self.clock = config, bus, stats, clock
         self.keys = Keys(config.run_id)
-        self.scheduler = ReleaseScheduler(clock, config.spin_s, name="vehicle-edge-release")
-        self.reactor = UdpReactor(name="vehicle-edge-udp", stamped=kernel_stamps_usable(config, clock))
+        if loop is not None:
+            self.scheduler, self.reactor = loop.timers, loop
+        else:
+            self.scheduler = ReleaseScheduler(clock, config.spin_s, name="vehicle-edge-release")
+            self.reactor = UdpReactor(name="vehicle-edge-udp", stamped=kernel_stamps_usable(config, clock))
         self.ingress_wait = TimingHistogram()  # read time - kernel receive time, per datagram (stamped reactor)
         self.sockets: dict[int, socket.socket] = {}
         self._sender = HeldSender()
