@@ -139,7 +139,7 @@ class EmulatorConfig(BaseModel):
     stats_period_s: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     publish_packets: bool = True
     packet_batch_s: float = Field(0.05, ge=0.001, le=10.0)  # link/packets: one columnar batch per period (packets.py)
-    shared_session: bool = True  # role both without --zenoh-connect: both edges on one Zenoh session
+    shared_session: bool = True  # role both (listening or connected): both edges on one Zenoh session
     one_loop: bool = True  # with shared_session, not lockstep: both edges' reading, deciding and releasing on one thread (loop.py)
     reliable_control: bool = False  # lockstep: control frames retried in the link until delivered (edges.py)
     # lockstep (the CLI's --lockstep also sets reliable_control): a datagram leaves as soon as its fate is decided (its modelled

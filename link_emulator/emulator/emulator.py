@@ -135,7 +135,7 @@ class LinkEmulator:
     def _shared(self) -> bool:
         """Both edges in this process on one Zenoh session (link/up and link/down by direct calls)."""
         cfg = self.config
-        return cfg.role is Role.BOTH and not cfg.zenoh_connect and cfg.shared_session
+        return cfg.role is Role.BOTH and cfg.shared_session  # with --zenoh-connect too (a shard of a sharded run)
 
     def _make_loop(self) -> LinkLoop | None:
         """One thread for both edges (``loop.LinkLoop``) where it applies: one session, not

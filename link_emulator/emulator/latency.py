@@ -192,14 +192,22 @@ class ReleaseScheduler:
                 due = []
                 while heap and (heap[0][0] <= now or self._stopping):
                     due.append(heapq.heappop(heap))
-            add_late = self.lateness.add
-            for t_s, _, fn, args in due:
-                late = clock() - t_s
-                add_late(late)
-                if late > self.max_lateness_s:
-                    self.max_lateness_s = late
-                try:
-                    fn(*args)
-                except Exception:  # a failing send must not kill the release thread
-                    self.errors += 1
-                    log.exception("release callback failed")
+            run_releases(self, due, clock)
+
+
+def run_releases(sched, due: list, clock: Callable[[], float]) -> int:
+    """Run heap entries ``(t_s, seq, fn, args)`` in order for scheduler ``sched`` (its
+    ``lateness`` histogram, ``max_lateness_s`` and ``errors``); returns how many ran. A failing
+    callback is logged and counted: it must not stop the releasing thread."""
+    add_late = sched.lateness.add
+    for t_s, _, fn, args in due:
+        late = clock() - t_s
+        add_late(late)
+        if late > sched.max_lateness_s:
+            sched.max_lateness_s = late
+        try:
+            fn(*args)
+        except Exception:
+            sched.errors += 1
+            log.exception("release callback failed")
+    return len(due)

@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable
 
 from . import udp_batch
-from .latency import _tight_timer_slack, name_os_thread
+from .latency import _tight_timer_slack, name_os_thread, run_releases
 from .timing import TimingHistogram
 from .udp_io import UdpReactor
 
@@ -112,18 +112,7 @@ class InlineScheduler:
         return self._run(due)
 
     def _run(self, due: list) -> int:
-        clock, add_late = self._clock, self.lateness.add
-        for t_s, _, fn, args in due:
-            late = clock() - t_s
-            add_late(late)
-            if late > self.max_lateness_s:
-                self.max_lateness_s = late
-            try:
-                fn(*args)
-            except Exception:  # a failing send must not stop the loop
-                self.errors += 1
-                log.exception("release callback failed")
-        return len(due)
+        return run_releases(self, due, self._clock)
 
 
 def loop_usable(clock: Callable[[], float]) -> bool:
