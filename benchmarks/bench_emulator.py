@@ -82,6 +82,25 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
+def free_udp_range(n: int, tries: int = 50) -> int:
+    """A first port of ``n`` consecutive free UDP ports (the emulator binds base .. base + n - 1)."""
+    for _ in range(tries):
+        base = free_port(socket.SOCK_DGRAM)
+        socks = []
+        try:
+            for k in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no {n} consecutive free UDP ports")
+
+
 def udp_socket() -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -367,7 +386,7 @@ def start_emulators(args, tree: Path, mission: Path, endpoint: str, mec_ports: l
         cmd += ["--gil-switch-ms", args.gil_switch_ms] if args.gil_switch_ms is not None else []
         p = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
         line = p.stderr.readline()
-        if "ready" not in line:
+        if not line.rstrip().endswith("; ready"):  # not just "ready" in it: "Address already in use" has it too
             raise RuntimeError(f"emulator {i + 1} did not start: {line.strip()}")
         threading.Thread(target=p.stderr.read, daemon=True).start()  # never block on a full pipe
         procs.append(p)
@@ -470,7 +489,7 @@ def orchestrate(args) -> int:
     tmpd = Path(tmp.name)
     mission = bench_mission(tmpd, args.latency_ms)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    base = free_port(socket.SOCK_DGRAM)
+    base = free_udp_range(args.vehicles)
     sysids = tuple(range(1, args.vehicles + 1))
     gens = []
     me = [sys.executable, str(Path(__file__).resolve())]

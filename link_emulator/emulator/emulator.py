@@ -12,7 +12,7 @@ import numpy as np
 
 from missions.schema import Latency
 
-from .config import EmulatorConfig, Keys, Role
+from .config import EmulatorConfig, Keys, Role, gather_window_s
 from .edges import BaseStationEdge, VehicleEdge
 from .fate import LINK_DIRECTIONS, FateModel, TruthTable
 from .frames import FrameInspector
@@ -108,7 +108,7 @@ class LinkEmulator:
 
     def _start_bs_edge(self) -> None:
         cfg, mission = self.config, self.mission
-        latency = cfg.latency or (mission.config.latency if mission is not None else Latency())
+        latency = self._latency()
         truth = per_maps = bs_cell = None
         if cfg.per_override is None:
             if mission is None:
@@ -132,6 +132,11 @@ class LinkEmulator:
         )
         self.bs_edge.start()
 
+    def _latency(self) -> Latency:
+        """The latency model: the config's, else the mission's, else the schema default."""
+        mission = self.mission
+        return self.config.latency or (mission.config.latency if mission is not None else Latency())
+
     def _shared(self) -> bool:
         """Both edges in this process on one Zenoh session (link/up and link/down by direct calls)."""
         cfg = self.config
@@ -142,7 +147,7 @@ class LinkEmulator:
         lockstep (there a datagram leaves when decided, by the deciding thread), the wall clock."""
         cfg = self.config
         if self._shared() and cfg.one_loop and not cfg.lockstep and loop_usable(self.clock):
-            self._loop = LinkLoop(self.clock)
+            self._loop = LinkLoop(self.clock, gather_window_s(cfg, self._latency()))
         return self._loop
 
     def _start_vehicle_edge(self) -> None:

@@ -11,6 +11,10 @@ tail (5.6 ms at p99 at 15 k datagrams/s on the quiet machine).
 waits in ``epoll`` until a datagram arrives or the next release is due, reads what arrived
 (``recvmmsg``, kernel receive stamps, at most :attr:`LinkLoop.MAX_READ` per turn), decides
 it as one batch (``on_pass``: ``BaseStationEdge.decide_pass``) and sends everything due.
+After a turn that read something it reads again only a gather window later (releases go on
+meanwhile): at high rates a turn then decides dozens of datagrams, not two, at a few µs each
+instead of 20. The kernel's stamps keep the wait out of the added latency, and the window is
+at most half the smallest modelled delay, so a datagram is decided well before it is due.
 No other thread is on the path, so the GIL is free when the loop wakes. ``InlineScheduler``
 is the release heap it serves (the ``ReleaseScheduler`` interface without a thread).
 """
@@ -129,8 +133,11 @@ class LinkLoop(UdpReactor):
 
     MAX_READ = 128  # datagrams per turn: bounds a turn (read + decide) so releases stay on time
 
-    def __init__(self, clock: Callable[[], float], name: str = "link-loop") -> None:
+    def __init__(self, clock: Callable[[], float], gather_s: float = 0.0, name: str = "link-loop") -> None:
+        """``gather_s``: under load, read at most once per this long (``config.gather_window_s``:
+        at most half the smallest modelled delay), so a turn decides a batch, not a datagram."""
         super().__init__(name=name, stamped=True)
+        self.gather_s = gather_s
         self._wake_w.setblocking(False)
         self.timers = InlineScheduler(clock, self._wake_up)
         self._users = 0
@@ -156,29 +163,42 @@ class LinkLoop(UdpReactor):
     def _run(self) -> None:
         name_os_thread()
         _tight_timer_slack()
-        timers = self.timers
+        timers, mono = self.timers, time.monotonic
         timers.loop_thread = threading.get_ident()
-        select, stop = self._sel.select, self._stop
+        stop, next_read = self._stop, 0.0
         while not stop.is_set():
-            wait = timers.wait_s()
-            if wait is None:
-                timeout = 0.5
-            elif wait >= 0.001:  # epoll counts whole ms, rounded up: ask for the ms below, never late
-                timeout = min(math.floor(wait * 1e3) * 1e-3, 0.5)
-            else:
-                if wait > 0.0:  # under a ms: a precise sleep (1 us timer slack) beats epoll's ms
-                    time.sleep(wait)
-                timeout = 0.0
-            events = select(timeout=timeout)
-            try:
-                self._turn(events)
-            except Exception:
-                self.handler_errors += 1
-                log.exception("link loop turn failed")
+            wait, t = timers.wait_s(), mono()
+            if t >= next_read:
+                if self._read_turn(wait) and self.gather_s > 0.0:
+                    next_read = mono() + self.gather_s  # under load: the next read one window later
+            else:  # gathering: only releases until the window ends
+                pause = next_read - t if wait is None else min(wait, next_read - t)
+                if pause > 0.0:
+                    time.sleep(pause)
             timers.run_due()
 
-    def _turn(self, events) -> None:
-        """Read at most MAX_READ datagrams of the ready sockets, decide them, send what is due."""
+    def _read_turn(self, wait: float | None) -> bool:
+        """Wait for a datagram or the next release, read and decide; True when a full window's
+        worth (not the MAX_READ backlog) was read, so the next read may wait a window."""
+        if wait is None:
+            timeout = 0.5
+        elif wait >= 0.001:  # epoll counts whole ms, rounded up: ask for the ms below, never late
+            timeout = min(math.floor(wait * 1e3) * 1e-3, 0.5)
+        else:
+            timeout = 0.0
+        try:
+            read = self._turn(self._sel.select(timeout=timeout))
+        except Exception:
+            self.handler_errors += 1
+            log.exception("link loop turn failed")
+            return False
+        if not read and timeout == 0.0 and wait is not None and wait > 0.0:
+            time.sleep(wait)  # nothing to read and the head within a ms: a precise sleep (1 us timer slack)
+        return 0 < read < self.MAX_READ
+
+    def _turn(self, events) -> int:
+        """Read at most MAX_READ datagrams of the ready sockets, decide them, send what is due;
+        returns how many were read."""
         budget, reader = self.MAX_READ, self._batch
         for key, _ in events:
             if key.data is None:  # a wake-up: an earlier release was scheduled from another thread
@@ -193,3 +213,4 @@ class LinkLoop(UdpReactor):
         if budget < self.MAX_READ and self.on_pass is not None:
             self.timers.run_due()  # what fell due while reading goes first
             self.on_pass()
+        return self.MAX_READ - budget
