@@ -26,6 +26,7 @@ and what else used the cores meanwhile (load average, the busiest other processe
         [--seconds 5] [--echo] [--per 0.1] [--latency-ms 5] [--no-sink] [--no-packet-log]
         [--tree DIR] [--json FILE] [--threads] [--batch-window-ms MS]
     python benchmarks/bench_emulator.py --decider-only [--tree DIR] [--compare DIR]   # the decision path alone
+    python benchmarks/bench_emulator.py --gil-convoy [--seconds 3]   # sends next to a busy thread, with and without the GIL
 
 ``--tree DIR`` runs the emulator and the sink from another checkout (before/after comparisons).
 """
@@ -315,6 +316,49 @@ def decider_main(args) -> int:
     return 0
 
 
+# -- the GIL convoy: sends next to a busy thread ----------------------------------------------------
+def convoy_main(args) -> int:
+    """Wall time of 10 back-to-back UDP sends every ms while one other thread runs Python code,
+    with ``socket.sendto`` (releases the GIL per send) and with the emulator's ``HeldSender``
+    (libc ``sendto``, GIL held). The gap is the convoy effect the emulator's release path had."""
+    sys.path.insert(0, str(Path.cwd()))
+    from link_emulator.emulator.udp_io import HeldSender, bind_udp
+
+    sys.setswitchinterval(0.0005)  # as the emulator's CLI
+    rx, tx = bind_udp("127.0.0.1", 0), bind_udp("127.0.0.1", 0)
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    held, addr, payload = HeldSender(), rx.getsockname(), b"x" * 30
+    stop = threading.Event()
+
+    def busy() -> None:
+        x = 0
+        while not stop.is_set():
+            for i in range(100):
+                x += i
+
+    th = threading.Thread(target=busy, daemon=True)
+    th.start()
+    out = {}
+    for name, send in (("socket.sendto", lambda: tx.sendto(payload, addr)), ("HeldSender", lambda: held.sendto(tx, payload, addr))):
+        took, t_end = [], time.time() + args.seconds
+        while time.time() < t_end:
+            time.sleep(0.001)
+            t0 = time.perf_counter()
+            for _ in range(10):
+                send()
+            took.append(1e3 * (time.perf_counter() - t0))
+            try:
+                while True:
+                    rx.recv(64)
+            except BlockingIOError:
+                pass
+        out[name] = percentiles(took)
+    stop.set()
+    for name, p in out.items():
+        print(f"10 sends next to a busy thread, {name}: ms p50 p99 max {p} (load {os.getloadavg()[0]:.1f})")
+    return 0
+
+
 def run_decider(args) -> None:
     me = [sys.executable, str(Path(__file__).resolve()), "--decider", "--decider-n", str(args.decider_n)]
     for tree in [t.resolve() for t in (args.tree, *args.compare)]:
@@ -462,6 +506,8 @@ def main() -> int:
     ap.add_argument("--decider-only", action="store_true",
                     help="only time the bs edge's decision path in-process (CPU per datagram by batch size), for --tree and each --compare tree")
     ap.add_argument("--compare", type=Path, action="append", default=[], metavar="DIR", help="with --decider-only: another checkout")
+    ap.add_argument("--gil-convoy", action="store_true",
+                    help="only time 10 UDP sends next to a busy thread: socket.sendto against the emulator's HeldSender")
     ap.add_argument("--decider-n", type=int, default=20000, help=argparse.SUPPRESS)
     for hidden in ("--gen", "--sink", "--decider"):
         ap.add_argument(hidden, action="store_true", help=argparse.SUPPRESS)
@@ -474,6 +520,8 @@ def main() -> int:
         return gen_main(args)
     if args.decider:
         return decider_main(args)
+    if args.gil_convoy:
+        return convoy_main(args)
     if args.decider_only:
         run_decider(args)
         return 0
