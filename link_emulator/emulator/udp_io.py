@@ -196,7 +196,7 @@ class HeldSender:
     Python's ``socket.sendto`` releases the GIL around the system call. On a release thread
     that sends a batch while another thread runs Python code (the decider, a reader), every
     send then waits to get the GIL back, up to a switch interval or two each (the convoy
-    effect): 10 sends took 9-10 ms at p99 instead of 0.1 ms next to one busy thread. A send
+    effect): 10 sends took up to 9-10 ms at p99 instead of 0.1 ms next to one busy thread. A send
     on a non-blocking UDP socket never waits, so it is called here through ``ctypes.PyDLL``
     (libc's ``sendto`` without releasing the GIL). Same errors as ``socket.sendto``
     (``OSError`` with the errno; ``BlockingIOError`` when the socket buffer is full).
