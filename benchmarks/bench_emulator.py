@@ -50,6 +50,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "link_emulator"))
+from emu_helpers import free_udp_run  # noqa: E402
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
 
 
@@ -81,25 +83,6 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def free_udp_range(n: int, tries: int = 50) -> int:
-    """A first port of ``n`` consecutive free UDP ports (the emulator binds base .. base + n - 1)."""
-    for _ in range(tries):
-        base = free_port(socket.SOCK_DGRAM)
-        socks = []
-        try:
-            for k in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError(f"no {n} consecutive free UDP ports")
 
 
 def udp_socket() -> socket.socket:
@@ -537,7 +520,7 @@ def orchestrate(args) -> int:
     tmpd = Path(tmp.name)
     mission = bench_mission(tmpd, args.latency_ms)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    base = free_udp_range(args.vehicles)
+    base = free_udp_run(args.vehicles)  # the emulator binds base .. base + vehicles - 1
     sysids = tuple(range(1, args.vehicles + 1))
     gens = []
     me = [sys.executable, str(Path(__file__).resolve())]

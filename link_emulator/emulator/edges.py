@@ -16,7 +16,7 @@ from missions.schema import Latency
 from link_emulator.ratelimit import FloodGuard
 
 from .config import (MEC_SYSID, EmulatorConfig, Keys, gather_window_s, pack_header, shard_label, subscription_keys,
-                     sysid_of_key, unpack_header)
+                     sysid_of_key)
 from .fate import KEYED_MSGS, FateModel, TruthTable
 from .decide import BatchDecider
 from .faults import FaultSchedule, Outage, parse_fault_request
@@ -27,7 +27,7 @@ from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats, RateLimitedWarning
 from .timing import TimingHistogram
 from .udp_io import HeldSender, UdpReactor, bind_udp, resolve_udp
-from .vehicle_edge import VehicleEdge, kernel_stamps_usable
+from .vehicle_edge import VehicleEdge, kernel_stamps_usable, read_sample
 from .zenoh_io import Bus
 
 log = logging.getLogger(__name__)
@@ -184,18 +184,10 @@ class BaseStationEdge:
 
     # -- arrivals: into the inbox ------------------------------------------------------------
     def _on_up(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        sysid = sysid_of_key(key, self.keys.up_prefix)
-        if sysid not in self.sysids:
-            self.stats.count("unknown_sysid")
-            self._warn("bs-edge: sample on %s for an unknown vehicle", key)
-            return
-        try:
-            _, _, ingress_t_s, _ = unpack_header(attachment)
-        except ValueError as exc:
-            self.stats.count("bad_header")
-            self._warn("bs-edge: %s on %s", exc, key)
-            return
-        self.arrive_up(sysid, payload, ingress_t_s)
+        got = read_sample(key, attachment, self.keys.up_prefix, self.sysids, self.stats, self._warn,
+                          "bs-edge", "an unknown vehicle")
+        if got is not None:
+            self.arrive_up(got[0], payload, got[1][2])
 
     def arrive_up(self, sysid: int, payload: bytes, ingress_t_s: float, defer: bool = False) -> None:
         """An uplink datagram of vehicle ``sysid`` (one of this edge's), stamped at ingress;

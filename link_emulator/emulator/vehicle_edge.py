@@ -28,6 +28,23 @@ def kernel_stamps_usable(config: EmulatorConfig, clock: Callable[[], float]) -> 
     return clock is time.time and not config.lockstep
 
 
+def read_sample(key: str, attachment: bytes | None, prefix: str, known, stats: LinkStats, warn: RateLimitedWarning,
+                who: str, unknown: str) -> tuple[int, tuple] | None:
+    """``(sysid, header fields)`` of a link sample on ``prefix``/<sysid>, or None (counted and
+    warned) when the sysid is not in ``known`` or the header does not parse."""
+    sysid = sysid_of_key(key, prefix)
+    if sysid not in known:
+        stats.count("unknown_sysid")
+        warn("%s: sample on %s for %s", who, key, unknown)
+        return None
+    try:
+        return sysid, unpack_header(attachment)
+    except ValueError as exc:
+        stats.count("bad_header")
+        warn("%s: %s on %s", who, exc, key)
+        return None
+
+
 class VehicleEdge:
     """UDP ports facing the vehicles; carries datagrams over Zenoh to/from the bs-edge."""
 
@@ -109,18 +126,10 @@ class VehicleEdge:
             self.local_up(sysid, data, ingress_t_s)
 
     def _on_down(self, key: str, payload: bytes, attachment: bytes | None) -> None:
-        sysid = sysid_of_key(key, self.keys.down_prefix)
-        if sysid not in self.sockets:
-            self.stats.count("unknown_sysid")
-            self._warn("vehicle-edge: sample on %s for no local vehicle", key)
-            return
-        try:
-            _, _, _, release_t_s = unpack_header(attachment)
-        except ValueError as exc:
-            self.stats.count("bad_header")
-            self._warn("vehicle-edge: %s on %s", exc, key)
-            return
-        self.deliver_down(sysid, payload, release_t_s)
+        got = read_sample(key, attachment, self.keys.down_prefix, self.sockets, self.stats, self._warn,
+                          "vehicle-edge", "no local vehicle")
+        if got is not None:
+            self.deliver_down(got[0], payload, got[1][3])
 
     def deliver_down(self, sysid: int, payload: bytes, release_t_s: float) -> None:
         """Send ``payload`` to vehicle ``sysid`` (one of this edge's) at ``release_t_s`` (NaN: now)."""

@@ -11,6 +11,7 @@ import sys
 
 import pytest
 
+from emu_helpers import free_udp_run
 from link_emulator.__main__ import main
 from missions import builtin_mission
 from uav_firmware_sim.dialect import mavlink_module
@@ -23,29 +24,6 @@ def free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def free_udp_run(n: int) -> int:
-    """A base port with ``n`` consecutive free UDP ports."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = probe.getsockname()[1]
-        if base + n > 65535:
-            continue
-        socks = []
-        try:
-            for p in range(base, base + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port run")
 
 
 def heartbeat(sysid: int) -> bytes:
