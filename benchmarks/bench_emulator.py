@@ -26,6 +26,7 @@ and what else used the cores meanwhile (load average, the busiest other processe
         [--seconds 5] [--echo] [--per 0.1] [--latency-ms 5] [--no-sink] [--no-packet-log]
         [--tree DIR] [--json FILE] [--threads] [--batch-window-ms MS]
     python benchmarks/bench_emulator.py --decider-only [--tree DIR] [--compare DIR]   # the decision path alone
+    python benchmarks/bench_emulator.py --gil-convoy [--seconds 3]   # sends next to a busy thread, with and without the GIL
 
 ``--tree DIR`` runs the emulator and the sink from another checkout (before/after comparisons).
 """
@@ -49,6 +50,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "link_emulator"))
+from emu_helpers import free_udp_run  # noqa: E402
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
 
 
@@ -296,6 +299,49 @@ def decider_main(args) -> int:
     return 0
 
 
+# -- the GIL convoy: sends next to a busy thread ----------------------------------------------------
+def convoy_main(args) -> int:
+    """Wall time of 10 back-to-back UDP sends every ms while one other thread runs Python code,
+    with ``socket.sendto`` (releases the GIL per send) and with the emulator's ``HeldSender``
+    (libc ``sendto``, GIL held). The gap is the convoy effect the emulator's release path had."""
+    sys.path.insert(0, str(Path.cwd()))
+    from link_emulator.emulator.udp_io import HeldSender, bind_udp
+
+    sys.setswitchinterval(0.0005)  # as the emulator's CLI
+    rx, tx = bind_udp("127.0.0.1", 0), bind_udp("127.0.0.1", 0)
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    held, addr, payload = HeldSender(), rx.getsockname(), b"x" * 30
+    stop = threading.Event()
+
+    def busy() -> None:
+        x = 0
+        while not stop.is_set():
+            for i in range(100):
+                x += i
+
+    th = threading.Thread(target=busy, daemon=True)
+    th.start()
+    out = {}
+    for name, send in (("socket.sendto", lambda: tx.sendto(payload, addr)), ("HeldSender", lambda: held.sendto(tx, payload, addr))):
+        took, t_end = [], time.time() + args.seconds
+        while time.time() < t_end:
+            time.sleep(0.001)
+            t0 = time.perf_counter()
+            for _ in range(10):
+                send()
+            took.append(1e3 * (time.perf_counter() - t0))
+            try:
+                while True:
+                    rx.recv(64)
+            except BlockingIOError:
+                pass
+        out[name] = percentiles(took)
+    stop.set()
+    for name, p in out.items():
+        print(f"10 sends next to a busy thread, {name}: ms p50 p99 max {p} (load {os.getloadavg()[0]:.1f})")
+    return 0
+
+
 def run_decider(args) -> None:
     me = [sys.executable, str(Path(__file__).resolve()), "--decider", "--decider-n", str(args.decider_n)]
     for tree in [t.resolve() for t in (args.tree, *args.compare)]:
@@ -364,9 +410,10 @@ def start_emulators(args, tree: Path, mission: Path, endpoint: str, mec_ports: l
         cmd += ["--no-packet-log"] if args.no_packet_log else []
         cmd += ["--release-spin-ms", args.release_spin_ms] if args.release_spin_ms is not None else []
         cmd += ["--batch-window-ms", args.batch_window_ms] if args.batch_window_ms is not None else []
+        cmd += ["--gil-switch-ms", args.gil_switch_ms] if args.gil_switch_ms is not None else []
         p = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
         line = p.stderr.readline()
-        if "ready" not in line:
+        if not line.rstrip().endswith("; ready"):  # not just "ready" in it: "Address already in use" has it too
             raise RuntimeError(f"emulator {i + 1} did not start: {line.strip()}")
         threading.Thread(target=p.stderr.read, daemon=True).start()  # never block on a full pipe
         procs.append(p)
@@ -438,9 +485,12 @@ def main() -> int:
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--threads", action="store_true", help="print the emulator's CPU per thread (Python and Zenoh) per rate")
     ap.add_argument("--batch-window-ms", default=None, help="passed to the emulator (an older --tree without the flag refuses it)")
+    ap.add_argument("--gil-switch-ms", default=None, help="passed to the emulator (an older --tree without the flag refuses it)")
     ap.add_argument("--decider-only", action="store_true",
                     help="only time the bs edge's decision path in-process (CPU per datagram by batch size), for --tree and each --compare tree")
     ap.add_argument("--compare", type=Path, action="append", default=[], metavar="DIR", help="with --decider-only: another checkout")
+    ap.add_argument("--gil-convoy", action="store_true",
+                    help="only time 10 UDP sends next to a busy thread: socket.sendto against the emulator's HeldSender")
     ap.add_argument("--decider-n", type=int, default=20000, help=argparse.SUPPRESS)
     for hidden in ("--gen", "--sink", "--decider"):
         ap.add_argument(hidden, action="store_true", help=argparse.SUPPRESS)
@@ -453,6 +503,8 @@ def main() -> int:
         return gen_main(args)
     if args.decider:
         return decider_main(args)
+    if args.gil_convoy:
+        return convoy_main(args)
     if args.decider_only:
         run_decider(args)
         return 0
@@ -468,7 +520,7 @@ def orchestrate(args) -> int:
     tmpd = Path(tmp.name)
     mission = bench_mission(tmpd, args.latency_ms)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    base = free_port(socket.SOCK_DGRAM)
+    base = free_udp_run(args.vehicles)  # the emulator binds base .. base + vehicles - 1
     sysids = tuple(range(1, args.vehicles + 1))
     gens = []
     me = [sys.executable, str(Path(__file__).resolve())]
@@ -533,7 +585,11 @@ def report_final(stats_files: list[Path], sink: Child | None, results: list, emu
         attempts += sum(tot[d]["attempts"] for d in ("up", "down", "peer"))
         print(f"emulator {i + 1}: " + ", ".join(f"{d} {tot[d]['delivered']}/{tot[d]['attempts']}" for d in ("up", "down", "peer"))
               + f" delivered/attempts; events {st['events']}; max release lateness {1e3 * st.get('scheduler_max_lateness_s', 0.0):.1f} ms")
-        results.append({"emulator_final": {"totals": tot, "events": st["events"]}})
+        for edge, parts in st.get("timing", {}).items():  # newer emulators: where the added latency comes from
+            print(f"emulator {i + 1} {edge}: " + "; ".join(
+                f"{part} ms p50 {h['p50_ms']:.2f} p99 {h['p99_ms']:.2f} p99.9 {h['p999_ms']:.2f} max {h['max_ms']:.1f} (n {h['n']})"
+                for part, h in parts.items() if h["n"]))
+        results.append({"emulator_final": {"totals": tot, "events": st["events"], "timing": st.get("timing")}})
     if attempts:
         us = 1e6 * emu_cpu_s / attempts
         print(f"emulator CPU over its lifetime (start-up included): {emu_cpu_s:.1f} s for {attempts} datagrams "

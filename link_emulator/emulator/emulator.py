@@ -12,10 +12,11 @@ import numpy as np
 
 from missions.schema import Latency
 
-from .config import EmulatorConfig, Keys, Role
+from .config import EmulatorConfig, Keys, Role, gather_window_s
 from .edges import BaseStationEdge, VehicleEdge
 from .fate import LINK_DIRECTIONS, FateModel, TruthTable
 from .frames import FrameInspector
+from .loop import LinkLoop, loop_usable
 from .stats import LinkStats
 from .zenoh_io import Bus, ZenohBus
 
@@ -33,6 +34,19 @@ def mission_per_maps(mission) -> dict[str, np.ndarray]:
     from link_emulator.per_map import per_map
 
     return {d: per_map(mission, direction=d) for d in LINK_DIRECTIONS}
+
+
+def timing_summary(edges: list) -> dict:
+    """Where the added latency comes from, per edge: ``release_late`` (send time - modelled
+    release time) and ``ingress_wait`` (read time - kernel receive time; only with kernel
+    stamps, else n 0), each ``TimingHistogram.summary_ms``."""
+    out = {}
+    for e in edges:
+        name = "vehicle_edge" if isinstance(e, VehicleEdge) else "bs_edge"
+        out[name] = {"release_late": e.scheduler.lateness.summary_ms(), "ingress_wait": e.ingress_wait.summary_ms()}
+    if len(edges) == 2 and edges[0].scheduler is edges[1].scheduler:  # one loop: one release heap for both
+        out["vehicle_edge"]["release_late"] = out["bs_edge"]["release_late"] = {"shared": True, **out["bs_edge"]["release_late"]}
+    return out
 
 
 class LinkEmulator:
@@ -68,6 +82,7 @@ class LinkEmulator:
         self._stats_thread: threading.Thread | None = None
         self._started = False
         self._final: dict | None = None
+        self._loop: LinkLoop | None = None  # both edges on one thread (_make_loop)
 
     # -- life cycle -----------------------------------------------------------------------
     def start(self) -> "LinkEmulator":
@@ -93,7 +108,7 @@ class LinkEmulator:
 
     def _start_bs_edge(self) -> None:
         cfg, mission = self.config, self.mission
-        latency = cfg.latency or (mission.config.latency if mission is not None else Latency())
+        latency = self._latency()
         truth = per_maps = bs_cell = None
         if cfg.per_override is None:
             if mission is None:
@@ -113,13 +128,31 @@ class LinkEmulator:
         self._buses.append(bus)
         self.bs_edge = BaseStationEdge(
             cfg, bus, self.stats_obj, self.clock, fate=fate, truth=truth, latency=latency,
-            inspector=self._inspector or FrameInspector(),
+            inspector=self._inspector or FrameInspector(), loop=self._make_loop(),
         )
         self.bs_edge.start()
 
+    def _latency(self) -> Latency:
+        """The latency model: the config's, else the mission's, else the schema default."""
+        mission = self.mission
+        return self.config.latency or (mission.config.latency if mission is not None else Latency())
+
+    def _shared(self) -> bool:
+        """Both edges in this process on one Zenoh session (link/up and link/down by direct calls)."""
+        cfg = self.config
+        return cfg.role is Role.BOTH and cfg.shared_session  # with --zenoh-connect too (a shard of a sharded run)
+
+    def _make_loop(self) -> LinkLoop | None:
+        """One thread for both edges (``loop.LinkLoop``) where it applies: one session, not
+        lockstep (there a datagram leaves when decided, by the deciding thread), the wall clock."""
+        cfg = self.config
+        if self._shared() and cfg.one_loop and not cfg.lockstep and loop_usable(self.clock):
+            self._loop = LinkLoop(self.clock, gather_window_s(cfg, self._latency()))
+        return self._loop
+
     def _start_vehicle_edge(self) -> None:
         cfg = self.config
-        shared = cfg.role is Role.BOTH and not cfg.zenoh_connect and cfg.shared_session and self.bs_edge is not None
+        shared = self._shared() and self.bs_edge is not None
         if shared:
             # Both edges in one process, no router: one Zenoh session. link/up and link/down
             # pass between the edges by direct calls (no TCP hop, no Zenoh callback thread) and
@@ -129,11 +162,11 @@ class LinkEmulator:
             listen, connect = cfg.endpoints("vehicle")
             bus = self._bus_factory(listen, connect, "vehicle-edge", cfg.zenoh_mode)
             self._buses.append(bus)
-        self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock)
+        self.vehicle_edge = VehicleEdge(self.config, bus, self.stats_obj, self.clock, loop=self._loop if shared else None)
         if shared:
             self.vehicle_edge.local_up = self.bs_edge.arrive_up
-            if self.config.lockstep:
-                self.vehicle_edge.local_pass = self.bs_edge.decide_arrivals
+            self.vehicle_edge.local_pass = (self.bs_edge.decide_arrivals if self.config.lockstep
+                                            else self.bs_edge.decide_pass)
             self.bs_edge.connect_local(self.vehicle_edge.deliver_down, self.vehicle_edge.sockets)
         self.vehicle_edge.start()
 
@@ -215,8 +248,9 @@ class LinkEmulator:
                                (("vehicle_edge", self.vehicle_edge), ("mec_side", self.bs_edge)) if e is not None}
         if self.bs_edge is not None:
             extra["faults"] = self.bs_edge.faults.snapshot(self.clock())
-        lateness = [e.scheduler.max_lateness_s for e in (self.vehicle_edge, self.bs_edge) if e is not None]
-        extra["scheduler_max_lateness_s"] = max(lateness) if lateness else 0.0
+        edges = [e for e in (self.vehicle_edge, self.bs_edge) if e is not None]
+        extra["scheduler_max_lateness_s"] = max((e.scheduler.max_lateness_s for e in edges), default=0.0)
+        extra["timing"] = timing_summary(edges)
         return self.stats_obj.snapshot(**extra)
 
     def _config_summary(self) -> dict:
