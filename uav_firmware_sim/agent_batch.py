@@ -25,7 +25,6 @@ from missions.draws import KeyedDraws
 
 from .brain import AgentState, StepInputs, observe, onboard_transition, params_from_mission, use_compiled
 from .brain.sensing import measure_distance_m
-from .brain.state import take
 
 log = logging.getLogger(__name__)
 
@@ -40,10 +39,34 @@ class _Job:
     done: Callable[..., None]  # observe: done(state); step: done(state, outputs)
 
 
+def _names(cls) -> tuple[str, ...]:
+    """The field names of a brain dataclass (cached: ``dataclasses.fields`` costs microseconds)."""
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(f.name for f in fields(cls))
+    return names
+
+
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
 def stack_states(states) -> Any:
-    """One dataclass of (m, ...) arrays from m equal dataclasses of per-agent fields."""
-    first = states[0]
-    return type(first)(**{f.name: np.stack([getattr(s, f.name) for s in states]) for f in fields(first)})
+    """One dataclass of (m, ...) arrays from m equal dataclasses of per-agent fields (each
+    field's values of one shape and dtype: ``np.array`` of them is ``np.stack`` of them)."""
+    cls = type(states[0])
+    return cls(**{n: np.array([getattr(s, n) for s in states]) for n in _names(cls)})
+
+
+def unstack(batch, m: int) -> list:
+    """The m per-agent dataclasses of a stacked one: agent i's is ``brain.state.take(batch, i)``
+    (row i of every array field, the other fields as they are), built in one pass."""
+    cls = type(batch)
+    names = _names(cls)
+    cols = []
+    for n in names:
+        x = getattr(batch, n)
+        cols.append(list(x) if isinstance(x, np.ndarray) else [x] * m)
+    return [cls(**dict(zip(names, row))) for row in zip(*cols)]
 
 
 class AgentBatch:
@@ -133,7 +156,7 @@ class AgentBatch:
         st = stack_states([j.state for j in js])
         d = measure_distance_m(st.pos, mission.leak_cell, mission.grid.resolution_m, noise_m, self._draws(js))
         st = observe(st, d, params)
-        return [(take(st, i),) for i in range(len(js))]
+        return [(one,) for one in unstack(st, len(js))]
 
     def _step_many(self, js: list[_Job]) -> list[tuple]:
         params = js[0].args[0]
@@ -151,4 +174,4 @@ class AgentBatch:
                             gbest_d=np.array([j.args[3] for j in js]), detour=det, detour_len=dlen,
                             may_request_assist=may, stationary_on_failure=stat)
         st, out = onboard_transition(st, inputs, self._draws(js), params)
-        return [(take(st, i), take(out, i)) for i in range(m)]
+        return list(zip(unstack(st, m), unstack(out, m)))

@@ -37,6 +37,10 @@ OFFBOARD = "OFFBOARD"
 SWARM_STREAMS_S = {mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0}
 
 
+# the four Flight statuses, made once (a tick of every vehicle at 50 Hz builds none)
+_FLIGHTS = {a: {h: Flight(armed=a, hovering=h) for h in (False, True)} for a in (False, True)}
+
+
 class SwarmAgent:
     """One vehicle's onboard swarm agent: :class:`AgentCore` on a SimVehicle (module docstring)."""
 
@@ -118,7 +122,7 @@ class SwarmAgent:
         self.core.on_mission([it.local_m[:2] for it in items if it.local_m is not None])
 
     def on_tick(self, vehicle, now_s: float) -> None:
-        self.core.on_tick(now_s, Flight(armed=vehicle.armed, hovering=vehicle.mode == "LOITER" and vehicle.airborne))
+        self.core.on_tick(now_s, _FLIGHTS[bool(vehicle.armed)][vehicle.mode == "LOITER" and bool(vehicle.airborne)])
 
     def on_mission_finished(self, vehicle) -> None:
         """Detour flown: hold there; the next decision switches back to GUIDED/PSO."""

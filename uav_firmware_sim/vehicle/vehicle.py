@@ -63,6 +63,7 @@ class SimVehicle:
         self.velocity3_m_s = np.zeros(3)
         self._still = False  # velocity3_m_s was zeroed by a holding tick (see _fly)
         self._premoved: np.ndarray | None = None  # fly_many's new position for this tick's _move
+        self._premoved_reached = False  # and whether it reaches target3_m (fly_many's vectorised test)
         self.geodetic_cache: tuple | None = None  # (position as list, (lat, lon, alt)) of telemetry._global
         self.home_m = self.position3_m.copy()
         self.target3_m = self.position3_m.copy()
@@ -391,6 +392,7 @@ class SimVehicle:
     def _move(self, target, dt: float, v_z: float | None = None) -> bool:
         if self._premoved is not None and target is self.target3_m and v_z is None:
             self.position3_m, self._premoved = self._premoved, None  # fly_many's step, the same numbers
+            return self._premoved_reached  # kinematics.reached of it, computed there for all at once
         else:
             vz = float(self.params["MPC_Z_VEL_MAX"]) if v_z is None else v_z
             self.position3_m = kinematics.fly(self.position3_m, target, dt, self.speed_m_s, vz)
@@ -479,29 +481,35 @@ def fly_many(vehicles: list[SimVehicle], dts: list[float], now_s: float) -> None
     """The flight step of many :meth:`SimVehicle.cruising` vehicles in one ``kinematics.fly``
     call over (m, 3): element by element the same floating-point operations as each one's
     :meth:`SimVehicle.fly_step`, so the same positions, velocities and yaws. A MISSION
-    vehicle runs its own mission step, whose ``_move`` takes the precomputed position."""
+    vehicle runs its own mission step, whose ``_move`` takes the precomputed position and
+    the precomputed ``kinematics.reached`` test (the same element-wise norm)."""
     pos = np.array([v.position3_m for v in vehicles], dtype=float)
     target = np.array([v.target3_m for v in vehicles], dtype=float)
     dt = np.array(dts, dtype=float)
-    v_h = np.array([v.speed_m_s for v in vehicles])
-    v_z = np.array([float(v.params["MPC_Z_VEL_MAX"]) for v in vehicles])
+    values = [v.params._values for v in vehicles]
+    v_h = np.array([p["VMAX_M"] / p["ITER_S"] for p in values])  # SimVehicle.speed_m_s
+    v_z = np.array([p["MPC_Z_VEL_MAX"] for p in values])
     new = kinematics.fly(pos, target, dt, v_h, v_z)
     vel = (new - pos) / dt[:, None]
-    turning = np.hypot(vel[:, 0], vel[:, 1]) > 1e-6
-    yaw = kinematics.heading_rad(vel[:, :2])
+    turning = (np.hypot(vel[:, 0], vel[:, 1]) > 1e-6).tolist()
+    yaw = kinematics.heading_rad(vel[:, :2]).tolist()
+    hit = kinematics.reached(new, target, 1e-3).tolist()
     for i, v in enumerate(vehicles):
         v._still = False
+        row = new[i].copy()
         if v.mode == "MISSION":
-            v._premoved = new[i].copy()
-            v._mission_step(float(dt[i]), now_s)
+            v._premoved, v._premoved_reached = row, hit[i]
+            v._mission_step(dts[i], now_s)
             v._premoved = None
-            v._moved_from(pos[i], v.position3_m - pos[i], float(dt[i]))
-            v._update_landed()
-            continue
-        v.position3_m = new[i].copy()
+            if v.position3_m is not row:  # the step did not take the straight move (not expected)
+                v._moved_from(pos[i], v.position3_m - pos[i], float(dt[i]))
+                v._update_landed()
+                continue
+        else:
+            v.position3_m = row
         v.velocity3_m_s = vel[i].copy()
         if turning[i]:
-            v.yaw_rad = float(yaw[i])
+            v.yaw_rad = yaw[i]
         v._update_landed()
 
 
