@@ -23,6 +23,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
 
+from uav_firmware_sim.dialect import parse_datagram
+
 from .messages import MEC_COMPID, MEC_SYSID, mav
 
 log = logging.getLogger(__name__)
@@ -131,7 +133,7 @@ class MavEndpoint:
         if parser is None:
             parser = self.parsers[addr] = self._new_parser()
         try:
-            msgs = parser.parse_buffer(data) or []
+            msgs = parse_datagram(parser, data)
         except Exception as exc:  # pymavlink raises MAVError and struct errors on junk
             self.stats.bad_datagrams += 1
             self.stats.rejected_by_reason["malformed"] += 1
@@ -144,37 +146,39 @@ class MavEndpoint:
                            addr[0], addr[1])
             self.parsers[addr] = self._new_parser()
         out = []
+        gate, flood, accept, tap, stats = self.gate, self.flood, self.accept, self.tap, self.stats
         for msg in msgs:
-            if self.gate is not None:
-                verdict = self.gate.accept(msg)  # the one acceptance decision, BAD_DATA included
+            if gate is not None:
+                verdict = gate.accept(msg)  # the one acceptance decision, BAD_DATA included
                 if not verdict.accepted:
-                    self.stats.rejected_by_reason[verdict.reason] += 1
+                    stats.rejected_by_reason[verdict.reason] += 1
                     if verdict.reason == "malformed":
-                        self.stats.bad_datagrams += 1
+                        stats.bad_datagrams += 1
                     else:
-                        self.stats.rejected_frames += 1
+                        stats.rejected_frames += 1
                     continue
-            if msg.get_type() == "BAD_DATA":
-                self.stats.bad_datagrams += 1
-                self.stats.rejected_by_reason["malformed"] += 1
+            name = msg.get_type()
+            if name == "BAD_DATA":
+                stats.bad_datagrams += 1
+                stats.rejected_by_reason["malformed"] += 1
                 self._rate_log("bad", "bad MAVLink data from %s:%d: %s", addr[0], addr[1], getattr(msg, "reason", ""))
                 continue
-            if self.flood is not None and not self.flood.admit_sysid(msg.get_srcSystem()):
-                self.stats.rejected_frames += 1
-                self.stats.rejected_by_reason["rate_limited_sysid"] += 1
-                continue
-            if self.accept is not None and not self.accept(msg, addr):
-                self.stats.rejected_frames += 1
-                self.stats.rejected_by_reason["policy"] += 1
-                self._rate_log("policy", "frame %s from sysid %d at %s:%d rejected by policy", msg.get_type(),
-                               msg.get_srcSystem(), addr[0], addr[1])
-                continue
             sysid = msg.get_srcSystem()
+            if flood is not None and not flood.admit_sysid(sysid):
+                stats.rejected_frames += 1
+                stats.rejected_by_reason["rate_limited_sysid"] += 1
+                continue
+            if accept is not None and not accept(msg, addr):
+                stats.rejected_frames += 1
+                stats.rejected_by_reason["policy"] += 1
+                self._rate_log("policy", "frame %s from sysid %d at %s:%d rejected by policy", name, sysid,
+                               addr[0], addr[1])
+                continue
             self.addr_of[sysid] = addr
-            self.stats.rx_frames += 1
-            self.stats.rx_by_type[msg.get_type()] += 1
-            if self.tap is not None:
-                self.tap("rx", sysid, msg.get_msgbuf(), self.clock())
+            stats.rx_frames += 1
+            stats.rx_by_type[name] += 1
+            if tap is not None:
+                tap("rx", sysid, msg.get_msgbuf(), self.clock())
             out.append((msg, addr))
         return out
 

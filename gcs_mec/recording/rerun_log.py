@@ -268,15 +268,18 @@ class RunRecorder:
 
     def add_packet(self, rec: dict, round_: int, sender_xy_m=None) -> None:
         """Buffer one ``link/packets`` record (written in columns by :meth:`flush_packets`)."""
-        delivered = bool(rec.get("delivered", True))
-        lat = rec.get("latency_s")  # the emulator's wall-clock delay: shown in sim time, like every stamp
-        if lat is not None and float(rec.get("t_s", 0.0) or 0.0) > _UNIX_S:
+        get = rec.get
+        delivered = bool(get("delivered", True))
+        t_s = float(get("t_s", 0.0) or 0.0)
+        lat = get("latency_s")  # the emulator's wall-clock delay: shown in sim time, like every stamp
+        if lat is not None and t_s > _UNIX_S:
             lat = float(lat) * self.clock.rate()
-        text = (f"{rec.get('dir', '?'):>4} sysid={rec.get('sysid')} peer={rec.get('peer')} {rec.get('msg', '?')} "
+        direction, sysid = get("dir"), get("sysid")
+        text = (f"{get('dir', '?'):>4} sysid={sysid} peer={get('peer')} {get('msg', '?')} "
                 f"{'ok' if delivered else 'DROPPED'} latency={'-' if lat is None else f'{1e3 * float(lat):.1f} ms'} "
-                f"{rec.get('bytes', '?')} B")
-        self._pk.append((float(rec.get("t_s", 0.0) or 0.0), int(round_), text, "INFO" if delivered else "WARN",
-                         rec.get("dir"), delivered, lat, rec.get("sysid"), sender_xy_m))
+                f"{get('bytes', '?')} B")
+        self._pk.append((t_s, int(round_), text, "INFO" if delivered else "WARN", direction, delivered, lat, sysid,
+                         sender_xy_m))
         self.packets += 1
 
     def flush_packets(self) -> None:

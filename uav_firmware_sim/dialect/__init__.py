@@ -163,5 +163,21 @@ def __getattr__(name: str) -> int:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def parse_datagram(parser, data: bytes) -> list:
+    """``parser.parse_buffer(data) or []`` (pymavlink framing, CRC and signing unchanged),
+    without its last ``parse_char(b"")`` call when the first frame used up the datagram: that
+    call finds an empty buffer and returns None, so the frames are the same. A datagram
+    almost always carries one frame; this halves pymavlink's calls per datagram."""
+    m = parser.parse_char(data)
+    if m is None:
+        return []
+    if parser.buf_len() == 0:
+        return [m]
+    out = [m]
+    while (m := parser.parse_char(b"")) is not None:
+        out.append(m)
+    return out
+
+
 __all__ = ["DIALECT", "LEAK_NAME", "LOCATED_NAME", "MEC_COMPID", "MEC_SYSID", "VEHICLE_SYSID_MAX", "dialect_name",
-           "ensure_generated", "mavlink_module", "register_with_mavutil"]
+           "ensure_generated", "mavlink_module", "parse_datagram", "register_with_mavutil"]

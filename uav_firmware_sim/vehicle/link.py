@@ -12,6 +12,8 @@ import socket
 from collections import Counter
 from dataclasses import dataclass
 
+from ..dialect import parse_datagram
+
 log = logging.getLogger(__name__)
 
 MAX_DATAGRAMS_PER_POLL = 64
@@ -135,7 +137,7 @@ class UdpLink:
     def _parse(self, data: bytes) -> list:
         msgs = []
         try:
-            parsed = self.rx.parse_buffer(data) or []
+            parsed = parse_datagram(self.rx, data)
         except Exception as exc:  # pymavlink raises on some malformed input even when robust
             parsed = []
             self.counters["rx_malformed"] += 1
