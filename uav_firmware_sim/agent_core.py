@@ -164,6 +164,9 @@ class AgentCore:
         self.sched = _Schedule()
         self.last_flags = 0
         self._busy = False  # a brain call of this agent is in the runner
+        # on_tick does nothing before this sim time (set by on_tick once the round is decided;
+        # every event that changes the round, the schedule or the agent resets it)
+        self.idle_before_s = -math.inf
         self.counters: Counter[str] = Counter(dict.fromkeys(COUNTERS, 0))
 
     # ------------------------------------------------------------------ views
@@ -232,6 +235,7 @@ class AgentCore:
             self._decide_p2p(then)
 
     def _begin_round(self, k: int, now_s: float) -> None:
+        self.idle_before_s = -math.inf
         self.r = _Round(k=k, t0_s=now_s, decided=False, peers_due=self.n, detour=self.pending_detour)
         self.pending_detour = None
         self._count("rounds")
@@ -241,6 +245,7 @@ class AgentCore:
     def _observed(self, state) -> None:
         """The round's reading is in: upload it (p2p: to every peer), or hold if located."""
         self._busy = False
+        self.idle_before_s = -math.inf
         self.state = state
         if not self.mode.mec:
             for j in range(self.n):
@@ -281,6 +286,7 @@ class AgentCore:
         """``onboard_transition`` with what arrived this round, then fly the result (then ``then()``)."""
         r = self.r
         r.decided = True
+        self.idle_before_s = -math.inf
         if self.mode.holds_in_outage and not r.got and self.sched.lost_in_row >= self.cfg.timing.max_lost_ticks:
             self._count("outage_holds")  # dt2/rw2, the MEC gone: hold here, retry next round
             if then is not None:
@@ -297,6 +303,7 @@ class AgentCore:
     def _decided(self, state, out, rnd: int, then=None) -> None:
         """The move of round ``rnd`` is decided: report it (lockstep) and fly it."""
         self._busy = False
+        self.idle_before_s = -math.inf
         self.state = state
         self._count("moves", int(bool(out.moved)))
         c = self._centre(state.pos)
@@ -338,6 +345,7 @@ class AgentCore:
     # ------------------------------------------------------------------ events in
     def on_frame(self, msg) -> bool:
         """A decoded frame addressed to this vehicle; True when it was the agent's."""
+        self.idle_before_s = -math.inf
         self.settle()
         name, src = msg.get_type(), msg.get_srcSystem()
         if src == MEC_SYSID and name == "SYSTEM_TIME":
@@ -412,6 +420,7 @@ class AgentCore:
     def on_mission(self, points_m) -> None:
         """A mission upload completed: its waypoints (local metres) are the detour asked for
         this round, or, after this round's decision, the one to follow from the next."""
+        self.idle_before_s = -math.inf
         self.settle()
         if not len(points_m):
             return
@@ -426,7 +435,11 @@ class AgentCore:
             self.pending_detour = cells  # arrived after this round's decision: follow it next round
 
     def on_tick(self, now_s: float, flight: Flight) -> None:
-        """Timer tick at sim time ``now_s``: join, then (real time) the local round schedule."""
+        """Timer tick at sim time ``now_s``: join, then (real time) the local round schedule.
+        Once the round is decided, the next tick that can do anything is the next round's
+        lost-tick time: :attr:`idle_before_s` (the shell skips the ticks before it)."""
+        if now_s < self.idle_before_s:
+            return
         self.settle()
         if not self.started:
             self._join(flight)
@@ -440,12 +453,15 @@ class AgentCore:
             sched.epoch_s = now_s - (r.k + 1) * T
         if not math.isfinite(sched.epoch_s):
             return
-        if now_s >= sched.epoch_s + (r.k + 1 + timing.lost_tick) * T:
+        lost_at = sched.epoch_s + (r.k + 1 + timing.lost_tick) * T
+        if now_s >= lost_at:
             self._count("lost_ticks")
             sched.lost_in_row += 1
             self._start_round(r.k + 1, now_s)
             return
         if r.decided:
+            if not self._busy:  # nothing to do before lost_at until an event resets it
+                self.idle_before_s = lost_at
             return
         dt = now_s - r.t0_s
         if timing.decide is not None and dt >= timing.decide * T:

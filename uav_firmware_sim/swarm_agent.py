@@ -122,6 +122,8 @@ class SwarmAgent:
         self.core.on_mission([it.local_m[:2] for it in items if it.local_m is not None])
 
     def on_tick(self, vehicle, now_s: float) -> None:
+        if now_s < self.core.idle_before_s:  # nothing due (AgentCore.on_tick would return at once)
+            return
         self.core.on_tick(now_s, _FLIGHTS[bool(vehicle.armed)][vehicle.mode == "LOITER" and bool(vehicle.airborne)])
 
     def on_mission_finished(self, vehicle) -> None:
