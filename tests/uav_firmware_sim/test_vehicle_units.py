@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from missions import builtin_mission, load_mission
+from uav_firmware_sim.vehicle.convert import mav
 from uav_firmware_sim.vehicle import LinkUrl, LinkUrlError, ManualClock, SimVehicle, kinematics, modes
 
 pytestmark = pytest.mark.timeout(10)
@@ -131,6 +132,32 @@ def test_fly_many_equals_each_vehicles_own_flight_step(mission):
             assert a.yaw_rad == b.yaw_rad and a.landed_state == b.landed_state and a.mode == b.mode, t
     assert cruised > 20 and not np.array_equal(own[0].position3_m[:2], starts[0])
     assert own[5].mission_seq == batched[5].mission_seq == 2 and own[5].mission_state == 5  # mission flown
+
+
+def test_prefilled_position_messages_equal_each_vehicles_own(mission):
+    """tick_many converts the due GLOBAL_POSITION_INTs of a tick in one call (prefill_global):
+    every field equals the message the vehicle builds alone, and a vehicle whose message is
+    not due keeps its cache."""
+    from uav_firmware_sim.vehicle.telemetry import global_position_int, prefill_global
+
+    rng = np.random.default_rng(3)
+    def fleet():
+        clock = ManualClock(1.0)
+        vs = [SimVehicle(i + 1, mission, clock, np.random.default_rng(i), {}, start_m=(0.0, 0.0)) for i in range(12)]
+        for v in vs:
+            v.position3_m = np.array([rng.uniform(-20, 400), rng.uniform(-20, 400), rng.uniform(0, 30)])
+        return clock, vs
+    (_, own), (_, filled) = fleet(), fleet()
+    for a, b in zip(own, filled):
+        b.position3_m = a.position3_m.copy()
+    for mid in (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_GPS_RAW_INT):
+        filled[3].streams.set_interval(mid, -1)  # no position stream: not converted
+    prefill_global(filled, 5.0)
+    assert filled[3].geodetic_cache is None and all(v.geodetic_cache is not None for i, v in enumerate(filled) if i != 3)
+    for a, b in zip(own, filled):
+        ma, mb = global_position_int(a), global_position_int(b)
+        assert (ma.lat, ma.lon, ma.alt, ma.relative_alt) == (mb.lat, mb.lon, mb.alt, mb.relative_alt)
+        assert a.geodetic_cache == b.geodetic_cache
 
 
 class _Sink:

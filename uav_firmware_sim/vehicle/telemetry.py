@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from . import modes
+from missions.geodesy import local_to_geodetic
+
 from .convert import local_to_global, mav, ned_of
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -75,6 +77,31 @@ def _global(v: "SimVehicle"):
     if hit is None or hit[0] != key:
         hit = v.geodetic_cache = (key, local_to_global(v.origin, v.position3_m))
     return hit[1]
+
+
+_GEODETIC_STREAMS = (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_GPS_RAW_INT)
+
+
+def prefill_global(vehicles, wall_s: float) -> None:
+    """Fill the geodetic cache of every vehicle whose GLOBAL_POSITION_INT / GPS_RAW_INT is due
+    at ``wall_s`` (and whose cache is stale) in one vectorised conversion per origin: the host
+    calls it once a tick, before the vehicles' telemetry, instead of one pymap3d call per
+    message (~80 us each, about as much as for ten points at once). pymap3d's numpy formulas
+    are element-wise, so each point gets the numbers its own call gives."""
+    groups: dict[int, list] = {}
+    for v in vehicles:
+        if v.streams.any_due(_GEODETIC_STREAMS, wall_s):
+            hit = v.geodetic_cache
+            key = v.position3_m.tolist()
+            if hit is None or hit[0] != key:
+                groups.setdefault(id(v.origin), []).append((v, key))
+    for due in groups.values():
+        if len(due) < 2:
+            continue  # one vehicle: its own call (_global) is as cheap
+        pos = np.array([key for _, key in due], dtype=float)
+        lat, lon, alt = local_to_geodetic(due[0][0].origin, pos[:, 0], pos[:, 1], pos[:, 2])
+        for (v, key), a, b, c in zip(due, lat.tolist(), lon.tolist(), alt.tolist()):
+            v.geodetic_cache = (key, (a, b, c))
 
 
 def global_position_int(v: "SimVehicle"):
@@ -197,6 +224,13 @@ class StreamScheduler:
             return 0
         s = self.intervals_s.get(msg_id, 0.0)
         return -1 if s <= 0 else int(round(s * 1e6))
+
+    def any_due(self, msg_ids, wall_s: float) -> bool:
+        """Whether :meth:`due` at ``wall_s`` would return one of ``msg_ids`` (nothing changed)."""
+        if wall_s < self._earliest_s:
+            return False
+        iv, nxt = self.intervals_s, self._next_s
+        return any(iv.get(mid, 0.0) > 0 and wall_s >= nxt.get(mid, 0.0) for mid in msg_ids)
 
     def due(self, wall_s: float) -> list[int]:
         """Streams due at ``wall_s`` (each rescheduled one interval on); called every host tick,

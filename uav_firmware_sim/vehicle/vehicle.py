@@ -27,7 +27,7 @@ from .convert import MissionItem, item_from_local, mav
 from .link import UdpLink
 from .mission_server import MissionServer
 from .params import ParamStore, mission_params
-from .telemetry import BUILDERS, StreamScheduler
+from .telemetry import BUILDERS, StreamScheduler, prefill_global
 
 log = logging.getLogger(__name__)
 
@@ -536,6 +536,10 @@ def tick_many(vehicles: list[SimVehicle], wall_s: float, now_s: float, on_error)
             ok.extend(cruising)
         except Exception:
             on_error(cruising[0])
+    try:
+        prefill_global(ok, wall_s)  # this tick's position messages: one geodetic conversion for all
+    except Exception:
+        log.exception("geodetic prefill failed (each message converts its own)")
     for v in ok:
         try:
             v.end_tick(wall_s, now_s)
