@@ -293,7 +293,11 @@ class JournalStore:
 
 
 def tlog_sizes(tlog) -> dict[str, int]:
-    """Committed length of each tlog (call after ``tlog.flush()``)."""
+    """Committed length of each tlog (call after ``tlog.flush()``): the writer's own count
+    (``TlogWriter.sizes``) when it keeps one, else each file's length on disk."""
+    sizes = getattr(tlog, "sizes", None)
+    if sizes is not None:
+        return sizes()
     return {p.name: p.stat().st_size for p in tlog.files() if p.exists()}
 
 

@@ -24,6 +24,8 @@ class TlogWriter:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self._files: dict[int, object] = {}
+        self._sizes: dict[int, int] = {}  # bytes in each file (its length once flushed)
+        self._dirty: set[int] = set()  # files written since the last flush
         self._pending = 0
         self.flush_every = flush_every
         self.frames = 0
@@ -39,21 +41,34 @@ class TlogWriter:
         f = self._files.get(sysid)
         if f is None:
             f = self._files[sysid] = open(self.path(sysid), "ab")
-        f.write(_TS.pack(int(t_wall_s * 1e6)) + bytes(raw))
+            self._sizes[sysid] = f.tell()  # append mode: the length of what an earlier run wrote
+        rec = _TS.pack(int(t_wall_s * 1e6)) + raw
+        f.write(rec)
+        self._sizes[sysid] += len(rec)
+        self._dirty.add(sysid)
         self.frames += 1
         self._pending += 1
         if self._pending >= self.flush_every:
             self.flush()
 
     def flush(self) -> None:
-        for f in self._files.values():
+        """Flush the files written since the last flush (with 1,000 vehicles, flushing every
+        file every 256 frames cost more than the frames' writes)."""
+        for sysid in self._dirty:
             try:
-                f.flush()
+                self._files[sysid].flush()
             except (OSError, ValueError):
                 pass
+        self._dirty.clear()
         self._pending = 0
 
+    def sizes(self) -> dict[str, int]:
+        """``{"<sysid>.tlog": length}`` of every file written, counted as written (the file's
+        length on disk after :meth:`flush`; no ``stat`` per file)."""
+        return {f"{sysid}.tlog": n for sysid, n in self._sizes.items()}
+
     def close(self) -> None:
+        self._dirty.update(self._files)
         self.flush()
         for f in self._files.values():
             try:

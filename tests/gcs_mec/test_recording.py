@@ -34,6 +34,26 @@ def test_tlog_is_readable_by_mavutil(tmp_path):
     assert seen[2] == ("SWARM_STATE", 1, 1_700_000_001.0)  # the 8-byte timestamps are read back
 
 
+def test_tlog_sizes_are_the_flushed_lengths_on_disk(tmp_path):
+    """The journal's committed tlog lengths come from the writer's count (no stat per file):
+    after each flush they equal the files' lengths, a file reopened by a resumed run included,
+    and a flush writes out the files written since the last one."""
+    from gcs_mec.mec.journal import tlog_sizes
+
+    packer = mav.MAVLink(None, srcSystem=3, srcComponent=1)
+    frame = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(packer)
+    (tmp_path / "tlog").mkdir()
+    (tmp_path / "tlog" / "5.tlog").write_bytes(b"x" * 13)  # an earlier run's
+    w = TlogWriter(tmp_path / "tlog", flush_every=10_000)
+    for k in range(7):
+        w.tap("rx", 3 + (k % 3), frame, 1_700_000_000.0 + k)
+        w.flush()
+        on_disk = {p.name: p.stat().st_size for p in w.files()}
+        assert tlog_sizes(w) == on_disk and on_disk["3.tlog"] > 0
+    assert tlog_sizes(w)["5.tlog"] == 13 + 2 * (8 + len(frame))
+    w.close()
+
+
 def test_wpl_round_trip_and_malformed(tmp_path):
     p = write_wpl(tmp_path / "d" / "4_17.waypoints", (49.0, 7.0, 280.0), [(49.0001, 7.0002, 10.0), (49.0003, 7.0001, 10.0)])
     rows = read_wpl(p)
