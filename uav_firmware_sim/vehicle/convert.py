@@ -58,9 +58,22 @@ def local_to_global(origin, pos_m) -> tuple[float, float, float]:
     return float(lat), float(lon), float(alt)
 
 
+_EN_CACHE: dict[tuple, tuple[float, float]] = {}
+_EN_CACHE_MAX = 1 << 16
+
+
 def global_to_local_en(origin, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-    e, n, _ = geodesy.geodetic_to_local(origin, lat_deg, lon_deg, origin.alt_m)
-    return float(e), float(n)
+    """Local (east, north) of a WGS-84 point at the origin's height. Memoised: the MEC's
+    detours reach every vehicle as waypoints on the same cell centres, so a host converts
+    the same latitude / longitude again and again (~80 us per pymap3d call)."""
+    key = (origin.lat_deg, origin.lon_deg, origin.alt_m, lat_deg, lon_deg)
+    hit = _EN_CACHE.get(key)
+    if hit is None:
+        if len(_EN_CACHE) >= _EN_CACHE_MAX:
+            _EN_CACHE.clear()
+        e, n, _ = geodesy.geodetic_to_local(origin, lat_deg, lon_deg, origin.alt_m)
+        hit = _EN_CACHE[key] = (float(e), float(n))
+    return hit
 
 
 def _local_of(origin, frame: int, x: float, y: float, z: float, is_int: bool) -> tuple[float, float, float] | None:
