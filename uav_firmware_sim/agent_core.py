@@ -436,8 +436,9 @@ class AgentCore:
 
     def on_tick(self, now_s: float, flight: Flight) -> None:
         """Timer tick at sim time ``now_s``: join, then (real time) the local round schedule.
-        Once the round is decided, the next tick that can do anything is the next round's
-        lost-tick time: :attr:`idle_before_s` (the shell skips the ticks before it)."""
+        Once the round is decided (or waits for frames only: no decision deadline, no retry
+        left to send), the next tick that can do anything is the next round's lost-tick time:
+        :attr:`idle_before_s` (the shell skips the ticks before it; every event resets it)."""
         if now_s < self.idle_before_s:
             return
         self.settle()
@@ -468,6 +469,8 @@ class AgentCore:
             self._decide_any()
         elif self.mode.mec and dt >= timing.retry_start * T and self._may_retry():
             self._upload(True)
+        elif timing.decide is None and not (self.mode.mec and self._may_retry()) and not self._busy:
+            self.idle_before_s = lost_at  # no deadline and no retry to come: only an event or a lost tick
 
     def _join(self, flight: Flight) -> None:
         """Arm, take off, then GUIDED: the MEC starts the rounds once every vehicle is in GUIDED."""

@@ -328,3 +328,32 @@ def test_never_hearing_the_mec_the_agent_runs_rounds_on_its_own_clock(mission):
     assert types(up) == ["SWARM_STATE"] and up[0].round == 0
     up = rig.tick(5.5 * rig.T)
     assert types(up) == ["SWARM_STATE"] and up[0].round == 1 and rig.core.counters["decide_no_gbest"] == 1
+
+
+@pytest.mark.parametrize("mode", ["dt1", "dt2", "p2p"])
+def test_idle_ticks_skipped_change_nothing(mission, mode):
+    """``idle_before_s``: the ticks a waiting agent skips are ticks that would have done nothing.
+    Two agents get the same frames and 50 Hz ticks (gbests, lost round ticks, retries in dt2);
+    one never skips (its cache cleared before every tick): the frames, the counters and the
+    state come out the same, and the other did skip ticks."""
+    rigs = [Rig(mission, mode), Rig(mission, mode)]
+    skipped = 0
+    for k in range(6):
+        for r in rigs:
+            if k not in (2, 3):  # rounds 2 and 3: the MEC's tick lost, the agents start them locally
+                r.round_tick(k)
+        sent = [[], []]
+        for step in range(1, 50):
+            t = (k + step / 50) * rigs[0].T
+            if step == 10 and k != 4 and mode != "p2p":  # round 4: no downlink (dt2 retries)
+                for i, r in enumerate(rigs):
+                    sent[i] += r.gbest(k, (12, 12))
+            rigs[1].core.idle_before_s = -np.inf
+            skipped += t < rigs[0].core.idle_before_s
+            for i, r in enumerate(rigs):
+                sent[i] += [(m.get_type(), m.to_dict()) for m in r.tick(t)]
+        assert [str(s) for s in sent[0]] == [str(s) for s in sent[1]], k
+    a, b = rigs[0].core, rigs[1].core
+    assert a.counters == b.counters and a.round == b.round and a.decided == b.decided
+    assert all(np.array_equal(getattr(a.state, f), getattr(b.state, f)) for f in vars(a.state))
+    assert skipped > 100 and a.counters["lost_ticks"] >= 2
