@@ -124,6 +124,21 @@ def loop_usable(clock: Callable[[], float]) -> bool:
     return clock is time.time and udp_batch.available()
 
 
+def selector_timeout_s(wait_s: float) -> float:
+    """The longest whole-millisecond ``selectors`` timeout that does not wake after ``wait_s``.
+
+    ``selectors.EpollSelector`` passes ``ceil(t * 1e3) * 1e-3`` to ``epoll.poll``, which rounds
+    up again through nanoseconds. For some k (9, 13, 18, 26, 36, ... ms) ``k * 1e-3`` is a hair
+    above k ms, so a k ms timeout waited k + 1 ms and every release behind it was 1 ms late
+    (the median lateness at low rates). Those k ask for k - 1 ms; the rest of the wait is a
+    precise sleep in the next turn.
+    """
+    ms = math.floor(wait_s * 1e3)
+    if math.ceil(ms * 1e-3 * 1e9) > ms * 1_000_000:
+        ms -= 1
+    return ms / 1e3
+
+
 class LinkLoop(UdpReactor):
     """The reactor and release thread of both edges (see the module docstring).
 
@@ -183,7 +198,7 @@ class LinkLoop(UdpReactor):
         if wait is None:
             timeout = 0.5
         elif wait >= 0.001:  # epoll counts whole ms, rounded up: ask for the ms below, never late
-            timeout = min(math.floor(wait * 1e3) * 1e-3, 0.5)
+            timeout = selector_timeout_s(min(wait, 0.5))
         else:
             timeout = 0.0
         try:

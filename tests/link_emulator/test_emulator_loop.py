@@ -3,6 +3,7 @@ stamps, sends with the GIL held, the inline release heap, the timing histograms.
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -11,7 +12,7 @@ import pytest
 
 from link_emulator.emulator import EmulatorConfig, LinkEmulator, Role
 from link_emulator.emulator import udp_batch
-from link_emulator.emulator.loop import InlineScheduler, LinkLoop
+from link_emulator.emulator.loop import InlineScheduler, LinkLoop, selector_timeout_s
 from link_emulator.emulator.timing import TimingHistogram
 from link_emulator.emulator.udp_io import HeldSender, bind_udp, enable_kernel_stamps
 from missions.schema import Latency, LatencyDirection
@@ -115,3 +116,14 @@ def test_link_loop_serves_both_edges_on_one_thread_with_the_modelled_delay():
     assert late["shared"] is True and late["n"] == 2
     mec.close()
     vehicle.close()
+
+
+def test_selector_timeout_never_wakes_after_the_wait():
+    """selectors rounds ceil(t * 1e3) * 1e-3 and epoll rounds that up through nanoseconds: the
+    timeout asked for must not come out past the wait (k * 1e-3 did for k = 9, 13, 18, ... ms)."""
+    for k in range(1, 501):
+        wait_s = k / 1e3 + 0.0004
+        t = selector_timeout_s(wait_s)
+        passed_ns = math.ceil((math.ceil(t * 1e3) * 1e-3) * 1e9)  # what epoll.poll is given, in ns
+        assert passed_ns <= wait_s * 1e9, (k, t)
+        assert t >= (k - 1) / 1e3  # at most one ms early: the rest is a precise sleep
