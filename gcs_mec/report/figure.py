@@ -119,10 +119,83 @@ def draw(d: RunData):
     return fig
 
 
+PNG_DPI = 120
+
+
 def save(fig, run_dir: Path, stem: str = "report") -> list[Path]:
-    """``report.png`` (120 dpi) and ``report.pdf`` in ``run_dir``."""
+    """``report.png`` (120 dpi) and ``report.pdf`` in ``run_dir``.
+
+    The constrained layout is computed once (~0.16 CPU-s), at the PNG's dpi, and both files are
+    drawn with it, the figure left without a layout engine: ``savefig`` with one (even the
+    "none" placeholder) first draws the whole figure without output (images resampled, every
+    tick and text measured), 0.25 CPU-s per file. When a core is spare (:func:`can_fork`), a forked child draws
+    the PDF (~0.22 CPU-s) while this process draws the PNG (~0.35); if the child fails, the PDF
+    is drawn here. The files are the same either way, to the byte (the PDF's creation date aside)."""
+    import matplotlib
+
     out = [Path(run_dir) / f"{stem}.png", Path(run_dir) / f"{stem}.pdf"]
-    fig.savefig(out[0], dpi=120)
-    fig.set_layout_engine("none")  # the PDF keeps the layout the PNG computed (one constrained-layout pass)
-    fig.savefig(out[1])
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        dpi = fig.dpi
+        fig.dpi = PNG_DPI  # the layout savefig(dpi=120) would compute (text extents in pixels)
+        try:
+            engine.execute(fig)
+        finally:
+            fig.dpi = dpi
+        with matplotlib.rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
+            fig.set_layout_engine(None)  # no engine at all: "none" leaves a placeholder, and savefig then draws twice
+    child = _fork_savefig(fig, out[1]) if can_fork() else None
+    try:
+        fig.savefig(out[0], dpi=PNG_DPI)
+    finally:
+        drawn = child is not None and _reaped_ok(child)
+    if not drawn:
+        fig.savefig(out[1])
     return out
+
+
+def can_fork() -> bool:
+    """Whether to draw the PDF in a forked child: no other Python thread alive (one that holds
+    a lock at the fork, an import's above all, would hold it in the child forever) and a second
+    core likely idle: two or more usable cores and a 1-minute load average below their count (on
+    a loaded machine the fork only adds its own cost)."""
+    import os
+    import threading
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+        return (hasattr(os, "fork") and threading.active_count() == 1 and cores >= 2
+                and os.getloadavg()[0] < cores)
+    except (AttributeError, OSError):
+        return False
+
+
+def _fork_savefig(fig, path: Path) -> int | None:
+    """A forked child that saves ``fig`` to ``path`` and ends with ``os._exit`` (0 when saved):
+    it never returns into the parent's code, runs no exit handler and flushes no inherited
+    buffer. None when the fork fails."""
+    import os
+
+    try:
+        pid = os.fork()
+    except OSError:
+        return None
+    if pid == 0:
+        code = 1
+        try:
+            fig.savefig(path)
+            code = 0
+        finally:
+            os._exit(code)
+    return pid
+
+
+def _reaped_ok(pid: int) -> bool:
+    """Wait for the child ``pid``; True when it exited with status 0."""
+    import os
+
+    try:
+        _, status = os.waitpid(pid, 0)
+    except ChildProcessError:
+        return False
+    return os.waitstatus_to_exitcode(status) == 0

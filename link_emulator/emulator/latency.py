@@ -12,6 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .timing import TimingHistogram
+
 log = logging.getLogger(__name__)
 
 
@@ -101,6 +103,7 @@ class ReleaseScheduler:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self.errors = 0
         self.max_lateness_s = 0.0
+        self.lateness = TimingHistogram()  # send time - release time, per callback
         self.spin_budget = spin_budget  # at most this share of wall time spent spinning
         self._window_t0 = time.monotonic()
         self._window_spin = 0.0
@@ -189,12 +192,22 @@ class ReleaseScheduler:
                 due = []
                 while heap and (heap[0][0] <= now or self._stopping):
                     due.append(heapq.heappop(heap))
-            for t_s, _, fn, args in due:
-                late = clock() - t_s
-                if late > self.max_lateness_s:
-                    self.max_lateness_s = late
-                try:
-                    fn(*args)
-                except Exception:  # a failing send must not kill the release thread
-                    self.errors += 1
-                    log.exception("release callback failed")
+            run_releases(self, due, clock)
+
+
+def run_releases(sched, due: list, clock: Callable[[], float]) -> int:
+    """Run heap entries ``(t_s, seq, fn, args)`` in order for scheduler ``sched`` (its
+    ``lateness`` histogram, ``max_lateness_s`` and ``errors``); returns how many ran. A failing
+    callback is logged and counted: it must not stop the releasing thread."""
+    add_late = sched.lateness.add
+    for t_s, _, fn, args in due:
+        late = clock() - t_s
+        add_late(late)
+        if late > sched.max_lateness_s:
+            sched.max_lateness_s = late
+        try:
+            fn(*args)
+        except Exception:
+            sched.errors += 1
+            log.exception("release callback failed")
+    return len(due)

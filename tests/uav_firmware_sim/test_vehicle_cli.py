@@ -76,6 +76,47 @@ def test_run_three_vehicles_autostart_then_sigterm(tmp_path):
         g.close()
 
 
+def test_links_file_then_flies(tmp_path):
+    """``--links-file``: the host loads its modules, then waits for the file and takes --connect
+    and --connect-ports from it (how the swarm's orchestrator starts hosts before the emulator's
+    ports are known); the vehicles then fly on those links."""
+    g = Ground()
+    links = tmp_path / "links.json"
+    proc = subprocess.Popen([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--count", "2",
+                             "--sysid-base", "50", "--speedup", "10", "--autostart", "--links-file", str(links)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert g.recv("HEARTBEAT", 1.0) is None and proc.poll() is None  # waiting: nothing sent before the file
+        staged = tmp_path / "links.tmp"
+        staged.write_text(json.dumps({"connect": g.url, "connect_ports": f"{g.port},{g.port}"}))
+        staged.replace(links)
+        seen = set()
+        deadline = time.monotonic() + 10
+        while seen != {50, 51} and time.monotonic() < deadline:
+            m = g.recv("HEARTBEAT", 2)
+            if m is not None:
+                seen.add(m.get_srcSystem())
+        assert seen == {50, 51}
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0 and "Traceback" not in err, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        g.close()
+
+
+@pytest.mark.parametrize("text", [None, "not json", '{"connect": "udpout:127.0.0.1:99999"}', "[1, 2]"])
+def test_links_file_bad_or_missing_is_one_line_exit_2(tmp_path, text):
+    links = tmp_path / "links.json"
+    if text is not None:
+        links.write_text(text)
+    r = subprocess.run([sys.executable, "-m", "uav_firmware_sim", "--mission", MISSION, "--links-file", str(links),
+                        "--orphan-timeout", "0.5"], capture_output=True, text=True, timeout=20)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("uav_firmware_sim: error:"), r.stderr
+
+
 def test_spawn_key_seeds_follow_the_seed_sequence_contract():
     """Vehicle i of a host = SeedSequence(seed, spawn_key=(mode, n, tau, run)).spawn(n)[base + i]."""
     import numpy as np
