@@ -62,7 +62,21 @@ def row(n: int, s: dict, iteration_s: float) -> dict:
             "per_vehicle_%": round(hosts / n, 3), "total_%": round(sum(cpu.values()), 1),
             "lag_p50_s": lag.get("p50"), "lag_p99_s": lag.get("p99"), "lag_max_s": lag.get("max"),
             "skipped": s.get("rounds_skipped", 0), "dg_per_s": round(s.get("datagrams", 0) / wall),
-            "real_time": held}
+            "dg_per_vehicle_s": round(s.get("datagrams", 0) / wall / n, 2), "real_time": held}
+
+
+def rates_kept(rows: list[dict], share: float = 0.9) -> None:
+    """A size holds real time only if its datagrams per vehicle and second stay within ``share``
+    of the smallest size's: saturated hosts keep the round lag but send telemetry late, so the
+    rates fall (800 vehicles did: 8.8 datagrams per vehicle-s against 12.2 at 600)."""
+    ok = [r for r in rows if r.get("dg_per_vehicle_s")]
+    if not ok:
+        return
+    ref = min(ok, key=lambda r: r["n"])["dg_per_vehicle_s"]
+    for r in ok:
+        if r.get("real_time") and r["dg_per_vehicle_s"] < share * ref:
+            r["real_time"], r["why_not"] = False, f"datagrams per vehicle-s {r['dg_per_vehicle_s']} < {share} x {ref}"
+
 
 
 def main() -> int:
@@ -93,6 +107,7 @@ def main() -> int:
             r = {"error": s["error"], "n": n} if "error" in s else row(n, s, iteration_s)
             r["load_avg"] = round(load, 1)
             rows.append(r)
+            rates_kept(rows)
             print(json.dumps(r), flush=True)
             if a.stop_at_first_miss and r.get("real_time") is False:
                 break
