@@ -27,7 +27,7 @@ from .packets import PacketBuffer, encode_batch
 from .stats import LinkStats, RateLimitedWarning
 from .timing import TimingHistogram
 from .udp_io import HeldSender, UdpReactor, bind_udp, resolve_udp
-from .vehicle_edge import VehicleEdge, kernel_stamps_usable, read_sample
+from .vehicle_edge import kernel_stamps_usable, read_sample
 from .zenoh_io import Bus
 
 log = logging.getLogger(__name__)

@@ -13,7 +13,8 @@ import numpy as np
 from missions.schema import Latency
 
 from .config import EmulatorConfig, Keys, Role, gather_window_s
-from .edges import BaseStationEdge, VehicleEdge
+from .edges import BaseStationEdge
+from .vehicle_edge import VehicleEdge
 from .fate import LINK_DIRECTIONS, FateModel, TruthTable
 from .frames import FrameInspector
 from .loop import LinkLoop, loop_usable

@@ -4,7 +4,6 @@ stamps, sends with the GIL held, the inline release heap, the timing histograms.
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 
