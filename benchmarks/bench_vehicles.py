@@ -20,7 +20,9 @@ from __future__ import annotations
 import argparse
 import collections
 import functools
+import heapq
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -40,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 class StandInMec:
     """Round ticks and a gbest reply per upload, to every vehicle that has been heard."""
 
-    def __init__(self, iteration_s: float, speedup: float) -> None:
+    def __init__(self, iteration_s: float, speedup: float, spread_s: float = 0.0) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -56,12 +58,31 @@ class StandInMec:
         self.round = 0
         self.next_tick = time.monotonic() + self.period_s
         self.best = (0.0, 0.0, float("inf"))
+        self.spread_s = float(spread_s)  # --spread-ms: each datagram out held U[0, spread] (virtual wall s)
+        self.now = 0.0  # the virtual wall clock (run_virtual sets it)
+        self._late: list[tuple] = []  # heap of (due, seq, bytes, addr)
+        self._spread_rng = random.Random(0)
 
     def _send(self, msg, addr) -> None:
+        data = msg.pack(self.tx)
+        if self.spread_s > 0:
+            due = self.now + self._spread_rng.uniform(0.0, self.spread_s)
+            heapq.heappush(self._late, (due, len(self.counts) + self.counts["held"], data, addr))
+            self.counts["held"] += 1
+            return
+        self._sendto(data, addr)
+
+    def _sendto(self, data: bytes, addr) -> None:
         try:
-            self.sock.sendto(msg.pack(self.tx), addr)
+            self.sock.sendto(data, addr)
         except OSError:
             self.counts["tx_errors"] += 1
+
+    def release(self, now: float) -> None:
+        """Send the held datagrams due by ``now`` (--spread-ms)."""
+        while self._late and self._late[0][0] <= now:
+            _, _, data, addr = heapq.heappop(self._late)
+            self._sendto(data, addr)
 
     def serve(self, until: float, uploaders: int | None = None) -> None:
         """Answer until ``until`` (monotonic s), or until ``uploaders`` vehicles have uploaded."""
@@ -244,7 +265,7 @@ def run_virtual(a, count: int, mission) -> dict:
     tick_hz, truth_hz = stack_rates_hz(a.speedup, it_s)
     tick_hz, truth_hz = a.tick_hz or tick_hz, a.truth_hz or truth_hz
     clock = ManualClock(a.speedup)
-    mec = StandInMec(it_s, a.speedup)
+    mec = StandInMec(it_s, a.speedup, a.spread_ms / 1000.0)
     mec.next_tick = mec.period_s
     zs, truth, listen = None, collections.Counter(), []
     if not a.no_zenoh:
@@ -276,12 +297,16 @@ def run_virtual(a, count: int, mission) -> dict:
                 next_truth = wall + 1.0 / truth_hz
             if c0 is not None:
                 cpu += time.thread_time() - t0
+            mec.now = wall
             mec.drain()
             mec.maybe_tick(wall)
+            mec.release(wall)
             time.sleep(0)  # let the kernel deliver the replies before the next step
     finally:
         if os.environ.get("BENCH_DEBUG"):
             print({k: v for k, v in host.counters().items() if v})
+        ab = getattr(host, "agent_batch", None)
+        per_call = ab.agent_calls / max(ab.calls, 1) if ab is not None else float("nan")
         host.close()
         if zs is not None:
             zs.close()
@@ -291,7 +316,7 @@ def run_virtual(a, count: int, mission) -> dict:
     return {"count": count, "cpu_pct": 100 * cpu / span, "per_vehicle_pct": 100 * cpu / span / count,
             "frames_s": rate.get("datagrams", 0.0), "uploads_s": rate.get("SWARM_STATE", 0.0),
             "truth_s": (truth["n"] - z0) / span, "rounds": mec.round - r0,
-            "rss_mb": psutil.Process().memory_info().rss / 2**20, "heard": len(mec.addr)}
+            "rss_mb": psutil.Process().memory_info().rss / 2**20, "heard": len(mec.addr), "agents_per_call": per_call}
 
 
 def main() -> None:
@@ -309,6 +334,9 @@ def main() -> None:
     ap.add_argument("--virtual", action="store_true",
                     help="host in this process on a manual clock: CPU of its calls per virtual second "
                          "(independent of the machine's load; --seconds is then virtual)")
+    ap.add_argument("--spread-ms", type=float, default=0.0,
+                    help="with --virtual: hold each frame of the stand-in MEC U[0, X] ms (virtual), as the link "
+                         "emulator's latency spreads a round's frames, so the host's brain batches are small")
     ap.add_argument("--py-spy", default=None, metavar="DIR", help="also record a py-spy profile of each host here")
     a = ap.parse_args()
     if a.py_spy:
@@ -322,8 +350,8 @@ def main() -> None:
     for count in (int(x) for x in a.counts.split(",")):
         r = run_virtual(a, count, mission) if a.virtual else run_one(a, count, mission)
         print(f"{r['count']:>8} {r['cpu_pct']:>10.1f} {r['per_vehicle_pct']:>11.3f} {r['frames_s']:>9.0f} "
-              f"{r['uploads_s']:>9.1f} {r['truth_s']:>8.0f} {r['rounds']:>6} {r['heard']:>5} {r['rss_mb']:>7.0f}",
-              flush=True)
+              f"{r['uploads_s']:>9.1f} {r['truth_s']:>8.0f} {r['rounds']:>6} {r['heard']:>5} {r['rss_mb']:>7.0f}"
+              + (f"  {r['agents_per_call']:.1f} agents per brain call" if "agents_per_call" in r else ""), flush=True)
         if a.py_spy:
             raw = Path(a.py_spy) / f"host_{count}.txt"
             if raw.exists():

@@ -11,18 +11,41 @@ the conversion.
 numba is imported and the kernel loaded (from numba's on-disk cache, or compiled) on the
 first call only: :mod:`missions.draws` sends only calls of at least ``MIN_BLOCKS`` blocks here,
 so a vehicle process (a few uniforms per step) never loads numba. ``AVAILABLE`` is False when
-numba is not installed; the caller then stays on numpy.
+numba is not installed; the caller then stays on numpy. A process that has loaded numba anyway
+(a vehicle host of many vehicles, ``uav_firmware_sim.agent_batch``) sends draws of any size
+here inside :func:`any_size` (this thread or task only): the same bits, without the numpy
+rounds' per-call overhead of tens of microseconds.
 """
 
 from __future__ import annotations
 
 import importlib.util
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import numpy as np
 
 AVAILABLE = importlib.util.find_spec("numba") is not None
 MIN_BLOCKS = 512  # smaller draws stay on numpy (no numba start-up cost for a vehicle's few numbers)
 _kernel = None
+_ANY_SIZE: ContextVar[bool] = ContextVar("missions_draws_compiled_any_size", default=False)
+
+
+def wanted(blocks: int) -> bool:
+    """A draw of ``blocks`` Philox blocks goes to the kernel: numba installed and the draw
+    large (``MIN_BLOCKS``), or any size inside :func:`any_size`."""
+    return AVAILABLE and (blocks >= MIN_BLOCKS or _ANY_SIZE.get())
+
+
+@contextmanager
+def any_size(on: bool = True):
+    """Inside the block (this thread/task only): draws of every size use the kernel (numba
+    already loaded by the caller); restored on exit."""
+    token = _ANY_SIZE.set(bool(on))
+    try:
+        yield
+    finally:
+        _ANY_SIZE.reset(token)
 
 
 def _block(x0, x1, x2, x3, keys0, keys1):

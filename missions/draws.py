@@ -63,14 +63,15 @@ def _unit_blocks(c0_key, c0_block, c1, c2, c3, seed: int, count: int) -> np.ndar
     4 b + 3``: shape ``broadcast + (count,)``, ``count <= 4 len(c0_block)``.
 
     Large draws (the batch engine's, at least ``_draws_jit.MIN_BLOCKS`` blocks) go to the
-    compiled kernel of ``missions._draws_jit`` (numba, loaded then); the numpy rounds below
+    compiled kernel of ``missions._draws_jit`` (numba, loaded then), and so do draws of any
+    size inside ``_draws_jit.any_size()`` (a process that loaded numba); the numpy rounds below
     are the reference and serve all small draws (same bits, tests/missions/test_draws_jit.py).
     """
     c0_block = np.asarray(c0_block, dtype=np.uint64)
     shape = np.broadcast_shapes(*(np.shape(c) for c in (c0_key, c1, c2, c3)))
     size = int(np.prod(shape, dtype=np.int64))
     k0, k1 = seed & 0xFFFFFFFF, seed >> 32
-    if _draws_jit.AVAILABLE and size * len(c0_block) >= _draws_jit.MIN_BLOCKS:
+    if _draws_jit.wanted(size * len(c0_block)):
         flat = [np.broadcast_to(np.asarray(c, dtype=np.uint64), shape).reshape(-1) for c in (c0_key, c1, c2, c3)]
         keys = [np.asarray(k, dtype=np.uint64) for k in _round_keys(k0, k1)]
         out = np.empty((size, count), dtype=np.float64)

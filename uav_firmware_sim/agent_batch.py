@@ -23,7 +23,8 @@ import numpy as np
 
 from missions.draws import KeyedDraws
 
-from .brain import AgentState, StepInputs, observe, onboard_transition, params_from_mission, use_compiled
+from .brain import AgentState, StepInputs, init_agents, observe, onboard_transition, params_from_mission, use_compiled
+from .brain import _jit
 from .brain.sensing import measure_distance_m
 
 log = logging.getLogger(__name__)
@@ -54,7 +55,8 @@ def stack_states(states) -> Any:
     """One dataclass of (m, ...) arrays from m equal dataclasses of per-agent fields (each
     field's values of one shape and dtype: ``np.array`` of them is ``np.stack`` of them)."""
     cls = type(states[0])
-    return cls(**{n: np.array([getattr(s, n) for s in states]) for n in _names(cls)})
+    rows = [s.__dict__ for s in states]  # the fields (dataclasses without slots): no getattr per value
+    return cls(**{n: np.array([r[n] for r in rows]) for n in _names(cls)})
 
 
 def unstack(batch, m: int) -> list:
@@ -66,19 +68,26 @@ def unstack(batch, m: int) -> list:
     for n in names:
         x = getattr(batch, n)
         cols.append(list(x) if isinstance(x, np.ndarray) else [x] * m)
-    return [cls(**dict(zip(names, row))) for row in zip(*cols)]
+    out = []
+    for row in zip(*cols):
+        # the frozen dataclass's __init__ (one object.__setattr__ per field) without its cost:
+        # the brain's dataclasses have no __post_init__ or slots, so the objects are the same
+        one = object.__new__(cls)
+        one.__dict__.update(zip(names, row))
+        out.append(one)
+    return out
 
 
 class AgentBatch:
     """Collects the brain calls of a host's agents and runs them in groups (module docstring)."""
 
     def __init__(self, immediate: bool = False, jit: bool = False) -> None:
-        """``jit``: run the batched calls with the brain's compiled kernels (``brain.use_compiled``).
-        Off by default: a batch of agents asks for more segments than ``_jit.MIN_SEGMENTS``, and
-        loading numba (0.4 s from its cache, ~90 MB) would stall a vehicle host mid-run for tens
-        of microseconds per agent; the numpy path gives the same results."""
+        """``jit``: run every batched call, of any size, with the brain's compiled kernels
+        (``brain.use_compiled(True, any_size=True)``; the same results). Off by default:
+        loading numba (0.4 s from its cache, ~90 MB) would stall a vehicle host mid-run, so a
+        host that wants it (many vehicles) calls :func:`warm_up` at start-up first."""
         self.immediate = bool(immediate)
-        self.jit = bool(jit)
+        self.jit = bool(jit) and _jit.AVAILABLE
         self._jobs: list[_Job] = []
         self._flushing = False
         self._params: dict[int, tuple] = {}  # id(mission) -> (mission, BrainParams): one object per mission
@@ -133,7 +142,7 @@ class AgentBatch:
 
     def _run_group(self, js: list[_Job]) -> None:
         try:
-            with use_compiled(self.jit):
+            with use_compiled(self.jit, any_size=self.jit):
                 results = self._observe_many(js) if js[0].kind == "observe" else self._step_many(js)
         except Exception:  # never let a brain failure stop the host loop
             log.exception("brain %s call for %d agent(s) failed", js[0].kind, len(js))
@@ -175,3 +184,27 @@ class AgentBatch:
                             may_request_assist=may, stationary_on_failure=stat)
         st, out = onboard_transition(st, inputs, self._draws(js), params)
         return list(zip(unstack(st, m), unstack(out, m)))
+
+
+def warm_up(mission) -> bool:
+    """Load the brain's compiled kernels (numba, from its on-disk cache or compiled) and run one
+    observe and one step of a throw-away agent of ``mission`` through an ``AgentBatch(jit=True)``,
+    so every kernel signature a host's calls use is ready before its rounds start (each
+    process once; pure functions: no state is kept but the kernels' caches of pure results).
+    False when numba is not installed."""
+    if not _jit.AVAILABLE:
+        return False
+    batch = AgentBatch(immediate=True, jit=True)
+    params = batch.params_for(mission)
+    cell = np.asarray(mission.spawn_cells[0], dtype=np.int64)
+    draws = KeyedDraws(0, np.int64(0), np.int64(0))
+    seen: list = []
+    batch.observe(params, mission, float(mission.config.sensor.distance_noise_m), draws, 0,
+                  init_agents(cell, params.detour_slots), seen.append)
+    if seen:
+        inputs = StepInputs(got_gbest=np.bool_(True), gbest=cell, gbest_d=np.float64(1.0),
+                            detour=np.zeros((params.detour_slots, 2), dtype=np.int64), detour_len=np.int64(1))
+        batch.step(params, draws, 0, seen[0], inputs, lambda state, out: seen.append(out))
+    if len(seen) != 2:
+        raise RuntimeError("the compiled brain failed its warm-up call (see the log)")
+    return True

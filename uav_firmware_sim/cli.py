@@ -6,6 +6,7 @@ import importlib
 import logging
 import signal
 import sys
+import time
 
 from missions.cli import (EXIT_USAGE, OneLineParser, UsageError, add_profile_argument, load_mission_or_usage, mark_closed,
                           number, setup_logging)
@@ -58,6 +59,10 @@ def build_parser() -> OneLineParser:
                    help="with --brain: vehicles in the whole swarm, over all hosts (default $SWARM_DT_AGENTS, else --count)")
     p.add_argument("--swarm-sysid-base", type=_SYSID, default=None, metavar="S",
                    help="with --brain: system id of the swarm's agent 0 (default $SWARM_DT_SYSID_BASE, else 1)")
+    p.add_argument("--compiled-brain", default=None, choices=("auto", "on", "off"),
+                   help="with --brain: run the brain's calls on its compiled kernels (numba loaded at start-up; "
+                        "the same results); auto: for hosts of at least 32 vehicles (default $SWARM_BRAIN_COMPILED, "
+                        "else auto)")
     p.add_argument("--lockstep", action="store_true",
                    help="sim time free-runs until the MEC's first round tick, then advances only with its ticks")
     p.add_argument("--no-leak-broadcast", action="store_true",
@@ -205,6 +210,28 @@ def _write_stats(path: str, host, totals: dict) -> None:
         log.error("cannot write %s: %s", path, exc)
 
 
+def _compiled_brain(args, mission) -> bool:
+    """``--compiled-brain`` (else ``$SWARM_BRAIN_COMPILED``, else auto) resolved for this host;
+    when on, numba is loaded and the brain's kernels warmed up here (``agent_batch.warm_up``)."""
+    import os
+
+    from .agent_batch import warm_up
+    from .host import compiled_brain_wanted
+
+    setting = args.compiled_brain or os.environ.get("SWARM_BRAIN_COMPILED", "auto")
+    if setting not in ("auto", "on", "off"):
+        raise UsageError(f"SWARM_BRAIN_COMPILED must be auto, on or off, got {setting!r}")
+    if args.compiled_brain is not None and not args.brain:
+        raise UsageError("--compiled-brain needs --brain")
+    on = args.brain and compiled_brain_wanted(args.count, None if setting == "auto" else setting == "on")
+    if not on:
+        return False
+    t0 = time.monotonic()
+    warm_up(mission)
+    log.info("brain on the compiled kernels (loaded in %.2f s)", time.monotonic() - t0)
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -226,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         from .host import VehicleHost
         from .vehicle import LockstepClock
 
+        compiled = _compiled_brain(args, mission)  # loaded before the wait: the links file comes later
         if args.links_file is not None:
             _links_from_file(args)
         try:
@@ -234,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
                                args.zenoh_listen, args.autostart, args.tick_hz, args.truth_hz, factory, signing,
                                leak_broadcast=not args.no_leak_broadcast, spawn_key=spawn_key,
                                spawn_index_base=args.spawn_index_base, connect_ports=args.connect_ports,
-                               vehicle_id_base=args.vehicle_id_base,
+                               vehicle_id_base=args.vehicle_id_base, compiled_brain=compiled,
                                clock=LockstepClock(args.speedup) if args.lockstep else None)
         except OSError as exc:
             raise UsageError(f"cannot open link: {exc.strerror or exc}") from None

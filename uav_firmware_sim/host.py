@@ -25,7 +25,7 @@ import numpy as np
 
 from missions.draws import spawn_agents
 
-from .agent_batch import AgentBatch
+from .agent_batch import AgentBatch, warm_up
 from .dialect import mavlink_module
 from .vehicle import LinkUrl, SimClock, SimVehicle, UdpLink
 from .vehicle.link import MAX_DATAGRAMS_PER_POLL
@@ -36,6 +36,19 @@ log = logging.getLogger(__name__)
 
 AppFactory = Callable[[SimVehicle], Any]
 TRUTH_KEEPALIVE_S = 1.0  # an unchanged truth record is still repeated this often (wall s; late subscribers)
+# hosts of at least this many vehicles run their brain calls on the compiled kernels (numba loaded
+# at start-up, ~0.9 s and ~130 MB): their batches are small (the emulator's latency spreads a
+# round's frames), where the numpy path's per-call overhead is most of the brain's CPU
+COMPILED_BRAIN_MIN_VEHICLES = 32
+
+
+def compiled_brain_wanted(count: int, setting: bool | None = None) -> bool:
+    """Whether a host of ``count`` vehicles runs the compiled brain: ``setting`` if given (the
+    CLI's ``--compiled-brain on|off``), else ``count >= COMPILED_BRAIN_MIN_VEHICLES``; never
+    without numba."""
+    from .brain import _jit
+
+    return _jit.AVAILABLE and (count >= COMPILED_BRAIN_MIN_VEHICLES if setting is None else bool(setting))
 
 
 def spawn_points_m(mission, n_agents: int, seed: int, run: int = 0) -> np.ndarray:
@@ -73,7 +86,10 @@ class VehicleHost:
                  start_positions_m: np.ndarray | None = None, gcs_host: str = "127.0.0.1",
                  leak_broadcast: bool = True, spawn_key: Sequence[int] | None = None,
                  spawn_index_base: int = 0, connect_ports: Sequence[int] | None = None,
-                 vehicle_id_base: int | None = None) -> None:
+                 vehicle_id_base: int | None = None, compiled_brain: bool | None = None) -> None:
+        """``compiled_brain``: the brain's batched calls on the compiled kernels (same results),
+        loaded here before any vehicle exists; None: for hosts of many vehicles with an app
+        (:func:`compiled_brain_wanted`)."""
         if count < 1 or not 1 <= sysid_base <= 255 or sysid_base + count - 1 > 255:
             raise ValueError("sysids must fit in 1..255")
         if connect is None and gcs_port_base is None:
@@ -88,7 +104,9 @@ class VehicleHost:
         self._sel = selectors.DefaultSelector()
         self._signing = signing
         self.gates: list[Any] = []
-        self.agent_batch = AgentBatch()
+        # (auto: only hosts with an app, which the brain is; warm_up is a no-op once loaded)
+        jit = compiled_brain_wanted(count, compiled_brain if app_factory is not None else False) and warm_up(mission)
+        self.agent_batch = AgentBatch(jit=jit)
         mod = mavlink_module()
         children = vehicle_seed_sequences(count, seed, seed_sequence, spawn_key, spawn_index_base)
         run = int(spawn_key[3]) if spawn_key is not None else 0

@@ -11,6 +11,7 @@ in the MEC's tlogs. dt1 at n = 20 on the paper plant: ``benchmarks/lockstep_equa
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -119,3 +120,24 @@ def test_lockstep_equals_batch_row_with_the_per_map(tmp_path):
     diff = {k: (row[k], s[k]) for k in KEYS if row[k] != s[k]}
     assert not diff, f"dt2 PER map: (batch, SITL) {diff}"
     assert s["per_override"] is None and row["ul_ok"] < row["ul_tx"]
+
+
+@pytest.mark.slow
+def test_lockstep_equals_batch_row_with_the_compiled_brain(tmp_path, mission_path):
+    """Vehicle hosts on the brain's compiled kernels (``SWARM_BRAIN_COMPILED=on``: what hosts of
+    many vehicles run, here at N = 5, batches of one to five agents) keep the row: dt2 at PER 0.3
+    (losses, retries, hovers and detours)."""
+    out = tmp_path / "compiled.json"
+    cmd = swarm_cmd("--swarm", str(N), "--mode", "dt2", "--mission", str(mission_path), "--seed", str(SEED),
+                    "--run", str(RUN), "--per", "0.3", "--no-latency", "--lockstep", "--no-rerun", "--profile", "ours",
+                    "--log-dir", str(tmp_path / "logs"), "--json", str(out))
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=150,
+                       env=dict(os.environ, SWARM_BRAIN_COMPILED="on"))
+    assert p.returncode == 0, p.stderr[-1500:]
+    s = json.loads(out.read_text())
+    row = run_batch(_mission_of(mission_path, "ours"), "dt2", N, 0, [RUN], seed=SEED, per=0.3)[0]
+    diff = {k: (row[k], s[k]) for k in KEYS if row[k] != s[k]}
+    assert not diff, f"dt2 compiled brain: (batch, SITL) {diff}"
+    logs = "".join(f.read_text(errors="replace") for f in (tmp_path / "logs").rglob("*.log"))
+    assert "brain on the compiled kernels" in logs, sorted(str(f) for f in (tmp_path / "logs").rglob("*"))
+    assert row["ul_ok"] < row["ul_tx"] and row["detours"] > 0

@@ -73,6 +73,27 @@ def test_kernel_random_keys_and_block_patterns(numpy_only):
         numpy_only(False)
 
 
+def test_any_size_switch_holds_in_its_block_and_thread_only():
+    """``_draws_jit.any_size()`` (a vehicle host that loaded numba) sends small draws to the
+    kernel inside its block, in its thread only; the bits are the reference's."""
+    import threading
+
+    ref = uniforms(9, 1, np.arange(3), 4, "sensor", 0, 1)
+    assert not _draws_jit.wanted(1) and _draws_jit.wanted(_draws_jit.MIN_BLOCKS)
+    other = []
+    with _draws_jit.any_size():
+        assert _draws_jit.wanted(1)
+        t = threading.Thread(target=lambda: other.append(_draws_jit.wanted(1)))
+        t.start()
+        t.join()
+        got = uniforms(9, 1, np.arange(3), 4, "sensor", 0, 1)
+        with _draws_jit.any_size(False):
+            assert not _draws_jit.wanted(1)
+        assert _draws_jit.wanted(1)
+    assert other == [False] and not _draws_jit.wanted(1)
+    assert got.shape == ref.shape and np.array_equal(got, ref)
+
+
 def test_small_draws_do_not_load_numba():
     """A vehicle's draws (a few uniforms per call) stay on numpy: numba is never imported."""
     code = ("import sys, numpy as np; from missions.draws import KeyedDraws, uniforms, spawn_agents;"

@@ -42,9 +42,36 @@ def _equal(a, b) -> bool:
                for f in fields(a))
 
 
-@pytest.mark.parametrize("may, stat", [(True, False), (False, True)])  # dt1-like, rw2-like
-def test_batched_rounds_equal_one_call_per_agent(mission, may, stat):
-    batch = AgentBatch()
+@pytest.fixture
+def kernel_calls(monkeypatch):
+    """Counts of the compiled step kernel's and the compiled draws' calls."""
+    from missions import _draws_jit
+    from uav_firmware_sim.brain import _jit_step
+
+    calls = {"step": 0, "draws": 0}
+
+    def counted(name, fn):
+        def call(*args, **kwargs):
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return call
+
+    monkeypatch.setattr(_jit_step, "transition", counted("step", _jit_step.transition))
+    monkeypatch.setattr(_draws_jit, "unit_blocks", counted("draws", _draws_jit.unit_blocks))
+    return calls
+
+
+@pytest.mark.parametrize("may, stat, jit", [(True, False, False), (False, True, False),  # dt1-like, rw2-like
+                                            (True, False, True), (False, True, True)])
+def test_batched_rounds_equal_one_call_per_agent(mission, may, stat, jit, kernel_calls):
+    """``jit``: a host of many vehicles (compiled kernels for every batch size, N below
+    ``_jit_step.MIN_AGENTS``) gives each agent what its own numpy call gives."""
+    from uav_firmware_sim.brain import _jit, _jit_step
+
+    if jit and not _jit.AVAILABLE:
+        pytest.skip("numba not installed")
+    assert N < _jit_step.MIN_AGENTS
+    batch = AgentBatch(jit=jit)
     params = batch.params_for(mission)
     noise = float(mission.config.sensor.distance_noise_m)
     cells = mission.grid.cell_of(spawn_points_m(mission, N, SEED, RUN))
@@ -76,6 +103,9 @@ def test_batched_rounds_equal_one_call_per_agent(mission, may, stat):
         batched = [outs[i][0] for i in range(N)]
     assert moves > N  # the agents really moved (PSO, walks, detours)
     assert batch.calls == 2 * ROUNDS and batch.agent_calls == 2 * ROUNDS * N
+    # the batched calls took the kernels (one step kernel per round; the sensor and, in the
+    # numpy reference's steps, no other draw) only when asked; the reference never did
+    assert kernel_calls == ({"step": ROUNDS, "draws": ROUNDS} if jit else {"step": 0, "draws": 0})
 
 
 def test_continuations_chain_and_immediate_mode_runs_at_once(mission):

@@ -29,6 +29,8 @@ MISSION = str(builtin_mission("paper_plant"))
     ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--brain-mode", "dt2"],  # needs --brain
     ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--brain", "--brain-mode", "pso"],
     ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--brain", "--app", "a:b"],
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--compiled-brain", "on"],  # needs --brain
+    ["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--brain", "--compiled-brain", "yes"],
     ["--bogus-flag"],
 ])
 def test_bad_flags_one_line_exit_2(args, capsys):
@@ -42,6 +44,15 @@ def test_bad_flags_one_line_exit_2(args, capsys):
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("uav_firmware_sim: error:"), err
+
+
+def test_bad_compiled_brain_environment_one_line_exit_2(capsys, monkeypatch):
+    from uav_firmware_sim.cli import main
+
+    monkeypatch.setenv("SWARM_BRAIN_COMPILED", "sometimes")
+    assert main(["--mission", MISSION, "--connect", "udpout:127.0.0.1:14600", "--brain"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "SWARM_BRAIN_COMPILED" in lines[0], lines
 
 
 def test_bad_flag_in_a_real_process():

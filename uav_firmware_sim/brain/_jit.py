@@ -19,9 +19,12 @@ on a :class:`contextvars.ContextVar`: it holds for the code inside the ``with`` 
 thread (or asyncio task) only and is restored on exit, so a vehicle host's "numpy only" never
 leaks into a batch-engine call of another test in the same pytest process, nor into an MEC
 thread running beside the host. A vehicle host (``uav_firmware_sim.agent_batch.AgentBatch``)
-runs its batched brain calls inside ``use_compiled(False)``: a batch of agents asks for more
-segments than ``MIN_SEGMENTS``, and loading numba (0.4 s from its cache, seconds to compile,
-~90 MB) would stall the host mid-run for a gain of tens of microseconds per agent.
+of a few vehicles runs its batched brain calls inside ``use_compiled(False)``: a batch of agents
+asks for more segments than ``MIN_SEGMENTS``, and loading numba (0.4 s from its cache, seconds to
+compile, ~90 MB) would stall the host mid-run. A host of many vehicles loads the kernels at
+start-up instead and runs its calls inside ``use_compiled(True, any_size=True)``: every batch
+size then takes the kernels (:func:`any_size`, and ``missions._draws_jit.any_size`` for the
+keyed draws), the thresholds being there only to spare small processes the numba start-up.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ MIN_SEGMENTS = 16  # smaller calls stay on numpy (no numba start-up cost in vehi
 _EPS = 1e-9
 _kernel = None
 _WANTED: ContextVar[bool] = ContextVar("uav_firmware_sim_brain_compiled", default=True)
+_ANY_SIZE: ContextVar[bool] = ContextVar("uav_firmware_sim_brain_compiled_any_size", default=False)
 
 
 def enabled() -> bool:
@@ -43,15 +47,27 @@ def enabled() -> bool:
     return AVAILABLE and _WANTED.get()
 
 
+def any_size() -> bool:
+    """Calls of every size may use the kernels (numba loaded already: ``use_compiled(True, any_size=True)``)."""
+    return AVAILABLE and _WANTED.get() and _ANY_SIZE.get()
+
+
 @contextmanager
-def use_compiled(on: bool):
+def use_compiled(on: bool, any_size: bool = False):
     """Inside the block (this thread/task only): compiled kernels on (default) or off (numpy,
-    the reference: the same results). Nests; the previous setting comes back on exit."""
-    token = _WANTED.set(bool(on))
+    the reference: the same results); ``any_size``: for calls below the size thresholds too
+    (the brain's and the keyed draws'), for a process that has loaded the kernels. Nests; the
+    previous setting comes back on exit."""
+    from missions import _draws_jit
+
+    small = bool(on) and bool(any_size)
+    tokens = (_WANTED.set(bool(on)), _ANY_SIZE.set(small))
     try:
-        yield
+        with _draws_jit.any_size(small):
+            yield
     finally:
-        _WANTED.reset(token)
+        _ANY_SIZE.reset(tokens[1])
+        _WANTED.reset(tokens[0])
 
 
 def _touch(px, py, flat, stride, pad, lim_x, lim_y):
@@ -126,4 +142,4 @@ def compiled(fn):
     return call
 
 
-__all__ = ["AVAILABLE", "MIN_SEGMENTS", "blocked", "compiled", "enabled", "load", "use_compiled"]
+__all__ = ["AVAILABLE", "MIN_SEGMENTS", "any_size", "blocked", "compiled", "enabled", "load", "use_compiled"]

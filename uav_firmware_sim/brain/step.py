@@ -68,7 +68,8 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
                        _jit_ok: bool = True):
     """Decide and perform this iteration's move. Returns ``(state, StepOutputs)``.
 
-    Batches of at least ``_jit_step.MIN_AGENTS`` agents run the same rules as one compiled
+    Batches of at least ``_jit_step.MIN_AGENTS`` agents (of any size inside
+    ``use_compiled(True, any_size=True)``) run the same rules as one compiled
     loop (:mod:`uav_firmware_sim.brain._jit_step`, same results); the numpy code below
     (``_jit_ok=False``, and every vehicle's B = () call) is the reference."""
     g = params.grid
@@ -80,7 +81,7 @@ def onboard_transition(state: AgentState, inputs: StepInputs, rng: np.random.Gen
 
     # All random draws have a fixed shape per iteration (determinism independent of branches).
     # keyed draws (missions.draws): purpose "pso" (r1, r2, xi) and "walk" (the walk's candidates)
-    if _jit_ok and _jit.enabled() and len(bshape) and int(np.prod(bshape)) >= _jit_step.MIN_AGENTS:
+    if _jit_ok and _jit.enabled() and len(bshape) and (int(np.prod(bshape)) >= _jit_step.MIN_AGENTS or _jit.any_size()):
         if undrawn(rng, ("pso", "walk"), bshape):  # keyed draws: the kernel draws what the rules use
             return _jit_step.transition(state, got, inputs.gbest, inputs.gbest_d, detour, dlen, didx, None, None,
                                         inputs.may_request_assist, inputs.stationary_on_failure, params, rng=rng)
