@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 LAND_SPEED_M_S = 1.5
 ON_GROUND_M = 0.02
 _HOLD_MODES = frozenset(("LOITER", "POSCTL", "OFFBOARD"))  # fly straight to target3_m and stay there
+_ON_GROUND, _IN_AIR = mav.MAV_LANDED_STATE_ON_GROUND, mav.MAV_LANDED_STATE_IN_AIR
 MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE = 1, 2, 3, 5
 
 
@@ -370,11 +371,7 @@ class SimVehicle:
     def fly_step(self, dt: float, now_s: float) -> None:
         """This tick's flight: the mode's step over ``dt`` sim seconds, velocity, yaw, landed state."""
         if dt > 0 and (not self.armed or (self.mode in _HOLD_MODES and self._at_target)):
-            # the same result as below without the numpy calls (kinematics.fly leaves it in place)
-            if not self._still:
-                self.velocity3_m_s = np.zeros(3)
-                self._still = True
-            self._update_landed()
+            self.hold_still()
             return
         self._still = False
         before = self.position3_m.copy()
@@ -383,6 +380,19 @@ class SimVehicle:
         if dt > 0:
             self._moved_from(before, self.position3_m - before, dt)
         self._update_landed()
+
+    def hold_still(self, hold_mode: bool = False) -> None:
+        """:meth:`fly_step` of a tick that does not move the vehicle (disarmed, or holding at its
+        target): the result of the general step without its numpy calls (``kinematics.fly``
+        leaves the position in place, the velocity is zero). ``hold_mode``: armed in LOITER,
+        POSCTL or OFFBOARD, where :meth:`_update_landed` of a still vehicle is its height test."""
+        if not self._still:
+            self.velocity3_m_s = np.zeros(3)
+            self._still = True
+        if hold_mode:
+            self.landed_state = _ON_GROUND if self.position3_m[2] <= ON_GROUND_M else _IN_AIR
+        else:
+            self._update_landed()
 
     def _moved_from(self, before, step_m, dt: float) -> None:
         self.velocity3_m_s = step_m / dt
@@ -494,9 +504,10 @@ def fly_many(vehicles: list[SimVehicle], dts: list[float], now_s: float) -> None
     turning = (np.hypot(vel[:, 0], vel[:, 1]) > 1e-6).tolist()
     yaw = kinematics.heading_rad(vel[:, :2]).tolist()
     hit = kinematics.reached(new, target, 1e-3).tolist()
+    rows, vels = list(new), list(vel)  # each vehicle's own row (views of this call's fresh arrays)
     for i, v in enumerate(vehicles):
         v._still = False
-        row = new[i].copy()
+        row = rows[i]
         if v.mode == "MISSION":
             v._premoved, v._premoved_reached = row, hit[i]
             v._mission_step(dts[i], now_s)
@@ -507,7 +518,7 @@ def fly_many(vehicles: list[SimVehicle], dts: list[float], now_s: float) -> None
                 continue
         else:
             v.position3_m = row
-        v.velocity3_m_s = vel[i].copy()
+        v.velocity3_m_s = vels[i]
         if turning[i]:
             v.yaw_rad = yaw[i]
         v._update_landed()
@@ -522,7 +533,14 @@ def tick_many(vehicles: list[SimVehicle], wall_s: float, now_s: float, on_error)
     for v in vehicles:
         try:
             dt = v.begin_tick(wall_s, now_s)
-            if v.cruising(dt):
+            if dt > 0 and v.armed and v.mode in _HOLD_MODES:  # cruising() and fly_step() of these, one test
+                if v.position3_m.tolist() == v.target3_m.tolist():
+                    v.hold_still(True)  # most ticks of a swarm vehicle: holding at its cell
+                    ok.append(v)
+                else:
+                    cruising.append(v)
+                    dts.append(dt)
+            elif v.cruising(dt):
                 cruising.append(v)
                 dts.append(dt)
             else:
