@@ -374,11 +374,13 @@ class SimVehicle:
             self.hold_still()
             return
         self._still = False
+        if not dt > 0:  # no sim time passed (lockstep between rounds): the steps below change nothing
+            self._update_landed()
+            return
         before = self.position3_m.copy()
-        if self.armed and dt > 0:
+        if self.armed:
             self._mode_step(dt, now_s)
-        if dt > 0:
-            self._moved_from(before, self.position3_m - before, dt)
+        self._moved_from(before, self.position3_m - before, dt)
         self._update_landed()
 
     def hold_still(self, hold_mode: bool = False) -> None:
