@@ -24,7 +24,7 @@ import numpy as np
 from missions.draws import KeyedDraws
 
 from .brain import AgentState, StepInputs, init_agents, observe, onboard_transition, params_from_mission, use_compiled
-from .brain import _jit
+from .brain import _jit, _jit_step
 from .brain.sensing import measure_distance_m
 
 log = logging.getLogger(__name__)
@@ -189,8 +189,9 @@ class AgentBatch:
 def warm_up(mission) -> bool:
     """Load the brain's compiled kernels (numba, from its on-disk cache or compiled) and run one
     observe and one step of a throw-away agent of ``mission`` through an ``AgentBatch(jit=True)``,
-    so every kernel signature a host's calls use is ready before its rounds start (each
-    process once; pure functions: no state is kept but the kernels' caches of pure results).
+    so every kernel signature a host's calls use is ready before its rounds start, and map the
+    pages of the map's Trap memo (``_jit_step.commit_memo``). Each process once; pure functions:
+    no state is kept but the kernels' caches of pure results.
     False when numba is not installed."""
     if not _jit.AVAILABLE:
         return False
@@ -207,4 +208,5 @@ def warm_up(mission) -> bool:
         batch.step(params, draws, 0, seen[0], inputs, lambda state, out: seen.append(out))
     if len(seen) != 2:
         raise RuntimeError("the compiled brain failed its warm-up call (see the log)")
+    _jit_step.commit_memo(params)  # the Trap memo's pages mapped now, not one fault at a time mid-run
     return True

@@ -22,6 +22,7 @@ only; ``step.py`` sends only batches of at least ``MIN_AGENTS`` agents here, so 
 from __future__ import annotations
 
 import math
+import mmap
 from dataclasses import replace
 from functools import lru_cache
 
@@ -61,6 +62,19 @@ def seg_args(g, v_max_cells: float) -> tuple:
     reach = int(math.floor(float(v_max_cells) + _TOL))
     ints = (stride, _PAD, g.width_cells + _PAD - 1, g.height_cells + _PAD - 1, reach, g.width_cells, g.height_cells)
     return flat, _clearance(g), _memo(g, reach), ints
+
+
+def commit_memo(params) -> int:
+    """Write every page of the map's Trap memo once (values unchanged), so that its pages are
+    mapped before a vehicle host's rounds: a first write to a page of the lazily mapped zeros
+    mid-run is a page fault, tens of microseconds on this VM, and agents moving onto cells not
+    seen yet made those faults most of the kernel's time (12 agents: 0.2-0.4 ms a call against
+    11 us). Costs ~10 ms and the memo's full size in RSS (44 MB on the 600 x 600 paper plant);
+    the batch engine does not call it. Returns the memo's size in bytes."""
+    memo = _grid_args(params)[2]
+    page = memo[:: mmap.PAGESIZE]
+    page += np.uint8(0)  # a read and a write of one byte per page: the page is mapped, the entry unchanged
+    return int(memo.nbytes)
 
 
 def _grid_args(params):
