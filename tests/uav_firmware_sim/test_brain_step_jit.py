@@ -135,3 +135,22 @@ def test_keyed_draws_reach_the_kernel_undrawn(monkeypatch):
     for kind in ("keyed", "prefetched"):
         onboard_transition(s, inp, _draws(kind, 9, 1, shape), p)
     assert undrawn(_draws("keyed", 9, 1, shape), ("pso",), shape) and seen == [(True, True), (False, False)]
+
+
+def test_commit_memo_keeps_the_memo_and_the_results():
+    """``commit_memo`` (a vehicle host's start-up) maps the Trap memo's pages without changing an
+    entry: the kernel's answers after it are the reference's."""
+    p = BrainParams(grid=_grid(), v_max_cells=4.0)
+    rng = np.random.default_rng(8)
+    shape = (3, 10)
+    s = _random_state(p, shape, rng)
+    inp = _inputs(p, s, shape, rng, new_detours=False)
+    onboard_transition(s, inp, _draws("keyed", 5, 0, shape), p)  # fills some entries
+    memo = _jit_step._grid_args(p)[2]
+    before = memo.copy()
+    assert before.any() and _jit_step.commit_memo(p) == memo.nbytes
+    np.testing.assert_array_equal(memo, before)
+    ref_s, ref_o = onboard_transition(s, inp, _draws("keyed", 6, 1, shape), p, _jit_ok=False)
+    got_s, got_o = onboard_transition(s, inp, _draws("keyed", 6, 1, shape), p)
+    _assert_equal(got_s, ref_s)
+    _assert_equal(got_o, ref_o)
