@@ -445,7 +445,9 @@ class AgentCore:
         if not self.started:
             self._join(flight)
             return
-        if self.cfg.lockstep:
+        if self.cfg.lockstep:  # rounds, retries and decisions come from the MEC's frames only
+            if not self._busy:
+                self.idle_before_s = math.inf  # until an event resets it
             return
         T, timing, r, sched = self.iteration_s, self.cfg.timing, self.r, self.sched
         if not sched.synced and not math.isfinite(sched.epoch_s) and \

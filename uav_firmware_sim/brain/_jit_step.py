@@ -15,8 +15,9 @@ free / blocked, filled by the exact test on first use), a cache of a pure functi
 kernel does no I/O and its results do not depend on what the memo holds.
 
 numba is imported and the kernel compiled (or loaded from numba's cache) on the first call
-only; ``step.py`` sends only batches of at least ``MIN_AGENTS`` agents here, so a vehicle
-(B = () shapes) never loads numba.
+only; ``step.py`` sends only batches of at least ``MIN_AGENTS`` agents here (of any size inside
+``use_compiled(True, any_size=True)``: a vehicle host of many vehicles, which loads the kernels at
+start-up, ``uav_firmware_sim.agent_batch.warm_up``), so a vehicle (B = () shapes) never loads numba.
 """
 
 from __future__ import annotations
