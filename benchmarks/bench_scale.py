@@ -8,7 +8,8 @@ and run.rrd on, as a user runs it) and prints, per size: the CPU of each process
 alone (``summary.json["processes"][*]["rounds_cpu_percent"]``, % of one core; vehicle hosts
 summed and per vehicle), the round lag p50/p99/max (how late a round started against its
 schedule, in wall s), the rounds skipped, the datagrams per wall second through the emulator,
-and whether the size held real time (lag p99 below one iteration and no round skipped). Above 250
+and whether the size held real time (lag p99 below one iteration, no round skipped, and the
+telemetry the MEC received per vehicle-s within 90 % of the smallest size's, ``rates_kept``). Above 250
 vehicles the run uses several MAVLink networks (``networks``). Beside the CPU % it prints each
 process's CPU-seconds per round (``*_cpu_s_per_round``: CPU over the rounds / rounds run), the
 figure that stays comparable on a shared machine, where the % and the lag only say how much CPU
@@ -62,21 +63,25 @@ def row(n: int, s: dict, iteration_s: float) -> dict:
             "per_vehicle_%": round(hosts / n, 3), "total_%": round(sum(cpu.values()), 1),
             "lag_p50_s": lag.get("p50"), "lag_p99_s": lag.get("p99"), "lag_max_s": lag.get("max"),
             "skipped": s.get("rounds_skipped", 0), "dg_per_s": round(s.get("datagrams", 0) / wall),
-            "dg_per_vehicle_s": round(s.get("datagrams", 0) / wall / n, 2), "real_time": held}
+            "dg_per_vehicle_s": round(s.get("datagrams", 0) / wall / n, 2),
+            "telemetry_hz": s.get("telemetry_rx_hz") or {}, "real_time": held}
 
 
 def rates_kept(rows: list[dict], share: float = 0.9) -> None:
-    """A size holds real time only if its datagrams per vehicle and second stay within ``share``
-    of the smallest size's: saturated hosts keep the round lag but send telemetry late, so the
-    rates fall (800 vehicles did: 8.8 datagrams per vehicle-s against 12.2 at 600)."""
-    ok = [r for r in rows if r.get("dg_per_vehicle_s")]
+    """A size holds real time only if the telemetry the MEC received over the rounds, per
+    vehicle and second (HEARTBEAT and GLOBAL_POSITION_INT, 1 Hz each at the vehicle), stays
+    within ``share`` of the smallest size's: saturated hosts keep the round lag but send their
+    streams late. (Datagrams per vehicle-s are no measure of that: the detours' mission uploads
+    per vehicle, most of them, fall as the swarm grows.)"""
+    ok = [r for r in rows if r.get("telemetry_hz")]
     if not ok:
         return
-    ref = min(ok, key=lambda r: r["n"])["dg_per_vehicle_s"]
+    ref = min(ok, key=lambda r: r["n"])["telemetry_hz"]
     for r in ok:
-        if r.get("real_time") and r["dg_per_vehicle_s"] < share * ref:
-            r["real_time"], r["why_not"] = False, f"datagrams per vehicle-s {r['dg_per_vehicle_s']} < {share} x {ref}"
-
+        low = {m: hz for m, hz in r["telemetry_hz"].items() if ref.get(m) and hz < share * ref[m]}
+        if r.get("real_time") and low:
+            r["real_time"] = False
+            r["why_not"] = "telemetry per vehicle-s " + ", ".join(f"{m} {hz} < {share} x {ref[m]}" for m, hz in low.items())
 
 
 def main() -> int:

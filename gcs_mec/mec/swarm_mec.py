@@ -18,6 +18,7 @@ import logging
 import math
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -117,6 +118,7 @@ def run_rounds(coord: Coordinator, summary: dict, stop: threading.Event, *, t_st
     summary.setdefault("startup_s", {})["ready"] = round(time.monotonic() - t_start, 3)
     summary["status"] = "running"
     cpu_at_rounds = usage() if usage is not None else {}  # CPU over the rounds alone (no start-up)
+    rx_at_rounds = Counter(coord.endpoint.stats.rx_by_type)
     t_rounds = time.monotonic()
     result = {"converged": False, "iterations": 0, "conv_fraction": 0.0, "interrupted": True}
     if ready:
@@ -124,6 +126,7 @@ def run_rounds(coord: Coordinator, summary: dict, stop: threading.Event, *, t_st
     summary["rounds_wall_s"] = round(time.monotonic() - t_rounds, 3)
     summary["rounds_per_s"] = round(result["iterations"] / max(summary["rounds_wall_s"], 1e-9), 2)
     summary.update(result)
+    summary["telemetry_rx_hz"] = telemetry_rates(coord, rx_at_rounds, summary["rounds_wall_s"])
     summary["status"] = "interrupted" if result.get("interrupted") else "completed"
     if usage is not None:
         summary["processes"] = with_rounds_cpu(usage(), cpu_at_rounds, summary["rounds_wall_s"])
@@ -150,6 +153,19 @@ class _Until:
 
     def is_set(self) -> bool:
         return self.stop.is_set() or time.monotonic() >= self.deadline
+
+
+TELEMETRY = ("HEARTBEAT", "GLOBAL_POSITION_INT")  # the streams a --swarm vehicle keeps on (1 Hz each)
+
+
+def telemetry_rates(coord: Coordinator, rx_at_rounds: Counter, rounds_wall_s: float) -> dict:
+    """Telemetry frames the MEC received over the rounds alone, per vehicle and wall second, by
+    message (``summary.json["telemetry_rx_hz"]``): a host short of CPU keeps the round lag but
+    sends its streams late, so these fall below the vehicles' 1 Hz (less the PER's losses)."""
+    n = max(len(coord.cfg.sysids), 1)
+    rx = coord.endpoint.stats.rx_by_type
+    wall = max(rounds_wall_s, 1e-9)
+    return {m: round((rx.get(m, 0) - rx_at_rounds.get(m, 0)) / wall / n, 3) for m in TELEMETRY}
 
 
 def with_rounds_cpu(end: dict, start: dict, rounds_wall_s: float) -> dict:

@@ -44,6 +44,9 @@ def test_run_converges_and_summary_is_complete(dt1_run):
     assert s["dl_tx"] <= s["ul_ok"] + s["msgs_by_type"].get("late_SWARM_STATE", 0)
     assert s["moves"] > 0 and s["truth_vehicles"] == 10
     assert s["leak_error_m"] < 10.0
+    # the two streams a swarm vehicle keeps (1 Hz wall each), as the MEC heard them over the rounds
+    hz = s["telemetry_rx_hz"]
+    assert 0.5 <= hz["GLOBAL_POSITION_INT"] <= 1.2 and 0.5 <= hz["HEARTBEAT"] <= 1.6, hz
     assert json.loads((run_dir / "summary.json").read_text())["run_id"] == s["run_id"]
     assert "round" in p.stderr and "converged" in p.stdout  # status line and printed summary
 
