@@ -22,7 +22,11 @@ from dataclasses import dataclass
 NORMAL_PER_SIM_S = 1.5
 NORMAL_FIXED_HZ = 2.0
 DEFAULT_MULTIPLE = 4.0  # a source may send 4x normal; a 10x flood is cut to 4x
-MIN_BURST = 50.0  # start-up bursts (mission upload, ack series) pass untouched
+# A detour upload is up to 32 waypoints + 2 items, one MISSION_REQUEST_INT each from the
+# vehicle, answered within milliseconds; two uploads in consecutive rounds (79 datagrams in 3 s
+# from one vehicle at --swarm 200) passed a burst of 50 only in part. 100 lets two whole
+# uploads and the streams beside them through; a flood is still cut to the rate after it.
+MIN_BURST = 100.0
 OTHER = "other"  # the shared key of sources beyond a table's bound
 EMULATOR_FLOOR_HZ = 100.0  # the emulator CLI's default never goes below (autopilots stream telemetry)
 

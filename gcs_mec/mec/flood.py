@@ -35,7 +35,7 @@ def add_rate_limit_arguments(parser, where: str = "the MEC endpoint") -> None:
                              f"vehicle's normal rate at the speed-up, at least {EXTERNAL_FLOOR_HZ:g} for external "
                              "vehicles; 0 = off; docs/faults.md)")
     parser.add_argument("--rate-burst", type=number(float, min_value=1.0, max_value=1e6), default=None, metavar="N",
-                        help="datagrams a source may send at once above the rate (default max(50, one second at the rate))")
+                        help="datagrams a source may send at once above the rate (default max(100, one second at the rate))")
 
 
 def flood_summary(guard: FloodGuard | None) -> dict | None:

@@ -106,7 +106,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
       help="flood limit per UDP source address and per sysid at the vehicle ports and the MEC side, datagrams/s "
            "(default 4x a vehicle's normal rate, 4 x (1.5 x speedup + 2), at least 100; 0 = off)")
     a("--rate-burst", type=number(float, min_value=1.0, max_value=1e6), default=None, metavar="N",
-      help="datagrams a source may send at once above the rate (default max(50, one second at the rate))")
+      help="datagrams a source may send at once above the rate (default max(100, one second at the rate))")
     a("--blackout", type=blackout_arg, action="append", default=[], metavar="START_S:DURATION_S",
       help="link outage (PER 1 for every vehicle) DURATION_S sim seconds long, START_S sim seconds after start; "
            "repeatable. Faults at run time: JSON on swarm/<run>/link/fault (docs/faults.md)")
