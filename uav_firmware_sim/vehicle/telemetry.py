@@ -90,7 +90,7 @@ def prefill_global(vehicles, wall_s: float) -> None:
     are element-wise, so each point gets the numbers its own call gives."""
     groups: dict[int, list] = {}
     for v in vehicles:
-        if v.streams.any_due(_GEODETIC_STREAMS, wall_s):
+        if wall_s >= v.streams.earliest_s and v.streams.any_due(_GEODETIC_STREAMS, wall_s):
             hit = v.geodetic_cache
             key = v.position3_m.tolist()
             if hit is None or hit[0] != key:
@@ -196,7 +196,8 @@ class StreamScheduler:
     def __init__(self, phase_s: float = 0.0) -> None:
         self.intervals_s = dict(DEFAULT_INTERVALS_S)
         self._next_s = {mid: phase_s for mid in self.intervals_s}
-        self._earliest_s = -math.inf  # no stream is due before this (due() returns at once)
+        # no stream is due before this (due() returns at once); callers may test it to skip the call
+        self.earliest_s = -math.inf
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else microseconds."""
@@ -209,7 +210,7 @@ class StreamScheduler:
         else:
             self.intervals_s[msg_id] = max(float(interval_us) * 1e-6, 1.0 / MAX_RATE_HZ)
         self._next_s[msg_id] = 0.0
-        self._earliest_s = -math.inf
+        self.earliest_s = -math.inf
         return True
 
     def send_now(self, msg_id: int) -> None:
@@ -217,7 +218,7 @@ class StreamScheduler:
         a HEARTBEAT at once on a mode change, as PX4 and ArduPilot send one."""
         if self.intervals_s.get(msg_id, 0.0) > 0:
             self._next_s[msg_id] = -math.inf
-            self._earliest_s = -math.inf
+            self.earliest_s = -math.inf
 
     def interval_us(self, msg_id: int) -> int:
         if msg_id not in BUILDERS:
@@ -227,7 +228,7 @@ class StreamScheduler:
 
     def any_due(self, msg_ids, wall_s: float) -> bool:
         """Whether :meth:`due` at ``wall_s`` would return one of ``msg_ids`` (nothing changed)."""
-        if wall_s < self._earliest_s:
+        if wall_s < self.earliest_s:
             return False
         iv, nxt = self.intervals_s, self._next_s
         return any(iv.get(mid, 0.0) > 0 and wall_s >= nxt.get(mid, 0.0) for mid in msg_ids)
@@ -235,7 +236,7 @@ class StreamScheduler:
     def due(self, wall_s: float) -> list[int]:
         """Streams due at ``wall_s`` (each rescheduled one interval on); called every host tick,
         so the earliest next due time is kept and a tick with nothing due costs one compare."""
-        if wall_s < self._earliest_s:
+        if wall_s < self.earliest_s:
             return []
         out = []
         earliest = math.inf
@@ -249,5 +250,5 @@ class StreamScheduler:
                 self._next_s[mid] = nxt
                 out.append(mid)
             earliest = min(earliest, nxt)
-        self._earliest_s = earliest
+        self.earliest_s = earliest
         return out

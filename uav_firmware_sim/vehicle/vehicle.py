@@ -271,8 +271,9 @@ class SimVehicle:
         if self.mode != self._announced_mode:  # HEARTBEAT on a mode change (the MEC's ready waits for GUIDED)
             self._announced_mode = self.mode
             self.streams.send_now(mav.MAVLINK_MSG_ID_HEARTBEAT)
-        for mid in self.streams.due(wall_s):
-            self.broadcast(BUILDERS[mid](self))
+        if wall_s >= self.streams.earliest_s:  # else nothing is due (StreamScheduler.due's own first test)
+            for mid in self.streams.due(wall_s):
+                self.broadcast(BUILDERS[mid](self))
 
     def counters_summary(self) -> dict[str, int]:
         """Vehicle + per-link counters (rx_malformed, rx_unknown_id, rx_flood_dropped, ...)."""
