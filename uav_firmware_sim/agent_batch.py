@@ -84,7 +84,7 @@ class AgentBatch:
     def __init__(self, immediate: bool = False, jit: bool = False) -> None:
         """``jit``: run every batched call, of any size, with the brain's compiled kernels
         (``brain.use_compiled(True, any_size=True)``; the same results). Off by default:
-        loading numba (0.4 s from its cache, ~90 MB) would stall a vehicle host mid-run, so a
+        loading numba (0.5-0.9 s from its cache, ~130 MB) would stall a vehicle host mid-run, so a
         host that wants it (many vehicles) calls :func:`warm_up` at start-up first."""
         self.immediate = bool(immediate)
         self.jit = bool(jit) and _jit.AVAILABLE

@@ -37,7 +37,7 @@ log = logging.getLogger(__name__)
 AppFactory = Callable[[SimVehicle], Any]
 TRUTH_KEEPALIVE_S = 1.0  # an unchanged truth record is still repeated this often (wall s; late subscribers)
 # hosts of at least this many vehicles run their brain calls on the compiled kernels (numba loaded
-# at start-up, ~0.9 s and ~130 MB): their batches are small (the emulator's latency spreads a
+# at start-up, 0.5-0.9 s, ~130 MB and the Trap memo): their batches are small (the emulator's latency spreads a
 # round's frames), where the numpy path's per-call overhead is most of the brain's CPU
 COMPILED_BRAIN_MIN_VEHICLES = 32
 

@@ -21,7 +21,7 @@ leaks into a batch-engine call of another test in the same pytest process, nor i
 thread running beside the host. A vehicle host (``uav_firmware_sim.agent_batch.AgentBatch``)
 of a few vehicles runs its batched brain calls inside ``use_compiled(False)``: a batch of agents
 asks for more segments than ``MIN_SEGMENTS``, and loading numba (0.4 s from its cache, seconds to
-compile, ~90 MB) would stall the host mid-run. A host of many vehicles loads the kernels at
+compile, ~130 MB) would stall the host mid-run. A host of many vehicles loads the kernels at
 start-up instead and runs its calls inside ``use_compiled(True, any_size=True)``: every batch
 size then takes the kernels (:func:`any_size`, and ``missions._draws_jit.any_size`` for the
 keyed draws), the thresholds being there only to spare small processes the numba start-up.
