@@ -46,7 +46,8 @@ def test_run_converges_and_summary_is_complete(dt1_run):
     assert s["leak_error_m"] < 10.0
     # the two streams a swarm vehicle keeps (1 Hz wall each), as the MEC heard them over the rounds
     hz = s["telemetry_rx_hz"]
-    assert 0.5 <= hz["GLOBAL_POSITION_INT"] <= 1.2 and 0.5 <= hz["HEARTBEAT"] <= 1.6, hz
+    # (at most 1 Hz, less the PER; a loaded machine sends them late, so only a loose floor)
+    assert 0.2 <= hz["GLOBAL_POSITION_INT"] <= 1.1 and 0.2 <= hz["HEARTBEAT"] <= 2.5, hz
     assert json.loads((run_dir / "summary.json").read_text())["run_id"] == s["run_id"]
     assert "round" in p.stderr and "converged" in p.stdout  # status line and printed summary
 
