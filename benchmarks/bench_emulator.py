@@ -5,11 +5,13 @@ Processes (all on this machine, all counted in the CPU columns):
   paper_plant mission with ``[latency]`` fixed ``--latency-ms``, jitter 0, so the model's
   delay of every datagram is known), the packet log on. ``--shards K`` starts K emulator
   processes on one run (``--shard i/K``), shard 1 listening on Zenoh, the others connected.
-- ``gen``: one load generator per shard. It offers HEARTBEATs (each one unique) from that
-  shard's vehicle sockets at ``rate / K`` per second, and its fake MEC socket (the shard's
-  ``--mec``) counts what arrives and, with ``--echo``, sends every datagram back (downlink),
-  so each offered datagram makes two through the emulator. Receive times are the kernel's
-  (SO_TIMESTAMPNS), so the generator's own lag does not count as emulator latency.
+- ``gen``: one load generator per shard. It offers HEARTBEATs (each one unique) to that
+  shard's vehicle ports at ``rate / K`` per second, from one socket (so every vehicle's
+  downlink comes back to it), and its fake MEC socket (the shard's ``--mec``) counts what
+  arrives and, with ``--echo``, sends every datagram back (downlink), so each offered
+  datagram makes two through the emulator. It sends and reads in ``sendmmsg`` / ``recvmmsg``
+  batches (``udp_batch``), so it leaves the cores to the emulator. Receive times are the
+  kernel's (SO_TIMESTAMPNS), so the generator's own lag does not count as emulator latency.
 - ``sink``: what the MEC does with the packet records: ``MecBus`` subscribes
   ``swarm/<run>/link/packets``, every 50 ms the rows go through ``RunRecorder.add_packet``
   and every 100 ms ``flush_packets`` writes them into a real ``.rrd``, which is read back at
@@ -25,7 +27,7 @@ and what else used the cores meanwhile (load average, the busiest other processe
     python benchmarks/bench_emulator.py [--vehicles 10] [--shards 1] [--rates 4000,8000,16000]
         [--seconds 5] [--echo] [--per 0.1] [--latency-ms 5] [--no-sink] [--no-packet-log]
         [--tree DIR] [--json FILE] [--threads] [--batch-window-ms MS]
-    python benchmarks/bench_emulator.py --decider-only [--tree DIR] [--compare DIR]   # the decision path alone
+    python benchmarks/bench_emulator.py --decider-only [--swarm-mix] [--tree DIR] [--compare DIR]   # the decision path alone
     python benchmarks/bench_emulator.py --gil-convoy [--seconds 3]   # sends next to a busy thread, with and without the GIL
 
 ``--tree DIR`` runs the emulator and the sink from another checkout (before/after comparisons).
@@ -39,7 +41,6 @@ import os
 import re
 import selectors
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
@@ -94,20 +95,6 @@ def udp_socket() -> socket.socket:
     return s
 
 
-def recv_stamped(sock: socket.socket):
-    """(data, addr, kernel receive time in UNIX s) or None when nothing is queued."""
-    try:
-        data, anc, _, addr = sock.recvmsg(2048, 64)
-    except (BlockingIOError, InterruptedError):
-        return None
-    t = time.time()
-    for level, kind, raw in anc:
-        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
-            sec, nsec = struct.unpack("qq", raw[:16])
-            t = sec + nsec * 1e-9
-    return data, addr, t
-
-
 # -- the load generator (one per shard) --------------------------------------------------------
 def gen_main(args) -> int:
     sys.path.insert(0, str(Path.cwd()))
@@ -115,7 +102,7 @@ def gen_main(args) -> int:
 
     mod = mavlink_module()
     sysids, ports = json.loads(args.sysids), json.loads(args.ports)
-    mec, vehicles = udp_socket(), [udp_socket() for _ in sysids]
+    mec, vehicles = udp_socket(), udp_socket()  # one socket sends every vehicle's uplink (to its port) and gets every downlink
     mavs = [mod.MAVLink(None, srcSystem=s, srcComponent=1) for s in sysids]
     counter = [0]
 
@@ -131,60 +118,82 @@ def gen_main(args) -> int:
         return out
 
     print(json.dumps({"mec_port": mec.getsockname()[1]}), flush=True)
+    batch: list[bytes] = []
     for line in sys.stdin:
         cmd = json.loads(line)
         if cmd.get("stop"):
             break
-        batch = frames(int(cmd["rate"] * cmd["seconds"]))
+        if "prepare" in cmd:  # the frames are built before the measured window (pymavlink packs ~10 us each)
+            batch = frames(int(cmd["prepare"]))
+            print(json.dumps({"prepared": len(batch)}), flush=True)
+            continue
+        if len(batch) != int(cmd["rate"] * cmd["seconds"]):
+            batch = frames(int(cmd["rate"] * cmd["seconds"]))
         print(json.dumps(offer(batch, cmd, mec, vehicles, ports, args.echo)), flush=True)
     return 0
 
 
 def offer(batch: list[bytes], cmd: dict, mec, vehicles, ports, echo: bool) -> dict:
-    """Send ``batch`` at ``cmd['rate']``/s from ``cmd['t0']`` in 1 ms bursts; receive meanwhile."""
+    """Send ``batch`` at ``cmd['rate']``/s from ``cmd['t0']`` in 1 ms bursts; receive meanwhile.
+
+    Cheap on purpose, so the emulator gets the cores: a burst (datagram i to vehicle port
+    ``i % len(ports)``) is one ``sendmmsg`` from the one vehicle-side socket, reads are
+    ``recvmmsg`` batches with the kernel's receive stamps, and the echoes of a read go back in
+    one ``sendmmsg`` (``link_emulator.emulator.udp_batch``). A burst's send stamp is taken
+    just before its call, so a datagram late in the burst counts the few us before it as
+    added latency (never less)."""
+    from link_emulator.emulator.udp_batch import BatchReader, BatchSender
+
+    reader, sender = BatchReader(), BatchSender()
     sel = selectors.DefaultSelector()
     sel.register(mec, selectors.EVENT_READ, "mec")
-    for v in vehicles:
-        sel.register(v, selectors.EVENT_READ, "vehicle")
+    sel.register(vehicles, selectors.EVENT_READ, "vehicle")
     sent_t: dict[bytes, float] = {}
     echo_t: dict[bytes, float] = {}
     up_ms, down_ms = [], []
-    got = echoed = back = 0
+    echoes: list[tuple[bytes, tuple]] = []
+    counts = {"got": 0, "back": 0, "echoed": 0}
     rate, t0, n = cmd["rate"], cmd["t0"], len(batch)
+    dests = [("127.0.0.1", p) for p in ports]
+
+    def on_mec(data: bytes, addr: tuple, t_rx: float) -> None:
+        t_tx = sent_t.get(data)
+        if t_tx is not None:
+            up_ms.append(1e3 * (t_rx - t_tx))
+        if echo:
+            echoes.append((data, addr))
+
+    def on_vehicle(data: bytes, addr: tuple, t_rx: float) -> None:
+        t_tx = echo_t.get(data, sent_t.get(data))
+        if t_tx is not None:
+            down_ms.append(1e3 * (t_rx - t_tx))
+
+    handlers = {"mec": on_mec, "vehicle": on_vehicle}
     time.sleep(max(0.0, t0 - time.time()))
-    i, nv = 0, len(vehicles)
+    i, nv = 0, len(dests)
     end = t0 + n / rate + 1.0  # the in-flight tail
     while True:
         now = time.time()
         due = min(n, int((now - t0) * rate) + 1)
-        while i < due:
-            k = i % nv
-            sent_t[batch[i]] = time.time()
-            vehicles[k].sendto(batch[i], ("127.0.0.1", ports[k]))
-            i += 1
+        if i < due:
+            t_tx = time.time()
+            for k in range(i, due):
+                sent_t[batch[k]] = t_tx
+            sender.send(vehicles, [(batch[k], dests[k % nv]) for k in range(i, due)])
+            i = due
         if i >= n and now >= end:
             break
         for key, _ in sel.select(timeout=0.001):
-            sock = key.fileobj
-            while (r := recv_stamped(sock)) is not None:
-                data, addr, t_rx = r
-                if key.data == "mec":
-                    got += 1
-                    t_tx = sent_t.get(data)
-                    if t_tx is not None:
-                        up_ms.append(1e3 * (t_rx - t_tx))
-                    if echo:
-                        echo_t[data] = time.time()
-                        mec.sendto(data, addr)
-                        echoed += 1
-                else:
-                    back += 1
-                    t_tx = echo_t.get(data, sent_t.get(data))
-                    if t_tx is not None:
-                        down_ms.append(1e3 * (t_rx - t_tx))
+            got = reader.drain(key.fileobj, handlers[key.data])
+            counts["got" if key.data == "mec" else "back"] += got
+        if echoes:
+            t_tx = time.time()
+            for data, _ in echoes:
+                echo_t[data] = t_tx
+            counts["echoed"] += sender.send(mec, echoes)[0]
+            echoes.clear()
     sel.close()
-    return {"sent": n, "got": got, "echoed": echoed, "back": back, "up_ms": up_ms, "down_ms": down_ms,
-            "wall_s": time.time() - t0}
+    return {"sent": n, **counts, "up_ms": up_ms, "down_ms": down_ms, "wall_s": time.time() - t0}
 
 
 class Child:
@@ -299,6 +308,63 @@ def decider_main(args) -> int:
     return 0
 
 
+def swarm_mix_main(args) -> int:
+    """The decision path on a swarm's traffic (``--decider-only --swarm-mix``): 200 vehicles on
+    the paper_plant PER maps, the truth table updated once a round for every vehicle (a step
+    of 2 m: most stay in their cell), each round every vehicle's SWARM_STATE up (keyed: a
+    counter-based draw by round and attempt), SWARM_GBEST down and two HEARTBEATs up,
+    shuffled, decided in batches of 8 / 32 / 128. CPU (``process_time``) per datagram, truth
+    updates included; the fates are printed as a checksum (equal across trees)."""
+    sys.path.insert(0, str(Path.cwd()))
+    from link_emulator.emulator.config import EmulatorConfig
+    from link_emulator.emulator.edges import BaseStationEdge
+    from link_emulator.emulator.emulator import mission_per_maps
+    from link_emulator.emulator.fate import FateModel, TruthTable
+    from link_emulator.emulator.frames import FrameInspector
+    from link_emulator.emulator.stats import LinkStats
+    from missions import builtin_mission, load_mission
+    from uav_firmware_sim.dialect import mavlink_module
+
+    class NoBus:
+        def publish(self, *a, **k): ...
+        def subscribe(self, *a): ...
+
+    mission, mod, n = load_mission(builtin_mission("paper_plant")), mavlink_module(), 200
+    cfg = EmulatorConfig(n_vehicles=n, vehicle_port_base=0, seed=3)
+    out = {}
+    for size in (8, 32, 128):
+        truth = TruthTable(mission.grid)
+        fate = FateModel(cfg.all_sysids, 3, truth=truth, per_maps=mission_per_maps(mission),
+                         base_station_cell=mission.base_station_cell, draw_key=(3, 0, 1))
+        edge = BaseStationEdge(cfg, NoBus(), LinkStats("bench", "bs-edge"), time.time, fate=fate, truth=truth,
+                               latency=mission.config.latency, inspector=FrameInspector())
+        edge.scheduler.schedule_many = lambda entries: None
+        mavs = {s: mod.MAVLink(None, srcSystem=s, srcComponent=1) for s in (*cfg.sysids, 250)}
+        rng, xy = np.random.default_rng(1), np.random.default_rng(2).uniform(100.0, 900.0, (n, 2))
+        cpu, count, fates = 0.0, 0, []
+        for rnd in range(args.mix_rounds):
+            items = []
+            for k, s in enumerate(cfg.sysids):
+                items.append(("up", s, mavs[s].swarm_state_encode(250, 1, rnd, 1.0, 2.0, 3.0, 1.0, 2.0, 3.0, 0).pack(mavs[s])))
+                items.append(("down", s, mavs[250].swarm_gbest_encode(s, 1, rnd, 1.0, 2.0, 3.0, 0, 0, 0.0, 0.0).pack(mavs[250])))
+                items += [("up", s, mavs[s].heartbeat_encode(2, 3, 0, rnd * 2 + j, 0).pack(mavs[s])) for j in range(2)]
+            order = rng.permutation(len(items))
+            xy += rng.normal(0.0, 2.0, xy.shape)
+            t_in = time.time()
+            batches = [[(*items[j], t_in) for j in order[k:k + size]] for k in range(0, len(order), size)]
+            t0 = time.process_time()
+            for k, s in enumerate(cfg.sysids):
+                truth.update(s, float(xy[k, 0]), float(xy[k, 1]), rnd)
+            for b in batches:
+                edge._decide(b)
+            cpu += time.process_time() - t0
+            count += len(items)
+            fates += [r[5] for r in edge.packets.take()]
+        out[size] = {"us": 1e6 * cpu / count, "delivered": int(sum(fates)), "checksum": int(np.packbits(fates).sum())}
+    print(json.dumps(out), flush=True)
+    return 0
+
+
 # -- the GIL convoy: sends next to a busy thread ----------------------------------------------------
 def convoy_main(args) -> int:
     """Wall time of 10 back-to-back UDP sends every ms while one other thread runs Python code,
@@ -344,12 +410,18 @@ def convoy_main(args) -> int:
 
 def run_decider(args) -> None:
     me = [sys.executable, str(Path(__file__).resolve()), "--decider", "--decider-n", str(args.decider_n)]
+    me += ["--swarm-mix", "--mix-rounds", str(args.mix_rounds)] if args.swarm_mix else []
     for tree in [t.resolve() for t in (args.tree, *args.compare)]:
         res = subprocess.run(me, cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True)
         if res.returncode:
             print(f"{tree}: failed: {res.stderr.strip().splitlines()[-1:]}")
             continue
         us = json.loads(res.stdout.strip().splitlines()[-1])
+        if args.swarm_mix:
+            print(f"decision path on a swarm's mix, CPU us per datagram by batch size, {tree}: "
+                  + ", ".join(f"{k}: {v['us']:.1f} (delivered {v['delivered']}, checksum {v['checksum']})" for k, v in us.items())
+                  + f"; load {os.getloadavg()[0]:.1f}")
+            continue
         print(f"decision path CPU us per datagram by batch size, {tree}: "
               + ", ".join(f"{k}: {v:.1f}" for k, v in us.items()) + f"; load {os.getloadavg()[0]:.1f}")
 
@@ -428,6 +500,10 @@ def percentiles(values: list[float]) -> str:
 
 
 def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dict, ours: set[int]) -> dict:
+    for g in gens:
+        g.send({"prepare": int(rate / len(gens) * args.seconds)})
+    for g in gens:
+        g.read()
     rows0 = sink.read() if sink and not sink.send("count") else None
     c0, host0, drops0, load0 = {k: cpu_s(p) for k, p in pids.items()}, process_cpu(), udp_rcvbuf_errors(), os.getloadavg()
     emus = [p for k, p in pids.items() if k.startswith("emulator")]
@@ -491,6 +567,9 @@ def main() -> int:
     ap.add_argument("--compare", type=Path, action="append", default=[], metavar="DIR", help="with --decider-only: another checkout")
     ap.add_argument("--gil-convoy", action="store_true",
                     help="only time 10 UDP sends next to a busy thread: socket.sendto against the emulator's HeldSender")
+    ap.add_argument("--swarm-mix", action="store_true",
+                    help="with --decider-only: a swarm's traffic on the PER maps (keyed SWARM_STATE/GBEST, truth updates)")
+    ap.add_argument("--mix-rounds", type=int, default=30, help=argparse.SUPPRESS)
     ap.add_argument("--decider-n", type=int, default=20000, help=argparse.SUPPRESS)
     for hidden in ("--gen", "--sink", "--decider"):
         ap.add_argument(hidden, action="store_true", help=argparse.SUPPRESS)
@@ -502,7 +581,7 @@ def main() -> int:
     if args.gen:
         return gen_main(args)
     if args.decider:
-        return decider_main(args)
+        return swarm_mix_main(args) if args.swarm_mix else decider_main(args)
     if args.gil_convoy:
         return convoy_main(args)
     if args.decider_only:

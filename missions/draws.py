@@ -140,6 +140,18 @@ def uniform_at(seed: int, run: int, agent: int, iteration: int, purpose: str, at
     return (words[word] + 0.5) * (1.0 / 4294967296.0)
 
 
+def uniforms_at(seed: int, run, agent, iteration, purpose_ids, attempt, index) -> np.ndarray:
+    """:func:`uniform_at` of many keys at once (integer arrays, broadcast; ``purpose_ids`` from
+    :func:`purpose_id`): one vectorised Philox pass, the same bits as one call per key (the
+    link emulator's keyed fates of a batch of datagrams)."""
+    seed = int(seed)
+    block, word = np.divmod(np.asarray(index, dtype=np.int64), 4)
+    c0 = (np.asarray(purpose_ids, dtype=np.int64) << 24) | (np.asarray(attempt, dtype=np.int64) << 8) | block
+    words = philox4x32(_counter(c0), _counter(iteration), _counter(agent), _counter(run), seed & 0xFFFFFFFF, seed >> 32)
+    w = np.stack(words, axis=-1)
+    return _to_unit(np.take_along_axis(w, np.broadcast_to(word, w.shape[:-1])[..., None], axis=-1)[..., 0])
+
+
 def _philox_scalar(c0: int, c1: int, c2: int, c3: int, k0: int, k1: int) -> tuple[int, int, int, int]:
     """:func:`philox4x32` for one counter, on Python ints."""
     m0, m1 = int(_M0), int(_M1)

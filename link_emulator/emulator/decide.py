@@ -59,18 +59,19 @@ class BatchDecider:
         lat_groups: dict[tuple, list] = {}
         order_groups: dict[tuple, list] = {}
         fate = self.fate
-        keyed: dict[int, bool] = {}  # tx index -> fate of the swarm exchanges' keyed datagrams
-        keyed_legs: tuple[list, list] = ([], [])
+        pers = fate.pers(_per_pairs(txs))  # the batch's PER lookups at once
+        jobs: list[tuple] = []  # keyed fates (one counter-based draw per datagram), decided after the loop
+        slots: list[tuple[int, int]] = []  # (tx index, leg: 0 one-leg, 1 peer UL, 2 peer DL) of each job
         for i, (direction, sysid, peer, info, payload, _t) in enumerate(txs):
-            is_keyed = fate.keyed(info.msg)  # keyed: one draw per datagram, in arrival order
+            is_keyed = fate.keyed(info.msg)  # keyed: one counter-based draw per datagram, by round and attempt
+            rnd = fate.round_of(payload, info.msg) if is_keyed else None
             if direction == "peer":
-                p_ul, p_dl = fate.per(sysid, "ul"), fate.per(peer, "dl")
-                if is_keyed:
-                    ok_ul = fate.draw(sysid, "peer_ul", p_ul, payload, info.msg, peer=peer)
-                    ok_dl = fate.draw(peer, "peer_dl", p_dl, payload, info.msg, peer=sysid)
-                    keyed[i] = ok_ul and ok_dl
-                    keyed_legs[0].append(ok_ul)
-                    keyed_legs[1].append(ok_dl)
+                p_ul, p_dl = pers[(sysid, "ul")], pers[(peer, "dl")]
+                if rnd is not None:
+                    jobs += [(sysid, "peer_ul", p_ul, rnd, peer), (peer, "peer_dl", p_dl, rnd, sysid)]
+                    slots += [(i, 1), (i, 2)]
+                elif is_keyed:  # no round in it: the stream draws, here in arrival order (as FateModel.draw)
+                    _keyed_unrounded(fate, i, sysid, peer, p_ul, p_dl, slots, jobs)
                 else:
                     _append(fate_groups, (sysid, "peer_ul"), i, p_ul)
                     _append(fate_groups, (peer, "peer_dl"), i, p_dl)
@@ -80,9 +81,13 @@ class BatchDecider:
                 order_groups.setdefault(("peer", sysid, peer), []).append(i)
                 continue
             stream, per_dir, lat_stream = _ONE_LEG[direction]
-            p = fate.per(sysid, per_dir)
-            if is_keyed:
-                keyed[i] = fate.draw(sysid, stream, p, payload, info.msg)
+            p = pers[(sysid, per_dir)]
+            if rnd is not None:
+                jobs.append((sysid, stream, p, rnd, None))
+                slots.append((i, 0))
+            elif is_keyed:
+                slots.append((i, 0))
+                jobs.append(bool(fate.draw(sysid, stream, p)))
             else:
                 _append(fate_groups, (sysid, stream), i, p)
             per[i] = p
@@ -90,10 +95,7 @@ class BatchDecider:
             lat_groups.setdefault((sysid, lat_stream, 1), []).append(i)
             order_groups.setdefault((direction, sysid), []).append(i)
         ok, legs = self._fates(n, fate_groups)
-        for i, k_ok in keyed.items():
-            ok[i] = k_ok
-        legs[0].extend(keyed_legs[0])
-        legs[1].extend(keyed_legs[1])
+        _apply_keyed(fate, jobs, slots, ok, legs)
         if self.faults is not None:  # after every draw: an outage shifts no other datagram's draws
             self.faults.apply(txs, ok)
         delay = self._delays(n, codes, lat_groups).tolist()
@@ -151,6 +153,48 @@ class BatchDecider:
             return np.zeros(n)
         d = latency_from_u(self._fixed[codes], self._jitter[codes], u, self.speedup)
         return d[:, 0] + d[:, 1]  # a one-leg row's second column is 0 (fixed 0, jitter 0)
+
+
+def _per_pairs(txs: Sequence[tuple]) -> dict:
+    """The ``(sysid, direction)`` PER lookups of a batch, each once (an ordered set)."""
+    pairs: dict = {}
+    for direction, sysid, peer, *_ in txs:
+        if direction == "up":
+            pairs[(sysid, "ul")] = None
+        elif direction == "down":
+            pairs[(sysid, "dl")] = None
+        else:
+            pairs[(sysid, "ul")] = None
+            pairs[(peer, "dl")] = None
+    return pairs
+
+
+def _keyed_unrounded(fate: FateModel, i: int, sysid: int, peer: int, p_ul: float, p_dl: float, slots: list,
+                     jobs: list) -> None:
+    """A swarm exchange's peer copy without a readable round: both legs from the vehicles'
+    streams at once, in arrival order (what ``FateModel.draw`` does for it)."""
+    jobs += [bool(fate.draw(sysid, "peer_ul", p_ul)), bool(fate.draw(peer, "peer_dl", p_dl))]
+    slots += [(i, 1), (i, 2)]
+
+
+def _apply_keyed(fate: FateModel, jobs: list, slots: list, ok: list, legs: tuple[list, list]) -> None:
+    """Decide the keyed jobs (``FateModel.keyed_fates``; a bool is a fate already drawn) and
+    set ``ok``; peer legs are appended to ``legs`` after the unkeyed ones, in arrival order."""
+    if not jobs:
+        return
+    todo = [k for k, job in enumerate(jobs) if not isinstance(job, bool)]
+    fates = [job if isinstance(job, bool) else None for job in jobs]
+    for k, f in zip(todo, fate.keyed_fates([jobs[k] for k in todo]) if todo else []):
+        fates[k] = f
+    peer_ok: dict[int, bool] = {}
+    for (i, leg), f in zip(slots, fates):
+        if leg == 0:
+            ok[i] = f
+            continue
+        legs[leg - 1].append(f)
+        peer_ok[i] = peer_ok.get(i, True) and f
+    for i, f in peer_ok.items():
+        ok[i] = f
 
 
 def _append(groups: dict, key: tuple, i: int, per: float) -> None:

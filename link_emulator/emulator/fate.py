@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from link_emulator.delivery import attempt_delivered, per_at, single_attempt_ok, transmit
-from missions.draws import uniform_at
+from missions.draws import purpose_id, uniform_at, uniforms_at
 
 from .config import UnknownTruth
 
@@ -48,8 +48,13 @@ class TruthTable:
         self._lock = threading.Lock()
 
     def update(self, sysid: int, x_m: float, y_m: float, round_: int | None = None) -> np.ndarray:
+        """Record ``sysid``'s position; an unchanged cell keeps its array, so ``FateModel``'s
+        PER cache (keyed by the array's identity) still holds (most records stay in their cell)."""
         cell = self._grid.cell_of(np.array([x_m, y_m], dtype=float))
         with self._lock:
+            old = self._cells.get(sysid)
+            if old is not None and old.tolist() == cell.tolist():
+                cell = old
             self._cells[sysid] = cell
             if round_ is not None:
                 self._rounds[sysid] = max(int(round_), self._rounds.get(sysid, -1))
@@ -125,6 +130,31 @@ class FateModel:
         self._per_cache[(sysid, direction)] = (cell, per)
         return per
 
+    def pers(self, pairs) -> dict[tuple[int, str], float]:
+        """``{(sysid, direction): per(sysid, direction)}`` of a batch's ``pairs``, the cache
+        misses looked up in one ``per_at`` per direction (the same values as ``per``)."""
+        if self._override is not None:
+            return dict.fromkeys(pairs, self._override)
+        out: dict[tuple[int, str], float] = {}
+        misses: dict[str, list] = {}
+        cache, cell_of = self._per_cache, self._truth.cell
+        for key in pairs:
+            cell = cell_of(key[0])
+            if cell is None:
+                out[key] = self.per(*key)  # no truth yet: the rule of UnknownTruth (no map lookup unless BS_CELL)
+                continue
+            hit = cache.get(key)
+            if hit is not None and hit[0] is cell:
+                out[key] = hit[1]
+            else:
+                misses.setdefault(key[1], []).append((key, cell))
+        for direction, items in misses.items():
+            values = per_at(self._maps[direction], np.stack([c for _, c in items])).tolist()
+            for (key, cell), per in zip(items, values):
+                cache[key] = (cell, per)
+                out[key] = per
+        return out
+
     def keyed(self, msg: str | None) -> bool:
         """Whether datagrams named ``msg`` take the keyed draw (one call per datagram, with
         its payload); the others may be drawn many at once per stream (see ``draw``)."""
@@ -168,6 +198,42 @@ class FateModel:
             if m.get_type() in KEYED_MSGS:
                 return int(m.round)
         return None
+
+    KEYED_VECTOR = 32  # keyed fates of a batch at least this many: one vectorised Philox pass (~160 us) instead of one each (~8 us)
+
+    def keyed_fates(self, jobs) -> list[bool]:
+        """:meth:`_keyed` of a batch's keyed datagrams: ``jobs`` are ``(sysid, stream, per,
+        round, peer)`` in arrival order (the attempt counts advance in that order). The
+        uniforms of a large batch come from one ``uniforms_at`` pass, the first tries' fates
+        from one ``single_attempt_ok``: the same values as one ``_keyed`` call each."""
+        seed, run, base = self._key
+        purposes, agents, rounds, index, tries, pers = [], [], [], [], [], []
+        for sysid, stream, per, rnd, peer in jobs:
+            if stream in ("peer_ul", "peer_dl"):  # one try per ordered pair and leg: uniform number <peer>
+                purpose, j, attempt = stream, int(peer) - base, 0
+            else:
+                purpose, j = ("ul" if stream == "up" else "dl"), 0
+                k = (purpose, sysid, rnd)
+                attempt = self._attempts.get(k, 0)
+                self._attempts[k] = attempt + 1
+                if len(self._attempts) > 65536:  # old rounds: forget (rounds only move forward)
+                    for old in [x for x in self._attempts if x[2] < rnd - 4]:
+                        del self._attempts[old]
+            purposes.append(purpose)
+            agents.append(sysid - base)
+            rounds.append(rnd)
+            index.append(j)
+            tries.append(attempt)
+            pers.append(per)
+        if len(jobs) >= self.KEYED_VECTOR and min(index) >= 0:
+            u = uniforms_at(seed, run, agents, rounds, [purpose_id(p) for p in purposes], 0, index).tolist()
+        else:
+            u = [uniform_at(seed, run, a, r, p, 0, j) for a, r, p, j in zip(agents, rounds, purposes, index)]
+        ok = single_attempt_ok(np.array(pers, dtype=float), np.array(u)).tolist()
+        for pos, attempt in enumerate(tries):
+            if attempt:  # a retry of an exchange (rare): delivered iff it is the first successful try
+                ok[pos] = attempt_delivered(pers[pos], u[pos], attempt)
+        return ok
 
     def _keyed(self, sysid: int, stream: str, per: float, rnd: int, peer: int | None) -> bool:
         seed, run, base = self._key

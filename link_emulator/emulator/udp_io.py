@@ -216,8 +216,8 @@ class HeldSender:
         """struct sockaddr_in of ``addr`` (family in host order, port and address in network
         order); b"" when ``addr`` is not a numeric IPv4 address (then the socket's own sendto)."""
         try:
-            sa = struct.pack("=H", socket.AF_INET) + struct.pack("!H4s8x", addr[1], socket.inet_aton(addr[0]))
-        except (OSError, TypeError, struct.error, IndexError):
+            sa = udp_batch.sockaddr_in(addr)
+        except ValueError:
             sa = b""
         if len(self._addrs) < 4096:  # bounded: addresses come from the network
             self._addrs[addr] = sa

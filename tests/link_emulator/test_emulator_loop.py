@@ -4,6 +4,7 @@ stamps, sends with the GIL held, the inline release heap, the timing histograms.
 from __future__ import annotations
 
 import math
+import socket
 import threading
 import time
 
@@ -52,6 +53,26 @@ def test_batch_reader_gives_every_datagram_its_sender_and_a_kernel_stamp_in_orde
     finally:
         rx.close()
         tx.close()
+
+
+@needs_recvmmsg
+def test_batch_sender_sends_every_datagram_in_order_to_its_own_address_and_counts_refusals():
+    rxs, tx = [bind_udp("127.0.0.1", 0) for _ in range(3)], bind_udp("127.0.0.1", 0)
+    try:
+        for rx in rxs:
+            rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        items = [(b"d%03d" % i + b"x" * (i % 40), rxs[i % 3].getsockname()) for i in range(150)]  # > one sendmmsg (64)
+        items.insert(70, (b"y" * 3000, rxs[0].getsockname()))  # longer than a slot: sent on its own, in place
+        items.insert(10, (b"refused", ("127.0.0.1", 0)))  # port 0: the kernel refuses it, the rest still go
+        assert udp_batch.BatchSender().send(tx, items) == (151, 1)
+        for k, rx in enumerate(rxs):
+            rx.settimeout(2.0)
+            want = [d for d, a in items if a == rx.getsockname()]
+            got = [rx.recvfrom(4096) for _ in want]
+            assert [d for d, _ in got] == want and {a for _, a in got} == {tx.getsockname()}
+    finally:
+        for sock in (*rxs, tx):
+            sock.close()
 
 
 def test_held_sender_sends_like_sendto_and_raises_oserror_on_a_closed_socket():

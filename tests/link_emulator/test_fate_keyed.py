@@ -72,3 +72,23 @@ def test_other_frames_use_the_streams():
     hb = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(_packer(BASE))
     got = [fate.draw(BASE, "up", 0.5, hb, "HEARTBEAT") for _ in range(200)]
     assert 60 < sum(got) < 140  # drawn (not keyed: a keyed draw would repeat one fate per round)
+
+
+def test_a_batch_of_keyed_fates_equals_one_draw_each_in_arrival_order():
+    """``keyed_fates`` (the vectorised Philox pass from ``KEYED_VECTOR`` jobs on, retries
+    included) decides what ``draw`` decides datagram by datagram."""
+    per = 0.5
+    rng = np.random.default_rng(3)
+    jobs = []
+    for _ in range(3 * FateModel.KEYED_VECTOR):
+        s, r = BASE + int(rng.integers(N)), int(rng.integers(3))
+        kind = ("up", "down", "peer_ul", "peer_dl")[int(rng.integers(4))]
+        jobs.append((s, kind, per, r, BASE + (s - BASE + 1) % N if kind.startswith("peer") else None))
+    one = _fates(per)
+    want = []
+    for s, kind, p, r, peer in jobs:
+        payload = _gbest(s, r) if kind in ("down", "peer_dl") else _state(s, r)
+        want.append(one.draw(s, kind, p, payload, "SWARM_GBEST" if kind == "down" else "SWARM_STATE", peer=peer))
+    assert any(j[1] == "up" and jobs[:k].count(j) for k, j in enumerate(jobs))  # some retries (attempt > 0)
+    assert _fates(per).keyed_fates(jobs) == want
+    assert _fates(per).keyed_fates(jobs[:5]) == want[:5]  # the scalar path of a small batch

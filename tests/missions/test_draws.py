@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from missions import builtin_mission, load_mission
-from missions.draws import _philox_scalar, KeyedDraws, philox4x32, spawn_agents, uniform_at, uniforms, uniforms_many
+from missions.draws import (_philox_scalar, KeyedDraws, philox4x32, purpose_id, spawn_agents, uniform_at, uniforms,
+                            uniforms_at, uniforms_many)
 
 # Random123's kat_vectors (counter[4], key[2] -> output[4])
 KAT = [
@@ -66,3 +67,14 @@ def test_spawn_distinct_free_and_prefix_stable():
     assert not np.array_equal(s20[0], s20[1])
     with pytest.raises(ValueError, match="fewer than"):
         spawn_agents(cells[:3], 4, 0, [0])
+
+
+def test_uniforms_at_equals_uniform_at_key_by_key():
+    rng = np.random.default_rng(5)
+    n, seed = 400, 2**40 + 17
+    run, agent, it = rng.integers(0, 50, n), rng.integers(0, 1000, n), rng.integers(0, 300, n)
+    purpose, attempt, index = rng.choice(["ul", "dl", "peer_ul", "peer_dl"], n), rng.integers(0, 20, n), rng.integers(0, 999, n)
+    got = uniforms_at(seed, run, agent, it, [purpose_id(p) for p in purpose], attempt, index)
+    want = [uniform_at(seed, *map(int, (r, a, t)), str(p), int(k), int(j))
+            for r, a, t, p, k, j in zip(run, agent, it, purpose, attempt, index)]
+    assert got.tolist() == want
