@@ -11,8 +11,9 @@ import pytest
 from link_emulator.emulator import EmulatorConfig, LinkEmulator
 from link_emulator.emulator.config import shard_sysids
 from link_emulator.emulator.decide import BatchDecider
-from link_emulator.emulator.fate import FateModel
+from link_emulator.emulator.fate import FateModel, TruthTable
 from link_emulator.emulator.frames import FrameInfo
+from missions.grid import OccupancyGrid
 from link_emulator.emulator.latency import draw_latency_s, release_time_s, release_times_s
 from missions.schema import Latency, LatencyDirection
 
@@ -82,6 +83,30 @@ def test_batches_decide_exactly_as_one_datagram_at_a_time(reorder):
         for key in (("up", 1, 250), ("down", 2, 250), ("peer", 1, 3)):
             rel = [t for tx, t, ok in zip(txs, got_t, got_ok) if ok and tx[:3] == key]
             assert len(rel) > 10 and rel == sorted(rel)
+
+
+def test_a_batch_of_per_lookups_equals_one_lookup_each():
+    """``FateModel.pers`` (the misses in one ``per_at``) gives ``per``'s values: on the map, off
+    it (PER 1), a vehicle without truth (the base station's cell), an unchanged cell (cached)."""
+    rng = np.random.default_rng(2)
+    maps = {"ul": rng.uniform(0.0, 1.0, (20, 30)), "dl": rng.uniform(0.0, 1.0, (20, 30))}
+    truth = TruthTable(OccupancyGrid(np.zeros((20, 30), dtype=bool), 10.0, (0.0, 0.0)))
+
+    def fate() -> FateModel:
+        return FateModel(range(1, 9), 1, truth=truth, per_maps=maps, base_station_cell=np.array([3, 4]))
+
+    batch, one = fate(), fate()
+    pairs = {(s, d): None for s in range(1, 9) for d in ("ul", "dl")}
+    for step in range(4):
+        for s in range(1, 8):  # vehicle 8: no truth record
+            x, y = (-25.0, 50.0) if s == 7 else (10.0 * s + step * 0.5, 20.0 * s + step * (2.0 if s < 4 else 7.0))  # 4-6 change cells  # 7: off the map
+            cell = truth.cell(s)
+            truth.update(s, x, y)
+            if step and s == 1:
+                assert truth.cell(s) is cell  # the same cell: the same array (the cache holds)
+        got = batch.pers(pairs)
+        assert got == {k: one.per(*k) for k in pairs}
+        assert got[(7, "ul")] == 1.0 and got[(8, "dl")] == float(maps["dl"][4, 3])
 
 
 def test_release_times_lost_packets_hold_nobody_up():
