@@ -109,13 +109,14 @@ class BaseStationEdge:
         self._flush_stop = threading.Event()
         self._flush_lock = threading.Lock()
         self._flusher = threading.Thread(target=self._flush_loop, name="bs-edge-packets", daemon=True)
-        self._local_down: Callable[[int, bytes, float], None] | None = None  # VehicleEdge.deliver_down on one session
+        self._local_down: Callable[[list], None] | None = None  # VehicleEdge.deliver_down_many on one session
         self._local_vehicles: frozenset[int] = frozenset()
 
-    def connect_local(self, deliver_down: Callable[[int, bytes, float], None], sysids) -> None:
-        """Both edges on one session: link/down for ``sysids`` goes to the vehicle edge by a
-        direct call (and to other sessions only); other targets (other shards) over Zenoh."""
-        self._local_down, self._local_vehicles = deliver_down, frozenset(sysids)
+    def connect_local(self, deliver_down_many: Callable[[list], None], sysids) -> None:
+        """Both edges on one session: link/down for ``sysids`` goes to the vehicle edge by one
+        direct call per decided batch (``VehicleEdge.deliver_down_many``; and to other sessions
+        only); other targets (other shards) over Zenoh."""
+        self._local_down, self._local_vehicles = deliver_down_many, frozenset(sysids)
 
     def start(self) -> None:
         for sysid, sock in self.sockets.items():
@@ -304,7 +305,7 @@ class BaseStationEdge:
         keyed_peer = [tx[0] == "peer" and self.fate.keyed(tx[3].msg) for tx in txs]
         legs = iter(list(ul_ok)[len(ul_ok) - sum(keyed_peer):])  # the decider lists the keyed legs last
         ul_legs = [next(legs, None) if k else None for k in keyed_peer]
-        sends = []
+        sends, local = [], []
         for tx, delivered, t in zip(txs, ok, t_rel):
             if not delivered:
                 continue
@@ -312,9 +313,11 @@ class BaseStationEdge:
             if direction == "up":
                 sends.append((t, self._send_mec, sysid, payload))
             elif direction == "down":
-                self._down(sysid, payload, pack_header("down", MEC_SYSID, t_in, t), t)
+                self._down(sysid, payload, pack_header("down", MEC_SYSID, t_in, t), t, local)
             else:
-                self._down(peer, payload, pack_header("peer", sysid, t_in, t), t)
+                self._down(peer, payload, pack_header("peer", sysid, t_in, t), t, local)
+        if local:
+            self._local_down(local)  # the vehicle edge's releases of this batch, in one call
         if self.cfg.lockstep:  # leave when decided, in release-time order (see EmulatorConfig.lockstep)
             for _, fn, *args in sorted(sends, key=lambda e: e[0]):
                 fn(*args)
@@ -325,12 +328,14 @@ class BaseStationEdge:
         self._account(txs, ok, t_rel, per, ul_legs)
         self.batches += 1
 
-    def _down(self, sysid: int, payload: bytes, header: bytes, release_t_s: float) -> None:
+    def _down(self, sysid: int, payload: bytes, header: bytes, release_t_s: float, local: list) -> None:
+        """Publish a link/down sample; for a vehicle of this session's vehicle edge, to other
+        sessions only and ``(sysid, payload, release_t_s)`` into ``local`` (handed over directly)."""
         if self._local_down is None or sysid not in self._local_vehicles:
             self.bus.publish(self.keys.down(sysid), payload, header)
             return
         self.bus.publish(self.keys.down(sysid), payload, header, remote_only=True)
-        self._local_down(sysid, payload, release_t_s)
+        local.append((sysid, payload, release_t_s))
 
     MAX_CONTROL_TRIES = 16  # reliable control at PER ~1 (a dead zone): delivered after this many tries,
     # as the batch engine, which has no control traffic, never loses it (counted: control_forced)

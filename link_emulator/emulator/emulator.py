@@ -168,7 +168,7 @@ class LinkEmulator:
             self.vehicle_edge.local_up = self.bs_edge.arrive_up
             self.vehicle_edge.local_pass = (self.bs_edge.decide_arrivals if self.config.lockstep
                                             else self.bs_edge.decide_pass)
-            self.bs_edge.connect_local(self.vehicle_edge.deliver_down, self.vehicle_edge.sockets)
+            self.bs_edge.connect_local(self.vehicle_edge.deliver_down_many, self.vehicle_edge.sockets)
         self.vehicle_edge.start()
 
     def _wait_connected(self, timeout_s: float = 3.0) -> None:

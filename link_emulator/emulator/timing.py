@@ -14,12 +14,6 @@ FINE_S, FINE_BINS = 1e-5, 1000  # 10 us bins up to 10 ms
 COARSE_S, N_BINS = 1e-3, 1000 + 9990  # then 1 ms bins up to 10 s; later values in the last bin (max_s is exact)
 
 
-def _bin(d_s: float) -> int:
-    if d_s < 0.01:
-        return int(d_s * 1e5) if d_s > 0.0 else 0
-    return min(FINE_BINS + int(d_s * 1e3) - 10, N_BINS - 1)
-
-
 def _upper_edge_s(i: int) -> float:
     return (i + 1) * FINE_S if i < FINE_BINS else 0.01 + (i - FINE_BINS + 1) * COARSE_S
 
@@ -33,8 +27,13 @@ class TimingHistogram:
         self.max_s = 0.0
 
     def add(self, d_s: float) -> None:
-        """One duration (negative counts as 0: an early release or a clock step)."""
-        self._bins[_bin(d_s)] += 1
+        """One duration (negative counts as 0: an early release or a clock step); the bin computed
+        inline (two or three calls per datagram)."""
+        if d_s < 0.01:
+            i = int(d_s * 1e5) if d_s > 0.0 else 0
+        else:
+            i = min(FINE_BINS + int(d_s * 1e3) - 10, N_BINS - 1)
+        self._bins[i] += 1
         self.n += 1
         if d_s > self.max_s:
             self.max_s = d_s

@@ -140,6 +140,22 @@ class VehicleEdge:
             release_t_s = self.clock()
         self.scheduler.schedule(release_t_s, self._send, sysid, payload)
 
+    def deliver_down_many(self, items: list[tuple[int, bytes, float]]) -> None:
+        """:meth:`deliver_down` of a decided batch's ``(sysid, payload, release_t_s)`` (the bs
+        edge on this session): one ``schedule_many`` (one lock, one wake-up check) for all."""
+        if self.cfg.lockstep:
+            for sysid, payload, _ in items:
+                self._send(sysid, payload)
+            return
+        now = None
+        entries = []
+        for sysid, payload, t in items:
+            if math.isnan(t):
+                now = self.clock() if now is None else now
+                t = now
+            entries.append((t, self._send, sysid, payload))
+        self.scheduler.schedule_many(entries)
+
     def _send(self, sysid: int, data: bytes) -> None:
         addr = self.addresses.get(sysid)
         if addr is None:

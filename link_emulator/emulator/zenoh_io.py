@@ -91,6 +91,8 @@ class ZenohBus:
             raise BusError(_short(exc), listen, connect) from None
         self._pubs: dict[tuple[str, bool, bool], zenoh.Publisher] = {}  # (key, lossless, remote_only)
         self._subs: list = []
+        self._listeners: list = []  # matching listeners of the remote-only publishers (kept alive)
+        self._remote_match: dict[tuple[str, bool], bool] = {}  # (key, lossless) -> another session subscribes
         self._lock = threading.Lock()
         self._closed = False
         self.callback_errors = 0
@@ -109,6 +111,8 @@ class ZenohBus:
             pub = self._pubs.get((key, lossless, remote_only))
             if pub is None:  # closed
                 return
+        if remote_only and not self._remote_match.get((key, lossless), True):
+            return  # no other session subscribes: a put would go nowhere (0.7 us per datagram saved)
         try:
             pub.put(payload, attachment=attachment)
         except zenoh.ZError:
@@ -131,8 +135,25 @@ class ZenohBus:
             if (key, lossless, remote_only) not in self._pubs and not self._closed:
                 cc = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
                 where = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
-                self._pubs[(key, lossless, remote_only)] = self._session.declare_publisher(
-                    key, congestion_control=cc, express=True, allowed_destination=where)
+                pub = self._session.declare_publisher(key, congestion_control=cc, express=True, allowed_destination=where)
+                if remote_only:
+                    self._watch_remote(pub, (key, lossless))
+                self._pubs[(key, lossless, remote_only)] = pub
+
+    def _watch_remote(self, pub: zenoh.Publisher, slot: tuple[str, bool]) -> None:
+        """Track whether another session subscribes to a remote-only publisher's key (Zenoh's
+        matching status, which for ``Locality.REMOTE`` counts remote subscribers only), so
+        ``publish`` skips puts nobody gets. A subscriber that just appeared may miss the
+        samples of the moment before Zenoh's listener callback runs (observers only: the
+        datagram path does not go through these puts)."""
+        def on_status(status) -> None:
+            self._remote_match[slot] = bool(status.matching)
+
+        try:
+            self._listeners.append(pub.declare_matching_listener(on_status))
+            self._remote_match[slot] = bool(pub.matching_status.matching)
+        except (zenoh.ZError, AttributeError):  # no matching status in this Zenoh: always put
+            self._remote_match[slot] = True
 
     def subscribe(self, key_expr: str, callback: Callback) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -156,7 +177,8 @@ class ZenohBus:
             self._closed = True
             subs, self._subs = self._subs, []
             pubs, self._pubs = list(self._pubs.values()), {}
-        for ent in subs + pubs:
+            listeners, self._listeners = self._listeners, []
+        for ent in listeners + subs + pubs:
             try:
                 ent.undeclare()
             except zenoh.ZError:

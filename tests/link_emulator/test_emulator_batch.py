@@ -247,3 +247,31 @@ def test_one_session_hands_over_directly_and_other_sessions_still_see_the_keys()
         mec.close(), vehicle.close()
     assert n_up <= sent_up and len(got) == sent_up  # the bs edge got each datagram once (no Zenoh echo)
     assert sum(k.endswith("link/down/1") for k in seen) == 1
+
+
+def test_remote_only_puts_go_out_only_while_another_session_subscribes():
+    """``ZenohBus.publish(remote_only=True)`` skips the put while no other session subscribes
+    (the matching listener), and a client that subscribes gets the samples from then on."""
+    from link_emulator.emulator.zenoh_io import ZenohBus
+
+    ep = zenoh_endpoint()
+    bus = ZenohBus(listen=(ep,))
+    key = "swarm/remote/link/up/1"
+    got: list[bytes] = []
+    try:
+        bus.publish(key, b"nobody", remote_only=True)
+        assert bus._remote_match[(key, True)] is False
+        bus.subscribe("swarm/remote/link/up/*", lambda k, p, a: got.append(p))  # this session's own: not remote
+        bus.publish(key, b"local", remote_only=True)
+        assert bus._remote_match[(key, True)] is False and not got
+        client = zenoh_client(ep)
+        seen: list[bytes] = []
+        sub = client.declare_subscriber("swarm/remote/link/up/*", lambda s: seen.append(s.payload.to_bytes()))
+        assert wait_for(lambda: bus._remote_match[(key, True)])
+        bus.publish(key, b"remote", remote_only=True)
+        assert wait_for(lambda: seen == [b"remote"]) and not got
+        sub.undeclare()
+        assert wait_for(lambda: not bus._remote_match[(key, True)])
+        client.close()
+    finally:
+        bus.close()
