@@ -226,6 +226,9 @@ def sink_main(args) -> int:
 
     def pump() -> None:
         nonlocal rows
+        import ctypes
+
+        ctypes.CDLL(None).prctl(15, ctypes.c_char_p(b"sink-recorder"), 0, 0, 0)  # PR_SET_NAME: its CPU in --threads
         k, next_flush = 0, time.monotonic() + 0.1
         while not stop.wait(0.05):
             with lock:
@@ -508,6 +511,7 @@ def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dic
     c0, host0, drops0, load0 = {k: cpu_s(p) for k, p in pids.items()}, process_cpu(), udp_rcvbuf_errors(), os.getloadavg()
     emus = [p for k, p in pids.items() if k.startswith("emulator")]
     thr0 = [thread_cpu_s(p) for p in emus]
+    sink_thr0 = thread_cpu_s(pids["sink"]) if "sink" in pids else {}
     t0 = time.time() + 0.5
     for g in gens:
         g.send({"rate": rate / len(gens), "seconds": args.seconds, "t0": t0})
@@ -518,6 +522,7 @@ def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dic
     for before, p in zip(thr0, emus):
         for name, t in thread_cpu_s(p).items():
             threads[name] = threads.get(name, 0.0) + t - before.get(name, 0.0)
+    sink_threads = {name: t - sink_thr0.get(name, 0.0) for name, t in thread_cpu_s(pids["sink"]).items()} if "sink" in pids else {}
     emu_cpu = sum(v for k, v in cpu.items() if k.startswith("emulator")) * wall / 100
     busy = others(host0, process_cpu(), ours, wall)
     sent = sum(r["sent"] for r in res)
@@ -540,7 +545,7 @@ def run_rate(rate: float, args, gens: list[Child], sink: Child | None, pids: dic
     decided = offered if recorded is None else recorded  # the sink counts what the emulator decided (kernel drops excluded)
     return {"offered_up_per_s": rate, "offered_per_s": offered / args.seconds, "carried_per_s": carried / args.seconds,
             "loss_up": 1 - (back if args.p2p else got) / max(offered if args.p2p else sent, 1), "recorded_share": None if recorded is None else recorded / max(offered, 1),
-            "emulator_us_per_datagram": 1e6 * emu_cpu / max(decided, 1), "emulator_threads_cpu_s": threads, "added_up_ms": up, "added_down_ms": down, "udp_drops": udp_rcvbuf_errors() - drops0, "cpu": cpu,
+            "emulator_us_per_datagram": 1e6 * emu_cpu / max(decided, 1), "emulator_threads_cpu_s": threads, "sink_threads_cpu_s": sink_threads, "added_up_ms": up, "added_down_ms": down, "udp_drops": udp_rcvbuf_errors() - drops0, "cpu": cpu,
             "others": busy, "load": [load0, os.getloadavg()]}
 
 
@@ -636,6 +641,9 @@ def orchestrate(args) -> int:
             if args.threads:
                 top = sorted(r["emulator_threads_cpu_s"].items(), key=lambda kv: -kv[1])
                 print(f"{'':>6} emulator threads, CPU s: " + ", ".join(f"{k} {v:.2f}" for k, v in top if v >= 0.01), flush=True)
+                top = sorted(r["sink_threads_cpu_s"].items(), key=lambda kv: -kv[1])
+                print(f"{'':>6} sink threads (sink-recorder: MecBus.drain_packets + RunRecorder), CPU s: "
+                      + ", ".join(f"{k} {v:.2f}" for k, v in top if v >= 0.01), flush=True)
     finally:
         for g in gens:
             g.send({"stop": True})
