@@ -59,14 +59,15 @@ class BatchDecider:
         lat_groups: dict[tuple, list] = {}
         order_groups: dict[tuple, list] = {}
         fate = self.fate
-        pers = fate.pers(_per_pairs(txs))  # the batch's PER lookups at once
+        override = fate.per_override
+        pers = None if override is not None else fate.pers(_per_pairs(txs))  # the batch's PER lookups at once
         jobs: list[tuple] = []  # keyed fates (one counter-based draw per datagram), decided after the loop
         slots: list[tuple[int, int]] = []  # (tx index, leg: 0 one-leg, 1 peer UL, 2 peer DL) of each job
         for i, (direction, sysid, peer, info, payload, _t) in enumerate(txs):
             is_keyed = fate.keyed(info.msg)  # keyed: one counter-based draw per datagram, by round and attempt
             rnd = fate.round_of(payload, info.msg) if is_keyed else None
             if direction == "peer":
-                p_ul, p_dl = pers[(sysid, "ul")], pers[(peer, "dl")]
+                p_ul, p_dl = (override, override) if pers is None else (pers[(sysid, "ul")], pers[(peer, "dl")])
                 if rnd is not None:
                     jobs += [(sysid, "peer_ul", p_ul, rnd, peer), (peer, "peer_dl", p_dl, rnd, sysid)]
                     slots += [(i, 1), (i, 2)]
@@ -81,7 +82,7 @@ class BatchDecider:
                 order_groups.setdefault(("peer", sysid, peer), []).append(i)
                 continue
             stream, per_dir, lat_stream = _ONE_LEG[direction]
-            p = pers[(sysid, per_dir)]
+            p = override if pers is None else pers[(sysid, per_dir)]
             if rnd is not None:
                 jobs.append((sysid, stream, p, rnd, None))
                 slots.append((i, 0))
@@ -147,6 +148,10 @@ class BatchDecider:
         drawn, so the streams do not depend on ``latency_enabled``."""
         u = np.zeros((n, 2))
         rngs = self.fate.rngs
+        if len(groups) == 1:  # one stream (a batch of one): no gathering
+            (vehicle, stream, n_legs), idx = next(iter(groups.items()))
+            u[idx, :n_legs] = rngs[vehicle][stream].random((len(idx), n_legs))
+            groups = {}
         rows: tuple[list, list] = ([], [])  # by leg count: the rows, and each stream's draws
         draws: tuple[list, list] = ([], [])
         for (vehicle, stream, n_legs), idx in groups.items():
