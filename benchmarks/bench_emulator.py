@@ -139,9 +139,8 @@ def offer(batch: list[bytes], cmd: dict, mec, vehicles, ports, echo: bool) -> di
     Cheap on purpose, so the emulator gets the cores: a burst (datagram i to vehicle port
     ``i % len(ports)``) is one ``sendmmsg`` from the one vehicle-side socket, reads are
     ``recvmmsg`` batches with the kernel's receive stamps, and the echoes of a read go back in
-    one ``sendmmsg`` (``link_emulator.emulator.udp_batch``). A burst's send stamp is taken
-    just before its call, so a datagram late in the burst counts the few us before it as
-    added latency (never less)."""
+    one ``sendmmsg`` (``udp_batch``). A burst's send stamp is taken before its call: a
+    datagram late in the burst counts the few us before it as added latency (never less)."""
     from link_emulator.emulator.udp_batch import BatchReader, BatchSender
 
     reader, sender = BatchReader(), BatchSender()

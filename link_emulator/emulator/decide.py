@@ -100,7 +100,12 @@ class BatchDecider:
         if self.faults is not None:  # after every draw: an outage shifts no other datagram's draws
             self.faults.apply(txs, ok)
         delay = self._delays(n, codes, lat_groups).tolist()
-        t_rel = [0.0] * n
+        t_rel = self._release_times(txs, ok, delay, order_groups)
+        return ok, t_rel, per, legs
+
+    def _release_times(self, txs: Sequence[tuple], ok: list, delay: list, order_groups: dict) -> list[float]:
+        """Order-keeping release times per ordering stream (``release_times_s``), in batch order."""
+        t_rel = [0.0] * len(txs)
         reorder, prev_release = self.latency.reorder, self._prev_release
         for key, idx in order_groups.items():
             prev = prev_release.get(key, -math.inf)
@@ -113,7 +118,7 @@ class BatchDecider:
                                                    reorder, [ok[i] for i in idx])
             for i, t_i in zip(idx, t.tolist()):
                 t_rel[i] = t_i
-        return ok, t_rel, per, legs
+        return t_rel
 
     def _fates(self, n: int, groups: dict) -> tuple[list[bool], tuple[list, list]]:
         """The unkeyed fates: each stream's uniforms drawn in arrival order (``random(k)`` is

@@ -236,16 +236,5 @@ class FateModel:
         return ok
 
     def _keyed(self, sysid: int, stream: str, per: float, rnd: int, peer: int | None) -> bool:
-        seed, run, base = self._key
-        agent = sysid - base
-        if stream in ("peer_ul", "peer_dl"):  # one try per ordered pair and leg: uniform number <peer>
-            u = uniform_at(seed, run, agent, rnd, stream, 0, int(peer) - base)
-            return bool(single_attempt_ok(per, u))
-        direction = "ul" if stream == "up" else "dl"
-        k = (direction, sysid, rnd)
-        attempt = self._attempts.get(k, 0)
-        self._attempts[k] = attempt + 1
-        if len(self._attempts) > 65536:  # old rounds: forget (rounds only move forward)
-            for old in [x for x in self._attempts if x[2] < rnd - 4]:
-                del self._attempts[old]
-        return attempt_delivered(per, uniform_at(seed, run, agent, rnd, direction, 0, 0), attempt)
+        """One keyed datagram's fate (module docstring): :meth:`keyed_fates` of one job."""
+        return self.keyed_fates([(sysid, stream, per, rnd, peer)])[0]
