@@ -124,7 +124,7 @@ class FateModel:
                 return 0.0
             cell = self._bs_cell
         hit = self._per_cache.get((sysid, direction))
-        if hit is not None and hit[0] is cell:  # same truth record (TruthTable stores a new array per update)
+        if hit is not None and hit[0] is cell:  # same cell array (TruthTable keeps it while the cell is unchanged)
             return hit[1]
         per = float(per_at(self._maps[direction], cell))
         self._per_cache[(sysid, direction)] = (cell, per)
