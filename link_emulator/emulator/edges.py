@@ -313,9 +313,9 @@ class BaseStationEdge:
             if direction == "up":
                 sends.append((t, self._send_mec, sysid, payload))
             elif direction == "down":
-                self._down(sysid, payload, pack_header("down", MEC_SYSID, t_in, t), t, local)
+                self._down(sysid, payload, ("down", MEC_SYSID, t_in, t), local)
             else:
-                self._down(peer, payload, pack_header("peer", sysid, t_in, t), t, local)
+                self._down(peer, payload, ("peer", sysid, t_in, t), local)
         if local:
             self._local_down(local)  # the vehicle edge's releases of this batch, in one call
         if self.cfg.lockstep:  # leave when decided, in release-time order (see EmulatorConfig.lockstep)
@@ -328,14 +328,17 @@ class BaseStationEdge:
         self._account(txs, ok, t_rel, per, ul_legs)
         self.batches += 1
 
-    def _down(self, sysid: int, payload: bytes, header: bytes, release_t_s: float, local: list) -> None:
-        """Publish a link/down sample; for a vehicle of this session's vehicle edge, to other
-        sessions only and ``(sysid, payload, release_t_s)`` into ``local`` (handed over directly)."""
+    def _down(self, sysid: int, payload: bytes, header: tuple, local: list) -> None:
+        """Publish a link/down sample (``header``: ``pack_header``'s arguments, the release time
+        last); for a vehicle of this session's vehicle edge, to other sessions only (when any
+        subscribes) and ``(sysid, payload, release_t_s)`` into ``local`` (handed over directly)."""
+        key = self.keys.down(sysid)
         if self._local_down is None or sysid not in self._local_vehicles:
-            self.bus.publish(self.keys.down(sysid), payload, header)
+            self.bus.publish(key, payload, pack_header(*header))
             return
-        self.bus.publish(self.keys.down(sysid), payload, header, remote_only=True)
-        local.append((sysid, payload, release_t_s))
+        if self.bus.remote_wanted(key):
+            self.bus.publish(key, payload, pack_header(*header), remote_only=True)
+        local.append((sysid, payload, header[3]))
 
     MAX_CONTROL_TRIES = 16  # reliable control at PER ~1 (a dead zone): delivered after this many tries,
     # as the batch engine, which has no control traffic, never loses it (counted: control_forced)

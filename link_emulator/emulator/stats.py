@@ -37,6 +37,7 @@ class LinkStats:
         self._peer_legs = {"ul": {"attempts": 0, "ok": 0}, "dl": {"attempts": 0, "ok": 0}}
         self._latency = {d: {"n": 0, "sum_s": 0.0, "max_s": 0.0} for d in DIRECTIONS}
         self._events: Counter[str] = Counter()
+        self._live: dict[str, list[Callable[[], int]]] = {}  # event -> counts kept by their one writer each (count_live)
 
     def record(self, direction: str, sysid: int, msg: str, delivered: bool, nbytes: int, latency_s: float | None = None, peer: int | None = None) -> None:
         """One transmission (attempt) on ``direction`` by/for vehicle ``sysid``."""
@@ -111,9 +112,23 @@ class LinkStats:
         with self._lock:
             self._events[event] += n
 
+    def count_live(self, event: str, read: Callable[[], int]) -> None:
+        """``event`` counts ``read()`` more: a per-datagram counter that its one writing thread
+        keeps as a plain int (no lock per datagram), read when the events are."""
+        self._live.setdefault(event, []).append(read)
+
+    def _all_events(self) -> dict[str, int]:
+        """The counted events and the live ones (caller holds the lock)."""
+        out = dict(self._events)
+        for event, reads in self._live.items():
+            n = sum(read() for read in reads)
+            if n:
+                out[event] = out.get(event, 0) + n
+        return out
+
     def events(self) -> dict[str, int]:
         with self._lock:
-            return dict(self._events)
+            return self._all_events()
 
     def snapshot(self, **extra) -> dict:
         now = self._clock()
@@ -135,7 +150,7 @@ class LinkStats:
                 "messages": {d: {m: dict(c) for m, c in sorted(v.items())} for d, v in self._messages.items()},
                 "peer_legs": {k: dict(v) for k, v in self._peer_legs.items()},
                 "latency": latency,
-                "events": dict(sorted(self._events.items())),
+                "events": dict(sorted(self._all_events().items())),
                 **extra,
             }
 

@@ -71,6 +71,10 @@ class VehicleEdge:
             self._close_sockets()
             raise
         self.ports: dict[int, int] = {s: sock.getsockname()[1] for s, sock in self.sockets.items()}
+        # per-datagram counts without LinkStats' lock: one thread writes each (the reader; the releases)
+        self.rx_count = self.tx_count = 0
+        stats.count_live("vehicle_rx", lambda: self.rx_count)
+        stats.count_live("vehicle_tx", lambda: self.tx_count)
         # Both edges on one session (LinkEmulator): link/up goes to the bs edge by a direct call
         # (``BaseStationEdge.arrive_up``) and to other sessions only, saving a thread hop.
         self.local_up: Callable[..., None] | None = None
@@ -109,17 +113,18 @@ class VehicleEdge:
             if sysid in self.addresses:
                 self.stats.count("vehicle_address_changed")
             self.addresses[sysid] = addr
-        self.stats.count("vehicle_rx")
+        self.rx_count += 1
         if t_rx is None:
             ingress_t_s = self.clock()
         else:
             ingress_t_s = t_rx
             self.ingress_wait.add(self.clock() - t_rx)
-        header = pack_header("up", sysid, ingress_t_s)
+        key = self.keys.up(sysid)
         if self.local_up is None:
-            self.bus.publish(self.keys.up(sysid), data, header)
+            self.bus.publish(key, data, pack_header("up", sysid, ingress_t_s))
             return
-        self.bus.publish(self.keys.up(sysid), data, header, remote_only=True)  # observers still see the key
+        if self.bus.remote_wanted(key):  # observers still see the key (no header packed for nobody)
+            self.bus.publish(key, data, pack_header("up", sysid, ingress_t_s), remote_only=True)
         if self.local_pass is not None:
             self.local_up(sysid, data, ingress_t_s, defer=True)  # decided at the end of the reactor's pass
         else:
@@ -163,7 +168,7 @@ class VehicleEdge:
             return
         try:
             self._sender.sendto(self.sockets[sysid], data, addr)  # the GIL held: no convoy on a release batch
-            self.stats.count("vehicle_tx")
+            self.tx_count += 1
         except OSError as exc:
             self.stats.count("send_errors")
             self._warn("vehicle-edge: send to %s failed: %s", addr, exc)

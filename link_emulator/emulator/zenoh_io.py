@@ -25,6 +25,10 @@ class Bus(Protocol):
 
     def subscribe(self, key_expr: str, callback: Callback) -> None: ...
 
+    def remote_wanted(self, key: str, lossless: bool = True) -> bool:
+        """Whether a ``remote_only`` publish on ``key`` may reach anyone (True when unknown)."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -118,6 +122,11 @@ class ZenohBus:
         except zenoh.ZError:
             if not self._closed:
                 raise
+
+    def remote_wanted(self, key: str, lossless: bool = True) -> bool:
+        """False while no other session subscribes to ``key`` (known once a remote-only
+        publisher of it is declared; True before, so the first publish declares it)."""
+        return self._remote_match.get((key, lossless), True)
 
     def wait_matching(self, key: str, timeout_s: float = 3.0, lossless: bool = True) -> bool:
         """Wait until some subscriber (local or remote) matches ``key``; False on timeout."""

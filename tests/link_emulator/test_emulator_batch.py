@@ -251,7 +251,7 @@ def test_one_session_hands_over_directly_and_other_sessions_still_see_the_keys()
 
 def test_remote_only_puts_go_out_only_while_another_session_subscribes():
     """``ZenohBus.publish(remote_only=True)`` skips the put while no other session subscribes
-    (the matching listener), and a client that subscribes gets the samples from then on."""
+    (the matching listener; ``remote_wanted``), and a client that subscribes gets the samples from then on."""
     from link_emulator.emulator.zenoh_io import ZenohBus
 
     ep = zenoh_endpoint()
@@ -260,18 +260,18 @@ def test_remote_only_puts_go_out_only_while_another_session_subscribes():
     got: list[bytes] = []
     try:
         bus.publish(key, b"nobody", remote_only=True)
-        assert bus._remote_match[(key, True)] is False
+        assert not bus.remote_wanted(key)
         bus.subscribe("swarm/remote/link/up/*", lambda k, p, a: got.append(p))  # this session's own: not remote
         bus.publish(key, b"local", remote_only=True)
-        assert bus._remote_match[(key, True)] is False and not got
+        assert not bus.remote_wanted(key) and not got
         client = zenoh_client(ep)
         seen: list[bytes] = []
         sub = client.declare_subscriber("swarm/remote/link/up/*", lambda s: seen.append(s.payload.to_bytes()))
-        assert wait_for(lambda: bus._remote_match[(key, True)])
+        assert wait_for(lambda: bus.remote_wanted(key))
         bus.publish(key, b"remote", remote_only=True)
         assert wait_for(lambda: seen == [b"remote"]) and not got
         sub.undeclare()
-        assert wait_for(lambda: not bus._remote_match[(key, True)])
+        assert wait_for(lambda: not bus.remote_wanted(key))
         client.close()
     finally:
         bus.close()
