@@ -156,15 +156,15 @@ class BatchDecider:
         if len(groups) == 1:  # one stream (a batch of one): no gathering
             (vehicle, stream, n_legs), idx = next(iter(groups.items()))
             u[idx, :n_legs] = rngs[vehicle][stream].random((len(idx), n_legs))
-            groups = {}
-        rows: tuple[list, list] = ([], [])  # by leg count: the rows, and each stream's draws
-        draws: tuple[list, list] = ([], [])
-        for (vehicle, stream, n_legs), idx in groups.items():
-            rows[n_legs - 1].extend(idx)
-            draws[n_legs - 1].append(rngs[vehicle][stream].random((len(idx), n_legs)))
-        for legs in (1, 2):  # one scatter per leg count, not one per stream
-            if rows[legs - 1]:
-                u[rows[legs - 1], :legs] = np.concatenate(draws[legs - 1])
+        else:
+            rows: tuple[list, list] = ([], [])  # by leg count: the rows, and each stream's draws
+            draws: tuple[list, list] = ([], [])
+            for (vehicle, stream, n_legs), idx in groups.items():
+                rows[n_legs - 1].extend(idx)
+                draws[n_legs - 1].append(rngs[vehicle][stream].random((len(idx), n_legs)))
+            for legs in (1, 2):  # one scatter per leg count, not one per stream
+                if rows[legs - 1]:
+                    u[rows[legs - 1], :legs] = np.concatenate(draws[legs - 1])
         if not self.latency_enabled:
             return np.zeros(n)
         d = latency_from_u(self._fixed[codes], self._jitter[codes], u, self.speedup)
