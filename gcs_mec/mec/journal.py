@@ -47,12 +47,23 @@ def _num(x: float):
     return x if math.isfinite(x) else repr(x)
 
 
+def _array_plain(a) -> dict:
+    """One array as plain data: dtype, shape and its values as floats (inf/nan as strings, as
+    ``_num``); ``tolist`` converts them in C, not one Python call per value (a 1,000-vehicle twin
+    holds thousands)."""
+    a = np.asarray(a)
+    flat = np.asarray(a, float).ravel()
+    data = flat.tolist()
+    bad = ~np.isfinite(flat)
+    if bad.any():
+        for i in np.flatnonzero(bad).tolist():
+            data[i] = repr(data[i])
+    return {"dtype": str(a.dtype), "shape": list(a.shape), "data": data}
+
+
 def arrays_to_plain(obj) -> dict:
     """A frozen dataclass of numpy arrays (TwinState, AgentState) as plain data."""
-    return {f.name: {"dtype": str(np.asarray(getattr(obj, f.name)).dtype),
-                     "shape": list(np.shape(getattr(obj, f.name))),
-                     "data": [_num(v) for v in np.asarray(getattr(obj, f.name), float).ravel()]}
-            for f in fields(obj)}
+    return {f.name: _array_plain(getattr(obj, f.name)) for f in fields(obj)}
 
 
 def arrays_from_plain(cls, d: dict):
@@ -101,6 +112,61 @@ def registry_restore(reg, d: dict, t_wall_s: float) -> None:
 
 def snapshot(coord, t_wall_s: float) -> dict:
     """The coordinator's state after its current round, as plain data (see module docstring)."""
+    snap = _snapshot_base(coord, t_wall_s)
+    snap["vehicle_events"] = list(coord.core.roster.events)
+    snap["detours_in_flight"] = [_detour_plain(u) for u in coord.core.uploader.active.values()]
+    return snap
+
+
+def _detour_plain(u) -> dict:
+    """A detour upload in flight (``MissionUploader`` entry) as plain data."""
+    return {"sysid": int(u.sysid), "items": [list(map(float, it)) for it in u.items], "round": int(u.tag[0]),
+            "path": _cell(u.tag[1])}
+
+
+class SnapshotEncoder:
+    """:func:`snapshot` as JSON text for :meth:`JournalStore.commit`, round after round: the same
+    data (``json.loads`` of the text equals ``snapshot``), but a detour in flight is encoded once,
+    when its upload starts (an upload's items and tag never change), and each vehicle event once
+    (the event list only grows). At 1,000 vehicles hundreds of detours are in flight and their
+    waypoints were most of the snapshot's size and of its encoding time."""
+
+    def __init__(self) -> None:
+        self._detours: dict[int, tuple[object, str]] = {}  # sysid -> (upload, its JSON); the upload kept alive
+        self._events: tuple[object, int, list[str]] = (None, 0, [])  # (event list, events encoded, their JSON)
+
+    def encode(self, coord, t_wall_s: float, extra: dict | None = None) -> tuple[dict, str]:
+        """(the snapshot without its events and detours, plus ``extra``; the full snapshot's JSON text)."""
+        snap = _snapshot_base(coord, t_wall_s)
+        snap.update(extra or {})
+        head = json.dumps(snap)
+        tail = (f', "vehicle_events": [{", ".join(self._event_texts(coord.core.roster.events))}], '
+                f'"detours_in_flight": [{", ".join(self._detour_texts(coord.core.uploader.active))}]}}')
+        return snap, head[:-1] + tail
+
+    def _event_texts(self, events: list) -> list[str]:
+        owner, n, texts = self._events
+        if owner is not events or n > len(events):  # a new list (restore): encode it all again
+            n, texts = 0, []
+        texts.extend(json.dumps(e) for e in events[n:])
+        self._events = (events, len(events), texts)
+        return texts
+
+    def _detour_texts(self, active: dict) -> list[str]:
+        cache = self._detours
+        for sysid in [s for s in cache if s not in active]:
+            del cache[sysid]
+        out = []
+        for sysid, u in active.items():
+            hit = cache.get(sysid)
+            if hit is None or hit[0] is not u:
+                hit = cache[sysid] = (u, json.dumps(_detour_plain(u)))
+            out.append(hit[1])
+        return out
+
+
+def _snapshot_base(coord, t_wall_s: float) -> dict:
+    """:func:`snapshot` but its vehicle events and detours in flight."""
     c = coord.core
     clock, reg, ev, f, t_first = c.clock, c.registry, c.evaluator, c.fusion, c.progress.t_first_s
     t_first_wall = t_wall_s - (clock.sim_s() - t_first) / clock.speedup if t_first is not None else None
@@ -115,12 +181,8 @@ def snapshot(coord, t_wall_s: float) -> dict:
         "drops_by": [[d, n, int(cnt)] for (d, n), cnt in c.totals.drops_by.items()],
         "endpoint": _plain_fields(c.link_stats),
         "registry": registry_to_plain(reg),
-        "vehicle_events": list(c.roster.events),
         "evaluator": {"last_cell": {str(s): list(cell) for s, cell in ev.last_cell.items()},
                       "silent": sorted(ev.silent), "moves": int(ev.moves)},
-        "detours_in_flight": [{"sysid": int(u.sysid), "items": [list(map(float, it)) for it in u.items],
-                               "round": int(u.tag[0]), "path": _cell(u.tag[1])}
-                              for u in c.uploader.active.values()],
     }
 
 
@@ -250,12 +312,14 @@ class JournalStore:
         row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
         return default if row is None else json.loads(row[0])
 
-    def commit(self, snap: dict, status: dict | None, frames: list[tuple]) -> None:
-        """One round, atomically: the state, its status row and the frames noted since the last commit."""
+    def commit(self, snap: dict, status: dict | None, frames: list[tuple], text: str | None = None) -> None:
+        """One round, atomically: the state, its status row and the frames noted since the last commit.
+        ``text``: ``snap``'s JSON when the caller has it already (:class:`SnapshotEncoder`)."""
         k, t = snap["round"], snap["t_wall_s"]
         with self.db:
             self.db.execute("BEGIN")
-            self.db.execute("INSERT OR REPLACE INTO state VALUES (1, ?, ?, ?)", (k, t, json.dumps(snap)))
+            self.db.execute("INSERT OR REPLACE INTO state VALUES (1, ?, ?, ?)",
+                            (k, t, json.dumps(snap) if text is None else text))
             if status is not None:
                 self.db.execute("INSERT OR REPLACE INTO rounds VALUES (?, ?, ?)", (k, t, json.dumps(status)))
             self.db.executemany("INSERT INTO frames (dir, sysid, msg, round, t_wall_s, committed) VALUES (?, ?, ?, ?, ?, ?)",
@@ -347,5 +411,5 @@ class FrameLedger:
         return notes
 
 
-__all__ = ["FrameLedger", "cut_tlogs", "tlog_sizes", "JournalError", "JournalStore", "restart_detour", "restore", "serve_restore",
+__all__ = ["FrameLedger", "SnapshotEncoder", "cut_tlogs", "tlog_sizes", "JournalError", "JournalStore", "restart_detour", "restore", "serve_restore",
            "serve_restore_agent", "serve_snapshot", "snapshot", "twin_from_plain", "twin_to_plain"]

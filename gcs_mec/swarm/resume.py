@@ -21,8 +21,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from gcs_mec.mec.journal import (FrameLedger, JournalError, JournalStore, cut_tlogs, restart_detour, restore,
-                                 snapshot, tlog_sizes)
+from gcs_mec.mec.journal import (FrameLedger, JournalError, JournalStore, SnapshotEncoder, cut_tlogs, restart_detour,
+                                 restore, tlog_sizes)
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +94,7 @@ class SwarmJournal:
         self.coord = self.tlog = self.ledger = None
         self._user_status = None
         self._pending_detours: list[dict] = []
+        self._encoder = SnapshotEncoder()  # the per-round snapshot's JSON, unchanged parts encoded once
         if resume:
             saved = self.store.meta("options")
             if saved is None:
@@ -182,9 +183,8 @@ class SwarmJournal:
             self._pending_detours.remove(d)  # heard again: fly it (if it still fits, the brain decides)
             restart_detour(coord, d)
         self.tlog.flush()  # every frame the journal notes is in the tlogs first
-        snap = snapshot(coord, time.time())
-        snap["tlog_bytes"] = tlog_sizes(self.tlog)
-        self.store.commit(snap, status, self.ledger.take() if self.ledger is not None else [])
+        snap, text = self._encoder.encode(coord, time.time(), {"tlog_bytes": tlog_sizes(self.tlog)})
+        self.store.commit(snap, status, self.ledger.take() if self.ledger is not None else [], text)
         if self._user_status is not None:
             self._user_status(status)
 

@@ -17,7 +17,7 @@ import pytest
 from gcs_mec.mec import messages as m
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
 from gcs_mec.mec.endpoint import MavEndpoint
-from gcs_mec.mec.journal import FrameLedger, JournalStore, restore, snapshot
+from gcs_mec.mec.journal import FrameLedger, JournalStore, SnapshotEncoder, restore, snapshot
 from missions import load_mission
 from mission_helpers import write_easy_mission
 
@@ -79,6 +79,37 @@ def test_snapshot_restore_round_trip(mission):
         assert fresh.registry.seen(2, ("127.0.0.1", 9002), 1002.0, hb) is None
         assert fresh.registry.seen(1, ("127.0.0.1", 9001), 1001.0, hb).kind == "rejoined"
         assert fresh.lost_sysids() == {3}
+    finally:
+        ep.close()
+
+
+def test_snapshot_encoder_text_is_the_snapshot_round_after_round(mission):
+    """The journal's cached encoding (detours and events encoded once) reads back as ``snapshot``
+    while detours start, end and are replaced, events are added and a restore swaps the list."""
+    ep = MavEndpoint(("127.0.0.1", 0))
+    try:
+        c = _played(mission, ep)
+        core, enc = c.core, SnapshotEncoder()
+
+        def same(extra=None):
+            snap, text = enc.encode(c, 1000.0, extra)
+            want = {**snapshot(c, 1000.0), **(extra or {})}
+            got, want = json.loads(text), json.loads(json.dumps(want))
+            assert abs(got.pop("t_first_wall_s") - want.pop("t_first_wall_s")) < 0.05  # read off the live clock
+            assert got == want
+            assert {k: snap[k] for k in ("round", "t_wall_s")} == {"round": want["round"], "t_wall_s": 1000.0}
+
+        same({"tlog_bytes": {"1.tlog": 12}})
+        core.uploader.start(2, [(50.0, 8.5, 10.0)], tag=(3, np.array([[5, 6]])))  # a second detour
+        core.registry.sweep(time.time() + 30)  # new vehicle events
+        same()
+        core.uploader.start(1, [(51.0, 8.0, 12.0)], tag=(4, np.array([[7, 8]])))  # replaces vehicle 1's
+        core.uploader.cancel(2)
+        same()
+        core.roster.events = core.roster.events[:1]  # a restored (shorter, new) list
+        same()
+        core.uploader.cancel(1)
+        same()
     finally:
         ep.close()
 
