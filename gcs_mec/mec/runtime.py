@@ -23,7 +23,7 @@ from .flood import flood_summary
 log = logging.getLogger(__name__)
 
 __all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "RunFolder", "endpoint_summary", "process_usage", "vehicles_summary",
-           "warm_segment_kernel", "write_detour_file", "write_json"]
+           "warm_planner_kernels", "warm_segment_kernel", "write_detour_file", "write_json"]
 
 
 class RunFolder:
@@ -139,6 +139,23 @@ def warm_segment_kernel(grid) -> None:
         segment_blocked(grid, a, a + 1.0)
 
 
+def warm_planner_kernels(planner, grid) -> None:
+    """Load the planner's compiled kernels (gcs_mec._planner_jit / _incremental_jit) before the
+    rounds. A lone query stays on the numpy reference until they are loaded, and the MEC plans
+    one detour per SWARM_ASSIST_REQUEST: once loaded every query runs on them, about 3x less CPU
+    per detour on the MEC's main thread, the same waypoints bit for bit
+    (tests/gcs_mec/test_planner_jit.py). One batch of ``MIN_REQUESTS`` queries between far-apart
+    free cells loads them; answers are pure functions of (start, goal), so the ones now in the
+    planner's cache change no later answer."""
+    from gcs_mec import _planner_jit as pj
+
+    if not (getattr(planner, "compiled", False) and pj.AVAILABLE and hasattr(planner, "plan_many")):
+        return
+    cells = np.argwhere(~grid.occupied)[:, ::-1].astype(np.int64)
+    if len(cells) >= 2 * pj.MIN_REQUESTS:
+        planner.plan_many(cells[:pj.MIN_REQUESTS], cells[::-1][:pj.MIN_REQUESTS])
+
+
 class PlannerUnavailable(RuntimeError):
     """The detour planner could not be built (the error is reported at the first query)."""
 
@@ -163,8 +180,11 @@ class Planner:
             from gcs_mec.planner import make_planner
 
             ms = self.mission
-            self._planner = make_planner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
+            planner = make_planner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
             warm_segment_kernel(ms.grid)
+            if self._thread is not None:  # --swarm: off the round loop, while the children start
+                warm_planner_kernels(planner, ms.grid)
+            self._planner = planner
         except Exception as exc:  # reported at the first query
             self._error = exc
 

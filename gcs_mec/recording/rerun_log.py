@@ -98,6 +98,58 @@ class _SimClock:
         return np.where(t > _UNIX_S, out, t)
 
 
+class _Trails:
+    """The last ``_TRAIL`` map positions (u, v) of each vehicle, all in one array, and every trail
+    as one Arrow list array for ``LineStrips2D``: the same strips (vehicles in first-seen order,
+    oldest point first) as a list of per-vehicle arrays, which Rerun converts one strip at a time
+    (at 1,000 vehicles that took ~25 ms a round by round 60, growing with the trails).
+
+    Row ``i`` holds its trail in ``buf[i, start[i]:end[i]]`` within ``2 * _TRAIL`` places: a full
+    row moves its last ``_TRAIL`` points to the front once every ``_TRAIL`` rounds."""
+
+    def __init__(self) -> None:
+        self.row: dict[int, int] = {}  # sysid -> row, first seen first
+        self.buf = np.zeros((0, 2 * _TRAIL, 2))
+        self.start = np.zeros(0, np.int64)
+        self.end = np.zeros(0, np.int64)
+
+    def add(self, sysids, uv: np.ndarray) -> None:
+        """Append one point per vehicle (a sysid twice: its points in order)."""
+        rows = np.fromiter((self.row.setdefault(int(s), len(self.row)) for s in sysids), np.int64, len(uv))
+        if len(self.row) > len(self.buf):
+            grow = max(len(self.row), 2 * len(self.buf)) - len(self.buf)
+            self.buf = np.concatenate([self.buf, np.zeros((grow, 2 * _TRAIL, 2))])
+            self.start, self.end = (np.concatenate([a, np.zeros(grow, np.int64)]) for a in (self.start, self.end))
+        if len(np.unique(rows)) < len(rows):
+            for r, p in zip(rows.tolist(), uv):
+                self.add_rows(np.array([r]), p[None, :])
+            return
+        self.add_rows(rows, uv)
+
+    def add_rows(self, rows: np.ndarray, uv: np.ndarray) -> None:
+        full = rows[self.end[rows] == 2 * _TRAIL]
+        if len(full):
+            self.buf[full, :_TRAIL] = self.buf[full, _TRAIL:]
+            self.start[full], self.end[full] = 0, _TRAIL
+        self.buf[rows, self.end[rows]] = uv
+        self.end[rows] += 1
+        self.start[rows] = np.maximum(self.start[rows], self.end[rows] - _TRAIL)
+
+    def strips(self):
+        """Every trail as Rerun's ``LineStrip2D`` Arrow array (float32 points, as Rerun converts them)."""
+        import pyarrow as pa
+        from rerun.components import LineStrip2DBatch
+        from rerun.encodings import Vec2DBatch
+
+        n = len(self.row)
+        start, end = self.start[:n], self.end[:n]
+        at = np.arange(2 * _TRAIL)
+        pts = self.buf[:n][(at >= start[:, None]) & (at < end[:, None])]
+        offsets = np.concatenate([[0], np.cumsum(end - start)]).astype(np.int32)
+        return pa.ListArray.from_arrays(pa.array(offsets), Vec2DBatch(pts).as_arrow_array(),
+                                        type=LineStrip2DBatch._ARROW_DATATYPE)
+
+
 class RunRecorder:
     """Writes one run's recording to ``path`` (and live sinks); never raises on I/O."""
 
@@ -115,7 +167,8 @@ class RunRecorder:
         self.sinks = open_sinks(self.rec, self.path, viewer,
                                 blueprint(((ox, ox + w), (0.0, float(self.grid.extent_m[1])))))
         self.clock = _SimClock(wall)
-        self._trails: dict[int, list] = {}
+        self._trails = _Trails()
+        self._labels: tuple = ((), None)  # (sysids, their labels as an Arrow array): the same most rounds
         self._pos: dict[int, np.ndarray] = {}  # last position per sysid (drop points)
         self._detours: dict[int, tuple[np.ndarray, int]] = {}  # sysid -> (end point uv, clear-by round)
         self._pk: list[tuple] = []  # (t_s, round, text, level, dir, delivered, latency_s, sysid, xy)
@@ -196,18 +249,26 @@ class RunRecorder:
         uv = self._uv(positions_m)
         conv = np.asarray(converged, dtype=bool).reshape(-1)
         colors = np.where(conv[:, None], [COLORS["vehicle_converged"]], [COLORS["vehicle"]]).astype(np.uint8)
-        self.rec.log("world/vehicles", rr.Points2D(uv, radii=_ui(4.0), colors=colors, labels=[str(s) for s in sysids],
+        self.rec.log("world/vehicles", rr.Points2D(uv, radii=_ui(4.0), colors=colors, labels=self._labels_of(sysids),
                                                    show_labels=False, draw_order=DRAW_ORDER["points"]))
         xy = np.asarray(positions_m, float).reshape(-1, 2)
+        self._trails.add(sysids, uv)
         for s, p, q in zip(sysids, uv, xy):
             s = int(s)
             self._pos[s] = q
-            tr = self._trails.setdefault(s, [])
-            tr.append(p)
-            del tr[:-_TRAIL]
-            self._clear_flown_detour(s, p)
-        self.rec.log("world/trails", rr.LineStrips2D([np.asarray(t) for t in self._trails.values()], radii=_ui(1.0),
+            if self._detours:
+                self._clear_flown_detour(s, p)
+        self.rec.log("world/trails", rr.LineStrips2D(self._trails.strips(), radii=_ui(1.0),
                                                      colors=[COLORS["trail"]], draw_order=DRAW_ORDER["trails"]))
+
+    def _labels_of(self, sysids):
+        """The vehicles' labels (their sysids) as Rerun's text array, converted again only when they change."""
+        key = tuple(int(s) for s in sysids)
+        if self._labels[0] != key:
+            from rerun.components import TextBatch
+
+            self._labels = (key, TextBatch([str(s) for s in key]).as_arrow_array())
+        return self._labels[1]
 
     def _clear_flown_detour(self, sysid: int, uv) -> None:
         d = self._detours.get(sysid)
@@ -269,18 +330,30 @@ class RunRecorder:
     def add_packet(self, rec: dict, round_: int, sender_xy_m=None) -> None:
         """Buffer one ``link/packets`` record (written in columns by :meth:`flush_packets`)."""
         get = rec.get
-        delivered = bool(get("delivered", True))
-        t_s = float(get("t_s", 0.0) or 0.0)
-        lat = get("latency_s")  # the emulator's wall-clock delay: shown in sim time, like every stamp
-        if lat is not None and t_s > _UNIX_S:
-            lat = float(lat) * self.clock.rate()
-        direction, sysid = get("dir"), get("sysid")
-        text = (f"{get('dir', '?'):>4} sysid={sysid} peer={get('peer')} {get('msg', '?')} "
-                f"{'ok' if delivered else 'DROPPED'} latency={'-' if lat is None else f'{1e3 * float(lat):.1f} ms'} "
-                f"{get('bytes', '?')} B")
-        self._pk.append((t_s, int(round_), text, "INFO" if delivered else "WARN", direction, delivered, lat, sysid,
-                         sender_xy_m))
+        self._pk.append(self._packet_row(get("t_s", 0.0), get("dir"), get("sysid"), get("peer"), get("msg", "?"),
+                                         get("delivered", True), get("latency_s"), get("bytes", "?"), int(round_),
+                                         sender_xy_m))
         self.packets += 1
+
+    def add_packets(self, cols: dict, round_: int) -> None:
+        """:meth:`add_packet` for a batch of records in columns (``link_emulator.emulator.packets``),
+        no dict per record; the sender's position is the vehicle's last one."""
+        row, rnd = self._packet_row, int(round_)
+        self._pk.extend(row(t, d, s, p, msg, ok, lat, nb, rnd, None) for t, d, s, p, msg, ok, lat, nb in
+                        zip(cols["t_s"], cols["dir"], cols["sysid"], cols["peer"], cols["msg"], cols["delivered"],
+                            cols["latency_s"], cols["bytes"]))
+        self.packets += cols["n"]
+
+    def _packet_row(self, t_s, direction, sysid, peer, msg, delivered, lat, n_bytes, round_: int, sender_xy_m) -> tuple:
+        """One buffered packet: (t_s, round, text, level, dir, delivered, latency_s, sysid, xy)."""
+        delivered = bool(delivered)
+        t_s = float(t_s or 0.0)
+        if lat is not None and t_s > _UNIX_S:  # the emulator's wall-clock delay: shown in sim time, like every stamp
+            lat = float(lat) * self.clock.rate()
+        text = (f"{'?' if direction is None else direction:>4} sysid={sysid} peer={peer} {msg} "
+                f"{'ok' if delivered else 'DROPPED'} latency={'-' if lat is None else f'{1e3 * float(lat):.1f} ms'} "
+                f"{n_bytes} B")
+        return (t_s, round_, text, "INFO" if delivered else "WARN", direction, delivered, lat, sysid, sender_xy_m)
 
     def flush_packets(self) -> None:
         """Write the buffered packet lines (``link/packets``) and drop points (``world/drops``) in columns."""

@@ -18,9 +18,14 @@ _TS = struct.Struct(">Q")
 
 
 class TlogWriter:
-    """Append frames to ``<folder>/<sysid>.tlog``; ``tap(direction, sysid, raw, t_wall_s)``."""
+    """Append frames to ``<folder>/<sysid>.tlog``; ``tap(direction, sysid, raw, t_wall_s)``.
 
-    def __init__(self, folder: str | Path, flush_every: int = 256):
+    ``flush_every``: flush the files written every so many frames; None: only on :meth:`flush`
+    (and when a file's buffer fills), for an owner that flushes at its own pace: ``--swarm``'s
+    journal flushes before every round's commit and cuts what came after it on resume, so
+    flushing in between only cost write calls (at 1,000 vehicles about one per frame)."""
+
+    def __init__(self, folder: str | Path, flush_every: int | None = 256):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self._files: dict[int, object] = {}
@@ -48,7 +53,7 @@ class TlogWriter:
         self._dirty.add(sysid)
         self.frames += 1
         self._pending += 1
-        if self._pending >= self.flush_every:
+        if self.flush_every is not None and self._pending >= self.flush_every:
             self.flush()
 
     def flush(self) -> None:

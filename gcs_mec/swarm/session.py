@@ -96,7 +96,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         lease = LeaseKeeper(run_dir / "proc" / "mec.lease")
         old_stack = journal.stack()
         # ---
-        tlog = TlogWriter(run_dir / "tlog")
+        tlog = TlogWriter(run_dir / "tlog", flush_every=None)  # flushed by the journal's commit, every round
         address = parse_udp_url(opts.listen) if opts.listen else ("127.0.0.1", opts.mec_port)
         if old_stack is not None:
             address = (address[0], old_stack["mec_port"])  # the emulator sends to the MEC's old port

@@ -127,6 +127,26 @@ def test_recorder_writes_the_documented_entities_on_one_sim_clock(tmp_path):
     assert all(k.split("/")[0] in ("world", "link", "plots", "counters", "mec", "legend") for k in ENTITY_PATHS)
 
 
+def test_trails_are_rerun_s_own_strips_of_each_vehicle_s_last_points():
+    """The recorder's one-array trails give the Arrow array Rerun builds from per-vehicle lists
+    of the last ``_TRAIL`` points (first-seen order), past the buffer's wrap, with vehicles
+    missing from rounds and a sysid twice in one round."""
+    from rerun.components import LineStrip2DBatch
+
+    from gcs_mec.recording.rerun_log import _TRAIL, _Trails
+
+    rng = np.random.default_rng(3)
+    trails, ref = _Trails(), {}
+    for k in range(2 * _TRAIL + 9):
+        ids = np.array([4, 4, 9]) if k == 5 else rng.choice(np.arange(1, 30), size=rng.integers(1, 20), replace=False)
+        uv = rng.uniform(0.0, 100.0, (len(ids), 2))
+        trails.add(ids, uv)
+        for s, q in zip(ids.tolist(), uv):
+            ref.setdefault(s, []).append(q)
+            del ref[s][:-_TRAIL]
+        assert trails.strips().equals(LineStrip2DBatch([np.asarray(t) for t in ref.values()]).as_arrow_array()), k
+
+
 def test_blueprint_read_back_has_the_views_and_their_entities(tmp_path):
     from gcs_mec.recording.rerun_read import blueprint_views
 
