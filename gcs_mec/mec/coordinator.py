@@ -129,10 +129,10 @@ class Coordinator(RoundOutput):
             core.poll_timers()
         if self.bus is None:
             return
-        for rec in self.bus.drain_packets():
-            core.on_record(rec)
+        for cols in self.bus.drain_packet_columns():  # batches of records, in columns
+            core.on_records(cols)
             if self.recorder is not None:
-                self.recorder.add_packet(rec, max(core.rnd.k, 0), None)
+                self.recorder.add_packets(cols, max(core.rnd.k, 0))
         core.update_counts()
 
     def heartbeat(self) -> None:

@@ -38,7 +38,7 @@ from .evaluator import Evaluator, Score, external_positions, leak_estimate
 from .mission_client import MissionUploader, UploadOutcome
 from .registry import EXTERNAL, SWARM, Registry
 from .round_state import Fusion, RoundState, Roster, RunProgress
-from .support import CoordinatorConfig, RunTotals, SwarmGuidance
+from .support import CoordinatorConfig, RunTotals, SwarmGuidance, record_columns
 
 __all__ = ["Fusion", "MecRounds", "Roster", "RoundOutput", "RoundState", "RunProgress"]
 
@@ -182,12 +182,22 @@ class MecRounds:
             self._plan_detour(req)
 
     # ------------------------------------------------------------------ events: records, timers
+    def on_records(self, cols: dict) -> None:
+        """A batch of the link emulator's per-datagram records, in columns: counted at once; in
+        lockstep each one then goes to the round's ledger, in order (the counts are read only
+        after the batch: ``update_counts``, ``finish_round``)."""
+        self.totals.count_records(cols)
+        if self.rnd.ledger is not None:
+            from link_emulator.emulator.packets import rows_of
+
+            for rec in rows_of(cols):
+                self._do(self.rnd.ledger.on_record(rec))
+
     def on_record(self, rec: dict) -> bool:
         """One of the link emulator's per-datagram records; returns whether it was delivered."""
-        ok = self.totals.count_record(rec)
-        if self.rnd.ledger is not None:
-            self._do(self.rnd.ledger.on_record(rec))
-        return ok
+        cols = record_columns(rec)
+        self.on_records(cols)
+        return bool(cols["delivered"][0])
 
     def update_counts(self) -> None:
         """UL/DL counters from the endpoint's frame counts and the emulator's drop records."""

@@ -9,6 +9,15 @@ from typing import Callable
 
 from missions import geodesy
 
+
+def record_columns(rec: dict) -> dict:
+    """One per-datagram record (a dict) as a batch of one in columns, with the defaults a record
+    may leave out (message ``"?"``, delivered)."""
+    from link_emulator.emulator.packets import FIELDS
+
+    defaults = {"msg": "?", "delivered": True}
+    return {**{name: [rec.get(name, defaults.get(name))] for name in FIELDS}, "n": 1}
+
 from . import messages as m
 
 
@@ -70,21 +79,24 @@ class RunTotals:
     msgs_by_type: Counter = field(default_factory=Counter)
     drops_by: Counter = field(default_factory=Counter)  # (direction, message) -> dropped datagrams
 
-    def count_record(self, rec: dict) -> bool:
-        """Account one of the link emulator's per-datagram records; returns whether it was delivered."""
-        name, direction = rec.get("msg", "?"), rec.get("dir")
-        ok = bool(rec.get("delivered", True))
-        self.datagrams += 1
-        self.msgs_by_type[name] += 1
-        if not ok:
+    def count_records(self, cols: dict) -> None:
+        """Account a batch of the link emulator's per-datagram records, in columns
+        (``link_emulator.emulator.packets``: ``"n"`` and one list per field): datagrams, messages
+        by type, drops by (direction, message) and the p2p peer copies. Whole columns at a time,
+        no dict per datagram (at 1,000 vehicles the MEC gets ~10,000 records a round)."""
+        msgs, dirs, dl = cols["msg"], cols["dir"], cols["delivered"]
+        self.datagrams += cols["n"]
+        self.msgs_by_type.update(msgs)
+        for i in [i for i, ok in enumerate(dl) if not ok]:
             self.drops += 1
-            self.drops_by[(direction, name)] += 1
-        if direction == "peer" and name == "SWARM_STATE":
-            self.peer_tx += 1
-            self.peer_ok += ok
-            leg = rec.get("ul_leg")
-            self.peer_ul_ok += bool(ok if leg is None else leg)
-        return ok
+            self.drops_by[(dirs[i], msgs[i])] += 1
+        if "peer" in dirs:
+            legs = cols["ul_leg"]
+            for i in [i for i, d in enumerate(dirs) if d == "peer" and msgs[i] == "SWARM_STATE"]:
+                ok = bool(dl[i])
+                self.peer_tx += 1
+                self.peer_ok += ok
+                self.peer_ul_ok += bool(ok if legs[i] is None else legs[i])
 
     def update_link_counts(self, endpoint_stats, mec: bool) -> None:
         """UL/DL counters (docs/sitl.md): MEC-side frames + the emulator's drop records; p2p: one UL

@@ -329,3 +329,29 @@ def test_heartbeat_is_due_once_per_period():
     assert not hb.beat(10.9, lambda s, msg: sent_to.append(s), [1, 2])
     assert hb.due(11.0) and not hb.due(11.5)
     assert sent_to == [(1, "HEARTBEAT"), (2, "HEARTBEAT")]
+
+
+def test_record_batches_are_counted_in_columns_as_record_by_record():
+    """``RunTotals.count_records`` on an emulator batch (columns) gives the counts of its records:
+    datagrams, messages by type, drops by (direction, message), p2p copies and their sender legs."""
+    from link_emulator.emulator.packets import FIELDS, rows_of
+
+    from gcs_mec.mec.support import RunTotals, record_columns
+
+    rows = [(1.0, "up", 1, None, "SWARM_STATE", True, 0.01, 60, 0.1, None),
+            (1.1, "up", 2, None, "SWARM_STATE", False, None, 60, 0.1, None),
+            (1.2, "down", 2, None, "SWARM_GBEST", False, None, 50, 0.1, None),
+            (1.3, "peer", 3, 4, "SWARM_STATE", False, None, 60, 0.1, True),  # sender leg through, receiver's lost
+            (1.4, "peer", 4, 3, "SWARM_STATE", True, 0.02, 60, 0.1, None),
+            (1.5, "peer", 4, 5, "HEARTBEAT", None, None, 20, 0.1, None)]  # delivered None: not delivered
+    cols = {**{name: list(col) for name, col in zip(FIELDS, zip(*rows))}, "n": len(rows)}
+    batch, one_by_one = RunTotals(), RunTotals()
+    batch.count_records(cols)
+    for rec in rows_of(cols):
+        one_by_one.count_records(record_columns(rec))
+    assert batch == one_by_one
+    assert (batch.datagrams, batch.drops, batch.peer_tx, batch.peer_ok, batch.peer_ul_ok) == (6, 4, 2, 1, 2)
+    assert batch.msgs_by_type == {"SWARM_STATE": 4, "SWARM_GBEST": 1, "HEARTBEAT": 1}
+    assert batch.drops_by == {("up", "SWARM_STATE"): 1, ("down", "SWARM_GBEST"): 1, ("peer", "SWARM_STATE"): 1,
+                              ("peer", "HEARTBEAT"): 1}
+    assert record_columns({"dir": "up", "sysid": 1})["delivered"] == [True]  # a record without the field: delivered

@@ -38,6 +38,9 @@ class _Truth:
     def drain_packets(self):
         return []
 
+    def drain_packet_columns(self):
+        return []
+
 
 def _stack(mission, mode, n, accept=None, speedup=10.0):
     ep = MavEndpoint(("127.0.0.1", 0), accept=accept)
