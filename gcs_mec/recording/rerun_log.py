@@ -373,17 +373,17 @@ class RunRecorder:
             log.warning("rerun packet flush failed: %s", exc)
 
     def _flush_drops(self, rows: list[tuple], t: np.ndarray) -> None:
+        pos = self._pos
         keep, xy = [], []
-        for i, r in enumerate(rows):
-            if r[5]:
-                continue
-            p = r[8] if r[8] is not None else self._pos.get(int(r[7]) if r[7] is not None else -1)
+        for i in [i for i, r in enumerate(rows) if not r[5]]:
+            r = rows[i]
+            p = r[8] if r[8] is not None else pos.get(int(r[7]) if r[7] is not None else -1)
             if p is not None:
                 keep.append(i)
-                xy.append(np.asarray(p, float).reshape(2))
+                xy.append(p)
         if not keep:
             return
-        uv = self._uv(np.asarray(xy))
+        uv = self._uv(np.asarray(xy, float).reshape(len(xy), 2))
         self.rec.send_columns(
             "world/drops",
             indexes=[rr.TimeColumn("sim_time", duration=t[keep]), rr.TimeColumn("round", sequence=[rows[i][1] for i in keep])],
