@@ -55,6 +55,9 @@ class NetworkEndpoints:
                  tap: Callable | None = None):
         self.layout = layout
         self.endpoints: list[MavEndpoint] = []
+        # memos of the (frozen, pure) layout's id maps, asked once or twice per frame
+        self._vids: list[dict[int, int]] = [{} for _ in range(layout.count)]  # per network: wire sysid -> vehicle id
+        self._wires: dict[int, tuple[int, int]] = {}  # vehicle id -> (network, wire sysid)
         try:
             for j in range(layout.count):
                 self.endpoints.append(make(j, self._tap_of(j, tap)))
@@ -68,11 +71,31 @@ class NetworkEndpoints:
         self.rx_frames = [0] * len(self.endpoints)  # per network (summary.json's "networks")
         self.tx_frames = [0] * len(self.endpoints)
 
+    def _vehicle_id(self, network: int, sysid: int) -> int:
+        """``layout.vehicle_id``, memoised."""
+        vids = self._vids[network]
+        vid = vids.get(sysid)
+        if vid is None:
+            vid = vids[sysid] = self.layout.vehicle_id(network, sysid)
+        return vid
+
+    def _wire(self, vid: int) -> tuple[int, int]:
+        """(``layout.network_of``, ``layout.wire_sysid``) of vehicle ``vid``, memoised."""
+        hit = self._wires.get(vid)
+        if hit is None:
+            hit = self._wires[vid] = (self.layout.network_of(vid), self.layout.wire_sysid(vid))
+        return hit
+
     def _tap_of(self, network: int, tap: Callable | None):
         if tap is None:
             return None
-        vehicle_id = self.layout.vehicle_id
-        return lambda direction, sysid, raw, t: tap(direction, vehicle_id(network, sysid), raw, t)
+        vids, vehicle_id = self._vids[network], self._vehicle_id
+
+        def tap_network(direction: str, sysid: int, raw: bytes, t: float) -> None:
+            vid = vids.get(sysid)
+            tap(direction, vehicle_id(network, sysid) if vid is None else vid, raw, t)
+
+        return tap_network
 
     @property
     def address(self) -> Addr:
@@ -100,25 +123,25 @@ class NetworkEndpoints:
         except (OSError, ValueError):
             return []
         out: list[tuple[object, Addr]] = []
-        vehicle_id = self.layout.vehicle_id
+        vehicle_id = self._vehicle_id
         for j, ep in enumerate(self.endpoints):
             if ep.sock not in ready:
                 continue
             frames = ep.poll(0.0)
+            vids = self._vids[j]
             for msg, _ in frames:
                 header = msg._header  # pymavlink's MAVLink_header: the decoded wire header
-                header.srcSystem = vehicle_id(j, header.srcSystem)
+                vid = vids.get(header.srcSystem)
+                header.srcSystem = vehicle_id(j, header.srcSystem) if vid is None else vid
             self.rx_frames[j] += len(frames)
             out.extend(frames)
         return out
 
     def send(self, vid: int, msg) -> bool:
         """Send ``msg`` to vehicle ``vid`` on its network, addressed to its wire sysid."""
-        lay = self.layout
-        j = lay.network_of(vid)
+        j, wire = self._wire(vid)
         if j >= len(self.endpoints):
             return False
-        wire = lay.wire_sysid(vid)
         if getattr(msg, "target_system", None) == vid:
             msg.target_system = wire
         ok = self.endpoints[j].send(wire, msg)

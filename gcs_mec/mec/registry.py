@@ -19,6 +19,7 @@ vehicles that were expected and treats unknown system ids as external vehicles.
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
@@ -67,6 +68,9 @@ class Registry:
         self.refused: dict[int, str] = {}  # sysid -> why its HEARTBEATs were refused (at most 255 entries)
         self.dropped: Counter[str] = Counter({r: 0 for r in DROP_REASONS})  # frames dropped, by reason
         self.first_dropped_s: dict[str, float] = {}
+        # no live record can time out before this: the oldest live last_seen_s + timeout at the last
+        # full sweep (last_seen_s only grows, a record comes alive seen now); the MEC sweeps every poll
+        self._quiet_until_s = -math.inf
 
     def _default_admit(self, sysid: int, msg) -> str | None:
         return SWARM if sysid in self.expected else EXTERNAL
@@ -128,14 +132,22 @@ class Registry:
                 "refused_systems": {str(s): why for s, why in sorted(self.refused.items())}}
 
     def sweep(self, now_s: float) -> list[RegistryEvent]:
-        """Mark vehicles silent for longer than the timeout as lost."""
+        """Mark vehicles silent for longer than the timeout as lost (at once when none can be yet)."""
+        if now_s <= self._quiet_until_s:
+            return []
         events = []
+        oldest = math.inf
         for rec in self.records.values():
-            if rec.alive and now_s - rec.last_seen_s > self.timeout_s:
+            if not rec.alive:
+                continue
+            if now_s - rec.last_seen_s > self.timeout_s:
                 rec.alive = False
                 rec.timeouts += 1
                 log.warning("vehicle %d timed out (silent %.1f s)", rec.sysid, now_s - rec.last_seen_s)
                 events.append(RegistryEvent("timed_out", rec.sysid, now_s))
+            elif rec.last_seen_s < oldest:
+                oldest = rec.last_seen_s
+        self._quiet_until_s = oldest + self.timeout_s
         return events
 
     def alive(self, kind: str | None = None) -> list[VehicleRecord]:

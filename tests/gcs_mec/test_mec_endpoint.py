@@ -175,3 +175,19 @@ def test_wake_ends_a_poll_at_once():
         assert ep.poll(10.0) == [] and time.monotonic() - t0 < 5.0
     finally:
         ep.close()
+
+
+def test_registry_sweep_times_out_each_vehicle_when_due_though_it_skips_quiet_sweeps():
+    """``Registry.sweep`` returns at once while no live record can be due (the oldest last-seen
+    plus the timeout); each vehicle still times out at its first sweep past its own deadline."""
+    reg = Registry((1, 2, 3), timeout_s=3.0)
+    hb = m.mav.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3)
+    for s, t in ((1, 0.0), (2, 2.0), (3, 2.5)):
+        reg.seen(s, ("127.0.0.1", 9000 + s), t, hb)
+    assert reg.sweep(2.9) == [] and reg.sweep(3.0) == []
+    assert [e.sysid for e in reg.sweep(3.01)] == [1]
+    reg.seen(2, ("127.0.0.1", 9002), 4.0, hb)  # heard again: its deadline moves on
+    assert reg.sweep(5.4) == [] and [e.sysid for e in reg.sweep(5.6)] == [3]
+    reg.seen(1, ("127.0.0.1", 9001), 5.7, hb)  # rejoins
+    assert reg.sweep(6.9) == [] and [e.sysid for e in reg.sweep(7.1)] == [2]
+    assert [e.sysid for e in reg.sweep(8.8)] == [1] and reg.alive() == []
