@@ -25,7 +25,7 @@ import numpy as np
 from gcs_mec.mec.coordinator import Coordinator, CoordinatorConfig, MecClock
 from gcs_mec.mec.endpoint import MavEndpoint
 from gcs_mec.mec import messages as m
-from gcs_mec.mec.journal import JournalStore, SnapshotEncoder, snapshot
+from gcs_mec.mec.journal import JournalStore, snapshot
 from missions import builtin_mission, load_mission
 
 
@@ -60,9 +60,18 @@ def _time_commits(a, coord, cfg, store, encoder) -> tuple:
             snap, text = snapshot(coord, time.time()), None
         else:
             snap, text = encoder.encode(coord, time.time())
-        store.commit(snap, {"round": k}, [("rx", s, "SWARM_STATE", k, 0.0) for s in cfg.sysids], text)
+        store.commit(snap, {"round": k}, [("rx", s, "SWARM_STATE", k, 0.0) for s in cfg.sysids], *([text] if text else []))
         times.append(time.thread_time() - t0)
     return 1e3 * np.asarray(times), text or json.dumps(snap)
+
+
+def _paths() -> list[tuple]:
+    """The journal's encoder and the plain path (only the plain one in a tree before the encoder)."""
+    try:
+        from gcs_mec.mec.journal import SnapshotEncoder
+    except ImportError:
+        return [("snapshot + json.dumps", None)]
+    return [("SnapshotEncoder", SnapshotEncoder()), ("snapshot + json.dumps", None)]
 
 
 def main() -> None:
@@ -75,7 +84,7 @@ def main() -> None:
     a = ap.parse_args()
     ep, coord, cfg = _coordinator(a, load_mission(a.mission))
     with tempfile.TemporaryDirectory() as d:
-        for name, encoder in (("SnapshotEncoder", SnapshotEncoder()), ("snapshot + json.dumps", None)):
+        for name, encoder in _paths():
             store = JournalStore(Path(d) / f"journal_{encoder is None}.sqlite", create=True)
             ms, text = _time_commits(a, coord, cfg, store, encoder)
             store.close()

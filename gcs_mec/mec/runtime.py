@@ -164,10 +164,15 @@ class Planner:
     """The planner the mission's ``planner.roadmap`` selects (``gcs_mec.planner.make_planner``),
     built once: in a background thread started now (``background=True``: ``--swarm`` builds the
     roadmap while its children start) or at the first query (``serve``: only if a vehicle ever
-    asks for a detour)."""
+    asks for a detour). ``warm_kernels`` (background builds only): then load the planner's
+    compiled kernels (:func:`warm_planner_kernels`): ``--swarm`` in real time, whose rounds never
+    wait for the planner. Not in lockstep: there the first detour waits for the build, and the
+    kernels' first compilation without numba's cache (~6 CPU-s) would stall the round while
+    the vehicles' frames fill the socket."""
 
-    def __init__(self, mission, *, background: bool):
+    def __init__(self, mission, *, background: bool, warm_kernels: bool = False):
         self.mission = mission
+        self.warm_kernels = bool(warm_kernels and background)
         self._planner = None
         self._error: BaseException | None = None
         self._thread = None
@@ -182,7 +187,7 @@ class Planner:
             ms = self.mission
             planner = make_planner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
             warm_segment_kernel(ms.grid)
-            if self._thread is not None:  # --swarm: off the round loop, while the children start
+            if self.warm_kernels:  # off the round loop, while the children start
                 warm_planner_kernels(planner, ms.grid)
             self._planner = planner
         except Exception as exc:  # reported at the first query

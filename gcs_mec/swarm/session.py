@@ -125,7 +125,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             journal.save_stack(stack)
             orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder,
             orch.start_vehicles(links_later=True)  # and the vehicle hosts load theirs: links once known
-        planner = Planner(mission, background=True) if mode.obstacle_twin else None  # roadmap built meanwhile
+        planner = (Planner(mission, background=True, warm_kernels=not opts.lockstep)  # roadmap built meanwhile
+                   if mode.obstacle_twin else None)
         if opts.rerun:  # Rerun's import and the map layers while the children boot
             recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
         marks["recorder"] = round(time.monotonic() - t_start, 3)
