@@ -108,6 +108,7 @@ def registry_restore(reg, d: dict, t_wall_s: float) -> None:
     reg.dropped.update(d["dropped"])
     reg.refused.update({int(s): w for s, w in d["refused"].items()})
     reg.first_dropped_s.update(d["first_dropped_s"])
+    reg.reset_sweep()
 
 
 def snapshot(coord, t_wall_s: float) -> dict:

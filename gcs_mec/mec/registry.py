@@ -69,8 +69,9 @@ class Registry:
         self.dropped: Counter[str] = Counter({r: 0 for r in DROP_REASONS})  # frames dropped, by reason
         self.first_dropped_s: dict[str, float] = {}
         # no live record can time out before this: the oldest live last_seen_s + timeout at the last
-        # full sweep (last_seen_s only grows, a record comes alive seen now); the MEC sweeps every poll
+        # full sweep, lowered when a record comes alive (last_seen_s only grows); the MEC sweeps every poll
         self._quiet_until_s = -math.inf
+        self._quiet_n = -1  # the record count it was computed for (records added otherwise: recompute)
 
     def _default_admit(self, sysid: int, msg) -> str | None:
         return SWARM if sysid in self.expected else EXTERNAL
@@ -120,6 +121,7 @@ class Registry:
         if not rec.alive:
             rec.alive = True
             rec.joins += 1
+            self._quiet_until_s = min(self._quiet_until_s, now_s + self.timeout_s)
             event = "joined" if rec.joins == 1 else "rejoined"
             log.info("vehicle %d (%s) %s from %s", sysid, rec.kind, event, addr)
             return RegistryEvent(event, sysid, now_s)
@@ -133,7 +135,7 @@ class Registry:
 
     def sweep(self, now_s: float) -> list[RegistryEvent]:
         """Mark vehicles silent for longer than the timeout as lost (at once when none can be yet)."""
-        if now_s <= self._quiet_until_s:
+        if now_s <= self._quiet_until_s and len(self.records) == self._quiet_n:
             return []
         events = []
         oldest = math.inf
@@ -147,8 +149,12 @@ class Registry:
                 events.append(RegistryEvent("timed_out", rec.sysid, now_s))
             elif rec.last_seen_s < oldest:
                 oldest = rec.last_seen_s
-        self._quiet_until_s = oldest + self.timeout_s
+        self._quiet_until_s, self._quiet_n = oldest + self.timeout_s, len(self.records)
         return events
+
+    def reset_sweep(self) -> None:
+        """Records were put in from outside (a journal restore): the next sweep looks at every one."""
+        self._quiet_until_s, self._quiet_n = -math.inf, -1
 
     def alive(self, kind: str | None = None) -> list[VehicleRecord]:
         return [r for r in self.records.values() if r.alive and (kind is None or r.kind == kind)]

@@ -182,6 +182,7 @@ def test_registry_sweep_times_out_each_vehicle_when_due_though_it_skips_quiet_sw
     plus the timeout); each vehicle still times out at its first sweep past its own deadline."""
     reg = Registry((1, 2, 3), timeout_s=3.0)
     hb = m.mav.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3)
+    assert reg.sweep(-1.0) == []  # nobody yet: the vehicles heard next are still looked at
     for s, t in ((1, 0.0), (2, 2.0), (3, 2.5)):
         reg.seen(s, ("127.0.0.1", 9000 + s), t, hb)
     assert reg.sweep(2.9) == [] and reg.sweep(3.0) == []
@@ -191,3 +192,5 @@ def test_registry_sweep_times_out_each_vehicle_when_due_though_it_skips_quiet_sw
     reg.seen(1, ("127.0.0.1", 9001), 5.7, hb)  # rejoins
     assert reg.sweep(6.9) == [] and [e.sysid for e in reg.sweep(7.1)] == [2]
     assert [e.sysid for e in reg.sweep(8.8)] == [1] and reg.alive() == []
+    reg.seen(3, ("127.0.0.1", 9003), 20.0, hb)  # back after a quiet spell with nobody alive
+    assert reg.sweep(22.9) == [] and [e.sysid for e in reg.sweep(23.1)] == [3]
