@@ -23,7 +23,7 @@ from .flood import flood_summary
 log = logging.getLogger(__name__)
 
 __all__ = ["Heartbeat", "Planner", "PlannerUnavailable", "RunFolder", "endpoint_summary", "process_usage", "vehicles_summary",
-           "warm_segment_kernel", "write_detour_file", "write_json"]
+           "warm_planner_kernels", "warm_segment_kernel", "write_detour_file", "write_json"]
 
 
 class RunFolder:
@@ -139,6 +139,23 @@ def warm_segment_kernel(grid) -> None:
         segment_blocked(grid, a, a + 1.0)
 
 
+def warm_planner_kernels(planner, grid) -> None:
+    """Load the planner's compiled kernels (gcs_mec._planner_jit / _incremental_jit) before the
+    rounds. A lone query stays on the numpy reference until they are loaded, and the MEC plans
+    one detour per SWARM_ASSIST_REQUEST: once loaded every query runs on them, about 3x less CPU
+    per detour on the MEC's main thread, the same waypoints bit for bit
+    (tests/gcs_mec/test_planner_jit.py). One batch of ``MIN_REQUESTS`` queries between far-apart
+    free cells loads them; answers are pure functions of (start, goal), so the ones now in the
+    planner's cache change no later answer."""
+    from gcs_mec import _planner_jit as pj
+
+    if not (getattr(planner, "compiled", False) and pj.AVAILABLE and hasattr(planner, "plan_many")):
+        return
+    cells = np.argwhere(~grid.occupied)[:, ::-1].astype(np.int64)
+    if len(cells) >= 2 * pj.MIN_REQUESTS:
+        planner.plan_many(cells[:pj.MIN_REQUESTS], cells[::-1][:pj.MIN_REQUESTS])
+
+
 class PlannerUnavailable(RuntimeError):
     """The detour planner could not be built (the error is reported at the first query)."""
 
@@ -147,10 +164,15 @@ class Planner:
     """The planner the mission's ``planner.roadmap`` selects (``gcs_mec.planner.make_planner``),
     built once: in a background thread started now (``background=True``: ``--swarm`` builds the
     roadmap while its children start) or at the first query (``serve``: only if a vehicle ever
-    asks for a detour)."""
+    asks for a detour). ``warm_kernels`` (background builds only): then load the planner's
+    compiled kernels (:func:`warm_planner_kernels`): ``--swarm`` in real time, whose rounds never
+    wait for the planner. Not in lockstep: there the first detour waits for the build, and the
+    kernels' first compilation without numba's cache (~6 CPU-s) would stall the round while
+    the vehicles' frames fill the socket."""
 
-    def __init__(self, mission, *, background: bool):
+    def __init__(self, mission, *, background: bool, warm_kernels: bool = False):
         self.mission = mission
+        self.warm_kernels = bool(warm_kernels and background)
         self._planner = None
         self._error: BaseException | None = None
         self._thread = None
@@ -163,8 +185,11 @@ class Planner:
             from gcs_mec.planner import make_planner
 
             ms = self.mission
-            self._planner = make_planner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
+            planner = make_planner(ms.grid, ms.config.planner, v_max_cells=ms.v_max_cells)
             warm_segment_kernel(ms.grid)
+            if self.warm_kernels:  # off the round loop, while the children start
+                warm_planner_kernels(planner, ms.grid)
+            self._planner = planner
         except Exception as exc:  # reported at the first query
             self._error = exc
 

@@ -96,7 +96,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         lease = LeaseKeeper(run_dir / "proc" / "mec.lease")
         old_stack = journal.stack()
         # ---
-        tlog = TlogWriter(run_dir / "tlog")
+        tlog = TlogWriter(run_dir / "tlog", flush_every=None)  # flushed by the journal's commit, every round
         address = parse_udp_url(opts.listen) if opts.listen else ("127.0.0.1", opts.mec_port)
         if old_stack is not None:
             address = (address[0], old_stack["mec_port"])  # the emulator sends to the MEC's old port
@@ -125,7 +125,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
             journal.save_stack(stack)
             orch.start(wait=False)  # the emulator boots while the MEC builds its planner and recorder,
             orch.start_vehicles(links_later=True)  # and the vehicle hosts load theirs: links once known
-        planner = Planner(mission, background=True) if mode.obstacle_twin else None  # roadmap built meanwhile
+        planner = (Planner(mission, background=True, warm_kernels=not opts.lockstep)  # roadmap built meanwhile
+                   if mode.obstacle_twin else None)
         if opts.rerun:  # Rerun's import and the map layers while the children boot
             recorder = swarm_recorder(journal.rrd_path(), mission, run_id, opts.viewer)
         marks["recorder"] = round(time.monotonic() - t_start, 3)
