@@ -1,7 +1,7 @@
 """Swarm size against CPU per process and round lag, in real time (issue 11, part 1).
 
     python benchmarks/bench_scale.py --sizes 200,300,500,750,1000 [--iterations 30] [--mode dt1] [--speedup 1]
-        [--vehicles-per-host K] [--stop-at-first-miss] [--lockstep]
+        [--vehicles-per-host K] [--stop-at-first-miss] [--lockstep] [--threshold X]
 
 Runs ``python -m gcs_mec --swarm N --speedup 1`` on the paper plant for each size (packet log
 and run.rrd on, as a user runs it) and prints, per size: the CPU of each process over the rounds
@@ -37,6 +37,7 @@ def run_size(n: int, a, tmp: Path) -> dict:
            "--max-iterations", str(a.iterations), "--seed", str(a.seed), "--log-dir", str(tmp / "logs"),
            "--json", str(out), *(["--no-rerun"] if a.no_rerun else []),
            *(["--vehicles-per-host", str(a.vehicles_per_host)] if a.vehicles_per_host else []),
+           *(["--threshold", str(a.threshold)] if a.threshold else []),
            *(["--lockstep", "--no-latency", "--per", "0.1"] if a.lockstep else [])]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, cwd=ROOT, env=env)
@@ -97,6 +98,8 @@ def main() -> int:
     ap.add_argument("--mode", default="dt1")
     ap.add_argument("--speedup", type=float, default=1.0, help="sim / wall time (default 1: real time)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threshold", type=float, default=None,
+                    help="--threshold of the runs (1: every run lasts --iterations rounds unless all agents converge)")
     ap.add_argument("--no-rerun", action="store_true", help="without run.rrd (the issue's figure keeps it on)")
     ap.add_argument("--timeout", type=float, default=900.0, help="wall s per run")
     ap.add_argument("--json", default=None, help="also write the rows here")

@@ -48,6 +48,9 @@ def add_arguments(parser) -> None:
                              "10 for --swarm 20, 3 for --swarm 100)")
     parser.add_argument("--max-iterations", type=number(int, min_value=1), default=None, metavar="N",
                         help="stop after N rounds (default: the mission's convergence.max_iterations)")
+    parser.add_argument("--threshold", type=number(float, min_value=0.0, min_inclusive=False, max_value=1.0), default=None,
+                        metavar="X", help="stop when this share of the agents has converged (default: the mission's "
+                                          "convergence.threshold; 1 runs to --max-iterations unless every agent converges)")
     parser.add_argument("--tau", type=number(int, min_value=0, max_value=50), default=0, help="DT synchronisation delay tau in iterations (default 0)")
     parser.add_argument("--log-dir", default="logs", metavar="DIR", help="parent of the run folder (default logs/)")
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the summary JSON here")
@@ -218,10 +221,20 @@ def end_of_run(summary: dict | None, args, code: int, stopped: bool) -> int:
     return 130 if stopped and summary.get("status") == "interrupted" else code
 
 
+def with_threshold(mission, threshold: float | None):
+    """``mission`` with ``--threshold`` as its convergence threshold (only the MEC reads it: it
+    decides when the rounds stop); None keeps the file's."""
+    if threshold is None:
+        return mission
+    from missions.profiles import with_overrides
+
+    return with_overrides(mission, {"convergence.threshold": float(threshold)}, what="--threshold")
+
+
 def run(args) -> int:
     setup_logging(args.verbose)
     _check(args)
-    mission = load_mission_or_usage(args.mission, args.profile)
+    mission = with_threshold(load_mission_or_usage(args.mission, args.profile), args.threshold)
     try:
         signing = config_from(mission.name, args.signing_key_file, args.require_signing, link_id=1)
     except SigningError as exc:
@@ -245,7 +258,7 @@ def run(args) -> int:
                           per=args.per, no_latency=args.no_latency, vehicles_per_host=args.vehicles_per_host,
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
                           max_vehicles=args.max_vehicles, faults=fault_options(args), orphan_timeout_s=args.orphan_timeout,
-                          lockstep=args.lockstep, profile=args.profile,
+                          lockstep=args.lockstep, profile=args.profile, threshold=args.threshold,
                           prefetch=() if args.no_report else REPORT_MODULES,
                           ready_timeout_s=max(60.0, READY_S_PER_VEHICLE * args.swarm))
     if args.resume is not None:  # the same run folder, checked before anything starts

@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 JOURNAL_NAME = "journal.sqlite"
 # the options a resumed run must share with the original (the same command line)
 SAME_OPTIONS = ("mode", "n_agents", "seed", "run", "speedup", "tau", "per", "no_latency", "vehicles_per_host",
-                "max_iterations", "listen")
+                "max_iterations", "listen", "threshold")
 
 
 class AdoptedChild:
@@ -228,7 +228,7 @@ def options_of(opts) -> dict:
     return {"mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run, "speedup": opts.speedup,
             "tau": opts.tau, "per": opts.per, "no_latency": opts.no_latency, "vehicles_per_host": opts.vehicles_per_host,
             "max_iterations": opts.max_iterations, "listen": opts.listen, "mission": str(opts.mission.path),
-            "profile": opts.profile}
+            "profile": opts.profile, "threshold": opts.threshold}
 
 
 __all__ = ["AdoptedChild", "JournalError", "SwarmJournal", "check_resumable", "options_of"]

@@ -69,6 +69,7 @@ class SessionOptions:
     resume: bool = False  # continue the run in log_dir/run_id from its journal (docs/faults.md)
     orphan_timeout_s: float = 60.0  # the children stop this long after the MEC's lease was last renewed
     profile: str | None = None  # rule profile applied to the mission (already applied to ``mission``)
+    threshold: float | None = None  # --threshold (already applied to ``mission``; journaled for --resume)
     prefetch: tuple[str, ...] = ()  # modules imported in the background once the rounds end (the report's)
 
 
@@ -83,7 +84,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     summary: dict = {"run_id": run_id, "mode": opts.mode, "n_agents": opts.n_agents, "seed": opts.seed, "run": opts.run,
                      "mission": str(mission.path), "speedup": opts.speedup, "tau": opts.tau,
                      "per_override": opts.per, "latency": not opts.no_latency, "lockstep": opts.lockstep, "profile": profile_of(mission),
-                     "status": "starting"}
+                     "threshold": mission.config.convergence.threshold, "status": "starting"}
     endpoint = bus = recorder = orch = coord = planner = journal = lease = tlog = None
     error: BaseException | None = None
     signing = opts.signing or SigningConfig()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gcs_mec.mec import messages as m
-from gcs_mec.recording.rerun_log import ENTITY_PATHS, RunRecorder, entity_paths
+from gcs_mec.recording.rerun_log import ENTITY_PATHS, RunRecorder
 from gcs_mec.recording.tlog import TlogWriter
 from gcs_mec.recording.wpl import read_wpl, write_wpl
 from missions import builtin_mission, load_mission

@@ -116,9 +116,11 @@ def test_detours_are_wpl_files(dt1_run):
 def test_p2p_run_exchanges_peer_frames(tmp_path):
     mission = write_easy_mission(tmp_path / "mission")
     p, s = run_swarm(tmp_path, "--swarm", "4", "--mode", "p2p", "--mission", str(mission), "--seed", "1",
-                     "--speedup", "20", "--max-iterations", "12", "--per", "0", "--no-latency", "--no-rerun")
+                     "--speedup", "20", "--max-iterations", "12", "--per", "0", "--no-latency", "--no-rerun",
+                     "--threshold", "1")
     assert p.returncode == 0, p.stderr[-2000:]
-    assert s["iterations"] == 12 or s["converged"]
+    # --threshold 1: the rounds go on to --max-iterations unless every agent converged
+    assert s["threshold"] == 1.0 and (s["iterations"] == 12 or s["conv_fraction"] == 1.0), s["conv_fraction"]
     # n(n-1) peer frames per round (p2p: every agent, located ones too), all delivered at PER 0
     assert s["ul_tx"] == s["dl_tx"] == s["ul_ok"]
     assert 0.8 * 12 * s["iterations"] <= s["ul_tx"] <= 12 * s["iterations"]
@@ -134,7 +136,7 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
 
 @pytest.mark.parametrize("args", [["--listen", "tcp:127.0.0.1:5760"], ["--listen", "udpin:127.0.0.1:notaport"],
                                   ["--require-signing"], ["--signing-key-file", "/nonexistent/key"],
-                                  ["--profile", "literal"]])
+                                  ["--profile", "literal"], ["--threshold", "0"], ["--threshold", "1.5"]])
 def test_bad_listen_and_signing_flags_are_one_line_exit_2(tmp_path, monkeypatch, args):
     monkeypatch.delenv("SWARM_SIGNING_KEY", raising=False)
     p, _ = run_swarm(tmp_path, "--swarm", "2", *args)
