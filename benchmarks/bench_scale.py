@@ -65,7 +65,26 @@ def row(n: int, s: dict, iteration_s: float) -> dict:
             "lag_p50_s": lag.get("p50"), "lag_p99_s": lag.get("p99"), "lag_max_s": lag.get("max"),
             "skipped": s.get("rounds_skipped", 0), "dg_per_s": round(s.get("datagrams", 0) / wall),
             "dg_per_vehicle_s": round(s.get("datagrams", 0) / wall / n, 2),
-            "telemetry_hz": s.get("telemetry_rx_hz") or {}, "real_time": held}
+            "telemetry_hz": s.get("telemetry_rx_hz") or {}, "accounting": accounting(s), "real_time": held}
+
+
+def accounting(s: dict) -> dict:
+    """Every datagram accounted for (the identities tests/gcs_mec/test_sitl_1000.py checks in
+    lockstep), as differences: ``in_unaccounted`` = datagrams the emulator counted as attempts
+    minus those that came in (vehicles' uplinks, the MEC's frames, link-level retries), 0 when
+    each one was counted once (in real time, minus those still being read when the emulator
+    stopped); ``up_not_taken`` = uplinks the emulator delivered minus frames the MEC's
+    endpoints took (in flight when the run stopped, or refused: ``mec_refused``)."""
+    try:
+        link = json.loads(Path(s["link_stats_file"]).read_text())
+    except (KeyError, OSError, ValueError):
+        return {}
+    t, ev = link["totals"], link["events"]
+    came_in = ev["vehicle_rx"] + s["mec_endpoint"]["tx_frames"] + ev.get("control_retries", 0)
+    taken = sum(n["rx_frames"] for n in s.get("networks") or []) or s["mec_endpoint"]["rx_frames"]
+    return {"in_unaccounted": t["up"]["attempts"] + t["down"]["attempts"] + t["peer"]["attempts"] - came_in,
+            "up_not_taken": t["up"]["delivered"] - taken, "up_delivered": t["up"]["delivered"],
+            "mec_refused": sum((s["mec_endpoint"].get("rejected_by_reason") or {}).values())}
 
 
 def rates_kept(rows: list[dict], share: float = 0.9) -> None:
