@@ -186,15 +186,24 @@ class AgentBatch:
         return list(zip(unstack(st, m), unstack(out, m)))
 
 
+_WARM: dict[int, tuple] = {}  # id(mission) -> (mission, warm_up's answer): once per mission and process
+
+
 def warm_up(mission) -> bool:
     """Load the brain's compiled kernels (numba, from its on-disk cache or compiled) and run one
     observe and one step of a throw-away agent of ``mission`` through an ``AgentBatch(jit=True)``,
     so every kernel signature a host's calls use is ready before its rounds start, and map the
-    pages of the map's Trap memo (``_jit_step.commit_memo``). Each process once; pure functions:
-    no state is kept but the kernels' caches of pure results.
-    False when numba is not installed."""
-    if not _jit.AVAILABLE:
-        return False
+    pages of the map's Trap memo (``_jit_step.commit_memo``). Once per mission and process (the
+    CLI warms before its links file, the host asks again); pure functions: no state is kept but
+    the kernels' caches of pure results. False when numba is not installed or the warm-up call
+    failed (logged): the host then stays on the numpy path, which gives the same results."""
+    hit = _WARM.get(id(mission))
+    if hit is None or hit[0] is not mission:
+        hit = _WARM[id(mission)] = (mission, _jit.AVAILABLE and _warm_up(mission))
+    return hit[1]
+
+
+def _warm_up(mission) -> bool:
     batch = AgentBatch(immediate=True, jit=True)
     params = batch.params_for(mission)
     cell = np.asarray(mission.spawn_cells[0], dtype=np.int64)
@@ -206,7 +215,8 @@ def warm_up(mission) -> bool:
         inputs = StepInputs(got_gbest=np.bool_(True), gbest=cell, gbest_d=np.float64(1.0),
                             detour=np.zeros((params.detour_slots, 2), dtype=np.int64), detour_len=np.int64(1))
         batch.step(params, draws, 0, seen[0], inputs, lambda state, out: seen.append(out))
-    if len(seen) != 2:
-        raise RuntimeError("the compiled brain failed its warm-up call (see the log)")
+    if len(seen) != 2:  # AgentBatch logged the failure
+        log.warning("the compiled brain failed its warm-up call: this host stays on numpy")
+        return False
     _jit_step.commit_memo(params)  # the Trap memo's pages mapped now, not one fault at a time mid-run
     return True

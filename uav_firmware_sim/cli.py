@@ -227,7 +227,8 @@ def _compiled_brain(args, mission) -> bool:
     if not on:
         return False
     t0 = time.monotonic()
-    warm_up(mission)
+    if not warm_up(mission):
+        return False
     log.info("brain on the compiled kernels (loaded in %.2f s)", time.monotonic() - t0)
     return True
 

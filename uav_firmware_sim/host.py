@@ -104,7 +104,7 @@ class VehicleHost:
         self._sel = selectors.DefaultSelector()
         self._signing = signing
         self.gates: list[Any] = []
-        # (auto: only hosts with an app, which the brain is; warm_up is a no-op once loaded)
+        # (auto: only hosts with an app, which the brain is; warm_up runs once per mission and process)
         jit = compiled_brain_wanted(count, compiled_brain if app_factory is not None else False) and warm_up(mission)
         self.agent_batch = AgentBatch(jit=jit)
         mod = mavlink_module()

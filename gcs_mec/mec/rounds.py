@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from gcs_mec.external.guidance import detour_waypoints
+from link_emulator.emulator.packets import rows_of
 from uav_firmware_sim.brain.modes import attempts_per_exchange, downlink_attempts, get_mode
 from uav_firmware_sim.vehicle.modes import px4_mode_name
 
@@ -188,8 +189,6 @@ class MecRounds:
         after the batch: ``update_counts``, ``finish_round``)."""
         self.totals.count_records(cols)
         if self.rnd.ledger is not None:
-            from link_emulator.emulator.packets import rows_of
-
             for rec in rows_of(cols):
                 self._do(self.rnd.ledger.on_record(rec))
 

@@ -7,18 +7,17 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
 
+from link_emulator.emulator.packets import FIELDS
 from missions import geodesy
+
+from . import messages as m
 
 
 def record_columns(rec: dict) -> dict:
     """One per-datagram record (a dict) as a batch of one in columns, with the defaults a record
     may leave out (message ``"?"``, delivered)."""
-    from link_emulator.emulator.packets import FIELDS
-
     defaults = {"msg": "?", "delivered": True}
     return {**{name: [rec.get(name, defaults.get(name))] for name in FIELDS}, "n": 1}
-
-from . import messages as m
 
 
 class MecClock:

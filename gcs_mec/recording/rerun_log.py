@@ -17,6 +17,7 @@ the leak-estimate error from the mission's leak. Entity paths: ``ENTITY_PATHS``.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from pathlib import Path
@@ -138,7 +139,6 @@ class _Trails:
     def strips(self):
         """Every trail as Rerun's ``LineStrip2D`` Arrow array (float32 points, as Rerun converts them)."""
         import pyarrow as pa
-        from rerun.components import LineStrip2DBatch
         from rerun.encodings import Vec2DBatch
 
         n = len(self.row)
@@ -146,8 +146,15 @@ class _Trails:
         at = np.arange(2 * _TRAIL)
         pts = self.buf[:n][(at >= start[:, None]) & (at < end[:, None])]
         offsets = np.concatenate([[0], np.cumsum(end - start)]).astype(np.int32)
-        return pa.ListArray.from_arrays(pa.array(offsets), Vec2DBatch(pts).as_arrow_array(),
-                                        type=LineStrip2DBatch._ARROW_DATATYPE)
+        return pa.ListArray.from_arrays(pa.array(offsets), Vec2DBatch(pts).as_arrow_array(), type=_strip_type())
+
+
+@functools.lru_cache(maxsize=1)
+def _strip_type():
+    """The Arrow type Rerun gives a ``LineStrip2D`` batch, read off one it builds (public API only)."""
+    from rerun.components import LineStrip2DBatch
+
+    return LineStrip2DBatch([np.zeros((2, 2), np.float32)]).as_arrow_array().type
 
 
 class RunRecorder:

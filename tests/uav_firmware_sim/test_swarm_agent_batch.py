@@ -186,3 +186,25 @@ def test_host_batches_stay_on_numpy_batch_engine_calls_stay_compiled(mission, mo
         batch.flush()  # a failed group is logged, not raised (the host loop goes on)
         assert len(done) == expect and batch.calls == (1 if expect else 0)
     assert _jit.enabled()
+
+
+def test_warm_up_once_per_mission_and_a_failed_warm_up_keeps_numpy(monkeypatch):
+    """The CLI warms before its links file and the host asks again: the second call is the
+    first's answer (no second warm-up call). A warm-up whose brain call fails says False (the
+    host stays on numpy) instead of raising."""
+    from uav_firmware_sim import agent_batch
+
+    if not agent_batch._jit.AVAILABLE:
+        pytest.skip("numba not installed")
+    ok_mission, bad_mission = load_mission(builtin_mission("paper_plant")), load_mission(builtin_mission("paper_plant"))
+    assert agent_batch.warm_up(ok_mission) is True
+    calls = []
+    monkeypatch.setattr(agent_batch, "_warm_up", lambda m: calls.append(m) or True)
+    assert agent_batch.warm_up(ok_mission) is True and calls == []
+    monkeypatch.undo()
+
+    def fail(self, js):
+        raise RuntimeError("kernel broke")
+
+    monkeypatch.setattr(AgentBatch, "_step_many", fail)
+    assert agent_batch.warm_up(bad_mission) is False
