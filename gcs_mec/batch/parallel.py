@@ -115,11 +115,17 @@ def shared_workers(workers: int) -> Iterator[None]:
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
-    """Drop queued chunks and terminate the pool's processes."""
-    procs = list(getattr(pool, "_processes", {}).values())
+    """Drop queued chunks and terminate the pool's processes.
+
+    The pool's manager thread reaps the workers too (``waitpid``); joining it before our own
+    joins keeps a worker it has just reaped, but not yet marked, from reading as alive."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         proc.terminate()
+    if manager is not None:
+        manager.join(timeout=5)
     for proc in procs:
         proc.join(timeout=5)
 
