@@ -13,9 +13,12 @@ Processes (all on this machine, all counted in the CPU columns):
   batches (``udp_batch``), so it leaves the cores to the emulator. Receive times are the
   kernel's (SO_TIMESTAMPNS), so the generator's own lag does not count as emulator latency.
 - ``sink``: what the MEC does with the packet records: ``MecBus`` subscribes
-  ``swarm/<run>/link/packets``, every 50 ms the rows go through ``RunRecorder.add_packet``
-  and every 100 ms ``flush_packets`` writes them into a real ``.rrd``, which is read back at
-  the end and its ``/link/packets`` rows counted.
+  ``swarm/<run>/link/packets``, every 50 ms the batches go through ``RunRecorder.add_packets``
+  (in columns, as ``Coordinator.pump``) and every 100 ms ``flush_packets`` writes them into a
+  real ``.rrd``, which is read back at the end and its ``/link/packets`` rows counted.
+  ``--sink-nice 19`` runs it at the lowest CPU priority: its recording bursts (a few ms of
+  CPU every 100 ms) then wait for a free core instead of preempting the emulator, which sets
+  the added-latency tail when all three share 2 cores (docs/performance.md).
 
 Per offered rate it prints: datagrams/s offered to the emulator (up + echoed down) and
 carried, the loss (should equal the PER), the share recorded by the sink, the emulator's CPU
@@ -26,7 +29,7 @@ and what else used the cores meanwhile (load average, the busiest other processe
 
     python benchmarks/bench_emulator.py [--vehicles 10] [--shards 1] [--rates 4000,8000,16000]
         [--seconds 5] [--echo] [--per 0.1] [--latency-ms 5] [--no-sink] [--no-packet-log]
-        [--tree DIR] [--json FILE] [--threads] [--batch-window-ms MS]
+        [--tree DIR] [--json FILE] [--threads] [--batch-window-ms MS] [--sink-nice N] [--emulator-nice N]
     python benchmarks/bench_emulator.py --decider-only [--swarm-mix] [--tree DIR] [--compare DIR]   # the decision path alone
     python benchmarks/bench_emulator.py --gil-convoy [--seconds 3]   # sends next to a busy thread, with and without the GIL
 
@@ -214,6 +217,8 @@ class Child:
 # -- the sink (MEC side of the packet records) -------------------------------------------------
 def sink_main(args) -> int:
     sys.path.insert(0, str(Path.cwd()))
+    if args.sink_nice:  # before any thread: Zenoh's and Rerun's threads inherit it
+        os.nice(args.sink_nice)
     from gcs_mec.mec.zenoh_bus import MecBus
     from gcs_mec.recording.rerun_log import RunRecorder
     from missions import builtin_mission, load_mission
@@ -221,7 +226,6 @@ def sink_main(args) -> int:
     recorder = RunRecorder(args.rrd, load_mission(builtin_mission("paper_plant")), "bench")
     bus = MecBus("bench", connect=[args.connect])
     rows, lock, stop = 0, threading.Lock(), threading.Event()
-    xy = np.array([100.0, 100.0])
 
     def pump() -> None:
         nonlocal rows
@@ -231,9 +235,9 @@ def sink_main(args) -> int:
         k, next_flush = 0, time.monotonic() + 0.1
         while not stop.wait(0.05):
             with lock:
-                for rec in bus.drain_packets():
-                    recorder.add_packet(rec, k, None if rec.get("delivered", True) else xy)
-                    rows += 1
+                for cols in bus.drain_packet_columns():  # as the MEC does (Coordinator.pump)
+                    recorder.add_packets(cols, k)
+                    rows += cols["n"]
                 if time.monotonic() >= next_flush:
                     recorder.flush_packets()
                     k += 1
@@ -485,6 +489,8 @@ def start_emulators(args, tree: Path, mission: Path, endpoint: str, mec_ports: l
         cmd += ["--release-spin-ms", args.release_spin_ms] if args.release_spin_ms is not None else []
         cmd += ["--batch-window-ms", args.batch_window_ms] if args.batch_window_ms is not None else []
         cmd += ["--gil-switch-ms", args.gil_switch_ms] if args.gil_switch_ms is not None else []
+        if args.emulator_nice:  # every thread of it inherits; below 0 needs root or CAP_SYS_NICE
+            cmd = ["nice", "-n", str(args.emulator_nice)] + cmd
         p = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
         line = p.stderr.readline()
         if not line.rstrip().endswith("; ready"):  # not just "ready" in it: "Address already in use" has it too
@@ -563,6 +569,10 @@ def main() -> int:
     ap.add_argument("--no-sink", action="store_true", help="no packet subscriber / Rerun recording")
     ap.add_argument("--tree", type=Path, default=ROOT, help="checkout to run the emulator and the sink from")
     ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--sink-nice", type=int, default=0,
+                    help="the sink (recorder) at this nice value (e.g. 19: its bursts never preempt the emulator)")
+    ap.add_argument("--emulator-nice", type=int, default=0,
+                    help="the emulator at this nice value (below 0 needs root or CAP_SYS_NICE)")
     ap.add_argument("--threads", action="store_true", help="print the emulator's CPU per thread (Python and Zenoh) per rate")
     ap.add_argument("--batch-window-ms", default=None, help="passed to the emulator (an older --tree without the flag refuses it)")
     ap.add_argument("--gil-switch-ms", default=None, help="passed to the emulator (an older --tree without the flag refuses it)")
@@ -612,7 +622,8 @@ def orchestrate(args) -> int:
         gens.append(Child(me + ["--gen", "--sysids", json.dumps(mine), "--ports", json.dumps([base + s - 1 for s in mine])]
                           + (["--echo"] if args.echo else []) + (["--p2p"] if args.p2p else []), ROOT))
     emus, stats_files = start_emulators(args, tree, mission, endpoint, [g.first["mec_port"] for g in gens], base, tmpd)
-    sink = None if args.no_sink else Child(me + ["--sink", "--connect", endpoint, "--rrd", str(tmpd / "bench.rrd")], tree)
+    sink = None if args.no_sink else Child(me + ["--sink", "--connect", endpoint, "--rrd", str(tmpd / "bench.rrd"),
+                                                 "--sink-nice", str(args.sink_nice)], tree)
     pids = {f"emulator{i + 1}": p.pid for i, p in enumerate(emus)}
     pids |= {f"gen{i + 1}": g.proc.pid for i, g in enumerate(gens)}
     pids |= {"sink": sink.proc.pid} if sink else {}
@@ -622,7 +633,8 @@ def orchestrate(args) -> int:
         time.sleep(1.5)  # Zenoh sessions meet
         print(f"tree {tree}; {args.vehicles} vehicles on {args.shards} emulator process(es), per {args.per}, latency "
               f"{args.latency_ms} ms fixed, packet log {'off' if args.no_packet_log else 'on'}, sink "
-              f"{'off' if sink is None else 'MecBus+RunRecorder -> .rrd'}, echo {'on' if args.echo else 'off'}, "
+              f"{'off' if sink is None else 'MecBus+RunRecorder -> .rrd' + (f' at nice {args.sink_nice}' if args.sink_nice else '')}, echo {'on' if args.echo else 'off'}, "
+              f"{f'emulator at nice {args.emulator_nice}, ' if args.emulator_nice else ''}"
               f"{'p2p broadcasts' if args.p2p else 'HEARTBEAT'}; {os.cpu_count()} cores; pids "
               + " ".join(f"{k} {v}" for k, v in pids.items()))
         print(f"{'up/s':>6} {'offered/s':>9} {'carried/s':>9} {'loss':>6} {'recorded':>8} {'emu us/dg':>9} | added ms up p50 p99 max"
