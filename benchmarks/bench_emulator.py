@@ -16,9 +16,9 @@ Processes (all on this machine, all counted in the CPU columns):
   ``swarm/<run>/link/packets``, every 50 ms the batches go through ``RunRecorder.add_packets``
   (in columns, as ``Coordinator.pump``) and every 100 ms ``flush_packets`` writes them into a
   real ``.rrd``, which is read back at the end and its ``/link/packets`` rows counted.
-  ``--sink-nice 19`` runs it at the lowest CPU priority: its recording bursts (a few ms of
-  CPU every 100 ms) then wait for a free core instead of preempting the emulator, which sets
-  the added-latency tail when all three share 2 cores (docs/performance.md).
+  ``--sink-nice N`` / ``--emulator-nice N`` run the sink / the emulator at that nice value,
+  to study what sets the added-latency tail when all three share 2 cores (docs/performance.md:
+  the recording's CPU bursts and the scheduler, not the emulator's own CPU per datagram).
 
 Per offered rate it prints: datagrams/s offered to the emulator (up + echoed down) and
 carried, the loss (should equal the PER), the share recorded by the sink, the emulator's CPU
@@ -570,7 +570,7 @@ def main() -> int:
     ap.add_argument("--tree", type=Path, default=ROOT, help="checkout to run the emulator and the sink from")
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--sink-nice", type=int, default=0,
-                    help="the sink (recorder) at this nice value (e.g. 19: its bursts never preempt the emulator)")
+                    help="the sink (recorder) at this nice value (19: its CPU bursts wait for a free core)")
     ap.add_argument("--emulator-nice", type=int, default=0,
                     help="the emulator at this nice value (below 0 needs root or CAP_SYS_NICE)")
     ap.add_argument("--threads", action="store_true", help="print the emulator's CPU per thread (Python and Zenoh) per rate")
