@@ -1,7 +1,7 @@
 """Swarm size against CPU per process and round lag, in real time (issue 11, part 1).
 
     python benchmarks/bench_scale.py --sizes 200,300,500,750,1000 [--iterations 30] [--mode dt1] [--speedup 1]
-        [--vehicles-per-host K] [--stop-at-first-miss] [--lockstep] [--threshold X]
+        [--vehicles-per-host K] [--stop-at-first-miss] [--lockstep] [--threshold X] [--emulator-rt-priority P]
 
 Runs ``python -m gcs_mec --swarm N --speedup 1`` on the paper plant for each size (packet log
 and run.rrd on, as a user runs it) and prints, per size: the CPU of each process over the rounds
@@ -15,6 +15,8 @@ process's CPU-seconds per round (``*_cpu_s_per_round``: CPU over the rounds / ro
 figure that stays comparable on a shared machine, where the % and the lag only say how much CPU
 the run got; ``--lockstep`` gives CPU-s per round that hardly depend on the load (no verdict).
 The machine's load average is printed beside: other jobs on the cores inflate every figure.
+``release_late_ms`` is the emulator's own timing (``summary.json["link_release_late_ms"]``):
+how late its releases left against their modelled time, p50 / p99 / p99.9 / max.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ def run_size(n: int, a, tmp: Path) -> dict:
            "--json", str(out), *(["--no-rerun"] if a.no_rerun else []),
            *(["--vehicles-per-host", str(a.vehicles_per_host)] if a.vehicles_per_host else []),
            *(["--threshold", str(a.threshold)] if a.threshold else []),
+           *(["--emulator-rt-priority", str(a.emulator_rt_priority)] if a.emulator_rt_priority else []),
            *(["--lockstep", "--no-latency", "--per", "0.1"] if a.lockstep else [])]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=a.timeout, cwd=ROOT, env=env)
@@ -65,7 +68,8 @@ def row(n: int, s: dict, iteration_s: float) -> dict:
             "lag_p50_s": lag.get("p50"), "lag_p99_s": lag.get("p99"), "lag_max_s": lag.get("max"),
             "skipped": s.get("rounds_skipped", 0), "dg_per_s": round(s.get("datagrams", 0) / wall),
             "dg_per_vehicle_s": round(s.get("datagrams", 0) / wall / n, 2),
-            "telemetry_hz": s.get("telemetry_rx_hz") or {}, "accounting": accounting(s), "real_time": held}
+            "telemetry_hz": s.get("telemetry_rx_hz") or {}, "accounting": accounting(s),
+            "release_late_ms": s.get("link_release_late_ms"), "real_time": held}
 
 
 def accounting(s: dict) -> dict:
@@ -119,6 +123,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threshold", type=float, default=None,
                     help="--threshold of the runs (1: every run lasts --iterations rounds unless all agents converge)")
+    ap.add_argument("--emulator-rt-priority", type=int, default=0, metavar="P",
+                    help="the emulator under real-time scheduling (root, CAP_SYS_NICE or ulimit -r)")
     ap.add_argument("--no-rerun", action="store_true", help="without run.rrd (the issue's figure keeps it on)")
     ap.add_argument("--timeout", type=float, default=900.0, help="wall s per run")
     ap.add_argument("--json", default=None, help="also write the rows here")

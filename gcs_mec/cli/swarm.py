@@ -71,6 +71,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--max-vehicles", type=number(int, min_value=1), default=None, metavar="N",
                         help="admission cap, the swarm's own vehicles included (default: --swarm N, plus 16 with --listen)")
     add_fault_arguments(parser)
+    parser.add_argument("--emulator-rt-priority", type=number(int, min_value=0, max_value=99), default=0, metavar="P",
+                        help="run the link emulator under real-time scheduling at priority P (root, CAP_SYS_NICE or "
+                             "ulimit -r >= P): at the rounds' bursts it then wins the cores from the vehicle hosts and "
+                             "the MEC, and its releases keep the modelled latency (docs/link-emulator.md); default 0")
     parser.add_argument("--no-rerun", action="store_true", help="do not write run.rrd")
     parser.add_argument("--no-report", action="store_true",
                         help="do not draw report.png / report.pdf at the end (`python -m gcs_mec report RUN_DIR` does later)")
@@ -259,6 +263,7 @@ def run(args) -> int:
                           rerun=not args.no_rerun, listen=args.listen, signing=signing, viewer=args.viewer,
                           max_vehicles=args.max_vehicles, faults=fault_options(args), orphan_timeout_s=args.orphan_timeout,
                           lockstep=args.lockstep, profile=args.profile, threshold=args.threshold,
+                          emulator_rt_priority=args.emulator_rt_priority,
                           prefetch=() if args.no_report else REPORT_MODULES,
                           ready_timeout_s=max(60.0, READY_S_PER_VEHICLE * args.swarm))
     if args.resume is not None:  # the same run folder, checked before anything starts

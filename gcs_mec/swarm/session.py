@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import importlib
+import json
 import logging
 import threading
 import time
@@ -71,6 +72,27 @@ class SessionOptions:
     profile: str | None = None  # rule profile applied to the mission (already applied to ``mission``)
     threshold: float | None = None  # --threshold (already applied to ``mission``; journaled for --resume)
     prefetch: tuple[str, ...] = ()  # modules imported in the background once the rounds end (the report's)
+    emulator_rt_priority: int = 0  # > 0: the link emulator under SCHED_RR at this priority (its --rt-priority)
+
+
+LATE_RELEASE_WARN_MS = 10.0  # a p99 above this (the model's delay is a few ms) is the scheduler's, worth a line
+
+
+def release_lateness(link_stats_file: Path, warn: bool = True) -> dict | None:
+    """summary.json ``link_release_late_ms``: how late the emulator's releases left against their
+    modelled time (p50 / p99 / p99.9 / max, its ``timing``); None if unreadable. ``warn``: a p99
+    above LATE_RELEASE_WARN_MS is logged with the remedy (docs/link-emulator.md)."""
+    try:
+        timing = json.loads(Path(link_stats_file).read_text()).get("timing") or {}
+        late = (timing.get("bs_edge") or timing.get("vehicle_edge") or {})["release_late"]
+        out = {k: late[k] for k in ("n", "p50_ms", "p99_ms", "p999_ms", "max_ms")}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if warn and out["n"] and out["p99_ms"] > LATE_RELEASE_WARN_MS:
+        log.warning("link emulator: 1 %% of its datagrams left %.0f ms or more after their modelled time (max %.0f ms): "
+                    "the cores were busy; --emulator-rt-priority 1 lets it take one at once (root, CAP_SYS_NICE "
+                    "or ulimit -r)", out["p99_ms"], out["max_ms"])
+    return out
 
 
 def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> dict:
@@ -91,6 +113,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
     gate = FrameGate(signing, name="mec")
     gates = [gate]  # one per MAVLink network (gcs_mec.mec.networks)
     summary["signing"] = signing.describe()
+    summary["emulator_rt_priority"] = opts.emulator_rt_priority
     try:
         # --- crash journal (gcs_mec.swarm.resume): opened first, so a resume cuts the tlogs back
         journal = SwarmJournal(run_dir, options_of(opts), opts.resume)
@@ -115,7 +138,8 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
                             proc_dir=run_dir / "proc", mode_index=mode.index, tau=opts.tau, run=opts.run, per=opts.per,
                             no_latency=opts.no_latency, vehicles_per_host=opts.vehicles_per_host, lockstep=opts.lockstep,
                             profile=opts.profile,
-                            emulator_args=faults.emulator_args(opts.lockstep),
+                            emulator_args=faults.emulator_args(opts.lockstep) + (
+                                ("--rt-priority", str(opts.emulator_rt_priority)) if opts.emulator_rt_priority else ()),
                             tick_hz=min(200.0, max(50.0, 20.0 * opts.speedup / cfg.motion.iteration_s)),
                             truth_hz=min(20.0, max(5.0, 1.0 * opts.speedup / cfg.motion.iteration_s)))
         orch = Orchestrator(stack)
@@ -191,6 +215,7 @@ def run_session(opts: SessionOptions, stop: threading.Event, on_status=None) -> 
         if stats_file.exists():
             summary["link_stats_file"] = str(stats_file)
             summary["link_faults"] = link_fault_summary(stats_file)
+            summary["link_release_late_ms"] = release_lateness(stats_file, warn=not (opts.lockstep or opts.emulator_rt_priority))
         summary["tlogs"] = [str(p) for p in tlog.files()] if tlog is not None else []
         summary["signing_gate"] = {r: sum(g.summary()[r] for g in gates) for r in gate.summary()}
         folder.finish(summary)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -99,6 +100,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--gil-switch-ms", type=number(float, min_value=0.01, max_value=100.0), default=0.5, metavar="MS",
       help="Python's thread switch interval: a thread waiting for the GIL (a release due) gets it within "
            "about this long (default 0.5; Python's own 5)")
+    a("--rt-priority", type=number(int, min_value=0, max_value=99), default=0, metavar="P",
+      help="run the emulator, all its threads, under real-time round-robin scheduling at priority P (1-99; "
+           "root, CAP_SYS_NICE or ulimit -r >= P): on cores shared with busy processes its releases then keep "
+           "time (docs/link-emulator.md); default 0, the normal scheduler")
     a("--batch-window-ms", type=number(float, min_value=0.0, max_value=100.0), default=1.0, metavar="MS",
       help="under load the bs edge gathers arrivals this long into one batch (default 1; at most half the "
            "smallest modelled delay; 0: decide each arrival as soon as the decider is free)")
@@ -161,6 +166,23 @@ def _write_stats(path: str | None, stats: dict) -> None:
     tmp.replace(out)
 
 
+def set_realtime_priority(priority: int) -> None:
+    """``SCHED_RR`` at ``priority`` for every thread there is (an import may have started one)
+    and, inherited, every thread started later (the link loop, Zenoh's, the packet flusher).
+    UsageError when the process may not (no root, CAP_SYS_NICE or RLIMIT_RTPRIO of at least
+    ``priority``)."""
+    try:
+        for tid in [0] + sorted(int(t) for t in os.listdir("/proc/self/task") if int(t) != threading.get_native_id()):
+            try:
+                os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
+    except (PermissionError, OSError, AttributeError) as exc:
+        raise UsageError(f"--rt-priority {priority}: real-time scheduling refused ({getattr(exc, 'strerror', None) or exc}); "
+                         "it needs root, CAP_SYS_NICE or ulimit -r of at least the priority") from None
+    log.info("real-time scheduling: SCHED_RR priority %d", priority)
+
+
 def run(args: argparse.Namespace) -> int:
     from link_emulator.emulator import LinkEmulator, Role
     from link_emulator.emulator.udp_io import UdpBindError
@@ -168,6 +190,8 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.verbose)
     cfg = build_config(args)
+    if args.rt_priority:
+        set_realtime_priority(args.rt_priority)
     # A thread that wants the GIL gets it within 0.5 ms (default 5 ms): the release threads
     # must fire on time while the decider works through a batch.
     sys.setswitchinterval(args.gil_switch_ms / 1000.0)
@@ -201,6 +225,8 @@ def run(args: argparse.Namespace) -> int:
                                            "zenoh": emulator.zenoh_locators()})
         parts = [f"link emulator run={cfg.run_id} role={cfg.role.value}"
                  + (f" shard={cfg.shard[0] + 1}/{cfg.shard[1]}" if cfg.shard[1] > 1 else "")]
+        if args.rt_priority:
+            parts.append(f"real-time priority {args.rt_priority}")
         if ports:
             parts.append(f"vehicles udp {cfg.vehicle_host}:{min(ports.values())}-{max(ports.values())} (sysid {cfg.sysids[0]}..{cfg.sysids[-1]})")
         if emulator.bs_edge is not None:

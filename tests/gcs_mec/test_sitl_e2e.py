@@ -8,6 +8,7 @@ pymavlink's mavutil for the .tlog files, the WPL parser for the detours.
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -127,6 +128,17 @@ def test_p2p_run_exchanges_peer_frames(tmp_path):
     assert s["msgs_by_type"].get("SWARM_GBEST", 0) == 0
 
 
+@pytest.mark.skipif(os.geteuid() != 0, reason="real-time scheduling needs root here (CI runs as root)")
+def test_emulator_rt_priority_reaches_the_emulator(tmp_path):
+    mission = write_easy_mission(tmp_path / "mission")
+    p, s = run_swarm(tmp_path, "--swarm", "3", "--mission", str(mission), "--lockstep", "--max-iterations", "3",
+                     "--per", "0", "--no-latency", "--no-rerun", "--emulator-rt-priority", "2")
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert s["emulator_rt_priority"] == 2 and s["iterations"] >= 1
+    emu_log = (Path(s["link_stats_file"]).parent / "proc" / "link_emulator.log").read_text()
+    assert "real-time priority 2" in emu_log, emu_log[-1000:]
+
+
 def test_bad_input_is_one_line_exit_2(tmp_path):
     p, _ = run_swarm(tmp_path, "--swarm", "0")
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
@@ -136,7 +148,8 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
 
 @pytest.mark.parametrize("args", [["--listen", "tcp:127.0.0.1:5760"], ["--listen", "udpin:127.0.0.1:notaport"],
                                   ["--require-signing"], ["--signing-key-file", "/nonexistent/key"],
-                                  ["--profile", "literal"], ["--threshold", "0"], ["--threshold", "1.5"]])
+                                  ["--profile", "literal"], ["--threshold", "0"], ["--threshold", "1.5"],
+                                  ["--emulator-rt-priority", "100"]])
 def test_bad_listen_and_signing_flags_are_one_line_exit_2(tmp_path, monkeypatch, args):
     monkeypatch.delenv("SWARM_SIGNING_KEY", raising=False)
     p, _ = run_swarm(tmp_path, "--swarm", "2", *args)

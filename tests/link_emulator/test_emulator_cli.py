@@ -102,3 +102,55 @@ def test_busy_port_is_one_line_exit_2(capsys):
                    "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}"])
     err = capsys.readouterr().err
     assert rc == 2 and f"cannot bind UDP 127.0.0.1:{base}" in err and len(err.strip().splitlines()) == 1
+
+
+def _start_ready(cmd: list[str]) -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines: list[str] = []
+    while not (lines and lines[-1].rstrip().endswith("; ready")):
+        line = proc.stderr.readline()
+        if not line:
+            proc.wait(timeout=10)
+            break
+        lines.append(line)
+    return proc, "".join(lines)
+
+
+def _emulator_cmd(base: int, mec_port: int, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "link_emulator", "--mission", MISSION, "--vehicles", "2", "--per", "0",
+            "--no-latency", "--vehicle-port-base", str(base), "--mec", f"127.0.0.1:{mec_port}",
+            "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", "rt", *extra]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="real-time scheduling needs root here (CI runs as root)")
+def test_rt_priority_puts_every_thread_under_sched_rr_and_still_forwards():
+    mec = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mec.bind(("127.0.0.1", 0))
+    mec.settimeout(5.0)
+    base = free_udp_run(2)
+    proc, head = _start_ready(_emulator_cmd(base, mec.getsockname()[1], "--rt-priority", "3"))
+    try:
+        assert "real-time priority 3" in head, head
+        v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        v.sendto(heartbeat(1), ("127.0.0.1", base))
+        assert mec.recvfrom(1000)[0] == heartbeat(1)  # the link loop runs: its thread exists by now
+        tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
+        policies = {tid: (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority) for tid in tids}
+        assert len(tids) > 3 and set(policies.values()) == {(os.SCHED_RR, 3)}, policies  # Zenoh's threads too
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        mec.close()
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="dropping CAP_SYS_NICE with setpriv needs root")
+def test_rt_priority_refused_is_one_line_and_exit_2():
+    base = free_udp_run(2)
+    cmd = ["setpriv", "--inh-caps=-sys_nice", "--bounding-set=-sys_nice", "--"] + _emulator_cmd(base, 9, "--rt-priority", "1")
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60,
+                         preexec_fn=lambda: __import__("resource").setrlimit(__import__("resource").RLIMIT_RTPRIO, (0, 0)))
+    assert out.returncode == 2, out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--rt-priority 1: real-time scheduling refused" in lines[0] and "Traceback" not in out.stderr
