@@ -75,7 +75,8 @@ class SessionOptions:
     emulator_rt_priority: int = 0  # > 0: the link emulator under SCHED_RR at this priority (its --rt-priority)
 
 
-LATE_RELEASE_WARN_MS = 10.0  # a p99 above this (the model's delay is a few ms) is the scheduler's, worth a line
+LATE_RELEASE_WARN_MS = 25.0  # a p99 above this (several times the default delay of 5-7 ms) is the cores', worth a
+# line; a short run's start-up alone reaches 10-15 ms
 
 
 def release_lateness(link_stats_file: Path, warn: bool = True) -> dict | None:

@@ -46,9 +46,11 @@ def test_run_converges_and_summary_is_complete(dt1_run):
     assert s["moves"] > 0 and s["truth_vehicles"] == 10
     assert s["leak_error_m"] < 10.0
     # the two streams a swarm vehicle keeps (1 Hz wall each), as the MEC heard them over the rounds
-    hz = s["telemetry_rx_hz"]
-    # (at most 1 Hz, less the PER; a loaded machine sends them late, so only a loose floor)
-    assert 0.2 <= hz["GLOBAL_POSITION_INT"] <= 1.1 and 0.2 <= hz["HEARTBEAT"] <= 2.5, hz
+    hz, wall = s["telemetry_rx_hz"], s["rounds_wall_s"]
+    # (1 Hz, less the PER; a loaded machine sends them late, so only a loose floor; the rounds
+    # last a few s, so a frame each side of the window is up to 2 / wall Hz more)
+    edge_hz = 2.0 / wall
+    assert 0.2 <= hz["GLOBAL_POSITION_INT"] <= 1.0 + edge_hz and 0.2 <= hz["HEARTBEAT"] <= 2.5 + edge_hz, (hz, wall)
     assert json.loads((run_dir / "summary.json").read_text())["run_id"] == s["run_id"]
     assert "round" in p.stderr and "converged" in p.stdout  # status line and printed summary
 
