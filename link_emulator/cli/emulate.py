@@ -177,7 +177,7 @@ def set_realtime_priority(priority: int) -> None:
                 os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
             except ProcessLookupError:  # a thread that ended meanwhile
                 pass
-    except (PermissionError, OSError, AttributeError) as exc:
+    except (OSError, AttributeError) as exc:  # EPERM; no /proc or no sched_setscheduler off Linux
         raise UsageError(f"--rt-priority {priority}: real-time scheduling refused ({getattr(exc, 'strerror', None) or exc}); "
                          "it needs root, CAP_SYS_NICE or ulimit -r of at least the priority") from None
     log.info("real-time scheduling: SCHED_RR priority %d", priority)

@@ -16,6 +16,7 @@ import pytest
 
 from gcs_mec.recording.rerun_log import entity_paths
 from gcs_mec.recording.wpl import read_wpl
+from ci_helpers import skip_unless_ci
 from sitl_helpers import run_swarm, write_easy_mission
 
 SUMMARY_FIELDS = ("mode", "n_agents", "seed", "converged", "iterations", "conv_fraction", "moves", "ul_tx", "dl_tx",
@@ -130,8 +131,9 @@ def test_p2p_run_exchanges_peer_frames(tmp_path):
     assert s["msgs_by_type"].get("SWARM_GBEST", 0) == 0
 
 
-@pytest.mark.skipif(os.geteuid() != 0, reason="real-time scheduling needs root here (CI runs as root)")
 def test_emulator_rt_priority_reaches_the_emulator(tmp_path):
+    if os.geteuid() != 0:
+        skip_unless_ci("real-time scheduling needs root here (CI runs as root)")
     mission = write_easy_mission(tmp_path / "mission")
     p, s = run_swarm(tmp_path, "--swarm", "3", "--mission", str(mission), "--lockstep", "--max-iterations", "3",
                      "--per", "0", "--no-latency", "--no-rerun", "--emulator-rt-priority", "2")

@@ -11,6 +11,7 @@ import sys
 
 import pytest
 
+from ci_helpers import skip_unless_ci
 from emu_helpers import free_udp_run
 from link_emulator.__main__ import main
 from missions import builtin_mission
@@ -122,8 +123,9 @@ def _emulator_cmd(base: int, mec_port: int, *extra: str) -> list[str]:
             "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", "rt", *extra]
 
 
-@pytest.mark.skipif(os.geteuid() != 0, reason="real-time scheduling needs root here (CI runs as root)")
 def test_rt_priority_puts_every_thread_under_sched_rr_and_still_forwards():
+    if os.geteuid() != 0:
+        skip_unless_ci("real-time scheduling needs root here (CI runs as root)")
     mec = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     mec.bind(("127.0.0.1", 0))
     mec.settimeout(5.0)
@@ -145,8 +147,9 @@ def test_rt_priority_puts_every_thread_under_sched_rr_and_still_forwards():
         mec.close()
 
 
-@pytest.mark.skipif(os.geteuid() != 0, reason="dropping CAP_SYS_NICE with setpriv needs root")
 def test_rt_priority_refused_is_one_line_and_exit_2():
+    if os.geteuid() != 0:
+        skip_unless_ci("dropping CAP_SYS_NICE with setpriv needs root")
     base = free_udp_run(2)
     cmd = ["setpriv", "--inh-caps=-sys_nice", "--bounding-set=-sys_nice", "--"] + _emulator_cmd(base, 9, "--rt-priority", "1")
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60,
