@@ -138,6 +138,12 @@ def _check(args) -> None:
         raise UsageError(f"--max-vehicles {args.max_vehicles} is less than --swarm {args.swarm}")
     if args.vehicles_per_host < 1:
         raise UsageError("--vehicles-per-host must be >= 1")
+    if args.emulator_rt_priority:
+        from link_emulator.realtime import NEEDS, realtime_allowed
+        why = realtime_allowed(args.emulator_rt_priority)
+        if why is not None:
+            raise UsageError(f"--emulator-rt-priority {args.emulator_rt_priority}: real-time scheduling refused "
+                             f"({why}); it needs {NEEDS}")
     try:
         args.viewer = viewer_options(args)
     except ValueError as exc:

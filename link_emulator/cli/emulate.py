@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import signal
 import sys
 import threading
@@ -166,23 +165,6 @@ def _write_stats(path: str | None, stats: dict) -> None:
     tmp.replace(out)
 
 
-def set_realtime_priority(priority: int) -> None:
-    """``SCHED_RR`` at ``priority`` for every thread there is (an import may have started one)
-    and, inherited, every thread started later (the link loop, Zenoh's, the packet flusher).
-    UsageError when the process may not (no root, CAP_SYS_NICE or RLIMIT_RTPRIO of at least
-    ``priority``)."""
-    try:
-        for tid in [0] + sorted(int(t) for t in os.listdir("/proc/self/task") if int(t) != threading.get_native_id()):
-            try:
-                os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
-            except ProcessLookupError:  # a thread that ended meanwhile
-                pass
-    except (OSError, AttributeError) as exc:  # EPERM; no /proc or no sched_setscheduler off Linux
-        raise UsageError(f"--rt-priority {priority}: real-time scheduling refused ({getattr(exc, 'strerror', None) or exc}); "
-                         "it needs root, CAP_SYS_NICE or ulimit -r of at least the priority") from None
-    log.info("real-time scheduling: SCHED_RR priority %d", priority)
-
-
 def run(args: argparse.Namespace) -> int:
     from link_emulator.emulator import LinkEmulator, Role
     from link_emulator.emulator.udp_io import UdpBindError
@@ -191,7 +173,12 @@ def run(args: argparse.Namespace) -> int:
     setup_logging(args.verbose)
     cfg = build_config(args)
     if args.rt_priority:
-        set_realtime_priority(args.rt_priority)
+        from link_emulator.realtime import RealtimeRefused, set_realtime_priority
+        try:
+            set_realtime_priority(args.rt_priority)
+        except RealtimeRefused as exc:
+            raise UsageError(f"--rt-priority {args.rt_priority}: {exc}") from None
+        log.info("real-time scheduling: SCHED_RR priority %d", args.rt_priority)
     # A thread that wants the GIL gets it within 0.5 ms (default 5 ms): the release threads
     # must fire on time while the decider works through a batch.
     sys.setswitchinterval(args.gil_switch_ms / 1000.0)

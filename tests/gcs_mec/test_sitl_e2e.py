@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import pytest
 from gcs_mec.recording.rerun_log import entity_paths
 from gcs_mec.recording.wpl import read_wpl
 from ci_helpers import skip_unless_ci
-from sitl_helpers import run_swarm, write_easy_mission
+from sitl_helpers import run_swarm, swarm_cmd, write_easy_mission
 
 SUMMARY_FIELDS = ("mode", "n_agents", "seed", "converged", "iterations", "conv_fraction", "moves", "ul_tx", "dl_tx",
                   "ul_ok", "dl_ok", "detours", "leak_estimate", "leak_error_m", "rrd", "wall_s", "msgs_by_type")
@@ -141,6 +142,20 @@ def test_emulator_rt_priority_reaches_the_emulator(tmp_path):
     assert s["emulator_rt_priority"] == 2 and s["iterations"] >= 1
     emu_log = (Path(s["link_stats_file"]).parent / "proc" / "link_emulator.log").read_text()
     assert "real-time priority 2" in emu_log, emu_log[-1000:]
+
+
+def test_emulator_rt_priority_refused_up_front_is_one_line_exit_2(tmp_path):
+    if os.geteuid() != 0:
+        skip_unless_ci("dropping CAP_SYS_NICE with setpriv needs root")
+    import resource
+
+    cmd = ["setpriv", "--inh-caps=-sys_nice", "--bounding-set=-sys_nice", "--",
+           *swarm_cmd("--swarm", "2", "--log-dir", str(tmp_path / "logs"), "--emulator-rt-priority", "1")]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60,
+                       preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0)))
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr, p.stderr
+    assert "--emulator-rt-priority 1: real-time scheduling refused" in p.stderr
+    assert not (tmp_path / "logs").exists()  # refused before any run folder or child
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path):

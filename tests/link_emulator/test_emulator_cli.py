@@ -156,4 +156,5 @@ def test_rt_priority_refused_is_one_line_and_exit_2():
                          preexec_fn=lambda: __import__("resource").setrlimit(__import__("resource").RLIMIT_RTPRIO, (0, 0)))
     assert out.returncode == 2, out.stderr
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "--rt-priority 1: real-time scheduling refused" in lines[0] and "Traceback" not in out.stderr
+    assert len(lines) == 1 and "--rt-priority 1: real-time scheduling at priority 1 refused" in lines[0], lines
+    assert "CAP_SYS_NICE" in lines[0] and "Traceback" not in out.stderr
