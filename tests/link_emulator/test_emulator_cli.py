@@ -32,24 +32,36 @@ def heartbeat(sysid: int) -> bytes:
     return mav.heartbeat_encode(2, 3, 0, 0, 0).pack(mav)
 
 
+def _start_ready(cmd: list[str]) -> tuple[subprocess.Popen, str]:
+    """Start the emulator; its stderr up to the line ending in ``; ready`` (warnings may come
+    first), or all it wrote before it exited."""
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines: list[str] = []
+    while not (lines and lines[-1].rstrip().endswith("; ready")):
+        line = proc.stderr.readline()
+        if not line:
+            proc.wait(timeout=10)
+            break
+        lines.append(line)
+    return proc, "".join(lines)
+
+
+def _emulator_cmd(base: int, mec_port: int, *extra: str) -> list[str]:
+    """Two vehicles at PER 0 without latency; ``extra`` comes last, so it may set another --run-id."""
+    return [sys.executable, "-m", "link_emulator", "--mission", MISSION, "--vehicles", "2", "--per", "0",
+            "--no-latency", "--vehicle-port-base", str(base), "--mec", f"127.0.0.1:{mec_port}",
+            "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", "emu", *extra]
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_exit_flushes_stats_json(tmp_path, sig):
     mec = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     mec.bind(("127.0.0.1", 0))
     mec.settimeout(5.0)
     base, out = free_udp_run(2), tmp_path / "stats.json"
-    cmd = [
-        sys.executable, "-m", "link_emulator", "--mission", MISSION, "--vehicles", "2", "--per", "0",
-        "--no-latency", "--vehicle-port-base", str(base), "--mec", f"127.0.0.1:{mec.getsockname()[1]}",
-        "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", "cli", "--stats-json", str(out),
-    ]
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc, head = _start_ready(_emulator_cmd(base, mec.getsockname()[1], "--run-id", "cli", "--stats-json", str(out)))
     try:
-        lines = []
-        while not (lines and lines[-1].rstrip().endswith("; ready")):  # warnings may come first
-            line = proc.stderr.readline()
-            assert line, f"emulator exited before ready: {lines}"
-            lines.append(line)
+        assert head.rstrip().endswith("; ready"), f"emulator exited before ready: {head}"
         v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         v.sendto(heartbeat(2), ("127.0.0.1", base + 1))
         assert mec.recvfrom(1000)[0] == heartbeat(2)
@@ -103,24 +115,6 @@ def test_busy_port_is_one_line_exit_2(capsys):
                    "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}"])
     err = capsys.readouterr().err
     assert rc == 2 and f"cannot bind UDP 127.0.0.1:{base}" in err and len(err.strip().splitlines()) == 1
-
-
-def _start_ready(cmd: list[str]) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    lines: list[str] = []
-    while not (lines and lines[-1].rstrip().endswith("; ready")):
-        line = proc.stderr.readline()
-        if not line:
-            proc.wait(timeout=10)
-            break
-        lines.append(line)
-    return proc, "".join(lines)
-
-
-def _emulator_cmd(base: int, mec_port: int, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "link_emulator", "--mission", MISSION, "--vehicles", "2", "--per", "0",
-            "--no-latency", "--vehicle-port-base", str(base), "--mec", f"127.0.0.1:{mec_port}",
-            "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", "rt", *extra]
 
 
 def test_rt_priority_puts_every_thread_under_sched_rr_and_still_forwards():
